@@ -1,0 +1,32 @@
+//! File helpers shared by the subcommands: PNG read/write (atomic) and calibration loading.
+
+use std::io::Cursor;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use image::RgbImage;
+use ocam::OcamModel;
+
+/// Loads a `calib_results.txt`; the error names the file, the line and the problem.
+pub fn load_calib(path: &Path) -> Result<OcamModel> {
+    Ok(OcamModel::load(path)?)
+}
+
+/// Reads a PNG (or any format `image` decodes) as RGB8.
+pub fn read_rgb(path: &Path) -> Result<RgbImage> {
+    let img = image::ImageReader::open(path)
+        .with_context(|| format!("{}: cannot open", path.display()))?
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .decode()
+        .with_context(|| format!("{}: not a readable image", path.display()))?;
+    Ok(img.into_rgb8())
+}
+
+/// Writes an RGB8 PNG atomically: encoded in memory, then a temporary file renamed into place.
+pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
+    let mut bytes = Vec::new();
+    img.write_to(&mut Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .with_context(|| format!("{}: cannot encode PNG", path.display()))?;
+    ocam::write_atomic(path, &bytes).with_context(|| format!("{}: cannot write", path.display()))
+}

@@ -1,0 +1,48 @@
+//! `oneocc`: the OneOcc command-line tool. Every subcommand reports a bad input as one line
+//! naming the file and the problem, exits non-zero, and leaves no partial output file.
+
+mod demo;
+mod io;
+mod ocam_cmd;
+mod unwarp_cmd;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Semantic occupancy from a single panoramic camera (OneOcc), in Rust.
+#[derive(Parser)]
+#[command(name = "oneocc", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// OCam/Taylor camera model tools (points on stdin, results on stdout).
+    Ocam {
+        #[command(subcommand)]
+        command: ocam_cmd::OcamCommand,
+    },
+    /// Unwarp a camera image (e.g. a PAL annulus) to an equirectangular panorama.
+    Unwarp(unwarp_cmd::UnwarpArgs),
+    /// Render a synthetic PAL annulus, unwarp it and write both PNGs and its calibration.
+    Demo(demo::DemoArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Ocam { command } => ocam_cmd::run(command),
+        Command::Unwarp(args) => unwarp_cmd::run(&args),
+        Command::Demo(args) => demo::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,52 @@
+//! `cargo xtask`: the project's automation (matklad's xtask pattern). CI calls only these, so
+//! what CI checks is what a developer can run.
+//!
+//! - `cargo xtask test`: the whole test suite in release, then the no_std check.
+//! - `cargo xtask no-std`: links every no_std crate into a `#![no_std]` staticlib with its own
+//!   `#[panic_handler]`; std sneaking in fails with a duplicate `panic_impl`.
+//! - `cargo xtask bench ocam`: camera-model throughput beside NumPy, with ratios.
+
+mod bench;
+mod nostd;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("xtask: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+const USAGE: &str = "usage: cargo xtask <test | no-std | bench [ocam]>";
+
+fn run() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    match args.first().map(String::as_str) {
+        Some("test") => {
+            cargo(&["test", "--workspace", "--release"])?;
+            nostd::check_all()
+        }
+        Some("no-std") => nostd::check_all(),
+        Some("bench") => bench::run(args.get(1).map(String::as_str).unwrap_or("ocam")),
+        _ => bail!("{USAGE}"),
+    }
+}
+
+/// The workspace root (xtask lives one folder below it).
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("xtask is inside the workspace").to_path_buf()
+}
+
+/// Runs `cargo ARGS` in the workspace root, failing on a non-zero exit.
+pub fn cargo(args: &[&str]) -> Result<()> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let status = Command::new(&cargo).args(args).current_dir(root()).status().with_context(|| format!("cannot run {cargo}"))?;
+    if !status.success() {
+        bail!("`cargo {}` failed ({status})", args.join(" "));
+    }
+    Ok(())
+}
