@@ -69,9 +69,15 @@ pub extern "C" fn probe(x: f64) -> f64 {{
 /// Builds the probe for `krate` with `features`; returns (success, stderr).
 fn build_probe(krate: &NoStdCrate, features: &[&str], tag: &str) -> Result<(bool, String)> {
     let root = crate::root();
-    let dir = root.join("target/no-std-check").join(format!("{}-{tag}", krate.name));
+    let dir = root
+        .join("target/no-std-check")
+        .join(format!("{}-{tag}", krate.name));
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-    let features = features.iter().map(|f| format!("{f:?}")).collect::<Vec<_>>().join(", ");
+    let features = features
+        .iter()
+        .map(|f| format!("{f:?}"))
+        .collect::<Vec<_>>()
+        .join(", ");
     let manifest = format!(
         r#"[package]
 name = "no-std-probe-{name}"
@@ -108,7 +114,10 @@ panic = "abort"
         .current_dir(&dir)
         .output()
         .context("cannot run cargo")?;
-    Ok((out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned()))
+    Ok((
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    ))
 }
 
 fn write_if_changed(path: &Path, text: &str) -> Result<()> {
@@ -123,7 +132,10 @@ pub fn check_all() -> Result<()> {
     for krate in CRATES {
         let (ok, stderr) = build_probe(krate, &[], "no-std")?;
         if ok {
-            println!("no-std: {:<10} ok (linked into a #![no_std] staticlib with its own panic handler)", krate.name);
+            println!(
+                "no-std: {:<10} ok (linked into a #![no_std] staticlib with its own panic handler)",
+                krate.name
+            );
         } else {
             println!("no-std: {:<10} FAILED\n{stderr}", krate.name);
             failed.push(krate.name);
@@ -132,10 +144,16 @@ pub fn check_all() -> Result<()> {
         // Negative control: with std on, the same probe must fail on the duplicate lang item.
         let (ok, stderr) = build_probe(krate, &["std"], "with-std")?;
         if ok || !stderr.contains("panic_impl") {
-            println!("no-std: {:<10} negative control did not fail on a duplicate panic_impl:\n{stderr}", krate.name);
+            println!(
+                "no-std: {:<10} negative control did not fail on a duplicate panic_impl:\n{stderr}",
+                krate.name
+            );
             failed.push(krate.name);
         } else {
-            println!("no-std: {:<10} negative control ok (features = [\"std\"] fails: duplicate panic_impl)", krate.name);
+            println!(
+                "no-std: {:<10} negative control ok (features = [\"std\"] fails: duplicate panic_impl)",
+                krate.name
+            );
         }
     }
     if !failed.is_empty() {

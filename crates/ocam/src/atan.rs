@@ -27,13 +27,22 @@ pub fn atan_fast(x: f64) -> f64 {
     let ax = x.abs();
     let big = ax > T3P8;
     let mid = ax > 0.66;
-    let t = if big {
-        -1.0 / ax
+    // One division for all three reductions: -1/ax, (ax-1)/(ax+1) or ax/1.
+    let num = if big {
+        -1.0
     } else if mid {
-        (ax - 1.0) / (ax + 1.0)
+        ax - 1.0
     } else {
         ax
     };
+    let den = if big {
+        ax
+    } else if mid {
+        ax + 1.0
+    } else {
+        1.0
+    };
+    let t = num / den;
     let base = if big {
         core::f64::consts::FRAC_PI_2 + MOREBITS
     } else if mid {

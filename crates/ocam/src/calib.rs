@@ -26,8 +26,13 @@ pub enum Section {
     Size,
 }
 
-const SECTIONS: [Section; 5] =
-    [Section::Direct, Section::Inverse, Section::Centre, Section::Affine, Section::Size];
+const SECTIONS: [Section; 5] = [
+    Section::Direct,
+    Section::Inverse,
+    Section::Centre,
+    Section::Affine,
+    Section::Size,
+];
 
 impl fmt::Display for Section {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -107,8 +112,15 @@ impl fmt::Display for CalibError {
                 f,
                 "{section} line: length {token:?} is not an integer in 1..={MAX_POLY_LEN}"
             ),
-            CalibErrorKind::WrongCount { section, expected, found } => {
-                write!(f, "{section} line: expected {expected} values, found {found}")
+            CalibErrorKind::WrongCount {
+                section,
+                expected,
+                found,
+            } => {
+                write!(
+                    f,
+                    "{section} line: expected {expected} values, found {found}"
+                )
             }
             CalibErrorKind::TrailingContent => {
                 write!(f, "unexpected content after the image-size line")
@@ -135,10 +147,15 @@ fn truncated_token(t: &str) -> String {
 }
 
 fn parse_f64(section: Section, token: &str) -> Result<f64, CalibErrorKind> {
-    let v: f64 = token
-        .parse()
-        .map_err(|_| CalibErrorKind::NotANumber { section, token: truncated_token(token) })?;
-    if v.is_finite() { Ok(v) } else { Err(CalibErrorKind::NonFinite(section)) }
+    let v: f64 = token.parse().map_err(|_| CalibErrorKind::NotANumber {
+        section,
+        token: truncated_token(token),
+    })?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(CalibErrorKind::NonFinite(section))
+    }
 }
 
 /// Parses one value line into `out`; returns how many values it holds.
@@ -176,7 +193,11 @@ fn parse_values(
         found += 1;
     }
     if found != expected {
-        return Err(CalibErrorKind::WrongCount { section, expected, found });
+        return Err(CalibErrorKind::WrongCount {
+            section,
+            expected,
+            found,
+        });
     }
     Ok(found)
 }
@@ -186,14 +207,19 @@ fn parse_size(section: Section, line: &str) -> Result<[u32; 2], CalibErrorKind> 
     let mut found = 0;
     for token in line.split_ascii_whitespace() {
         if found < 2 {
-            v[found] = token
-                .parse()
-                .map_err(|_| CalibErrorKind::NotANumber { section, token: truncated_token(token) })?;
+            v[found] = token.parse().map_err(|_| CalibErrorKind::NotANumber {
+                section,
+                token: truncated_token(token),
+            })?;
         }
         found += 1;
     }
     if found != 2 {
-        return Err(CalibErrorKind::WrongCount { section, expected: 2, found });
+        return Err(CalibErrorKind::WrongCount {
+            section,
+            expected: 2,
+            found,
+        });
     }
     Ok(v)
 }
@@ -204,8 +230,14 @@ impl OcamModel {
         match core::str::from_utf8(bytes) {
             Ok(text) => Self::parse(text),
             Err(e) => {
-                let line = 1 + bytes[..e.valid_up_to()].iter().filter(|&&b| b == b'\n').count();
-                Err(CalibError { line, kind: CalibErrorKind::NotText })
+                let line = 1 + bytes[..e.valid_up_to()]
+                    .iter()
+                    .filter(|&&b| b == b'\n')
+                    .count();
+                Err(CalibError {
+                    line,
+                    kind: CalibErrorKind::NotText,
+                })
             }
         }
     }
@@ -234,7 +266,10 @@ impl OcamModel {
             if content.is_empty() || content.starts_with('#') {
                 continue;
             }
-            let err = |kind| CalibError { line: line_no, kind };
+            let err = |kind| CalibError {
+                line: line_no,
+                kind,
+            };
             let Some(&section) = next else {
                 return Err(err(CalibErrorKind::TrailingContent));
             };
@@ -257,7 +292,10 @@ impl OcamModel {
             next = sections.next();
         }
         if let Some(&section) = next {
-            return Err(CalibError { line: line_no + 1, kind: CalibErrorKind::MissingLine(section) });
+            return Err(CalibError {
+                line: line_no + 1,
+                kind: CalibErrorKind::MissingLine(section),
+            });
         }
         let [height, width] = size;
         OcamModel::new(ss, invpol, centre, affine, [height, width]).map_err(|e| {
@@ -268,7 +306,10 @@ impl OcamModel {
                 ModelError::ZeroSize => Section::Size,
                 _ => Section::Direct,
             };
-            CalibError { line: section_lines[section as usize], kind: CalibErrorKind::Invalid(e) }
+            CalibError {
+                line: section_lines[section as usize],
+                kind: CalibErrorKind::Invalid(e),
+            }
         })
     }
 
@@ -372,7 +413,10 @@ impl OcamModel {
     /// Reads and parses a `calib_results.txt`; the error names the file.
     pub fn load(path: impl AsRef<std::path::Path>) -> Result<Self, LoadError> {
         let path = path.as_ref();
-        let fail = |source| LoadError { path: path.to_path_buf(), source };
+        let fail = |source| LoadError {
+            path: path.to_path_buf(),
+            source,
+        };
         let bytes = std::fs::read(path).map_err(|e| fail(LoadErrorSource::Io(e)))?;
         Self::parse_bytes(&bytes).map_err(|e| fail(LoadErrorSource::Parse(e)))
     }
@@ -385,8 +429,12 @@ impl OcamModel {
         precision: Precision,
     ) -> Result<(), LoadError> {
         let path = path.as_ref();
-        crate::host::write_atomic(path, self.to_calib_string(precision).as_bytes())
-            .map_err(|e| LoadError { path: path.to_path_buf(), source: LoadErrorSource::Io(e) })
+        crate::host::write_atomic(path, self.to_calib_string(precision).as_bytes()).map_err(|e| {
+            LoadError {
+                path: path.to_path_buf(),
+                source: LoadErrorSource::Io(e),
+            }
+        })
     }
 }
 

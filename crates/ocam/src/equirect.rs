@@ -51,10 +51,20 @@ impl fmt::Display for EquirectError {
         match self {
             Self::ZeroSize => write!(f, "equirectangular width and height must be positive"),
             Self::BadAzimuth([a, b]) => {
-                write!(f, "azimuth range [{}, {}] deg is not a band of at most 360 deg", deg(*a), deg(*b))
+                write!(
+                    f,
+                    "azimuth range [{}, {}] deg is not a band of at most 360 deg",
+                    deg(*a),
+                    deg(*b)
+                )
             }
             Self::BadElevation([a, b]) => {
-                write!(f, "elevation range [{}, {}] deg is not a band inside [-90, 90] deg", deg(*a), deg(*b))
+                write!(
+                    f,
+                    "elevation range [{}, {}] deg is not a band inside [-90, 90] deg",
+                    deg(*a),
+                    deg(*b)
+                )
             }
             Self::BadCrop { fov, reason } => write!(f, "FoV crop of {} deg: {reason}", deg(*fov)),
         }
@@ -77,7 +87,12 @@ impl Equirect {
         if !(el[0] < el[1] && el[0] >= -FRAC_PI_2 - EPS && el[1] <= FRAC_PI_2 + EPS) {
             return Err(EquirectError::BadElevation(el));
         }
-        Ok(Self { width, height, az, el })
+        Ok(Self {
+            width,
+            height,
+            az,
+            el,
+        })
     }
 
     /// The full sphere: azimuth `[-pi, pi]`, elevation `[-pi/2, pi/2]` (supplementary Eq. 11).
@@ -175,7 +190,7 @@ impl Equirect {
     pub fn crop_fov(&self, fov: f64) -> Result<(Self, u32), EquirectError> {
         let span = self.az[1] - self.az[0];
         let bad = |reason| EquirectError::BadCrop { fov, reason };
-        if !(fov > 0.0) || fov > span + EPS {
+        if fov.is_nan() || fov <= 0.0 || fov > span + EPS {
             return Err(bad("wider than the image or not positive"));
         }
         let w = f64::from(self.width);
@@ -190,7 +205,14 @@ impl Equirect {
             return Err(bad("forward-centred band leaves the image"));
         }
         let az = [self.azimuth(first_r), self.azimuth(first_r + cols_r)];
-        Ok((Self { width: cols_r as u32, az, ..*self }, first_r as u32))
+        Ok((
+            Self {
+                width: cols_r as u32,
+                az,
+                ..*self
+            },
+            first_r as u32,
+        ))
     }
 }
 
@@ -233,12 +255,20 @@ mod tests {
         assert_eq!((c360.width(), first360), (1024, 0));
         assert!(c360.is_full_turn());
         assert!(er.crop_fov(100f64.to_radians()).is_err());
-        assert!(Equirect::full_sphere(1022, 512).unwrap().crop_fov(90f64.to_radians()).is_err());
+        assert!(
+            Equirect::full_sphere(1022, 512)
+                .unwrap()
+                .crop_fov(90f64.to_radians())
+                .is_err()
+        );
         // The same direction has the same pixel, shifted by the crop's first column.
         let d = DVec3::new(1.0, 0.3, -0.2);
         let full = er.pixel(d).unwrap();
         let crop = c90.pixel(d).unwrap();
-        assert!((full.x - f64::from(first) - crop.x).abs() < 1e-9 && (full.y - crop.y).abs() < 1e-9, "{full} {crop}");
+        assert!(
+            (full.x - f64::from(first) - crop.x).abs() < 1e-9 && (full.y - crop.y).abs() < 1e-9,
+            "{full} {crop}"
+        );
         assert_eq!(c90.pixel(-DVec3::X), None);
     }
 

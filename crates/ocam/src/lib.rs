@@ -25,9 +25,9 @@ extern crate alloc;
 extern crate std;
 
 mod atan;
-mod math;
 mod calib;
 mod equirect;
+mod math;
 mod model;
 mod mount;
 mod pal;

@@ -101,7 +101,13 @@ impl OcamModel {
         if invpol.is_empty() {
             return Err(ModelError::EmptyInverse);
         }
-        if ss.iter().chain(&invpol).chain(&centre).chain(&affine).any(|v| !v.is_finite()) {
+        if ss
+            .iter()
+            .chain(&invpol)
+            .chain(&centre)
+            .chain(&affine)
+            .any(|v| !v.is_finite())
+        {
             return Err(ModelError::NonFinite);
         }
         if ss[0] >= 0.0 {
@@ -116,8 +122,16 @@ impl OcamModel {
         if height == 0 || width == 0 {
             return Err(ModelError::ZeroSize);
         }
-        let mut model =
-            Self { ss, invpol, centre, affine, height, width, inv_det: 1.0 / det, valid_radius: 0.0 };
+        let mut model = Self {
+            ss,
+            invpol,
+            centre,
+            affine,
+            height,
+            width,
+            inv_det: 1.0 / det,
+            valid_radius: 0.0,
+        };
         model.valid_radius = model.toolbox_radius();
         if model.valid_radius <= 0.0 {
             return Err(ModelError::NoValidRange);
@@ -152,7 +166,13 @@ impl OcamModel {
 
     /// The same camera with another inverse polynomial.
     pub fn with_invpol(&self, invpol: Vec<f64>) -> Result<Self, ModelError> {
-        Self::new(self.ss.clone(), invpol, self.centre, self.affine, [self.height, self.width])
+        Self::new(
+            self.ss.clone(),
+            invpol,
+            self.centre,
+            self.affine,
+            [self.height, self.width],
+        )
     }
 
     /// Sensor-plane point `[x', y'] = A^-1 ([row, col] - [xc, yc])`, in pixels.
@@ -160,14 +180,20 @@ impl OcamModel {
     pub fn undo_affine(&self, row: f64, col: f64) -> [f64; 2] {
         let [c, d, e] = self.affine;
         let (dr, dc) = (row - self.centre[0], col - self.centre[1]);
-        [self.inv_det * (dr - d * dc), self.inv_det * (-e * dr + c * dc)]
+        [
+            self.inv_det * (dr - d * dc),
+            self.inv_det * (-e * dr + c * dc),
+        ]
     }
 
     /// Image point `[row, col] = A [x', y'] + [xc, yc]`.
     #[inline]
     pub fn apply_affine(&self, xp: f64, yp: f64) -> [f64; 2] {
         let [c, d, e] = self.affine;
-        [xp * c + yp * d + self.centre[0], xp * e + yp + self.centre[1]]
+        [
+            xp * c + yp * d + self.centre[0],
+            xp * e + yp + self.centre[1],
+        ]
     }
 
     /// Radius `rho = |A^-1 ([row, col] - centre)|` of a pixel on the sensor plane.
@@ -200,7 +226,8 @@ impl OcamModel {
         if steps < 1.0 {
             return rho_max;
         }
-        self.radius_below(crate::math::tan(theta_last), rho_max).unwrap_or(rho_max)
+        self.radius_below(crate::math::tan(theta_last), rho_max)
+            .unwrap_or(rho_max)
     }
 
     /// Sensor radius up to which the model is valid: [`OcamModel::toolbox_radius`], inside
@@ -233,7 +260,8 @@ impl OcamModel {
         let mut lo = 0.0;
         for i in 1..=STEPS {
             let hi = limit * i as f64 / STEPS as f64;
-            if !(h(hi) > 0.0) {
+            let hh = h(hi);
+            if hh.is_nan() || hh <= 0.0 {
                 let mut hi = hi;
                 for _ in 0..80 {
                     let mid = 0.5 * (lo + hi);
@@ -266,7 +294,7 @@ impl OcamModel {
             return self.centre;
         }
         let inv_norm = 1.0 / norm;
-        let theta = atan_fast(p.z / norm);
+        let theta = atan_fast(p.z * inv_norm);
         let rho = polyval(&self.invpol, theta);
         self.apply_affine(p.x * inv_norm * rho, p.y * inv_norm * rho)
     }
@@ -308,7 +336,8 @@ impl OcamModel {
     fn radius_below(&self, m: f64, limit: f64) -> Option<f64> {
         let q = |rho: f64| polyval(&self.ss, rho) / rho - m;
         let mut hi = limit;
-        if !(q(hi) >= 0.0) {
+        let q_hi = q(hi);
+        if q_hi.is_nan() || q_hi < 0.0 {
             return None;
         }
         let mut lo = 0.0;
@@ -318,10 +347,18 @@ impl OcamModel {
         for _ in 0..200 {
             let (f, df) = polyval_deriv(&self.ss, rho);
             let g = f - m * rho;
-            if g < 0.0 { lo = rho } else { hi = rho }
+            if g < 0.0 {
+                lo = rho
+            } else {
+                hi = rho
+            }
             let dg = df - m;
             let newton = rho - g / dg;
-            let next = if newton > lo && newton < hi { newton } else { 0.5 * (lo + hi) };
+            let next = if newton > lo && newton < hi {
+                newton
+            } else {
+                0.5 * (lo + hi)
+            };
             if (next - rho).abs() <= 1e-15 * hi.max(1.0) || hi - lo <= 1e-15 * hi.max(1.0) {
                 return Some(next);
             }
@@ -370,9 +407,15 @@ impl OcamModel {
         let n = 1000 + 40 * degree;
         let (theta_range, theta, rho) = self.exact_inverse_samples(n, rho_min, rho_max);
         let invpol = polyfit(&theta, &rho, degree)?;
-        let model = self.with_invpol(invpol).map_err(|_| PolyFitError::NonFinite)?;
+        let model = self
+            .with_invpol(invpol)
+            .map_err(|_| PolyFitError::NonFinite)?;
         let max_error_px = model.invpol_error_over(4 * n, rho_min, rho_max);
-        Ok(InvpolFit { max_error_px, model, theta_range })
+        Ok(InvpolFit {
+            max_error_px,
+            model,
+            theta_range,
+        })
     }
 
     /// Largest pixel error of this model's own `invpol` against the exact solver over the
@@ -393,7 +436,12 @@ impl OcamModel {
 
     /// `n` angles evenly spaced over the incidence angles of sensor radii `rho_min..rho_max`
     /// (clipped to the valid range) and their exact radii: `(theta range, theta, rho)`.
-    fn exact_inverse_samples(&self, n: usize, rho_min: f64, rho_max: f64) -> ([f64; 2], Vec<f64>, Vec<f64>) {
+    fn exact_inverse_samples(
+        &self,
+        n: usize,
+        rho_min: f64,
+        rho_max: f64,
+    ) -> ([f64; 2], Vec<f64>, Vec<f64>) {
         let rho_max = rho_max.min(self.valid_radius);
         let rho_min = rho_min.clamp(0.0, rho_max);
         let t0 = self.theta_of_radius(rho_min);
@@ -456,7 +504,7 @@ impl OcamModel {
         for l in 0..L {
             let n = sqrt(p[l].x * p[l].x + p[l].y * p[l].y);
             inv_norm[l] = 1.0 / n;
-            theta[l] = atan_fast(p[l].z / n);
+            theta[l] = atan_fast(p[l].z * inv_norm[l]);
         }
         let (last, rest) = self.invpol.split_last().expect("invpol is never empty");
         let mut rho = [*last; L];
@@ -496,7 +544,11 @@ impl OcamModel {
     /// # Panics
     /// If `points` and `out` have different lengths.
     pub fn world2cam_batch_par(&self, points: &[DVec3], out: &mut [[f64; 2]]) {
-        assert_eq!(points.len(), out.len(), "world2cam_batch_par: length mismatch");
+        assert_eq!(
+            points.len(),
+            out.len(),
+            "world2cam_batch_par: length mismatch"
+        );
         crate::host::par_zip(points, out, 4096, |p, o| self.world2cam_batch(p, o));
     }
 }

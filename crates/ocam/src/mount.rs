@@ -38,6 +38,9 @@ mod tests {
         assert_eq!(mount_up() * -DVec3::X, DVec3::X);
         assert_eq!(mount_forward() * -DVec3::X, DVec3::Z);
         // Yaw of +90 deg turns forward into left.
-        assert!((ypr_rotation(core::f64::consts::FRAC_PI_2, 0.0, 0.0) * DVec3::X - DVec3::Y).length() < 1e-15);
+        assert!(
+            (ypr_rotation(core::f64::consts::FRAC_PI_2, 0.0, 0.0) * DVec3::X - DVec3::Y).length()
+                < 1e-15
+        );
     }
 }

@@ -15,8 +15,8 @@ use core::fmt;
 use glam::{DMat3, DVec3};
 
 use crate::math::tan;
-use crate::mount::mount_up;
 use crate::model::{ModelError, OcamModel};
+use crate::mount::mount_up;
 use crate::poly::PolyFitError;
 
 /// How to build a [`SyntheticPal`].
@@ -72,12 +72,21 @@ pub enum PalError {
 impl fmt::Display for PalError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::BadElevation => write!(f, "PAL elevations must satisfy -90 < el_min < el_max < 90 deg"),
-            Self::BadRadii => write!(f, "PAL radii must satisfy 0 < r_inner < r_outer inside the image"),
+            Self::BadElevation => write!(
+                f,
+                "PAL elevations must satisfy -90 < el_min < el_max < 90 deg"
+            ),
+            Self::BadRadii => write!(
+                f,
+                "PAL radii must satisfy 0 < r_inner < r_outer inside the image"
+            ),
             Self::Unphysical => write!(f, "this elevation band and these radii give a0 >= 0"),
             Self::Model(e) => write!(f, "{e}"),
             Self::Invpol(Some(e)) => write!(f, "inverse polynomial fit failed: {e}"),
-            Self::Invpol(None) => write!(f, "no inverse polynomial up to degree 24 is accurate enough"),
+            Self::Invpol(None) => write!(
+                f,
+                "no inverse polynomial up to degree 24 is accurate enough"
+            ),
         }
     }
 }
@@ -115,13 +124,19 @@ impl SyntheticPal {
         let (ri, ro) = (p.r_inner, p.r_outer);
         let a2 = (ro * t_out - ri * t_in) / (ro * ro - ri * ri);
         let a0 = ri * t_in - a2 * ri * ri;
-        if !(a0 < 0.0) {
+        if a0.is_nan() || a0 >= 0.0 {
             return Err(PalError::Unphysical);
         }
         let centre = [0.5 * (h - 1.0), 0.5 * (w - 1.0)];
         // A placeholder invpol (the constant radius) until the fit below replaces it.
-        let model = OcamModel::new(vec![a0, 0.0, a2], vec![ri], centre, [1.0, 0.0, 0.0], [p.height, p.width])
-            .map_err(PalError::Model)?;
+        let model = OcamModel::new(
+            vec![a0, 0.0, a2],
+            vec![ri],
+            centre,
+            [1.0, 0.0, 0.0],
+            [p.height, p.width],
+        )
+        .map_err(PalError::Model)?;
         let mut last_err = None;
         for degree in 2..=24 {
             match model.fit_invpol_over(degree, ri, ro) {

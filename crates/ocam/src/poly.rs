@@ -45,8 +45,14 @@ impl fmt::Display for PolyFitError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::LengthMismatch => write!(f, "x and y have different lengths"),
-            Self::TooFewSamples { samples, coefficients } => {
-                write!(f, "{samples} samples cannot determine {coefficients} coefficients")
+            Self::TooFewSamples {
+                samples,
+                coefficients,
+            } => {
+                write!(
+                    f,
+                    "{samples} samples cannot determine {coefficients} coefficients"
+                )
             }
             Self::NonFinite => write!(f, "a sample is NaN or infinite"),
             Self::RankDeficient => write!(f, "the samples do not determine the polynomial"),
@@ -67,7 +73,10 @@ pub fn polyfit(x: &[f64], y: &[f64], degree: usize) -> Result<Vec<f64>, PolyFitE
         return Err(PolyFitError::LengthMismatch);
     }
     if m < n {
-        return Err(PolyFitError::TooFewSamples { samples: m, coefficients: n });
+        return Err(PolyFitError::TooFewSamples {
+            samples: m,
+            coefficients: n,
+        });
     }
     if x.iter().chain(y).any(|v| !v.is_finite()) {
         return Err(PolyFitError::NonFinite);
@@ -88,7 +97,9 @@ pub fn polyfit(x: &[f64], y: &[f64], degree: usize) -> Result<Vec<f64>, PolyFitE
             return Err(PolyFitError::RankDeficient);
         }
         scale[col] = norm;
-        a[col * m..(col + 1) * m].iter_mut().for_each(|v| *v /= norm);
+        a[col * m..(col + 1) * m]
+            .iter_mut()
+            .for_each(|v| *v /= norm);
     }
     let mut b = y.to_vec();
     let mut r_diag = vec![0.0; n];
@@ -109,7 +120,10 @@ pub fn polyfit(x: &[f64], y: &[f64], degree: usize) -> Result<Vec<f64>, PolyFitE
         let reflect = |target: &mut [f64]| {
             let dot: f64 = colk[k..].iter().zip(&target[k..]).map(|(v, t)| v * t).sum();
             let f = 2.0 * dot / vnorm2;
-            target[k..].iter_mut().zip(&colk[k..]).for_each(|(t, v)| *t -= f * v);
+            target[k..]
+                .iter_mut()
+                .zip(&colk[k..])
+                .for_each(|(t, v)| *t -= f * v);
         };
         for j in 0..(n - k - 1) {
             reflect(&mut rest[j * m..(j + 1) * m]);
@@ -156,14 +170,29 @@ mod tests {
     fn fit_is_least_squares_for_a_line() {
         // Hand-computed: points (0,0), (1,1), (2,3) -> y = -1/6 + 3/2 x.
         let c = polyfit(&[0.0, 1.0, 2.0], &[0.0, 1.0, 3.0], 1).unwrap();
-        assert!((c[0] + 1.0 / 6.0).abs() < 1e-14 && (c[1] - 1.5).abs() < 1e-14, "{c:?}");
+        assert!(
+            (c[0] + 1.0 / 6.0).abs() < 1e-14 && (c[1] - 1.5).abs() < 1e-14,
+            "{c:?}"
+        );
     }
 
     #[test]
     fn fit_rejects_bad_input() {
-        assert_eq!(polyfit(&[1.0], &[1.0, 2.0], 0), Err(PolyFitError::LengthMismatch));
-        assert!(matches!(polyfit(&[1.0, 2.0], &[1.0, 2.0], 3), Err(PolyFitError::TooFewSamples { .. })));
-        assert_eq!(polyfit(&[1.0, f64::NAN], &[1.0, 2.0], 1), Err(PolyFitError::NonFinite));
-        assert_eq!(polyfit(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0], 1), Err(PolyFitError::RankDeficient));
+        assert_eq!(
+            polyfit(&[1.0], &[1.0, 2.0], 0),
+            Err(PolyFitError::LengthMismatch)
+        );
+        assert!(matches!(
+            polyfit(&[1.0, 2.0], &[1.0, 2.0], 3),
+            Err(PolyFitError::TooFewSamples { .. })
+        ));
+        assert_eq!(
+            polyfit(&[1.0, f64::NAN], &[1.0, 2.0], 1),
+            Err(PolyFitError::NonFinite)
+        );
+        assert_eq!(
+            polyfit(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0], 1),
+            Err(PolyFitError::RankDeficient)
+        );
     }
 }

@@ -42,7 +42,11 @@ impl fmt::Display for RemapError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::SourceTooSmall => write!(f, "the source image must be at least 2 x 2 pixels"),
-            Self::BadLength { what, expected, found } => {
+            Self::BadLength {
+                what,
+                expected,
+                found,
+            } => {
                 write!(f, "{what} has {found} values, expected {expected}")
             }
         }
@@ -78,8 +82,11 @@ impl UnwarpMap {
         }
         let to_cam = rotation.transpose();
         let n = er.width() as usize * er.height() as usize;
-        let (mut source, mut valid, mut taps) =
-            (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+        let (mut source, mut valid, mut taps) = (
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        );
         let (hmax, wmax) = (f64::from(sh) - 0.5, f64::from(sw) - 0.5);
         for r in 0..er.height() {
             for c in 0..er.width() {
@@ -88,7 +95,9 @@ impl UnwarpMap {
                     .world2cam_exact(dir)
                     .map(|_| model.world2cam(dir))
                     .filter(|&[row, col]| {
-                        (-0.5..=hmax).contains(&row) && (-0.5..=wmax).contains(&col) && mask(row, col)
+                        (-0.5..=hmax).contains(&row)
+                            && (-0.5..=wmax).contains(&col)
+                            && mask(row, col)
                     });
                 match hit {
                     Some([row, col]) => {
@@ -104,7 +113,13 @@ impl UnwarpMap {
                 }
             }
         }
-        Ok(Self { target: *er, source_size: [sh, sw], source, valid, taps })
+        Ok(Self {
+            target: *er,
+            source_size: [sh, sw],
+            source,
+            valid,
+            taps,
+        })
     }
 
     /// The ER target geometry.
@@ -125,12 +140,25 @@ impl UnwarpMap {
     }
 
     fn check(&self, what: &'static str, expected: usize, found: usize) -> Result<(), RemapError> {
-        if expected == found { Ok(()) } else { Err(RemapError::BadLength { what, expected, found }) }
+        if expected == found {
+            Ok(())
+        } else {
+            Err(RemapError::BadLength {
+                what,
+                expected,
+                found,
+            })
+        }
     }
 
     /// Bilinear remap of an interleaved `f32` image of `channels` channels (source
     /// `H x W x C` -> target `h x w x C`); invalid target pixels are 0.
-    pub fn remap_f32(&self, src: &[f32], channels: usize, out: &mut [f32]) -> Result<(), RemapError> {
+    pub fn remap_f32(
+        &self,
+        src: &[f32],
+        channels: usize,
+        out: &mut [f32],
+    ) -> Result<(), RemapError> {
         let [sh, sw] = self.source_size.map(|v| v as usize);
         self.check("source image", sh * sw * channels, src.len())?;
         self.check("output image", self.taps.len() * channels, out.len())?;
@@ -139,7 +167,9 @@ impl UnwarpMap {
             for (t, px) in taps.iter().zip(dst.chunks_exact_mut(channels)) {
                 let base = t.base as usize * channels;
                 for (ch, o) in px.iter_mut().enumerate() {
-                    *o = (0..4).map(|k| t.weights[k] * src[base + offsets[k] + ch]).sum();
+                    *o = (0..4)
+                        .map(|k| t.weights[k] * src[base + offsets[k] + ch])
+                        .sum();
                 }
             }
         });
@@ -171,7 +201,12 @@ impl UnwarpMap {
     }
 
     /// Runs `kernel(taps of some rows, their output)` over all rows, in parallel with `std`.
-    fn for_rows<T: Send>(&self, out: &mut [T], channels: usize, kernel: impl Fn(&[Taps], &mut [T]) + Sync) {
+    fn for_rows<T: Send>(
+        &self,
+        out: &mut [T],
+        channels: usize,
+        kernel: impl Fn(&[Taps], &mut [T]) + Sync,
+    ) {
         let row = self.target.width() as usize;
         let run = |first_row: usize, dst: &mut [T]| {
             let start = first_row * row;
@@ -203,10 +238,23 @@ fn bilinear_taps(row: f64, col: f64, h: u32, w: u32) -> Taps {
         // Weights of pixels x0 and x0 + 1; pixel p contributes only if 0 <= p < n.
         let start = x0.clamp(0, i64::from(n) - 2);
         let weight_of = |p: i64| -> f64 {
-            let w = if p == x0 { 1.0 - f } else if p == x0 + 1 { f } else { 0.0 };
-            if (0..i64::from(n)).contains(&p) { w } else { 0.0 }
+            let w = if p == x0 {
+                1.0 - f
+            } else if p == x0 + 1 {
+                f
+            } else {
+                0.0
+            };
+            if (0..i64::from(n)).contains(&p) {
+                w
+            } else {
+                0.0
+            }
         };
-        (start as u32, [weight_of(start) as f32, weight_of(start + 1) as f32])
+        (
+            start as u32,
+            [weight_of(start) as f32, weight_of(start + 1) as f32],
+        )
     };
     let (r0, wr) = axis(row, h);
     let (c0, wc) = axis(col, w);

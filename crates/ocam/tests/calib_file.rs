@@ -9,7 +9,16 @@ use proptest::prelude::*;
 #[test]
 fn real_files_parse_to_their_numbers() {
     let m = OcamModel::parse(REAL_FILES[0].1).unwrap();
-    assert_eq!(m.ss(), &[-7.463674e+02, 0.0, 8.872435e-04, -1.024379e-06, 9.406640e-10]);
+    assert_eq!(
+        m.ss(),
+        &[
+            -7.463674e+02,
+            0.0,
+            8.872435e-04,
+            -1.024379e-06,
+            9.406640e-10
+        ]
+    );
     assert_eq!(m.invpol().len(), 13);
     assert_eq!(m.invpol()[0], 976.011496);
     assert_eq!(m.invpol()[12], 31.134605);
@@ -43,10 +52,16 @@ fn every_truncation_is_an_error() {
         // Dropping only the final blank line keeps every value line whole: that is the same
         // file. Every shorter prefix cuts a value line or loses one and must fail.
         let complete = text.len() - 1;
-        assert_eq!(OcamModel::parse(&text[..complete]).unwrap(), OcamModel::parse(text).unwrap());
+        assert_eq!(
+            OcamModel::parse(&text[..complete]).unwrap(),
+            OcamModel::parse(text).unwrap()
+        );
         for end in 0..complete {
             let err = OcamModel::parse(&text[..end]);
-            assert!(err.is_err(), "{name}: prefix of {end} bytes parsed: {err:?}");
+            assert!(
+                err.is_err(),
+                "{name}: prefix of {end} bytes parsed: {err:?}"
+            );
         }
     }
 }
@@ -63,15 +78,37 @@ fn malformed_values_name_their_line_and_problem() {
     let case = |line: usize, replacement: &str| {
         OcamModel::parse(&with_line(text, line, replacement)).unwrap_err()
     };
-    let e = case(3, "5 -3.258881e+02 0.000000e+00 8.612196e-04 -3.553896e-08 ");
+    let e = case(
+        3,
+        "5 -3.258881e+02 0.000000e+00 8.612196e-04 -3.553896e-08 ",
+    );
     assert_eq!(e.line, 3);
-    assert!(matches!(e.kind, CalibErrorKind::WrongCount { expected: 5, found: 4, .. }), "{e}");
+    assert!(
+        matches!(
+            e.kind,
+            CalibErrorKind::WrongCount {
+                expected: 5,
+                found: 4,
+                ..
+            }
+        ),
+        "{e}"
+    );
     let e = case(7, "11 407.216320 abc");
     assert_eq!(e.line, 7);
-    assert!(matches!(&e.kind, CalibErrorKind::NotANumber { token, .. } if token == "abc"), "{e}");
-    assert_eq!(e.to_string(), "line 7: inverse-polynomial (invpol) line: \"abc\" is not a number");
+    assert!(
+        matches!(&e.kind, CalibErrorKind::NotANumber { token, .. } if token == "abc"),
+        "{e}"
+    );
+    assert_eq!(
+        e.to_string(),
+        "line 7: inverse-polynomial (invpol) line: \"abc\" is not a number"
+    );
     let e = case(11, "261.744395 NaN");
-    assert_eq!((e.line, &e.kind), (11, &CalibErrorKind::NonFinite(ocam_section_centre())));
+    assert_eq!(
+        (e.line, &e.kind),
+        (11, &CalibErrorKind::NonFinite(ocam_section_centre()))
+    );
     let e = case(11, "inf 326.939156");
     assert_eq!(e.line, 11);
     assert!(matches!(e.kind, CalibErrorKind::NonFinite(_)));
@@ -83,20 +120,38 @@ fn malformed_values_name_their_line_and_problem() {
     assert!(matches!(e.kind, CalibErrorKind::BadLength { .. }), "{e}");
     let e = case(15, "1.0 2.0 0.5");
     assert_eq!(e.line, 15);
-    assert!(matches!(e.kind, CalibErrorKind::Invalid(ocam::ModelError::SingularAffine(_))), "{e}");
+    assert!(
+        matches!(
+            e.kind,
+            CalibErrorKind::Invalid(ocam::ModelError::SingularAffine(_))
+        ),
+        "{e}"
+    );
     assert!(e.to_string().contains("c - d*e"), "{e}");
     let e = case(19, "0 640");
     assert_eq!(e.line, 19);
-    assert!(matches!(e.kind, CalibErrorKind::Invalid(ocam::ModelError::ZeroSize)), "{e}");
+    assert!(
+        matches!(e.kind, CalibErrorKind::Invalid(ocam::ModelError::ZeroSize)),
+        "{e}"
+    );
     let e = case(19, "480 -640");
     assert!(matches!(e.kind, CalibErrorKind::NotANumber { .. }), "{e}");
     let e = case(3, "2 3.0 1.0");
     assert_eq!(e.line, 3);
-    assert!(matches!(e.kind, CalibErrorKind::Invalid(ocam::ModelError::NonNegativeA0(_))), "{e}");
+    assert!(
+        matches!(
+            e.kind,
+            CalibErrorKind::Invalid(ocam::ModelError::NonNegativeA0(_))
+        ),
+        "{e}"
+    );
     let e = case(21, "1 2");
     assert_eq!((e.line, &e.kind), (21, &CalibErrorKind::TrailingContent));
     let e = OcamModel::parse("").unwrap_err();
-    assert_eq!(e.to_string(), "line 1: file ends before the direct-polynomial (ss) line");
+    assert_eq!(
+        e.to_string(),
+        "line 1: file ends before the direct-polynomial (ss) line"
+    );
     let e = OcamModel::parse_bytes(b"#c\n\n5 \xff\n").unwrap_err();
     assert_eq!((e.line, &e.kind), (3, &CalibErrorKind::NotText));
 }

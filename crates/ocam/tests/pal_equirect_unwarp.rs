@@ -41,25 +41,46 @@ fn pal_circles_see_their_elevations() {
 fn bad_pal_parameters_are_refused() {
     let base = SyntheticPalParams::default();
     let bad = |p: SyntheticPalParams| SyntheticPal::new(p).is_err();
-    assert!(bad(SyntheticPalParams { r_inner: 600.0, ..base }));
-    assert!(bad(SyntheticPalParams { r_outer: 600.0, ..base }));
-    assert!(bad(SyntheticPalParams { el_min: 0.5, el_max: 0.4, ..base }));
-    assert!(bad(SyntheticPalParams { el_max: FRAC_PI_2, ..base }));
+    assert!(bad(SyntheticPalParams {
+        r_inner: 600.0,
+        ..base
+    }));
+    assert!(bad(SyntheticPalParams {
+        r_outer: 600.0,
+        ..base
+    }));
+    assert!(bad(SyntheticPalParams {
+        el_min: 0.5,
+        el_max: 0.4,
+        ..base
+    }));
+    assert!(bad(SyntheticPalParams {
+        el_max: FRAC_PI_2,
+        ..base
+    }));
     // A band entirely below the horizon squeezed into a thin ring cannot have a0 < 0.
-    assert!(bad(SyntheticPalParams { el_min: -1.2, el_max: -1.1, r_inner: 100.0, r_outer: 200.0, ..base }));
+    assert!(bad(SyntheticPalParams {
+        el_min: -1.2,
+        el_max: -1.1,
+        r_inner: 100.0,
+        r_outer: 200.0,
+        ..base
+    }));
 }
 
 fn any_pal() -> impl Strategy<Value = SyntheticPal> {
-    (-70.0f64..-20.0, 0.0f64..30.0, 60.0f64..200.0, 0.4f64..0.95).prop_map(|(lo, hi, r_in, frac)| {
-        SyntheticPal::new(SyntheticPalParams {
-            el_min: lo.to_radians(),
-            el_max: hi.to_radians(),
-            r_inner: r_in,
-            r_outer: r_in + frac * (500.0 - r_in),
-            ..SyntheticPalParams::default()
-        })
-        .unwrap()
-    })
+    (-70.0f64..-20.0, 0.0f64..30.0, 60.0f64..200.0, 0.4f64..0.95).prop_map(
+        |(lo, hi, r_in, frac)| {
+            SyntheticPal::new(SyntheticPalParams {
+                el_min: lo.to_radians(),
+                el_max: hi.to_radians(),
+                r_inner: r_in,
+                r_outer: r_in + frac * (500.0 - r_in),
+                ..SyntheticPalParams::default()
+            })
+            .unwrap()
+        },
+    )
 }
 
 proptest! {
@@ -121,7 +142,11 @@ fn sector_colour(d: DVec3) -> [u8; 3] {
     let az = (-d.y).atan2(d.x); // right of forward
     let sector = (((az + PI) / (PI / 4.0)).floor() as i64).rem_euclid(8) as u8;
     let ring = ((elevation(d).to_degrees() + 90.0) / 10.0).floor() as i64;
-    [30 * sector + 10, 255 - 30 * sector, if ring % 2 == 0 { 40 } else { 200 }]
+    [
+        30 * sector + 10,
+        255 - 30 * sector,
+        if ring % 2 == 0 { 40 } else { 200 },
+    ]
 }
 
 #[test]
@@ -142,7 +167,7 @@ fn unwarped_azimuth_sectors_are_vertical_stripes_at_the_right_columns() {
             let near_sector_edge = (u / 128.0 - (u / 128.0).round()).abs() * 128.0 < 3.0;
             let ring_pos = (er.elevation(v).to_degrees() + 90.0) / 10.0;
             let near_ring_edge = (ring_pos - ring_pos.round()).abs() * 256.0 / 6.0 < 3.0;
-            let near_band_edge = row < 3 || row > 252;
+            let near_band_edge = !(3..=252).contains(&row);
             if near_sector_edge || near_ring_edge || near_band_edge {
                 continue;
             }
@@ -154,7 +179,11 @@ fn unwarped_azimuth_sectors_are_vertical_stripes_at_the_right_columns() {
             checked += 1;
         }
     }
-    assert_eq!(valid, 1024 * 256, "the band is inside the annulus everywhere");
+    assert_eq!(
+        valid,
+        1024 * 256,
+        "the band is inside the annulus everywhere"
+    );
     assert!(checked > 150_000, "{checked}");
 }
 
@@ -163,7 +192,9 @@ fn f32_remap_interpolates_linear_images_exactly() {
     // A source that is linear in (row, col) is reproduced exactly by bilinear sampling.
     let pal = default_pal();
     let (h, w) = (1024usize, 1024usize);
-    let src: Vec<f32> = (0..h * w).flat_map(|i| [(i / w) as f32, (i % w) as f32]).collect();
+    let src: Vec<f32> = (0..h * w)
+        .flat_map(|i| [(i / w) as f32, (i % w) as f32])
+        .collect();
     let er = Equirect::panorama(360, 60, [pal.params.el_min, pal.params.el_max]).unwrap();
     let map = UnwarpMap::build(&er, &pal.model, pal.rotation, |r, c| pal.in_annulus(r, c)).unwrap();
     let mut out = vec![0f32; 360 * 60 * 2];
@@ -200,10 +231,19 @@ fn real_fisheye_unwarps_forward() {
     // A forward-looking fisheye: its centre pixel is the ER image's forward direction.
     let m = common::real_models().swap_remove(1).1;
     let rotation = glam::DMat3::from_cols(-DVec3::Z, -DVec3::Y, -DVec3::X);
-    let er = Equirect::new(181, 91, [-FRAC_PI_2, FRAC_PI_2], [-FRAC_PI_2 / 2.0, FRAC_PI_2 / 2.0]).unwrap();
+    let er = Equirect::new(
+        181,
+        91,
+        [-FRAC_PI_2, FRAC_PI_2],
+        [-FRAC_PI_2 / 2.0, FRAC_PI_2 / 2.0],
+    )
+    .unwrap();
     let map = UnwarpMap::build(&er, &m, rotation, |_, _| true).unwrap();
     let centre = map.source_positions()[45 * 181 + 90];
-    assert!(dist([f64::from(centre[0]), f64::from(centre[1])], m.centre()) < 1e-3, "{centre:?}");
+    assert!(
+        dist([f64::from(centre[0]), f64::from(centre[1])], m.centre()) < 1e-3,
+        "{centre:?}"
+    );
     // Looking right in the grid (-Y) is the image's right (larger column).
     let right = map.source_positions()[45 * 181 + 150];
     assert!(f64::from(right[1]) > m.centre()[1] + 50.0);

@@ -17,9 +17,16 @@ fn centre_pixel_is_the_optical_axis() {
     for (name, m) in real_models() {
         let [xc, yc] = m.centre();
         let axis = m.cam2world(xc, yc);
-        assert!((axis - DVec3::new(0.0, 0.0, -1.0)).length() < 1e-15, "{name}: {axis}");
+        assert!(
+            (axis - DVec3::new(0.0, 0.0, -1.0)).length() < 1e-15,
+            "{name}: {axis}"
+        );
         assert_eq!(m.world2cam(DVec3::new(0.0, 0.0, -2.5)), [xc, yc], "{name}");
-        assert_eq!(m.world2cam_exact(DVec3::new(0.0, 0.0, -1.0)), Some([xc, yc]), "{name}");
+        assert_eq!(
+            m.world2cam_exact(DVec3::new(0.0, 0.0, -1.0)),
+            Some([xc, yc]),
+            "{name}"
+        );
     }
 }
 
@@ -56,7 +63,10 @@ fn valid_radius_is_the_toolbox_fitting_radius() {
     for (name, m) in real_models() {
         let half_diagonal = 0.5 * f64::from(m.width()).hypot(f64::from(m.height()));
         let r = m.valid_radius();
-        assert!(r < half_diagonal && r > half_diagonal - 3.0, "{name}: {r} vs {half_diagonal}");
+        assert!(
+            r < half_diagonal && r > half_diagonal - 3.0,
+            "{name}: {r} vs {half_diagonal}"
+        );
         let steps = (m.theta_of_radius(r) + std::f64::consts::FRAC_PI_2) / 0.01;
         assert!((steps - steps.round()).abs() < 1e-9, "{name}: {steps}");
         let next = -std::f64::consts::FRAC_PI_2 + 0.01 * (steps.round() + 1.0);
@@ -86,7 +96,11 @@ fn max_round_trip_error(m: &OcamModel, exact: bool) -> f64 {
                 continue;
             }
             let ray = m.cam2world(r, c);
-            let back = if exact { m.world2cam_exact(ray).unwrap() } else { m.world2cam(ray) };
+            let back = if exact {
+                m.world2cam_exact(ray).unwrap()
+            } else {
+                m.world2cam(ray)
+            };
             worst = worst.max(dist(back, [r, c]));
         }
     }
@@ -105,11 +119,19 @@ fn toolbox_invpol_is_good_to_a_hundredth_of_a_pixel() {
 fn refit_of_higher_degree_is_good_to_a_thousandth() {
     for (name, m) in real_models() {
         let fit = m.fit_invpol(m.invpol().len() + 5).unwrap();
-        assert!(fit.max_error_px < 1e-3, "{name}: reported {}", fit.max_error_px);
+        assert!(
+            fit.max_error_px < 1e-3,
+            "{name}: reported {}",
+            fit.max_error_px
+        );
         let measured = max_round_trip_error(&fit.model, false);
         assert!(measured < 1e-3, "{name}: {measured} px");
         // The report is honest: it is at least what a dense independent check finds.
-        assert!(measured <= fit.max_error_px * 1.5 + 1e-9, "{name}: {measured} > {}", fit.max_error_px);
+        assert!(
+            measured <= fit.max_error_px * 1.5 + 1e-9,
+            "{name}: {measured} > {}",
+            fit.max_error_px
+        );
         assert!((fit.theta_range[0] + std::f64::consts::FRAC_PI_2).abs() < 1e-12);
     }
 }
@@ -120,7 +142,11 @@ fn a_low_degree_refit_reports_its_larger_error() {
     let fit = m.fit_invpol(4).unwrap();
     let measured = max_round_trip_error(&fit.model, false);
     assert!(fit.max_error_px > 0.05, "{}", fit.max_error_px);
-    assert!(measured <= fit.max_error_px * 1.01, "{measured} vs {}", fit.max_error_px);
+    assert!(
+        measured <= fit.max_error_px * 1.01,
+        "{measured} vs {}",
+        fit.max_error_px
+    );
 }
 
 #[test]

@@ -43,14 +43,19 @@ fn world_colour(d: DVec3) -> [u8; 3] {
         return [(150.0 - 60.0 * t) as u8, (190.0 - 50.0 * t) as u8, 240];
     }
     let hue = (az + 180.0) / 360.0;
-    let tint = [0.55 + 0.45 * (2.0 * PI * hue).cos(), 0.55 + 0.45 * (2.0 * PI * (hue - 1.0 / 3.0)).cos(), 0.55 + 0.45 * (2.0 * PI * (hue + 1.0 / 3.0)).cos()];
+    let tint = [
+        0.55 + 0.45 * (2.0 * PI * hue).cos(),
+        0.55 + 0.45 * (2.0 * PI * (hue - 1.0 / 3.0)).cos(),
+        0.55 + 0.45 * (2.0 * PI * (hue + 1.0 / 3.0)).cos(),
+    ];
     let checker = ((az / 15.0).floor() as i64 + (el / 5.0).floor() as i64).rem_euclid(2) == 0;
     let level = if checker { 235.0 } else { 70.0 };
     tint.map(|t| (level * t) as u8)
 }
 
 pub fn run(args: &DemoArgs) -> Result<()> {
-    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create folder", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
     let half = f64::from(args.size) / 2.0;
     let params = SyntheticPalParams {
         width: args.size,
@@ -85,14 +90,24 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             let ray = pal.model.cam2world(r, c);
             let d = |p: [f64; 2]| (p[0] - r).hypot(p[1] - c);
             worst_invpol = worst_invpol.max(d(pal.model.world2cam(ray)));
-            worst_exact = worst_exact.max(d(pal.model.world2cam_exact(ray).context("ray outside the lens")?));
+            worst_exact = worst_exact.max(d(pal
+                .model
+                .world2cam_exact(ray)
+                .context("ray outside the lens")?));
             n += 1;
         }
     }
-    println!("round trip pixel -> ray -> pixel over {n} annulus pixels: max {worst_invpol:.2e} px (invpol), {worst_exact:.2e} px (exact solver)");
+    println!(
+        "round trip pixel -> ray -> pixel over {n} annulus pixels: max {worst_invpol:.2e} px (invpol), {worst_exact:.2e} px (exact solver)"
+    );
 
-    let raw = RgbImage::from_raw(params.width, params.height, pal.render_rgb8(world_colour)).context("render size")?;
-    let er = Equirect::panorama(args.er_width, args.er_height, [params.el_min, params.el_max])?;
+    let raw = RgbImage::from_raw(params.width, params.height, pal.render_rgb8(world_colour))
+        .context("render size")?;
+    let er = Equirect::panorama(
+        args.er_width,
+        args.er_height,
+        [params.el_min, params.el_max],
+    )?;
     let t = Instant::now();
     let map = UnwarpMap::build(&er, &pal.model, pal.rotation, |r, c| pal.in_annulus(r, c))?;
     let table_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -115,7 +130,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     write_png(&annulus_png, &raw)?;
     write_png(&pano_png, &pano)?;
     pal.model.save(&calib, Precision::RoundTrip)?;
-    println!("wrote {}, {} and {}", annulus_png.display(), pano_png.display(), calib.display());
+    println!(
+        "wrote {}, {} and {}",
+        annulus_png.display(),
+        pano_png.display(),
+        calib.display()
+    );
     println!(
         "unwarp it yourself: oneocc unwarp --calib {} --in {} --out er.png --width {} --height {} --annulus {},{}",
         calib.display(),

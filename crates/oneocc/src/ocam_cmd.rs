@@ -51,7 +51,9 @@ pub fn run(command: OcamCommand) -> Result<()> {
             map_lines::<3>(|[x, y, z], out| {
                 let p = DVec3::new(x, y, z);
                 let px = if exact {
-                    model.world2cam_exact(p).context("the ray is outside the lens's valid range")?
+                    model
+                        .world2cam_exact(p)
+                        .context("the ray is outside the lens's valid range")?
                 } else {
                     model.world2cam(p)
                 };
@@ -65,12 +67,21 @@ pub fn run(command: OcamCommand) -> Result<()> {
                 Ok(writeln!(out, "{} {} {}", r.x, r.y, r.z)?)
             })
         }
-        OcamCommand::FitInvpol { calib, degree, out, toolbox_precision } => {
+        OcamCommand::FitInvpol {
+            calib,
+            degree,
+            out,
+            toolbox_precision,
+        } => {
             let model = load_calib(&calib)?;
             let fit = model
                 .fit_invpol(degree as usize)
                 .with_context(|| format!("{}: invpol fit failed", calib.display()))?;
-            let precision = if toolbox_precision { Precision::Toolbox } else { Precision::RoundTrip };
+            let precision = if toolbox_precision {
+                Precision::Toolbox
+            } else {
+                Precision::RoundTrip
+            };
             fit.model.save(&out, precision)?;
             let [t0, t1] = fit.theta_range;
             eprintln!(
@@ -98,7 +109,8 @@ fn map_lines<const N: usize>(f: impl Fn([f64; N], &mut dyn Write) -> Result<()>)
         if content.is_empty() || content.starts_with('#') {
             continue;
         }
-        let values = parse_numbers::<N>(content).with_context(|| format!("stdin line {line_no}"))?;
+        let values =
+            parse_numbers::<N>(content).with_context(|| format!("stdin line {line_no}"))?;
         f(values, &mut out).with_context(|| format!("stdin line {line_no}"))?;
     }
     out.flush()?;
@@ -112,7 +124,11 @@ fn parse_numbers<const N: usize>(line: &str) -> Result<[f64; N]> {
     }
     let mut values = [0.0; N];
     for (v, t) in values.iter_mut().zip(&tokens) {
-        *v = t.parse().ok().filter(|v: &f64| v.is_finite()).with_context(|| format!("{t:?} is not a finite number"))?;
+        *v = t
+            .parse()
+            .ok()
+            .filter(|v: &f64| v.is_finite())
+            .with_context(|| format!("{t:?} is not a finite number"))?;
     }
     Ok(values)
 }

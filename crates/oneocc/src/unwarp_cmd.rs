@@ -86,8 +86,12 @@ pub fn run(args: &UnwarpArgs) -> Result<()> {
             model.height()
         );
     }
-    let er = Equirect::panorama(args.width, args.height, [args.el_min.to_radians(), args.el_max.to_radians()])
-        .context("bad panorama geometry")?;
+    let er = Equirect::panorama(
+        args.width,
+        args.height,
+        [args.el_min.to_radians(), args.el_max.to_radians()],
+    )
+    .context("bad panorama geometry")?;
     let annulus = match args.annulus {
         Some([lo, hi]) if lo >= 0.0 && lo < hi => Some((lo, hi)),
         Some(_) => bail!("--annulus must be R_INNER,R_OUTER with 0 <= R_INNER < R_OUTER"),
@@ -116,5 +120,7 @@ pub fn parse_list<const N: usize>(text: &str) -> Result<[f64; N], String> {
         .map(|t| t.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
         .collect::<Option<_>>()
         .ok_or_else(|| format!("{text:?} is not a list of numbers"))?;
-    values.try_into().map_err(|v: Vec<f64>| format!("expected {N} comma-separated numbers, found {}", v.len()))
+    values
+        .try_into()
+        .map_err(|v: Vec<f64>| format!("expected {N} comma-separated numbers, found {}", v.len()))
 }

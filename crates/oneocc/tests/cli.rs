@@ -4,7 +4,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-const FISHEYE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/ocam/fisheye_640x480.txt");
+const FISHEYE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../tests/data/ocam/fisheye_640x480.txt"
+);
 const HAND_VALUES: &str = include_str!("../../../tests/data/ocam/hand_values.txt");
 
 fn oneocc(args: &[&str], stdin: &str) -> Output {
@@ -15,7 +18,12 @@ fn oneocc(args: &[&str], stdin: &str) -> Output {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn oneocc");
-    child.stdin.take().unwrap().write_all(stdin.as_bytes()).unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(stdin.as_bytes())
+        .unwrap();
     child.wait_with_output().unwrap()
 }
 
@@ -34,15 +42,26 @@ fn hand_values(kind: &str) -> Vec<Vec<f64>> {
     HAND_VALUES
         .lines()
         .filter(|l| l.starts_with(kind))
-        .map(|l| l.split_whitespace().skip(1).map(|t| t.parse().unwrap()).collect())
+        .map(|l| {
+            l.split_whitespace()
+                .skip(1)
+                .map(|t| t.parse().unwrap())
+                .collect()
+        })
         .collect()
 }
 
 #[test]
 fn world2cam_and_cam2world_match_the_hand_values() {
     let cases = hand_values("world2cam");
-    let input: String = cases.iter().map(|v| format!("{} {} {}\n", v[0], v[1], v[2])).collect();
-    let out = oneocc(&["ocam", "world2cam", "--calib", FISHEYE], &format!("# comment\n\n{input}"));
+    let input: String = cases
+        .iter()
+        .map(|v| format!("{} {} {}\n", v[0], v[1], v[2]))
+        .collect();
+    let out = oneocc(
+        &["ocam", "world2cam", "--calib", FISHEYE],
+        &format!("# comment\n\n{input}"),
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     let lines: Vec<Vec<f64>> = String::from_utf8(out.stdout)
         .unwrap()
@@ -51,14 +70,23 @@ fn world2cam_and_cam2world_match_the_hand_values() {
         .collect();
     assert_eq!(lines.len(), cases.len());
     for (got, want) in lines.iter().zip(&cases) {
-        assert!((got[0] - want[3]).abs() < 1e-10 && (got[1] - want[4]).abs() < 1e-10, "{got:?} {want:?}");
+        assert!(
+            (got[0] - want[3]).abs() < 1e-10 && (got[1] - want[4]).abs() < 1e-10,
+            "{got:?} {want:?}"
+        );
     }
     let cases = hand_values("cam2world");
-    let input: String = cases.iter().map(|v| format!("{} {}\n", v[0], v[1])).collect();
+    let input: String = cases
+        .iter()
+        .map(|v| format!("{} {}\n", v[0], v[1]))
+        .collect();
     let out = oneocc(&["ocam", "cam2world", "--calib", FISHEYE], &input);
     assert!(out.status.success(), "{}", stderr(&out));
     for (line, want) in String::from_utf8(out.stdout).unwrap().lines().zip(&cases) {
-        let got: Vec<f64> = line.split_whitespace().map(|t| t.parse().unwrap()).collect();
+        let got: Vec<f64> = line
+            .split_whitespace()
+            .map(|t| t.parse().unwrap())
+            .collect();
         for k in 0..3 {
             assert!((got[k] - want[2 + k]).abs() < 1e-14, "{line} vs {want:?}");
         }
@@ -77,35 +105,78 @@ fn output_is_full_precision() {
 
 #[test]
 fn a_bad_stdin_line_names_its_number() {
-    let out = oneocc(&["ocam", "world2cam", "--calib", FISHEYE], "0 0 -1\n\n1 2\n3 4 5\n");
+    let out = oneocc(
+        &["ocam", "world2cam", "--calib", FISHEYE],
+        "0 0 -1\n\n1 2\n3 4 5\n",
+    );
     assert!(!out.status.success());
-    assert_eq!(stderr(&out).trim(), "error: stdin line 3: expected 3 numbers, found 2");
+    assert_eq!(
+        stderr(&out).trim(),
+        "error: stdin line 3: expected 3 numbers, found 2"
+    );
     let out = oneocc(&["ocam", "cam2world", "--calib", FISHEYE], "1 nan\n");
-    assert_eq!(stderr(&out).trim(), "error: stdin line 1: \"nan\" is not a finite number");
-    let out = oneocc(&["ocam", "world2cam", "--exact", "--calib", FISHEYE], "0 0 1\n");
-    assert!(stderr(&out).contains("stdin line 1: the ray is outside"), "{}", stderr(&out));
+    assert_eq!(
+        stderr(&out).trim(),
+        "error: stdin line 1: \"nan\" is not a finite number"
+    );
+    let out = oneocc(
+        &["ocam", "world2cam", "--exact", "--calib", FISHEYE],
+        "0 0 1\n",
+    );
+    assert!(
+        stderr(&out).contains("stdin line 1: the ray is outside"),
+        "{}",
+        stderr(&out)
+    );
 }
 
 #[test]
 fn a_bad_calibration_is_one_line_naming_file_and_line() {
     let dir = temp_dir("badcalib");
     let calib = dir.join("calib.txt");
-    let text = std::fs::read_to_string(FISHEYE).unwrap().replace("1.001968 0.001400 0.000113", "1.0 2.0 0.5");
+    let text = std::fs::read_to_string(FISHEYE)
+        .unwrap()
+        .replace("1.001968 0.001400 0.000113", "1.0 2.0 0.5");
     std::fs::write(&calib, text).unwrap();
-    let out = oneocc(&["ocam", "world2cam", "--calib", calib.to_str().unwrap()], "0 0 -1\n");
+    let out = oneocc(
+        &["ocam", "world2cam", "--calib", calib.to_str().unwrap()],
+        "0 0 -1\n",
+    );
     assert!(!out.status.success());
     let err = stderr(&out);
     assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(err.contains("calib.txt: line 15: singular affine: c - d*e = 0"), "{err}");
-    let missing = oneocc(&["ocam", "cam2world", "--calib", "/nonexistent/calib.txt"], "");
-    assert!(stderr(&missing).starts_with("error: /nonexistent/calib.txt: "), "{}", stderr(&missing));
+    assert!(
+        err.contains("calib.txt: line 15: singular affine: c - d*e = 0"),
+        "{err}"
+    );
+    let missing = oneocc(
+        &["ocam", "cam2world", "--calib", "/nonexistent/calib.txt"],
+        "",
+    );
+    assert!(
+        stderr(&missing).starts_with("error: /nonexistent/calib.txt: "),
+        "{}",
+        stderr(&missing)
+    );
 }
 
 #[test]
 fn fit_invpol_writes_a_better_calibration() {
     let dir = temp_dir("fit");
     let out_path = dir.join("refit.txt");
-    let out = oneocc(&["ocam", "fit-invpol", "--calib", FISHEYE, "--degree", "16", "--out", out_path.to_str().unwrap()], "");
+    let out = oneocc(
+        &[
+            "ocam",
+            "fit-invpol",
+            "--calib",
+            FISHEYE,
+            "--degree",
+            "16",
+            "--out",
+            out_path.to_str().unwrap(),
+        ],
+        "",
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     let refit = ocam::OcamModel::load(&out_path).unwrap();
     assert_eq!(refit.invpol().len(), 17);
@@ -120,21 +191,52 @@ fn file_count(dir: &Path) -> usize {
 #[test]
 fn demo_then_unwarp_reproduces_the_panorama() {
     let dir = temp_dir("demo");
-    let out = oneocc(&["demo", "--out", dir.to_str().unwrap(), "--size", "512", "--er-width", "720", "--er-height", "120"], "");
+    let out = oneocc(
+        &[
+            "demo",
+            "--out",
+            dir.to_str().unwrap(),
+            "--size",
+            "512",
+            "--er-width",
+            "720",
+            "--er-height",
+            "120",
+        ],
+        "",
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("round trip"), "{stdout}");
     let er = dir.join("er.png");
     let calib = dir.join("pal_calib_results.txt");
     let annulus = dir.join("pal_annulus.png");
-    let args = ["unwarp", "--calib", calib.to_str().unwrap(), "--in", annulus.to_str().unwrap(), "--out", er.to_str().unwrap(),
-        "--width", "720", "--height", "120", "--annulus", "80,250"];
+    let args = [
+        "unwarp",
+        "--calib",
+        calib.to_str().unwrap(),
+        "--in",
+        annulus.to_str().unwrap(),
+        "--out",
+        er.to_str().unwrap(),
+        "--width",
+        "720",
+        "--height",
+        "120",
+        "--annulus",
+        "80,250",
+    ];
     let out = oneocc(&args, "");
     assert!(out.status.success(), "{}", stderr(&out));
     let a = image::open(&er).unwrap().into_rgb8();
-    let b = image::open(dir.join("er_panorama.png")).unwrap().into_rgb8();
+    let b = image::open(dir.join("er_panorama.png"))
+        .unwrap()
+        .into_rgb8();
     assert_eq!(a.dimensions(), (720, 120));
-    assert!(a == b, "unwarp of the demo's files differs from the demo's panorama");
+    assert!(
+        a == b,
+        "unwarp of the demo's files differs from the demo's panorama"
+    );
 }
 
 #[test]
@@ -144,14 +246,67 @@ fn failed_unwarp_leaves_no_output() {
     let wrong_size = dir.join("small.png");
     image::RgbImage::new(8, 8).save(&wrong_size).unwrap();
     let before = file_count(&dir);
-    let out = oneocc(&["unwarp", "--calib", FISHEYE, "--in", wrong_size.to_str().unwrap(), "--out", er.to_str().unwrap(), "--width", "64", "--height", "32"], "");
+    let out = oneocc(
+        &[
+            "unwarp",
+            "--calib",
+            FISHEYE,
+            "--in",
+            wrong_size.to_str().unwrap(),
+            "--out",
+            er.to_str().unwrap(),
+            "--width",
+            "64",
+            "--height",
+            "32",
+        ],
+        "",
+    );
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("small.png: image is 8x8 but the calibration"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("small.png: image is 8x8 but the calibration"),
+        "{}",
+        stderr(&out)
+    );
     assert_eq!(file_count(&dir), before);
-    let out = oneocc(&["unwarp", "--calib", FISHEYE, "--in", FISHEYE, "--out", er.to_str().unwrap(), "--width", "64", "--height", "32"], "");
-    assert!(stderr(&out).contains("fisheye_640x480.txt: not a readable image"), "{}", stderr(&out));
+    let out = oneocc(
+        &[
+            "unwarp",
+            "--calib",
+            FISHEYE,
+            "--in",
+            FISHEYE,
+            "--out",
+            er.to_str().unwrap(),
+            "--width",
+            "64",
+            "--height",
+            "32",
+        ],
+        "",
+    );
+    assert!(
+        stderr(&out).contains("fisheye_640x480.txt: not a readable image"),
+        "{}",
+        stderr(&out)
+    );
     // An output folder that does not exist: the error names the output file.
-    let out = oneocc(&["unwarp", "--calib", FISHEYE, "--in", dir.join("x.png").to_str().unwrap(), "--out", "/nonexistent/er.png", "--width", "64", "--height", "32"], "");
+    let out = oneocc(
+        &[
+            "unwarp",
+            "--calib",
+            FISHEYE,
+            "--in",
+            dir.join("x.png").to_str().unwrap(),
+            "--out",
+            "/nonexistent/er.png",
+            "--width",
+            "64",
+            "--height",
+            "32",
+        ],
+        "",
+    );
     assert!(!out.status.success());
     assert_eq!(file_count(&dir), before);
 }

@@ -4,9 +4,18 @@
 use ocam::OcamModel;
 
 pub const REAL_FILES: [(&str, &str); 3] = [
-    ("fisheye_1920x1208.txt", include_str!("../../../../tests/data/ocam/fisheye_1920x1208.txt")),
-    ("fisheye_640x480.txt", include_str!("../../../../tests/data/ocam/fisheye_640x480.txt")),
-    ("omni_640x400.txt", include_str!("../../../../tests/data/ocam/omni_640x400.txt")),
+    (
+        "fisheye_1920x1208.txt",
+        include_str!("../../../../tests/data/ocam/fisheye_1920x1208.txt"),
+    ),
+    (
+        "fisheye_640x480.txt",
+        include_str!("../../../../tests/data/ocam/fisheye_640x480.txt"),
+    ),
+    (
+        "omni_640x400.txt",
+        include_str!("../../../../tests/data/ocam/omni_640x400.txt"),
+    ),
 ];
 
 pub const HAND_VALUES: &str = include_str!("../../../../tests/data/ocam/hand_values.txt");
