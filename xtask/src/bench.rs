@@ -16,12 +16,14 @@ const ER_SIZE: (u32, u32) = (1220, 370);
 pub fn run(what: &str) -> Result<()> {
     match what {
         "ocam" => bench_ocam(),
-        other => bail!("unknown benchmark {other:?} (have: ocam)"),
+        "voxel" => crate::bench_voxel::run(),
+        "all" => bench_ocam().and_then(|()| crate::bench_voxel::run()),
+        other => bail!("unknown benchmark {other:?} (have: ocam, voxel, all)"),
     }
 }
 
 /// Median wall time in ms of `runs` calls after one warm-up call.
-fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
+pub fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
     f();
     let mut t: Vec<f64> = (0..runs)
         .map(|_| {
@@ -56,7 +58,7 @@ fn points(model: &OcamModel, n: usize) -> Vec<DVec3> {
     out
 }
 
-fn write_npy(path: &Path, descr: &str, shape: &[usize], data: &[u8]) -> Result<()> {
+pub fn write_npy(path: &Path, descr: &str, shape: &[usize], data: &[u8]) -> Result<()> {
     let shape_text = match shape {
         [n] => format!("({n},)"),
         _ => format!(
@@ -81,7 +83,7 @@ fn write_npy(path: &Path, descr: &str, shape: &[usize], data: &[u8]) -> Result<(
     std::fs::write(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
 }
 
-fn f64_bytes(v: impl IntoIterator<Item = f64>) -> Vec<u8> {
+pub fn f64_bytes(v: impl IntoIterator<Item = f64>) -> Vec<u8> {
     v.into_iter().flat_map(f64::to_le_bytes).collect()
 }
 
@@ -152,27 +154,10 @@ fn bench_ocam() -> Result<()> {
 
     // The peer: NumPy, same formulas, same data, same machine, same run.
     let script = root.join("xtask/bench/ocam_numpy.py");
-    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
-    let peer = Command::new(&python)
-        .arg(&script)
-        .arg(&dir)
-        .arg(&calib_path)
-        .arg(&pal_calib)
-        .args([p.el_min, p.el_max, p.r_inner, p.r_outer].map(|v| v.to_string()))
-        .output()
-        .with_context(|| format!("cannot run {python}"))?;
-    if !peer.status.success() {
-        bail!(
-            "the NumPy peer failed (it needs numpy: `pip install numpy`):\n{}",
-            String::from_utf8_lossy(&peer.stderr)
-        );
-    }
-    let text = String::from_utf8_lossy(&peer.stdout);
-    let field = |key: &str| -> Result<f64> {
-        text.lines()
-            .find_map(|l| l.strip_prefix(key).and_then(|v| v.trim().parse().ok()))
-            .with_context(|| format!("NumPy peer output lacks {key}:\n{text}"))
-    };
+    let mut args = vec![dir.display().to_string(), calib_path.display().to_string(), pal_calib.display().to_string()];
+    args.extend([p.el_min, p.el_max, p.r_inner, p.r_outer].map(|v| v.to_string()));
+    let peer = Peer::run(&script, &args)?;
+    let field = |key: &str| peer.field(key);
     let (np_w2c, np_remap) = (field("world2cam_ms")?, field("remap_ms")?);
     let (w2c_diff, img_diff, img_equal) = (
         field("world2cam_max_diff_px")?,
@@ -239,6 +224,35 @@ fn bench_ocam() -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The output of a Python peer script: `key value` lines.
+pub struct Peer {
+    text: String,
+}
+
+impl Peer {
+    /// Runs `python3 SCRIPT ARGS` (`$PYTHON` overrides the interpreter).
+    pub fn run(script: &Path, args: &[String]) -> Result<Self> {
+        let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+        let out = Command::new(&python).arg(script).args(args).output().with_context(|| format!("cannot run {python}"))?;
+        if !out.status.success() {
+            bail!(
+                "the NumPy peer {} failed (it needs numpy and scipy: `pip install numpy scipy`):\n{}",
+                script.display(),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        Ok(Self { text: String::from_utf8_lossy(&out.stdout).into_owned() })
+    }
+
+    /// The number printed after `key`.
+    pub fn field(&self, key: &str) -> Result<f64> {
+        self.text
+            .lines()
+            .find_map(|l| l.strip_prefix(key).and_then(|v| v.strip_prefix(' ')).and_then(|v| v.trim().parse().ok()))
+            .with_context(|| format!("peer output lacks {key}:\n{}", self.text))
+    }
 }
 
 /// The toolbox's C `world2cam` literally (libm `atan`, power-sum polynomial): the scalar

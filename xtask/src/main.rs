@@ -4,9 +4,11 @@
 //! - `cargo xtask test`: the whole test suite in release, then the no_std check.
 //! - `cargo xtask no-std`: links every no_std crate into a `#![no_std]` staticlib with its own
 //!   `#[panic_handler]`; std sneaking in fails with a duplicate `panic_impl`.
-//! - `cargo xtask bench ocam`: camera-model throughput beside NumPy, with ratios.
+//! - `cargo xtask bench [ocam | voxel | all]`: throughput beside NumPy/SciPy peers run in the
+//!   same command, with ratios.
 
 mod bench;
+mod bench_voxel;
 mod nostd;
 
 use std::path::{Path, PathBuf};
@@ -21,7 +23,7 @@ fn main() {
     }
 }
 
-const USAGE: &str = "usage: cargo xtask <test | no-std | bench [ocam]>";
+const USAGE: &str = "usage: cargo xtask <test | no-std | bench [ocam | voxel | all]>";
 
 fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();

@@ -2,8 +2,10 @@
 //! naming the file and the problem, exits non-zero, and leaves no partial output file.
 
 mod demo;
+mod eval_cmd;
 mod io;
 mod ocam_cmd;
+mod progress;
 mod unwarp_cmd;
 
 use std::process::ExitCode;
@@ -27,6 +29,8 @@ enum Command {
     },
     /// Unwarp a camera image (e.g. a PAL annulus) to an equirectangular panorama.
     Unwarp(unwarp_cmd::UnwarpArgs),
+    /// Score predicted volumes against ground truth (P, R, IoU, per-class IoU, mIoU).
+    Eval(eval_cmd::EvalArgs),
     /// Render a synthetic PAL annulus, unwarp it and write both PNGs and its calibration.
     Demo(demo::DemoArgs),
 }
@@ -36,6 +40,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Ocam { command } => ocam_cmd::run(command),
         Command::Unwarp(args) => unwarp_cmd::run(&args),
+        Command::Eval(args) => eval_cmd::run(&args),
         Command::Demo(args) => demo::run(&args),
     };
     match result {

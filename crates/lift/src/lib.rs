@@ -1,0 +1,42 @@
+//! Lifting geometry: where every voxel centroid lands in each camera view.
+//!
+//! - [`View`]: the equirectangular panorama ([`ErView`], camera at the grid origin) or the raw
+//!   OCam/Taylor image ([`RawView`], posed by `T_grid<-cam`, optional PAL annulus); each gives
+//!   a point's continuous image position and FoV test.
+//! - [`ProjectionTable`]: positions and FoV mask of a list of points or a grid level's
+//!   centroids ([`VoxelGrid`]: Cartesian and cylindrical), the index-space sample positions of
+//!   each feature scale ([`feature_index`]), forward-centred FoV crops
+//!   ([`ProjectionTable::crop_fov`]); [`for_levels`] builds a grid's levels at several scales.
+//! - [`CalibrationNoise`]: the supplementary's calibration-noise protocol (Sec. 1.6),
+//!   deterministic per `(seed, frame id)` ([`SplitMix64`]).
+//!
+//! `no_std` + `alloc`; `std` builds tables on all cores.
+//!
+//! # Conventions (SPEC section 2)
+//! - Grid frame X forward, Y left, Z up; metres, radians; geometry in `f64`.
+//! - Continuous image coordinates `(u, v)`: `u` along the columns, pixel `(c, r)` covers
+//!   `[c, c+1) x [r, r+1)`; OCam `[row, col] = [v - 0.5, u - 0.5]`. Nothing is rounded.
+//! - A feature map of `h x w` covering an `H x W` image (scale `s = H / h`) samples point
+//!   `(u, v)` at index space `(u / s - 0.5, v / s - 0.5)` (`grid_sample`,
+//!   `align_corners=False`); the GDC offset is added by the lifting op.
+//! - Voxels outside a view's FoV mask lift to zeros.
+#![no_std]
+#![warn(missing_docs)]
+
+extern crate alloc;
+#[cfg(feature = "std")]
+extern crate std;
+
+mod error;
+mod math;
+mod noise;
+mod tables;
+mod view;
+
+pub use error::LiftError;
+pub use noise::{CalibrationNoise, EXTRINSIC_STREAM, INTRINSIC_STREAM, NoiseMode, SplitMix64};
+pub use tables::{
+    FEATURE_SCALES, LevelTables, ProjectionTable, ScaleSamples, VoxelGrid, feature_index,
+    for_levels,
+};
+pub use view::{ErView, Projection, RawView, View};

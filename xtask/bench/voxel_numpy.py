@@ -1,0 +1,84 @@
+"""NumPy/SciPy peer of `cargo xtask bench voxel`: the gated 3D mode filter (Eq. 7-9), the
+small-component cleanup (6-connectivity) and the MonoScene metrics, written the way a
+NumPy/SciPy user would (uniform_filter histograms, distance_transform_edt fallback,
+ndimage.label, bincount), timed on the Rust side's data and compared with its outputs.
+
+usage: voxel_numpy.py BENCH_DIR"""
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+U = 255
+
+
+def median_ms(f, runs):
+    f()
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        f()
+        times.append((time.perf_counter() - t) * 1e3)
+    return float(np.median(times))
+
+
+def mode_filter(v, k=5, r_max=5):
+    gate = v == U
+    labels = [c for c in np.unique(v) if c != U]
+    hist = np.stack([np.rint(ndimage.uniform_filter((v == c).astype(np.float32), size=k, mode="constant") * k**3) for c in labels])
+    best = hist.max(0)
+    arg = hist.argmax(0)
+    ties = (hist == best).sum(0) > 1
+    out = v.copy()
+    chosen = gate & (best > 0) & ~ties
+    out[chosen] = np.asarray(labels, np.uint8)[arg[chosen]]
+    empty = gate & (best == 0)
+    dist, idx = ndimage.distance_transform_edt(v == U, return_indices=True)
+    fill = empty & (dist <= r_max)
+    out[fill] = v[tuple(i[fill] for i in idx)]
+    return out
+
+
+SIX = ndimage.generate_binary_structure(3, 1)
+
+
+def remove_small_components(v, min_size=8):
+    out = v.copy()
+    for c in np.unique(v):
+        if c in (0, U):
+            continue
+        lab, _ = ndimage.label(v == c, structure=SIX)
+        sizes = np.bincount(lab.ravel())
+        small = sizes < min_size
+        small[0] = False
+        out[small[lab]] = 0
+    return out
+
+
+def metrics(pred, gt, n=11):
+    valid = gt != U
+    cm = np.bincount(gt[valid].astype(np.int64) * n + pred[valid], minlength=n * n).reshape(n, n)
+    tp = np.diag(cm)
+    ious = [100 * tp[c] / (cm[c].sum() + cm[:, c].sum() - tp[c]) for c in range(1, n) if cm[c].sum() + cm[:, c].sum() > 0]
+    return cm, float(np.mean(ious))
+
+
+def main():
+    d = Path(sys.argv[1])
+    v = np.load(d / "mode_in.npy")
+    print("mode_ms", median_ms(lambda: mode_filter(v), 5))
+    print("mode_equal_fraction", float(np.mean(mode_filter(v) == np.load(d / "mode_rust.npy"))))
+
+    noisy = np.load(d / "cc_in.npy")
+    print("cc_ms", median_ms(lambda: remove_small_components(noisy), 5))
+    print("cc_equal_fraction", float(np.mean(remove_small_components(noisy) == np.load(d / "cc_rust.npy"))))
+
+    pred, gt = np.load(d / "metrics_pred.npy"), np.load(d / "metrics_gt.npy")
+    print("metrics_ms", median_ms(lambda: metrics(pred, gt), 3))
+    print("metrics_miou", metrics(pred, gt)[1])
+
+
+if __name__ == "__main__":
+    main()
