@@ -65,6 +65,39 @@ def metrics(pred, gt, n=11):
     return cm, float(np.mean(ious))
 
 
+def grid_centroids(levels=3):
+    """Centroids of levels 0..levels of the 64x64x8 Cartesian grid and the 32x128x8 polar grid."""
+    out = []
+    for l in range(levels):
+        f = 2**l
+        d = 0.4 * f
+        nx, nz = 64 // f, 8 // f
+        c = lambda n, lo: lo + d * (np.arange(n) + 0.5)
+        x, y, z = np.meshgrid(c(nx, -12.8), c(nx, -12.8), c(nz, -2.0), indexing="ij")
+        out.append(("cart", np.stack([x, y, z], -1).reshape(-1, 3)))
+        nr, na = 32 // f, 128 // f
+        rho = (np.arange(nr) + 0.5) * (12.8 * np.sqrt(2) / nr)
+        phi = -np.pi + (np.arange(na) + 0.5) * (2 * np.pi / na)
+        r, a, zz = np.meshgrid(rho, phi, c(nz, -2.0), indexing="ij")
+        out.append(("polar", np.stack([r * np.cos(a), r * np.sin(a), zz], -1).reshape(-1, 3)))
+    return out
+
+
+def tables(centroid_sets, width=1024, height=512, scales=(4, 8, 16)):
+    """ER pixel of every centroid (azimuth right of forward, full sphere), FoV mask and the
+    per-scale grid_sample index positions (u / s - 0.5, v / s - 0.5)."""
+    result = []
+    for _, p in centroid_sets:
+        az = np.arctan2(-p[:, 1], p[:, 0])
+        el = np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1]))
+        u = np.mod((az + np.pi) / (2 * np.pi), 1.0) * width
+        v = (np.pi / 2 - el) / np.pi * height
+        mask = (v >= 0) & (v <= height)
+        per_scale = [np.stack([u / s - 0.5, v / s - 0.5], -1).astype(np.float32) for s in scales]
+        result.append((mask, per_scale))
+    return result
+
+
 def main():
     d = Path(sys.argv[1])
     v = np.load(d / "mode_in.npy")
@@ -74,6 +107,11 @@ def main():
     noisy = np.load(d / "cc_in.npy")
     print("cc_ms", median_ms(lambda: remove_small_components(noisy), 5))
     print("cc_equal_fraction", float(np.mean(remove_small_components(noisy) == np.load(d / "cc_rust.npy"))))
+
+    sets = grid_centroids()
+    print("tables_ms", median_ms(lambda: tables(sets), 9))
+    first = tables(sets)[0][1][0]
+    print("tables_max_diff", float(np.max(np.abs(first - np.load(d / "tables_rust.npy")))))
 
     pred, gt = np.load(d / "metrics_pred.npy"), np.load(d / "metrics_gt.npy")
     print("metrics_ms", median_ms(lambda: metrics(pred, gt), 3))

@@ -1,9 +1,12 @@
 //! `cargo xtask bench voxel`: the bi-grid geometry beside NumPy/SciPy peers run in the same
 //! command (`xtask/bench/voxel_numpy.py`), on the same data, with agreement checks: the gated
-//! mode filter and connected-component cleanup on 128x128x16, and metrics over 1,000
+//! mode filter and connected-component cleanup on 128x128x16, the projection tables of all
+//! three levels of both grids at 3 scales into a 1024x512 ER view, and metrics over 1,000
 //! 64x64x8 volumes.
 
 use anyhow::Result;
+use lift::{FEATURE_SCALES, View};
+use ocam::Equirect;
 use voxel::gt::{self, ModeFilter};
 use voxel::metrics::Confusion;
 use voxel::{LabelVolume, UNKNOWN, npy};
@@ -125,22 +128,39 @@ pub fn run() -> Result<()> {
     write_npy(&dir.join("metrics_pred.npy"), "|u1", &[frames, 64, 64, 8], &pred_all)?;
     let scores = confusion.scores();
 
+    // Projection tables: levels 0..3 of the 64x64x8 Cartesian and 32x128x8 polar grids into a
+    // full-sphere 1024x512 ER view, sample positions at scales 4, 8, 16.
+    let view = View::from(lift::ErView::new(Equirect::full_sphere(1024, 512)?));
+    let cart = voxel::CartesianGrid::paper(0.4)?;
+    let polar = voxel::CylindricalGrid::for_cartesian(&cart)?;
+    let mut first = Vec::new();
+    let tables_ms = median_ms(9, || {
+        let c = lift::for_levels(&cart, 3, &view, &FEATURE_SCALES).expect("valid levels");
+        let p = lift::for_levels(&polar, 3, &view, &FEATURE_SCALES).expect("valid levels");
+        first = c[0].samples[0].positions.clone();
+        std::hint::black_box(p);
+    });
+    let first_bytes: Vec<u8> = first.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+    write_npy(&dir.join("tables_rust.npy"), "<f4", &[first.len(), 2], &first_bytes)?;
+
     let peer = Peer::run(&root.join("xtask/bench/voxel_numpy.py"), &[dir.display().to_string()])?;
     println!("voxel benchmark ({threads} cores; median of runs; NumPy/SciPy peer run in the same command)");
     println!("{:<58} {:>10} {:>10} {:>9}", "case", "Rust ms", "peer ms", "ratio");
     let row = |name: &str, ms: f64, peer_ms: f64| println!("{name:<58} {ms:>10.2} {peer_ms:>10.2} {:>8.1}x", peer_ms / ms);
     row("gated mode filter 128x128x16, k=5, r_max=5", mode_ms, peer.field("mode_ms")?);
     row("small-component cleanup 128x128x16 (6-conn, < 8)", cc_ms, peer.field("cc_ms")?);
+    row("projection tables, 3 levels x 2 grids x 3 scales, ER 1024x512", tables_ms, peer.field("tables_ms")?);
     row("metrics, 1000 x 64x64x8 frames, 1 thread", metrics_1t, peer.field("metrics_ms")?);
     row(&format!("metrics, 1000 x 64x64x8 frames, {threads} threads"), metrics_par, peer.field("metrics_ms")?);
     println!(
-        "agreement: mode filter {:.4}% of voxels equal (ties among equidistant fallback neighbours may differ), cleanup {:.4}% equal, mIoU Rust {:.6} vs NumPy {:.6}",
+        "agreement: mode filter {:.4}% of voxels equal (ties among equidistant fallback neighbours may differ), cleanup {:.4}% equal, tables max |Rust - NumPy| {:.1e} feature px, mIoU Rust {:.6} vs NumPy {:.6}",
         100.0 * peer.field("mode_equal_fraction")?,
         100.0 * peer.field("cc_equal_fraction")?,
+        peer.field("tables_max_diff")?,
         scores.miou.unwrap_or(f64::NAN),
         peer.field("metrics_miou")?,
     );
-    if peer.field("cc_equal_fraction")? < 1.0 || (scores.miou.unwrap_or(0.0) - peer.field("metrics_miou")?).abs() > 1e-9 {
+    if peer.field("cc_equal_fraction")? < 1.0 || peer.field("tables_max_diff")? > 1e-3 || (scores.miou.unwrap_or(0.0) - peer.field("metrics_miou")?).abs() > 1e-9 {
         anyhow::bail!("Rust and the peer disagree: the benchmark compares different functions");
     }
     Ok(())

@@ -14,12 +14,15 @@ use anyhow::{Context, Result, bail};
 struct NoStdCrate {
     name: &'static str,
     path: &'static str,
+    /// Other workspace crates the usage snippet names (linked with their defaults off too).
+    probe_deps: &'static [&'static str],
     usage: &'static str,
 }
 
 const CRATES: &[NoStdCrate] = &[NoStdCrate {
     name: "ocam",
     path: "crates/ocam",
+    probe_deps: &[],
     usage: r##"
     let text = "#\n\n2 -100.0 0.0\n\n#\n\n2 100.0 60.0\n\n#\n\n4.5 5.5\n\n#\n\n1.0 0.0 0.0\n\n#\n\n10 12\n\n";
     let Ok(model) = ocam::OcamModel::parse(text) else { return -1.0 };
@@ -31,6 +34,42 @@ const CRATES: &[NoStdCrate] = &[NoStdCrate {
     let fit = model.fit_invpol(3).map(|f| f.max_error_px).unwrap_or(0.0);
     let s = model.to_calib_string(ocam::Precision::RoundTrip);
     px[0] + exact[1] + uv.x + map.valid().len() as f64 + fit + s.len() as f64 + ocam::atan_fast(x)
+"##,
+}, NoStdCrate {
+    name: "voxel",
+    path: "crates/voxel",
+    probe_deps: &[],
+    usage: r##"
+    let Ok(grid) = voxel::CartesianGrid::paper(0.4) else { return -1.0 };
+    let Ok(polar) = voxel::CylindricalGrid::for_cartesian(&grid) else { return -2.0 };
+    let j = polar.cross_index(&grid);
+    let ijk = grid.index(ocam_free_point(x)).unwrap_or([0; 3]);
+    let vol = voxel::LabelVolume::filled(grid.dims(), 1);
+    let bytes = voxel::npy::write_label_volume(&vol);
+    let back = voxel::npy::read_label_volume(&bytes).map(|v| v.dims()[2]).unwrap_or(0);
+    let mut c = voxel::metrics::Confusion::new(11);
+    let _ = c.add(vol.as_slice(), vol.as_slice(), None);
+    let gate = alloc::vec![false; grid.len()];
+    let refined = voxel::gt::ModeFilter::default().apply(&vol, &gate).map(|v| v.as_slice()[0]).unwrap_or(0);
+    j.as_slice()[7] as f64 + ijk[0] as f64 + back as f64 + c.scores().iou.unwrap_or(0.0) + f64::from(refined)
+}
+
+fn ocam_free_point(x: f64) -> glam::DVec3 {
+    glam::DVec3::new(x, 0.5, 0.0)
+"##,
+}, NoStdCrate {
+    name: "lift",
+    path: "crates/lift",
+    probe_deps: &["ocam", "voxel"],
+    usage: r##"
+    let Ok(er) = ocam::Equirect::full_sphere(64, 32) else { return -1.0 };
+    let view = lift::View::from(lift::ErView::new(er));
+    let Ok(grid) = voxel::CartesianGrid::paper(1.6) else { return -2.0 };
+    let Ok(tables) = lift::for_levels(&grid, 1, &view, &[4, 8]) else { return -3.0 };
+    let Ok(noise) = lift::CalibrationNoise::new(lift::NoiseMode::Both, 0.02, 7) else { return -4.0 };
+    let noisy = noise.apply(&tables[0].table, 3);
+    let crop = tables[0].table.crop_fov(core::f64::consts::PI).map(|t| t.visible()).unwrap_or(0);
+    noisy.positions()[0].x + tables[0].samples[1].positions[0][0] as f64 + crop as f64 + x
 "##,
 }];
 
@@ -91,6 +130,8 @@ path = "lib.rs"
 
 [dependencies]
 {name} = {{ path = {path:?}, default-features = false, features = [{features}] }}
+glam = {{ version = "0.30", default-features = false, features = ["libm"] }}
+{probe_deps}
 
 [profile.dev]
 panic = "abort"
@@ -102,6 +143,11 @@ panic = "abort"
 "#,
         name = krate.name,
         path = root.join(krate.path),
+        probe_deps = krate
+            .probe_deps
+            .iter()
+            .map(|d| format!("{d} = {{ path = {:?}, default-features = false }}\n", root.join("crates").join(d)))
+            .collect::<String>(),
     );
     write_if_changed(&dir.join("Cargo.toml"), &manifest)?;
     write_if_changed(&dir.join("lib.rs"), &probe_source(krate.usage))?;

@@ -83,11 +83,20 @@ impl ProjectionTable {
     fn build(points: &[DVec3], dims: [usize; 3], view: &View) -> Self {
         let mut positions = vec![DVec2::ZERO; points.len()];
         let mut mask = vec![false; points.len()];
-        let fill = |pts: &[DVec3], pos: &mut [DVec2], msk: &mut [bool]| {
-            for ((p, o), m) in pts.iter().zip(pos).zip(msk) {
-                let proj = view.project(*p);
-                *o = proj.uv.map_or(DVec2::ZERO, |uv| view.clip(uv));
-                *m = proj.in_fov;
+        let fill = |pts: &[DVec3], pos: &mut [DVec2], msk: &mut [bool]| match view {
+            // The batch form of the same formulas: vectorised, bit-identical to `project`.
+            View::Er(er) => {
+                er.equirect().pixels(pts, pos, msk);
+                for o in pos.iter_mut() {
+                    *o = if o.is_nan() { DVec2::ZERO } else { view.clip(*o) };
+                }
+            }
+            View::Raw(_) => {
+                for ((p, o), m) in pts.iter().zip(pos).zip(msk) {
+                    let proj = view.project(*p);
+                    *o = proj.uv.map_or(DVec2::ZERO, |uv| view.clip(uv));
+                    *m = proj.in_fov;
+                }
             }
         };
         #[cfg(feature = "std")]

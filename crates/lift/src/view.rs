@@ -6,13 +6,12 @@
 //! view's field of view. Nothing is rounded.
 
 use alloc::boxed::Box;
-use core::f64::consts::TAU;
 
 use glam::{DAffine3, DVec2, DVec3};
 use ocam::{Equirect, OcamModel, SyntheticPal, continuous_to_ocam, ocam_to_continuous};
 
 use crate::error::LiftError;
-use crate::math::{atan2, floor, sqrt};
+use crate::math::floor;
 
 /// Largest `|R^T R - I|` entry accepted for a pose's rotation.
 const ROTATION_TOL: f64 = 1e-6;
@@ -58,35 +57,12 @@ impl ErView {
             };
         }
         Projection {
-            uv: self.unbanded_pixel(p),
+            uv: self.er.pixel_unbanded(p),
             in_fov: false,
         }
     }
-
-    /// `Equirect::pixel`'s formulas without the band test (the same operations, so that the
-    /// two agree bit for bit).
-    fn unbanded_pixel(&self, dir: DVec3) -> Option<DVec2> {
-        let horizontal = sqrt(dir.x * dir.x + dir.y * dir.y);
-        if horizontal == 0.0 && dir.z == 0.0 {
-            return None;
-        }
-        let az = atan2(-dir.y, dir.x);
-        let el = atan2(dir.z, horizontal);
-        let ([az0, az1], [el0, el1]) = (self.er.azimuth_range(), self.er.elevation_range());
-        let (w, h) = (f64::from(self.er.width()), f64::from(self.er.height()));
-        let v = (el1 - el) / (el1 - el0) * h;
-        let u = if self.er.is_full_turn() {
-            let turns = (az - az0) / TAU;
-            let u = (turns - floor(turns)) * w;
-            if u >= w { 0.0 } else { u }
-        } else {
-            let centre = 0.5 * (az0 + az1);
-            let az = az - TAU * floor((az - centre) / TAU + 0.5);
-            (az - az0) / (az1 - az0) * w
-        };
-        Some(DVec2::new(u, v))
-    }
 }
+
 
 /// A raw camera view: an OCam/Taylor model placed in the grid frame by `T_grid<-cam`, with an
 /// optional annulus `[r_inner, r_outer]` (sensor radius, pixels) outside which the image is

@@ -163,19 +163,21 @@ fn hand_computed_er_case() {
     // 360 x 180 full sphere: one pixel per degree.
     let view = er_view(Equirect::full_sphere(360, 180).unwrap());
     let pts = [
-        DVec3::new(1.0, -1.0, 0.0),               // 45 deg right, horizon
-        DVec3::new(2.0, 0.0, 2.0),                // forward, 45 deg up
+        DVec3::new(1.0, -1.0, 0.0),                 // 45 deg right, horizon
+        DVec3::new(2.0, 0.0, 2.0),                  // forward, 45 deg up
         DVec3::new(0.0, 3.0, -3.0f64.sqrt() * 3.0), // 90 deg left, 60 deg down
     ];
     let t = ProjectionTable::from_points(&pts, &view);
     let expected = [(225.0, 90.0), (180.0, 45.0), (90.0, 150.0)];
     for (uv, (u, v)) in t.positions().iter().zip(expected) {
-        assert!((uv.x - u).abs() < 1e-9 && (uv.y - v).abs() < 1e-9, "{uv} vs ({u}, {v})");
+        assert!(
+            (uv.x - u).abs() < 1e-9 && (uv.y - v).abs() < 1e-9,
+            "{uv} vs ({u}, {v})"
+        );
     }
     assert_eq!(t.visible(), 3);
     // Forward-only band [-90, 90] x [-30, 30] deg, 180 x 60 px: the same first point is at
-    // (135, 30); the third is outside (left edge, below) and clipped to (90 -> 0... ) the
-    // image corner it left through.
+    // (135, 30); the other two are outside and clipped to where they left the image.
     let band = Equirect::new(
         180,
         60,
@@ -195,7 +197,7 @@ fn hand_computed_er_case() {
 #[test]
 fn raw_points_behind_or_at_the_camera_have_no_image() {
     let (view, pose) = posed_pal_view();
-    let centre = DVec3::from(pose.translation);
+    let centre = pose.translation;
     let below = centre - DVec3::Z; // the PAL looks up: straight down is behind the lens
     let up = centre + DVec3::new(3.0, 0.0, 0.3); // forward, a little up: in the annulus
     let t = ProjectionTable::from_points(&[centre, below, up], &View::from(view));
@@ -213,7 +215,10 @@ fn cylindrical_grid_is_fully_visible_in_a_full_sphere() {
     assert_eq!(t.dims(), [32, 128, 8]);
     assert_eq!(t.visible(), t.len());
     for (p, uv) in polar.centroids().iter().zip(t.positions()) {
-        assert_eq!(Some(*uv), Equirect::full_sphere(1024, 512).unwrap().pixel(*p));
+        assert_eq!(
+            Some(*uv),
+            Equirect::full_sphere(1024, 512).unwrap().pixel(*p)
+        );
     }
 }
 
@@ -231,7 +236,10 @@ fn bad_views_are_refused() {
         Err(LiftError::BadPose)
     );
     let nan = DAffine3::from_translation(DVec3::new(f64::NAN, 0.0, 0.0));
-    assert_eq!(RawView::new(model.clone(), nan, None), Err(LiftError::BadPose));
+    assert_eq!(
+        RawView::new(model.clone(), nan, None),
+        Err(LiftError::BadPose)
+    );
     for annulus in [[5.0, 5.0], [-1.0, 3.0], [1.0, f64::INFINITY]] {
         let e = RawView::new(model.clone(), DAffine3::IDENTITY, Some(annulus)).unwrap_err();
         assert!(matches!(e, LiftError::BadAnnulus(_)), "{e}");

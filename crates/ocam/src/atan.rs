@@ -24,24 +24,19 @@ const Q: [f64; 5] = [
 /// (`atan(±inf) = ±pi/2`, NaN stays NaN). Branch-free so that loops over it vectorise.
 #[inline(always)]
 pub fn atan_fast(x: f64) -> f64 {
-    let ax = x.abs();
-    let big = ax > T3P8;
-    let mid = ax > 0.66;
-    // One division for all three reductions: -1/ax, (ax-1)/(ax+1) or ax/1.
-    let num = if big {
-        -1.0
-    } else if mid {
-        ax - 1.0
-    } else {
-        ax
-    };
-    let den = if big {
-        ax
-    } else if mid {
-        ax + 1.0
-    } else {
-        1.0
-    };
+    let r = atan_of_ratio(x.abs(), 1.0);
+    if x.is_sign_negative() { -r } else { r }
+}
+
+/// `atan(n / d)` for `n, d >= 0` with Cephes' reduction done on the pair, so that the reduced
+/// argument costs one division: `-d/n` above `tan(3pi/8)`, `(n-d)/(n+d)` above `0.66`, `n/d`
+/// below.
+#[inline(always)]
+fn atan_of_ratio(n: f64, d: f64) -> f64 {
+    let big = n > T3P8 * d;
+    let mid = n > 0.66 * d;
+    let num = if big { -d } else if mid { n - d } else { n };
+    let den = if big { n } else if mid { n + d } else { d };
     let t = num / den;
     let base = if big {
         core::f64::consts::FRAC_PI_2 + MOREBITS
@@ -53,14 +48,46 @@ pub fn atan_fast(x: f64) -> f64 {
     let z = t * t;
     let p = (((P[0] * z + P[1]) * z + P[2]) * z + P[3]) * z + P[4];
     let q = ((((z + Q[0]) * z + Q[1]) * z + Q[2]) * z + Q[3]) * z + Q[4];
-    let r = base + (t * z * p / q + t);
-    if x.is_sign_negative() { -r } else { r }
+    base + (t * z * p / q + t)
+}
+
+/// `atan2(y, x)` in radians from [`atan_fast`] with the quadrant fixed up, branch-free: within
+/// 3 ulp of the correctly rounded value, with the IEEE signed-zero results (`atan2(+0, -1) = pi`,
+/// `atan2(-0, -1) = -pi`, `atan2(±0, +0) = ±0`).
+#[inline(always)]
+pub fn atan2_fast(y: f64, x: f64) -> f64 {
+    // atan(|y| / |x|) without forming the quotient first, then the quadrant.
+    let t = atan_of_ratio(y.abs(), x.abs());
+    let t = if x.is_sign_negative() { core::f64::consts::PI - t } else { t };
+    let r = if y.is_sign_negative() { -t } else { t };
+    // The origin: |y| / |x| is 0 / 0. Its angle is a signed 0 or a signed pi.
+    if x == 0.0 && y == 0.0 {
+        let zero_or_pi = if x.is_sign_negative() { core::f64::consts::PI } else { 0.0 };
+        if y.is_sign_negative() { -zero_or_pi } else { zero_or_pi }
+    } else {
+        r
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn atan2_special_values() {
+        use core::f64::consts::{FRAC_PI_2, PI};
+        assert_eq!(atan2_fast(0.0, 1.0), 0.0);
+        assert_eq!(atan2_fast(0.0, -1.0), PI);
+        assert_eq!(atan2_fast(-0.0, -1.0), -PI);
+        assert_eq!(atan2_fast(1.0, 0.0), FRAC_PI_2);
+        assert_eq!(atan2_fast(-1.0, 0.0), -FRAC_PI_2);
+        assert_eq!(atan2_fast(0.0, 0.0), 0.0);
+        assert!(atan2_fast(-0.0, 0.0).is_sign_negative());
+        assert_eq!(atan2_fast(0.0, -0.0), PI);
+        assert_eq!(atan2_fast(-0.0, -0.0), -PI);
+        assert!(atan2_fast(f64::NAN, 1.0).is_nan());
+    }
 
     fn ulps(a: f64, b: f64) -> f64 {
         (a - b).abs() / (f64::EPSILON * b.abs().max(f64::MIN_POSITIVE))
@@ -92,6 +119,12 @@ mod tests {
         #[test]
         fn matches_libm(x in -1e6f64..1e6) {
             prop_assert!(ulps(atan_fast(x), libm::atan(x)) <= 2.0);
+        }
+
+        #[test]
+        fn atan2_matches_libm(y in -1e3f64..1e3, x in -1e3f64..1e3) {
+            // Absolute error against pi-sized results: within 3 ulp of pi.
+            prop_assert!((atan2_fast(y, x) - libm::atan2(y, x)).abs() <= 3.0 * f64::EPSILON * core::f64::consts::PI);
         }
     }
 }

@@ -13,7 +13,8 @@ use core::fmt;
 
 use glam::{DVec2, DVec3};
 
-use crate::math::{atan2, floor, sin_cos, sqrt};
+use crate::atan::atan2_fast;
+use crate::math::{floor, sin_cos, sqrt};
 
 /// Tolerance for "the band is a full turn" and for whole-column crops.
 const EPS: f64 = 1e-9;
@@ -152,36 +153,76 @@ impl Equirect {
         DVec3::new(ce * ca, -ce * sa, se)
     }
 
-    /// Continuous pixel `(u, v)` of a grid-frame direction (any length > 0). A full turn wraps
-    /// to `u` in `[0, W)`; otherwise `None` outside the band (edges included).
-    pub fn pixel(&self, dir: DVec3) -> Option<DVec2> {
-        let horizontal = sqrt(dir.x * dir.x + dir.y * dir.y);
-        if horizontal == 0.0 && dir.z == 0.0 {
-            return None;
-        }
-        let az = atan2(-dir.y, dir.x);
-        let el = atan2(dir.z, horizontal);
+    /// The ER formulas for one direction: the continuous pixel without the band test (a full
+    /// turn wraps `u` into `[0, W)`; otherwise the azimuth nearest the band centre, `u`
+    /// unclipped), whether it lies in the band (edges included), and whether the direction is
+    /// non-zero. Shared by the scalar and batch forms so that they agree bit for bit.
+    #[inline(always)]
+    fn raw_pixel(&self, dir: DVec3) -> (DVec2, bool, bool) {
         let (w, h) = (f64::from(self.width), f64::from(self.height));
+        let horizontal = sqrt(dir.x * dir.x + dir.y * dir.y);
+        let az = atan2_fast(-dir.y, dir.x);
+        let el = atan2_fast(dir.z, horizontal);
         let v = (self.el[1] - el) / (self.el[1] - self.el[0]) * h;
-        if !(0.0..=h).contains(&v) {
-            return None;
+        let full = self.is_full_turn();
+        let turns = (az - self.az[0]) / TAU;
+        let u_full = (turns - floor(turns)) * w;
+        let u_full = if u_full >= w { 0.0 } else { u_full };
+        let centre = 0.5 * (self.az[0] + self.az[1]);
+        let az_near = az - TAU * floor((az - centre) / TAU + 0.5);
+        let u_band = (az_near - self.az[0]) / (self.az[1] - self.az[0]) * w;
+        let u = if full { u_full } else { u_band };
+        let in_band = v >= 0.0 && v <= h && (full || (u_band >= 0.0 && u_band <= w));
+        (DVec2::new(u, v), in_band, horizontal != 0.0 || dir.z != 0.0)
+    }
+
+    /// Continuous pixel `(u, v)` of a grid-frame direction (any length > 0). A full turn wraps
+    /// to `u` in `[0, W)`; otherwise `None` outside the band (edges included). Angles come
+    /// from [`atan2_fast`] (within 3 ulp), so tables of many directions vectorise.
+    #[inline]
+    pub fn pixel(&self, dir: DVec3) -> Option<DVec2> {
+        let (uv, in_band, nonzero) = self.raw_pixel(dir);
+        (in_band && nonzero).then_some(uv)
+    }
+
+    /// The same formulas as [`Equirect::pixel`] without the band test: where a direction
+    /// outside the band would land (azimuth taken nearest the band centre, `u` and `v`
+    /// unclipped); `None` only for the zero vector.
+    #[inline]
+    pub fn pixel_unbanded(&self, dir: DVec3) -> Option<DVec2> {
+        let (uv, _, nonzero) = self.raw_pixel(dir);
+        nonzero.then_some(uv)
+    }
+
+    /// Both forms over a slice: `out[i]` is [`Equirect::pixel_unbanded`] of `dirs[i]` (NaN for
+    /// the zero vector) and `in_band[i]` whether [`Equirect::pixel`] is `Some`. Branch-free,
+    /// so the compiler vectorises it; on x86-64 with `std` it uses AVX2 when present.
+    ///
+    /// # Panics
+    /// If the three slices differ in length.
+    pub fn pixels(&self, dirs: &[DVec3], out: &mut [DVec2], in_band: &mut [bool]) {
+        assert!(dirs.len() == out.len() && dirs.len() == in_band.len(), "Equirect::pixels: length mismatch");
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is present, checked just above.
+            return unsafe { self.pixels_avx2(dirs, out, in_band) };
         }
-        let span = self.az[1] - self.az[0];
-        let u = if self.is_full_turn() {
-            let turns = (az - self.az[0]) / TAU;
-            let u = (turns - floor(turns)) * w;
-            if u >= w { 0.0 } else { u }
-        } else {
-            // The nearest equivalent azimuth to the band's centre.
-            let centre = 0.5 * (self.az[0] + self.az[1]);
-            let az = az - TAU * floor((az - centre) / TAU + 0.5);
-            let u = (az - self.az[0]) / span * w;
-            if !(0.0..=w).contains(&u) {
-                return None;
-            }
-            u
-        };
-        Some(DVec2::new(u, v))
+        self.pixels_portable(dirs, out, in_band);
+    }
+
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx2")]
+    unsafe fn pixels_avx2(&self, dirs: &[DVec3], out: &mut [DVec2], in_band: &mut [bool]) {
+        self.pixels_portable(dirs, out, in_band);
+    }
+
+    #[inline(always)]
+    fn pixels_portable(&self, dirs: &[DVec3], out: &mut [DVec2], in_band: &mut [bool]) {
+        for ((d, o), ok) in dirs.iter().zip(out.iter_mut()).zip(in_band.iter_mut()) {
+            let (uv, band, nonzero) = self.raw_pixel(*d);
+            *o = if nonzero { uv } else { DVec2::NAN };
+            *ok = band && nonzero;
+        }
     }
 
     /// The forward-centred crop of horizontal field of view `fov` (radians; 90/180/270/360 deg
@@ -270,6 +311,36 @@ mod tests {
             "{full} {crop}"
         );
         assert_eq!(c90.pixel(-DVec3::X), None);
+    }
+
+    #[test]
+    fn batch_pixels_equal_scalar_pixels() {
+        let dirs: alloc::vec::Vec<DVec3> = (0..500)
+            .map(|i| {
+                let t = f64::from(i) * 0.731;
+                DVec3::new(t.cos(), (1.3 * t).sin(), (0.7 * t).sin() * 1.5)
+            })
+            .chain([DVec3::ZERO, -DVec3::X, DVec3::Z, DVec3::new(-1.0, -0.0, 0.0)])
+            .collect();
+        for er in [
+            Equirect::full_sphere(1024, 512).unwrap(),
+            Equirect::panorama(360, 60, [-0.8, 0.2]).unwrap(),
+            Equirect::new(100, 50, [-1.0, 1.2], [-0.5, 0.5]).unwrap(),
+        ] {
+            let mut out = alloc::vec![DVec2::ZERO; dirs.len()];
+            let mut valid = alloc::vec![false; dirs.len()];
+            er.pixels(&dirs, &mut out, &mut valid);
+            for (i, d) in dirs.iter().enumerate() {
+                assert_eq!(valid[i], er.pixel(*d).is_some(), "{d}");
+                match er.pixel_unbanded(*d) {
+                    Some(px) => assert_eq!(out[i], px, "{d}"),
+                    None => assert!(out[i].is_nan() && *d == DVec3::ZERO, "{d}"),
+                }
+                if let Some(px) = er.pixel(*d) {
+                    assert_eq!(px, out[i]);
+                }
+            }
+        }
     }
 
     #[test]

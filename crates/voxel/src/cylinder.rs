@@ -125,9 +125,19 @@ impl CylindricalGrid {
         [n / (na * nz), (n / nz) % na, n % nz]
     }
 
-    /// All centroids in linear-index order.
+    /// All centroids in linear-index order (one `sin_cos` per azimuth bin, not per voxel).
     pub fn centroids(&self) -> Vec<DVec3> {
-        (0..self.len()).map(|n| self.centroid(self.unlinear(n))).collect()
+        let [nr, na, nz] = self.dims;
+        let [dr, dp, dz] = self.steps();
+        let rays: Vec<(f64, f64)> = (0..na).map(|a| sin_cos(-PI + (a as f64 + 0.5) * dp)).collect();
+        let mut out = Vec::with_capacity(self.len());
+        for r in 0..nr {
+            let rho = (r as f64 + 0.5) * dr;
+            for &(s, c) in &rays {
+                out.extend((0..nz).map(|k| DVec3::new(rho * c, rho * s, self.z_min + (k as f64 + 0.5) * dz)));
+            }
+        }
+        out
     }
 
     /// The cross-grid index `J` from `cart` to this grid: for every Cartesian voxel (linear

@@ -155,8 +155,16 @@ impl CartesianGrid {
         [n / (ny * nz), (n / nz) % ny, n % nz]
     }
 
-    /// All centroids in linear-index order.
+    /// All centroids in linear-index order (nested loops: no index divisions).
     pub fn centroids(&self) -> alloc::vec::Vec<DVec3> {
-        (0..self.len()).map(|n| self.centroid(self.unlinear(n))).collect()
+        let [nx, ny, nz] = self.dims;
+        let axis = |n: usize, lo: f64| (0..n).map(move |i| lo + self.voxel * (i as f64 + 0.5));
+        let mut out = alloc::vec::Vec::with_capacity(self.len());
+        for x in axis(nx, self.min.x) {
+            for y in axis(ny, self.min.y) {
+                out.extend(axis(nz, self.min.z).map(|z| DVec3::new(x, y, z)));
+            }
+        }
+        out
     }
 }

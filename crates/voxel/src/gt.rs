@@ -449,11 +449,13 @@ pub fn temporal_aggregate(
 ///   `(di, dj, dk)` in lexicographic order wins; none within `r_max`: `U`.
 ///
 /// Every read is from `V_agg`, so filled voxels never feed each other. The histograms are
-/// separable sliding-window box sums (`u16`), in blocks of up to 16 labels, so the cost is
-/// linear in the voxel count and independent of `k`.
+/// separable sliding-window box sums (`u16`, blocks of 16 labels) streamed slab by slab, so
+/// the cost is linear in the voxel count and independent of `k`; a separable dilation skips
+/// the fallback scan where no label lies within `r_max`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModeFilter {
     kernel: usize,
+    r_max: usize,
     unknown: u8,
     /// Fallback offsets outside the kernel cube, within `r_max`, nearest first.
     fallback_offsets: Vec<[isize; 3]>,
@@ -506,6 +508,7 @@ impl ModeFilter {
         fallback_offsets.sort_by_key(|&[di, dj, dk]| (di * di + dj * dj + dk * dk, di, dj, dk));
         Self {
             kernel,
+            r_max,
             unknown,
             fallback_offsets,
         }
@@ -514,6 +517,11 @@ impl ModeFilter {
     /// Kernel size `k`.
     pub fn kernel(&self) -> usize {
         self.kernel
+    }
+
+    /// Fallback radius `r_max`, voxels.
+    pub fn r_max(&self) -> usize {
+        self.r_max
     }
 
     /// The ignore label `U`.
@@ -530,16 +538,26 @@ impl ModeFilter {
                 found: gate.len(),
             });
         }
-        let gated: Vec<usize> = (0..len).filter(|&n| gate[n]).collect();
+        // Branch-free compaction: random gates would defeat a branch predictor.
+        let mut gated = vec![0usize; len];
+        let mut n_gated = 0;
+        for (voxel, &g) in gate.iter().enumerate() {
+            gated[n_gated] = voxel;
+            n_gated += usize::from(g);
+        }
+        gated.truncate(n_gated);
         let mut v_ref = v_agg.clone();
         if gated.is_empty() {
             return Ok(v_ref);
         }
         let modes = self.neighbourhood_modes(v_agg, &gated);
+        let mut within_reach = None;
         for (&voxel, mode) in gated.iter().zip(modes) {
             v_ref.as_mut_slice()[voxel] = match mode {
                 NeighbourhoodMode { count: 0, .. } => {
-                    self.nearest_label(v_agg, voxel).unwrap_or(self.unknown)
+                    let reach = within_reach.get_or_insert_with(|| self.labels_within_reach(v_agg));
+                    let nearest = reach[voxel].then(|| self.nearest_label(v_agg, voxel));
+                    nearest.flatten().unwrap_or(self.unknown)
                 }
                 NeighbourhoodMode { tied: true, .. } => v_agg.as_slice()[voxel],
                 NeighbourhoodMode { label, .. } => label,
@@ -548,12 +566,18 @@ impl ModeFilter {
         Ok(v_ref)
     }
 
-    /// The histogram maximum of Eq. 8 at each gated voxel.
+    /// The histogram maximum of Eq. 8 at each gated voxel (`gated` ascending).
+    ///
+    /// Labels go in blocks of [`BLOCK`] histogram slots. The volume streams slab by slab
+    /// along `i`: each slab's window counts along `k`, then `j`, go into a ring of `k` slabs
+    /// whose running sum is the full `k^3` histogram of the slab `k / 2` behind, so the
+    /// working set is a few slabs, not the volume.
     fn neighbourhood_modes(&self, v_agg: &LabelVolume, gated: &[usize]) -> Vec<NeighbourhoodMode> {
-        const BLOCK: usize = 16;
         let [nx, ny, nz] = v_agg.dims();
         let labels = v_agg.as_slice();
         let radius = self.kernel / 2;
+        let span = self.kernel;
+        let plane = ny * nz;
         let mut present = [false; 256];
         for &l in labels {
             present[l as usize] = true;
@@ -562,29 +586,66 @@ impl ModeFilter {
         let classes: Vec<u8> = (0..=u8::MAX).filter(|&l| present[l as usize]).collect();
 
         let mut modes = vec![NeighbourhoodMode::default(); gated.len()];
-        let width = classes.len().min(BLOCK);
-        let mut along_k = vec![0u16; labels.len() * width];
-        let mut along_kj = vec![0u16; labels.len() * width];
+        let mut along_k = vec![[0u16; BLOCK]; plane];
+        let mut ring = vec![[0u16; BLOCK]; span * plane];
+        let mut window = vec![[0u16; BLOCK]; plane];
         for block in classes.chunks(BLOCK) {
-            let m = block.len();
-            let mut slot_of = [None; 256];
+            let mut slot_of = [SINK; 256];
             for (slot, &label) in block.iter().enumerate() {
-                slot_of[label as usize] = Some(slot);
+                slot_of[label as usize] = slot as u8;
             }
-            let (a, b) = (
-                &mut along_k[..labels.len() * m],
-                &mut along_kj[..labels.len() * m],
-            );
-            window_counts_along_k(labels, &slot_of, nz, m, radius, a);
-            box_sum_along(a, b, ny, nz * m, radius);
-            box_sum_along(b, a, nx, ny * nz * m, radius);
-            for (&voxel, mode) in gated.iter().zip(&mut modes) {
-                for (&label, &count) in block.iter().zip(&a[voxel * m..][..m]) {
-                    mode.offer(label, count);
+            window.fill([0; BLOCK]);
+            let mut next_gated = 0;
+            for t in 0..nx + radius {
+                if let Some(gone) = t.checked_sub(span) {
+                    let counts = &ring[(gone % span) * plane..][..plane];
+                    subtract(window.as_flattened_mut(), counts.as_flattened());
+                }
+                if t < nx {
+                    let counts = &mut ring[(t % span) * plane..][..plane];
+                    let slab_labels = &labels[t * plane..][..plane];
+                    window_counts_along_k(slab_labels, &slot_of, nz, radius, &mut along_k);
+                    let (src, dst) = (along_k.as_flattened(), counts.as_flattened_mut());
+                    box_sum_along(src, dst, ny, nz * BLOCK, radius);
+                    add(window.as_flattened_mut(), counts.as_flattened());
+                }
+                let Some(centre) = t.checked_sub(radius) else {
+                    continue;
+                };
+                let slab_end = (centre + 1) * plane;
+                while let Some(&voxel) = gated.get(next_gated).filter(|&&n| n < slab_end) {
+                    let histogram = &window[voxel - centre * plane];
+                    let top = max_count(histogram);
+                    if top > 0 {
+                        // A fold, not `filter().count()`, so that it vectorises.
+                        let ties = histogram.iter().fold(0, |n, &c| n + u16::from(c == top));
+                        let slot = histogram.iter().position(|&c| c == top).unwrap_or(0);
+                        modes[next_gated].merge(top, block[slot], ties > 1);
+                    }
+                    next_gated += 1;
                 }
             }
         }
         modes
+    }
+
+    /// Whether the cube of half-width `r_max` around each voxel holds a non-`U` voxel of
+    /// `v_agg` (a separable dilation): outside it the fallback scan cannot succeed.
+    fn labels_within_reach(&self, v_agg: &LabelVolume) -> Vec<bool> {
+        let [nx, ny, nz] = v_agg.dims();
+        let mut reach: Vec<u16> = v_agg
+            .as_slice()
+            .iter()
+            .map(|&l| u16::from(l != self.unknown))
+            .collect();
+        let mut counts = vec![0u16; reach.len()];
+        for (len, inner) in [(nz, 1), (ny, nz), (nx, ny * nz)] {
+            box_sum_along(&reach, &mut counts, len, inner, self.r_max);
+            for (r, &c) in reach.iter_mut().zip(&counts) {
+                *r = u16::from(c > 0);
+            }
+        }
+        reach.into_iter().map(|r| r > 0).collect()
     }
 
     /// Nearest non-`U` label of `v_agg` around `voxel` within `r_max`.
@@ -602,6 +663,20 @@ impl ModeFilter {
     }
 }
 
+/// Histogram slots per pass of the mode filter: its `u16` counts fill 32-byte vectors.
+const BLOCK: usize = 16;
+/// Slot index of labels outside the current block (counted in a slot nobody reads).
+const SINK: u8 = BLOCK as u8;
+
+/// The largest count of `histogram`. Baseline x86-64 (SSE2) has a signed but no unsigned
+/// 16-bit vector max, so the counts are compared with their top bit flipped.
+fn max_count(histogram: &[u16; BLOCK]) -> u16 {
+    let flipped = histogram
+        .iter()
+        .fold(i16::MIN, |top, &c| top.max((c ^ 0x8000) as i16));
+    flipped as u16 ^ 0x8000
+}
+
 /// Running maximum of a class histogram: a tie flag instead of a tie-break.
 #[derive(Clone, Copy, Debug, Default)]
 struct NeighbourhoodMode {
@@ -611,45 +686,44 @@ struct NeighbourhoodMode {
 }
 
 impl NeighbourhoodMode {
-    fn offer(&mut self, label: u8, count: u16) {
+    /// Folds in the maximum `count > 0` of another block of labels, reached by `label`
+    /// (and by another label too if `tied`).
+    fn merge(&mut self, count: u16, label: u8, tied: bool) {
         if count > self.count {
-            *self = Self {
-                count,
-                label,
-                tied: false,
-            };
-        } else if count == self.count && count > 0 {
+            *self = Self { count, label, tied };
+        } else if count == self.count {
             self.tied = true;
         }
     }
 }
 
-/// Per-class counts of `labels` (`[columns][nz]`) over the window `k - radius ..= k +
-/// radius` of each column, into `dst` (`[columns][nz][m]`); labels without a slot count
-/// nothing, nor does anything outside the column.
+/// Per-slot counts of `labels` (`[columns][nz]`) over the window `k - radius ..= k +
+/// radius` of each column, into `dst` (`[columns][nz]` histograms); labels mapped to
+/// [`SINK`] count nothing, nor does anything outside the column.
 fn window_counts_along_k(
     labels: &[u8],
-    slot_of: &[Option<usize>; 256],
+    slot_of: &[u8; 256],
     nz: usize,
-    m: usize,
     radius: usize,
-    dst: &mut [u16],
+    dst: &mut [[u16; BLOCK]],
 ) {
-    let mut window = vec![0u16; m];
-    for (column, out) in labels.chunks_exact(nz).zip(dst.chunks_exact_mut(nz * m)) {
-        window.fill(0);
+    // Whole-histogram steps (no single-slot stores), so the window stays in registers.
+    let mut one_hot = [[0u16; BLOCK]; BLOCK + 1];
+    for (slot, row) in one_hot.iter_mut().take(BLOCK).enumerate() {
+        row[slot] = 1;
+    }
+    let step = |label: u8| &one_hot[slot_of[label as usize] as usize];
+    for (column, out) in labels.chunks_exact(nz).zip(dst.chunks_exact_mut(nz)) {
+        let mut window = [0u16; BLOCK];
         for t in 0..nz + radius {
-            if let Some(slot) = t
-                .checked_sub(2 * radius + 1)
-                .and_then(|k| slot_of[column[k] as usize])
-            {
-                window[slot] -= 1;
+            if let Some(gone) = t.checked_sub(2 * radius + 1) {
+                subtract(&mut window, step(column[gone]));
             }
-            if let Some(slot) = column.get(t).and_then(|&l| slot_of[l as usize]) {
-                window[slot] += 1;
+            if let Some(&label) = column.get(t) {
+                add(&mut window, step(label));
             }
             if let Some(centre) = t.checked_sub(radius) {
-                out[centre * m..][..m].copy_from_slice(&window);
+                out[centre] = window;
             }
         }
     }
@@ -664,19 +738,29 @@ fn box_sum_along(src: &[u16], dst: &mut [u16], len: usize, inner: usize, radius:
         window.fill(0);
         for t in 0..len + radius {
             if let Some(gone) = t.checked_sub(2 * radius + 1) {
-                for (w, &x) in window.iter_mut().zip(&rows[gone * inner..][..inner]) {
-                    *w -= x;
-                }
+                subtract(&mut window, &rows[gone * inner..][..inner]);
             }
             if t < len {
-                for (w, &x) in window.iter_mut().zip(&rows[t * inner..][..inner]) {
-                    *w += x;
-                }
+                add(&mut window, &rows[t * inner..][..inner]);
             }
             if let Some(centre) = t.checked_sub(radius) {
                 out[centre * inner..][..inner].copy_from_slice(&window);
             }
         }
+    }
+}
+
+/// `acc += x` element-wise.
+fn add(acc: &mut [u16], x: &[u16]) {
+    for (a, &b) in acc.iter_mut().zip(x) {
+        *a += b;
+    }
+}
+
+/// `acc -= x` element-wise.
+fn subtract(acc: &mut [u16], x: &[u16]) {
+    for (a, &b) in acc.iter_mut().zip(x) {
+        *a -= b;
     }
 }
 
@@ -727,10 +811,16 @@ impl ScaledObb {
     /// Voxel index ranges of `grid` that may hold centroids inside: the box's world AABB,
     /// widened by one voxel against rounding and clipped to the grid.
     fn voxel_ranges(&self, grid: &CartesianGrid) -> [Range<usize>; 3] {
-        let m = self.to_world.matrix3;
-        let half = m.x_axis.abs() * self.limit.x
-            + m.y_axis.abs() * self.limit.y
-            + m.z_axis.abs() * self.limit.z;
+        // World half size along axis a: sum_b |R_ab| limit_b, where 0 * inf counts 0.
+        let rotation = self.to_world.matrix3;
+        let half = DVec3::from_array(core::array::from_fn(|a| {
+            (0..3)
+                .map(|b| match rotation.col(b)[a].abs() {
+                    0.0 => 0.0,
+                    weight => weight * self.limit[b],
+                })
+                .sum()
+        }));
         let (lo, hi) = (
             self.to_world.translation - half,
             self.to_world.translation + half,

@@ -132,3 +132,17 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn centroid_lists_follow_linear_order() {
+    let g = CartesianGrid::paper(0.8).unwrap();
+    let list = g.centroids();
+    assert_eq!(list.len(), g.len());
+    for (n, c) in list.iter().enumerate() {
+        assert!((*c - g.centroid(g.unlinear(n))).length() < 1e-12, "voxel {n}");
+    }
+    let p = CylindricalGrid::for_cartesian(&g).unwrap();
+    for (n, c) in p.centroids().iter().enumerate() {
+        assert!((*c - p.centroid(p.unlinear(n))).length() < 1e-12, "polar voxel {n}");
+    }
+}

@@ -4,7 +4,7 @@
 use std::sync::OnceLock;
 
 use lift::{ErView, RawView, View};
-use ocam::glam::{DAffine3, DMat3, DVec3};
+use ocam::glam::{DAffine3, DVec3};
 use ocam::{Equirect, OcamModel, SyntheticPal, SyntheticPalParams, mount_forward, ypr_rotation};
 
 /// A small synthetic PAL (512 x 512, -50..+10 deg, radii 80 and 240 px), built once.
@@ -24,8 +24,10 @@ pub fn pal() -> &'static SyntheticPal {
 
 /// The real 640 x 480 fisheye calibration of the workspace's test data.
 pub fn fisheye() -> OcamModel {
-    OcamModel::parse(include_str!("../../../../tests/data/ocam/fisheye_640x480.txt"))
-        .expect("fisheye calibration")
+    OcamModel::parse(include_str!(
+        "../../../../tests/data/ocam/fisheye_640x480.txt"
+    ))
+    .expect("fisheye calibration")
 }
 
 /// The PAL tilted and offset from the grid origin.
@@ -57,6 +59,5 @@ pub fn er_view(er: Equirect) -> View {
 
 /// `R^T (p - t)`: the grid point in the camera frame, computed without `DAffine3::inverse`.
 pub fn to_camera(pose: DAffine3, p: DVec3) -> DVec3 {
-    let r: DMat3 = pose.matrix3.into();
-    r.transpose() * (p - DVec3::from(pose.translation))
+    pose.matrix3.transpose() * (p - pose.translation)
 }
