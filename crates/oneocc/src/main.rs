@@ -3,9 +3,11 @@
 
 mod demo;
 mod eval_cmd;
+mod gt_cmd;
 mod io;
 mod ocam_cmd;
 mod progress;
+mod sim_cmd;
 mod unwarp_cmd;
 
 use std::process::ExitCode;
@@ -33,6 +35,13 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Render a synthetic PAL annulus, unwarp it and write both PNGs and its calibration.
     Demo(demo::DemoArgs),
+    /// Simulate a synthetic H3O or QuadOcc dataset (seeded, deterministic).
+    Sim(sim_cmd::SimArgs),
+    /// Build ground-truth occupancy volumes from a dataset.
+    Gt {
+        #[command(subcommand)]
+        command: gt_cmd::GtCommand,
+    },
 }
 
 fn main() -> ExitCode {
@@ -42,6 +51,8 @@ fn main() -> ExitCode {
         Command::Unwarp(args) => unwarp_cmd::run(&args),
         Command::Eval(args) => eval_cmd::run(&args),
         Command::Demo(args) => demo::run(&args),
+        Command::Sim(args) => sim_cmd::run(&args),
+        Command::Gt { command } => gt_cmd::run(command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
