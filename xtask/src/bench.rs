@@ -13,12 +13,13 @@ use ocam::{Equirect, OcamModel, Precision, SyntheticPal, SyntheticPalParams, Unw
 const POINTS: usize = 2_000_000;
 const ER_SIZE: (u32, u32) = (1220, 370);
 
-pub fn run(what: &str) -> Result<()> {
+pub fn run(what: &str, rest: &[String]) -> Result<()> {
     match what {
+        "ops" => crate::bench_ops::run(rest),
         "ocam" => bench_ocam(),
         "voxel" => crate::bench_voxel::run(),
         "all" => bench_ocam().and_then(|()| crate::bench_voxel::run()),
-        other => bail!("unknown benchmark {other:?} (have: ocam, voxel, all)"),
+        other => bail!("unknown benchmark {other:?} (have: ocam, voxel, ops, all)"),
     }
 }
 
@@ -154,7 +155,11 @@ fn bench_ocam() -> Result<()> {
 
     // The peer: NumPy, same formulas, same data, same machine, same run.
     let script = root.join("xtask/bench/ocam_numpy.py");
-    let mut args = vec![dir.display().to_string(), calib_path.display().to_string(), pal_calib.display().to_string()];
+    let mut args = vec![
+        dir.display().to_string(),
+        calib_path.display().to_string(),
+        pal_calib.display().to_string(),
+    ];
     args.extend([p.el_min, p.el_max, p.r_inner, p.r_outer].map(|v| v.to_string()));
     let peer = Peer::run(&script, &args)?;
     let field = |key: &str| peer.field(key);
@@ -235,7 +240,11 @@ impl Peer {
     /// Runs `python3 SCRIPT ARGS` (`$PYTHON` overrides the interpreter).
     pub fn run(script: &Path, args: &[String]) -> Result<Self> {
         let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
-        let out = Command::new(&python).arg(script).args(args).output().with_context(|| format!("cannot run {python}"))?;
+        let out = Command::new(&python)
+            .arg(script)
+            .args(args)
+            .output()
+            .with_context(|| format!("cannot run {python}"))?;
         if !out.status.success() {
             bail!(
                 "the NumPy peer {} failed (it needs numpy and scipy: `pip install numpy scipy`):\n{}",
@@ -243,14 +252,20 @@ impl Peer {
                 String::from_utf8_lossy(&out.stderr)
             );
         }
-        Ok(Self { text: String::from_utf8_lossy(&out.stdout).into_owned() })
+        Ok(Self {
+            text: String::from_utf8_lossy(&out.stdout).into_owned(),
+        })
     }
 
     /// The number printed after `key`.
     pub fn field(&self, key: &str) -> Result<f64> {
         self.text
             .lines()
-            .find_map(|l| l.strip_prefix(key).and_then(|v| v.strip_prefix(' ')).and_then(|v| v.trim().parse().ok()))
+            .find_map(|l| {
+                l.strip_prefix(key)
+                    .and_then(|v| v.strip_prefix(' '))
+                    .and_then(|v| v.trim().parse().ok())
+            })
             .with_context(|| format!("peer output lacks {key}:\n{}", self.text))
     }
 }

@@ -73,7 +73,9 @@ pub fn run() -> Result<()> {
     let gate: Vec<bool> = v_agg.as_slice().iter().map(|&l| l == UNKNOWN).collect();
     let filter = ModeFilter::default();
     let mut refined = v_agg.clone();
-    let mode_ms = median_ms(9, || refined = filter.apply(&v_agg, &gate).expect("gate sized"));
+    let mode_ms = median_ms(9, || {
+        refined = filter.apply(&v_agg, &gate).expect("gate sized")
+    });
     std::fs::write(dir.join("mode_in.npy"), npy::write_label_volume(&v_agg))?;
     std::fs::write(dir.join("mode_rust.npy"), npy::write_label_volume(&refined))?;
 
@@ -94,8 +96,25 @@ pub fn run() -> Result<()> {
 
     // Metrics over 1,000 64x64x8 frames (H3O labels, 5% ignored, 70% correct).
     let (frames, n) = (1000usize, 64 * 64 * 8);
-    let gt_all: Vec<u8> = (0..frames * n).map(|_| if rng.below(20) == 0 { UNKNOWN } else { rng.below(11) as u8 }).collect();
-    let pred_all: Vec<u8> = gt_all.iter().map(|&g| if g != UNKNOWN && rng.below(10) < 7 { g } else { rng.below(11) as u8 }).collect();
+    let gt_all: Vec<u8> = (0..frames * n)
+        .map(|_| {
+            if rng.below(20) == 0 {
+                UNKNOWN
+            } else {
+                rng.below(11) as u8
+            }
+        })
+        .collect();
+    let pred_all: Vec<u8> = gt_all
+        .iter()
+        .map(|&g| {
+            if g != UNKNOWN && rng.below(10) < 7 {
+                g
+            } else {
+                rng.below(11) as u8
+            }
+        })
+        .collect();
     let mut confusion = Confusion::new(11);
     let metrics_1t = median_ms(5, || {
         confusion = Confusion::new(11);
@@ -119,13 +138,26 @@ pub fn run() -> Result<()> {
                     })
                 })
                 .collect();
-            handles.into_iter().map(|h| h.join().expect("metrics thread")).collect()
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("metrics thread"))
+                .collect()
         });
         confusion = Confusion::new(11);
         parts.iter().for_each(|c| confusion.merge(c));
     });
-    write_npy(&dir.join("metrics_gt.npy"), "|u1", &[frames, 64, 64, 8], &gt_all)?;
-    write_npy(&dir.join("metrics_pred.npy"), "|u1", &[frames, 64, 64, 8], &pred_all)?;
+    write_npy(
+        &dir.join("metrics_gt.npy"),
+        "|u1",
+        &[frames, 64, 64, 8],
+        &gt_all,
+    )?;
+    write_npy(
+        &dir.join("metrics_pred.npy"),
+        "|u1",
+        &[frames, 64, 64, 8],
+        &pred_all,
+    )?;
     let scores = confusion.scores();
 
     // Projection tables: levels 0..3 of the 64x64x8 Cartesian and 32x128x8 polar grids into a
@@ -140,18 +172,60 @@ pub fn run() -> Result<()> {
         first = c[0].samples[0].positions.clone();
         std::hint::black_box(p);
     });
-    let first_bytes: Vec<u8> = first.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-    write_npy(&dir.join("tables_rust.npy"), "<f4", &[first.len(), 2], &first_bytes)?;
+    let first_bytes: Vec<u8> = first
+        .iter()
+        .flatten()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    write_npy(
+        &dir.join("tables_rust.npy"),
+        "<f4",
+        &[first.len(), 2],
+        &first_bytes,
+    )?;
 
-    let peer = Peer::run(&root.join("xtask/bench/voxel_numpy.py"), &[dir.display().to_string()])?;
-    println!("voxel benchmark ({threads} cores; median of runs; NumPy/SciPy peer run in the same command)");
-    println!("{:<58} {:>10} {:>10} {:>9}", "case", "Rust ms", "peer ms", "ratio");
-    let row = |name: &str, ms: f64, peer_ms: f64| println!("{name:<58} {ms:>10.2} {peer_ms:>10.2} {:>8.1}x", peer_ms / ms);
-    row("gated mode filter 128x128x16, k=5, r_max=5", mode_ms, peer.field("mode_ms")?);
-    row("small-component cleanup 128x128x16 (6-conn, < 8)", cc_ms, peer.field("cc_ms")?);
-    row("projection tables, 3 levels x 2 grids x 3 scales, ER 1024x512", tables_ms, peer.field("tables_ms")?);
-    row("metrics, 1000 x 64x64x8 frames, 1 thread", metrics_1t, peer.field("metrics_ms")?);
-    row(&format!("metrics, 1000 x 64x64x8 frames, {threads} threads"), metrics_par, peer.field("metrics_ms")?);
+    let peer = Peer::run(
+        &root.join("xtask/bench/voxel_numpy.py"),
+        &[dir.display().to_string()],
+    )?;
+    println!(
+        "voxel benchmark ({threads} cores; median of runs; NumPy/SciPy peer run in the same command)"
+    );
+    println!(
+        "{:<58} {:>10} {:>10} {:>9}",
+        "case", "Rust ms", "peer ms", "ratio"
+    );
+    let row = |name: &str, ms: f64, peer_ms: f64| {
+        println!(
+            "{name:<58} {ms:>10.2} {peer_ms:>10.2} {:>8.1}x",
+            peer_ms / ms
+        )
+    };
+    row(
+        "gated mode filter 128x128x16, k=5, r_max=5",
+        mode_ms,
+        peer.field("mode_ms")?,
+    );
+    row(
+        "small-component cleanup 128x128x16 (6-conn, < 8)",
+        cc_ms,
+        peer.field("cc_ms")?,
+    );
+    row(
+        "projection tables, 3 levels x 2 grids x 3 scales, ER 1024x512",
+        tables_ms,
+        peer.field("tables_ms")?,
+    );
+    row(
+        "metrics, 1000 x 64x64x8 frames, 1 thread",
+        metrics_1t,
+        peer.field("metrics_ms")?,
+    );
+    row(
+        &format!("metrics, 1000 x 64x64x8 frames, {threads} threads"),
+        metrics_par,
+        peer.field("metrics_ms")?,
+    );
     println!(
         "agreement: mode filter {:.4}% of voxels equal (ties among equidistant fallback neighbours may differ), cleanup {:.4}% equal, tables max |Rust - NumPy| {:.1e} feature px, mIoU Rust {:.6} vs NumPy {:.6}",
         100.0 * peer.field("mode_equal_fraction")?,
@@ -160,7 +234,10 @@ pub fn run() -> Result<()> {
         scores.miou.unwrap_or(f64::NAN),
         peer.field("metrics_miou")?,
     );
-    if peer.field("cc_equal_fraction")? < 1.0 || peer.field("tables_max_diff")? > 1e-3 || (scores.miou.unwrap_or(0.0) - peer.field("metrics_miou")?).abs() > 1e-9 {
+    if peer.field("cc_equal_fraction")? < 1.0
+        || peer.field("tables_max_diff")? > 1e-3
+        || (scores.miou.unwrap_or(0.0) - peer.field("metrics_miou")?).abs() > 1e-9
+    {
         anyhow::bail!("Rust and the peer disagree: the benchmark compares different functions");
     }
     Ok(())

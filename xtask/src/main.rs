@@ -1,14 +1,19 @@
 //! `cargo xtask`: the project's automation (matklad's xtask pattern). CI calls only these, so
 //! what CI checks is what a developer can run.
 //!
-//! - `cargo xtask test`: the whole test suite in release, then the no_std check.
+//! - `cargo xtask test`: the whole test suite in release, the no_std check, then the
+//!   cross-backend conformance (reference vs CPU vs Vulkan; Vulkan on lavapipe in CI).
 //! - `cargo xtask no-std`: links every no_std crate into a `#![no_std]` staticlib with its own
 //!   `#[panic_handler]`; std sneaking in fails with a duplicate `panic_impl`.
-//! - `cargo xtask bench [ocam | voxel | all]`: throughput beside NumPy/SciPy peers run in the
-//!   same command, with ratios.
+//! - `cargo xtask conformance [--backend NAME] [--op NAME]`: every op of the backend seam
+//!   against the reference, per backend.
+//! - `cargo xtask bench [ocam | voxel | ops | all]`: throughput beside NumPy/SciPy (ops:
+//!   onnxruntime / PyTorch) peers run in the same command, with ratios.
 
 mod bench;
+mod bench_ops;
 mod bench_voxel;
+mod conformance;
 mod nostd;
 
 use std::path::{Path, PathBuf};
@@ -23,17 +28,22 @@ fn main() {
     }
 }
 
-const USAGE: &str = "usage: cargo xtask <test | no-std | bench [ocam | voxel | all]>";
+const USAGE: &str = "usage: cargo xtask <test | no-std | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | all]>";
 
 fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args.first().map(String::as_str) {
         Some("test") => {
             cargo(&["test", "--workspace", "--release"])?;
-            nostd::check_all()
+            nostd::check_all()?;
+            conformance::run(&[])
         }
         Some("no-std") => nostd::check_all(),
-        Some("bench") => bench::run(args.get(1).map(String::as_str).unwrap_or("ocam")),
+        Some("conformance") => conformance::run(&args[1..]),
+        Some("bench") => bench::run(
+            args.get(1).map(String::as_str).unwrap_or("ocam"),
+            args.get(2..).unwrap_or_default(),
+        ),
         _ => bail!("{USAGE}"),
     }
 }

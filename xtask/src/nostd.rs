@@ -19,11 +19,12 @@ struct NoStdCrate {
     usage: &'static str,
 }
 
-const CRATES: &[NoStdCrate] = &[NoStdCrate {
-    name: "ocam",
-    path: "crates/ocam",
-    probe_deps: &[],
-    usage: r##"
+const CRATES: &[NoStdCrate] = &[
+    NoStdCrate {
+        name: "ocam",
+        path: "crates/ocam",
+        probe_deps: &[],
+        usage: r##"
     let text = "#\n\n2 -100.0 0.0\n\n#\n\n2 100.0 60.0\n\n#\n\n4.5 5.5\n\n#\n\n1.0 0.0 0.0\n\n#\n\n10 12\n\n";
     let Ok(model) = ocam::OcamModel::parse(text) else { return -1.0 };
     let px = model.world2cam(ocam::glam::DVec3::new(x, 0.2, -1.0));
@@ -35,11 +36,12 @@ const CRATES: &[NoStdCrate] = &[NoStdCrate {
     let s = model.to_calib_string(ocam::Precision::RoundTrip);
     px[0] + exact[1] + uv.x + map.valid().len() as f64 + fit + s.len() as f64 + ocam::atan_fast(x)
 "##,
-}, NoStdCrate {
-    name: "voxel",
-    path: "crates/voxel",
-    probe_deps: &[],
-    usage: r##"
+    },
+    NoStdCrate {
+        name: "voxel",
+        path: "crates/voxel",
+        probe_deps: &[],
+        usage: r##"
     let Ok(grid) = voxel::CartesianGrid::paper(0.4) else { return -1.0 };
     let Ok(polar) = voxel::CylindricalGrid::for_cartesian(&grid) else { return -2.0 };
     let j = polar.cross_index(&grid);
@@ -57,11 +59,12 @@ const CRATES: &[NoStdCrate] = &[NoStdCrate {
 fn ocam_free_point(x: f64) -> glam::DVec3 {
     glam::DVec3::new(x, 0.5, 0.0)
 "##,
-}, NoStdCrate {
-    name: "lift",
-    path: "crates/lift",
-    probe_deps: &["ocam", "voxel"],
-    usage: r##"
+    },
+    NoStdCrate {
+        name: "lift",
+        path: "crates/lift",
+        probe_deps: &["ocam", "voxel", "tensor"],
+        usage: r##"
     let Ok(er) = ocam::Equirect::full_sphere(64, 32) else { return -1.0 };
     let view = lift::View::from(lift::ErView::new(er));
     let Ok(grid) = voxel::CartesianGrid::paper(1.6) else { return -2.0 };
@@ -71,7 +74,54 @@ fn ocam_free_point(x: f64) -> glam::DVec3 {
     let crop = tables[0].table.crop_fov(core::f64::consts::PI).map(|t| t.visible()).unwrap_or(0);
     noisy.positions()[0].x + tables[0].samples[1].positions[0][0] as f64 + crop as f64 + x
 "##,
-}];
+    },
+    NoStdCrate {
+        name: "tensor",
+        path: "crates/tensor",
+        probe_deps: &[],
+        usage: r##"
+    use tensor::Backend;
+    let mut b = tensor::Reference;
+    let Ok(shape) = tensor::Shape::new(&[2, 3]) else { return -1.0 };
+    let Ok(t) = b.upload_f32(shape, &[x as f32, 1.0, 2.0, 3.0, 4.0, 5.0]) else { return -2.0 };
+    b.to_vec_f32(&t).map(|v| f64::from(v[0])).unwrap_or(-3.0)
+"##,
+    },
+    NoStdCrate {
+        name: "nn2d",
+        path: "crates/nn2d",
+        probe_deps: &["tensor"],
+        usage: r##"
+    use nn2d::Ops2d;
+    use tensor::Backend;
+    let mut b = tensor::Reference;
+    let (Ok(xs), Ok(ws)) = (tensor::Shape::new(&[2, 2, 3]), tensor::Shape::new(&[3, 2])) else { return -1.0 };
+    let (Ok(xt), Ok(wt)) = (b.upload_f32(xs, &[x as f32; 12]), b.upload_f32(ws, &[0.5; 6])) else { return -2.0 };
+    let p = nn2d::PointwiseParams { act: nn2d::Activation::Gelu };
+    let Ok(os) = p.output_shape(xs, ws, None) else { return -3.0 };
+    let Ok(mut out) = b.alloc(tensor::DType::F32, os) else { return -4.0 };
+    if b.pointwise(&xt, &wt, None, &mut out, &p).is_err() { return -5.0 }
+    b.to_vec_f32(&out).map(|v| f64::from(v[0])).unwrap_or(-6.0)
+"##,
+    },
+    NoStdCrate {
+        name: "decoder",
+        path: "crates/decoder",
+        probe_deps: &["tensor", "nn2d"],
+        usage: r##"
+    use decoder::Ops3d;
+    use tensor::Backend;
+    let mut b = tensor::Reference;
+    let (Ok(xs), Ok(ws)) = (tensor::Shape::new(&[3, 3, 3, 2]), tensor::Shape::new(&[3, 3, 3, 2])) else { return -1.0 };
+    let (Ok(xt), Ok(wt)) = (b.upload_f32(xs, &[x as f32; 54]), b.upload_f32(ws, &[0.1; 54])) else { return -2.0 };
+    let p = decoder::DepthwiseConv3dParams { kernel: 3, stride: 1, padding: 1, act: nn2d::Activation::Identity };
+    let Ok(os) = p.output_shape(xs, ws, None) else { return -3.0 };
+    let Ok(mut out) = b.alloc(tensor::DType::F32, os) else { return -4.0 };
+    if b.depthwise_conv3d(&xt, &wt, None, &mut out, &p).is_err() { return -5.0 }
+    b.to_vec_f32(&out).map(|v| f64::from(v[13])).unwrap_or(-6.0)
+"##,
+    },
+];
 
 fn probe_source(usage: &str) -> String {
     format!(
@@ -146,7 +196,10 @@ panic = "abort"
         probe_deps = krate
             .probe_deps
             .iter()
-            .map(|d| format!("{d} = {{ path = {:?}, default-features = false }}\n", root.join("crates").join(d)))
+            .map(|d| format!(
+                "{d} = {{ path = {:?}, default-features = false }}\n",
+                root.join("crates").join(d)
+            ))
             .collect::<String>(),
     );
     write_if_changed(&dir.join("Cargo.toml"), &manifest)?;

@@ -28,6 +28,7 @@ extern crate alloc;
 extern crate std;
 
 mod error;
+pub mod flosp;
 mod math;
 mod noise;
 mod tables;

@@ -88,7 +88,11 @@ impl ProjectionTable {
             View::Er(er) => {
                 er.equirect().pixels(pts, pos, msk);
                 for o in pos.iter_mut() {
-                    *o = if o.is_nan() { DVec2::ZERO } else { view.clip(*o) };
+                    *o = if o.is_nan() {
+                        DVec2::ZERO
+                    } else {
+                        view.clip(*o)
+                    };
                 }
             }
             View::Raw(_) => {

@@ -63,7 +63,6 @@ impl ErView {
     }
 }
 
-
 /// A raw camera view: an OCam/Taylor model placed in the grid frame by `T_grid<-cam`, with an
 /// optional annulus `[r_inner, r_outer]` (sensor radius, pixels) outside which the image is
 /// black (a PAL).

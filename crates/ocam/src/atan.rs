@@ -35,8 +35,20 @@ pub fn atan_fast(x: f64) -> f64 {
 fn atan_of_ratio(n: f64, d: f64) -> f64 {
     let big = n > T3P8 * d;
     let mid = n > 0.66 * d;
-    let num = if big { -d } else if mid { n - d } else { n };
-    let den = if big { n } else if mid { n + d } else { d };
+    let num = if big {
+        -d
+    } else if mid {
+        n - d
+    } else {
+        n
+    };
+    let den = if big {
+        n
+    } else if mid {
+        n + d
+    } else {
+        d
+    };
     let t = num / den;
     let base = if big {
         core::f64::consts::FRAC_PI_2 + MOREBITS
@@ -58,12 +70,24 @@ fn atan_of_ratio(n: f64, d: f64) -> f64 {
 pub fn atan2_fast(y: f64, x: f64) -> f64 {
     // atan(|y| / |x|) without forming the quotient first, then the quadrant.
     let t = atan_of_ratio(y.abs(), x.abs());
-    let t = if x.is_sign_negative() { core::f64::consts::PI - t } else { t };
+    let t = if x.is_sign_negative() {
+        core::f64::consts::PI - t
+    } else {
+        t
+    };
     let r = if y.is_sign_negative() { -t } else { t };
     // The origin: |y| / |x| is 0 / 0. Its angle is a signed 0 or a signed pi.
     if x == 0.0 && y == 0.0 {
-        let zero_or_pi = if x.is_sign_negative() { core::f64::consts::PI } else { 0.0 };
-        if y.is_sign_negative() { -zero_or_pi } else { zero_or_pi }
+        let zero_or_pi = if x.is_sign_negative() {
+            core::f64::consts::PI
+        } else {
+            0.0
+        };
+        if y.is_sign_negative() {
+            -zero_or_pi
+        } else {
+            zero_or_pi
+        }
     } else {
         r
     }

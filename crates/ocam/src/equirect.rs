@@ -196,17 +196,31 @@ impl Equirect {
 
     /// Both forms over a slice: `out[i]` is [`Equirect::pixel_unbanded`] of `dirs[i]` (NaN for
     /// the zero vector) and `in_band[i]` whether [`Equirect::pixel`] is `Some`. Branch-free,
-    /// so the compiler vectorises it; on x86-64 with `std` it uses AVX2 when present.
+    /// so the compiler vectorises it; on x86-64 with `std` it uses AVX-512 or AVX2 when present.
     ///
     /// # Panics
     /// If the three slices differ in length.
     pub fn pixels(&self, dirs: &[DVec3], out: &mut [DVec2], in_band: &mut [bool]) {
-        assert!(dirs.len() == out.len() && dirs.len() == in_band.len(), "Equirect::pixels: length mismatch");
+        assert!(
+            dirs.len() == out.len() && dirs.len() == in_band.len(),
+            "Equirect::pixels: length mismatch"
+        );
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F is present, checked just above.
+            return unsafe { self.pixels_avx512(dirs, out, in_band) };
+        }
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 is present, checked just above.
             return unsafe { self.pixels_avx2(dirs, out, in_band) };
         }
+        self.pixels_portable(dirs, out, in_band);
+    }
+
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pixels_avx512(&self, dirs: &[DVec3], out: &mut [DVec2], in_band: &mut [bool]) {
         self.pixels_portable(dirs, out, in_band);
     }
 
@@ -320,7 +334,12 @@ mod tests {
                 let t = f64::from(i) * 0.731;
                 DVec3::new(t.cos(), (1.3 * t).sin(), (0.7 * t).sin() * 1.5)
             })
-            .chain([DVec3::ZERO, -DVec3::X, DVec3::Z, DVec3::new(-1.0, -0.0, 0.0)])
+            .chain([
+                DVec3::ZERO,
+                -DVec3::X,
+                DVec3::Z,
+                DVec3::new(-1.0, -0.0, 0.0),
+            ])
             .collect();
         for er in [
             Equirect::full_sphere(1024, 512).unwrap(),

@@ -37,7 +37,7 @@ mod unwarp;
 #[cfg(feature = "std")]
 mod host;
 
-pub use atan::{atan2_fast, atan_fast};
+pub use atan::{atan_fast, atan2_fast};
 pub use calib::{CalibError, CalibErrorKind, MAX_POLY_LEN, Precision, Section as CalibSection};
 #[cfg(feature = "std")]
 pub use calib::{LoadError, LoadErrorSource};

@@ -461,17 +461,28 @@ impl OcamModel {
     }
 
     /// [`OcamModel::world2cam`] over a slice (`out[i] = world2cam(points[i])`), written so
-    /// that the compiler vectorises it; on x86-64 with `std` it uses AVX2 when present.
+    /// that the compiler vectorises it; on x86-64 with `std` it uses AVX-512 or AVX2 when present.
     ///
     /// # Panics
     /// If `points` and `out` have different lengths.
     pub fn world2cam_batch(&self, points: &[DVec3], out: &mut [[f64; 2]]) {
         assert_eq!(points.len(), out.len(), "world2cam_batch: length mismatch");
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F is present, checked just above.
+            return unsafe { self.world2cam_batch_avx512(points, out) };
+        }
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 is present, checked just above.
             return unsafe { self.world2cam_batch_avx2(points, out) };
         }
+        self.world2cam_batch_portable(points, out);
+    }
+
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn world2cam_batch_avx512(&self, points: &[DVec3], out: &mut [[f64; 2]]) {
         self.world2cam_batch_portable(points, out);
     }
 

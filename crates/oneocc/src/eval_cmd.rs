@@ -71,12 +71,14 @@ fn parse_dims(text: &str) -> Result<[usize; 3], String> {
         .map(|t| t.parse().ok().filter(|&n| n > 0))
         .collect::<Option<_>>()
         .ok_or_else(|| format!("{text:?} is not NXxNYxNZ"))?;
-    dims.try_into().map_err(|_| format!("{text:?} is not NXxNYxNZ"))
+    dims.try_into()
+        .map_err(|_| format!("{text:?} is not NXxNYxNZ"))
 }
 
 /// The `.npy` file names in `dir`.
 fn npy_names(dir: &Path) -> Result<BTreeSet<String>> {
-    let entries = std::fs::read_dir(dir).with_context(|| format!("{}: cannot list the folder", dir.display()))?;
+    let entries = std::fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot list the folder", dir.display()))?;
     let mut names = BTreeSet::new();
     for entry in entries {
         let entry = entry.with_context(|| format!("{}: cannot list the folder", dir.display()))?;
@@ -94,7 +96,12 @@ fn grid_of(args: &EvalArgs) -> Result<CartesianGrid> {
     let grid = CartesianGrid::new(DVec3::new(x0, y0, z0), DVec3::new(x1, y1, z1), voxel)
         .with_context(|| format!("bad --bounds {:?}", args.bounds))?;
     if grid.dims() != args.grid {
-        bail!("--grid {:?} does not give cubic voxels over --bounds {:?} (voxel {voxel} m gives {:?})", args.grid, args.bounds, grid.dims());
+        bail!(
+            "--grid {:?} does not give cubic voxels over --bounds {:?} (voxel {voxel} m gives {:?})",
+            args.grid,
+            args.bounds,
+            grid.dims()
+        );
     }
     Ok(grid)
 }
@@ -113,10 +120,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let grid = grid_of(args)?;
     let (pred_names, gt_names) = (npy_names(&args.pred)?, npy_names(&args.gt)?);
     if let Some(name) = gt_names.difference(&pred_names).next() {
-        bail!("{}: no prediction for this ground truth (expected {})", args.gt.join(name).display(), args.pred.join(name).display());
+        bail!(
+            "{}: no prediction for this ground truth (expected {})",
+            args.gt.join(name).display(),
+            args.pred.join(name).display()
+        );
     }
     if let Some(name) = pred_names.difference(&gt_names).next() {
-        bail!("{}: no ground truth for this prediction (expected {})", args.pred.join(name).display(), args.gt.join(name).display());
+        bail!(
+            "{}: no ground truth for this prediction (expected {})",
+            args.pred.join(name).display(),
+            args.gt.join(name).display()
+        );
     }
     if gt_names.is_empty() {
         bail!("{}: no .npy volumes to evaluate", args.gt.display());
@@ -139,7 +154,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let gt = npy::load(&gt_path, npy::read_label_volume)?;
         for (path, dims) in [(&pred_path, pred.dims()), (&gt_path, gt.dims())] {
             if dims != grid.dims() {
-                bail!("{}: volume is {dims:?}, the grid is {:?} (--grid)", path.display(), grid.dims());
+                bail!(
+                    "{}: volume is {dims:?}, the grid is {:?} (--grid)",
+                    path.display(),
+                    grid.dims()
+                );
             }
         }
         confusion
@@ -150,8 +169,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let scores = confusion.scores();
     print_table(classes, &scores, gt_names.len(), args);
     if let Some(path) = &args.json {
-        let per_class: serde_json::Map<String, serde_json::Value> =
-            classes.names[1..].iter().zip(&scores.per_class_iou).map(|(n, v)| (n.to_string(), json!(v))).collect();
+        let per_class: serde_json::Map<String, serde_json::Value> = classes.names[1..]
+            .iter()
+            .zip(&scores.per_class_iou)
+            .map(|(n, v)| (n.to_string(), json!(v)))
+            .collect();
         let mut doc = json!({
             "precision": scores.precision,
             "recall": scores.recall,
@@ -169,7 +191,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             doc["aet"] = json!(metrics::aet(miou, fps));
         }
         let text = serde_json::to_string_pretty(&doc)? + "\n";
-        ocam::write_atomic(path, text.as_bytes()).with_context(|| format!("{}: cannot write", path.display()))?;
+        ocam::write_atomic(path, text.as_bytes())
+            .with_context(|| format!("{}: cannot write", path.display()))?;
     }
     Ok(())
 }
@@ -182,9 +205,17 @@ fn print_table(classes: &ClassSet, s: &Scores, frames: usize, args: &EvalArgs) {
     let mut row = vec![fmt(s.precision), fmt(s.recall), fmt(s.iou)];
     row.extend(s.per_class_iou.iter().map(|v| fmt(*v)));
     row.push(fmt(s.miou));
-    let widths: Vec<usize> = head.iter().zip(&row).map(|(h, r)| h.len().max(r.len())).collect();
+    let widths: Vec<usize> = head
+        .iter()
+        .zip(&row)
+        .map(|(h, r)| h.len().max(r.len()))
+        .collect();
     let line = |cells: &[String]| {
-        let cells: Vec<String> = cells.iter().zip(&widths).map(|(c, w)| format!("{c:>w$}")).collect();
+        let cells: Vec<String> = cells
+            .iter()
+            .zip(&widths)
+            .map(|(c, w)| format!("{c:>w$}"))
+            .collect();
         format!("| {} |", cells.join(" | "))
     };
     println!(
@@ -196,9 +227,19 @@ fn print_table(classes: &ClassSet, s: &Scores, frames: usize, args: &EvalArgs) {
         args.grid.map(|n| n.to_string()).join("x")
     );
     println!("{}", line(&head));
-    println!("|{}|", widths.iter().map(|w| "-".repeat(w + 2)).collect::<Vec<_>>().join("|"));
+    println!(
+        "|{}|",
+        widths
+            .iter()
+            .map(|w| "-".repeat(w + 2))
+            .collect::<Vec<_>>()
+            .join("|")
+    );
     println!("{}", line(&row));
     if let (Some(fps), Some(miou)) = (args.fps, s.miou) {
-        println!("AET = mIoU x FPS = {miou:.2} x {fps} = {:.1}", metrics::aet(miou, fps));
+        println!(
+            "AET = mIoU x FPS = {miou:.2} x {fps} = {:.1}",
+            metrics::aet(miou, fps)
+        );
     }
 }

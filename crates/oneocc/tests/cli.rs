@@ -337,11 +337,28 @@ fn eval_scores_folders_and_writes_json() {
     write_volume(&pred.join("b.npy"), [64, 64, 8], vec![0; n]);
     write_volume(&gt.join("b.npy"), [64, 64, 8], b_gt);
     let json = dir.join("m.json");
-    let out = oneocc(&["eval", "--pred", pred.to_str().unwrap(), "--gt", gt.to_str().unwrap(), "--classes", "h3o", "--json", json.to_str().unwrap()], "");
+    let out = oneocc(
+        &[
+            "eval",
+            "--pred",
+            pred.to_str().unwrap(),
+            "--gt",
+            gt.to_str().unwrap(),
+            "--classes",
+            "h3o",
+            "--json",
+            json.to_str().unwrap(),
+        ],
+        "",
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("| road |") || stdout.contains("road"), "{stdout}");
-    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(
+        stdout.contains("| road |") || stdout.contains("road"),
+        "{stdout}"
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     // Completion: all occupied voxels of frame a are TP (car counts as occupied): P = R = IoU = 100.
     assert_eq!(doc["precision"], 100.0);
     assert_eq!(doc["iou"], 100.0);
@@ -353,9 +370,25 @@ fn eval_scores_folders_and_writes_json() {
     assert!((doc["miou"].as_f64().unwrap() - road / 2.0).abs() < 1e-9);
     assert_eq!(doc["frames"], 2);
     // The near range keeps only |x|, |y| <= 3.2 m: voxel 0 (a corner) drops out -> road 100.
-    let out = oneocc(&["eval", "--pred", pred.to_str().unwrap(), "--gt", gt.to_str().unwrap(), "--classes", "h3o", "--range", "near", "--json", json.to_str().unwrap()], "");
+    let out = oneocc(
+        &[
+            "eval",
+            "--pred",
+            pred.to_str().unwrap(),
+            "--gt",
+            gt.to_str().unwrap(),
+            "--classes",
+            "h3o",
+            "--range",
+            "near",
+            "--json",
+            json.to_str().unwrap(),
+        ],
+        "",
+    );
     assert!(out.status.success(), "{}", stderr(&out));
-    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(doc["per_class_iou"]["road"], 100.0);
 }
 
@@ -367,21 +400,51 @@ fn eval_names_the_missing_partner_and_bad_files() {
     std::fs::create_dir_all(&gt).unwrap();
     write_volume(&gt.join("000001.npy"), [64, 64, 8], vec![0; 64 * 64 * 8]);
     let json = dir.join("m.json");
-    let args = ["eval", "--pred", pred.to_str().unwrap(), "--gt", gt.to_str().unwrap(), "--classes", "quadocc", "--json", json.to_str().unwrap()];
+    let args = [
+        "eval",
+        "--pred",
+        pred.to_str().unwrap(),
+        "--gt",
+        gt.to_str().unwrap(),
+        "--classes",
+        "quadocc",
+        "--json",
+        json.to_str().unwrap(),
+    ];
     let out = oneocc(&args, "");
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("gt/000001.npy: no prediction for this ground truth"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("gt/000001.npy: no prediction for this ground truth"),
+        "{}",
+        stderr(&out)
+    );
     write_volume(&pred.join("000001.npy"), [32, 32, 4], vec![0; 32 * 32 * 4]);
     let out = oneocc(&args, "");
-    assert!(stderr(&out).contains("pred/000001.npy: volume is [32, 32, 4], the grid is [64, 64, 8]"), "{}", stderr(&out));
-    std::fs::write(pred.join("000001.npy"), b"\x93NUMPY\x01\x00\x40\x00{'descr': '|u1',").unwrap();
+    assert!(
+        stderr(&out).contains("pred/000001.npy: volume is [32, 32, 4], the grid is [64, 64, 8]"),
+        "{}",
+        stderr(&out)
+    );
+    std::fs::write(
+        pred.join("000001.npy"),
+        b"\x93NUMPY\x01\x00\x40\x00{'descr': '|u1',",
+    )
+    .unwrap();
     let out = oneocc(&args, "");
-    assert!(stderr(&out).contains("pred/000001.npy: file ends inside the .npy header"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("pred/000001.npy: file ends inside the .npy header"),
+        "{}",
+        stderr(&out)
+    );
     // QuadOcc has 7 labels: a label 9 in a prediction is an error naming both files.
     let mut bad = vec![0u8; 64 * 64 * 8];
     bad[3] = 9;
     write_volume(&pred.join("000001.npy"), [64, 64, 8], bad);
     let out = oneocc(&args, "");
-    assert!(stderr(&out).contains("prediction holds label 9"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("prediction holds label 9"),
+        "{}",
+        stderr(&out)
+    );
     assert!(!json.exists(), "no JSON after a failed evaluation");
 }

@@ -29,15 +29,43 @@ impl ClassSet {
 /// QuadOcc: empty, vehicle, pedestrian, road, building, vegetation, terrain.
 pub const QUADOCC: ClassSet = ClassSet {
     name: "quadocc",
-    names: &["empty", "vehicle", "pedestrian", "road", "building", "vegetation", "terrain"],
-    palette: &[[0, 0, 0], [0, 0, 142], [220, 20, 60], [128, 64, 128], [70, 70, 70], [107, 142, 35], [152, 251, 152]],
+    names: &[
+        "empty",
+        "vehicle",
+        "pedestrian",
+        "road",
+        "building",
+        "vegetation",
+        "terrain",
+    ],
+    palette: &[
+        [0, 0, 0],
+        [0, 0, 142],
+        [220, 20, 60],
+        [128, 64, 128],
+        [70, 70, 70],
+        [107, 142, 35],
+        [152, 251, 152],
+    ],
 };
 
 /// Human360Occ: empty, road, sidewalk, building, vegetation, car, truck, bus, two-wheeler,
 /// person, pole.
 pub const H3O: ClassSet = ClassSet {
     name: "h3o",
-    names: &["empty", "road", "sidewalk", "building", "vegetation", "car", "truck", "bus", "two-wheeler", "person", "pole"],
+    names: &[
+        "empty",
+        "road",
+        "sidewalk",
+        "building",
+        "vegetation",
+        "car",
+        "truck",
+        "bus",
+        "two-wheeler",
+        "person",
+        "pole",
+    ],
     palette: &[
         [0, 0, 0],
         [128, 64, 128],

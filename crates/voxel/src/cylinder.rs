@@ -33,17 +33,32 @@ impl CylindricalGrid {
         if z_min >= z_max {
             return Err(GridError::EmptyBounds);
         }
-        Ok(Self { rho_max, z_min, z_max, dims })
+        Ok(Self {
+            rho_max,
+            z_min,
+            z_max,
+            dims,
+        })
     }
 
     /// The SPEC default for a Cartesian grid: `32 x 128` (rho, phi) bins with
     /// `rho_max = max(|x|, |y| bound) * sqrt(2)` (12.8 sqrt 2 for the paper's bounds, so the
     /// whole square footprint is covered) and exactly the Cartesian z bins.
     pub fn for_cartesian(cart: &CartesianGrid) -> Result<Self, GridError> {
-        let half = cart.min().x.abs().max(cart.max().x.abs()).max(cart.min().y.abs()).max(cart.max().y.abs());
+        let half = cart
+            .min()
+            .x
+            .abs()
+            .max(cart.max().x.abs())
+            .max(cart.min().y.abs())
+            .max(cart.max().y.abs());
         let nz = cart.dims()[2];
         let z_min = cart.min().z;
-        Self::new(half * sqrt(2.0), [z_min, z_min + nz as f64 * cart.voxel_size()], [32, 128, nz])
+        Self::new(
+            half * sqrt(2.0),
+            [z_min, z_min + nz as f64 * cart.voxel_size()],
+            [32, 128, nz],
+        )
     }
 
     /// `[N_rho, N_phi, N_z]`.
@@ -79,9 +94,15 @@ impl CylindricalGrid {
     pub fn level(&self, l: u32) -> Result<Self, GridError> {
         let f = 1usize.checked_shl(l).unwrap_or(0);
         if f == 0 || self.dims.iter().any(|&n| n % f != 0) {
-            return Err(GridError::LevelNotDivisible { level: l, dims: self.dims });
+            return Err(GridError::LevelNotDivisible {
+                level: l,
+                dims: self.dims,
+            });
         }
-        Ok(Self { dims: self.dims.map(|n| n / f), ..*self })
+        Ok(Self {
+            dims: self.dims.map(|n| n / f),
+            ..*self
+        })
     }
 
     /// Voxel holding `p`, `None` outside.
@@ -129,12 +150,17 @@ impl CylindricalGrid {
     pub fn centroids(&self) -> Vec<DVec3> {
         let [nr, na, nz] = self.dims;
         let [dr, dp, dz] = self.steps();
-        let rays: Vec<(f64, f64)> = (0..na).map(|a| sin_cos(-PI + (a as f64 + 0.5) * dp)).collect();
+        let rays: Vec<(f64, f64)> = (0..na)
+            .map(|a| sin_cos(-PI + (a as f64 + 0.5) * dp))
+            .collect();
         let mut out = Vec::with_capacity(self.len());
         for r in 0..nr {
             let rho = (r as f64 + 0.5) * dr;
             for &(s, c) in &rays {
-                out.extend((0..nz).map(|k| DVec3::new(rho * c, rho * s, self.z_min + (k as f64 + 0.5) * dz)));
+                out.extend(
+                    (0..nz)
+                        .map(|k| DVec3::new(rho * c, rho * s, self.z_min + (k as f64 + 0.5) * dz)),
+                );
             }
         }
         out
@@ -149,12 +175,22 @@ impl CylindricalGrid {
                     .map_or(CrossIndex::NONE, |v| self.linear(v) as u32)
             })
             .collect();
-        CrossIndex { cart_dims: cart.dims(), polar_dims: self.dims, map }
+        CrossIndex {
+            cart_dims: cart.dims(),
+            polar_dims: self.dims,
+            map,
+        }
     }
 
     /// `J` for levels `0..levels` of both grids (level `l` of `cart` to level `l` of this grid).
-    pub fn cross_indices(&self, cart: &CartesianGrid, levels: u32) -> Result<Vec<CrossIndex>, GridError> {
-        (0..levels).map(|l| Ok(self.level(l)?.cross_index(&cart.level(l)?))).collect()
+    pub fn cross_indices(
+        &self,
+        cart: &CartesianGrid,
+        levels: u32,
+    ) -> Result<Vec<CrossIndex>, GridError> {
+        (0..levels)
+            .map(|l| Ok(self.level(l)?.cross_index(&cart.level(l)?)))
+            .collect()
     }
 }
 
@@ -173,7 +209,11 @@ impl CrossIndex {
     /// Polar voxel of Cartesian voxel `n`, `None` outside the polar grid.
     #[inline]
     pub fn get(&self, n: usize) -> Option<usize> {
-        self.map.get(n).copied().filter(|&v| v != Self::NONE).map(|v| v as usize)
+        self.map
+            .get(n)
+            .copied()
+            .filter(|&v| v != Self::NONE)
+            .map(|v| v as usize)
     }
     /// The raw map (`NONE` for none), one entry per Cartesian voxel: what a gather kernel reads.
     pub fn as_slice(&self) -> &[u32] {

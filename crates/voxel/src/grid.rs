@@ -39,7 +39,11 @@ impl fmt::Display for GridError {
             Self::BadVoxelSize(d) => write!(f, "voxel size {d} must be positive"),
             Self::ZeroDims => write!(f, "the bounds hold no whole voxel on some axis"),
             Self::LevelNotDivisible { level, dims } => {
-                write!(f, "level {level} needs dims {dims:?} divisible by {}", 1u64 << level)
+                write!(
+                    f,
+                    "level {level} needs dims {dims:?} divisible by {}",
+                    1u64 << level
+                )
             }
             Self::BadPolar => write!(f, "polar grid needs rho_max > 0 and positive bin counts"),
         }
@@ -73,17 +77,30 @@ impl CartesianGrid {
             return Err(GridError::EmptyBounds);
         }
         let count = |lo: f64, hi: f64| floor((hi - lo) / voxel + COUNT_EPS) as usize;
-        let dims = [count(min.x, max.x), count(min.y, max.y), count(min.z, max.z)];
+        let dims = [
+            count(min.x, max.x),
+            count(min.y, max.y),
+            count(min.z, max.z),
+        ];
         if dims.contains(&0) {
             return Err(GridError::ZeroDims);
         }
-        Ok(Self { min, max, voxel, dims })
+        Ok(Self {
+            min,
+            max,
+            voxel,
+            dims,
+        })
     }
 
     /// The SPEC default: x, y in [-12.8, 12.8], z in [-2.0, 1.2] m with `voxel` metres
     /// (0.4 gives 64 x 64 x 8, 0.2 gives 128 x 128 x 16).
     pub fn paper(voxel: f64) -> Result<Self, GridError> {
-        Self::new(DVec3::new(-12.8, -12.8, -2.0), DVec3::new(12.8, 12.8, 1.2), voxel)
+        Self::new(
+            DVec3::new(-12.8, -12.8, -2.0),
+            DVec3::new(12.8, 12.8, 1.2),
+            voxel,
+        )
     }
 
     /// Lower bounds.
@@ -120,9 +137,16 @@ impl CartesianGrid {
     pub fn level(&self, l: u32) -> Result<Self, GridError> {
         let f = 1usize.checked_shl(l).unwrap_or(0);
         if f == 0 || self.dims.iter().any(|&n| n % f != 0) {
-            return Err(GridError::LevelNotDivisible { level: l, dims: self.dims });
+            return Err(GridError::LevelNotDivisible {
+                level: l,
+                dims: self.dims,
+            });
         }
-        Ok(Self { dims: self.dims.map(|n| n / f), voxel: self.voxel * f as f64, ..*self })
+        Ok(Self {
+            dims: self.dims.map(|n| n / f),
+            voxel: self.voxel * f as f64,
+            ..*self
+        })
     }
 
     /// Voxel holding `p` (Eq. 16), `None` outside the grid.
@@ -133,7 +157,11 @@ impl CartesianGrid {
             let i = floor(v);
             (i >= 0.0 && i < n as f64).then_some(i as usize)
         };
-        Some([axis(q.x, self.dims[0])?, axis(q.y, self.dims[1])?, axis(q.z, self.dims[2])?])
+        Some([
+            axis(q.x, self.dims[0])?,
+            axis(q.y, self.dims[1])?,
+            axis(q.z, self.dims[2])?,
+        ])
     }
 
     /// Centroid `min + d (index + 0.5)` of voxel `[i, j, k]`.

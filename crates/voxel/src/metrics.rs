@@ -85,8 +85,14 @@ impl Confusion {
     /// # Panics
     /// If `n_labels` is 0 or above 255 (label 255 is reserved for unknown).
     pub fn new(n_labels: usize) -> Self {
-        assert!((1..=255).contains(&n_labels), "n_labels {n_labels} must be in 1..=255");
-        Self { n_labels, counts: vec![0; n_labels * n_labels] }
+        assert!(
+            (1..=255).contains(&n_labels),
+            "n_labels {n_labels} must be in 1..=255"
+        );
+        Self {
+            n_labels,
+            counts: vec![0; n_labels * n_labels],
+        }
     }
 
     /// Number of labels including empty.
@@ -100,8 +106,16 @@ impl Confusion {
     }
 
     /// Adds one frame: every voxel with `gt != 255` and `mask` true (all when `None`).
-    pub fn add(&mut self, pred: &[u8], gt: &[u8], mask: Option<&[bool]>) -> Result<(), MetricsError> {
-        let mismatch = MetricsError::LengthMismatch { pred: pred.len(), gt: gt.len() };
+    pub fn add(
+        &mut self,
+        pred: &[u8],
+        gt: &[u8],
+        mask: Option<&[bool]>,
+    ) -> Result<(), MetricsError> {
+        let mismatch = MetricsError::LengthMismatch {
+            pred: pred.len(),
+            gt: gt.len(),
+        };
         if pred.len() != gt.len() || mask.is_some_and(|m| m.len() != gt.len()) {
             return Err(mismatch);
         }
@@ -109,20 +123,40 @@ impl Confusion {
         // Validate first (vectorised maxima) so that a bad frame leaves the matrix untouched.
         let pred_max = pred.iter().copied().max().unwrap_or(0);
         if usize::from(pred_max) >= n {
-            let label = pred.iter().copied().find(|&p| usize::from(p) >= n).unwrap_or(pred_max);
-            return Err(MetricsError::LabelOutOfRange { which: "prediction", label });
+            let label = pred
+                .iter()
+                .copied()
+                .find(|&p| usize::from(p) >= n)
+                .unwrap_or(pred_max);
+            return Err(MetricsError::LabelOutOfRange {
+                which: "prediction",
+                label,
+            });
         }
         let known = |g: u8| if g == UNKNOWN { 0 } else { g };
         let gt_max = gt.iter().map(|&g| known(g)).max().unwrap_or(0);
         if usize::from(gt_max) >= n {
-            let label = gt.iter().map(|&g| known(g)).find(|&g| usize::from(g) >= n).unwrap_or(gt_max);
-            return Err(MetricsError::LabelOutOfRange { which: "ground truth", label });
+            let label = gt
+                .iter()
+                .map(|&g| known(g))
+                .find(|&g| usize::from(g) >= n)
+                .unwrap_or(gt_max);
+            return Err(MetricsError::LabelOutOfRange {
+                which: "ground truth",
+                label,
+            });
         }
         // Branch-free counting: ground truth 255 (or a masked voxel) lands in a scratch row
         // past the matrix; four histograms, one per lane, break the store-to-load chains of
         // runs of equal labels.
         let scratch = n * n;
-        let row_of: [u32; 256] = core::array::from_fn(|g| if g == usize::from(UNKNOWN) { scratch as u32 } else { (g * n) as u32 });
+        let row_of: [u32; 256] = core::array::from_fn(|g| {
+            if g == usize::from(UNKNOWN) {
+                scratch as u32
+            } else {
+                (g * n) as u32
+            }
+        });
         let stride = n * n + n;
         let mut hist = vec![0u32; 4 * stride];
         let (h01, h23) = hist.split_at_mut(2 * stride);
@@ -130,7 +164,11 @@ impl Confusion {
         let (h2, h3) = h23.split_at_mut(stride);
         let slot = |i: usize, g: u8, p: u8| {
             let keep = mask.is_none_or(|m| m[i]);
-            (if keep { row_of[usize::from(g)] as usize } else { scratch }) + usize::from(p)
+            (if keep {
+                row_of[usize::from(g)] as usize
+            } else {
+                scratch
+            }) + usize::from(p)
         };
         let quads = pred.len() / 4;
         for q in 0..quads {
@@ -144,7 +182,10 @@ impl Confusion {
             h0[slot(i, gt[i], pred[i])] += 1;
         }
         for lane in hist.chunks_exact(stride) {
-            self.counts.iter_mut().zip(&lane[..scratch]).for_each(|(c, &h)| *c += u64::from(h));
+            self.counts
+                .iter_mut()
+                .zip(&lane[..scratch])
+                .for_each(|(c, &h)| *c += u64::from(h));
         }
         Ok(())
     }
@@ -154,8 +195,14 @@ impl Confusion {
     /// # Panics
     /// If the label counts differ.
     pub fn merge(&mut self, other: &Confusion) {
-        assert_eq!(self.n_labels, other.n_labels, "merging confusions of different class sets");
-        self.counts.iter_mut().zip(&other.counts).for_each(|(a, b)| *a += b);
+        assert_eq!(
+            self.n_labels, other.n_labels,
+            "merging confusions of different class sets"
+        );
+        self.counts
+            .iter_mut()
+            .zip(&other.counts)
+            .for_each(|(a, b)| *a += b);
     }
 
     /// Completion `(TP, FP, FN)` for occupied (label > 0) vs empty.
@@ -194,8 +241,15 @@ impl Confusion {
             })
             .collect();
         let defined: Vec<f64> = per_class_iou.iter().flatten().copied().collect();
-        let miou = (!defined.is_empty()).then(|| defined.iter().sum::<f64>() / defined.len() as f64);
-        Scores { precision: percent(tp, tp + fp), recall: percent(tp, tp + fn_), iou: percent(tp, tp + fp + fn_), miou, per_class_iou }
+        let miou =
+            (!defined.is_empty()).then(|| defined.iter().sum::<f64>() / defined.len() as f64);
+        Scores {
+            precision: percent(tp, tp + fp),
+            recall: percent(tp, tp + fn_),
+            iou: percent(tp, tp + fp + fn_),
+            miou,
+            per_class_iou,
+        }
     }
 }
 
@@ -237,7 +291,13 @@ pub fn range_mask(grid: &CartesianGrid, half_width: f64) -> Vec<bool> {
 /// [`range_mask`] as a centre ratio of the grid's XY half-extent (the paper's "centre ratio
 /// 0.5" is +-6.4 m of the default +-12.8 m grid).
 pub fn range_mask_ratio(grid: &CartesianGrid, ratio: f64) -> Vec<bool> {
-    let half = grid.min().x.abs().max(grid.max().x.abs()).max(grid.min().y.abs()).max(grid.max().y.abs());
+    let half = grid
+        .min()
+        .x
+        .abs()
+        .max(grid.max().x.abs())
+        .max(grid.min().y.abs())
+        .max(grid.max().y.abs());
     range_mask(grid, ratio * half)
 }
 

@@ -57,12 +57,18 @@ impl fmt::Display for NpyError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::BadMagic => write!(f, "not a .npy file (bad magic)"),
-            Self::UnsupportedVersion(a, b) => write!(f, ".npy format version {a}.{b} is not supported (1.0, 2.0)"),
+            Self::UnsupportedVersion(a, b) => {
+                write!(f, ".npy format version {a}.{b} is not supported (1.0, 2.0)")
+            }
             Self::TruncatedHeader => write!(f, "file ends inside the .npy header (truncated)"),
             Self::BadHeader(why) => write!(f, "malformed .npy header: {why}"),
-            Self::WrongDtype { found, expected } => write!(f, "dtype {found:?}, expected {expected:?}"),
+            Self::WrongDtype { found, expected } => {
+                write!(f, "dtype {found:?}, expected {expected:?}")
+            }
             Self::FortranOrder => write!(f, "Fortran-ordered array; only C order is accepted"),
-            Self::WrongRank { found, expected } => write!(f, "array has {found} dimensions, expected {expected}"),
+            Self::WrongRank { found, expected } => {
+                write!(f, "array has {found} dimensions, expected {expected}")
+            }
             Self::ShapeOverflow => write!(f, "the header's shape is too large"),
             Self::DataLength { expected, found } => write!(
                 f,
@@ -88,7 +94,11 @@ pub struct NpyHeader {
 /// Parses the preamble and header; returns the header and the data bytes after it.
 pub fn parse(bytes: &[u8]) -> Result<(NpyHeader, &[u8]), NpyError> {
     if bytes.len() < 8 {
-        return Err(if bytes.starts_with(&MAGIC[..bytes.len().min(6)]) { NpyError::TruncatedHeader } else { NpyError::BadMagic });
+        return Err(if bytes.starts_with(&MAGIC[..bytes.len().min(6)]) {
+            NpyError::TruncatedHeader
+        } else {
+            NpyError::BadMagic
+        });
     }
     if &bytes[..6] != MAGIC {
         return Err(NpyError::BadMagic);
@@ -105,7 +115,9 @@ pub fn parse(bytes: &[u8]) -> Result<(NpyHeader, &[u8]), NpyError> {
         }
         _ => return Err(NpyError::UnsupportedVersion(major, minor)),
     };
-    let end = start.checked_add(header_len).ok_or(NpyError::TruncatedHeader)?;
+    let end = start
+        .checked_add(header_len)
+        .ok_or(NpyError::TruncatedHeader)?;
     let text = bytes.get(start..end).ok_or(NpyError::TruncatedHeader)?;
     let text = core::str::from_utf8(text).map_err(|_| NpyError::BadHeader("not text".into()))?;
     Ok((parse_dict(text)?, &bytes[end..]))
@@ -115,12 +127,19 @@ pub fn parse(bytes: &[u8]) -> Result<(NpyHeader, &[u8]), NpyError> {
 fn parse_dict(text: &str) -> Result<NpyHeader, NpyError> {
     let bad = |why: &str| NpyError::BadHeader(why.to_string());
     let body = text.trim_end_matches(['\n', ' ', '\0']).trim();
-    let body = body.strip_prefix('{').and_then(|b| b.strip_suffix('}')).ok_or_else(|| bad("not a {...} dictionary"))?;
+    let body = body
+        .strip_prefix('{')
+        .and_then(|b| b.strip_suffix('}'))
+        .ok_or_else(|| bad("not a {...} dictionary"))?;
     let (mut descr, mut fortran, mut shape) = (None, None, None);
     let mut rest = body.trim_start();
     while !rest.is_empty() {
         let (key, after) = quoted(rest).ok_or_else(|| bad("expected a quoted key"))?;
-        let after = after.trim_start().strip_prefix(':').ok_or_else(|| bad("expected ':' after a key"))?.trim_start();
+        let after = after
+            .trim_start()
+            .strip_prefix(':')
+            .ok_or_else(|| bad("expected ':' after a key"))?
+            .trim_start();
         let after = match key {
             "descr" => {
                 let (v, a) = quoted(after).ok_or_else(|| bad("descr must be a string"))?;
@@ -139,11 +158,22 @@ fn parse_dict(text: &str) -> Result<NpyHeader, NpyError> {
                 }
             }
             "shape" => {
-                let inner = after.strip_prefix('(').ok_or_else(|| bad("shape must be a tuple"))?;
-                let close = inner.find(')').ok_or_else(|| bad("shape tuple is not closed"))?;
+                let inner = after
+                    .strip_prefix('(')
+                    .ok_or_else(|| bad("shape must be a tuple"))?;
+                let close = inner
+                    .find(')')
+                    .ok_or_else(|| bad("shape tuple is not closed"))?;
                 let mut dims = Vec::new();
-                for part in inner[..close].split(',').map(str::trim).filter(|p| !p.is_empty()) {
-                    dims.push(part.parse::<usize>().map_err(|_| bad("shape entries must be non-negative integers"))?);
+                for part in inner[..close]
+                    .split(',')
+                    .map(str::trim)
+                    .filter(|p| !p.is_empty())
+                {
+                    dims.push(
+                        part.parse::<usize>()
+                            .map_err(|_| bad("shape entries must be non-negative integers"))?,
+                    );
                     if dims.len() > 32 {
                         return Err(bad("more than 32 dimensions"));
                     }
@@ -161,7 +191,11 @@ fn parse_dict(text: &str) -> Result<NpyHeader, NpyError> {
         };
     }
     match (descr, fortran, shape) {
-        (Some(descr), Some(fortran_order), Some(shape)) => Ok(NpyHeader { descr, fortran_order, shape }),
+        (Some(descr), Some(fortran_order), Some(shape)) => Ok(NpyHeader {
+            descr,
+            fortran_order,
+            shape,
+        }),
         _ => Err(bad("descr, fortran_order and shape are all required")),
     }
 }
@@ -183,13 +217,19 @@ fn check<'a>(
 ) -> Result<(Vec<usize>, &'a [u8]), NpyError> {
     let (header, data) = parse(bytes)?;
     if !dtypes.contains(&header.descr.as_str()) {
-        return Err(NpyError::WrongDtype { found: header.descr, expected });
+        return Err(NpyError::WrongDtype {
+            found: header.descr,
+            expected,
+        });
     }
     if header.fortran_order {
         return Err(NpyError::FortranOrder);
     }
     if header.shape.len() != rank {
-        return Err(NpyError::WrongRank { found: header.shape.len(), expected: rank });
+        return Err(NpyError::WrongRank {
+            found: header.shape.len(),
+            expected: rank,
+        });
     }
     let need = header
         .shape
@@ -197,7 +237,10 @@ fn check<'a>(
         .try_fold(itemsize, |acc, &d| acc.checked_mul(d))
         .ok_or(NpyError::ShapeOverflow)?;
     if need != data.len() {
-        return Err(NpyError::DataLength { expected: need, found: data.len() });
+        return Err(NpyError::DataLength {
+            expected: need,
+            found: data.len(),
+        });
     }
     Ok((header.shape, data))
 }
@@ -205,7 +248,10 @@ fn check<'a>(
 /// Reads a label volume: `|u1`, C order, rank 3.
 pub fn read_label_volume(bytes: &[u8]) -> Result<LabelVolume, NpyError> {
     let (shape, data) = check(bytes, &["|u1", "<u1", "u1"], "|u1", 3, 1)?;
-    Ok(LabelVolume::from_vec([shape[0], shape[1], shape[2]], data.to_vec()).expect("length checked against the shape"))
+    Ok(
+        LabelVolume::from_vec([shape[0], shape[1], shape[2]], data.to_vec())
+            .expect("length checked against the shape"),
+    )
 }
 
 /// A rank-2 array (an image-shaped map such as a depth map), row-major.
@@ -222,25 +268,46 @@ pub struct Array2<T> {
 /// Reads a rank-2 little-endian `float32` array (`<f4`).
 pub fn read_f32_2d(bytes: &[u8]) -> Result<Array2<f32>, NpyError> {
     let (shape, data) = check(bytes, &["<f4"], "<f4", 2, 4)?;
-    let data = data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-    Ok(Array2 { rows: shape[0], cols: shape[1], data })
+    let data = data
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    Ok(Array2 {
+        rows: shape[0],
+        cols: shape[1],
+        data,
+    })
 }
 
 /// Reads a rank-2 little-endian `uint16` array (`<u2`).
 pub fn read_u16_2d(bytes: &[u8]) -> Result<Array2<u16>, NpyError> {
     let (shape, data) = check(bytes, &["<u2"], "<u2", 2, 2)?;
-    let data = data.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
-    Ok(Array2 { rows: shape[0], cols: shape[1], data })
+    let data = data
+        .chunks_exact(2)
+        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+        .collect();
+    Ok(Array2 {
+        rows: shape[0],
+        cols: shape[1],
+        data,
+    })
 }
 
 /// A version 1.0 `.npy` file: header padded with spaces to a multiple of 64 bytes, as NumPy
 /// writes it.
 fn write(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
-    let shape = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
+    let shape = if dims.len() == 1 {
+        format!("({},)", dims[0])
+    } else {
+        format!("({})", dims.join(", "))
+    };
     let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
     let unpadded = MAGIC.len() + 4 + header.len() + 1;
-    header.extend(core::iter::repeat_n(' ', unpadded.next_multiple_of(64) - unpadded));
+    header.extend(core::iter::repeat_n(
+        ' ',
+        unpadded.next_multiple_of(64) - unpadded,
+    ));
     header.push('\n');
     let mut out = Vec::with_capacity(10 + header.len() + data.len());
     out.extend_from_slice(MAGIC);
@@ -290,9 +357,15 @@ impl std::error::Error for NpyFileError {}
 
 /// Reads a file and parses it with `read`; the error names the file.
 #[cfg(feature = "std")]
-pub fn load<T>(path: impl AsRef<std::path::Path>, read: fn(&[u8]) -> Result<T, NpyError>) -> Result<T, NpyFileError> {
+pub fn load<T>(
+    path: impl AsRef<std::path::Path>,
+    read: fn(&[u8]) -> Result<T, NpyError>,
+) -> Result<T, NpyFileError> {
     let path = path.as_ref();
-    let fail = |message: String| NpyFileError { path: path.to_path_buf(), message };
+    let fail = |message: String| NpyFileError {
+        path: path.to_path_buf(),
+        message,
+    };
     let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
     read(&bytes).map_err(|e| fail(e.to_string()))
 }

@@ -19,7 +19,10 @@ pub struct LabelVolume {
 impl LabelVolume {
     /// A volume of `dims` filled with `label`.
     pub fn filled(dims: [usize; 3], label: u8) -> Self {
-        Self { dims, data: vec![label; dims[0] * dims[1] * dims[2]] }
+        Self {
+            dims,
+            data: vec![label; dims[0] * dims[1] * dims[2]],
+        }
     }
 
     /// Wraps `data` (C order); `None` if its length is not `Nx Ny Nz`.
@@ -49,7 +52,11 @@ impl LabelVolume {
     /// Outside the volume.
     #[inline]
     pub fn set(&mut self, ijk: [usize; 3], label: u8) {
-        assert!(ijk.iter().zip(&self.dims).all(|(a, n)| a < n), "voxel {ijk:?} outside {:?}", self.dims);
+        assert!(
+            ijk.iter().zip(&self.dims).all(|(a, n)| a < n),
+            "voxel {ijk:?} outside {:?}",
+            self.dims
+        );
         let n = self.linear(ijk);
         self.data[n] = label;
     }

@@ -17,7 +17,10 @@ fn paper_grids_have_the_spec_dims() {
     let levels: Vec<[usize; 3]> = (0..3).map(|l| paper64().level(l).unwrap().dims()).collect();
     assert_eq!(levels, [[64, 64, 8], [32, 32, 4], [16, 16, 2]]);
     assert_eq!(paper64().level(2).unwrap().voxel_size(), 1.6);
-    assert!(matches!(paper64().level(4), Err(GridError::LevelNotDivisible { .. })));
+    assert!(matches!(
+        paper64().level(4),
+        Err(GridError::LevelNotDivisible { .. })
+    ));
     let polar = CylindricalGrid::for_cartesian(&paper64()).unwrap();
     assert_eq!(polar.dims(), [32, 128, 8]);
     assert!((polar.rho_max() - 12.8 * 2f64.sqrt()).abs() < 1e-12);
@@ -44,12 +47,30 @@ fn hand_computed_indices_and_centroids() {
 
 #[test]
 fn bad_grids_are_refused() {
-    assert_eq!(CartesianGrid::new(DVec3::ZERO, DVec3::ONE, 0.0), Err(GridError::BadVoxelSize(0.0)));
-    assert_eq!(CartesianGrid::new(DVec3::ONE, DVec3::ZERO, 0.1), Err(GridError::EmptyBounds));
-    assert_eq!(CartesianGrid::new(DVec3::ZERO, DVec3::ONE, 2.0), Err(GridError::ZeroDims));
-    assert_eq!(CartesianGrid::new(DVec3::ZERO, DVec3::splat(f64::NAN), 0.1), Err(GridError::NonFinite));
-    assert_eq!(CylindricalGrid::new(0.0, [0.0, 1.0], [1, 1, 1]), Err(GridError::BadPolar));
-    assert_eq!(CylindricalGrid::new(1.0, [0.0, 1.0], [1, 0, 1]), Err(GridError::BadPolar));
+    assert_eq!(
+        CartesianGrid::new(DVec3::ZERO, DVec3::ONE, 0.0),
+        Err(GridError::BadVoxelSize(0.0))
+    );
+    assert_eq!(
+        CartesianGrid::new(DVec3::ONE, DVec3::ZERO, 0.1),
+        Err(GridError::EmptyBounds)
+    );
+    assert_eq!(
+        CartesianGrid::new(DVec3::ZERO, DVec3::ONE, 2.0),
+        Err(GridError::ZeroDims)
+    );
+    assert_eq!(
+        CartesianGrid::new(DVec3::ZERO, DVec3::splat(f64::NAN), 0.1),
+        Err(GridError::NonFinite)
+    );
+    assert_eq!(
+        CylindricalGrid::new(0.0, [0.0, 1.0], [1, 1, 1]),
+        Err(GridError::BadPolar)
+    );
+    assert_eq!(
+        CylindricalGrid::new(1.0, [0.0, 1.0], [1, 0, 1]),
+        Err(GridError::BadPolar)
+    );
 }
 
 #[test]
@@ -64,23 +85,39 @@ fn cross_index_of_every_level_points_at_the_holding_voxel() {
         for n in 0..gl.len() {
             let c = gl.centroid(gl.unlinear(n));
             // rho_max = 12.8 sqrt 2 covers the whole square: every centroid has a polar voxel.
-            let polar = j.get(n).unwrap_or_else(|| panic!("level {l} voxel {n} has no polar voxel"));
+            let polar = j
+                .get(n)
+                .unwrap_or_else(|| panic!("level {l} voxel {n} has no polar voxel"));
             assert_eq!(Some(pl.unlinear(polar)), pl.index(c));
         }
     }
     // A polar grid smaller than the square leaves the corners without a partner.
-    let small = CylindricalGrid::new(5.0, [-2.0, 1.2], [10, 64, 8]).unwrap().cross_index(&g);
+    let small = CylindricalGrid::new(5.0, [-2.0, 1.2], [10, 64, 8])
+        .unwrap()
+        .cross_index(&g);
     assert_eq!(small.get(0), None);
     assert_eq!(small.as_slice()[0], voxel::CrossIndex::NONE);
 }
 
 fn any_grid() -> impl Strategy<Value = CartesianGrid> {
-    (-20.0f64..0.0, -20.0f64..0.0, -3.0f64..0.0, 0.05f64..1.0, 1usize..40, 1usize..40, 1usize..12).prop_map(
-        |(x, y, z, d, nx, ny, nz)| {
-            let min = DVec3::new(x, y, z);
-            CartesianGrid::new(min, min + d * DVec3::new(nx as f64, ny as f64, nz as f64), d).unwrap()
-        },
+    (
+        -20.0f64..0.0,
+        -20.0f64..0.0,
+        -3.0f64..0.0,
+        0.05f64..1.0,
+        1usize..40,
+        1usize..40,
+        1usize..12,
     )
+        .prop_map(|(x, y, z, d, nx, ny, nz)| {
+            let min = DVec3::new(x, y, z);
+            CartesianGrid::new(
+                min,
+                min + d * DVec3::new(nx as f64, ny as f64, nz as f64),
+                d,
+            )
+            .unwrap()
+        })
 }
 
 proptest! {
@@ -139,10 +176,16 @@ fn centroid_lists_follow_linear_order() {
     let list = g.centroids();
     assert_eq!(list.len(), g.len());
     for (n, c) in list.iter().enumerate() {
-        assert!((*c - g.centroid(g.unlinear(n))).length() < 1e-12, "voxel {n}");
+        assert!(
+            (*c - g.centroid(g.unlinear(n))).length() < 1e-12,
+            "voxel {n}"
+        );
     }
     let p = CylindricalGrid::for_cartesian(&g).unwrap();
     for (n, c) in p.centroids().iter().enumerate() {
-        assert!((*c - p.centroid(p.unlinear(n))).length() < 1e-12, "polar voxel {n}");
+        assert!(
+            (*c - p.centroid(p.unlinear(n))).length() < 1e-12,
+            "polar voxel {n}"
+        );
     }
 }

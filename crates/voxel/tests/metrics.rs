@@ -28,41 +28,80 @@ fn hand_computed_frame() {
 
 #[test]
 fn identical_volumes_score_100_and_255_never_counts() {
-    let gt: Vec<u8> = (0..500).map(|i| if i % 7 == 0 { 255 } else { (i % 5) as u8 }).collect();
+    let gt: Vec<u8> = (0..500)
+        .map(|i| if i % 7 == 0 { 255 } else { (i % 5) as u8 })
+        .collect();
     let mut pred = gt.clone();
     let mut c = Confusion::new(11);
     // Whatever is predicted where the ground truth is 255 does not matter.
-    pred.iter_mut().zip(&gt).filter(|(_, g)| **g == 255).for_each(|(p, _)| *p = 3);
+    pred.iter_mut()
+        .zip(&gt)
+        .filter(|(_, g)| **g == 255)
+        .for_each(|(p, _)| *p = 3);
     c.add(&pred, &gt, None).unwrap();
     let s = c.scores();
-    assert!(close(s.precision, 100.0) && close(s.recall, 100.0) && close(s.iou, 100.0) && close(s.miou, 100.0));
+    assert!(
+        close(s.precision, 100.0)
+            && close(s.recall, 100.0)
+            && close(s.iou, 100.0)
+            && close(s.miou, 100.0)
+    );
     // Classes 5..10 appear nowhere: undefined, not 0.
     assert_eq!(s.per_class_iou[5..], [None; 5]);
-    let total: u64 = (0..11).flat_map(|g| (0..11).map(move |p| (g, p))).map(|(g, p)| c.count(g, p)).sum();
+    let total: u64 = (0..11)
+        .flat_map(|g| (0..11).map(move |p| (g, p)))
+        .map(|(g, p)| c.count(g, p))
+        .sum();
     assert_eq!(total, gt.iter().filter(|&&g| g != 255).count() as u64);
 }
 
 #[test]
 fn bad_frames_are_errors_and_leave_counts_alone() {
     let mut c = Confusion::new(3);
-    assert_eq!(c.add(&[0, 1], &[0], None), Err(MetricsError::LengthMismatch { pred: 2, gt: 1 }));
-    assert_eq!(c.add(&[0, 7], &[0, 1], None), Err(MetricsError::LabelOutOfRange { which: "prediction", label: 7 }));
-    assert_eq!(c.add(&[0, 255], &[0, 1], None), Err(MetricsError::LabelOutOfRange { which: "prediction", label: 255 }));
-    assert_eq!(c.add(&[0, 1], &[0, 9], None), Err(MetricsError::LabelOutOfRange { which: "ground truth", label: 9 }));
+    assert_eq!(
+        c.add(&[0, 1], &[0], None),
+        Err(MetricsError::LengthMismatch { pred: 2, gt: 1 })
+    );
+    assert_eq!(
+        c.add(&[0, 7], &[0, 1], None),
+        Err(MetricsError::LabelOutOfRange {
+            which: "prediction",
+            label: 7
+        })
+    );
+    assert_eq!(
+        c.add(&[0, 255], &[0, 1], None),
+        Err(MetricsError::LabelOutOfRange {
+            which: "prediction",
+            label: 255
+        })
+    );
+    assert_eq!(
+        c.add(&[0, 1], &[0, 9], None),
+        Err(MetricsError::LabelOutOfRange {
+            which: "ground truth",
+            label: 9
+        })
+    );
     assert_eq!(c, Confusion::new(3));
     assert!(c.scores().iou.is_none() && c.scores().miou.is_none());
 }
 
 #[test]
 fn matches_the_numpy_fixture() {
-    let pred = npy::read_label_volume(&frames(include_bytes!("../../../tests/data/voxel/metrics_pred.npy")));
-    let gt = npy::read_label_volume(&frames(include_bytes!("../../../tests/data/voxel/metrics_gt.npy")));
+    let pred = npy::read_label_volume(&frames(include_bytes!(
+        "../../../tests/data/voxel/metrics_pred.npy"
+    )));
+    let gt = npy::read_label_volume(&frames(include_bytes!(
+        "../../../tests/data/voxel/metrics_gt.npy"
+    )));
     let (pred, gt) = (pred.unwrap(), gt.unwrap());
     let mut c = Confusion::new(11);
     // Accumulate frame by frame (5 frames of 8x8x4 = 256 voxels).
     for f in 0..5 {
         let r = f * 256..(f + 1) * 256;
-        c.add(&pred.as_slice()[r.clone()], &gt.as_slice()[r], None).unwrap();
+        c.add(&pred.as_slice()[r.clone()], &gt.as_slice()[r], None)
+            .unwrap();
     }
     let s = c.scores();
     for line in include_str!("../../../tests/data/voxel/metrics_expected.txt").lines() {
@@ -72,8 +111,16 @@ fn matches_the_numpy_fixture() {
             ["recall", v] => assert!(close(s.recall, v.parse().unwrap()), "{line}"),
             ["iou", v] => assert!(close(s.iou, v.parse().unwrap()), "{line}"),
             ["miou", v] => assert!(close(s.miou, v.parse().unwrap()), "{line}: {:?}", s.miou),
-            ["class", c, "undefined"] => assert_eq!(s.per_class_iou[c.parse::<usize>().unwrap() - 1], None),
-            ["class", c, v] => assert!(close(s.per_class_iou[c.parse::<usize>().unwrap() - 1], v.parse().unwrap()), "{line}"),
+            ["class", c, "undefined"] => {
+                assert_eq!(s.per_class_iou[c.parse::<usize>().unwrap() - 1], None)
+            }
+            ["class", c, v] => assert!(
+                close(
+                    s.per_class_iou[c.parse::<usize>().unwrap() - 1],
+                    v.parse().unwrap()
+                ),
+                "{line}"
+            ),
             _ => panic!("unexpected fixture line {line}"),
         }
     }
@@ -104,7 +151,10 @@ fn range_and_fov_masks() {
     let g = CartesianGrid::paper(0.4).unwrap();
     let count = |m: &[bool]| m.iter().filter(|&&v| v).count();
     // Near: |x|, |y| <= 3.2 -> 16 x 16 columns of 8; mid 32 x 32; far = the whole grid.
-    assert_eq!(count(&metrics::range_mask(&g, Range::Near.half_width().unwrap())), 16 * 16 * 8);
+    assert_eq!(
+        count(&metrics::range_mask(&g, Range::Near.half_width().unwrap())),
+        16 * 16 * 8
+    );
     assert_eq!(count(&metrics::range_mask(&g, 6.4)), 32 * 32 * 8);
     assert_eq!(count(&metrics::range_mask_ratio(&g, 0.5)), 32 * 32 * 8);
     assert_eq!(count(&metrics::range_mask(&g, 12.8)), g.len());
@@ -113,10 +163,12 @@ fn range_and_fov_masks() {
     let fov = |deg: f64| count(&metrics::fov_mask(&g, deg.to_radians()));
     assert_eq!(fov(180.0), 32 * 64 * 8);
     assert_eq!(fov(360.0), g.len());
-    let quadrant = (0..64).flat_map(|i| (0..64).map(move |j| (i, j))).filter(|&(i, j)| {
-        let (x, y) = (-12.6 + 0.4 * i as f64, -12.6 + 0.4 * j as f64);
-        y.abs() <= x * 50f64.to_radians().tan()
-    });
+    let quadrant = (0..64)
+        .flat_map(|i| (0..64).map(move |j| (i, j)))
+        .filter(|&(i, j)| {
+            let (x, y) = (-12.6 + 0.4 * i as f64, -12.6 + 0.4 * j as f64);
+            y.abs() <= x * 50f64.to_radians().tan()
+        });
     assert_eq!(fov(100.0), quadrant.count() * 8);
     assert_eq!(metrics::aet(32.23, 14.30), 32.23 * 14.30);
     let masked = metrics::and_masks(&[true, true, false], &[true, false, true]);

@@ -43,13 +43,33 @@ fn written_files_are_byte_identical_to_numpys() {
 #[test]
 fn other_dtypes_orders_and_ranks_are_refused() {
     assert_eq!(npy::read_label_volume(FORTRAN), Err(NpyError::FortranOrder));
-    assert!(matches!(npy::read_label_volume(INT16), Err(NpyError::WrongDtype { .. })));
-    assert!(matches!(npy::read_label_volume(DEPTH_F4), Err(NpyError::WrongDtype { .. })));
-    assert_eq!(npy::read_f32_2d(LABEL_V2).unwrap_err().to_string(), "dtype \"|u1\", expected \"<f4\"");
-    let flat = npy::write_f32_2d(&Array2 { rows: 1, cols: 3, data: vec![1.0; 3] });
+    assert!(matches!(
+        npy::read_label_volume(INT16),
+        Err(NpyError::WrongDtype { .. })
+    ));
+    assert!(matches!(
+        npy::read_label_volume(DEPTH_F4),
+        Err(NpyError::WrongDtype { .. })
+    ));
+    assert_eq!(
+        npy::read_f32_2d(LABEL_V2).unwrap_err().to_string(),
+        "dtype \"|u1\", expected \"<f4\""
+    );
+    let flat = npy::write_f32_2d(&Array2 {
+        rows: 1,
+        cols: 3,
+        data: vec![1.0; 3],
+    });
     assert!(npy::read_label_volume(&flat).is_err());
-    let rank2 = npy::write_u16_2d(&Array2 { rows: 2, cols: 2, data: vec![0; 4] });
-    assert!(matches!(npy::read_f32_2d(&rank2), Err(NpyError::WrongDtype { .. })));
+    let rank2 = npy::write_u16_2d(&Array2 {
+        rows: 2,
+        cols: 2,
+        data: vec![0; 4],
+    });
+    assert!(matches!(
+        npy::read_f32_2d(&rank2),
+        Err(NpyError::WrongDtype { .. })
+    ));
 }
 
 /// Replaces the header text of a v1.0 file (keeping the data).
@@ -64,29 +84,74 @@ fn with_header(file: &[u8], header: &str) -> Vec<u8> {
 
 #[test]
 fn lying_headers_are_refused_without_allocating() {
-    let huge = with_header(LABEL_64, "{'descr': '|u1', 'fortran_order': False, 'shape': (100000, 100000, 100000), }\n");
-    assert_eq!(npy::read_label_volume(&huge), Err(NpyError::DataLength { expected: 1_000_000_000_000_000, found: 32768 }));
-    let overflow = with_header(LABEL_64, "{'descr': '|u1', 'fortran_order': False, 'shape': (18446744073709551615, 2, 2), }\n");
-    assert_eq!(npy::read_label_volume(&overflow), Err(NpyError::ShapeOverflow));
-    let short = with_header(LABEL_64, "{'descr': '|u1', 'fortran_order': False, 'shape': (64, 64, 4), }\n");
-    assert!(matches!(npy::read_label_volume(&short), Err(NpyError::DataLength { .. })));
-    let extra_key = with_header(LABEL_64, "{'descr': '|u1', 'fortran_order': False, 'shape': (64, 64, 8), 'x': 1}\n");
-    assert!(matches!(npy::read_label_volume(&extra_key), Err(NpyError::BadHeader(_))));
+    let huge = with_header(
+        LABEL_64,
+        "{'descr': '|u1', 'fortran_order': False, 'shape': (100000, 100000, 100000), }\n",
+    );
+    assert_eq!(
+        npy::read_label_volume(&huge),
+        Err(NpyError::DataLength {
+            expected: 1_000_000_000_000_000,
+            found: 32768
+        })
+    );
+    let overflow = with_header(
+        LABEL_64,
+        "{'descr': '|u1', 'fortran_order': False, 'shape': (18446744073709551615, 2, 2), }\n",
+    );
+    assert_eq!(
+        npy::read_label_volume(&overflow),
+        Err(NpyError::ShapeOverflow)
+    );
+    let short = with_header(
+        LABEL_64,
+        "{'descr': '|u1', 'fortran_order': False, 'shape': (64, 64, 4), }\n",
+    );
+    assert!(matches!(
+        npy::read_label_volume(&short),
+        Err(NpyError::DataLength { .. })
+    ));
+    let extra_key = with_header(
+        LABEL_64,
+        "{'descr': '|u1', 'fortran_order': False, 'shape': (64, 64, 8), 'x': 1}\n",
+    );
+    assert!(matches!(
+        npy::read_label_volume(&extra_key),
+        Err(NpyError::BadHeader(_))
+    ));
     let missing = with_header(LABEL_64, "{'descr': '|u1', 'shape': (64, 64, 8), }\n");
-    assert!(matches!(npy::read_label_volume(&missing), Err(NpyError::BadHeader(_))));
+    assert!(matches!(
+        npy::read_label_volume(&missing),
+        Err(NpyError::BadHeader(_))
+    ));
     let mut v3 = LABEL_64.to_vec();
     v3[6] = 3;
-    assert_eq!(npy::read_label_volume(&v3), Err(NpyError::UnsupportedVersion(3, 0)));
-    assert_eq!(npy::read_label_volume(b"PK\x03\x04zip"), Err(NpyError::BadMagic));
+    assert_eq!(
+        npy::read_label_volume(&v3),
+        Err(NpyError::UnsupportedVersion(3, 0))
+    );
+    assert_eq!(
+        npy::read_label_volume(b"PK\x03\x04zip"),
+        Err(NpyError::BadMagic)
+    );
     // Key order and quoting style do not matter.
-    let reordered = with_header(LABEL_64, "{\"shape\": (64, 64, 8), \"fortran_order\": False, \"descr\": \"|u1\"}\n");
-    assert_eq!(npy::read_label_volume(&reordered).unwrap(), npy::read_label_volume(LABEL_64).unwrap());
+    let reordered = with_header(
+        LABEL_64,
+        "{\"shape\": (64, 64, 8), \"fortran_order\": False, \"descr\": \"|u1\"}\n",
+    );
+    assert_eq!(
+        npy::read_label_volume(&reordered).unwrap(),
+        npy::read_label_volume(LABEL_64).unwrap()
+    );
 }
 
 #[test]
 fn every_truncation_is_refused() {
     for end in 0..LABEL_V2.len() {
-        assert!(npy::read_label_volume(&LABEL_V2[..end]).is_err(), "prefix of {end} bytes accepted");
+        assert!(
+            npy::read_label_volume(&LABEL_V2[..end]).is_err(),
+            "prefix of {end} bytes accepted"
+        );
     }
 }
 

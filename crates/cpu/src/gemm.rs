@@ -1,0 +1,222 @@
+//! GEMM through faer with a fused, cache-hot epilogue (bias + activation), and dense
+//! convolutions as blocked im2col + GEMM. Work is split over threads in row blocks; each block
+//! runs faer's sequential kernel and its epilogue while the block is still in cache.
+
+use core::cell::RefCell;
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use nn2d::Activation;
+use rayon::prelude::*;
+
+use crate::kernels::{self, ConvGeom};
+use crate::simd::Isa;
+
+/// Rows per GEMM block: small enough for the block's output to stay in L2, large enough for
+/// faer's kernel.
+const BLOCK_ROWS: usize = 256;
+
+thread_local! {
+    /// Per-thread scratch (im2col patches, expert hidden layers): grows to the largest need,
+    /// then is reused, so steady-state calls do not allocate.
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` with this thread's scratch of at least `len` elements (contents unspecified).
+pub fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    SCRATCH.with(|s| {
+        let mut s = s.borrow_mut();
+        if s.len() < len {
+            s.resize(len, 0.0);
+        }
+        f(&mut s[..len])
+    })
+}
+
+/// `out[r, :] = x[r, :] w` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`), one thread.
+pub fn matmul_seq(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32], accum: Accum) {
+    let rows = out.len() / m;
+    let lhs = MatRef::from_row_major_slice(&x[..rows * k], rows, k);
+    let rhs = MatRef::from_row_major_slice(w, k, m);
+    let dst = MatMut::from_row_major_slice_mut(out, rows, m);
+    matmul(dst, accum, lhs, rhs, 1.0, Par::Seq);
+}
+
+/// faer's own multi-threaded GEMM `out = x w` on the current rayon pool (the benchmark's
+/// yardstick for [`gemm_bias_act`]).
+pub fn matmul_faer_par(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
+    let rows = out.len() / m;
+    let lhs = MatRef::from_row_major_slice(x, rows, k);
+    let rhs = MatRef::from_row_major_slice(w, k, m);
+    let dst = MatMut::from_row_major_slice_mut(out, rows, m);
+    matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::rayon(0));
+}
+
+/// `out = act(x w + bias)` for row-major `x [rows, k]`, `w [k, m]`, in parallel row blocks.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_bias_act(
+    isa: Isa,
+    x: &[f32],
+    k: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    a: Activation,
+    out: &mut [f32],
+) {
+    out.par_chunks_mut(BLOCK_ROWS * m)
+        .enumerate()
+        .for_each(|(b, o)| {
+            let r0 = b * BLOCK_ROWS;
+            let rows = o.len() / m;
+            matmul_seq(&x[r0 * k..(r0 + rows) * k], k, w, m, o, Accum::Replace);
+            epilogue(isa, o, m, bias, a);
+        });
+}
+
+fn epilogue(isa: Isa, o: &mut [f32], m: usize, bias: Option<&[f32]>, a: Activation) {
+    if bias.is_some() || a != Activation::Identity {
+        kernels::bias_act_in_place(isa, o, m, bias, a);
+    }
+}
+
+/// Fills `patch` (rows of `taps * c`) with the im2col rows of output positions
+/// `p0 .. p0 + patch.len() / (taps * c)` (zeros in the padding).
+fn im2col(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
+    let c = g.c;
+    let [nx, ny, nz] = g.input;
+    let [kx, ky, kz] = g.kernel;
+    let [_, oy, oz] = g.output;
+    let row_len = g.taps() * c;
+    for (r, row) in patch.chunks_exact_mut(row_len).enumerate() {
+        let p = p0 + r;
+        let o = [p / (oy * oz), p / oz % oy, p % oz];
+        let base = [
+            (o[0] * g.stride[0]) as isize - g.padding[0] as isize,
+            (o[1] * g.stride[1]) as isize - g.padding[1] as isize,
+            (o[2] * g.stride[2]) as isize - g.padding[2] as isize,
+        ];
+        let mut t = 0;
+        for dx in 0..kx {
+            let ix = base[0] + dx as isize;
+            for dy in 0..ky {
+                let iy = base[1] + dy as isize;
+                for dz in 0..kz {
+                    let iz = base[2] + dz as isize;
+                    let dst = &mut row[t * c..(t + 1) * c];
+                    if ix < 0
+                        || iy < 0
+                        || iz < 0
+                        || ix >= nx as isize
+                        || iy >= ny as isize
+                        || iz >= nz as isize
+                    {
+                        dst.fill(0.0);
+                    } else {
+                        let at = ((ix as usize * ny + iy as usize) * nz + iz as usize) * c;
+                        dst.copy_from_slice(&x[at..at + c]);
+                    }
+                    t += 1;
+                }
+            }
+        }
+    }
+}
+
+/// Dense convolution `out [positions, m] = act(im2col(x) w + bias)`, `w [taps * c, m]`.
+#[allow(clippy::too_many_arguments)]
+pub fn conv_dense(
+    isa: Isa,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    a: Activation,
+    out: &mut [f32],
+) {
+    let k = g.taps() * g.c;
+    out.par_chunks_mut(BLOCK_ROWS * m)
+        .enumerate()
+        .for_each(|(b, o)| {
+            let rows = o.len() / m;
+            with_scratch(rows * k, |patch| {
+                im2col(g, x, b * BLOCK_ROWS, patch);
+                matmul_seq(patch, k, w, m, o, Accum::Replace);
+            });
+            epilogue(isa, o, m, bias, a);
+        });
+}
+
+/// The stacked expert weights of a mixture, as slices.
+#[derive(Clone, Copy, Debug)]
+pub struct Experts<'a> {
+    /// `[K, C, H]`.
+    pub w1: &'a [f32],
+    /// `[K, H]`.
+    pub b1: &'a [f32],
+    /// `[K, H, C]`.
+    pub w2: &'a [f32],
+    /// `[K, C]`.
+    pub b2: &'a [f32],
+    /// Experts `K`.
+    pub k: usize,
+    /// Hidden width `H`.
+    pub h: usize,
+}
+
+/// `out = y + sum_k g[:, k] (act(y W1_k + b1_k) W2_k + b2_k)` in parallel row blocks.
+#[allow(clippy::too_many_arguments)]
+pub fn expert_mixture(
+    isa: Isa,
+    y: &[f32],
+    c: usize,
+    gates: &[f32],
+    e: &Experts<'_>,
+    a: Activation,
+    out: &mut [f32],
+) {
+    let (k, h) = (e.k, e.h);
+    out.par_chunks_mut(BLOCK_ROWS * c)
+        .enumerate()
+        .for_each(|(b, o)| {
+            let r0 = b * BLOCK_ROWS;
+            let rows = o.len() / c;
+            let yb = &y[r0 * c..(r0 + rows) * c];
+            o.copy_from_slice(yb);
+            with_scratch(rows * (h + c), |buf| {
+                let (hid, ex) = buf.split_at_mut(rows * h);
+                for j in 0..k {
+                    matmul_seq(
+                        yb,
+                        c,
+                        &e.w1[j * c * h..(j + 1) * c * h],
+                        h,
+                        hid,
+                        Accum::Replace,
+                    );
+                    epilogue(isa, hid, h, Some(&e.b1[j * h..(j + 1) * h]), a);
+                    matmul_seq(
+                        hid,
+                        h,
+                        &e.w2[j * h * c..(j + 1) * h * c],
+                        c,
+                        ex,
+                        Accum::Replace,
+                    );
+                    let b2 = &e.b2[j * c..(j + 1) * c];
+                    for (r, (orow, erow)) in
+                        o.chunks_exact_mut(c).zip(ex.chunks_exact(c)).enumerate()
+                    {
+                        let g = gates[(r0 + r) * k + j];
+                        if g == 0.0 {
+                            continue;
+                        }
+                        for ((ov, &ev), &bv) in orow.iter_mut().zip(erow).zip(b2) {
+                            *ov = g.mul_add(ev + bv, *ov);
+                        }
+                    }
+                }
+            });
+        });
+}

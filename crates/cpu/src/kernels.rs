@@ -1,0 +1,819 @@
+//! SIMD kernels, generic over [`Simd`] and compiled per instruction set with [`simd_fn!`].
+//! Each works on one slice of rows (the caller splits the work over threads); channels are
+//! the vector axis, the channel tail goes through the same code with [`Scalar`].
+
+use nn2d::Activation;
+
+use crate::simd::{self, Scalar, Simd, simd_fn};
+
+/// `act(x)` on a vector.
+#[inline(always)]
+pub fn act<S: Simd>(s: S, a: Activation, x: S::V) -> S::V {
+    match a {
+        Activation::Identity => x,
+        Activation::Relu => s.max(x, s.splat(0.0)),
+        Activation::LeakyRelu(slope) => s.select_nonneg(x, x, s.mul(x, s.splat(slope))),
+        Activation::Silu => s.mul(x, simd::sigmoid(s, x)),
+        Activation::Gelu => s.mul(x, simd::phi(s, x)),
+        Activation::Sigmoid => simd::sigmoid(s, x),
+    }
+}
+
+/// `act(x)` on one value, with the vector code (so every lane rounds alike).
+#[inline(always)]
+pub fn act1(a: Activation, x: f32) -> f32 {
+    act(Scalar, a, x)
+}
+
+/// Channels `[0, main)` go in vectors of `S`, `[main, c)` in scalars.
+#[inline(always)]
+fn split<S: Simd>(c: usize) -> usize {
+    c - c % S::LANES
+}
+
+/// `out = act(x * scale[c] + shift[c])` over rows of `c` channels (`None`: 1 and 0).
+#[inline(always)]
+fn affine_rows<S: Simd>(
+    s: S,
+    x: &[f32],
+    c: usize,
+    scale: Option<&[f32]>,
+    shift: Option<&[f32]>,
+    a: Activation,
+    out: &mut [f32],
+) {
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn block<S: Simd>(
+        s: S,
+        xr: &[f32],
+        or: &mut [f32],
+        c0: usize,
+        c1: usize,
+        scale: Option<&[f32]>,
+        shift: Option<&[f32]>,
+        a: Activation,
+    ) {
+        let mut ch = c0;
+        while ch < c1 {
+            // SAFETY: `ch + LANES <= c1 <= row length` and the scale / shift vectors have `c`.
+            unsafe {
+                let mut v = s.load(xr.as_ptr().add(ch));
+                if let Some(sc) = scale {
+                    v = s.mul(v, s.load(sc.as_ptr().add(ch)));
+                }
+                if let Some(sh) = shift {
+                    v = s.add(v, s.load(sh.as_ptr().add(ch)));
+                }
+                s.store(or.as_mut_ptr().add(ch), act(s, a, v));
+            }
+            ch += S::LANES;
+        }
+    }
+    let main = split::<S>(c);
+    for (xr, or) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
+        block(s, xr, or, 0, main, scale, shift, a);
+        block(Scalar, xr, or, main, c, scale, shift, a);
+    }
+}
+
+#[inline(always)]
+fn affine_rows_in_place<S: Simd>(
+    s: S,
+    buf: &mut [f32],
+    c: usize,
+    shift: Option<&[f32]>,
+    a: Activation,
+) {
+    let main = split::<S>(c);
+    for r in buf.chunks_exact_mut(c) {
+        let mut ch = 0;
+        while ch < main {
+            // SAFETY: `ch + LANES <= c`; the shift vector has `c`.
+            unsafe {
+                let mut v = s.load(r.as_ptr().add(ch));
+                if let Some(sh) = shift {
+                    v = s.add(v, s.load(sh.as_ptr().add(ch)));
+                }
+                s.store(r.as_mut_ptr().add(ch), act(s, a, v));
+            }
+            ch += S::LANES;
+        }
+        for ch in main..c {
+            r[ch] = act1(a, r[ch] + shift.map_or(0.0, |sh| sh[ch]));
+        }
+    }
+}
+
+simd_fn!(
+    /// `buf = act(buf + shift[c])` in place over rows of `c` channels (GEMM epilogue).
+    pub fn bias_act_in_place(buf: &mut [f32], c: usize, shift: Option<&[f32]>, a: Activation) => affine_rows_in_place
+);
+
+simd_fn!(
+    /// `out = act(x * scale[c] + shift[c])` over rows of `c` channels.
+    pub fn affine(x: &[f32], c: usize, scale: Option<&[f32]>, shift: Option<&[f32]>, a: Activation, out: &mut [f32]) => affine_rows
+);
+
+#[inline(always)]
+fn add_flat<S: Simd>(s: S, x: &[f32], y: &[f32], a: Activation, out: &mut [f32]) {
+    let n = out.len().min(x.len()).min(y.len());
+    let main = split::<S>(n);
+    let mut i = 0;
+    while i < main {
+        // SAFETY: `i + LANES <= n`.
+        unsafe {
+            let v = s.add(s.load(x.as_ptr().add(i)), s.load(y.as_ptr().add(i)));
+            s.store(out.as_mut_ptr().add(i), act(s, a, v));
+        }
+        i += S::LANES;
+    }
+    for j in main..n {
+        out[j] = act1(a, x[j] + y[j]);
+    }
+}
+
+simd_fn!(
+    /// `out = act(x + y)`, elementwise.
+    pub fn add(x: &[f32], y: &[f32], a: Activation, out: &mut [f32]) => add_flat
+);
+
+#[inline(always)]
+fn stats_rows<S: Simd>(s: S, x: &[f32], c: usize, sum: &mut [f64], max: &mut [f32]) {
+    // Blocks of 64 rows in f32 (error ~64 ulp at worst), then into f64.
+    const BLOCK: usize = 64;
+    #[inline(always)]
+    fn block<S: Simd>(
+        s: S,
+        rows: &[f32],
+        c: usize,
+        c0: usize,
+        c1: usize,
+        sum: &mut [f64],
+        max: &mut [f32],
+    ) {
+        let mut ch = c0;
+        while ch < c1 {
+            // SAFETY: `ch + LANES <= c1 <= c` within each row of `rows`; `sum`, `max` have `c`.
+            unsafe {
+                let mut acc = s.splat(0.0);
+                let mut mx = s.load(max.as_ptr().add(ch));
+                for r in rows.chunks_exact(c) {
+                    let v = s.load(r.as_ptr().add(ch));
+                    acc = s.add(acc, v);
+                    mx = s.max(mx, v);
+                }
+                s.store(max.as_mut_ptr().add(ch), mx);
+                let mut lanes = [0.0f32; 16];
+                s.store(lanes.as_mut_ptr(), acc);
+                for (l, v) in lanes[..S::LANES].iter().enumerate() {
+                    sum[ch + l] += f64::from(*v);
+                }
+            }
+            ch += S::LANES;
+        }
+    }
+    let main = split::<S>(c);
+    for rows in x.chunks(BLOCK * c) {
+        block(s, rows, c, 0, main, sum, max);
+        block(Scalar, rows, c, main, c, sum, max);
+    }
+}
+
+simd_fn!(
+    /// Adds each channel's sum to `sum` and folds its maximum into `max` (rows of `c`).
+    pub fn channel_stats(x: &[f32], c: usize, sum: &mut [f64], max: &mut [f32]) => stats_rows
+);
+
+#[inline(always)]
+fn sq_dev_rows<S: Simd>(s: S, x: &[f32], c: usize, mean: &[f32], acc: &mut [f64]) {
+    const BLOCK: usize = 64;
+    let main = split::<S>(c);
+    for rows in x.chunks(BLOCK * c) {
+        let mut ch = 0;
+        while ch < main {
+            // SAFETY: `ch + LANES <= c`.
+            unsafe {
+                let m = s.load(mean.as_ptr().add(ch));
+                let mut a = s.splat(0.0);
+                for r in rows.chunks_exact(c) {
+                    let d = s.sub(s.load(r.as_ptr().add(ch)), m);
+                    a = s.fma(d, d, a);
+                }
+                let mut lanes = [0.0f32; 16];
+                s.store(lanes.as_mut_ptr(), a);
+                for (l, v) in lanes[..S::LANES].iter().enumerate() {
+                    acc[ch + l] += f64::from(*v);
+                }
+            }
+            ch += S::LANES;
+        }
+        for ch in main..c {
+            let d: f32 = rows
+                .chunks_exact(c)
+                .map(|r| (r[ch] - mean[ch]) * (r[ch] - mean[ch]))
+                .sum();
+            acc[ch] += f64::from(d);
+        }
+    }
+}
+
+simd_fn!(
+    /// Adds each channel's sum of squared deviations from `mean[c]` to `acc`.
+    pub fn channel_sq_dev(x: &[f32], c: usize, mean: &[f32], acc: &mut [f64]) => sq_dev_rows
+);
+
+/// Geometry of a convolution over `[X, Y, Z, C]` (2D maps are `[1, H, W, C]`).
+#[derive(Clone, Copy, Debug)]
+pub struct ConvGeom {
+    /// Input spatial dims.
+    pub input: [usize; 3],
+    /// Output spatial dims.
+    pub output: [usize; 3],
+    /// Kernel per axis.
+    pub kernel: [usize; 3],
+    /// Stride per axis.
+    pub stride: [usize; 3],
+    /// Zero padding per axis.
+    pub padding: [usize; 3],
+    /// Input channels (depthwise: also the output channels).
+    pub c: usize,
+}
+
+impl ConvGeom {
+    /// Number of taps.
+    pub fn taps(&self) -> usize {
+        self.kernel.iter().product()
+    }
+}
+
+/// The largest input span of one strip: `(ZB - 1) * SZ + KZ` for ZB <= 8, SZ <= 2, KZ <= 7.
+const SPAN: usize = 24;
+
+/// One strip of `ZB` outputs along z, channels `[c0, c0 + LANES)`, kernel `KZ` and stride
+/// `SZ` along z: the input column is loaded once per `(dx, dy)` (zeros in the padding) and
+/// reused by every output and tap.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
+    s: S,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    a: Activation,
+    ox: usize,
+    oy: usize,
+    oz0: usize,
+    ch: usize,
+    out_row: &mut [f32],
+) {
+    let c = g.c;
+    let [_, ny, nz] = g.input;
+    let [kx, ky, _] = g.kernel;
+    // SAFETY: the bias has `c` entries, `ch + LANES <= c`.
+    let b = bias.map_or(s.splat(0.0), |b| unsafe { s.load(b.as_ptr().add(ch)) });
+    let mut acc = [b; ZB];
+    let span = (ZB - 1) * SZ + KZ;
+    let z_start = (oz0 * SZ) as isize - g.padding[2] as isize;
+    for dx in 0..kx {
+        let ix = (ox * g.stride[0] + dx) as isize - g.padding[0] as isize;
+        if ix < 0 || ix >= g.input[0] as isize {
+            continue;
+        }
+        for dy in 0..ky {
+            let iy = (oy * g.stride[1] + dy) as isize - g.padding[1] as isize;
+            if iy < 0 || iy >= ny as isize {
+                continue;
+            }
+            let col = (ix as usize * ny + iy as usize) * nz;
+            let mut inp = [s.splat(0.0); SPAN];
+            for (t, v) in inp.iter_mut().enumerate().take(span) {
+                let iz = z_start + t as isize;
+                if iz >= 0 && iz < nz as isize {
+                    // SAFETY: the voxel `(ix, iy, iz)` is inside `x`, `ch + LANES <= c`.
+                    *v = unsafe { s.load(x.as_ptr().add((col + iz as usize) * c + ch)) };
+                }
+            }
+            let wbase = (dx * ky + dy) * KZ;
+            for dz in 0..KZ {
+                // SAFETY: tap `(dx, dy, dz)` of `w [kx, ky, KZ, c]`.
+                let wv = unsafe { s.load(w.as_ptr().add((wbase + dz) * c + ch)) };
+                for (j, acc) in acc.iter_mut().enumerate() {
+                    *acc = s.fma(inp[j * SZ + dz], wv, *acc);
+                }
+            }
+        }
+    }
+    for (j, v) in acc.into_iter().enumerate() {
+        // SAFETY: output `oz0 + j < Zo` of this row, channel block inside `c`.
+        unsafe { s.store(out_row.as_mut_ptr().add((oz0 + j) * c + ch), act(s, a, v)) };
+    }
+}
+
+/// A whole output row `(ox, oy)`: every channel block, strips of 8 / 4 / 1 along z.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
+    s: S,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    a: Activation,
+    ox: usize,
+    oy: usize,
+    out_row: &mut [f32],
+) {
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn blocks<S: Simd, const SZ: usize, const KZ: usize>(
+        s: S,
+        g: &ConvGeom,
+        x: &[f32],
+        w: &[f32],
+        bias: Option<&[f32]>,
+        a: Activation,
+        ox: usize,
+        oy: usize,
+        c0: usize,
+        c1: usize,
+        out_row: &mut [f32],
+    ) {
+        let zo = g.output[2];
+        let wide = S::LANES >= 16;
+        let mut ch = c0;
+        while ch < c1 {
+            let mut oz = 0;
+            while oz < zo {
+                let rem = zo - oz;
+                if wide && rem >= 8 {
+                    dw_strip::<S, 8, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row);
+                    oz += 8;
+                } else if rem >= 4 {
+                    dw_strip::<S, 4, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row);
+                    oz += 4;
+                } else {
+                    dw_strip::<S, 1, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row);
+                    oz += 1;
+                }
+            }
+            ch += S::LANES;
+        }
+    }
+    let main = split::<S>(g.c);
+    blocks::<S, SZ, KZ>(s, g, x, w, bias, a, ox, oy, 0, main, out_row);
+    blocks::<Scalar, SZ, KZ>(Scalar, g, x, w, bias, a, ox, oy, main, g.c, out_row);
+}
+
+/// Any kernel and stride: one output at a time with bounds checks.
+#[allow(clippy::too_many_arguments)]
+fn dw_row_any(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    a: Activation,
+    ox: usize,
+    oy: usize,
+    out_row: &mut [f32],
+) {
+    let c = g.c;
+    let [nx, ny, nz] = g.input;
+    let [kx, ky, kz] = g.kernel;
+    for (oz, o) in out_row.chunks_exact_mut(c).enumerate() {
+        for (ch, ov) in o.iter_mut().enumerate() {
+            let mut acc = bias.map_or(0.0, |b| b[ch]);
+            for dx in 0..kx {
+                let ix = (ox * g.stride[0] + dx) as isize - g.padding[0] as isize;
+                for dy in 0..ky {
+                    let iy = (oy * g.stride[1] + dy) as isize - g.padding[1] as isize;
+                    for dz in 0..kz {
+                        let iz = (oz * g.stride[2] + dz) as isize - g.padding[2] as isize;
+                        if ix < 0
+                            || iy < 0
+                            || iz < 0
+                            || ix >= nx as isize
+                            || iy >= ny as isize
+                            || iz >= nz as isize
+                        {
+                            continue;
+                        }
+                        let at = ((ix as usize * ny + iy as usize) * nz + iz as usize) * c + ch;
+                        acc = x[at].mul_add(w[((dx * ky + dy) * kz + dz) * c + ch], acc);
+                    }
+                }
+            }
+            *ov = act1(a, acc);
+        }
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn dw_rows<S: Simd>(
+    s: S,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    a: Activation,
+    row0: usize,
+    out: &mut [f32],
+) {
+    let row_len = g.output[2] * g.c;
+    for (r, out_row) in out.chunks_exact_mut(row_len).enumerate() {
+        let row = row0 + r;
+        let (ox, oy) = (row / g.output[1], row % g.output[1]);
+        match (g.stride[2], g.kernel[2]) {
+            (1, 3) => dw_row_fixed::<S, 1, 3>(s, g, x, w, bias, a, ox, oy, out_row),
+            (2, 3) => dw_row_fixed::<S, 2, 3>(s, g, x, w, bias, a, ox, oy, out_row),
+            (1, 5) => dw_row_fixed::<S, 1, 5>(s, g, x, w, bias, a, ox, oy, out_row),
+            (2, 5) => dw_row_fixed::<S, 2, 5>(s, g, x, w, bias, a, ox, oy, out_row),
+            (1, 7) => dw_row_fixed::<S, 1, 7>(s, g, x, w, bias, a, ox, oy, out_row),
+            (1, 1) => dw_row_fixed::<S, 1, 1>(s, g, x, w, bias, a, ox, oy, out_row),
+            _ => dw_row_any(g, x, w, bias, a, ox, oy, out_row),
+        }
+    }
+}
+
+simd_fn!(
+    /// Depthwise conv of output rows `row0..` (a row is one `(ox, oy)`, `Zo * C` values).
+    pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32]) => dw_rows
+);
+
+/// One FLoSP scale as the kernel reads it.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct FlospScaleRef<'a> {
+    /// Features `[h, w, C]`.
+    pub features: &'a [f32],
+    /// `[h, w]`.
+    pub size: [usize; 2],
+    /// Positions `[N, 2]`.
+    pub positions: &'a [f32],
+    /// GDC offset.
+    pub offset: [f32; 2],
+}
+
+/// Channel-block accumulate `acc[c0..c1] += wt * f[c0..c1]`.
+#[inline(always)]
+fn axpy<S: Simd>(s: S, wt: f32, f: &[f32], acc: &mut [f32], c0: usize, c1: usize) {
+    let wv = s.splat(wt);
+    let mut ch = c0;
+    while ch < c1 {
+        // SAFETY: `ch + LANES <= c1 <= len` of both slices.
+        unsafe {
+            let v = s.fma(s.load(f.as_ptr().add(ch)), wv, s.load(acc.as_ptr().add(ch)));
+            s.store(acc.as_mut_ptr().add(ch), v);
+        }
+        ch += S::LANES;
+    }
+}
+
+/// The element offset of tap `(x, y)` (integral floats, exact) in an `h x w x c` map and its
+/// weight; `(0, 0)` outside the map (so every tap can be read without a branch). `x` is taken
+/// modulo `w` when wrapping (one add or subtract for the usual `-1` and `w`).
+#[inline(always)]
+fn tap(x: f32, y: f32, wt: f32, [h, w]: [usize; 2], c: usize, wrap: bool) -> (usize, f32) {
+    if !(0.0..h as f32).contains(&y) || !x.is_finite() {
+        return (0, 0.0);
+    }
+    let (mut xi, wi) = (x as i64, w as i64);
+    if wrap {
+        if xi < 0 {
+            xi += wi;
+        } else if xi >= wi {
+            xi -= wi;
+        }
+        if !(0..wi).contains(&xi) {
+            xi = xi.rem_euclid(wi);
+        }
+    } else if !(0..wi).contains(&xi) {
+        return (0, 0.0);
+    }
+    ((y as usize * w + xi as usize) * c, wt)
+}
+
+/// `out[c0..c1] (+)= sum_t wt_t * f[off_t + c]` over the `T` taps, accumulated in registers.
+#[inline(always)]
+fn blend<S: Simd, const T: usize>(
+    s: S,
+    f: &[f32],
+    taps: &[(usize, f32); T],
+    add: bool,
+    out: &mut [f32],
+    c0: usize,
+    c1: usize,
+) {
+    let wv: [S::V; T] = core::array::from_fn(|t| s.splat(taps[t].1));
+    let mut ch = c0;
+    while ch < c1 {
+        // SAFETY: every offset is a pixel of `f` (`off + c <= f.len()`), `ch + LANES <= c1`,
+        // and `out` holds `c1` elements.
+        unsafe {
+            let mut v = if add {
+                s.load(out.as_ptr().add(ch))
+            } else {
+                s.splat(0.0)
+            };
+            for t in 0..T {
+                v = s.fma(s.load(f.as_ptr().add(taps[t].0 + ch)), wv[t], v);
+            }
+            s.store(out.as_mut_ptr().add(ch), v);
+        }
+        ch += S::LANES;
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn flosp_rows<S: Simd>(
+    s: S,
+    scales: &[FlospScaleRef<'_>],
+    c: usize,
+    mask: &[u32],
+    bilinear: bool,
+    wrap: bool,
+    stack: bool,
+    n0: usize,
+    out: &mut [f32],
+) {
+    let oc = if stack { scales.len() * c } else { c };
+    let main = split::<S>(c);
+    for (i, o) in out.chunks_exact_mut(oc).enumerate() {
+        let n = n0 + i;
+        if mask[n] == 0 {
+            o.fill(0.0);
+            continue;
+        }
+        for (si, sc) in scales.iter().enumerate() {
+            let (acc, add) = if stack {
+                (&mut o[si * c..(si + 1) * c], false)
+            } else {
+                (&mut o[..], si > 0)
+            };
+            let px = sc.positions[2 * n] + sc.offset[0];
+            let py = sc.positions[2 * n + 1] + sc.offset[1];
+            let f = sc.features;
+            if bilinear {
+                let (x0, y0) = (px.floor(), py.floor());
+                let (fx, fy) = (px - x0, py - y0);
+                let taps = [
+                    tap(x0, y0, (1.0 - fx) * (1.0 - fy), sc.size, c, wrap),
+                    tap(x0 + 1.0, y0, fx * (1.0 - fy), sc.size, c, wrap),
+                    tap(x0, y0 + 1.0, (1.0 - fx) * fy, sc.size, c, wrap),
+                    tap(x0 + 1.0, y0 + 1.0, fx * fy, sc.size, c, wrap),
+                ];
+                blend(s, f, &taps, add, acc, 0, main);
+                blend(Scalar, f, &taps, add, acc, main, c);
+            } else {
+                let taps = [tap(
+                    (px + 0.5).floor(),
+                    (py + 0.5).floor(),
+                    1.0,
+                    sc.size,
+                    c,
+                    wrap,
+                )];
+                blend(s, f, &taps, add, acc, 0, main);
+                blend(Scalar, f, &taps, add, acc, main, c);
+            }
+        }
+    }
+}
+
+simd_fn!(
+    /// FLoSP lifting of voxels `n0..` into `out` (rows of `S * C` or `C`).
+    pub fn flosp(scales: &[FlospScaleRef<'_>], c: usize, mask: &[u32], bilinear: bool, wrap: bool, stack: bool, n0: usize, out: &mut [f32]) => flosp_rows
+);
+
+#[inline(always)]
+fn dot<S: Simd>(s: S, a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let main = split::<S>(n);
+    let mut acc = s.splat(0.0);
+    let mut i = 0;
+    while i < main {
+        // SAFETY: `i + LANES <= n`.
+        unsafe { acc = s.fma(s.load(a.as_ptr().add(i)), s.load(b.as_ptr().add(i)), acc) };
+        i += S::LANES;
+    }
+    let mut r = s.reduce_add(acc);
+    for j in main..n {
+        r = a[j].mul_add(b[j], r);
+    }
+    r
+}
+
+#[inline(always)]
+fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) {
+    let ns = b.len();
+    let main = split::<S>(c);
+    let mut alpha = [0.0f32; 16];
+    for (v, o) in stacked.chunks_exact(ns * c).zip(out.chunks_exact_mut(c)) {
+        let mut max = f32::NEG_INFINITY;
+        for si in 0..ns {
+            alpha[si] = b[si] + dot(s, &v[si * c..(si + 1) * c], &w[si * c..(si + 1) * c]);
+            max = max.max(alpha[si]);
+        }
+        let mut z = 0.0;
+        for a in &mut alpha[..ns] {
+            *a = simd::exp(Scalar, *a - max);
+            z += *a;
+        }
+        o.fill(0.0);
+        for si in 0..ns {
+            let f = &v[si * c..(si + 1) * c];
+            axpy(s, alpha[si] / z, f, o, 0, main);
+            axpy(Scalar, alpha[si] / z, f, o, main, c);
+        }
+    }
+}
+
+simd_fn!(
+    /// Softmax scale fusion of rows of `S * C` into rows of `C` (`S <= 16`).
+    pub fn scale_fusion(stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) => fusion_rows
+);
+
+#[inline(always)]
+fn grad_rows<S: Simd>(s: S, x: &[f32], dims: [usize; 3], c: usize, row0: usize, out: &mut [f32]) {
+    let [nx, ny, nz] = dims;
+    let main = split::<S>(c);
+    let half = s.splat(0.5);
+    let at = |i: usize, j: usize, k: usize| ((i * ny + j) * nz + k) * c;
+    for (r, o_row) in out.chunks_exact_mut(nz).enumerate() {
+        let row = row0 + r;
+        let (i, j) = (row / ny, row % ny);
+        let (ip, im) = ((i + 1).min(nx - 1), i.saturating_sub(1));
+        let (jp, jm) = ((j + 1).min(ny - 1), j.saturating_sub(1));
+        for (k, o) in o_row.iter_mut().enumerate() {
+            let (kp, km) = ((k + 1).min(nz - 1), k.saturating_sub(1));
+            let pairs = [
+                (at(ip, j, k), at(im, j, k)),
+                (at(i, jp, k), at(i, jm, k)),
+                (at(i, j, kp), at(i, j, km)),
+            ];
+            let mut acc = s.splat(0.0);
+            let mut tail = 0.0f32;
+            for (p, m) in pairs {
+                let mut ch = 0;
+                while ch < main {
+                    // SAFETY: both voxels are inside `x`, `ch + LANES <= c`.
+                    unsafe {
+                        let d = s.mul(
+                            s.sub(
+                                s.load(x.as_ptr().add(p + ch)),
+                                s.load(x.as_ptr().add(m + ch)),
+                            ),
+                            half,
+                        );
+                        acc = s.fma(d, d, acc);
+                    }
+                    ch += S::LANES;
+                }
+                for ch in main..c {
+                    let d = (x[p + ch] - x[m + ch]) * 0.5;
+                    tail = d.mul_add(d, tail);
+                }
+            }
+            *o = (s.reduce_add(acc) + tail) / c as f32;
+        }
+    }
+}
+
+simd_fn!(
+    /// GradEnergy3D of the `(i, j)` rows `row0..` (each `Z` outputs).
+    pub fn grad_energy(x: &[f32], dims: [usize; 3], c: usize, row0: usize, out: &mut [f32]) => grad_rows
+);
+
+/// Per-axis `align_corners=False` sources of one output coordinate: `(i0, i1, frac)`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Source {
+    /// Lower input index.
+    pub i0: usize,
+    /// Upper input index (clamped).
+    pub i1: usize,
+    /// Weight of the upper one.
+    pub f: f32,
+}
+
+impl Source {
+    /// The sources of output `o` of an axis of `n` inputs upsampled by `factor`.
+    pub fn new(o: usize, n: usize, factor: usize) -> Self {
+        let src = ((o as f32 + 0.5) / factor as f32 - 0.5).max(0.0);
+        let i0 = (src as usize).min(n - 1);
+        Self {
+            i0,
+            i1: (i0 + 1).min(n - 1),
+            f: src - i0 as f32,
+        }
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn up_rows<S: Simd>(
+    s: S,
+    x: &[f32],
+    dims: [usize; 3],
+    c: usize,
+    sx: &[Source],
+    sy: &[Source],
+    sz: &[Source],
+    row0: usize,
+    out: &mut [f32],
+) {
+    let [_, ny, nz] = dims;
+    let main = split::<S>(c);
+    let oz = sz.len();
+    for (r, o_row) in out.chunks_exact_mut(oz * c).enumerate() {
+        let row = row0 + r;
+        let (a, b) = (sx[row / sy.len()], sy[row % sy.len()]);
+        for (k, o) in o_row.chunks_exact_mut(c).enumerate() {
+            let z = sz[k];
+            o.fill(0.0);
+            for (i, wi) in [(a.i0, 1.0 - a.f), (a.i1, a.f)] {
+                for (j, wj) in [(b.i0, 1.0 - b.f), (b.i1, b.f)] {
+                    for (l, wl) in [(z.i0, 1.0 - z.f), (z.i1, z.f)] {
+                        let wt = wi * wj * wl;
+                        if wt == 0.0 {
+                            continue;
+                        }
+                        let at = ((i * ny + j) * nz + l) * c;
+                        let f = &x[at..at + c];
+                        axpy(s, wt, f, o, 0, main);
+                        axpy(Scalar, wt, f, o, main, c);
+                    }
+                }
+            }
+        }
+    }
+}
+
+simd_fn!(
+    /// Multilinear upsampling of output rows `row0..` (a row is one `(ox, oy)`); 2D maps are
+    /// `[1, H, W, C]` with a one-entry `sx`.
+    pub fn upsample(x: &[f32], dims: [usize; 3], c: usize, sx: &[Source], sy: &[Source], sz: &[Source], row0: usize, out: &mut [f32]) => up_rows
+);
+
+#[inline(always)]
+fn scale_rows_by<S: Simd>(s: S, x: &[f32], c: usize, per_row: &[f32], out: &mut [f32]) {
+    let main = split::<S>(c);
+    for ((xr, or), &m) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)).zip(per_row) {
+        let mv = s.splat(m);
+        let mut ch = 0;
+        while ch < main {
+            // SAFETY: `ch + LANES <= c`.
+            unsafe {
+                s.store(
+                    or.as_mut_ptr().add(ch),
+                    s.mul(s.load(xr.as_ptr().add(ch)), mv),
+                )
+            };
+            ch += S::LANES;
+        }
+        for ch in main..c {
+            or[ch] = xr[ch] * m;
+        }
+    }
+}
+
+simd_fn!(
+    /// `out[n, c] = x[n, c] * per_row[n]`.
+    pub fn scale_rows(x: &[f32], c: usize, per_row: &[f32], out: &mut [f32]) => scale_rows_by
+);
+
+#[inline(always)]
+fn mean_max_rows<S: Simd>(s: S, x: &[f32], c: usize, out: &mut [f32]) {
+    let main = split::<S>(c);
+    for (xr, o) in x.chunks_exact(c).zip(out.chunks_exact_mut(2)) {
+        let (mut sum, mut mx) = (s.splat(0.0), s.splat(f32::NEG_INFINITY));
+        let mut ch = 0;
+        while ch < main {
+            // SAFETY: `ch + LANES <= c`.
+            let v = unsafe { s.load(xr.as_ptr().add(ch)) };
+            sum = s.add(sum, v);
+            mx = s.max(mx, v);
+            ch += S::LANES;
+        }
+        let (mut total, mut m) = (
+            s.reduce_add(sum),
+            if main > 0 {
+                s.reduce_max(mx)
+            } else {
+                f32::NEG_INFINITY
+            },
+        );
+        for &v in &xr[main..] {
+            total += v;
+            m = m.max(v);
+        }
+        o[0] = total / c as f32;
+        o[1] = m;
+    }
+}
+
+simd_fn!(
+    /// `out[n] = [mean_c x[n, c], max_c x[n, c]]` (CBAM's pooled map).
+    pub fn mean_max(x: &[f32], c: usize, out: &mut [f32]) => mean_max_rows
+);

@@ -1,0 +1,143 @@
+//! The pure-CPU backend: every op of the seam (`nn2d::Ops2d`, `decoder::Ops3d`,
+//! `lift::flosp::LiftOps`) with SIMD kernels (AVX-512F, AVX2 + FMA, or portable scalar, chosen
+//! at run time: [`Isa`]), multi-threaded over a rayon pool of the machine's cores, pointwise
+//! 1x1 / 1x1x1 convs and dense convs (blocked im2col) as GEMM through faer.
+//!
+//! Tensors are [`tensor::HostTensor`]s. Ops run at the call; the caller allocates outputs once
+//! (`output_shape` of each params struct), and kernel scratch is per thread and grows only, so
+//! steady-state calls do not allocate.
+//!
+//! [`suite`] is the shared conformance suite (cases and a runner generic over backends) used by
+//! this crate's tests and by `cargo xtask conformance`.
+
+mod gemm;
+mod kernels;
+mod ops;
+pub mod simd;
+pub mod suite;
+
+pub use gemm::matmul_faer_par;
+pub use simd::Isa;
+use tensor::{Backend, BackendError, DType, HostTensor, Result, Shape};
+
+/// The CPU backend.
+pub struct Cpu {
+    isa: Isa,
+    pool: rayon::ThreadPool,
+    /// Per-chunk channel sums of the reductions (`threads * C`), reused.
+    sums: Vec<f64>,
+    /// Per-chunk channel maxima, reused.
+    maxes: Vec<f32>,
+    /// Small per-call vectors (per-channel scale and shift, pooled vectors), reused.
+    vecs: Vec<f32>,
+    /// A per-position map (CBAM's attention), reused.
+    att: Vec<f32>,
+    /// Upsampling source tables, reused.
+    sources: Vec<kernels::Source>,
+    /// Small dense convs: the input with channels replicated per output channel, reused.
+    rep: Vec<f32>,
+    /// Small dense convs: the per-(input, output) channel partial sums, reused.
+    part: Vec<f32>,
+}
+
+impl core::fmt::Debug for Cpu {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Cpu")
+            .field("isa", &self.isa)
+            .field("threads", &self.threads())
+            .finish()
+    }
+}
+
+impl Cpu {
+    /// A backend on all cores with the best instruction set of this CPU.
+    pub fn new() -> Result<Self> {
+        Self::with_threads(std::thread::available_parallelism().map_or(1, |n| n.get()))
+    }
+
+    /// A backend on `threads` threads with the best instruction set ([`Isa::detect`]).
+    pub fn with_threads(threads: usize) -> Result<Self> {
+        Self::with_isa(threads, Isa::detect())
+    }
+
+    /// A backend on `threads` threads with `isa` (which must not exceed [`Isa::detect`]).
+    pub fn with_isa(threads: usize, isa: Isa) -> Result<Self> {
+        let best = Isa::detect();
+        if isa.lanes() > best.lanes() {
+            return Err(BackendError::Unavailable(format!(
+                "this CPU lacks {} (best: {})",
+                isa.name(),
+                best.name()
+            )));
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .thread_name(|i| format!("oneocc-cpu-{i}"))
+            .build()
+            .map_err(|e| BackendError::Unavailable(format!("cannot start threads: {e}")))?;
+        Ok(Self {
+            isa,
+            pool,
+            sums: Vec::new(),
+            maxes: Vec::new(),
+            vecs: Vec::new(),
+            att: Vec::new(),
+            sources: Vec::new(),
+            rep: Vec::new(),
+            part: Vec::new(),
+        })
+    }
+
+    /// The instruction set in use.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Number of worker threads.
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+
+    /// Runs `f` on this backend's thread pool (so faer and rayon use its threads).
+    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        self.pool.install(f)
+    }
+}
+
+impl Backend for Cpu {
+    type Tensor = HostTensor;
+
+    fn name(&self) -> &str {
+        "cpu"
+    }
+    fn alloc(&mut self, dtype: DType, shape: Shape) -> Result<HostTensor> {
+        Ok(HostTensor::zeros(dtype, shape))
+    }
+    fn upload_f32(&mut self, shape: Shape, data: &[f32]) -> Result<HostTensor> {
+        HostTensor::from_f32(shape, data)
+    }
+    fn upload_u32(&mut self, shape: Shape, data: &[u32]) -> Result<HostTensor> {
+        HostTensor::from_u32(shape, data)
+    }
+    fn write_f32(&mut self, t: &mut HostTensor, data: &[f32]) -> Result<()> {
+        t.write_f32(data)
+    }
+    fn download_f32(&mut self, t: &HostTensor, out: &mut [f32]) -> Result<()> {
+        t.read_f32(out)
+    }
+    fn download_u32(&mut self, t: &HostTensor, out: &mut [u32]) -> Result<()> {
+        t.read_u32(out)
+    }
+    fn download_u8(&mut self, t: &HostTensor, out: &mut [u8]) -> Result<()> {
+        t.read_u8(out)
+    }
+    fn shape(&self, t: &HostTensor) -> Shape {
+        t.shape()
+    }
+    fn dtype(&self, t: &HostTensor) -> DType {
+        t.dtype()
+    }
+    fn flush(&mut self) -> Result<()> {
+        Ok(())
+    }
+}

@@ -1,0 +1,966 @@
+//! The op traits for [`Cpu`]: shape checks through the params structs, then the kernels on the
+//! backend's thread pool.
+
+use decoder::{
+    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
+    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
+};
+use lift::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
+use nn2d::{
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
+    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
+    PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+};
+use rayon::prelude::*;
+use tensor::{BackendError, HostTensor, Result, Shape, expect_shape};
+
+use crate::Cpu;
+use crate::gemm::{self, Experts};
+use crate::kernels::{self, ConvGeom, FlospScaleRef, Source};
+
+/// Dense convs with `cin * cout` up to this go through the depthwise kernel.
+const SMALL_CONV: usize = 16;
+
+/// Most scales one FLoSP call takes.
+const MAX_SCALES: usize = 8;
+
+fn opt<'a>(t: Option<&'a HostTensor>, op: &'static str) -> Result<Option<&'a [f32]>> {
+    t.map(|t| t.f32(op)).transpose()
+}
+
+fn dims3(s: Shape) -> [usize; 3] {
+    [s.dims()[0], s.dims()[1], s.dims()[2]]
+}
+
+/// Splits `out` (rows of `row_len`) into about 8 tasks per thread and runs
+/// `f(first_row, rows)` on each.
+fn par_rows(threads: usize, out: &mut [f32], row_len: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+    let rows = out.len() / row_len.max(1);
+    let per = rows.div_ceil(threads * 8).max(1);
+    out.par_chunks_mut(per * row_len.max(1))
+        .enumerate()
+        .for_each(|(i, o)| f(i * per, o));
+}
+
+/// The two-layer MLP on one pooled vector, in `f64` (small: host code).
+fn mlp64(v: &[f64], m: &Mlp<'_, [f32]>, a: Activation) -> impl Iterator<Item = f64> {
+    nn2d::reference::mlp(v, *m, a).into_iter()
+}
+
+impl Cpu {
+    /// Channel sums (`f64`) and maxima of `x [.., c]` in `self.sums[..c]`, `self.maxes[..c]`.
+    fn reduce_channels(&mut self, x: &[f32], c: usize) {
+        let n = x.len() / c;
+        let per = n.div_ceil(self.threads()).max(1);
+        let chunks = n.div_ceil(per).max(1);
+        let isa = self.isa;
+        let Self {
+            pool, sums, maxes, ..
+        } = self;
+        sums.clear();
+        sums.resize(chunks * c, 0.0);
+        maxes.clear();
+        maxes.resize(chunks * c, f32::NEG_INFINITY);
+        pool.install(|| {
+            x.par_chunks(per * c)
+                .zip(sums.par_chunks_mut(c))
+                .zip(maxes.par_chunks_mut(c))
+                .for_each(|((xc, s), m)| kernels::channel_stats(isa, xc, c, s, m));
+        });
+        for i in 1..chunks {
+            for ch in 0..c {
+                sums[ch] += sums[i * c + ch];
+                maxes[ch] = maxes[ch].max(maxes[i * c + ch]);
+            }
+        }
+    }
+
+    /// `out = act(x * scale + shift)` with `scale`, `shift` at `self.vecs[..c]`,
+    /// `self.vecs[c..2c]` (when `with_scale` / `with_shift`).
+    fn affine_from_vecs(
+        &mut self,
+        x: &[f32],
+        c: usize,
+        with_shift: bool,
+        a: Activation,
+        out: &mut [f32],
+    ) {
+        let (isa, t) = (self.isa, self.threads());
+        let scale = Some(&self.vecs[..c]);
+        let shift = with_shift.then(|| &self.vecs[c..2 * c]);
+        self.pool.install(|| {
+            par_rows(t, out, c, |r0, o| {
+                kernels::affine(isa, &x[r0 * c..r0 * c + o.len()], c, scale, shift, a, o);
+            });
+        });
+    }
+
+    fn affine_direct(
+        &self,
+        x: &[f32],
+        c: usize,
+        scale: Option<&[f32]>,
+        shift: Option<&[f32]>,
+        a: Activation,
+        out: &mut [f32],
+    ) {
+        let (isa, t) = (self.isa, self.threads());
+        self.pool.install(|| {
+            par_rows(t, out, c, |r0, o| {
+                kernels::affine(isa, &x[r0 * c..r0 * c + o.len()], c, scale, shift, a, o);
+            });
+        });
+    }
+
+    fn depthwise(
+        &self,
+        g: &ConvGeom,
+        x: &[f32],
+        w: &[f32],
+        bias: Option<&[f32]>,
+        a: Activation,
+        out: &mut [f32],
+    ) {
+        let (isa, t) = (self.isa, self.threads());
+        let row_len = g.output[2] * g.c;
+        self.pool.install(|| {
+            par_rows(t, out, row_len, |r0, o| {
+                kernels::depthwise(isa, g, x, w, bias, a, r0, o)
+            });
+        });
+    }
+
+    /// Dense conv with few channels (`cin * cout <= SMALL_CONV`: the AMoE gate `1 -> K`,
+    /// CBAM's `2 -> 1`) as one depthwise conv over the input replicated per output channel
+    /// (`w [taps, cin, cout]` is already the depthwise `[taps, cin * cout]`), then a sum over
+    /// input channels; im2col + GEMM would waste its time on a 1- to 16-wide GEMM.
+    #[allow(clippy::too_many_arguments)]
+    fn conv_small(
+        &mut self,
+        g: &ConvGeom,
+        x: &[f32],
+        w: &[f32],
+        cout: usize,
+        bias: Option<&[f32]>,
+        a: Activation,
+        out: &mut [f32],
+    ) {
+        let (cin, cc) = (g.c, g.c * cout);
+        let (isa, t) = (self.isa, self.threads());
+        let n_in = x.len() / cin;
+        let n_out = out.len() / cout;
+        let Self {
+            pool, rep, part, ..
+        } = self;
+        rep.clear();
+        rep.resize(n_in * cc, 0.0);
+        part.clear();
+        part.resize(n_out * cc, 0.0);
+        let dg = ConvGeom { c: cc, ..*g };
+        pool.install(|| {
+            par_rows(t, rep, cc, |r0, r| {
+                for (i, row) in r.chunks_exact_mut(cc).enumerate() {
+                    let xr = &x[(r0 + i) * cin..(r0 + i + 1) * cin];
+                    for (ci, chunk) in row.chunks_exact_mut(cout).enumerate() {
+                        chunk.fill(xr[ci]);
+                    }
+                }
+            });
+            let row_len = dg.output[2] * cc;
+            let rep = &rep[..];
+            par_rows(t, part, row_len, |r0, o| {
+                kernels::depthwise(isa, &dg, rep, w, None, Activation::Identity, r0, o)
+            });
+            let part = &part[..];
+            par_rows(t, out, cout, |r0, o| {
+                for (i, orow) in o.chunks_exact_mut(cout).enumerate() {
+                    let pr = &part[(r0 + i) * cc..(r0 + i + 1) * cc];
+                    for (co, ov) in orow.iter_mut().enumerate() {
+                        let mut acc = bias.map_or(0.0, |b| b[co]);
+                        for ci in 0..cin {
+                            acc += pr[ci * cout + co];
+                        }
+                        *ov = kernels::act1(a, acc);
+                    }
+                }
+            });
+        });
+    }
+
+    fn upsample(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        p: &UpsampleParams,
+        op: &'static str,
+    ) -> Result<()> {
+        let spatial = x.shape().rank() - 1;
+        let want = p.output_shape(x.shape(), spatial)?;
+        expect_shape(op, "out", out.shape(), want)?;
+        let c = want.channels();
+        let xshape = x.shape();
+        let d = xshape.spatial();
+        let dims = if spatial == 2 {
+            [1, d[0], d[1]]
+        } else {
+            [d[0], d[1], d[2]]
+        };
+        let f = p.factor;
+        self.sources.clear();
+        for (axis, &n) in dims.iter().enumerate() {
+            let len = if spatial == 2 && axis == 0 { 1 } else { n * f };
+            let fa = if spatial == 2 && axis == 0 { 1 } else { f };
+            self.sources.extend((0..len).map(|o| Source::new(o, n, fa)));
+        }
+        let ox = if spatial == 2 { 1 } else { dims[0] * f };
+        let (sx, rest) = self.sources.split_at(ox);
+        let (sy, sz) = rest.split_at(dims[1] * f);
+        let (isa, t) = (self.isa, self.threads());
+        let xs = x.f32(op)?;
+        let o = out.f32_mut(op)?;
+        self.pool.install(|| {
+            par_rows(t, o, sz.len() * c, |r0, o| {
+                kernels::upsample(isa, xs, dims, c, sx, sy, sz, r0, o)
+            });
+        });
+        Ok(())
+    }
+}
+
+impl Ops2d for Cpu {
+    fn conv2d(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Conv2dParams,
+    ) -> Result<()> {
+        const OP: &str = "conv2d";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let [h, wd, cin] = dims3(x.shape());
+        let g = ConvGeom {
+            input: [1, h, wd],
+            output: [1, want.dims()[0], want.dims()[1]],
+            kernel: [1, p.kernel, p.kernel],
+            stride: [1, p.stride, p.stride],
+            padding: [0, p.padding, p.padding],
+            c: cin,
+        };
+        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, opt(bias, OP)?);
+        let o = out.f32_mut(OP)?;
+        let isa = self.isa;
+        self.pool.install(|| {
+            if p.kernel == 1 && p.stride == 1 && p.padding == 0 {
+                gemm::gemm_bias_act(isa, xs, cin, ws, want.channels(), b, p.act, o);
+            } else {
+                gemm::conv_dense(isa, &g, xs, ws, want.channels(), b, p.act, o);
+            }
+        });
+        Ok(())
+    }
+
+    fn depthwise_conv2d(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &DepthwiseConv2dParams,
+    ) -> Result<()> {
+        const OP: &str = "depthwise_conv2d";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let [h, wd, c] = dims3(x.shape());
+        let g = ConvGeom {
+            input: [1, h, wd],
+            output: [1, want.dims()[0], want.dims()[1]],
+            kernel: [1, p.kernel, p.kernel],
+            stride: [1, p.stride, p.stride],
+            padding: [0, p.padding, p.padding],
+            c,
+        };
+        self.depthwise(
+            &g,
+            x.f32(OP)?,
+            w.f32(OP)?,
+            opt(bias, OP)?,
+            p.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn pointwise(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &PointwiseParams,
+    ) -> Result<()> {
+        const OP: &str = "pointwise";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, opt(bias, OP)?);
+        let o = out.f32_mut(OP)?;
+        let (isa, k) = (self.isa, x.shape().channels());
+        self.pool
+            .install(|| gemm::gemm_bias_act(isa, xs, k, ws, want.channels(), b, p.act, o));
+        Ok(())
+    }
+
+    fn linear(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &LinearParams,
+    ) -> Result<()> {
+        const OP: &str = "linear";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, opt(bias, OP)?);
+        let o = out.f32_mut(OP)?;
+        let (isa, k) = (self.isa, x.shape().channels());
+        self.pool
+            .install(|| gemm::gemm_bias_act(isa, xs, k, ws, want.channels(), b, p.act, o));
+        Ok(())
+    }
+
+    fn bias_act(
+        &mut self,
+        x: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &BiasActParams,
+    ) -> Result<()> {
+        const OP: &str = "bias_act";
+        let want = p.output_shape(x.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        self.affine_direct(
+            x.f32(OP)?,
+            want.channels(),
+            None,
+            opt(bias, OP)?,
+            p.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn batch_norm(
+        &mut self,
+        x: &HostTensor,
+        scale: &HostTensor,
+        shift: &HostTensor,
+        out: &mut HostTensor,
+        p: &BatchNormParams,
+    ) -> Result<()> {
+        const OP: &str = "batch_norm";
+        let want = p.output_shape(x.shape(), scale.shape(), shift.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        self.affine_direct(
+            x.f32(OP)?,
+            want.channels(),
+            Some(scale.f32(OP)?),
+            Some(shift.f32(OP)?),
+            p.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn group_norm(
+        &mut self,
+        x: &HostTensor,
+        gamma: &HostTensor,
+        beta: &HostTensor,
+        out: &mut HostTensor,
+        p: &GroupNormParams,
+    ) -> Result<()> {
+        const OP: &str = "group_norm";
+        let want = p.output_shape(x.shape(), gamma.shape(), beta.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (xs, gm, bt) = (x.f32(OP)?, gamma.f32(OP)?, beta.f32(OP)?);
+        let c = want.channels();
+        let (groups, cg) = (p.groups, c / p.groups);
+        let count = (xs.len() / c * cg) as f64;
+        self.reduce_channels(xs, c);
+        // Group means (f64), broadcast per channel as f32 for the deviation pass.
+        let means: Vec<f64> = (0..groups)
+            .map(|g| self.sums[g * cg..(g + 1) * cg].iter().sum::<f64>() / count)
+            .collect();
+        self.vecs.clear();
+        self.vecs.extend((0..c).map(|ch| means[ch / cg] as f32));
+        let n = xs.len() / c;
+        let per = n.div_ceil(self.threads()).max(1);
+        let chunks = n.div_ceil(per).max(1);
+        let isa = self.isa;
+        {
+            let Self {
+                pool, sums, vecs, ..
+            } = self;
+            sums.clear();
+            sums.resize(chunks * c, 0.0);
+            let mean = &vecs[..c];
+            pool.install(|| {
+                xs.par_chunks(per * c)
+                    .zip(sums.par_chunks_mut(c))
+                    .for_each(|(xc, s)| kernels::channel_sq_dev(isa, xc, c, mean, s));
+            });
+            for i in 1..chunks {
+                for ch in 0..c {
+                    sums[ch] += sums[i * c + ch];
+                }
+            }
+        }
+        for (g, &mean) in means.iter().enumerate() {
+            // Deviations were taken from the f32-rounded mean: correct the variance for it.
+            let m32 = f64::from(self.vecs[g * cg]);
+            let dm = m32 - mean;
+            let var =
+                (self.sums[g * cg..(g + 1) * cg].iter().sum::<f64>() / count - dm * dm).max(0.0);
+            let inv = 1.0 / (var + f64::from(p.eps)).sqrt();
+            for ch in g * cg..(g + 1) * cg {
+                let a = f64::from(gm[ch]) * inv;
+                self.vecs.push((f64::from(bt[ch]) - mean * a) as f32);
+                self.vecs[ch] = a as f32;
+            }
+        }
+        self.affine_from_vecs(xs, c, true, p.act, out.f32_mut(OP)?);
+        Ok(())
+    }
+
+    fn squeeze_excite(
+        &mut self,
+        x: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        out: &mut HostTensor,
+        p: &SqueezeExciteParams,
+    ) -> Result<()> {
+        const OP: &str = "squeeze_excite";
+        let want = p.output_shape(
+            x.shape(),
+            m.w1.shape(),
+            m.b1.shape(),
+            m.w2.shape(),
+            m.b2.shape(),
+        )?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (xs, ms) = (x.f32(OP)?, m.slices(OP)?);
+        let c = want.channels();
+        let n = (xs.len() / c) as f64;
+        self.reduce_channels(xs, c);
+        let avg: Vec<f64> = self.sums[..c].iter().map(|s| s / n).collect();
+        self.vecs.clear();
+        self.vecs
+            .extend(mlp64(&avg, &ms, p.act).map(|v| nn2d::reference::sigmoid(v) as f32));
+        self.affine_from_vecs(xs, c, false, Activation::Identity, out.f32_mut(OP)?);
+        Ok(())
+    }
+
+    fn global_pool(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        p: &GlobalPoolParams,
+    ) -> Result<()> {
+        const OP: &str = "global_pool";
+        let want = p.output_shape(x.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let xs = x.f32(OP)?;
+        let c = want.channels();
+        let n = (xs.len() / c) as f64;
+        self.reduce_channels(xs, c);
+        let o = out.f32_mut(OP)?;
+        for (ch, ov) in o.iter_mut().enumerate() {
+            *ov = match p.kind {
+                PoolKind::Avg => (self.sums[ch] / n) as f32,
+                PoolKind::Max => self.maxes[ch],
+            };
+        }
+        Ok(())
+    }
+
+    fn upsample_bilinear(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        p: &UpsampleParams,
+    ) -> Result<()> {
+        if x.shape().rank() != 3 {
+            return Err(BackendError::shape(
+                "upsample_bilinear",
+                format!("x {} must be [H, W, C]", x.shape()),
+            ));
+        }
+        self.upsample(x, out, p, "upsample_bilinear")
+    }
+
+    fn concat(
+        &mut self,
+        inputs: &[&HostTensor],
+        out: &mut HostTensor,
+        p: &ConcatParams,
+    ) -> Result<()> {
+        const OP: &str = "concat";
+        let mut shapes = [Shape::from([1]); 8];
+        if inputs.len() > shapes.len() {
+            return Err(BackendError::unsupported(OP, "more than 8 inputs"));
+        }
+        for (s, t) in shapes.iter_mut().zip(inputs) {
+            *s = t.shape();
+        }
+        let want = p.output_shape(&shapes[..inputs.len()])?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let mut parts: [(&[f32], usize); 8] = [(&[], 0); 8];
+        for (pt, t) in parts.iter_mut().zip(inputs) {
+            *pt = (t.f32(OP)?, t.shape().channels());
+        }
+        let parts = &parts[..inputs.len()];
+        let total = want.channels();
+        let t = self.threads();
+        let o = out.f32_mut(OP)?;
+        self.pool.install(|| {
+            par_rows(t, o, total, |r0, o| {
+                for (r, orow) in o.chunks_exact_mut(total).enumerate() {
+                    let mut at = 0;
+                    for &(x, c) in parts {
+                        let i = r0 + r;
+                        orow[at..at + c].copy_from_slice(&x[i * c..(i + 1) * c]);
+                        at += c;
+                    }
+                }
+            });
+        });
+        Ok(())
+    }
+
+    fn add(
+        &mut self,
+        a: &HostTensor,
+        b: &HostTensor,
+        out: &mut HostTensor,
+        p: &AddParams,
+    ) -> Result<()> {
+        const OP: &str = "add";
+        let want = p.output_shape(a.shape(), b.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (xa, xb) = (a.f32(OP)?, b.f32(OP)?);
+        let (isa, t) = (self.isa, self.threads());
+        let o = out.f32_mut(OP)?;
+        self.pool.install(|| {
+            par_rows(t, o, 1024, |r0, o| {
+                let s = r0 * 1024;
+                kernels::add(isa, &xa[s..s + o.len()], &xb[s..s + o.len()], p.act, o);
+            });
+        });
+        Ok(())
+    }
+}
+
+impl Ops3d for Cpu {
+    fn depthwise_conv3d(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &DepthwiseConv3dParams,
+    ) -> Result<()> {
+        const OP: &str = "depthwise_conv3d";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let g = ConvGeom {
+            input: dims3(x.shape()),
+            output: dims3(want),
+            kernel: [p.kernel; 3],
+            stride: [p.stride; 3],
+            padding: [p.padding; 3],
+            c: want.channels(),
+        };
+        self.depthwise(
+            &g,
+            x.f32(OP)?,
+            w.f32(OP)?,
+            opt(bias, OP)?,
+            p.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn conv3d(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Conv3dParams,
+    ) -> Result<()> {
+        const OP: &str = "conv3d";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let g = ConvGeom {
+            input: dims3(x.shape()),
+            output: dims3(want),
+            kernel: [p.kernel; 3],
+            stride: [p.stride; 3],
+            padding: [p.padding; 3],
+            c: x.shape().channels(),
+        };
+        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, opt(bias, OP)?);
+        let o = out.f32_mut(OP)?;
+        let (isa, cout) = (self.isa, want.channels());
+        if g.c * cout <= SMALL_CONV {
+            self.conv_small(&g, xs, ws, cout, b, p.act, o);
+        } else {
+            self.pool
+                .install(|| gemm::conv_dense(isa, &g, xs, ws, cout, b, p.act, o));
+        }
+        Ok(())
+    }
+
+    fn upsample_trilinear(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        p: &UpsampleParams,
+    ) -> Result<()> {
+        if x.shape().rank() != 4 {
+            return Err(BackendError::shape(
+                "upsample_trilinear",
+                format!("x {} must be [X, Y, Z, C]", x.shape()),
+            ));
+        }
+        self.upsample(x, out, p, "upsample_trilinear")
+    }
+
+    fn gather(
+        &mut self,
+        src: &HostTensor,
+        index: &HostTensor,
+        out: &mut HostTensor,
+        p: &GatherParams,
+    ) -> Result<()> {
+        const OP: &str = "gather";
+        let want = p.output_shape(src.shape(), index.shape(), index.dtype())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (xs, idx) = (src.f32(OP)?, index.u32(OP)?);
+        let c = want.channels();
+        let n_src = xs.len() / c;
+        let t = self.threads();
+        let o = out.f32_mut(OP)?;
+        self.pool.install(|| {
+            par_rows(t, o, c, |r0, o| {
+                for (r, orow) in o.chunks_exact_mut(c).enumerate() {
+                    let i = idx[r0 + r] as usize;
+                    if i < n_src {
+                        orow.copy_from_slice(&xs[i * c..(i + 1) * c]);
+                    } else {
+                        orow.fill(0.0);
+                    }
+                }
+            });
+        });
+        Ok(())
+    }
+
+    fn cbam_channel(
+        &mut self,
+        x: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        out: &mut HostTensor,
+        p: &CbamChannelParams,
+    ) -> Result<()> {
+        const OP: &str = "cbam_channel";
+        let want = p.output_shape(
+            x.shape(),
+            m.w1.shape(),
+            m.b1.shape(),
+            m.w2.shape(),
+            m.b2.shape(),
+        )?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (xs, ms) = (x.f32(OP)?, m.slices(OP)?);
+        let c = want.channels();
+        let n = (xs.len() / c) as f64;
+        self.reduce_channels(xs, c);
+        let avg: Vec<f64> = self.sums[..c].iter().map(|s| s / n).collect();
+        let max: Vec<f64> = self.maxes[..c].iter().map(|&m| f64::from(m)).collect();
+        self.vecs.clear();
+        self.vecs.extend(
+            mlp64(&avg, &ms, p.act)
+                .zip(mlp64(&max, &ms, p.act))
+                .map(|(a, b)| nn2d::reference::sigmoid(a + b) as f32),
+        );
+        self.affine_from_vecs(xs, c, false, Activation::Identity, out.f32_mut(OP)?);
+        Ok(())
+    }
+
+    fn cbam_spatial(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        b: &HostTensor,
+        out: &mut HostTensor,
+        p: &CbamSpatialParams,
+    ) -> Result<()> {
+        const OP: &str = "cbam_spatial";
+        let want = p.output_shape(x.shape(), w.shape(), b.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (xs, ws, bs) = (x.f32(OP)?, w.f32(OP)?, b.f32(OP)?);
+        let c = want.channels();
+        let dims = dims3(want);
+        let n = want.positions();
+        let (isa, t) = (self.isa, self.threads());
+        let mut pooled = core::mem::take(&mut self.vecs);
+        let mut att = core::mem::take(&mut self.att);
+        pooled.clear();
+        pooled.resize(2 * n, 0.0);
+        att.clear();
+        att.resize(n, 0.0);
+        let g = ConvGeom {
+            input: dims,
+            output: dims,
+            kernel: [p.kernel; 3],
+            stride: [1; 3],
+            padding: [p.kernel / 2; 3],
+            c: 2,
+        };
+        self.pool.install(|| {
+            par_rows(t, &mut pooled, 2, |r0, pm| {
+                kernels::mean_max(isa, &xs[r0 * c..(r0 + pm.len() / 2) * c], c, pm)
+            });
+        });
+        self.conv_small(&g, &pooled, ws, 1, Some(bs), Activation::Sigmoid, &mut att);
+        let o = out.f32_mut(OP)?;
+        self.pool.install(|| {
+            par_rows(t, o, c, |r0, o| {
+                let rows = o.len() / c;
+                kernels::scale_rows(isa, &xs[r0 * c..(r0 + rows) * c], c, &att[r0..r0 + rows], o);
+            });
+        });
+        (self.vecs, self.att) = (pooled, att);
+        Ok(())
+    }
+
+    fn grad_energy(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        p: &GradEnergyParams,
+    ) -> Result<()> {
+        const OP: &str = "grad_energy";
+        let want = p.output_shape(x.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let xs = x.f32(OP)?;
+        let dims = dims3(want);
+        let c = x.shape().channels();
+        let (isa, t) = (self.isa, self.threads());
+        let o = out.f32_mut(OP)?;
+        self.pool.install(|| {
+            par_rows(t, o, dims[2], |r0, o| {
+                kernels::grad_energy(isa, xs, dims, c, r0, o)
+            })
+        });
+        Ok(())
+    }
+
+    fn gate(&mut self, logits: &HostTensor, out: &mut HostTensor, p: &GateParams) -> Result<()> {
+        const OP: &str = "gate";
+        let want = p.output_shape(logits.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let ls = logits.f32(OP)?;
+        let k = want.channels();
+        let t = self.threads();
+        let o = out.f32_mut(OP)?;
+        let routing = p.routing;
+        self.pool.install(|| {
+            par_rows(t, o, k, |r0, o| {
+                for (r, orow) in o.chunks_exact_mut(k).enumerate() {
+                    let l = &ls[(r0 + r) * k..(r0 + r + 1) * k];
+                    gate_row(l, routing, orow);
+                }
+            });
+        });
+        Ok(())
+    }
+
+    fn expert_mixture(
+        &mut self,
+        y: &HostTensor,
+        gates: &HostTensor,
+        e: Mlp<'_, HostTensor>,
+        out: &mut HostTensor,
+        p: &ExpertMixtureParams,
+    ) -> Result<()> {
+        const OP: &str = "expert_mixture";
+        let want = p.output_shape(
+            y.shape(),
+            gates.shape(),
+            e.w1.shape(),
+            e.b1.shape(),
+            e.w2.shape(),
+            e.b2.shape(),
+        )?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let es = e.slices(OP)?;
+        let experts = Experts {
+            w1: es.w1,
+            b1: es.b1,
+            w2: es.w2,
+            b2: es.b2,
+            k: gates.shape().channels(),
+            h: e.w1.shape().channels(),
+        };
+        let (ys, gs) = (y.f32(OP)?, gates.f32(OP)?);
+        let o = out.f32_mut(OP)?;
+        let isa = self.isa;
+        self.pool
+            .install(|| gemm::expert_mixture(isa, ys, want.channels(), gs, &experts, p.act, o));
+        Ok(())
+    }
+
+    fn argmax(&mut self, x: &HostTensor, out: &mut HostTensor, p: &ArgmaxParams) -> Result<()> {
+        const OP: &str = "argmax";
+        let want = p.output_shape(x.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let xs = x.f32(OP)?;
+        let c = x.shape().channels();
+        let o = out.u8_mut(OP)?;
+        self.pool.install(|| {
+            o.par_chunks_mut(4096).enumerate().for_each(|(b, o)| {
+                for (r, ov) in o.iter_mut().enumerate() {
+                    let v = &xs[(b * 4096 + r) * c..(b * 4096 + r + 1) * c];
+                    let mut best = 0;
+                    for (i, &a) in v.iter().enumerate() {
+                        if a > v[best] {
+                            best = i;
+                        }
+                    }
+                    *ov = best as u8;
+                }
+            });
+        });
+        Ok(())
+    }
+}
+
+/// Gate weights of one voxel (see [`Routing`]); `f32`, softmax with the max subtracted.
+fn gate_row(l: &[f32], routing: Routing, out: &mut [f32]) {
+    let k = l.len();
+    match routing {
+        Routing::Uniform => out.fill(1.0 / k as f32),
+        Routing::Softmax | Routing::TopK(_) => {
+            let top = if let Routing::TopK(t) = routing { t } else { k };
+            for (i, o) in out.iter_mut().enumerate() {
+                let beaten = (0..k)
+                    .filter(|&j| l[j] > l[i] || (l[j] == l[i] && j < i))
+                    .count();
+                *o = if beaten < top { 1.0 } else { 0.0 };
+            }
+            let max = l
+                .iter()
+                .zip(out.iter())
+                .filter(|(_, k)| **k > 0.0)
+                .map(|(v, _)| *v)
+                .fold(f32::NEG_INFINITY, f32::max);
+            let mut z = 0.0;
+            for (o, &v) in out.iter_mut().zip(l) {
+                if *o > 0.0 {
+                    *o = (v - max).exp();
+                    z += *o;
+                }
+            }
+            for o in out.iter_mut() {
+                *o /= z;
+            }
+        }
+    }
+}
+
+impl LiftOps for Cpu {
+    fn flosp(
+        &mut self,
+        scales: &[FlospScale<'_, HostTensor>],
+        mask: &HostTensor,
+        out: &mut HostTensor,
+        p: &FlospParams,
+    ) -> Result<()> {
+        const OP: &str = "flosp";
+        let want = p.output_shape(scales, mask, HostTensor::shape)?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        if scales.len() > MAX_SCALES {
+            return Err(BackendError::unsupported(
+                OP,
+                format!("more than {MAX_SCALES} scales"),
+            ));
+        }
+        let mut refs = [FlospScaleRef::default(); MAX_SCALES];
+        for (r, s) in refs.iter_mut().zip(scales) {
+            let f = s.features.shape();
+            let offset = match s.offset {
+                Some(o) => {
+                    let o = o.f32(OP)?;
+                    [o[0], o[1]]
+                }
+                None => [0.0; 2],
+            };
+            *r = FlospScaleRef {
+                features: s.features.f32(OP)?,
+                size: [f.dims()[0], f.dims()[1]],
+                positions: s.positions.f32(OP)?,
+                offset,
+            };
+        }
+        let refs = &refs[..scales.len()];
+        let c = scales[0].features.shape().channels();
+        let m = mask.u32(OP)?;
+        let (bilinear, stack) = (
+            p.sampling == Sampling::Bilinear,
+            p.reduce == ScaleReduce::Stack,
+        );
+        let oc = want.channels();
+        let (isa, t) = (self.isa, self.threads());
+        let wrap = p.wrap;
+        let o = out.f32_mut(OP)?;
+        self.pool.install(|| {
+            par_rows(t, o, oc, |n0, o| {
+                kernels::flosp(isa, refs, c, m, bilinear, wrap, stack, n0, o)
+            })
+        });
+        Ok(())
+    }
+
+    fn scale_fusion(
+        &mut self,
+        stacked: &HostTensor,
+        w: &HostTensor,
+        b: &HostTensor,
+        out: &mut HostTensor,
+        p: &ScaleFusionParams,
+    ) -> Result<()> {
+        const OP: &str = "scale_fusion";
+        let want = p.output_shape(stacked.shape(), w.shape(), b.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        if p.scales > 16 {
+            return Err(BackendError::unsupported(OP, "more than 16 scales"));
+        }
+        let (xs, ws, bs) = (stacked.f32(OP)?, w.f32(OP)?, b.f32(OP)?);
+        let c = want.channels();
+        let (isa, t) = (self.isa, self.threads());
+        let o = out.f32_mut(OP)?;
+        let sc = p.scales;
+        self.pool.install(|| {
+            par_rows(t, o, c, |r0, o| {
+                let rows = o.len() / c;
+                kernels::scale_fusion(isa, &xs[r0 * sc * c..(r0 + rows) * sc * c], ws, bs, c, o);
+            });
+        });
+        Ok(())
+    }
+}

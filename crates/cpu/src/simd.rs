@@ -1,0 +1,434 @@
+//! A small SIMD abstraction: kernels are written once, generic over [`Simd`], and compiled
+//! three times by [`simd_fn!`]: AVX-512F, AVX2 + FMA, and a portable scalar fallback, picked at
+//! run time ([`Isa::detect`]). Lanes that do not fill a vector (channel counts that are not a
+//! multiple of the width) go through the same generic code with [`Scalar`].
+
+#[cfg(target_arch = "x86_64")]
+use core::arch::x86_64::*;
+
+/// The instruction set the kernels run with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    /// AVX-512F (16 lanes).
+    Avx512,
+    /// AVX2 + FMA (8 lanes).
+    Avx2,
+    /// Portable scalar code.
+    Scalar,
+}
+
+impl Isa {
+    /// The best instruction set of this CPU; `ONEOCC_CPU_ISA=avx512|avx2|scalar` caps it.
+    pub fn detect() -> Self {
+        let best = Self::best();
+        match std::env::var("ONEOCC_CPU_ISA").as_deref() {
+            Ok("scalar") => Self::Scalar,
+            Ok("avx2") if best != Self::Scalar => Self::Avx2,
+            _ => best,
+        }
+    }
+
+    fn best() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx512f") {
+                return Self::Avx512;
+            }
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                return Self::Avx2;
+            }
+        }
+        Self::Scalar
+    }
+
+    /// Lanes of one vector.
+    pub fn lanes(self) -> usize {
+        match self {
+            Self::Avx512 => 16,
+            Self::Avx2 => 8,
+            Self::Scalar => 1,
+        }
+    }
+
+    /// Name for tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Avx512 => "avx512",
+            Self::Avx2 => "avx2+fma",
+            Self::Scalar => "scalar",
+        }
+    }
+}
+
+/// A vector of `f32` lanes. Loads and stores are unaligned and read / write exactly
+/// [`Simd::LANES`] elements.
+///
+/// # Safety
+/// Implementations may only be used on CPUs with their instruction set (the [`simd_fn!`]
+/// dispatcher guarantees it); pointer arguments must be valid for `LANES` elements.
+pub unsafe trait Simd: Copy {
+    /// Lanes per vector.
+    const LANES: usize;
+    /// The vector type.
+    type V: Copy;
+    /// All lanes `x`.
+    fn splat(self, x: f32) -> Self::V;
+    /// Loads `LANES` elements.
+    ///
+    /// # Safety
+    /// `p` valid for `LANES` reads.
+    unsafe fn load(self, p: *const f32) -> Self::V;
+    /// Stores `LANES` elements.
+    ///
+    /// # Safety
+    /// `p` valid for `LANES` writes.
+    unsafe fn store(self, p: *mut f32, v: Self::V);
+    /// `a * b + c`.
+    fn fma(self, a: Self::V, b: Self::V, c: Self::V) -> Self::V;
+    /// `a + b`.
+    fn add(self, a: Self::V, b: Self::V) -> Self::V;
+    /// `a - b`.
+    fn sub(self, a: Self::V, b: Self::V) -> Self::V;
+    /// `a * b`.
+    fn mul(self, a: Self::V, b: Self::V) -> Self::V;
+    /// `a / b`.
+    fn div(self, a: Self::V, b: Self::V) -> Self::V;
+    /// Lane-wise maximum.
+    fn max(self, a: Self::V, b: Self::V) -> Self::V;
+    /// Lane-wise minimum.
+    fn min(self, a: Self::V, b: Self::V) -> Self::V;
+    /// Round to nearest integer (ties to even).
+    fn round(self, a: Self::V) -> Self::V;
+    /// `2^n` for integral `n` in `[-126, 127]`.
+    fn pow2i(self, n: Self::V) -> Self::V;
+    /// `a` where `m >= 0`, `b` elsewhere.
+    fn select_nonneg(self, m: Self::V, a: Self::V, b: Self::V) -> Self::V;
+    /// Sum of the lanes.
+    fn reduce_add(self, a: Self::V) -> f32;
+    /// Maximum of the lanes.
+    fn reduce_max(self, a: Self::V) -> f32;
+}
+
+/// One lane, plain Rust: the portable fallback and the channel tail.
+#[derive(Clone, Copy, Debug)]
+pub struct Scalar;
+
+// SAFETY: plain Rust; pointer contracts are the caller's.
+unsafe impl Simd for Scalar {
+    const LANES: usize = 1;
+    type V = f32;
+    #[inline(always)]
+    fn splat(self, x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    unsafe fn load(self, p: *const f32) -> f32 {
+        // SAFETY: the caller's contract.
+        unsafe { *p }
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32, v: f32) {
+        // SAFETY: the caller's contract.
+        unsafe { *p = v }
+    }
+    #[inline(always)]
+    fn fma(self, a: f32, b: f32, c: f32) -> f32 {
+        a.mul_add(b, c)
+    }
+    #[inline(always)]
+    fn add(self, a: f32, b: f32) -> f32 {
+        a + b
+    }
+    #[inline(always)]
+    fn sub(self, a: f32, b: f32) -> f32 {
+        a - b
+    }
+    #[inline(always)]
+    fn mul(self, a: f32, b: f32) -> f32 {
+        a * b
+    }
+    #[inline(always)]
+    fn div(self, a: f32, b: f32) -> f32 {
+        a / b
+    }
+    #[inline(always)]
+    fn max(self, a: f32, b: f32) -> f32 {
+        a.max(b)
+    }
+    #[inline(always)]
+    fn min(self, a: f32, b: f32) -> f32 {
+        a.min(b)
+    }
+    #[inline(always)]
+    fn round(self, a: f32) -> f32 {
+        a.round_ties_even()
+    }
+    #[inline(always)]
+    fn pow2i(self, n: f32) -> f32 {
+        f32::from_bits(((n as i32 + 127) as u32) << 23)
+    }
+    #[inline(always)]
+    fn select_nonneg(self, m: f32, a: f32, b: f32) -> f32 {
+        if m >= 0.0 { a } else { b }
+    }
+    #[inline(always)]
+    fn reduce_add(self, a: f32) -> f32 {
+        a
+    }
+    #[inline(always)]
+    fn reduce_max(self, a: f32) -> f32 {
+        a
+    }
+}
+
+/// AVX2 + FMA, 8 lanes.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, Debug)]
+pub struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+// SAFETY: only reached through `simd_fn!` after detecting AVX2 and FMA.
+unsafe impl Simd for Avx2 {
+    const LANES: usize = 8;
+    type V = __m256;
+    #[inline(always)]
+    fn splat(self, x: f32) -> __m256 {
+        unsafe { _mm256_set1_ps(x) }
+    }
+    #[inline(always)]
+    unsafe fn load(self, p: *const f32) -> __m256 {
+        unsafe { _mm256_loadu_ps(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32, v: __m256) {
+        unsafe { _mm256_storeu_ps(p, v) }
+    }
+    #[inline(always)]
+    fn fma(self, a: __m256, b: __m256, c: __m256) -> __m256 {
+        unsafe { _mm256_fmadd_ps(a, b, c) }
+    }
+    #[inline(always)]
+    fn add(self, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_add_ps(a, b) }
+    }
+    #[inline(always)]
+    fn sub(self, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_sub_ps(a, b) }
+    }
+    #[inline(always)]
+    fn mul(self, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_mul_ps(a, b) }
+    }
+    #[inline(always)]
+    fn div(self, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_div_ps(a, b) }
+    }
+    #[inline(always)]
+    fn max(self, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_max_ps(a, b) }
+    }
+    #[inline(always)]
+    fn min(self, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_min_ps(a, b) }
+    }
+    #[inline(always)]
+    fn round(self, a: __m256) -> __m256 {
+        unsafe { _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(a) }
+    }
+    #[inline(always)]
+    fn pow2i(self, n: __m256) -> __m256 {
+        unsafe {
+            let i = _mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127));
+            _mm256_castsi256_ps(_mm256_slli_epi32::<23>(i))
+        }
+    }
+    #[inline(always)]
+    fn select_nonneg(self, m: __m256, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_blendv_ps(a, b, _mm256_cmp_ps::<_CMP_LT_OQ>(m, _mm256_setzero_ps())) }
+    }
+    #[inline(always)]
+    fn reduce_add(self, a: __m256) -> f32 {
+        unsafe {
+            let s = _mm_add_ps(_mm256_castps256_ps128(a), _mm256_extractf128_ps::<1>(a));
+            let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+            _mm_cvtss_f32(_mm_add_ss(s, _mm_movehdup_ps(s)))
+        }
+    }
+    #[inline(always)]
+    fn reduce_max(self, a: __m256) -> f32 {
+        unsafe {
+            let s = _mm_max_ps(_mm256_castps256_ps128(a), _mm256_extractf128_ps::<1>(a));
+            let s = _mm_max_ps(s, _mm_movehl_ps(s, s));
+            _mm_cvtss_f32(_mm_max_ss(s, _mm_movehdup_ps(s)))
+        }
+    }
+}
+
+/// AVX-512F, 16 lanes.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, Debug)]
+pub struct Avx512;
+
+#[cfg(target_arch = "x86_64")]
+// SAFETY: only reached through `simd_fn!` after detecting AVX-512F.
+unsafe impl Simd for Avx512 {
+    const LANES: usize = 16;
+    type V = __m512;
+    #[inline(always)]
+    fn splat(self, x: f32) -> __m512 {
+        unsafe { _mm512_set1_ps(x) }
+    }
+    #[inline(always)]
+    unsafe fn load(self, p: *const f32) -> __m512 {
+        unsafe { _mm512_loadu_ps(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32, v: __m512) {
+        unsafe { _mm512_storeu_ps(p, v) }
+    }
+    #[inline(always)]
+    fn fma(self, a: __m512, b: __m512, c: __m512) -> __m512 {
+        unsafe { _mm512_fmadd_ps(a, b, c) }
+    }
+    #[inline(always)]
+    fn add(self, a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_add_ps(a, b) }
+    }
+    #[inline(always)]
+    fn sub(self, a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_sub_ps(a, b) }
+    }
+    #[inline(always)]
+    fn mul(self, a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_mul_ps(a, b) }
+    }
+    #[inline(always)]
+    fn div(self, a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_div_ps(a, b) }
+    }
+    #[inline(always)]
+    fn max(self, a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_max_ps(a, b) }
+    }
+    #[inline(always)]
+    fn min(self, a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_min_ps(a, b) }
+    }
+    #[inline(always)]
+    fn round(self, a: __m512) -> __m512 {
+        unsafe { _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(a) }
+    }
+    #[inline(always)]
+    fn pow2i(self, n: __m512) -> __m512 {
+        unsafe {
+            let i = _mm512_add_epi32(_mm512_cvtps_epi32(n), _mm512_set1_epi32(127));
+            _mm512_castsi512_ps(_mm512_slli_epi32::<23>(i))
+        }
+    }
+    #[inline(always)]
+    fn select_nonneg(self, m: __m512, a: __m512, b: __m512) -> __m512 {
+        unsafe {
+            let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(m, _mm512_setzero_ps());
+            _mm512_mask_blend_ps(neg, a, b)
+        }
+    }
+    #[inline(always)]
+    fn reduce_add(self, a: __m512) -> f32 {
+        unsafe { _mm512_reduce_add_ps(a) }
+    }
+    #[inline(always)]
+    fn reduce_max(self, a: __m512) -> f32 {
+        unsafe { _mm512_reduce_max_ps(a) }
+    }
+}
+
+/// Compiles a generic kernel `fn $generic<S: Simd>(s: S, args...)` for each [`Isa`] and
+/// defines `fn $name(isa: Isa, args...)` that runs the right one.
+macro_rules! simd_fn {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($a:ident: $t:ty),* $(,)?) => $generic:ident) => {
+        $(#[$m])*
+        #[allow(clippy::too_many_arguments)]
+        $vis fn $name(isa: $crate::simd::Isa, $($a: $t),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                #[allow(clippy::too_many_arguments)]
+                fn v4($($a: $t),*) {
+                    $generic($crate::simd::Avx512, $($a),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                fn v3($($a: $t),*) {
+                    $generic($crate::simd::Avx2, $($a),*)
+                }
+                match isa {
+                    // SAFETY: `Isa::detect` saw AVX-512F on this CPU.
+                    $crate::simd::Isa::Avx512 => return unsafe { v4($($a),*) },
+                    // SAFETY: `Isa::detect` saw AVX2 and FMA on this CPU.
+                    $crate::simd::Isa::Avx2 => return unsafe { v3($($a),*) },
+                    $crate::simd::Isa::Scalar => {}
+                }
+            }
+            $generic($crate::simd::Scalar, $($a),*)
+        }
+    };
+}
+pub(crate) use simd_fn;
+
+/// `exp(x)` (Cephes `expf`: range reduction by `ln 2`, degree-6 polynomial; relative error
+/// about 2e-7; inputs clamped to `[-87.3, 88.3]`).
+#[inline(always)]
+pub fn exp<S: Simd>(s: S, x: S::V) -> S::V {
+    let x = s.min(s.max(x, s.splat(-87.3)), s.splat(88.3));
+    let n = s.round(s.mul(x, s.splat(core::f32::consts::LOG2_E)));
+    let r = s.fma(n, s.splat(-0.693_359_4), x);
+    let r = s.fma(n, s.splat(2.121_944_4e-4), r);
+    let mut p = s.splat(1.987_569_1e-4);
+    for c in [
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        5e-1,
+    ] {
+        p = s.fma(p, r, s.splat(c));
+    }
+    let p = s.fma(s.mul(p, r), r, s.add(r, s.splat(1.0)));
+    s.mul(p, s.pow2i(n))
+}
+
+/// The standard normal CDF `Phi(x) = erfc(-x / sqrt 2) / 2` with Numerical Recipes' `erfcc`
+/// (fractional error below 1.2e-7 for every argument, so tails stay accurate).
+#[inline(always)]
+pub fn phi<S: Simd>(s: S, x: S::V) -> S::V {
+    let z = s.mul(x, s.splat(core::f32::consts::FRAC_1_SQRT_2));
+    let a = s.max(z, s.sub(s.splat(0.0), z));
+    let t = s.div(s.splat(1.0), s.fma(s.splat(0.5), a, s.splat(1.0)));
+    let mut p = s.splat(0.170_872_77);
+    for c in [
+        -0.822_152_2,
+        1.488_515_9,
+        -1.135_204,
+        0.278_868_07,
+        -0.186_288_06,
+        0.096_784_18,
+        0.374_091_96,
+        1.000_023_7,
+        -1.265_512_2,
+    ] {
+        p = s.fma(p, t, s.splat(c));
+    }
+    let e = s.mul(t, exp(s, s.sub(p, s.mul(a, a))));
+    // erfc(a) = e for a = |z|; Phi = e / 2 for x < 0 and 1 - e / 2 otherwise.
+    let half = s.mul(e, s.splat(0.5));
+    s.select_nonneg(x, s.sub(s.splat(1.0), half), half)
+}
+
+/// `1 / (1 + exp(-x))`.
+#[inline(always)]
+pub fn sigmoid<S: Simd>(s: S, x: S::V) -> S::V {
+    s.div(
+        s.splat(1.0),
+        s.add(s.splat(1.0), exp(s, s.sub(s.splat(0.0), x))),
+    )
+}

@@ -1,0 +1,862 @@
+//! The conformance suite shared by `cargo test` and `cargo xtask conformance`: every op of the
+//! seam on random non-zero inputs (odd and prime sizes, channel counts that are not multiples
+//! of any SIMD width, strides 1 and 2), run through any backend by [`run`], compared with the
+//! reference by [`compare`] under a named [`Tolerance`].
+
+use decoder::{
+    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
+    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
+};
+use lift::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
+use nn2d::{
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
+    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
+    PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+};
+use tensor::{DType, Result, Shape};
+
+/// Every op of the seam, as a backend implementing all three op traits.
+pub trait AllOps: Ops2d + Ops3d + LiftOps {}
+impl<T: Ops2d + Ops3d + LiftOps> AllOps for T {}
+
+/// Every op name of the seam (the method names); [`cases`] covers each.
+pub const OPS: &[&str] = &[
+    "conv2d",
+    "depthwise_conv2d",
+    "pointwise",
+    "linear",
+    "bias_act",
+    "batch_norm",
+    "group_norm",
+    "squeeze_excite",
+    "global_pool",
+    "upsample_bilinear",
+    "concat",
+    "add",
+    "depthwise_conv3d",
+    "conv3d",
+    "upsample_trilinear",
+    "gather",
+    "cbam_channel",
+    "cbam_spatial",
+    "grad_energy",
+    "gate",
+    "expert_mixture",
+    "argmax",
+    "flosp",
+    "scale_fusion",
+];
+
+/// How close a backend must be to the reference.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Tolerance {
+    /// Bit-identical (copies, labels).
+    Exact,
+    /// Max relative error, an element's error being `|got - ref| / max(|ref|, rms(ref))`.
+    Rel(f64),
+}
+
+/// The seam's per-op `f32` tolerance (SPEC section 6).
+pub const F32_OP: Tolerance = Tolerance::Rel(1e-5);
+
+/// The host data of one input.
+#[derive(Clone, Debug)]
+pub enum Data {
+    /// `f32` elements.
+    F32(Vec<f32>),
+    /// `u32` elements.
+    U32(Vec<u32>),
+}
+
+/// The op of a case with its params (input order in the comments).
+#[derive(Clone, Debug)]
+pub enum Op {
+    /// `[x, w, bias?]`.
+    Conv2d(Conv2dParams, bool),
+    /// `[x, w, bias?]`.
+    DepthwiseConv2d(DepthwiseConv2dParams, bool),
+    /// `[x, w, bias?]`.
+    Pointwise(PointwiseParams, bool),
+    /// `[x, w, bias?]`.
+    Linear(LinearParams, bool),
+    /// `[x, bias?]`.
+    BiasAct(BiasActParams, bool),
+    /// `[x, scale, shift]`.
+    BatchNorm(BatchNormParams),
+    /// `[x, gamma, beta]`.
+    GroupNorm(GroupNormParams),
+    /// `[x, w1, b1, w2, b2]`.
+    SqueezeExcite(SqueezeExciteParams),
+    /// `[x]`.
+    GlobalPool(GlobalPoolParams),
+    /// `[x]`.
+    UpsampleBilinear(UpsampleParams),
+    /// All inputs.
+    Concat(ConcatParams),
+    /// `[a, b]`.
+    Add(AddParams),
+    /// `[x, w, bias?]`.
+    DepthwiseConv3d(DepthwiseConv3dParams, bool),
+    /// `[x, w, bias?]`.
+    Conv3d(Conv3dParams, bool),
+    /// `[x]`.
+    UpsampleTrilinear(UpsampleParams),
+    /// `[src, index]`.
+    Gather(GatherParams),
+    /// `[x, w1, b1, w2, b2]`.
+    CbamChannel(CbamChannelParams),
+    /// `[x, w, b]`.
+    CbamSpatial(CbamSpatialParams),
+    /// `[x]`.
+    GradEnergy(GradEnergyParams),
+    /// `[logits]`.
+    Gate(GateParams),
+    /// `[y, gates, w1, b1, w2, b2]`.
+    ExpertMixture(ExpertMixtureParams),
+    /// `[x]`.
+    Argmax(ArgmaxParams),
+    /// `[features, positions, offset?] per scale, then mask`; (scales, with offsets).
+    Flosp(FlospParams, usize, bool),
+    /// `[stacked, w, b]`.
+    ScaleFusion(ScaleFusionParams),
+}
+
+/// One conformance case.
+#[derive(Clone, Debug)]
+pub struct Case {
+    /// The op's method name (one of [`OPS`]).
+    pub op: &'static str,
+    /// A short description of shapes and params for the table.
+    pub label: String,
+    /// Inputs in the op's order.
+    pub inputs: Vec<(Shape, Data)>,
+    /// The op and params.
+    pub params: Op,
+    /// The tolerance.
+    pub tolerance: Tolerance,
+}
+
+/// The output of a case.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Output {
+    /// `f32` elements.
+    F32(Vec<f32>),
+    /// `u8` labels.
+    U8(Vec<u8>),
+}
+
+/// A case's tensors on a backend: inputs uploaded, output allocated.
+pub struct Prepared<B: tensor::Backend> {
+    inputs: Vec<B::Tensor>,
+    out: B::Tensor,
+    dtype: DType,
+}
+
+/// Runs `case` on backend `b`: [`prepare`], [`exec`], [`fetch`].
+pub fn run<B: AllOps>(b: &mut B, case: &Case) -> Result<Output> {
+    let mut p = prepare(b, case)?;
+    exec(b, case, &mut p)?;
+    fetch(b, &p)
+}
+
+/// Uploads the inputs of `case` and allocates its output (shape from the params'
+/// `output_shape`).
+pub fn prepare<B: AllOps>(b: &mut B, case: &Case) -> Result<Prepared<B>> {
+    let mut t = Vec::with_capacity(case.inputs.len());
+    for (shape, data) in &case.inputs {
+        t.push(match data {
+            Data::F32(v) => b.upload_f32(*shape, v)?,
+            Data::U32(v) => b.upload_u32(*shape, v)?,
+        });
+    }
+    let s: Vec<Shape> = case.inputs.iter().map(|(s, _)| *s).collect();
+    let opt = |has: bool, i: usize| has.then(|| s[i]);
+    let (out_shape, dtype) = match &case.params {
+        Op::Conv2d(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
+        Op::DepthwiseConv2d(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
+        Op::Pointwise(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
+        Op::Linear(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
+        Op::BiasAct(p, bi) => (p.output_shape(s[0], opt(*bi, 1))?, DType::F32),
+        Op::BatchNorm(p) => (p.output_shape(s[0], s[1], s[2])?, DType::F32),
+        Op::GroupNorm(p) => (p.output_shape(s[0], s[1], s[2])?, DType::F32),
+        Op::SqueezeExcite(p) => (p.output_shape(s[0], s[1], s[2], s[3], s[4])?, DType::F32),
+        Op::GlobalPool(p) => (p.output_shape(s[0])?, DType::F32),
+        Op::UpsampleBilinear(p) => (p.output_shape(s[0], 2)?, DType::F32),
+        Op::Concat(p) => (p.output_shape(&s)?, DType::F32),
+        Op::Add(p) => (p.output_shape(s[0], s[1])?, DType::F32),
+        Op::DepthwiseConv3d(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
+        Op::Conv3d(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
+        Op::UpsampleTrilinear(p) => (p.output_shape(s[0], 3)?, DType::F32),
+        Op::Gather(p) => (p.output_shape(s[0], s[1], DType::U32)?, DType::F32),
+        Op::CbamChannel(p) => (p.output_shape(s[0], s[1], s[2], s[3], s[4])?, DType::F32),
+        Op::CbamSpatial(p) => (p.output_shape(s[0], s[1], s[2])?, DType::F32),
+        Op::GradEnergy(p) => (p.output_shape(s[0])?, DType::F32),
+        Op::Gate(p) => (p.output_shape(s[0])?, DType::F32),
+        Op::ExpertMixture(p) => (
+            p.output_shape(s[0], s[1], s[2], s[3], s[4], s[5])?,
+            DType::F32,
+        ),
+        Op::Argmax(p) => (p.output_shape(s[0])?, DType::U8),
+        Op::Flosp(p, scales, offsets) => {
+            let per = flosp_stride(&case.params);
+            let sc: Vec<FlospScale<'_, Shape>> = (0..*scales)
+                .map(|i| FlospScale {
+                    features: &s[i * per],
+                    positions: &s[i * per + 1],
+                    offset: offsets.then(|| &s[i * per + 2]),
+                })
+                .collect();
+            (p.output_shape(&sc, &s[scales * per], |x| *x)?, DType::F32)
+        }
+        Op::ScaleFusion(p) => (p.output_shape(s[0], s[1], s[2])?, DType::F32),
+    };
+    let out = b.alloc(dtype, out_shape)?;
+    Ok(Prepared {
+        inputs: t,
+        out,
+        dtype,
+    })
+}
+
+/// Runs the op of `case` on prepared tensors (again and again, for benchmarks).
+pub fn exec<B: AllOps>(b: &mut B, case: &Case, p: &mut Prepared<B>) -> Result<()> {
+    let (t, out) = (&p.inputs, &mut p.out);
+    let mlp = |i: usize| Mlp {
+        w1: &t[i],
+        b1: &t[i + 1],
+        w2: &t[i + 2],
+        b2: &t[i + 3],
+    };
+    let bias = |has: bool, i: usize| has.then(|| &t[i]);
+    match &case.params {
+        Op::Conv2d(p, bi) => b.conv2d(&t[0], &t[1], bias(*bi, 2), out, p)?,
+        Op::DepthwiseConv2d(p, bi) => b.depthwise_conv2d(&t[0], &t[1], bias(*bi, 2), out, p)?,
+        Op::Pointwise(p, bi) => b.pointwise(&t[0], &t[1], bias(*bi, 2), out, p)?,
+        Op::Linear(p, bi) => b.linear(&t[0], &t[1], bias(*bi, 2), out, p)?,
+        Op::BiasAct(p, bi) => b.bias_act(&t[0], bias(*bi, 1), out, p)?,
+        Op::BatchNorm(p) => b.batch_norm(&t[0], &t[1], &t[2], out, p)?,
+        Op::GroupNorm(p) => b.group_norm(&t[0], &t[1], &t[2], out, p)?,
+        Op::SqueezeExcite(p) => b.squeeze_excite(&t[0], mlp(1), out, p)?,
+        Op::GlobalPool(p) => b.global_pool(&t[0], out, p)?,
+        Op::UpsampleBilinear(p) => b.upsample_bilinear(&t[0], out, p)?,
+        Op::Concat(p) => {
+            let refs: Vec<&B::Tensor> = t.iter().collect();
+            b.concat(&refs, out, p)?
+        }
+        Op::Add(p) => b.add(&t[0], &t[1], out, p)?,
+        Op::DepthwiseConv3d(p, bi) => b.depthwise_conv3d(&t[0], &t[1], bias(*bi, 2), out, p)?,
+        Op::Conv3d(p, bi) => b.conv3d(&t[0], &t[1], bias(*bi, 2), out, p)?,
+        Op::UpsampleTrilinear(p) => b.upsample_trilinear(&t[0], out, p)?,
+        Op::Gather(p) => b.gather(&t[0], &t[1], out, p)?,
+        Op::CbamChannel(p) => b.cbam_channel(&t[0], mlp(1), out, p)?,
+        Op::CbamSpatial(p) => b.cbam_spatial(&t[0], &t[1], &t[2], out, p)?,
+        Op::GradEnergy(p) => b.grad_energy(&t[0], out, p)?,
+        Op::Gate(p) => b.gate(&t[0], out, p)?,
+        Op::ExpertMixture(p) => b.expert_mixture(&t[0], &t[1], mlp(2), out, p)?,
+        Op::Argmax(p) => b.argmax(&t[0], out, p)?,
+        Op::Flosp(p, scales, offsets) => {
+            let per = flosp_stride(&case.params);
+            let sc: Vec<FlospScale<'_, B::Tensor>> = (0..*scales)
+                .map(|i| FlospScale {
+                    features: &t[i * per],
+                    positions: &t[i * per + 1],
+                    offset: offsets.then(|| &t[i * per + 2]),
+                })
+                .collect();
+            b.flosp(&sc, &t[scales * per], out, p)?
+        }
+        Op::ScaleFusion(p) => b.scale_fusion(&t[0], &t[1], &t[2], out, p)?,
+    }
+    Ok(())
+}
+
+/// Downloads the output of a prepared case.
+pub fn fetch<B: AllOps>(b: &mut B, p: &Prepared<B>) -> Result<Output> {
+    Ok(match p.dtype {
+        DType::U8 => Output::U8(b.to_vec_u8(&p.out)?),
+        _ => Output::F32(b.to_vec_f32(&p.out)?),
+    })
+}
+
+fn flosp_stride(op: &Op) -> usize {
+    match op {
+        Op::Flosp(_, _, true) => 3,
+        _ => 2,
+    }
+}
+
+/// The errors of one comparison.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Errors {
+    /// Max absolute error (labels: max label difference).
+    pub max_abs: f64,
+    /// Max relative error (labels: fraction of labels that differ).
+    pub max_rel: f64,
+    /// Within the tolerance.
+    pub pass: bool,
+}
+
+/// Compares `got` with the reference output `want` under `tol`.
+pub fn compare(got: &Output, want: &Output, tol: Tolerance) -> Errors {
+    match (got, want) {
+        (Output::F32(g), Output::F32(w)) if g.len() == w.len() => {
+            let rms = (w.iter().map(|&v| f64::from(v) * f64::from(v)).sum::<f64>()
+                / w.len().max(1) as f64)
+                .sqrt();
+            let (mut max_abs, mut max_rel) = (0.0f64, 0.0f64);
+            for (&a, &b) in g.iter().zip(w) {
+                let (a, b) = (f64::from(a), f64::from(b));
+                let e = if a.is_nan() || b.is_nan() {
+                    f64::INFINITY
+                } else {
+                    (a - b).abs()
+                };
+                max_abs = max_abs.max(e);
+                max_rel = max_rel.max(e / b.abs().max(rms).max(f64::MIN_POSITIVE));
+            }
+            let pass = match tol {
+                Tolerance::Exact => max_abs == 0.0,
+                Tolerance::Rel(r) => max_rel <= r,
+            };
+            Errors {
+                max_abs,
+                max_rel,
+                pass,
+            }
+        }
+        (Output::U8(g), Output::U8(w)) if g.len() == w.len() => {
+            let diff = g.iter().zip(w).filter(|(a, b)| a != b).count();
+            let max_abs = g
+                .iter()
+                .zip(w)
+                .map(|(&a, &b)| a.abs_diff(b))
+                .max()
+                .unwrap_or(0);
+            Errors {
+                max_abs: f64::from(max_abs),
+                max_rel: diff as f64 / w.len().max(1) as f64,
+                pass: diff == 0,
+            }
+        }
+        _ => Errors {
+            max_abs: f64::INFINITY,
+            max_rel: f64::INFINITY,
+            pass: false,
+        },
+    }
+}
+
+/// A deterministic xorshift stream of non-zero test values.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// A stream from `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1)
+    }
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+    /// Uniform in `[0, 1)`.
+    pub fn unit(&mut self) -> f32 {
+        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+    }
+    /// Uniform in `[lo, hi)`.
+    pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.unit()
+    }
+    /// Uniform below `n`.
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+    /// `n` values of magnitude in `[0.05, scale)` with random signs: never zero.
+    pub fn nonzero(&mut self, n: usize, scale: f32) -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                let m = self.range(0.05, scale.max(0.06));
+                if self.next() & 1 == 0 { m } else { -m }
+            })
+            .collect()
+    }
+}
+
+/// Builds the cases.
+struct Builder {
+    rng: Rng,
+    cases: Vec<Case>,
+}
+
+impl Builder {
+    fn f(&mut self, dims: &[usize], scale: f32) -> (Shape, Data) {
+        let s = Shape::new(dims).expect("test shapes have rank 1..=6");
+        (s, Data::F32(self.rng.nonzero(s.len(), scale)))
+    }
+    /// Weights scaled by `1 / sqrt(fan_in)` so outputs stay O(1).
+    fn w(&mut self, dims: &[usize], fan_in: usize) -> (Shape, Data) {
+        self.f(dims, 1.0 / (fan_in as f32).sqrt() * 1.5)
+    }
+    fn push(
+        &mut self,
+        op: &'static str,
+        label: String,
+        inputs: Vec<(Shape, Data)>,
+        params: Op,
+        tolerance: Tolerance,
+    ) {
+        self.cases.push(Case {
+            op,
+            label,
+            inputs,
+            params,
+            tolerance,
+        });
+    }
+}
+
+fn dims_label(d: &[usize]) -> String {
+    d.iter().map(usize::to_string).collect::<Vec<_>>().join("x")
+}
+
+/// Every case (deterministic).
+pub fn cases() -> Vec<Case> {
+    let mut b = Builder {
+        rng: Rng::new(5),
+        cases: Vec::new(),
+    };
+    let acts = [
+        Activation::Identity,
+        Activation::Relu,
+        Activation::LeakyRelu(0.1),
+        Activation::Silu,
+        Activation::Gelu,
+        Activation::Sigmoid,
+    ];
+
+    // conv2d: [h, w, cin] -> cout, (k, stride, pad)
+    for &(h, w, cin, cout, k, s, p, act) in &[
+        (17, 13, 7, 11, 3, 1, 1, Activation::Relu),
+        (17, 13, 7, 11, 3, 2, 1, Activation::Silu),
+        (11, 9, 5, 3, 5, 2, 2, Activation::Identity),
+        (13, 7, 19, 23, 1, 1, 0, Activation::Gelu),
+    ] {
+        let p = Conv2dParams {
+            kernel: k,
+            stride: s,
+            padding: p,
+            act,
+        };
+        let inputs = vec![
+            b.f(&[h, w, cin], 1.0),
+            b.w(&[k, k, cin, cout], k * k * cin),
+            b.f(&[cout], 0.5),
+        ];
+        b.push(
+            "conv2d",
+            format!("{} k{k} s{s} -> {cout} {act:?}", dims_label(&[h, w, cin])),
+            inputs,
+            Op::Conv2d(p, true),
+            F32_OP,
+        );
+    }
+    for &(h, w, c, k, s, act, bias) in &[
+        (19, 23, 37, 3, 1, Activation::Silu, true),
+        (19, 23, 37, 3, 2, Activation::Identity, true),
+        (13, 11, 21, 5, 1, Activation::Relu, false),
+        (13, 11, 21, 5, 2, Activation::Gelu, true),
+    ] {
+        let p = DepthwiseConv2dParams {
+            kernel: k,
+            stride: s,
+            padding: k / 2,
+            act,
+        };
+        let mut inputs = vec![b.f(&[h, w, c], 1.0), b.w(&[k, k, c], k * k)];
+        if bias {
+            inputs.push(b.f(&[c], 0.5));
+        }
+        b.push(
+            "depthwise_conv2d",
+            format!("{} k{k} s{s} {act:?}", dims_label(&[h, w, c])),
+            inputs,
+            Op::DepthwiseConv2d(p, bias),
+            F32_OP,
+        );
+    }
+    for &(ref d, cout, act) in &[
+        (vec![13usize, 11, 7, 37], 29, Activation::Gelu),
+        (vec![29, 31, 19], 5, Activation::Relu),
+        (vec![7, 5, 3, 32], 64, Activation::Identity),
+    ] {
+        let cin = d[d.len() - 1];
+        let inputs = vec![b.f(d, 1.0), b.w(&[cin, cout], cin), b.f(&[cout], 0.5)];
+        b.push(
+            "pointwise",
+            format!("{} -> {cout} {act:?}", dims_label(d)),
+            inputs,
+            Op::Pointwise(PointwiseParams { act }, true),
+            F32_OP,
+        );
+    }
+    for &(ref d, cout) in &[(vec![37usize], 2), (vec![3, 19], 23)] {
+        let cin = d[d.len() - 1];
+        let inputs = vec![b.f(d, 1.0), b.w(&[cin, cout], cin), b.f(&[cout], 0.5)];
+        b.push(
+            "linear",
+            format!("{} -> {cout}", dims_label(d)),
+            inputs,
+            Op::Linear(LinearParams::default(), true),
+            F32_OP,
+        );
+    }
+    for act in acts {
+        // Wide inputs reach the activations' tails.
+        let inputs = vec![b.f(&[7, 11, 37], 6.0), b.f(&[37], 0.5)];
+        b.push(
+            "bias_act",
+            format!("7x11x37 {act:?}"),
+            inputs,
+            Op::BiasAct(BiasActParams { act }, true),
+            F32_OP,
+        );
+    }
+    let inputs = vec![b.f(&[5, 3, 19], 1.0)];
+    b.push(
+        "bias_act",
+        "5x3x19 Gelu, no bias".into(),
+        inputs,
+        Op::BiasAct(
+            BiasActParams {
+                act: Activation::Gelu,
+            },
+            false,
+        ),
+        F32_OP,
+    );
+    let inputs = vec![b.f(&[13, 11, 37], 2.0), b.f(&[37], 1.0), b.f(&[37], 1.0)];
+    b.push(
+        "batch_norm",
+        "13x11x37 Silu".into(),
+        inputs,
+        Op::BatchNorm(BatchNormParams {
+            act: Activation::Silu,
+        }),
+        F32_OP,
+    );
+    for &(ref d, groups, act) in &[
+        (vec![9usize, 7, 5, 36], 4, Activation::Gelu),
+        (vec![17, 13, 21], 3, Activation::Identity),
+    ] {
+        let c = d[d.len() - 1];
+        let (x, g, be) = (b.f(d, 2.0), b.f(&[c], 1.0), b.f(&[c], 1.0));
+        let p = GroupNormParams {
+            groups,
+            eps: 1e-5,
+            act,
+        };
+        b.push(
+            "group_norm",
+            format!("{} g{groups} {act:?}", dims_label(d)),
+            vec![x, g, be],
+            Op::GroupNorm(p),
+            F32_OP,
+        );
+    }
+    {
+        let (c, h) = (37, 5);
+        let inputs = vec![
+            b.f(&[13, 17, c], 1.0),
+            b.w(&[c, h], c),
+            b.f(&[h], 0.5),
+            b.w(&[h, c], h),
+            b.f(&[c], 0.5),
+        ];
+        b.push(
+            "squeeze_excite",
+            "13x17x37 hidden 5".into(),
+            inputs,
+            Op::SqueezeExcite(SqueezeExciteParams {
+                act: Activation::Silu,
+            }),
+            F32_OP,
+        );
+    }
+    for kind in [PoolKind::Avg, PoolKind::Max] {
+        let inputs = vec![b.f(&[7, 9, 5, 37], 1.0)];
+        b.push(
+            "global_pool",
+            format!("7x9x5x37 {kind:?}"),
+            inputs,
+            Op::GlobalPool(GlobalPoolParams { kind }),
+            F32_OP,
+        );
+    }
+    for d in [[7usize, 11, 37], [1, 3, 5]] {
+        let inputs = vec![b.f(&d, 1.0)];
+        b.push(
+            "upsample_bilinear",
+            format!("{} x2", dims_label(&d)),
+            inputs,
+            Op::UpsampleBilinear(UpsampleParams { factor: 2 }),
+            F32_OP,
+        );
+    }
+    let inputs = vec![
+        b.f(&[7, 5, 3, 13], 1.0),
+        b.f(&[7, 5, 3, 19], 1.0),
+        b.f(&[7, 5, 3, 1], 1.0),
+    ];
+    b.push(
+        "concat",
+        "7x5x3 x (13, 19, 1)".into(),
+        inputs,
+        Op::Concat(ConcatParams),
+        Tolerance::Exact,
+    );
+    let inputs = vec![b.f(&[11, 7, 5, 37], 1.0), b.f(&[11, 7, 5, 37], 1.0)];
+    b.push(
+        "add",
+        "11x7x5x37 Relu".into(),
+        inputs,
+        Op::Add(AddParams {
+            act: Activation::Relu,
+        }),
+        F32_OP,
+    );
+
+    for &(ref d, s, act) in &[
+        (vec![13usize, 11, 7, 37], 1, Activation::Identity),
+        (vec![13, 11, 7, 37], 2, Activation::Gelu),
+        (vec![9, 9, 8, 32], 1, Activation::Gelu),
+        (vec![9, 9, 8, 32], 2, Activation::Identity),
+        (vec![5, 3, 17, 3], 1, Activation::Relu),
+    ] {
+        let c = d[3];
+        let p = DepthwiseConv3dParams {
+            kernel: 3,
+            stride: s,
+            padding: 1,
+            act,
+        };
+        let inputs = vec![b.f(d, 1.0), b.w(&[3, 3, 3, c], 27), b.f(&[c], 0.5)];
+        b.push(
+            "depthwise_conv3d",
+            format!("{} s{s} {act:?}", dims_label(d)),
+            inputs,
+            Op::DepthwiseConv3d(p, true),
+            F32_OP,
+        );
+    }
+    for &(ref d, cout, k, s, act) in &[
+        (vec![11usize, 9, 7, 2], 1, 7, 1, Activation::Sigmoid),
+        (vec![9, 7, 5, 1], 4, 3, 1, Activation::Identity),
+        (vec![9, 7, 5, 3], 5, 3, 2, Activation::Relu),
+    ] {
+        let cin = d[3];
+        let p = Conv3dParams {
+            kernel: k,
+            stride: s,
+            padding: k / 2,
+            act,
+        };
+        let inputs = vec![
+            b.f(d, 1.0),
+            b.w(&[k, k, k, cin, cout], k * k * k * cin),
+            b.f(&[cout], 0.5),
+        ];
+        b.push(
+            "conv3d",
+            format!("{} k{k} s{s} -> {cout} {act:?}", dims_label(d)),
+            inputs,
+            Op::Conv3d(p, true),
+            F32_OP,
+        );
+    }
+    for d in [[5usize, 7, 3, 19], [3, 2, 1, 5]] {
+        let inputs = vec![b.f(&d, 1.0)];
+        b.push(
+            "upsample_trilinear",
+            format!("{} x2", dims_label(&d)),
+            inputs,
+            Op::UpsampleTrilinear(UpsampleParams { factor: 2 }),
+            F32_OP,
+        );
+    }
+    {
+        let (src_n, c, dims) = (5 * 13 * 3, 37, [7usize, 11, 3]);
+        let n = dims.iter().product::<usize>();
+        let idx: Vec<u32> = (0..n)
+            .map(|_| match b.rng.below(10) {
+                0 => u32::MAX,
+                1 => (src_n + b.rng.below(5)) as u32,
+                _ => b.rng.below(src_n) as u32,
+            })
+            .collect();
+        let inputs = vec![b.f(&[5, 13, 3, c], 1.0), (Shape::from([n]), Data::U32(idx))];
+        b.push(
+            "gather",
+            "5x13x3x37 -> 7x11x3".into(),
+            inputs,
+            Op::Gather(GatherParams { dims }),
+            Tolerance::Exact,
+        );
+    }
+    {
+        let (c, h) = (37, 5);
+        let inputs = vec![
+            b.f(&[7, 9, 5, c], 1.0),
+            b.w(&[c, h], c),
+            b.f(&[h], 0.5),
+            b.w(&[h, c], h),
+            b.f(&[c], 0.5),
+        ];
+        b.push(
+            "cbam_channel",
+            "7x9x5x37 hidden 5".into(),
+            inputs,
+            Op::CbamChannel(CbamChannelParams {
+                act: Activation::Relu,
+            }),
+            F32_OP,
+        );
+    }
+    for &(ref d, k) in &[(vec![9usize, 7, 5, 37], 7), (vec![5, 5, 3, 19], 3)] {
+        let inputs = vec![
+            b.f(d, 1.0),
+            b.w(&[k, k, k, 2, 1], k * k * k * 2),
+            b.f(&[1], 0.5),
+        ];
+        b.push(
+            "cbam_spatial",
+            format!("{} k{k}", dims_label(d)),
+            inputs,
+            Op::CbamSpatial(CbamSpatialParams { kernel: k }),
+            F32_OP,
+        );
+    }
+    for d in [[9usize, 7, 5, 37], [3, 1, 2, 5]] {
+        let inputs = vec![b.f(&d, 1.0)];
+        b.push(
+            "grad_energy",
+            dims_label(&d),
+            inputs,
+            Op::GradEnergy(GradEnergyParams),
+            F32_OP,
+        );
+    }
+    for (routing, k) in [
+        (Routing::Softmax, 4usize),
+        (Routing::TopK(2), 5),
+        (Routing::Uniform, 3),
+    ] {
+        let inputs = vec![b.f(&[7, 5, 3, k], 3.0)];
+        b.push(
+            "gate",
+            format!("7x5x3x{k} {routing:?}"),
+            inputs,
+            Op::Gate(GateParams { routing }),
+            F32_OP,
+        );
+    }
+    {
+        let (c, k, h) = (37, 3, 11);
+        let d = [7usize, 5, 3];
+        let n: usize = d.iter().product();
+        let gates = (
+            Shape::xyzc(d[0], d[1], d[2], k),
+            Data::F32((0..n * k).map(|_| b.rng.range(0.05, 1.0)).collect()),
+        );
+        let inputs = vec![
+            b.f(&[d[0], d[1], d[2], c], 1.0),
+            gates,
+            b.w(&[k, c, h], c),
+            b.f(&[k, h], 0.5),
+            b.w(&[k, h, c], h),
+            b.f(&[k, c], 0.5),
+        ];
+        b.push(
+            "expert_mixture",
+            "7x5x3x37 K3 H11 Gelu".into(),
+            inputs,
+            Op::ExpertMixture(ExpertMixtureParams {
+                act: Activation::Gelu,
+            }),
+            F32_OP,
+        );
+    }
+    {
+        let (n, c) = (11 * 9 * 7, 11);
+        let mut v = b.rng.nonzero(n * c, 1.0);
+        for row in v.chunks_mut(c) {
+            // A clear winner per voxel: ties are not the question here.
+            let w = b.rng.below(c);
+            row[w] = 1.5;
+        }
+        b.push(
+            "argmax",
+            "11x9x7x11".into(),
+            vec![(Shape::xyzc(11, 9, 7, c), Data::F32(v))],
+            Op::Argmax(ArgmaxParams),
+            Tolerance::Exact,
+        );
+    }
+    for &(sampling, wrap, reduce, offsets) in &[
+        (Sampling::Bilinear, true, ScaleReduce::Stack, true),
+        (Sampling::Bilinear, false, ScaleReduce::Stack, true),
+        (Sampling::Nearest, false, ScaleReduce::Sum, false),
+        (Sampling::Nearest, true, ScaleReduce::Stack, true),
+    ] {
+        let dims = [7usize, 9, 5];
+        let n: usize = dims.iter().product();
+        let c = 37;
+        let mut inputs = Vec::new();
+        for &(h, w) in &[(13usize, 29usize), (7, 15), (3, 7)] {
+            inputs.push(b.f(&[h, w, c], 1.0));
+            let pos: Vec<f32> = (0..n)
+                .flat_map(|_| {
+                    [
+                        b.rng.range(-1.7, w as f32 + 0.7),
+                        b.rng.range(-1.7, h as f32 + 0.7),
+                    ]
+                })
+                .collect();
+            inputs.push((Shape::from([n, 2]), Data::F32(pos)));
+            if offsets {
+                inputs.push((
+                    Shape::from([2]),
+                    Data::F32(vec![b.rng.range(-1.5, 1.5), b.rng.range(-1.5, 1.5)]),
+                ));
+            }
+        }
+        let mask: Vec<u32> = (0..n).map(|_| u32::from(b.rng.below(5) != 0)).collect();
+        inputs.push((Shape::from([n]), Data::U32(mask)));
+        let p = FlospParams {
+            dims,
+            sampling,
+            wrap,
+            reduce,
+        };
+        b.push(
+            "flosp",
+            format!("7x9x5 from 13x29,7x15,3x7 x37 {sampling:?} wrap={wrap} {reduce:?}"),
+            inputs,
+            Op::Flosp(p, 3, offsets),
+            F32_OP,
+        );
+    }
+    {
+        let (s, c) = (3, 37);
+        let inputs = vec![b.f(&[7, 9, 5, s * c], 1.0), b.w(&[s, c], c), b.f(&[s], 0.5)];
+        b.push(
+            "scale_fusion",
+            "7x9x5 x 3x37".into(),
+            inputs,
+            Op::ScaleFusion(ScaleFusionParams { scales: s }),
+            F32_OP,
+        );
+    }
+    b.cases
+}

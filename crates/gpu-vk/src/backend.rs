@@ -1,0 +1,1153 @@
+//! [`Vulkan`]: the seam's traits (`tensor::Backend`, `nn2d::Ops2d`, `decoder::Ops3d`,
+//! `lift::flosp::LiftOps`) on the [`Gpu`] runtime. Every op checks its operands with its
+//! params struct's `output_shape` (as every backend does), then records one or a few
+//! dispatches; nothing runs until a download or [`tensor::Backend::flush`].
+
+use crate::device::Options;
+use crate::error::Error;
+use crate::gpu::{Buffer, Gpu, Kernel};
+use crate::kernels as k;
+use decoder::{
+    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
+    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
+};
+use lift::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
+use nn2d::{
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
+    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
+    PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+};
+use std::format;
+use std::string::ToString;
+use std::vec::Vec;
+use tensor::{Backend, BackendError, DType, Result, Shape, expect_shape};
+
+/// A tensor on the device: a pooled buffer, its shape and element type. `u8` tensors are
+/// stored four per 32-bit word (little-endian), the buffer rounded up to whole words.
+pub struct VkTensor {
+    buf: Buffer,
+    shape: Shape,
+    dtype: DType,
+}
+
+impl std::fmt::Debug for VkTensor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "VkTensor({} {})", self.dtype, self.shape)
+    }
+}
+
+impl VkTensor {
+    /// The device buffer.
+    pub fn buffer(&self) -> &Buffer {
+        &self.buf
+    }
+}
+
+/// The Vulkan backend of the seam.
+pub struct Vulkan {
+    gpu: Gpu,
+    /// Bound where a kernel's optional operand is absent (never read then).
+    dummy: Buffer,
+}
+
+impl std::fmt::Debug for Vulkan {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Vulkan")
+            .field("device", self.gpu.info())
+            .finish()
+    }
+}
+
+/// Maps the runtime's error to the seam's.
+pub fn backend_error(e: Error) -> BackendError {
+    match e {
+        e if e.is_unavailable() => BackendError::Unavailable(e.to_string()),
+        Error::DeviceLost | Error::Timeout(_) => BackendError::DeviceLost(e.to_string()),
+        Error::Shape(s) => BackendError::Device(format!("shape: {s}")),
+        e => BackendError::Device(e.to_string()),
+    }
+}
+
+trait Vk<T> {
+    fn vk(self) -> Result<T>;
+}
+
+impl<T> Vk<T> for crate::error::Result<T> {
+    fn vk(self) -> Result<T> {
+        self.map_err(backend_error)
+    }
+}
+
+fn act_code(a: Activation) -> (u32, f32) {
+    match a {
+        Activation::Identity => (0, 0.0),
+        Activation::Relu => (1, 0.0),
+        Activation::LeakyRelu(s) => (2, s),
+        Activation::Silu => (3, 0.0),
+        Activation::Gelu => (4, 0.0),
+        Activation::Sigmoid => (5, 0.0),
+    }
+}
+
+fn u(v: usize) -> u32 {
+    v as u32
+}
+
+fn want(op: &'static str, t: &VkTensor, dtype: DType) -> Result<()> {
+    if t.dtype == dtype {
+        Ok(())
+    } else {
+        Err(BackendError::DType {
+            op,
+            expected: dtype,
+            found: t.dtype,
+        })
+    }
+}
+
+fn f32s(op: &'static str, ts: &[&VkTensor]) -> Result<()> {
+    ts.iter().try_for_each(|t| want(op, t, DType::F32))
+}
+
+/// `[X, Y, Z]` of a channels-last 2D (`Z = 1`) or 3D tensor.
+fn dims3(s: Shape) -> [u32; 3] {
+    let d = s.spatial();
+    match d.len() {
+        2 => [u(d[0]), u(d[1]), 1],
+        _ => [u(d[0]), u(d[1]), u(d[2])],
+    }
+}
+
+/// A convolution's geometry as the kernels take it (2D: `Z = 1`, `kz = 1`, `pz = 0`).
+struct ConvGeom {
+    input: [u32; 3],
+    output: [u32; 3],
+    kernel: [u32; 3],
+    stride: [u32; 3],
+    pad: [u32; 3],
+}
+
+impl ConvGeom {
+    fn new(x: Shape, out: Shape, kernel: usize, stride: usize, pad: usize) -> Self {
+        let (kz, sz, pz) = if x.rank() == 3 {
+            (1, 1, 0)
+        } else {
+            (kernel, stride, pad)
+        };
+        ConvGeom {
+            input: dims3(x),
+            output: dims3(out),
+            kernel: [u(kernel), u(kernel), u(kz)],
+            stride: [u(stride), u(stride), u(sz)],
+            pad: [u(pad), u(pad), u(pz)],
+        }
+    }
+}
+
+/// What a GEMM dispatch computes (see `kernels/gemm.wgsl`).
+struct Gemm<'a> {
+    a: &'a Buffer,
+    b: &'a Buffer,
+    b_off: u32,
+    bias: Option<(&'a Buffer, u32)>,
+    /// `(resid, gates, gate index, gate stride)`: the expert-mixture epilogue.
+    mix: Option<(&'a Buffer, &'a Buffer, u32, u32)>,
+    m: u32,
+    n: u32,
+    k: u32,
+    act: Activation,
+    conv: Option<(ConvGeom, u32)>,
+}
+
+impl Vulkan {
+    /// Opens the device chosen by [`Options::from_env`] (`ONEOCC_VK_DEVICE`, ...). No loader
+    /// or no device gives [`BackendError::Unavailable`]: use the CPU backend then.
+    pub fn new() -> Result<Self> {
+        Self::with_options(Options::from_env())
+    }
+
+    /// Opens the device chosen by `options`.
+    pub fn with_options(options: Options) -> Result<Self> {
+        let gpu = Gpu::new(options).vk()?;
+        let dummy = gpu.alloc(256).vk()?;
+        gpu.fill(&dummy, 256, 0).vk()?;
+        Ok(Vulkan { gpu, dummy })
+    }
+
+    /// The runtime (device info, timings, validation messages).
+    pub fn gpu(&self) -> &Gpu {
+        &self.gpu
+    }
+
+    fn tensor(&self, dtype: DType, shape: Shape) -> Result<VkTensor> {
+        let bytes = (shape.len() * dtype.size()).div_ceil(4) * 4;
+        let buf = self.gpu.alloc(bytes as u64).vk()?;
+        Ok(VkTensor { buf, shape, dtype })
+    }
+
+    fn tmp(&self, floats: usize) -> Result<Buffer> {
+        self.gpu.alloc(4 * floats as u64).vk()
+    }
+
+    /// A 1D launch of `threads` threads in 256-wide workgroups, spread over a second grid
+    /// axis past the device's workgroup-count limit (`linear_id` in `common.wgsl`).
+    fn groups_1d(&self, threads: usize) -> [u32; 3] {
+        let g = threads.div_ceil(256) as u64;
+        let max = u64::from(self.gpu.max_groups_x());
+        if g <= max {
+            [g as u32, 1, 1]
+        } else {
+            [max as u32, g.div_ceil(max) as u32, 1]
+        }
+    }
+
+    /// Records a dispatch of one of this crate's kernels.
+    ///
+    /// Every caller has checked the operands with the op's `output_shape` and passes the
+    /// element counts the kernel guards its indices with, derived from those shapes.
+    fn run(&self, kernel: Kernel, bufs: &[&Buffer], push: &[u32], groups: [u32; 3]) -> Result<()> {
+        // SAFETY: the crate's kernels index only below the counts in `push`, which the
+        // callers derive from shapes checked against the buffers' tensors (each buffer holds
+        // at least its tensor's elements); every loop is bounded by an immediate.
+        unsafe { self.gpu.dispatch(kernel, bufs, push, groups) }.vk()
+    }
+
+    fn gemm(&self, g: Gemm<'_>, out: &Buffer) -> Result<()> {
+        let (act, slope) = act_code(g.act);
+        let flags = u32::from(g.bias.is_some()) | (u32::from(g.mix.is_some()) << 1);
+        let (bias, bias_off) = g.bias.unwrap_or((&self.dummy, 0));
+        let (resid, gates, gate_k, gate_stride) = g.mix.unwrap_or((&self.dummy, &self.dummy, 0, 0));
+        let mut push = std::vec![
+            g.m,
+            g.n,
+            g.k,
+            act,
+            slope.to_bits(),
+            flags,
+            gate_k,
+            gate_stride,
+            g.b_off,
+            bias_off
+        ];
+        let narrow = g.n <= 16;
+        let kernel = match (&g.conv, narrow) {
+            (None, false) => k::GEMM_WIDE,
+            (None, true) => k::GEMM_NARROW,
+            (Some(_), false) => k::CONV_WIDE,
+            (Some(_), true) => k::CONV_NARROW,
+        };
+        match &g.conv {
+            Some((c, cin)) => push.extend([
+                c.input[0],
+                c.input[1],
+                c.input[2],
+                *cin,
+                c.output[1],
+                c.output[2],
+                c.kernel[0],
+                c.kernel[1],
+                c.kernel[2],
+                c.stride[0],
+                c.stride[1],
+                c.stride[2],
+                c.pad[0],
+                c.pad[1],
+                c.pad[2],
+            ]),
+            None => push.extend([0; 15]),
+        }
+        let bn = if narrow { 16 } else { 64 };
+        let groups = [g.n.div_ceil(bn), g.m.div_ceil(64), 1];
+        self.run(kernel, &[g.a, g.b, bias, resid, gates, out], &push, groups)
+    }
+
+    /// Dense conv (2D or 3D): direct for few output channels, implicit GEMM otherwise.
+    #[allow(clippy::too_many_arguments)]
+    fn conv(
+        &self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &VkTensor,
+        kernel: usize,
+        stride: usize,
+        pad: usize,
+        act: Activation,
+    ) -> Result<()> {
+        let (cin, cout) = (u(x.shape.channels()), u(out.shape.channels()));
+        let g = ConvGeom::new(x.shape, out.shape, kernel, stride, pad);
+        if cout <= 8 {
+            let (a, slope) = act_code(act);
+            let push = [
+                u(out.shape.len()),
+                cout,
+                cin,
+                a,
+                slope.to_bits(),
+                u32::from(bias.is_some()),
+                g.input[0],
+                g.input[1],
+                g.input[2],
+                g.output[1],
+                g.output[2],
+                g.kernel[0],
+                g.kernel[1],
+                g.kernel[2],
+                g.stride[0],
+                g.stride[1],
+                g.stride[2],
+                g.pad[0],
+                g.pad[1],
+                g.pad[2],
+            ];
+            let b = bias.map_or(&self.dummy, |b| &b.buf);
+            return self.run(
+                k::CONV_DIRECT,
+                &[&x.buf, &w.buf, b, &out.buf],
+                &push,
+                self.groups_1d(out.shape.len()),
+            );
+        }
+        let kred = g.kernel.iter().product::<u32>() * cin;
+        let gemm = Gemm {
+            a: &x.buf,
+            b: &w.buf,
+            b_off: 0,
+            bias: bias.map(|b| (&b.buf, 0)),
+            mix: None,
+            m: u(out.shape.positions()),
+            n: cout,
+            k: kred,
+            act,
+            conv: Some((g, cin)),
+        };
+        self.gemm(gemm, &out.buf)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn depthwise(
+        &self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &VkTensor,
+        kernel: usize,
+        stride: usize,
+        pad: usize,
+        act: Activation,
+    ) -> Result<()> {
+        let g = ConvGeom::new(x.shape, out.shape, kernel, stride, pad);
+        let (a, slope) = act_code(act);
+        let push = [
+            u(out.shape.len()),
+            u(out.shape.channels()),
+            a,
+            slope.to_bits(),
+            u32::from(bias.is_some()),
+            g.input[0],
+            g.input[1],
+            g.input[2],
+            g.output[1],
+            g.output[2],
+            g.kernel[0],
+            g.kernel[1],
+            g.kernel[2],
+            g.stride[0],
+            g.stride[1],
+            g.stride[2],
+            g.pad[0],
+            g.pad[1],
+            g.pad[2],
+        ];
+        let b = bias.map_or(&self.dummy, |b| &b.buf);
+        self.run(
+            k::DEPTHWISE,
+            &[&x.buf, &w.buf, b, &out.buf],
+            &push,
+            self.groups_1d(out.shape.len()),
+        )
+    }
+
+    fn matmul(
+        &self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &VkTensor,
+        act: Activation,
+    ) -> Result<()> {
+        let gemm = Gemm {
+            a: &x.buf,
+            b: &w.buf,
+            b_off: 0,
+            bias: bias.map(|b| (&b.buf, 0)),
+            mix: None,
+            m: u(x.shape.len() / x.shape.channels().max(1)),
+            n: u(w.shape.channels()),
+            k: u(x.shape.channels()),
+            act,
+            conv: None,
+        };
+        self.gemm(gemm, &out.buf)
+    }
+
+    fn affine(
+        &self,
+        x: &VkTensor,
+        scale: Option<&VkTensor>,
+        shift: Option<&VkTensor>,
+        out: &VkTensor,
+        act: Activation,
+    ) -> Result<()> {
+        let (a, slope) = act_code(act);
+        let flags = u32::from(scale.is_some()) | (u32::from(shift.is_some()) << 1);
+        let n = x.shape.len();
+        let push = [u(n), u(x.shape.channels()), a, slope.to_bits(), flags];
+        let sc = scale.map_or(&self.dummy, |t| &t.buf);
+        let sh = shift.map_or(&self.dummy, |t| &t.buf);
+        self.run(
+            k::AFFINE,
+            &[&x.buf, sc, sh, &out.buf],
+            &push,
+            self.groups_1d(n),
+        )
+    }
+
+    /// Global pooling of `x [..., C]` into `dst[off..off + C]`.
+    fn pool_into(&self, x: &VkTensor, kind: PoolKind, dst: &Buffer, off: usize) -> Result<()> {
+        const CHUNK: usize = 64;
+        let (pos, c) = (x.shape.positions(), x.shape.channels());
+        let chunks = pos.div_ceil(CHUNK);
+        let mode = u32::from(kind == PoolKind::Max);
+        let part = self.tmp(chunks * c)?;
+        self.run(
+            k::POOL_PARTIAL,
+            &[&x.buf, &part],
+            &[u(pos), u(c), u(CHUNK), u(chunks), mode],
+            self.groups_1d(chunks * c),
+        )?;
+        self.run(
+            k::POOL_FINAL,
+            &[&part, dst],
+            &[u(pos), u(c), u(chunks), mode, u(off)],
+            [u(c), 1, 1],
+        )
+    }
+
+    /// The channel attention vector `sigmoid(sum_r MLP(v_r))` of the `rows` pooled vectors
+    /// in `pooled [rows, C]`, then `out = x * s[c]`.
+    fn channel_mlp_apply(
+        &self,
+        x: &VkTensor,
+        pooled: &Buffer,
+        rows: usize,
+        mlp: Mlp<'_, VkTensor>,
+        act: Activation,
+        out: &VkTensor,
+    ) -> Result<()> {
+        let c = x.shape.channels();
+        let h = mlp.w1.shape.channels();
+        let (a, slope) = act_code(act);
+        let hid = self.tmp(rows * h)?;
+        self.run(
+            k::MLP_HIDDEN,
+            &[pooled, &mlp.w1.buf, &mlp.b1.buf, &hid],
+            &[u(rows), u(c), u(h), a, slope.to_bits()],
+            self.groups_1d(rows * h),
+        )?;
+        let s = self.tmp(c)?;
+        self.run(
+            k::MLP_OUT,
+            &[&hid, &mlp.w2.buf, &mlp.b2.buf, &s],
+            &[u(rows), u(c), u(h)],
+            self.groups_1d(c),
+        )?;
+        let n = x.shape.len();
+        self.run(
+            k::SCALE_CHANNELS,
+            &[&x.buf, &s, &out.buf],
+            &[u(n), u(c)],
+            self.groups_1d(n),
+        )
+    }
+
+    fn upsample(&self, x: &VkTensor, out: &VkTensor, factor: usize) -> Result<()> {
+        let [ix, iy, iz] = dims3(x.shape);
+        let fz = if x.shape.rank() == 3 { 1 } else { u(factor) };
+        let n = out.shape.len();
+        let push = [
+            u(n),
+            u(x.shape.channels()),
+            ix,
+            iy,
+            iz,
+            u(factor),
+            u(factor),
+            fz,
+        ];
+        self.run(k::UPSAMPLE, &[&x.buf, &out.buf], &push, self.groups_1d(n))
+    }
+}
+
+impl Backend for Vulkan {
+    type Tensor = VkTensor;
+
+    fn name(&self) -> &str {
+        "vulkan"
+    }
+
+    fn alloc(&mut self, dtype: DType, shape: Shape) -> Result<VkTensor> {
+        let t = self.tensor(dtype, shape)?;
+        self.gpu.fill(&t.buf, t.buf.len(), 0).vk()?;
+        Ok(t)
+    }
+
+    fn upload_f32(&mut self, shape: Shape, data: &[f32]) -> Result<VkTensor> {
+        if data.len() != shape.len() {
+            return Err(BackendError::Length {
+                shape,
+                len: data.len(),
+            });
+        }
+        let t = self.tensor(DType::F32, shape)?;
+        let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_ne_bytes()).collect();
+        self.gpu.upload(&t.buf, 0, &bytes).vk()?;
+        Ok(t)
+    }
+
+    fn upload_u32(&mut self, shape: Shape, data: &[u32]) -> Result<VkTensor> {
+        if data.len() != shape.len() {
+            return Err(BackendError::Length {
+                shape,
+                len: data.len(),
+            });
+        }
+        let t = self.tensor(DType::U32, shape)?;
+        let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_ne_bytes()).collect();
+        self.gpu.upload(&t.buf, 0, &bytes).vk()?;
+        Ok(t)
+    }
+
+    fn write_f32(&mut self, t: &mut VkTensor, data: &[f32]) -> Result<()> {
+        want("write_f32", t, DType::F32)?;
+        if data.len() != t.shape.len() {
+            return Err(BackendError::Length {
+                shape: t.shape,
+                len: data.len(),
+            });
+        }
+        let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_ne_bytes()).collect();
+        self.gpu.upload(&t.buf, 0, &bytes).vk()
+    }
+
+    fn download_f32(&mut self, t: &VkTensor, out: &mut [f32]) -> Result<()> {
+        want("download_f32", t, DType::F32)?;
+        if out.len() != t.shape.len() {
+            return Err(BackendError::Length {
+                shape: t.shape,
+                len: out.len(),
+            });
+        }
+        let bytes = self.gpu.download(&t.buf, 4 * out.len() as u64).vk()?;
+        for (o, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
+            *o = f32::from_ne_bytes([b[0], b[1], b[2], b[3]]);
+        }
+        Ok(())
+    }
+
+    fn download_u32(&mut self, t: &VkTensor, out: &mut [u32]) -> Result<()> {
+        want("download_u32", t, DType::U32)?;
+        if out.len() != t.shape.len() {
+            return Err(BackendError::Length {
+                shape: t.shape,
+                len: out.len(),
+            });
+        }
+        let bytes = self.gpu.download(&t.buf, 4 * out.len() as u64).vk()?;
+        for (o, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
+            *o = u32::from_ne_bytes([b[0], b[1], b[2], b[3]]);
+        }
+        Ok(())
+    }
+
+    fn download_u8(&mut self, t: &VkTensor, out: &mut [u8]) -> Result<()> {
+        want("download_u8", t, DType::U8)?;
+        if out.len() != t.shape.len() {
+            return Err(BackendError::Length {
+                shape: t.shape,
+                len: out.len(),
+            });
+        }
+        let bytes = self.gpu.download(&t.buf, out.len() as u64).vk()?;
+        out.copy_from_slice(&bytes);
+        Ok(())
+    }
+
+    fn shape(&self, t: &VkTensor) -> Shape {
+        t.shape
+    }
+
+    fn dtype(&self, t: &VkTensor) -> DType {
+        t.dtype
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        self.gpu.flush().vk()
+    }
+}
+
+impl Ops2d for Vulkan {
+    fn conv2d(
+        &mut self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &Conv2dParams,
+    ) -> Result<()> {
+        const OP: &str = "conv2d";
+        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, w, out])?;
+        self.conv(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
+    }
+
+    fn depthwise_conv2d(
+        &mut self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &DepthwiseConv2dParams,
+    ) -> Result<()> {
+        const OP: &str = "depthwise_conv2d";
+        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, w, out])?;
+        self.depthwise(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
+    }
+
+    fn pointwise(
+        &mut self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &PointwiseParams,
+    ) -> Result<()> {
+        const OP: &str = "pointwise";
+        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, w, out])?;
+        self.matmul(x, w, bias, out, p.act)
+    }
+
+    fn linear(
+        &mut self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &LinearParams,
+    ) -> Result<()> {
+        const OP: &str = "linear";
+        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, w, out])?;
+        self.matmul(x, w, bias, out, p.act)
+    }
+
+    fn bias_act(
+        &mut self,
+        x: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &BiasActParams,
+    ) -> Result<()> {
+        const OP: &str = "bias_act";
+        let want_s = p.output_shape(x.shape, bias.map(|b| b.shape))?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, out])?;
+        self.affine(x, None, bias, out, p.act)
+    }
+
+    fn batch_norm(
+        &mut self,
+        x: &VkTensor,
+        scale: &VkTensor,
+        shift: &VkTensor,
+        out: &mut VkTensor,
+        p: &BatchNormParams,
+    ) -> Result<()> {
+        const OP: &str = "batch_norm";
+        let want_s = p.output_shape(x.shape, scale.shape, shift.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, scale, shift, out])?;
+        self.affine(x, Some(scale), Some(shift), out, p.act)
+    }
+
+    fn group_norm(
+        &mut self,
+        x: &VkTensor,
+        gamma: &VkTensor,
+        beta: &VkTensor,
+        out: &mut VkTensor,
+        p: &GroupNormParams,
+    ) -> Result<()> {
+        const OP: &str = "group_norm";
+        let want_s = p.output_shape(x.shape, gamma.shape, beta.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, gamma, beta, out])?;
+        let (pos, c) = (x.shape.positions(), x.shape.channels());
+        let cpg = c / p.groups;
+        let chunks = pos.div_ceil(256);
+        if chunks > self.gpu.max_groups_x() as usize {
+            return Err(BackendError::unsupported(OP, format!("{pos} positions")));
+        }
+        let part = self.tmp(p.groups * chunks * 3)?;
+        self.run(
+            k::GN_MOMENTS,
+            &[&x.buf, &part],
+            &[u(pos), u(c), u(cpg), u(chunks)],
+            [u(chunks), u(p.groups), 1],
+        )?;
+        let stats = self.tmp(2 * p.groups)?;
+        self.run(
+            k::GN_COMBINE,
+            &[&part, &stats],
+            &[u(p.groups), u(chunks), p.eps.to_bits()],
+            [u(p.groups).div_ceil(64), 1, 1],
+        )?;
+        let (a, slope) = act_code(p.act);
+        let n = x.shape.len();
+        self.run(
+            k::GN_APPLY,
+            &[&x.buf, &stats, &gamma.buf, &beta.buf, &out.buf],
+            &[u(n), u(c), u(cpg), a, slope.to_bits()],
+            self.groups_1d(n),
+        )
+    }
+
+    fn squeeze_excite(
+        &mut self,
+        x: &VkTensor,
+        mlp: Mlp<'_, VkTensor>,
+        out: &mut VkTensor,
+        p: &SqueezeExciteParams,
+    ) -> Result<()> {
+        const OP: &str = "squeeze_excite";
+        let want_s = p.output_shape(
+            x.shape,
+            mlp.w1.shape,
+            mlp.b1.shape,
+            mlp.w2.shape,
+            mlp.b2.shape,
+        )?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, mlp.w1, mlp.b1, mlp.w2, mlp.b2, out])?;
+        let pooled = self.tmp(x.shape.channels())?;
+        self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
+        self.channel_mlp_apply(x, &pooled, 1, mlp, p.act, out)
+    }
+
+    fn global_pool(
+        &mut self,
+        x: &VkTensor,
+        out: &mut VkTensor,
+        p: &GlobalPoolParams,
+    ) -> Result<()> {
+        const OP: &str = "global_pool";
+        let want_s = p.output_shape(x.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, out])?;
+        self.pool_into(x, p.kind, &out.buf, 0)
+    }
+
+    fn upsample_bilinear(
+        &mut self,
+        x: &VkTensor,
+        out: &mut VkTensor,
+        p: &UpsampleParams,
+    ) -> Result<()> {
+        const OP: &str = "upsample_bilinear";
+        let want_s = p.output_shape(x.shape, 2)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, out])?;
+        self.upsample(x, out, p.factor)
+    }
+
+    fn concat(&mut self, inputs: &[&VkTensor], out: &mut VkTensor, p: &ConcatParams) -> Result<()> {
+        const OP: &str = "concat";
+        let shapes: Vec<Shape> = inputs.iter().map(|t| t.shape).collect();
+        let want_s = p.output_shape(&shapes)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, inputs)?;
+        f32s(OP, &[out])?;
+        let co = out.shape.channels();
+        let mut off = 0;
+        for t in inputs {
+            let (n, cx) = (t.shape.len(), t.shape.channels());
+            if n > 0 {
+                self.run(
+                    k::CONCAT,
+                    &[&t.buf, &out.buf],
+                    &[u(n), u(cx), u(co), u(off)],
+                    self.groups_1d(n),
+                )?;
+            }
+            off += cx;
+        }
+        Ok(())
+    }
+
+    fn add(&mut self, a: &VkTensor, b: &VkTensor, out: &mut VkTensor, p: &AddParams) -> Result<()> {
+        const OP: &str = "add";
+        let want_s = p.output_shape(a.shape, b.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[a, b, out])?;
+        let (ac, slope) = act_code(p.act);
+        let n = a.shape.len();
+        self.run(
+            k::ADD,
+            &[&a.buf, &b.buf, &out.buf],
+            &[u(n), ac, slope.to_bits()],
+            self.groups_1d(n),
+        )
+    }
+}
+
+impl Ops3d for Vulkan {
+    fn depthwise_conv3d(
+        &mut self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &DepthwiseConv3dParams,
+    ) -> Result<()> {
+        const OP: &str = "depthwise_conv3d";
+        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, w, out])?;
+        self.depthwise(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
+    }
+
+    fn conv3d(
+        &mut self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &Conv3dParams,
+    ) -> Result<()> {
+        const OP: &str = "conv3d";
+        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, w, out])?;
+        self.conv(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
+    }
+
+    fn upsample_trilinear(
+        &mut self,
+        x: &VkTensor,
+        out: &mut VkTensor,
+        p: &UpsampleParams,
+    ) -> Result<()> {
+        const OP: &str = "upsample_trilinear";
+        let want_s = p.output_shape(x.shape, 3)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, out])?;
+        self.upsample(x, out, p.factor)
+    }
+
+    fn gather(
+        &mut self,
+        src: &VkTensor,
+        index: &VkTensor,
+        out: &mut VkTensor,
+        p: &GatherParams,
+    ) -> Result<()> {
+        const OP: &str = "gather";
+        let want_s = p.output_shape(src.shape, index.shape, index.dtype)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[src, out])?;
+        let n = out.shape.len();
+        let push = [u(n), u(src.shape.channels()), u(src.shape.positions())];
+        self.run(
+            k::GATHER,
+            &[&src.buf, &index.buf, &out.buf],
+            &push,
+            self.groups_1d(n),
+        )
+    }
+
+    fn cbam_channel(
+        &mut self,
+        x: &VkTensor,
+        mlp: Mlp<'_, VkTensor>,
+        out: &mut VkTensor,
+        p: &CbamChannelParams,
+    ) -> Result<()> {
+        const OP: &str = "cbam_channel";
+        let want_s = p.output_shape(
+            x.shape,
+            mlp.w1.shape,
+            mlp.b1.shape,
+            mlp.w2.shape,
+            mlp.b2.shape,
+        )?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, mlp.w1, mlp.b1, mlp.w2, mlp.b2, out])?;
+        let c = x.shape.channels();
+        let pooled = self.tmp(2 * c)?;
+        self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
+        self.pool_into(x, PoolKind::Max, &pooled, c)?;
+        self.channel_mlp_apply(x, &pooled, 2, mlp, p.act, out)
+    }
+
+    fn cbam_spatial(
+        &mut self,
+        x: &VkTensor,
+        w: &VkTensor,
+        b: &VkTensor,
+        out: &mut VkTensor,
+        p: &CbamSpatialParams,
+    ) -> Result<()> {
+        const OP: &str = "cbam_spatial";
+        let want_s = p.output_shape(x.shape, w.shape, b.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, w, b, out])?;
+        let (pos, c) = (x.shape.positions(), x.shape.channels());
+        let [dx, dy, dz] = dims3(x.shape);
+        let m = self.tmp(2 * pos)?;
+        self.run(
+            k::CHANNEL_STATS,
+            &[&x.buf, &m],
+            &[u(pos), u(c)],
+            self.groups_1d(pos),
+        )?;
+        self.run(
+            k::CBAM_SPATIAL,
+            &[&x.buf, &m, &w.buf, &b.buf, &out.buf],
+            &[u(pos), u(c), dx, dy, dz, u(p.kernel)],
+            self.groups_1d(pos),
+        )
+    }
+
+    fn grad_energy(
+        &mut self,
+        x: &VkTensor,
+        out: &mut VkTensor,
+        p: &GradEnergyParams,
+    ) -> Result<()> {
+        const OP: &str = "grad_energy";
+        let want_s = p.output_shape(x.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x, out])?;
+        let pos = x.shape.positions();
+        let [dx, dy, dz] = dims3(x.shape);
+        self.run(
+            k::GRAD_ENERGY,
+            &[&x.buf, &out.buf],
+            &[u(pos), u(x.shape.channels()), dx, dy, dz],
+            self.groups_1d(pos),
+        )
+    }
+
+    fn gate(&mut self, logits: &VkTensor, out: &mut VkTensor, p: &GateParams) -> Result<()> {
+        const OP: &str = "gate";
+        let want_s = p.output_shape(logits.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[logits, out])?;
+        let kk = logits.shape.channels();
+        if kk > 32 {
+            return Err(BackendError::unsupported(
+                OP,
+                format!("{kk} experts (at most 32)"),
+            ));
+        }
+        let (mode, top) = match p.routing {
+            Routing::Softmax => (0, 0),
+            Routing::TopK(t) => (1, u(t)),
+            Routing::Uniform => (2, 0),
+        };
+        let pos = logits.shape.positions();
+        self.run(
+            k::GATE,
+            &[&logits.buf, &out.buf],
+            &[u(pos), u(kk), mode, top],
+            self.groups_1d(pos),
+        )
+    }
+
+    fn expert_mixture(
+        &mut self,
+        y: &VkTensor,
+        gates: &VkTensor,
+        experts: Mlp<'_, VkTensor>,
+        out: &mut VkTensor,
+        p: &ExpertMixtureParams,
+    ) -> Result<()> {
+        const OP: &str = "expert_mixture";
+        let Mlp { w1, b1, w2, b2 } = experts;
+        let want_s =
+            p.output_shape(y.shape, gates.shape, w1.shape, b1.shape, w2.shape, b2.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[y, gates, w1, b1, w2, b2, out])?;
+        let (n, c, kk, h) = (
+            u(y.shape.positions()),
+            u(y.shape.channels()),
+            u(gates.shape.channels()),
+            u(w1.shape.channels()),
+        );
+        if kk == 0 {
+            return Err(BackendError::shape(OP, "no experts"));
+        }
+        let hid = self.tmp((n * h) as usize)?;
+        let spare = if kk > 1 {
+            Some(self.tmp((n * c) as usize)?)
+        } else {
+            None
+        };
+        // Experts accumulate by ping-pong between `out` and `spare`, ending in `out`.
+        let mut src: &Buffer = &y.buf;
+        for e in 0..kk {
+            self.gemm(
+                Gemm {
+                    a: &y.buf,
+                    b: &w1.buf,
+                    b_off: e * c * h,
+                    bias: Some((&b1.buf, e * h)),
+                    mix: None,
+                    m: n,
+                    n: h,
+                    k: c,
+                    act: p.act,
+                    conv: None,
+                },
+                &hid,
+            )?;
+            let dst: &Buffer = match &spare {
+                Some(s) if (kk - 1 - e) % 2 == 1 => s,
+                _ => &out.buf,
+            };
+            self.gemm(
+                Gemm {
+                    a: &hid,
+                    b: &w2.buf,
+                    b_off: e * h * c,
+                    bias: Some((&b2.buf, e * c)),
+                    mix: Some((src, &gates.buf, e, kk)),
+                    m: n,
+                    n: c,
+                    k: h,
+                    act: Activation::Identity,
+                    conv: None,
+                },
+                dst,
+            )?;
+            src = dst;
+        }
+        Ok(())
+    }
+
+    fn argmax(&mut self, x: &VkTensor, out: &mut VkTensor, p: &ArgmaxParams) -> Result<()> {
+        const OP: &str = "argmax";
+        let want_s = p.output_shape(x.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[x])?;
+        want(OP, out, DType::U8)?;
+        let pos = x.shape.positions();
+        let words = pos.div_ceil(4);
+        self.run(
+            k::ARGMAX,
+            &[&x.buf, &out.buf],
+            &[u(pos), u(x.shape.channels()), u(words)],
+            self.groups_1d(words),
+        )
+    }
+}
+
+impl LiftOps for Vulkan {
+    fn flosp(
+        &mut self,
+        scales: &[FlospScale<'_, VkTensor>],
+        mask: &VkTensor,
+        out: &mut VkTensor,
+        p: &FlospParams,
+    ) -> Result<()> {
+        const OP: &str = "flosp";
+        let want_s = p.output_shape(scales, mask, |t: &VkTensor| t.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        want(OP, mask, DType::U32)?;
+        f32s(OP, &[out])?;
+        let n = p.dims.iter().product::<usize>();
+        let oc = out.shape.channels();
+        for (s, sc) in scales.iter().enumerate() {
+            f32s(OP, &[sc.features, sc.positions])?;
+            if let Some(o) = sc.offset {
+                want(OP, o, DType::F32)?;
+            }
+            let f = sc.features.shape;
+            let c = f.channels();
+            let (coff, accumulate) = match p.reduce {
+                ScaleReduce::Stack => (s * c, false),
+                ScaleReduce::Sum => (0, s > 0),
+            };
+            let flags = u32::from(p.sampling == Sampling::Nearest)
+                | (u32::from(p.wrap) << 1)
+                | (u32::from(accumulate) << 2)
+                | (u32::from(sc.offset.is_some()) << 3);
+            let offset = sc.offset.map_or(&self.dummy, |o| &o.buf);
+            let push = [
+                u(n),
+                u(c),
+                u(f.dims()[0]),
+                u(f.dims()[1]),
+                u(oc),
+                u(coff),
+                flags,
+            ];
+            self.run(
+                k::FLOSP,
+                &[
+                    &sc.features.buf,
+                    &sc.positions.buf,
+                    offset,
+                    &mask.buf,
+                    &out.buf,
+                ],
+                &push,
+                self.groups_1d(n * c),
+            )?;
+        }
+        Ok(())
+    }
+
+    fn scale_fusion(
+        &mut self,
+        stacked: &VkTensor,
+        w: &VkTensor,
+        b: &VkTensor,
+        out: &mut VkTensor,
+        p: &ScaleFusionParams,
+    ) -> Result<()> {
+        const OP: &str = "scale_fusion";
+        let want_s = p.output_shape(stacked.shape, w.shape, b.shape)?;
+        expect_shape(OP, "out", out.shape, want_s)?;
+        f32s(OP, &[stacked, w, b, out])?;
+        if p.scales > 16 {
+            return Err(BackendError::unsupported(
+                OP,
+                format!("{} scales (at most 16)", p.scales),
+            ));
+        }
+        let pos = stacked.shape.positions();
+        self.run(
+            k::SCALE_FUSION,
+            &[&stacked.buf, &w.buf, &b.buf, &out.buf],
+            &[u(pos), u(p.scales), u(out.shape.channels())],
+            self.groups_1d(pos),
+        )
+    }
+}

@@ -1,0 +1,24 @@
+// Per-channel affine map + activation: `out = act(x * scale[c] + shift[c])` (bias_act: no
+// scale; batch_norm: both). flags bit 0: scale present, bit 1: shift present.
+struct P { n: u32, c: u32, act: u32, slope: f32, flags: u32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read> scale: array<f32>;
+@group(0) @binding(2) var<storage, read> shift: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let i = linear_id(wid, nwg, li);
+    if i >= p.n { return; }
+    let c = i % p.c;
+    var v = x[i];
+    if (p.flags & 1u) != 0u { v *= scale[c]; }
+    if (p.flags & 2u) != 0u { v += shift[c]; }
+    out[i] = act(v, p.act, p.slope);
+}

@@ -1,0 +1,33 @@
+// Argmax over channels (ties: the lower channel) to u8 labels, four per u32 word
+// (little-endian: voxel 4w + b in byte b of word w).
+struct P { positions: u32, c: u32, words: u32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read_write> out: array<u32>;
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let w = linear_id(wid, nwg, li);
+    if w >= p.words { return; }
+    var word = 0u;
+    for (var b = 0u; b < 4u; b++) {
+        let v = 4u * w + b;
+        if v >= p.positions { break; }
+        var best = 0u;
+        var bv = x[v * p.c];
+        for (var c = 1u; c < p.c; c++) {
+            let e = x[v * p.c + c];
+            if e > bv {
+                bv = e;
+                best = c;
+            }
+        }
+        word |= (best & 0xffu) << (8u * b);
+    }
+    out[w] = word;
+}

@@ -1,0 +1,20 @@
+// One input of a channel concat: `out[v, off + c] = x[v, c]` for `c < cx`, `out` has `co`
+// channels.
+struct P { n: u32, cx: u32, co: u32, off: u32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let i = linear_id(wid, nwg, li);
+    if i >= p.n { return; }
+    let c = i % p.cx;
+    let v = i / p.cx;
+    out[v * p.co + p.off + c] = x[i];
+}

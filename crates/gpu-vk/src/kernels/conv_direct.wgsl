@@ -1,0 +1,50 @@
+// Direct dense convolution for few output channels (CBAM-style and gate convs): one thread
+// per output element `out[v, o]`, `x [IX, IY, IZ, CIN]`, `w [KX, KY, KZ, CIN, COUT]`.
+struct P {
+    n: u32, cout: u32, cin: u32, act: u32,
+    slope: f32, has_bias: u32,
+    ix: u32, iy: u32, iz: u32, oy: u32, oz: u32,
+    kx: u32, ky: u32, kz: u32,
+    sx: u32, sy: u32, sz: u32, px: u32, py: u32, pz: u32,
+}
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read> w: array<f32>;
+@group(0) @binding(2) var<storage, read> bias: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let i = linear_id(wid, nwg, li);
+    if i >= p.n { return; }
+    let o = i % p.cout;
+    let v = i / p.cout;
+    let oz = v % p.oz;
+    let oy = (v / p.oz) % p.oy;
+    let ox = v / (p.oz * p.oy);
+    var acc = 0.0;
+    for (var tx = 0u; tx < p.kx; tx++) {
+        let xx = i32(ox * p.sx + tx) - i32(p.px);
+        if xx < 0 || xx >= i32(p.ix) { continue; }
+        for (var ty = 0u; ty < p.ky; ty++) {
+            let yy = i32(oy * p.sy + ty) - i32(p.py);
+            if yy < 0 || yy >= i32(p.iy) { continue; }
+            for (var tz = 0u; tz < p.kz; tz++) {
+                let zz = i32(oz * p.sz + tz) - i32(p.pz);
+                if zz < 0 || zz >= i32(p.iz) { continue; }
+                let xb = ((u32(xx) * p.iy + u32(yy)) * p.iz + u32(zz)) * p.cin;
+                let wb = ((tx * p.ky + ty) * p.kz + tz) * p.cin;
+                for (var c = 0u; c < p.cin; c++) {
+                    acc = fma(x[xb + c], w[(wb + c) * p.cout + o], acc);
+                }
+            }
+        }
+    }
+    if p.has_bias != 0u { acc += bias[o]; }
+    out[i] = act(acc, p.act, p.slope);
+}

@@ -1,0 +1,27 @@
+// GroupNorm, stage 2: one thread per group merges its chunks' (count, mean, M2) with Chan's
+// formula and writes `stats[g] = (mean, 1 / sqrt(var + eps))`, biased variance.
+struct P { groups: u32, chunks: u32, eps: f32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> part: array<f32>;
+@group(0) @binding(1) var<storage, read_write> stats: array<f32>;
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let g = gid.x;
+    if g >= p.groups { return; }
+    var n = 0.0;
+    var mean = 0.0;
+    var m2 = 0.0;
+    for (var k = 0u; k < p.chunks; k++) {
+        let o = (g * p.chunks + k) * 3u;
+        let nb = part[o];
+        let d = part[o + 1u] - mean;
+        let tot = n + nb;
+        mean += d * (nb / tot);
+        m2 += part[o + 2u] + d * d * (n * nb / tot);
+        n = tot;
+    }
+    stats[2u * g] = mean;
+    stats[2u * g + 1u] = 1.0 / sqrt(m2 / n + p.eps);
+}

@@ -1,0 +1,25 @@
+// Channel MLP, layer 1, on `rows` pooled vectors: `h[r, j] = act(b1[j] + sum_c v[r, c] w1[c, j])`.
+struct P { rows: u32, c: u32, h: u32, act: u32, slope: f32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> v: array<f32>;
+@group(0) @binding(1) var<storage, read> w1: array<f32>;
+@group(0) @binding(2) var<storage, read> b1: array<f32>;
+@group(0) @binding(3) var<storage, read_write> hid: array<f32>;
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let i = linear_id(wid, nwg, li);
+    if i >= p.rows * p.h { return; }
+    let j = i % p.h;
+    let r = i / p.h;
+    var acc = b1[j];
+    for (var c = 0u; c < p.c; c++) {
+        acc = fma(v[r * p.c + c], w1[c * p.h + j], acc);
+    }
+    hid[i] = act(acc, p.act, p.slope);
+}

@@ -1,0 +1,28 @@
+// Channel MLP, layer 2, summed over the rows, then sigmoid:
+// `s[c] = sigmoid(sum_r (b2[c] + sum_j h[r, j] w2[j, c]))`.
+struct P { rows: u32, c: u32, h: u32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> hid: array<f32>;
+@group(0) @binding(1) var<storage, read> w2: array<f32>;
+@group(0) @binding(2) var<storage, read> b2: array<f32>;
+@group(0) @binding(3) var<storage, read_write> s: array<f32>;
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let c = linear_id(wid, nwg, li);
+    if c >= p.c { return; }
+    var acc = 0.0;
+    for (var r = 0u; r < p.rows; r++) {
+        var row = b2[c];
+        for (var j = 0u; j < p.h; j++) {
+            row = fma(hid[r * p.h + j], w2[j * p.c + c], row);
+        }
+        acc += row;
+    }
+    s[c] = sigmoid(acc);
+}

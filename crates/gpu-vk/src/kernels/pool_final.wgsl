@@ -1,0 +1,31 @@
+// Global pooling, stage 2: one workgroup per channel reduces the `chunks` partials (a tree in
+// workgroup memory); mode 0 divides the sum by `positions`. Writes `out[off + c]`.
+struct P { positions: u32, c: u32, chunks: u32, mode: u32, off: u32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> part: array<f32>;
+@group(0) @binding(1) var<storage, read_write> out: array<f32>;
+
+var<workgroup> red: array<f32, 256>;
+
+@compute @workgroup_size(256)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let c = wid.x;
+    let is_max = p.mode == 1u;
+    var acc = select(0.0, part[c], is_max);
+    for (var k = li; k < p.chunks; k += 256u) {
+        let e = part[k * p.c + c];
+        acc = select(acc + e, max(acc, e), is_max);
+    }
+    red[li] = acc;
+    workgroupBarrier();
+    for (var s = 128u; s > 0u; s >>= 1u) {
+        if li < s {
+            red[li] = select(red[li] + red[li + s], max(red[li], red[li + s]), is_max);
+        }
+        workgroupBarrier();
+    }
+    if li == 0u {
+        out[p.off + c] = select(red[0] / f32(p.positions), red[0], is_max);
+    }
+}

@@ -1,0 +1,27 @@
+// Global pooling, stage 1: `part[k, c]` = sum (mode 0) or max (mode 1) of `x[v, c]` over the
+// positions `v` of chunk `k` (`chunk` positions each).
+struct P { positions: u32, c: u32, chunk: u32, chunks: u32, mode: u32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read_write> part: array<f32>;
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let i = linear_id(wid, nwg, li);
+    if i >= p.chunks * p.c { return; }
+    let c = i % p.c;
+    let k = i / p.c;
+    let v0 = k * p.chunk;
+    let v1 = min(v0 + p.chunk, p.positions);
+    var acc = select(0.0, x[v0 * p.c + c], p.mode == 1u);
+    for (var v = v0; v < v1; v++) {
+        let e = x[v * p.c + c];
+        acc = select(acc + e, max(acc, e), p.mode == 1u);
+    }
+    part[i] = acc;
+}

@@ -1,0 +1,42 @@
+// Softmax scale fusion per voxel (S <= 16 scales): `logit_s = b[s] + sum_c V_s[c] w[s, c]`,
+// `alpha = softmax(logit)`, `out[c] = sum_s alpha_s V_s[c]`; `stacked [N, S * C]`.
+struct P { positions: u32, s: u32, c: u32 }
+var<immediate> p: P;
+
+@group(0) @binding(0) var<storage, read> stacked: array<f32>;
+@group(0) @binding(1) var<storage, read> w: array<f32>;
+@group(0) @binding(2) var<storage, read> b: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(256)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let v = linear_id(wid, nwg, li);
+    if v >= p.positions { return; }
+    let base = v * p.s * p.c;
+    var e: array<f32, 16>;
+    var mx = -3.4028235e38;
+    for (var s = 0u; s < p.s; s++) {
+        var l = b[s];
+        for (var c = 0u; c < p.c; c++) {
+            l = fma(stacked[base + s * p.c + c], w[s * p.c + c], l);
+        }
+        e[s] = l;
+        mx = max(mx, l);
+    }
+    var z = 0.0;
+    for (var s = 0u; s < p.s; s++) {
+        e[s] = exp(e[s] - mx);
+        z += e[s];
+    }
+    for (var c = 0u; c < p.c; c++) {
+        var acc = 0.0;
+        for (var s = 0u; s < p.s; s++) {
+            acc = fma(e[s], stacked[base + s * p.c + c], acc);
+        }
+        out[v * p.c + c] = acc / z;
+    }
+}

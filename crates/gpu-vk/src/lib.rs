@@ -1,0 +1,17 @@
+#![doc = include_str!("../README.md")]
+#![warn(missing_docs)]
+
+mod backend;
+mod device;
+mod error;
+mod gpu;
+pub mod kernels;
+pub mod shader;
+
+pub use backend::{VkTensor, Vulkan, backend_error};
+pub use device::{
+    DEVICE_ENV, DeviceInfo, DeviceKind, Options, TIMEOUT_ENV, VALIDATION_ENV, list_devices,
+    validation_layer_available,
+};
+pub use error::{Error, Result};
+pub use gpu::{Buffer, Gpu, Kernel, OpTiming};

@@ -1,0 +1,531 @@
+//! The [`Ops2d`] trait and the params struct of each op.
+
+use alloc::format;
+
+use tensor::{Backend, BackendError, Result, Shape, conv_output_len, expect_shape};
+
+use crate::Activation;
+
+fn rank(op: &'static str, what: &str, s: Shape, r: usize) -> Result<()> {
+    if s.rank() == r {
+        Ok(())
+    } else {
+        Err(BackendError::shape(
+            op,
+            format!("{what} {s} must have rank {r}"),
+        ))
+    }
+}
+
+fn vector(op: &'static str, what: &str, s: Option<Shape>, c: usize) -> Result<()> {
+    s.map_or(Ok(()), |s| expect_shape(op, what, s, Shape::from([c])))
+}
+
+fn conv_len(op: &'static str, n: usize, k: usize, stride: usize, pad: usize) -> Result<usize> {
+    conv_output_len(n, k, stride, pad).ok_or_else(|| {
+        BackendError::shape(
+            op,
+            format!("kernel {k} stride {stride} padding {pad} does not fit input length {n}"),
+        )
+    })
+}
+
+/// Spatial output dims of a `kernel^d` convolution over `spatial` (shared by 2D and 3D ops).
+///
+/// # Errors
+/// A shape error of `op` where the kernel does not fit or the stride is 0.
+pub fn conv_spatial<const D: usize>(
+    op: &'static str,
+    spatial: &[usize],
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+) -> Result<[usize; D]> {
+    let mut out = [0; D];
+    for (o, &n) in out.iter_mut().zip(spatial) {
+        *o = conv_len(op, n, kernel, stride, padding)?;
+    }
+    Ok(out)
+}
+
+/// Dense 2D convolution: `kernel x kernel`, `stride`, zero `padding` on every side, dilation 1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Conv2dParams {
+    /// Kernel size (square).
+    pub kernel: usize,
+    /// Stride (both axes).
+    pub stride: usize,
+    /// Zero padding (every side).
+    pub padding: usize,
+    /// Activation applied after the bias.
+    pub act: Activation,
+}
+
+impl Conv2dParams {
+    /// Checks `x [H, W, Cin]`, `w [K, K, Cin, Cout]`, `bias [Cout]`; the output
+    /// `[Ho, Wo, Cout]`, `Ho = (H + 2 padding - K) / stride + 1`.
+    pub fn output_shape(&self, x: Shape, w: Shape, bias: Option<Shape>) -> Result<Shape> {
+        const OP: &str = "conv2d";
+        rank(OP, "x", x, 3)?;
+        rank(OP, "w", w, 4)?;
+        let (k, cin, cout) = (self.kernel, x.channels(), w.channels());
+        expect_shape(OP, "w", w, Shape::from([k, k, cin, cout]))?;
+        vector(OP, "bias", bias, cout)?;
+        let [ho, wo] = conv_spatial(OP, x.spatial(), k, self.stride, self.padding)?;
+        Ok(Shape::hwc(ho, wo, cout))
+    }
+}
+
+/// Depthwise 2D convolution (`groups = C`, one `kernel x kernel` filter per channel).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthwiseConv2dParams {
+    /// Kernel size (square).
+    pub kernel: usize,
+    /// Stride (both axes).
+    pub stride: usize,
+    /// Zero padding (every side).
+    pub padding: usize,
+    /// Activation applied after the bias.
+    pub act: Activation,
+}
+
+impl DepthwiseConv2dParams {
+    /// Checks `x [H, W, C]`, `w [K, K, C]`, `bias [C]`; the output `[Ho, Wo, C]`.
+    pub fn output_shape(&self, x: Shape, w: Shape, bias: Option<Shape>) -> Result<Shape> {
+        const OP: &str = "depthwise_conv2d";
+        rank(OP, "x", x, 3)?;
+        let (k, c) = (self.kernel, x.channels());
+        expect_shape(OP, "w", w, Shape::from([k, k, c]))?;
+        vector(OP, "bias", bias, c)?;
+        let [ho, wo] = conv_spatial(OP, x.spatial(), k, self.stride, self.padding)?;
+        Ok(Shape::hwc(ho, wo, c))
+    }
+}
+
+/// Pointwise (1x1 / 1x1x1) convolution of any channels-last tensor: the GEMM
+/// `out[N, Cout] = x[N, Cin] w[Cin, Cout] + bias`, `N` = number of positions.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct PointwiseParams {
+    /// Activation applied after the bias.
+    pub act: Activation,
+}
+
+impl PointwiseParams {
+    /// Checks `x [..., Cin]`, `w [Cin, Cout]`, `bias [Cout]`; the output `[..., Cout]`.
+    pub fn output_shape(&self, x: Shape, w: Shape, bias: Option<Shape>) -> Result<Shape> {
+        const OP: &str = "pointwise";
+        rank(OP, "w", w, 2)?;
+        expect_shape(OP, "w", w, Shape::from([x.channels(), w.channels()]))?;
+        vector(OP, "bias", bias, w.channels())?;
+        Ok(x.with_channels(w.channels()))
+    }
+}
+
+/// Fully connected layer `y = x W + b` on a vector `[In]` or a batch `[N, In]` (the small-`N`
+/// case of pointwise: backends may use a GEMV kernel).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct LinearParams {
+    /// Activation applied after the bias.
+    pub act: Activation,
+}
+
+impl LinearParams {
+    /// Checks `x [In]` or `[N, In]`, `w [In, Out]`, `bias [Out]`; the output `[Out]` or
+    /// `[N, Out]`.
+    pub fn output_shape(&self, x: Shape, w: Shape, bias: Option<Shape>) -> Result<Shape> {
+        const OP: &str = "linear";
+        if x.rank() > 2 {
+            return Err(BackendError::shape(
+                OP,
+                format!("x {x} must have rank 1 or 2"),
+            ));
+        }
+        rank(OP, "w", w, 2)?;
+        expect_shape(OP, "w", w, Shape::from([x.channels(), w.channels()]))?;
+        vector(OP, "bias", bias, w.channels())?;
+        Ok(x.with_channels(w.channels()))
+    }
+}
+
+/// Per-channel bias and activation: `out = act(x + bias[c])`.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct BiasActParams {
+    /// The activation.
+    pub act: Activation,
+}
+
+impl BiasActParams {
+    /// Checks `x [..., C]`, `bias [C]`; the output has the shape of `x`.
+    pub fn output_shape(&self, x: Shape, bias: Option<Shape>) -> Result<Shape> {
+        vector("bias_act", "bias", bias, x.channels())?;
+        Ok(x)
+    }
+}
+
+/// Folded (inference) BatchNorm: `out = act(x * scale[c] + shift[c])` with
+/// [`fold_batch_norm`]'s `scale` and `shift`.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct BatchNormParams {
+    /// Activation applied after the affine map.
+    pub act: Activation,
+}
+
+impl BatchNormParams {
+    /// Checks `x [..., C]`, `scale [C]`, `shift [C]`; the output has the shape of `x`.
+    pub fn output_shape(&self, x: Shape, scale: Shape, shift: Shape) -> Result<Shape> {
+        vector("batch_norm", "scale", Some(scale), x.channels())?;
+        vector("batch_norm", "shift", Some(shift), x.channels())?;
+        Ok(x)
+    }
+}
+
+/// Folds BatchNorm statistics into `(scale, shift)` (at load time, in `f64`):
+/// `scale = gamma / sqrt(var + eps)`, `shift = beta - mean * scale`.
+pub fn fold_batch_norm(
+    gamma: &[f32],
+    beta: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    eps: f32,
+) -> (alloc::vec::Vec<f32>, alloc::vec::Vec<f32>) {
+    gamma
+        .iter()
+        .zip(beta)
+        .zip(mean.iter().zip(var))
+        .map(|((&g, &b), (&m, &v))| {
+            let s = f64::from(g) / libm::sqrt(f64::from(v) + f64::from(eps));
+            (s as f32, (f64::from(b) - f64::from(m) * s) as f32)
+        })
+        .unzip()
+}
+
+/// GroupNorm (PyTorch `nn.GroupNorm`, one sample): channels split into `groups` contiguous
+/// groups; each group is normalised by the mean and (biased) variance over all its positions
+/// and channels, then `out = act(xhat * gamma[c] + beta[c])`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroupNormParams {
+    /// Number of groups; divides `C`.
+    pub groups: usize,
+    /// Added to the variance (PyTorch default 1e-5).
+    pub eps: f32,
+    /// Activation applied after the affine map.
+    pub act: Activation,
+}
+
+impl GroupNormParams {
+    /// Checks `x [..., C]` (`groups` divides `C`), `gamma [C]`, `beta [C]`; the output has the
+    /// shape of `x`.
+    pub fn output_shape(&self, x: Shape, gamma: Shape, beta: Shape) -> Result<Shape> {
+        const OP: &str = "group_norm";
+        if self.groups == 0 || x.channels() % self.groups != 0 {
+            return Err(BackendError::shape(
+                OP,
+                format!(
+                    "{} groups do not divide {} channels",
+                    self.groups,
+                    x.channels()
+                ),
+            ));
+        }
+        vector(OP, "gamma", Some(gamma), x.channels())?;
+        vector(OP, "beta", Some(beta), x.channels())?;
+        Ok(x)
+    }
+}
+
+/// The weights of a two-layer MLP `y = W2 act(W1 x + b1) + b2` (squeeze-excite, CBAM's channel
+/// MLP; stacked per expert in `decoder`'s expert mixture).
+#[derive(Debug)]
+pub struct Mlp<'a, T: ?Sized> {
+    /// First layer `[C, H]`.
+    pub w1: &'a T,
+    /// First bias `[H]`.
+    pub b1: &'a T,
+    /// Second layer `[H, C]`.
+    pub w2: &'a T,
+    /// Second bias `[C]`.
+    pub b2: &'a T,
+}
+
+impl<T: ?Sized> Clone for Mlp<'_, T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T: ?Sized> Copy for Mlp<'_, T> {}
+
+impl<'a> Mlp<'a, tensor::HostTensor> {
+    /// The weights' `f32` elements (`op` names the caller in the error).
+    pub fn slices(&self, op: &'static str) -> Result<Mlp<'a, [f32]>> {
+        Ok(Mlp {
+            w1: self.w1.f32(op)?,
+            b1: self.b1.f32(op)?,
+            w2: self.w2.f32(op)?,
+            b2: self.b2.f32(op)?,
+        })
+    }
+}
+
+/// Shapes of an [`Mlp`] of `c -> hidden -> c`, checked: returns `hidden`.
+///
+/// # Errors
+/// A shape error of `op` where the four shapes are not `[c, H]`, `[H]`, `[H, c]`, `[c]`.
+pub fn mlp_hidden(
+    op: &'static str,
+    c: usize,
+    w1: Shape,
+    b1: Shape,
+    w2: Shape,
+    b2: Shape,
+) -> Result<usize> {
+    rank(op, "w1", w1, 2)?;
+    let h = w1.channels();
+    expect_shape(op, "w1", w1, Shape::from([c, h]))?;
+    expect_shape(op, "b1", b1, Shape::from([h]))?;
+    expect_shape(op, "w2", w2, Shape::from([h, c]))?;
+    expect_shape(op, "b2", b2, Shape::from([c]))?;
+    Ok(h)
+}
+
+/// Squeeze-excite: `s = sigmoid(W2 act(W1 GAP(x) + b1) + b2)`, `out = x * s[c]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SqueezeExciteParams {
+    /// Activation between the two layers (SiLU in EfficientNet).
+    pub act: Activation,
+}
+
+impl SqueezeExciteParams {
+    /// Checks `x [..., C]` and the MLP `C -> H -> C`; the output has the shape of `x`.
+    pub fn output_shape(
+        &self,
+        x: Shape,
+        w1: Shape,
+        b1: Shape,
+        w2: Shape,
+        b2: Shape,
+    ) -> Result<Shape> {
+        mlp_hidden("squeeze_excite", x.channels(), w1, b1, w2, b2)?;
+        Ok(x)
+    }
+}
+
+/// Which global pooling.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoolKind {
+    /// Mean over positions.
+    Avg,
+    /// Maximum over positions.
+    Max,
+}
+
+/// Global pooling over all positions of `[..., C]`, giving `[C]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GlobalPoolParams {
+    /// Average or maximum.
+    pub kind: PoolKind,
+}
+
+impl GlobalPoolParams {
+    /// Checks `x [..., C]` (rank >= 2, at least one position); the output `[C]`.
+    pub fn output_shape(&self, x: Shape) -> Result<Shape> {
+        if x.rank() < 2 || x.positions() == 0 {
+            return Err(BackendError::shape(
+                "global_pool",
+                format!("x {x} has no positions"),
+            ));
+        }
+        Ok(Shape::from([x.channels()]))
+    }
+}
+
+/// Integer-factor upsampling, bilinear in 2D (`Ops2d::upsample_bilinear`) and trilinear in 3D
+/// (`decoder::Ops3d::upsample_trilinear`), `align_corners=False` (PyTorch `interpolate` with
+/// `scale_factor`): output index `o` reads input coordinate `max((o + 0.5) / factor - 0.5, 0)`,
+/// linear between the two neighbours, the upper one clamped to the last.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UpsampleParams {
+    /// Scale factor on every spatial axis (2 in the network).
+    pub factor: usize,
+}
+
+impl UpsampleParams {
+    /// Checks `x` of rank `spatial + 1`; the output has every spatial axis times `factor`.
+    pub fn output_shape(&self, x: Shape, spatial: usize) -> Result<Shape> {
+        const OP: &str = "upsample";
+        rank(OP, "x", x, spatial + 1)?;
+        if self.factor == 0 {
+            return Err(BackendError::shape(OP, "factor 0"));
+        }
+        let mut d = [0; Shape::MAX_RANK];
+        for (o, &n) in d.iter_mut().zip(x.spatial()) {
+            *o = n * self.factor;
+        }
+        d[spatial] = x.channels();
+        Shape::new(&d[..=spatial])
+    }
+}
+
+/// Concatenation along the channel (last) axis.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct ConcatParams;
+
+impl ConcatParams {
+    /// Checks that the inputs agree on all axes but the last; the output has the summed
+    /// channels.
+    pub fn output_shape(&self, inputs: &[Shape]) -> Result<Shape> {
+        let Some(first) = inputs.first() else {
+            return Err(BackendError::shape("concat", "no inputs"));
+        };
+        let mut c = 0;
+        for s in inputs {
+            if s.spatial() != first.spatial() || s.rank() != first.rank() {
+                return Err(BackendError::shape(
+                    "concat",
+                    format!("{s} and {first} differ"),
+                ));
+            }
+            c += s.channels();
+        }
+        Ok(first.with_channels(c))
+    }
+}
+
+/// Elementwise sum of two tensors of one shape, then an activation: `out = act(a + b)`.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct AddParams {
+    /// Activation applied after the sum.
+    pub act: Activation,
+}
+
+impl AddParams {
+    /// Checks that `a` and `b` have one shape; the output has it too.
+    pub fn output_shape(&self, a: Shape, b: Shape) -> Result<Shape> {
+        expect_shape("add", "b", b, a)?;
+        Ok(a)
+    }
+}
+
+/// The 2D and channel ops of the seam. Every method follows the contract of
+/// [`tensor::Backend`]: operands by reference, a caller-allocated `out` of the params struct's
+/// `output_shape`, fully overwritten; `f32` unless said otherwise.
+pub trait Ops2d: Backend {
+    /// Dense conv2d: `out[y, x, o] = act(bias[o] + sum_{i, j, c} xpad[y*s + i, x*s + j, c] *
+    /// w[i, j, c, o])` with zero padding. Shapes: [`Conv2dParams::output_shape`].
+    fn conv2d(
+        &mut self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &Conv2dParams,
+    ) -> Result<()>;
+
+    /// Depthwise conv2d: `out[y, x, c] = act(bias[c] + sum_{i, j} xpad[y*s + i, x*s + j, c] *
+    /// w[i, j, c])`. Shapes: [`DepthwiseConv2dParams::output_shape`].
+    fn depthwise_conv2d(
+        &mut self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &DepthwiseConv2dParams,
+    ) -> Result<()>;
+
+    /// Pointwise 1x1 / 1x1x1 conv (GEMM) over any channels-last tensor:
+    /// `out[n, o] = act(bias[o] + sum_c x[n, c] w[c, o])`. Shapes:
+    /// [`PointwiseParams::output_shape`].
+    fn pointwise(
+        &mut self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &PointwiseParams,
+    ) -> Result<()>;
+
+    /// Linear layer `out = act(x W + b)` on `[In]` or `[N, In]`. Shapes:
+    /// [`LinearParams::output_shape`].
+    fn linear(
+        &mut self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &LinearParams,
+    ) -> Result<()>;
+
+    /// `out = act(x + bias[c])` (no bias: `act(x)`). Shapes: [`BiasActParams::output_shape`].
+    fn bias_act(
+        &mut self,
+        x: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &BiasActParams,
+    ) -> Result<()>;
+
+    /// Folded BatchNorm `out = act(x * scale[c] + shift[c])`. Shapes:
+    /// [`BatchNormParams::output_shape`].
+    fn batch_norm(
+        &mut self,
+        x: &Self::Tensor,
+        scale: &Self::Tensor,
+        shift: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &BatchNormParams,
+    ) -> Result<()>;
+
+    /// GroupNorm of `[..., C]` (see [`GroupNormParams`]).
+    fn group_norm(
+        &mut self,
+        x: &Self::Tensor,
+        gamma: &Self::Tensor,
+        beta: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &GroupNormParams,
+    ) -> Result<()>;
+
+    /// Squeeze-excite of `[..., C]` (see [`SqueezeExciteParams`]); `mlp` is `C -> H -> C`.
+    fn squeeze_excite(
+        &mut self,
+        x: &Self::Tensor,
+        mlp: Mlp<'_, Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &SqueezeExciteParams,
+    ) -> Result<()>;
+
+    /// Global average or max pooling `[..., C] -> [C]`.
+    fn global_pool(
+        &mut self,
+        x: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &GlobalPoolParams,
+    ) -> Result<()>;
+
+    /// Bilinear upsampling of `[H, W, C]` by an integer factor, `align_corners=False` (see
+    /// [`UpsampleParams`]).
+    fn upsample_bilinear(
+        &mut self,
+        x: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &UpsampleParams,
+    ) -> Result<()>;
+
+    /// Concatenation along channels: `out[n, ..]` is `inputs[0][n, ..]`, then `inputs[1][n, ..]`,
+    /// and so on. Shapes: [`ConcatParams::output_shape`].
+    fn concat(
+        &mut self,
+        inputs: &[&Self::Tensor],
+        out: &mut Self::Tensor,
+        p: &ConcatParams,
+    ) -> Result<()>;
+
+    /// `out = act(a + b)`, elementwise. Shapes: [`AddParams::output_shape`].
+    fn add(
+        &mut self,
+        a: &Self::Tensor,
+        b: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &AddParams,
+    ) -> Result<()>;
+}

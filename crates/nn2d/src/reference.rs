@@ -1,0 +1,524 @@
+//! The oracle: every [`Ops2d`] op as plain loops on row-major slices, accumulating in `f64`,
+//! rounding to `f32` once at the end; and [`Ops2d`] for [`tensor::Reference`].
+
+use alloc::vec;
+use alloc::vec::Vec;
+
+use tensor::{HostTensor, Reference, Result, expect_shape};
+
+use crate::{
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
+    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
+    PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+};
+
+fn bias_at(bias: Option<&[f32]>, o: usize) -> f64 {
+    bias.map_or(0.0, |b| f64::from(b[o]))
+}
+
+/// Dense conv2d of `x [h, w, cin]` with `w [k, k, cin, cout]` into `out [ho, wo, cout]`.
+pub fn conv2d(
+    x: &[f32],
+    [h, wd, cin]: [usize; 3],
+    w: &[f32],
+    cout: usize,
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+    p: &Conv2dParams,
+) {
+    let (k, s, pad) = (p.kernel, p.stride, p.padding as isize);
+    let wo = (wd + 2 * p.padding - k) / s + 1;
+    for (oi, o_px) in out.chunks_mut(cout).enumerate() {
+        let (oy, ox) = (oi / wo, oi % wo);
+        for (o, ov) in o_px.iter_mut().enumerate() {
+            let mut acc = bias_at(bias, o);
+            for i in 0..k {
+                for j in 0..k {
+                    let y = (oy * s + i) as isize - pad;
+                    let xx = (ox * s + j) as isize - pad;
+                    if y < 0 || xx < 0 || y >= h as isize || xx >= wd as isize {
+                        continue;
+                    }
+                    let at = (y as usize * wd + xx as usize) * cin;
+                    for c in 0..cin {
+                        acc +=
+                            f64::from(x[at + c]) * f64::from(w[((i * k + j) * cin + c) * cout + o]);
+                    }
+                }
+            }
+            *ov = p.act.apply(acc) as f32;
+        }
+    }
+}
+
+/// Depthwise conv2d of `x [h, w, c]` with `w [k, k, c]` into `out [ho, wo, c]`.
+pub fn depthwise_conv2d(
+    x: &[f32],
+    [h, wd, c]: [usize; 3],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+    p: &DepthwiseConv2dParams,
+) {
+    let (k, s, pad) = (p.kernel, p.stride, p.padding as isize);
+    let wo = (wd + 2 * p.padding - k) / s + 1;
+    for (oi, o_px) in out.chunks_mut(c).enumerate() {
+        let (oy, ox) = (oi / wo, oi % wo);
+        for (ch, ov) in o_px.iter_mut().enumerate() {
+            let mut acc = bias_at(bias, ch);
+            for i in 0..k {
+                for j in 0..k {
+                    let y = (oy * s + i) as isize - pad;
+                    let xx = (ox * s + j) as isize - pad;
+                    if y < 0 || xx < 0 || y >= h as isize || xx >= wd as isize {
+                        continue;
+                    }
+                    acc += f64::from(x[(y as usize * wd + xx as usize) * c + ch])
+                        * f64::from(w[(i * k + j) * c + ch]);
+                }
+            }
+            *ov = p.act.apply(acc) as f32;
+        }
+    }
+}
+
+/// `out[n, o] = act(bias[o] + sum_c x[n, c] w[c, o])` (pointwise and linear).
+pub fn matmul_bias_act(
+    x: &[f32],
+    cin: usize,
+    w: &[f32],
+    cout: usize,
+    bias: Option<&[f32]>,
+    act: Activation,
+    out: &mut [f32],
+) {
+    for (xr, or) in x.chunks(cin).zip(out.chunks_mut(cout)) {
+        for (o, ov) in or.iter_mut().enumerate() {
+            let acc = bias_at(bias, o)
+                + (0..cin)
+                    .map(|c| f64::from(xr[c]) * f64::from(w[c * cout + o]))
+                    .sum::<f64>();
+            *ov = act.apply(acc) as f32;
+        }
+    }
+}
+
+/// `out = act(x * scale[c] + shift[c])` on `[..., c]` (bias_act: `scale = 1`; batch_norm).
+pub fn affine_act(
+    x: &[f32],
+    c: usize,
+    scale: Option<&[f32]>,
+    shift: Option<&[f32]>,
+    act: Activation,
+    out: &mut [f32],
+) {
+    for (i, (o, &v)) in out.iter_mut().zip(x).enumerate() {
+        let ch = i % c;
+        let s = scale.map_or(1.0, |s| f64::from(s[ch]));
+        *o = act.apply(f64::from(v) * s + bias_at(shift, ch)) as f32;
+    }
+}
+
+/// GroupNorm of `x [..., c]` (two passes in `f64`).
+pub fn group_norm(
+    x: &[f32],
+    c: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    out: &mut [f32],
+    p: &GroupNormParams,
+) {
+    let cg = c / p.groups;
+    let n = x.len() / c;
+    for g in 0..p.groups {
+        let vals =
+            || (0..n).flat_map(move |i| (0..cg).map(move |j| f64::from(x[i * c + g * cg + j])));
+        let count = (n * cg) as f64;
+        let mean = vals().sum::<f64>() / count;
+        let var = vals().map(|v| (v - mean) * (v - mean)).sum::<f64>() / count;
+        let inv = 1.0 / libm::sqrt(var + f64::from(p.eps));
+        for i in 0..n {
+            for j in 0..cg {
+                let ch = g * cg + j;
+                let xh = (f64::from(x[i * c + ch]) - mean) * inv;
+                out[i * c + ch] =
+                    p.act.apply(xh * f64::from(gamma[ch]) + f64::from(beta[ch])) as f32;
+            }
+        }
+    }
+}
+
+/// Global average and maximum of `x [..., c]` per channel, in `f64`.
+pub fn pool(x: &[f32], c: usize) -> (Vec<f64>, Vec<f64>) {
+    let n = x.len() / c;
+    let mut sum = vec![0.0f64; c];
+    let mut max = vec![f64::NEG_INFINITY; c];
+    for px in x.chunks(c) {
+        for ch in 0..c {
+            let v = f64::from(px[ch]);
+            sum[ch] += v;
+            max[ch] = max[ch].max(v);
+        }
+    }
+    (sum.into_iter().map(|s| s / n as f64).collect(), max)
+}
+
+/// The two-layer MLP `w2 act(w1 v + b1) + b2` on one vector, in `f64` (`w1 [c, h]`,
+/// `w2 [h, c]`).
+pub fn mlp(v: &[f64], m: Mlp<'_, [f32]>, act: Activation) -> Vec<f64> {
+    let Mlp { w1, b1, w2, b2 } = m;
+    let (c, h) = (v.len(), b1.len());
+    let hidden: Vec<f64> = (0..h)
+        .map(|j| {
+            act.apply(
+                f64::from(b1[j]) + (0..c).map(|i| v[i] * f64::from(w1[i * h + j])).sum::<f64>(),
+            )
+        })
+        .collect();
+    (0..c)
+        .map(|o| {
+            f64::from(b2[o])
+                + (0..h)
+                    .map(|j| hidden[j] * f64::from(w2[j * c + o]))
+                    .sum::<f64>()
+        })
+        .collect()
+}
+
+/// `1 / (1 + exp(-x))` in `f64`.
+pub fn sigmoid(x: f64) -> f64 {
+    Activation::Sigmoid.apply(x)
+}
+
+/// Squeeze-excite of `x [..., c]`.
+pub fn squeeze_excite(
+    x: &[f32],
+    c: usize,
+    m: Mlp<'_, [f32]>,
+    out: &mut [f32],
+    p: &SqueezeExciteParams,
+) {
+    let (avg, _) = pool(x, c);
+    let s: Vec<f64> = mlp(&avg, m, p.act).into_iter().map(sigmoid).collect();
+    for (i, (o, &v)) in out.iter_mut().zip(x).enumerate() {
+        *o = (f64::from(v) * s[i % c]) as f32;
+    }
+}
+
+/// The two source indices and the weight of the upper one, for output index `o` of an
+/// `align_corners=False` linear upsampling by `factor` of an axis of length `n`.
+pub fn linear_source(o: usize, n: usize, factor: usize) -> (usize, usize, f64) {
+    let src = ((o as f64 + 0.5) / factor as f64 - 0.5).max(0.0);
+    let i0 = (libm::floor(src) as usize).min(n - 1);
+    let i1 = (i0 + 1).min(n - 1);
+    (i0, i1, src - i0 as f64)
+}
+
+/// Multilinear `align_corners=False` upsampling by `factor` of `x [spatial..., c]` (bilinear
+/// for 2 spatial axes, trilinear for 3) into `out`.
+pub fn upsample_linear(x: &[f32], spatial: &[usize], c: usize, factor: usize, out: &mut [f32]) {
+    let d = spatial.len();
+    let out_dims: Vec<usize> = spatial.iter().map(|&n| n * factor).collect();
+    let npos: usize = out_dims.iter().product();
+    for pos in 0..npos {
+        // Output multi-index (C order), then each axis's two sources.
+        let mut rem = pos;
+        let mut src = vec![(0usize, 0usize, 0.0f64); d];
+        for a in (0..d).rev() {
+            let o = rem % out_dims[a];
+            rem /= out_dims[a];
+            src[a] = linear_source(o, spatial[a], factor);
+        }
+        for ch in 0..c {
+            let mut acc = 0.0f64;
+            for corner in 0..(1usize << d) {
+                let mut wt = 1.0;
+                let mut lin = 0;
+                for (a, &(i0, i1, f)) in src.iter().enumerate() {
+                    let upper = corner >> (d - 1 - a) & 1 == 1;
+                    wt *= if upper { f } else { 1.0 - f };
+                    lin = lin * spatial[a] + if upper { i1 } else { i0 };
+                }
+                acc += wt * f64::from(x[lin * c + ch]);
+            }
+            out[pos * c + ch] = acc as f32;
+        }
+    }
+}
+
+/// Channel concatenation of `inputs` (each `[n, c_i]` row-major) into `out`.
+pub fn concat(inputs: &[(&[f32], usize)], out: &mut [f32]) {
+    let total: usize = inputs.iter().map(|&(_, c)| c).sum();
+    for (i, o) in out.chunks_mut(total).enumerate() {
+        let mut at = 0;
+        for &(x, c) in inputs {
+            o[at..at + c].copy_from_slice(&x[i * c..(i + 1) * c]);
+            at += c;
+        }
+    }
+}
+
+fn opt<'a>(t: Option<&'a HostTensor>, op: &'static str) -> Result<Option<&'a [f32]>> {
+    t.map(|t| t.f32(op)).transpose()
+}
+
+impl Ops2d for Reference {
+    fn conv2d(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Conv2dParams,
+    ) -> Result<()> {
+        const OP: &str = "conv2d";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let d = x.shape();
+        let dims = [d.dims()[0], d.dims()[1], d.dims()[2]];
+        conv2d(
+            x.f32(OP)?,
+            dims,
+            w.f32(OP)?,
+            want.channels(),
+            opt(bias, OP)?,
+            out.f32_mut(OP)?,
+            p,
+        );
+        Ok(())
+    }
+
+    fn depthwise_conv2d(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &DepthwiseConv2dParams,
+    ) -> Result<()> {
+        const OP: &str = "depthwise_conv2d";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let d = x.shape();
+        let dims = [d.dims()[0], d.dims()[1], d.dims()[2]];
+        depthwise_conv2d(
+            x.f32(OP)?,
+            dims,
+            w.f32(OP)?,
+            opt(bias, OP)?,
+            out.f32_mut(OP)?,
+            p,
+        );
+        Ok(())
+    }
+
+    fn pointwise(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &PointwiseParams,
+    ) -> Result<()> {
+        const OP: &str = "pointwise";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        matmul_bias_act(
+            x.f32(OP)?,
+            x.shape().channels(),
+            w.f32(OP)?,
+            want.channels(),
+            opt(bias, OP)?,
+            p.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn linear(
+        &mut self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &LinearParams,
+    ) -> Result<()> {
+        const OP: &str = "linear";
+        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        matmul_bias_act(
+            x.f32(OP)?,
+            x.shape().channels(),
+            w.f32(OP)?,
+            want.channels(),
+            opt(bias, OP)?,
+            p.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn bias_act(
+        &mut self,
+        x: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &BiasActParams,
+    ) -> Result<()> {
+        const OP: &str = "bias_act";
+        let want = p.output_shape(x.shape(), bias.map(HostTensor::shape))?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        affine_act(
+            x.f32(OP)?,
+            want.channels(),
+            None,
+            opt(bias, OP)?,
+            p.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn batch_norm(
+        &mut self,
+        x: &HostTensor,
+        scale: &HostTensor,
+        shift: &HostTensor,
+        out: &mut HostTensor,
+        p: &BatchNormParams,
+    ) -> Result<()> {
+        const OP: &str = "batch_norm";
+        let want = p.output_shape(x.shape(), scale.shape(), shift.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        affine_act(
+            x.f32(OP)?,
+            want.channels(),
+            Some(scale.f32(OP)?),
+            Some(shift.f32(OP)?),
+            p.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn group_norm(
+        &mut self,
+        x: &HostTensor,
+        gamma: &HostTensor,
+        beta: &HostTensor,
+        out: &mut HostTensor,
+        p: &GroupNormParams,
+    ) -> Result<()> {
+        const OP: &str = "group_norm";
+        let want = p.output_shape(x.shape(), gamma.shape(), beta.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        group_norm(
+            x.f32(OP)?,
+            want.channels(),
+            gamma.f32(OP)?,
+            beta.f32(OP)?,
+            out.f32_mut(OP)?,
+            p,
+        );
+        Ok(())
+    }
+
+    fn squeeze_excite(
+        &mut self,
+        x: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        out: &mut HostTensor,
+        p: &SqueezeExciteParams,
+    ) -> Result<()> {
+        const OP: &str = "squeeze_excite";
+        let want = p.output_shape(
+            x.shape(),
+            m.w1.shape(),
+            m.b1.shape(),
+            m.w2.shape(),
+            m.b2.shape(),
+        )?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        squeeze_excite(
+            x.f32(OP)?,
+            want.channels(),
+            m.slices(OP)?,
+            out.f32_mut(OP)?,
+            p,
+        );
+        Ok(())
+    }
+
+    fn global_pool(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        p: &GlobalPoolParams,
+    ) -> Result<()> {
+        const OP: &str = "global_pool";
+        let want = p.output_shape(x.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let (avg, max) = pool(x.f32(OP)?, want.channels());
+        let v = match p.kind {
+            PoolKind::Avg => avg,
+            PoolKind::Max => max,
+        };
+        for (o, v) in out.f32_mut(OP)?.iter_mut().zip(v) {
+            *o = v as f32;
+        }
+        Ok(())
+    }
+
+    fn upsample_bilinear(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        p: &UpsampleParams,
+    ) -> Result<()> {
+        const OP: &str = "upsample_bilinear";
+        let want = p.output_shape(x.shape(), 2)?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        upsample_linear(
+            x.f32(OP)?,
+            x.shape().spatial(),
+            want.channels(),
+            p.factor,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn concat(
+        &mut self,
+        inputs: &[&HostTensor],
+        out: &mut HostTensor,
+        p: &ConcatParams,
+    ) -> Result<()> {
+        const OP: &str = "concat";
+        let shapes: Vec<_> = inputs.iter().map(|t| t.shape()).collect();
+        let want = p.output_shape(&shapes)?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        let parts = inputs
+            .iter()
+            .map(|t| Ok((t.f32(OP)?, t.shape().channels())))
+            .collect::<Result<Vec<_>>>()?;
+        concat(&parts, out.f32_mut(OP)?);
+        Ok(())
+    }
+
+    fn add(
+        &mut self,
+        a: &HostTensor,
+        b: &HostTensor,
+        out: &mut HostTensor,
+        p: &AddParams,
+    ) -> Result<()> {
+        const OP: &str = "add";
+        let want = p.output_shape(a.shape(), b.shape())?;
+        expect_shape(OP, "out", out.shape(), want)?;
+        for ((o, &x), &y) in out.f32_mut(OP)?.iter_mut().zip(a.f32(OP)?).zip(b.f32(OP)?) {
+            *o = p.act.apply(f64::from(x) + f64::from(y)) as f32;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,154 @@
+//! `cargo xtask conformance [--backend NAME] [--op NAME]`: every op of the seam on random
+//! non-zero inputs (`cpu::suite::cases`) through the reference and each registered backend,
+//! compared under the op's named tolerance; prints a table (op, shape, backend, max abs err,
+//! max rel err, pass) and fails on any miss. A backend that cannot be constructed here (no
+//! Vulkan device) is reported as skipped with its reason.
+
+use anyhow::{Result, bail};
+use cpu::suite::{self, AllOps, Case, Errors, Output};
+use cpu::{Cpu, Isa};
+
+/// Something done with each registered backend (conformance, benchmarks).
+pub trait Visit {
+    /// Called once per backend with its name and constructor.
+    fn visit<B: AllOps>(&mut self, name: &'static str, ctor: impl FnOnce() -> tensor::Result<B>);
+}
+
+fn threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// THE backend registry, shared by `conformance` and `bench ops`: add a backend with one line.
+pub fn for_each_backend(v: &mut impl Visit) {
+    v.visit("cpu", Cpu::new);
+    v.visit("cpu-avx2", || Cpu::with_isa(threads(), Isa::Avx2));
+    v.visit("cpu-scalar", || Cpu::with_isa(threads(), Isa::Scalar));
+    v.visit("vulkan", gpu_vk::Vulkan::new);
+}
+
+/// The registered backend names.
+pub fn backend_names() -> Vec<&'static str> {
+    struct Names(Vec<&'static str>);
+    impl Visit for Names {
+        fn visit<B: AllOps>(&mut self, name: &'static str, _: impl FnOnce() -> tensor::Result<B>) {
+            self.0.push(name);
+        }
+    }
+    let mut n = Names(Vec::new());
+    for_each_backend(&mut n);
+    n.0
+}
+
+/// Runs the selected cases on every selected backend and prints the rows.
+struct Conformance<'a> {
+    only: Option<&'a str>,
+    cases: &'a [&'a Case],
+    want: &'a [Output],
+    rows: usize,
+    misses: usize,
+    skipped: Vec<String>,
+}
+
+impl Visit for Conformance<'_> {
+    fn visit<B: AllOps>(&mut self, name: &'static str, ctor: impl FnOnce() -> tensor::Result<B>) {
+        if self.only.is_some_and(|b| b != name) {
+            return;
+        }
+        let mut b = match ctor() {
+            Ok(b) => b,
+            Err(e) => {
+                self.skipped.push(format!("{name}: skipped ({e})"));
+                return;
+            }
+        };
+        for (case, want) in self.cases.iter().zip(self.want) {
+            self.rows += 1;
+            match suite::run(&mut b, case) {
+                Ok(got) => {
+                    let e: Errors = suite::compare(&got, want, case.tolerance);
+                    if !e.pass {
+                        self.misses += 1;
+                    }
+                    println!(
+                        "{:<18} {:<58} {:<11} {:>11.3e} {:>11.3e} {:>5}",
+                        case.op,
+                        case.label,
+                        name,
+                        e.max_abs,
+                        e.max_rel,
+                        if e.pass { "ok" } else { "MISS" }
+                    );
+                }
+                Err(why) => {
+                    self.misses += 1;
+                    println!(
+                        "{:<18} {:<58} {:<11} error: {why}",
+                        case.op, case.label, name
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// `cargo xtask conformance ARGS`.
+pub fn run(args: &[String]) -> Result<()> {
+    let (mut backend, mut op) = (None, None);
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--backend" => backend = it.next().cloned(),
+            "--op" => op = it.next().cloned(),
+            other => bail!(
+                "usage: cargo xtask conformance [--backend NAME] [--op NAME] (unknown {other:?})"
+            ),
+        }
+    }
+    let names = backend_names();
+    if let Some(b) = &backend
+        && !names.contains(&b.as_str())
+    {
+        bail!("unknown backend {b:?} (have: {})", names.join(", "));
+    }
+    if let Some(o) = &op
+        && !suite::OPS.contains(&o.as_str())
+    {
+        bail!("unknown op {o:?} (have: {})", suite::OPS.join(", "));
+    }
+    let all = suite::cases();
+    let cases: Vec<&Case> = all
+        .iter()
+        .filter(|c| op.as_deref().is_none_or(|o| c.op == o))
+        .collect();
+    let want = cases
+        .iter()
+        .map(|c| suite::run(&mut tensor::Reference, c))
+        .collect::<tensor::Result<Vec<_>>>()?;
+
+    println!(
+        "{:<18} {:<58} {:<11} {:>11} {:>11} {:>5}",
+        "op", "shape", "backend", "max abs", "max rel", "pass"
+    );
+    let mut c = Conformance {
+        only: backend.as_deref(),
+        cases: &cases,
+        want: &want,
+        rows: 0,
+        misses: 0,
+        skipped: Vec::new(),
+    };
+    for_each_backend(&mut c);
+    let (rows, misses, skipped) = (c.rows, c.misses, c.skipped);
+    for s in &skipped {
+        println!("{s}");
+    }
+    println!(
+        "conformance: {} passed, {misses} failed ({} cases, tolerance: f32 max rel err 1e-5 vs the f64 reference; copies and labels exact)",
+        rows - misses,
+        cases.len()
+    );
+    if misses > 0 {
+        bail!("{misses} conformance misses");
+    }
+    Ok(())
+}
