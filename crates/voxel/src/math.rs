@@ -48,5 +48,4 @@ mod imp {
     }
 }
 
-#[allow(unused_imports)]
 pub(crate) use imp::*;
