@@ -18,8 +18,19 @@ pub fn run(what: &str, rest: &[String]) -> Result<()> {
         "ops" => crate::bench_ops::run(rest),
         "ocam" => bench_ocam(),
         "voxel" => crate::bench_voxel::run(),
+        "sim" => crate::cargo(&[
+            "test",
+            "-p",
+            "sim",
+            "--release",
+            "--test",
+            "bench",
+            "--",
+            "--ignored",
+            "--nocapture",
+        ]),
         "all" => bench_ocam().and_then(|()| crate::bench_voxel::run()),
-        other => bail!("unknown benchmark {other:?} (have: ocam, voxel, ops, all)"),
+        other => bail!("unknown benchmark {other:?} (have: ocam, voxel, ops, sim, all)"),
     }
 }
 

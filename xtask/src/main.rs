@@ -7,7 +7,7 @@
 //!   `#[panic_handler]`; std sneaking in fails with a duplicate `panic_impl`.
 //! - `cargo xtask conformance [--backend NAME] [--op NAME]`: every op of the backend seam
 //!   against the reference, per backend.
-//! - `cargo xtask bench [ocam | voxel | ops | all]`: throughput beside NumPy/SciPy (ops:
+//! - `cargo xtask bench [ocam | voxel | ops | sim | all]`: throughput beside NumPy/SciPy (ops:
 //!   onnxruntime / PyTorch) peers run in the same command, with ratios.
 
 mod bench;
@@ -28,7 +28,7 @@ fn main() {
     }
 }
 
-const USAGE: &str = "usage: cargo xtask <test | no-std | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | all]>";
+const USAGE: &str = "usage: cargo xtask <test | no-std | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | sim | all]>";
 
 fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
