@@ -24,10 +24,6 @@ const SMALL_CONV: usize = 16;
 /// Most scales one FLoSP call takes.
 const MAX_SCALES: usize = 8;
 
-fn opt<'a>(t: Option<&'a HostTensor>, op: &'static str) -> Result<Option<&'a [f32]>> {
-    t.map(|t| t.f32(op)).transpose()
-}
-
 fn dims3(s: Shape) -> [usize; 3] {
     [s.dims()[0], s.dims()[1], s.dims()[2]]
 }
@@ -248,7 +244,7 @@ impl Ops2d for Cpu {
             padding: [0, p.padding, p.padding],
             c: cin,
         };
-        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, opt(bias, OP)?);
+        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
         let o = out.f32_mut(OP)?;
         let isa = self.isa;
         self.pool.install(|| {
@@ -285,7 +281,7 @@ impl Ops2d for Cpu {
             &g,
             x.f32(OP)?,
             w.f32(OP)?,
-            opt(bias, OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             p.act,
             out.f32_mut(OP)?,
         );
@@ -303,7 +299,7 @@ impl Ops2d for Cpu {
         const OP: &str = "pointwise";
         let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
         expect_shape(OP, "out", out.shape(), want)?;
-        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, opt(bias, OP)?);
+        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
         let o = out.f32_mut(OP)?;
         let (isa, k) = (self.isa, x.shape().channels());
         self.pool
@@ -322,7 +318,7 @@ impl Ops2d for Cpu {
         const OP: &str = "linear";
         let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
         expect_shape(OP, "out", out.shape(), want)?;
-        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, opt(bias, OP)?);
+        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
         let o = out.f32_mut(OP)?;
         let (isa, k) = (self.isa, x.shape().channels());
         self.pool
@@ -344,7 +340,7 @@ impl Ops2d for Cpu {
             x.f32(OP)?,
             want.channels(),
             None,
-            opt(bias, OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             p.act,
             out.f32_mut(OP)?,
         );
@@ -586,7 +582,7 @@ impl Ops3d for Cpu {
             &g,
             x.f32(OP)?,
             w.f32(OP)?,
-            opt(bias, OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             p.act,
             out.f32_mut(OP)?,
         );
@@ -612,7 +608,7 @@ impl Ops3d for Cpu {
             padding: [p.padding; 3],
             c: x.shape().channels(),
         };
-        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, opt(bias, OP)?);
+        let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
         let o = out.f32_mut(OP)?;
         let (isa, cout) = (self.isa, want.channels());
         if g.c * cout <= SMALL_CONV {

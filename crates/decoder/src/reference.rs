@@ -295,7 +295,7 @@ impl Ops3d for Reference {
             stride: p.stride,
             padding: p.padding,
         };
-        let bias = bias.map(|b| b.f32(OP)).transpose()?;
+        let bias = HostTensor::opt_f32(bias, OP)?;
         depthwise_conv3d(
             x.f32(OP)?,
             want.channels(),
@@ -326,7 +326,7 @@ impl Ops3d for Reference {
             stride: p.stride,
             padding: p.padding,
         };
-        let bias = bias.map(|b| b.f32(OP)).transpose()?;
+        let bias = HostTensor::opt_f32(bias, OP)?;
         let r = conv3d_f64(
             x.f32(OP)?,
             x.shape().channels(),

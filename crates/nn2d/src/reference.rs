@@ -258,10 +258,6 @@ pub fn concat(inputs: &[(&[f32], usize)], out: &mut [f32]) {
     }
 }
 
-fn opt<'a>(t: Option<&'a HostTensor>, op: &'static str) -> Result<Option<&'a [f32]>> {
-    t.map(|t| t.f32(op)).transpose()
-}
-
 impl Ops2d for Reference {
     fn conv2d(
         &mut self,
@@ -281,7 +277,7 @@ impl Ops2d for Reference {
             dims,
             w.f32(OP)?,
             want.channels(),
-            opt(bias, OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             out.f32_mut(OP)?,
             p,
         );
@@ -305,7 +301,7 @@ impl Ops2d for Reference {
             x.f32(OP)?,
             dims,
             w.f32(OP)?,
-            opt(bias, OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             out.f32_mut(OP)?,
             p,
         );
@@ -328,7 +324,7 @@ impl Ops2d for Reference {
             x.shape().channels(),
             w.f32(OP)?,
             want.channels(),
-            opt(bias, OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             p.act,
             out.f32_mut(OP)?,
         );
@@ -351,7 +347,7 @@ impl Ops2d for Reference {
             x.shape().channels(),
             w.f32(OP)?,
             want.channels(),
-            opt(bias, OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             p.act,
             out.f32_mut(OP)?,
         );
@@ -372,7 +368,7 @@ impl Ops2d for Reference {
             x.f32(OP)?,
             want.channels(),
             None,
-            opt(bias, OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             p.act,
             out.f32_mut(OP)?,
         );

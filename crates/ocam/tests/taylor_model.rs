@@ -210,14 +210,17 @@ proptest! {
         let p = m.cam2world(row, col) * scale;
         let (px, jac) = m.world2cam_jacobian(p).unwrap();
         prop_assert_eq!(px, m.world2cam(p));
-        let h = 1e-6 * scale;
+        // Central differences err by h^2 |f'''| / 6 (truncation) plus eps |f| / h (rounding), and
+        // the rounding is that of the whole row: judge each entry on its row's largest entry.
+        let h = 1e-5 * scale;
+        let row_scale = jac.map(|r| r.iter().fold(0.0f64, |m, v| m.max(v.abs())));
         for axis in 0..3 {
             let mut e = DVec3::ZERO;
             e[axis] = h;
             let (a, b) = (m.world2cam(p + e), m.world2cam(p - e));
             for out in 0..2 {
                 let numeric = (a[out] - b[out]) / (2.0 * h);
-                let tol = 1e-5 * (1.0 + jac[out][axis].abs()) + 1e-6 / scale;
+                let tol = 1e-6 * (1.0 + row_scale[out]);
                 prop_assert!((numeric - jac[out][axis]).abs() < tol,
                     "d{out}/d{axis}: analytic {} numeric {numeric}", jac[out][axis]);
             }

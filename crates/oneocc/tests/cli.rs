@@ -18,12 +18,11 @@ fn oneocc(args: &[&str], stdin: &str) -> Output {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn oneocc");
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(stdin.as_bytes())
-        .unwrap();
+    // A command that fails before reading stdin (e.g. on a bad calibration) closes the pipe.
+    match child.stdin.take().unwrap().write_all(stdin.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => panic!("stdin: {e}"),
+        _ => {}
+    }
     child.wait_with_output().unwrap()
 }
 
@@ -319,6 +318,24 @@ fn write_volume(path: &Path, dims: [usize; 3], data: Vec<u8>) {
     std::fs::write(path, voxel::npy::write_label_volume(&v)).unwrap();
 }
 
+/// Runs a successful `oneocc eval --classes h3o` with `extra` flags; the JSON and stdout.
+fn eval_json(dir: &Path, pred: &Path, gt: &Path, extra: &[&str]) -> (serde_json::Value, String) {
+    let json = dir.join("m.json");
+    let mut args = vec![
+        "eval",
+        "--pred",
+        pred.to_str().unwrap(),
+        "--gt",
+        gt.to_str().unwrap(),
+    ];
+    args.extend(["--classes", "h3o", "--json", json.to_str().unwrap()]);
+    args.extend(extra);
+    let out = oneocc(&args, "");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let doc = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (doc, String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
 #[test]
 fn eval_scores_folders_and_writes_json() {
     let dir = temp_dir("eval");
@@ -336,30 +353,26 @@ fn eval_scores_folders_and_writes_json() {
     b_gt[7] = 0;
     write_volume(&pred.join("b.npy"), [64, 64, 8], vec![0; n]);
     write_volume(&gt.join("b.npy"), [64, 64, 8], b_gt);
-    let json = dir.join("m.json");
-    let out = oneocc(
-        &[
-            "eval",
-            "--pred",
-            pred.to_str().unwrap(),
-            "--gt",
-            gt.to_str().unwrap(),
-            "--classes",
-            "h3o",
-            "--json",
-            json.to_str().unwrap(),
-        ],
-        "",
+    let (doc, stdout) = eval_json(&dir, &pred, &gt, &[]);
+    // The table: header P, R, IoU, the ten H3O classes, mIoU; row P = R = IoU = 100 (car
+    // counts as occupied), car 0, absent classes "-", mIoU 50.
+    let cells = |line: &str| -> Vec<String> {
+        line.split('|')
+            .map(str::trim)
+            .filter(|c| !c.is_empty())
+            .map(String::from)
+            .collect()
+    };
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(cells(lines[1])[..4], ["P", "R", "IoU", "road"], "{stdout}");
+    assert_eq!(cells(lines[1]).last().map(String::as_str), Some("mIoU"));
+    let row = cells(lines[3]);
+    assert_eq!(row.len(), 14, "{stdout}");
+    assert_eq!(row[..3], ["100.00", "100.00", "100.00"]);
+    assert_eq!(
+        (row[7].as_str(), row[4].as_str(), row[13].as_str()),
+        ("0.00", "-", "50.00")
     );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        stdout.contains("| road |") || stdout.contains("road"),
-        "{stdout}"
-    );
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    // Completion: all occupied voxels of frame a are TP (car counts as occupied): P = R = IoU = 100.
     assert_eq!(doc["precision"], 100.0);
     assert_eq!(doc["iou"], 100.0);
     // Road: TP n-1, FN 1 -> IoU = (n-1)/n; car: TP 0, FP 1 -> 0; other classes undefined.
@@ -370,25 +383,7 @@ fn eval_scores_folders_and_writes_json() {
     assert!((doc["miou"].as_f64().unwrap() - road / 2.0).abs() < 1e-9);
     assert_eq!(doc["frames"], 2);
     // The near range keeps only |x|, |y| <= 3.2 m: voxel 0 (a corner) drops out -> road 100.
-    let out = oneocc(
-        &[
-            "eval",
-            "--pred",
-            pred.to_str().unwrap(),
-            "--gt",
-            gt.to_str().unwrap(),
-            "--classes",
-            "h3o",
-            "--range",
-            "near",
-            "--json",
-            json.to_str().unwrap(),
-        ],
-        "",
-    );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (doc, _) = eval_json(&dir, &pred, &gt, &["--range", "near"]);
     assert_eq!(doc["per_class_iou"]["road"], 100.0);
 }
 

@@ -25,7 +25,6 @@
 //! voxel size) come from the same points.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use glam::{Affine3A, DAffine3, DVec3, Vec3};
 use ocam::Equirect;
@@ -38,7 +37,7 @@ use voxel::{CartesianGrid, EMPTY, LabelVolume, npy};
 use crate::class::Taxonomy;
 use crate::dataset::{self, DatasetError, FrameTruth, SequenceMeta, err, frame_name};
 use crate::pcd::{self, PcdEncoding};
-use crate::render::{par_chunks, threads};
+use crate::render::{par_chunks, par_frames};
 use crate::world::flip_y;
 
 /// Which resolutions to build.
@@ -454,48 +453,29 @@ pub fn run_sequence(
         .map_err(|e| err(&dir.join("sequence_meta.json"), e))?;
     let only: Vec<CartesianGrid> = named.iter().map(|g| g.0).collect();
     let n = seq.frames.len();
-    let next = AtomicUsize::new(0);
-    let failure = std::sync::Mutex::new(None::<DatasetError>);
-    std::thread::scope(|s| {
-        for _ in 0..threads().min(n) {
-            s.spawn(|| {
-                loop {
-                    let tau = next.fetch_add(1, Ordering::Relaxed);
-                    if tau >= n {
-                        break;
+    par_frames(
+        n,
+        |tau| {
+            reference_volumes(&seq, tau, &only, cfg).and_then(|volumes| {
+                for ((grid, name), volume) in named.iter().zip(&volumes) {
+                    dataset::write_file(
+                        &dir.join(name).join(frame_name(tau, "npy")),
+                        &npy::write_label_volume(volume),
+                    )?;
+                    if let (Some(enc), true) = (
+                        cfg.pcd,
+                        name.starts_with("occupancy_gt") && *grid == seq.meta.grid,
+                    ) {
+                        let pcd_dir = format!("occupancy_pcd{}", cfg.tag);
+                        dataset::write_file(
+                            &dir.join(pcd_dir).join(frame_name(tau, "pcd")),
+                            &voxel_centres_pcd(volume, grid, enc),
+                        )?;
                     }
-                    let result = reference_volumes(&seq, tau, &only, cfg).and_then(|volumes| {
-                        for ((grid, name), volume) in named.iter().zip(&volumes) {
-                            dataset::write_file(
-                                &dir.join(name).join(frame_name(tau, "npy")),
-                                &npy::write_label_volume(volume),
-                            )?;
-                            if let (Some(enc), true) = (
-                                cfg.pcd,
-                                name.starts_with("occupancy_gt") && *grid == seq.meta.grid,
-                            ) {
-                                let pcd_dir = format!("occupancy_pcd{}", cfg.tag);
-                                dataset::write_file(
-                                    &dir.join(pcd_dir).join(frame_name(tau, "pcd")),
-                                    &voxel_centres_pcd(volume, grid, enc),
-                                )?;
-                            }
-                        }
-                        Ok(())
-                    });
-                    if let Err(e) = result {
-                        let mut f = failure.lock().unwrap_or_else(|p| p.into_inner());
-                        f.get_or_insert(e);
-                        next.store(n, Ordering::Relaxed);
-                        break;
-                    }
-                    progress();
                 }
-            });
-        }
-    });
-    match failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
-        Some(e) => Err(e),
-        None => Ok(n),
-    }
+                Ok(())
+            })
+        },
+        progress,
+    )
 }

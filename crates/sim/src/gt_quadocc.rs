@@ -24,7 +24,6 @@
 //!    `agreement_threshold`.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use glam::{DAffine3, DMat3, DVec3, Vec3};
 use ocam::{Equirect, OcamModel};
@@ -37,7 +36,7 @@ use voxel::{CartesianGrid, EMPTY, LabelVolume, UNKNOWN, npy};
 use crate::class::Taxonomy;
 use crate::dataset::{self, DatasetError, SequenceMeta, err, frame_name};
 use crate::pcd;
-use crate::render::{er_pixel_index, threads};
+use crate::render::{er_pixel_index, par_frames};
 
 /// Settings of the QuadOcc pipeline.
 #[derive(Clone, Debug, PartialEq)]
@@ -452,56 +451,37 @@ pub fn run_sequence(
     let seq = load_sequence(dir)?;
     let grid = seq.meta.grid;
     let n = seq.frames.len();
-    let next = AtomicUsize::new(0);
-    let failure = std::sync::Mutex::new(None::<DatasetError>);
-    std::thread::scope(|s| {
-        for _ in 0..threads().min(n) {
-            s.spawn(|| {
-                loop {
-                    let cur = next.fetch_add(1, Ordering::Relaxed);
-                    if cur >= n {
-                        break;
-                    }
-                    let result = frame_result(&seq, cur, &grid, cfg).and_then(|r| {
-                        let mut out = r.v_ref.clone();
-                        for l in out.as_mut_slice() {
-                            if *l == UNKNOWN {
-                                *l = cfg.unknown_label;
-                            }
-                        }
-                        dataset::write_file(&dir.join(format!("labels{}", cfg.tag)).join(frame_name(cur, "npy")), &npy::write_label_volume(&out))?;
-                        let voxels: Vec<serde_json::Value> = r
-                            .flagged
-                            .iter()
-                            .map(|&(v, c, a)| {
-                                let [i, j, k] = grid.unlinear(v);
-                                json!({"ijk": [i, j, k], "label": r.v_ref.as_slice()[v], "conf": c, "agreement": a})
-                            })
-                            .collect();
-                        let doc = json!({
-                            "frame": cur,
-                            "conf_threshold": cfg.conf_threshold,
-                            "agreement_threshold": cfg.agreement_threshold,
-                            "voxels": voxels,
-                        });
-                        let text = serde_json::to_string(&doc).unwrap_or_default() + "\n";
-                        dataset::write_file(&dir.join(format!("review{}", cfg.tag)).join(frame_name(cur, "json")), text.as_bytes())
-                    });
-                    if let Err(e) = result {
-                        let mut f = failure.lock().unwrap_or_else(|p| p.into_inner());
-                        f.get_or_insert(e);
-                        next.store(n, Ordering::Relaxed);
-                        break;
-                    }
-                    progress();
+    par_frames(
+        n,
+        |cur| {
+            frame_result(&seq, cur, &grid, cfg).and_then(|r| {
+            let mut out = r.v_ref.clone();
+            for l in out.as_mut_slice() {
+                if *l == UNKNOWN {
+                    *l = cfg.unknown_label;
                 }
+            }
+            dataset::write_file(&dir.join(format!("labels{}", cfg.tag)).join(frame_name(cur, "npy")), &npy::write_label_volume(&out))?;
+            let voxels: Vec<serde_json::Value> = r
+                .flagged
+                .iter()
+                .map(|&(v, c, a)| {
+                    let [i, j, k] = grid.unlinear(v);
+                    json!({"ijk": [i, j, k], "label": r.v_ref.as_slice()[v], "conf": c, "agreement": a})
+                })
+                .collect();
+            let doc = json!({
+                "frame": cur,
+                "conf_threshold": cfg.conf_threshold,
+                "agreement_threshold": cfg.agreement_threshold,
+                "voxels": voxels,
             });
-        }
-    });
-    match failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
-        Some(e) => Err(e),
-        None => Ok(n),
-    }
+            let text = serde_json::to_string(&doc).unwrap_or_default() + "\n";
+            dataset::write_file(&dir.join(format!("review{}", cfg.tag)).join(frame_name(cur, "json")), text.as_bytes())
+        })
+        },
+        progress,
+    )
 }
 
 #[cfg(test)]

@@ -36,6 +36,44 @@ pub(crate) fn par_chunks<T: Send>(out: &mut [T], unit: usize, f: impl Fn(usize, 
     });
 }
 
+/// Runs `job(i)` for every `i` in `0..n` on `threads()` workers that take the next index as
+/// they finish, calling `progress` after each success. The first error stops the remaining
+/// work and is returned; otherwise `Ok(n)`.
+pub(crate) fn par_frames<E: Send>(
+    n: usize,
+    job: impl Fn(usize) -> Result<(), E> + Sync,
+    progress: &(dyn Fn() + Sync),
+) -> Result<usize, E> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let next = AtomicUsize::new(0);
+    let failure = std::sync::Mutex::new(None::<E>);
+    std::thread::scope(|s| {
+        for _ in 0..threads().min(n) {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    if i >= n {
+                        break;
+                    }
+                    if let Err(e) = job(i) {
+                        failure
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .get_or_insert(e);
+                        next.store(n, Ordering::Relaxed);
+                        break;
+                    }
+                    progress();
+                }
+            });
+        }
+    });
+    match failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        Some(e) => Err(e),
+        None => Ok(n),
+    }
+}
+
 /// An ER camera: the grid-frame unit direction of every pixel centre of an [`Equirect`]
 /// (computed once, f32).
 #[derive(Clone, Debug)]

@@ -93,6 +93,11 @@ impl HostTensor {
         }
     }
 
+    /// The `f32` data of an optional operand (e.g. a bias), `None` when absent.
+    pub fn opt_f32<'a>(t: Option<&'a HostTensor>, op: &'static str) -> Result<Option<&'a [f32]>> {
+        t.map(|t| t.f32(op)).transpose()
+    }
+
     /// The `f32` elements, mutable.
     pub fn f32_mut(&mut self, op: &'static str) -> Result<&mut [f32]> {
         let found = self.dtype();

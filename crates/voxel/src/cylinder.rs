@@ -45,13 +45,7 @@ impl CylindricalGrid {
     /// `rho_max = max(|x|, |y| bound) * sqrt(2)` (12.8 sqrt 2 for the paper's bounds, so the
     /// whole square footprint is covered) and exactly the Cartesian z bins.
     pub fn for_cartesian(cart: &CartesianGrid) -> Result<Self, GridError> {
-        let half = cart
-            .min()
-            .x
-            .abs()
-            .max(cart.max().x.abs())
-            .max(cart.min().y.abs())
-            .max(cart.max().y.abs());
+        let half = cart.xy_half_extent();
         let nz = cart.dims()[2];
         let z_min = cart.min().z;
         Self::new(

@@ -132,6 +132,17 @@ impl CartesianGrid {
         false
     }
 
+    /// Largest `|x|` or `|y|` bound: the half-width of the square XY footprint around the ego
+    /// (12.8 m for the paper's bounds).
+    pub fn xy_half_extent(&self) -> f64 {
+        self.min
+            .x
+            .abs()
+            .max(self.max.x.abs())
+            .max(self.min.y.abs())
+            .max(self.max.y.abs())
+    }
+
     /// Level `l`: every dimension halved `l` times, voxel size doubled `l` times, same bounds
     /// (SPEC section 2: 64x64x8, 32x32x4, 16x16x2).
     pub fn level(&self, l: u32) -> Result<Self, GridError> {

@@ -291,13 +291,7 @@ pub fn range_mask(grid: &CartesianGrid, half_width: f64) -> Vec<bool> {
 /// [`range_mask`] as a centre ratio of the grid's XY half-extent (the paper's "centre ratio
 /// 0.5" is +-6.4 m of the default +-12.8 m grid).
 pub fn range_mask_ratio(grid: &CartesianGrid, ratio: f64) -> Vec<bool> {
-    let half = grid
-        .min()
-        .x
-        .abs()
-        .max(grid.max().x.abs())
-        .max(grid.min().y.abs())
-        .max(grid.max().y.abs());
+    let half = grid.xy_half_extent();
     range_mask(grid, ratio * half)
 }
 
