@@ -1,7 +1,8 @@
 //! `cargo xtask conformance [--backend NAME] [--op NAME]`: every op of the seam on random
 //! non-zero inputs (`cpu::suite::cases`) through the reference and each registered backend,
 //! compared under the op's named tolerance; prints a table (op, shape, backend, max abs err,
-//! max rel err, pass) and fails on any miss. A backend that cannot be constructed here (no
+//! max rel err, pass) and fails on any miss. The `network` rows run every golden model of the
+//! PyTorch reference (`tests/data/net`, `model::golden`) end to end on each backend. A backend that cannot be constructed here (no
 //! Vulkan device) is reported as skipped with its reason.
 
 use anyhow::{Result, bail};
@@ -44,6 +45,8 @@ struct Conformance<'a> {
     only: Option<&'a str>,
     cases: &'a [&'a Case],
     want: &'a [Output],
+    /// The golden models of the whole network (`tests/data/net`), by name.
+    nets: &'a [(String, model::golden::Golden)],
     rows: usize,
     misses: usize,
     skipped: Vec<String>,
@@ -88,7 +91,56 @@ impl Visit for Conformance<'_> {
                 }
             }
         }
+        for (model, golden) in self.nets {
+            self.rows += 1;
+            let label = format!("golden {model}: worst stage, labels");
+            match golden.check(&mut b) {
+                Ok(r) => {
+                    if !r.pass() {
+                        self.misses += 1;
+                    }
+                    let (stage, e) = r.worst();
+                    println!(
+                        "{:<18} {:<58} {:<11} {:>11} {:>11.3e} {:>5}",
+                        "network",
+                        format!("{label} {:.3}% ({stage})", 100.0 * r.agreement),
+                        name,
+                        "-",
+                        e,
+                        if r.pass() { "ok" } else { "MISS" }
+                    );
+                    for m in &r.mismatched {
+                        println!("    stage {m}: missing or mis-shaped");
+                    }
+                }
+                Err(why) => {
+                    self.misses += 1;
+                    println!("{:<18} {:<58} {:<11} error: {why}", "network", label, name);
+                }
+            }
+        }
     }
+}
+
+/// The golden models under `tests/data/net` (every folder with a `golden.safetensors`).
+fn golden_nets() -> Result<Vec<(String, model::golden::Golden)>> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/net");
+    let mut dirs: Vec<_> = std::fs::read_dir(&root)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", root.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("golden.safetensors").is_file())
+        .collect();
+    dirs.sort();
+    dirs.iter()
+        .map(|d| {
+            let name = d
+                .file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned();
+            Ok((name, model::golden::Golden::load(d)?))
+        })
+        .collect()
 }
 
 /// `cargo xtask conformance ARGS`.
@@ -111,6 +163,7 @@ pub fn run(args: &[String]) -> Result<()> {
         bail!("unknown backend {b:?} (have: {})", names.join(", "));
     }
     if let Some(o) = &op
+        && o != "network"
         && !suite::OPS.contains(&o.as_str())
     {
         bail!("unknown op {o:?} (have: {})", suite::OPS.join(", "));
@@ -129,10 +182,15 @@ pub fn run(args: &[String]) -> Result<()> {
         "{:<18} {:<58} {:<11} {:>11} {:>11} {:>5}",
         "op", "shape", "backend", "max abs", "max rel", "pass"
     );
+    let nets = match op.as_deref() {
+        None | Some("network") => golden_nets()?,
+        Some(_) => Vec::new(),
+    };
     let mut c = Conformance {
         only: backend.as_deref(),
         cases: &cases,
         want: &want,
+        nets: &nets,
         rows: 0,
         misses: 0,
         skipped: Vec::new(),
@@ -143,9 +201,10 @@ pub fn run(args: &[String]) -> Result<()> {
         println!("{s}");
     }
     println!(
-        "conformance: {} passed, {misses} failed ({} cases, tolerance: f32 max rel err 1e-5 vs the f64 reference; copies and labels exact)",
+        "conformance: {} passed, {misses} failed ({} op cases, tolerance: f32 max rel err 1e-5 vs the f64 reference, copies and labels exact; {} golden networks, every stage max rel err 1e-4 vs PyTorch, labels >= 99.99%)",
         rows - misses,
-        cases.len()
+        cases.len(),
+        nets.len()
     );
     if misses > 0 {
         bail!("{misses} conformance misses");

@@ -213,7 +213,7 @@ pub fn expert_mixture(
                             continue;
                         }
                         for ((ov, &ev), &bv) in orow.iter_mut().zip(erow).zip(b2) {
-                            *ov = g.mul_add(ev + bv, *ov);
+                            *ov += g * (ev + bv);
                         }
                     }
                 }

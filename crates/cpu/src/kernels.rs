@@ -400,7 +400,7 @@ fn dw_row_any(
                             continue;
                         }
                         let at = ((ix as usize * ny + iy as usize) * nz + iz as usize) * c + ch;
-                        acc = x[at].mul_add(w[((dx * ky + dy) * kz + dz) * c + ch], acc);
+                        acc += x[at] * w[((dx * ky + dy) * kz + dz) * c + ch];
                     }
                 }
             }
@@ -600,7 +600,7 @@ fn dot<S: Simd>(s: S, a: &[f32], b: &[f32]) -> f32 {
     }
     let mut r = s.reduce_add(acc);
     for j in main..n {
-        r = a[j].mul_add(b[j], r);
+        r += a[j] * b[j];
     }
     r
 }
@@ -673,7 +673,7 @@ fn grad_rows<S: Simd>(s: S, x: &[f32], dims: [usize; 3], c: usize, row0: usize, 
                 }
                 for ch in main..c {
                     let d = (x[p + ch] - x[m + ch]) * 0.5;
-                    tail = d.mul_add(d, tail);
+                    tail += d * d;
                 }
             }
             *o = (s.reduce_add(acc) + tail) / c as f32;

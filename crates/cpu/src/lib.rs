@@ -34,10 +34,8 @@ pub struct Cpu {
     att: Vec<f32>,
     /// Upsampling source tables, reused.
     sources: Vec<kernels::Source>,
-    /// Small dense convs: the input with channels replicated per output channel, reused.
+    /// Small dense convs: the zero-padded input planes `[cin, X + 2p, Y + 2p, Z + 2p]`, reused.
     rep: Vec<f32>,
-    /// Small dense convs: the per-(input, output) channel partial sums, reused.
-    part: Vec<f32>,
 }
 
 impl core::fmt::Debug for Cpu {
@@ -84,7 +82,6 @@ impl Cpu {
             att: Vec::new(),
             sources: Vec::new(),
             rep: Vec::new(),
-            part: Vec::new(),
         })
     }
 

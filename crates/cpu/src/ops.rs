@@ -127,9 +127,11 @@ impl Cpu {
     }
 
     /// Dense conv with few channels (`cin * cout <= SMALL_CONV`: the AMoE gate `1 -> K`,
-    /// CBAM's `2 -> 1`) as one depthwise conv over the input replicated per output channel
-    /// (`w [taps, cin, cout]` is already the depthwise `[taps, cin * cout]`), then a sum over
-    /// input channels; im2col + GEMM would waste its time on a 1- to 16-wide GEMM.
+    /// CBAM's `2 -> 1` with a 7x7x7 kernel): the input is copied once into zero-padded planes
+    /// `[cin, X + 2p, Y + 2p, Z + 2p]`, then every output row `(ox, oy)` accumulates
+    /// `out[oz] += w[t, ci, co] * plane_ci[ox*s + dx, oy*s + dy, oz*s + dz]` with the `oz` loop
+    /// innermost and contiguous (stride 1), so it vectorises along `Z` without bounds checks;
+    /// im2col + GEMM would waste its time on a 1- to 16-wide GEMM.
     #[allow(clippy::too_many_arguments)]
     fn conv_small(
         &mut self,
@@ -141,42 +143,64 @@ impl Cpu {
         a: Activation,
         out: &mut [f32],
     ) {
-        let (cin, cc) = (g.c, g.c * cout);
-        let (isa, t) = (self.isa, self.threads());
-        let n_in = x.len() / cin;
-        let n_out = out.len() / cout;
-        let Self {
-            pool, rep, part, ..
-        } = self;
+        let cin = g.c;
+        let [nx, ny, nz] = g.input;
+        let [px, py, pz] = g.padding;
+        let (sx, sy, sz) = (nx + 2 * px, ny + 2 * py, nz + 2 * pz);
+        let [kx, ky, kz] = g.kernel;
+        let [tx, ty, tz] = g.stride;
+        let [_, yo, zo] = g.output;
+        let t = self.threads();
+        let Self { pool, rep, .. } = self;
         rep.clear();
-        rep.resize(n_in * cc, 0.0);
-        part.clear();
-        part.resize(n_out * cc, 0.0);
-        let dg = ConvGeom { c: cc, ..*g };
+        rep.resize(cin * sx * sy * sz, 0.0);
+        for (n, v) in x.chunks_exact(cin).enumerate() {
+            let (i, j, k) = (n / (ny * nz), n / nz % ny, n % nz);
+            let at = ((i + px) * sy + j + py) * sz + k + pz;
+            for (ci, &e) in v.iter().enumerate() {
+                rep[ci * sx * sy * sz + at] = e;
+            }
+        }
+        let planes = &rep[..];
+        let row_len = zo * cout;
         pool.install(|| {
-            par_rows(t, rep, cc, |r0, r| {
-                for (i, row) in r.chunks_exact_mut(cc).enumerate() {
-                    let xr = &x[(r0 + i) * cin..(r0 + i + 1) * cin];
-                    for (ci, chunk) in row.chunks_exact_mut(cout).enumerate() {
-                        chunk.fill(xr[ci]);
-                    }
-                }
-            });
-            let row_len = dg.output[2] * cc;
-            let rep = &rep[..];
-            par_rows(t, part, row_len, |r0, o| {
-                kernels::depthwise(isa, &dg, rep, w, None, Activation::Identity, r0, o)
-            });
-            let part = &part[..];
-            par_rows(t, out, cout, |r0, o| {
-                for (i, orow) in o.chunks_exact_mut(cout).enumerate() {
-                    let pr = &part[(r0 + i) * cc..(r0 + i + 1) * cc];
-                    for (co, ov) in orow.iter_mut().enumerate() {
-                        let mut acc = bias.map_or(0.0, |b| b[co]);
+            par_rows(t, out, row_len, |r0, o| {
+                let (mut stack, mut heap) = ([0.0f32; 64], Vec::new());
+                let acc: &mut [f32] = if zo <= stack.len() {
+                    &mut stack[..zo]
+                } else {
+                    heap.resize(zo, 0.0);
+                    &mut heap
+                };
+                for (r, orow) in o.chunks_exact_mut(row_len).enumerate() {
+                    let (ox, oy) = ((r0 + r) / yo, (r0 + r) % yo);
+                    for co in 0..cout {
+                        acc.fill(bias.map_or(0.0, |b| b[co]));
                         for ci in 0..cin {
-                            acc += pr[ci * cout + co];
+                            let plane = &planes[ci * sx * sy * sz..(ci + 1) * sx * sy * sz];
+                            for dx in 0..kx {
+                                for dy in 0..ky {
+                                    let line = ((ox * tx + dx) * sy + oy * ty + dy) * sz;
+                                    for dz in 0..kz {
+                                        let wv =
+                                            w[(((dx * ky + dy) * kz + dz) * cin + ci) * cout + co];
+                                        if tz == 1 {
+                                            let src = &plane[line + dz..line + dz + zo];
+                                            for (av, &xv) in acc.iter_mut().zip(src) {
+                                                *av += wv * xv;
+                                            }
+                                        } else {
+                                            for (oz, av) in acc.iter_mut().enumerate() {
+                                                *av += wv * plane[line + oz * tz + dz];
+                                            }
+                                        }
+                                    }
+                                }
+                            }
                         }
-                        *ov = kernels::act1(a, acc);
+                        for (oz, &v) in acc.iter().enumerate() {
+                            orow[oz * cout + co] = kernels::act1(a, v);
+                        }
                     }
                 }
             });

@@ -131,9 +131,11 @@ unsafe impl Simd for Scalar {
         // SAFETY: the caller's contract.
         unsafe { *p = v }
     }
+    /// `a * b + c`, rounded twice: `f32::mul_add` is a software call without the `fma`
+    /// target feature (the scalar lanes and loop tails run outside `#[target_feature]`).
     #[inline(always)]
     fn fma(self, a: f32, b: f32, c: f32) -> f32 {
-        a.mul_add(b, c)
+        a * b + c
     }
     #[inline(always)]
     fn add(self, a: f32, b: f32) -> f32 {

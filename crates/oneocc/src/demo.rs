@@ -1,149 +1,339 @@
-//! `oneocc demo`: the geometric main job until the network lands. Builds a synthetic PAL,
-//! renders a calibration pattern through it, unwarps the annulus to an ER panorama, checks the
-//! camera model's round trips and writes the PNGs and the PAL's `calib_results.txt`.
+//! `oneocc demo`: the README's main job. From nothing: simulates a fresh H3O-style scene (a
+//! seed the shipped model never saw), builds its ground truth (supplementary Sec. 5), runs the
+//! shipped network on the CPU backend (and on a Vulkan GPU where there is one), and prints the
+//! metrics (P, R, IoU, per-class IoU, mIoU), the stage timings and where the pictures are.
 
-use std::f64::consts::PI;
 use std::path::PathBuf;
+use std::sync::Mutex;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
-use image::RgbImage;
-use ocam::glam::DVec3;
-use ocam::{Equirect, Precision, SyntheticPal, SyntheticPalParams, UnwarpMap};
+use image::{Rgb, RgbImage};
+use model::{StageTimes, Tables, ViewName};
+use sim::gt_h3o::{H3oGtConfig, Resolution, load_sequence, reference_volumes};
+use sim::sequence::{SimOptions, sequence_seed, write_h3o_sequence};
+use sim::{LookChoices, Preset, SceneConfig, TimeOfDay, Weather, World};
+use voxel::metrics::Confusion;
+use voxel::{LabelVolume, npy};
 
-use crate::io::write_png;
+use crate::eval_cmd::scores_table;
+use crate::infer::{
+    AnyNet, BackendArg, fit_image, input_of, load_config, load_weights, median_times,
+};
+use crate::io::{read_rgb, write_png};
+use crate::picture::prediction_picture;
+use crate::predict_cmd::equirect_of;
+use crate::progress::Progress;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
-    /// Output folder (created if missing).
+    /// Output folder (created if missing): the simulated sequence, its ground truth, the
+    /// predictions, the pictures and `metrics.json`.
     #[arg(long, default_value = "oneocc-demo")]
     out: PathBuf,
-    /// Annulus image size (square), pixels.
-    #[arg(long, default_value_t = 1024)]
-    size: u32,
-    /// Panorama width, pixels.
-    #[arg(long, default_value_t = 1440)]
-    er_width: u32,
-    /// Panorama height, pixels.
-    #[arg(long, default_value_t = 240)]
-    er_height: u32,
+    /// Scene seed (the shipped model was trained on seeds 1001, 2002 and 3003).
+    #[arg(long, default_value_t = 777)]
+    seed: u64,
+    /// Frames to simulate (10 Hz); the ground truth of a frame uses up to 50 around it.
+    #[arg(long, default_value_t = 40)]
+    frames: usize,
+    /// Evaluate every N-th frame (skipping the first and last few, whose windows are short).
+    #[arg(long, default_value_t = 4)]
+    every: usize,
+    /// Unseen conditions (night, fog or rain: the held-out split's) instead of day/dusk clear.
+    #[arg(long)]
+    heter: bool,
+    /// Backend beside the CPU: `auto` adds Vulkan on a hardware GPU, `vulkan` forces it (a
+    /// software device such as lavapipe takes tens of seconds per frame), `cpu` skips it.
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendArg,
+    /// Network configuration (default: the shipped model's).
+    #[arg(long)]
+    config: Option<String>,
+    /// Weights (default: the shipped model).
+    #[arg(long)]
+    weights: Option<PathBuf>,
 }
 
-/// The pattern seen all around: sky above the horizon, a checkerboard of 15 deg x 5 deg cells
-/// below, tinted by compass direction, with a red marker straight ahead.
-fn world_colour(d: DVec3) -> [u8; 3] {
-    let az = (-d.y).atan2(d.x).to_degrees(); // right of forward
-    let el = d.z.atan2(d.x.hypot(d.y)).to_degrees();
-    if az.abs() < 2.0 && el.abs() < 8.0 {
-        return [230, 30, 30];
-    }
-    if el > 0.0 {
-        let t = (el / 10.0).min(1.0);
-        return [(150.0 - 60.0 * t) as u8, (190.0 - 50.0 * t) as u8, 240];
-    }
-    let hue = (az + 180.0) / 360.0;
-    let tint = [
-        0.55 + 0.45 * (2.0 * PI * hue).cos(),
-        0.55 + 0.45 * (2.0 * PI * (hue - 1.0 / 3.0)).cos(),
-        0.55 + 0.45 * (2.0 * PI * (hue + 1.0 / 3.0)).cos(),
-    ];
-    let checker = ((az / 15.0).floor() as i64 + (el / 5.0).floor() as i64).rem_euclid(2) == 0;
-    let level = if checker { 235.0 } else { 70.0 };
-    tint.map(|t| (level * t) as u8)
+/// The frames scored: every `every`-th, away from both ends of the sequence.
+fn scored_frames(frames: usize, every: usize) -> Vec<usize> {
+    let margin = (frames / 8).min(5);
+    (margin..frames.saturating_sub(margin))
+        .filter(|f| (f - margin) % every.max(1) == 0)
+        .collect()
+}
+
+/// `top` above `bottom`, centred, on the picture strip colour.
+fn stack(top: &RgbImage, bottom: &RgbImage) -> RgbImage {
+    let w = top.width().max(bottom.width());
+    let mut out = RgbImage::from_pixel(w, top.height() + bottom.height() + 4, Rgb([60, 60, 64]));
+    image::imageops::replace(&mut out, top, i64::from((w - top.width()) / 2), 0);
+    image::imageops::replace(
+        &mut out,
+        bottom,
+        i64::from((w - bottom.width()) / 2),
+        i64::from(top.height() + 4),
+    );
+    out
 }
 
 pub fn run(args: &DemoArgs) -> Result<()> {
+    if args.frames < 8 {
+        bail!("--frames {} is too few (at least 8)", args.frames);
+    }
+    let start = Instant::now();
+    let config = load_config(args.config.as_deref())?;
+    if config.views() != [ViewName::Er] {
+        bail!(
+            "the demo simulates an ER panorama only; config `{}` needs a raw view",
+            config.name
+        );
+    }
+    let weights = load_weights(args.weights.as_deref(), &config)?;
+    let tables = Tables::build(&config, None)?;
+    let mut cpu = AnyNet::new(BackendArg::Cpu, &config, &weights, &tables)?;
+
+    // 1. A fresh scene.
+    let seq_dir = args.out.join("seq_0000");
+    if seq_dir.exists() {
+        std::fs::remove_dir_all(&seq_dir)
+            .with_context(|| format!("{}: cannot clear the previous demo", seq_dir.display()))?;
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
-    let half = f64::from(args.size) / 2.0;
-    let params = SyntheticPalParams {
-        width: args.size,
-        height: args.size,
-        r_inner: 0.3125 * half,
-        r_outer: 0.9765625 * half,
-        ..SyntheticPalParams::default()
+    let (times, weathers): (&[TimeOfDay], &[Weather]) = if args.heter {
+        (
+            &[TimeOfDay::Night, TimeOfDay::Dusk],
+            &[Weather::Fog, Weather::Rain],
+        )
+    } else {
+        (&[TimeOfDay::Day, TimeOfDay::Dusk], &[Weather::Clear])
     };
-    let t = Instant::now();
-    let pal = SyntheticPal::new(params).context("cannot build the synthetic PAL")?;
-    let build_ms = t.elapsed().as_secs_f64() * 1e3;
-    println!(
-        "synthetic PAL {}x{}: elevation {:.0}..{:.0} deg on radii {:.0}..{:.0} px, invpol degree {} good to {:.1e} px ({build_ms:.1} ms)",
-        params.width,
-        params.height,
-        params.el_min.to_degrees(),
-        params.el_max.to_degrees(),
-        params.r_inner,
-        params.r_outer,
-        pal.model.invpol().len() - 1,
-        pal.invpol_error_px
+    let opts = SimOptions::new(Preset::H3o, args.frames);
+    let mut scene = SceneConfig::new(Preset::H3o, args.frames as f64 / opts.tick_rate);
+    scene.look_choices = LookChoices::new(times, weathers).expect("non-empty lists");
+    let world = World::generate(sequence_seed(args.seed, 0), &scene);
+    let t0 = Instant::now();
+    let mut progress = Progress::new("sim", args.frames);
+    write_h3o_sequence(&seq_dir, &world, 0, &opts, &mut || progress.tick())?;
+    eprintln!(
+        "demo: scene {} (seed {}), {} / {}, {} actors, {} frames of {}x{} in {:.1} s",
+        world.scene_id,
+        args.seed,
+        world.look.time.name(),
+        world.look.weather.name(),
+        world.actors.len(),
+        args.frames,
+        opts.size[0],
+        opts.size[1],
+        t0.elapsed().as_secs_f64()
     );
 
-    // Round trip over the whole annulus: pixel -> ray -> pixel, invpol and exact.
-    let (mut worst_invpol, mut worst_exact, mut n) = (0.0f64, 0.0f64, 0usize);
-    for row in (0..params.height).step_by(3) {
-        for col in (0..params.width).step_by(3) {
-            let (r, c) = (f64::from(row), f64::from(col));
-            if !pal.in_annulus(r, c) {
-                continue;
-            }
-            let ray = pal.model.cam2world(r, c);
-            let d = |p: [f64; 2]| (p[0] - r).hypot(p[1] - c);
-            worst_invpol = worst_invpol.max(d(pal.model.world2cam(ray)));
-            worst_exact = worst_exact.max(d(pal
-                .model
-                .world2cam_exact(ray)
-                .context("ray outside the lens")?));
-            n += 1;
-        }
+    // 2. Its ground truth at the scored frames.
+    let t0 = Instant::now();
+    let gt_cfg = H3oGtConfig {
+        resolution: Resolution::Native,
+        ..H3oGtConfig::default()
+    };
+    let seq = load_sequence(&seq_dir, &gt_cfg)?;
+    let grid = seq.meta.grid;
+    if grid != config.cartesian_grid()? {
+        bail!(
+            "the simulated grid {:?} is not config `{}`'s {:?}",
+            grid.dims(),
+            config.name,
+            config.cartesian_grid()?.dims()
+        );
     }
-    println!(
-        "round trip pixel -> ray -> pixel over {n} annulus pixels: max {worst_invpol:.2e} px (invpol), {worst_exact:.2e} px (exact solver)"
+    let frames = scored_frames(args.frames, args.every);
+    let gts: Mutex<Vec<(usize, LabelVolume)>> = Mutex::new(Vec::new());
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let progress = Mutex::new(Progress::new("ground truth", frames.len()));
+    let workers = std::thread::available_parallelism()
+        .map_or(2, |n| n.get())
+        .min(frames.len());
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if i >= frames.len() {
+                        break;
+                    }
+                    match reference_volumes(&seq, frames[i], &[grid], &gt_cfg) {
+                        Ok(mut v) => gts.lock().expect("lock").push((frames[i], v.remove(0))),
+                        Err(e) => {
+                            *failure.lock().expect("lock") = Some(e.into());
+                            break;
+                        }
+                    }
+                    progress.lock().expect("lock").tick();
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().expect("lock") {
+        return Err(e);
+    }
+    let mut gts = gts.into_inner().expect("lock");
+    gts.sort_by_key(|(f, _)| *f);
+    let gt_dir = seq_dir.join("occupancy_gt");
+    for (f, v) in &gts {
+        let path = gt_dir.join(format!("{f:06}.npy"));
+        std::fs::create_dir_all(&gt_dir)?;
+        ocam::write_atomic(&path, &npy::write_label_volume(v))
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+    }
+    eprintln!(
+        "demo: ground truth of {} frames (T = {}) in {:.1} s",
+        gts.len(),
+        gt_cfg.window,
+        t0.elapsed().as_secs_f64()
     );
 
-    let raw = RgbImage::from_raw(params.width, params.height, pal.render_rgb8(world_colour))
-        .context("render size")?;
-    let er = Equirect::panorama(
-        args.er_width,
-        args.er_height,
-        [params.el_min, params.el_max],
+    // 3. The network on the CPU backend (and Vulkan where asked / available).
+    let er_size = config.image_size(ViewName::Er).expect("an ER view");
+    let er_model = equirect_of(&config)?;
+    let class_set = config.classes.set();
+    let pred_dir = args.out.join("pred");
+    let pic_dir = args.out.join("pictures");
+    std::fs::create_dir_all(&pred_dir)?;
+    std::fs::create_dir_all(&pic_dir)?;
+    let mut confusion = Confusion::new(class_set.len());
+    let mut cpu_times: Vec<StageTimes> = Vec::new();
+    let mut inputs = Vec::new();
+    let mut cpu_labels = Vec::new();
+    let mut warned = true; // the simulator renders 1024x512 by design: no warning
+    for (f, gt) in &gts {
+        let pano_path = seq_dir.join("panorama_rgb").join(format!("{f:06}.png"));
+        let pano = read_rgb(&pano_path)?;
+        let input = input_of(&fit_image(pano.clone(), er_size, &pano_path, &mut warned));
+        if cpu_times.is_empty() {
+            cpu.run(&input, None)?;
+        }
+        let (labels, t) = cpu.run_timed(&input, None)?;
+        cpu_times.push(t);
+        let volume = LabelVolume::from_vec(grid.dims(), labels.clone()).context("output size")?;
+        confusion.add(volume.as_slice(), gt.as_slice(), None)?;
+        let path = pred_dir.join(format!("{f:06}.npy"));
+        ocam::write_atomic(&path, &npy::write_label_volume(&volume))
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+        let pic = stack(
+            &prediction_picture(&pano, &volume, &grid, &er_model, class_set, "PREDICTION"),
+            &prediction_picture(&pano, gt, &grid, &er_model, class_set, "GROUND TRUTH"),
+        );
+        write_png(&pic_dir.join(format!("{f:06}.png")), &pic)?;
+        inputs.push(input);
+        cpu_labels.push(labels);
+    }
+    let vulkan = vulkan_check(
+        args.backend,
+        &config,
+        &weights,
+        &tables,
+        &inputs,
+        &cpu_labels,
     )?;
-    let t = Instant::now();
-    let map = UnwarpMap::build(&er, &pal.model, pal.rotation, |r, c| pal.in_annulus(r, c))?;
-    let table_ms = t.elapsed().as_secs_f64() * 1e3;
-    let t = Instant::now();
-    let pano = map.remap_image(&raw)?;
-    let remap_ms = t.elapsed().as_secs_f64() * 1e3;
-    let valid = map.valid().iter().filter(|&&v| v).count();
-    println!(
-        "unwarp {}x{} -> {}x{}: table {table_ms:.1} ms (once per camera), remap {remap_ms:.2} ms per frame, {:.1}% valid",
-        params.width,
-        params.height,
-        er.width(),
-        er.height(),
-        100.0 * valid as f64 / map.valid().len() as f64
-    );
 
-    let annulus_png = args.out.join("pal_annulus.png");
-    let pano_png = args.out.join("er_panorama.png");
-    let calib = args.out.join("pal_calib_results.txt");
-    write_png(&annulus_png, &raw)?;
-    write_png(&pano_png, &pano)?;
-    pal.model.save(&calib, Precision::RoundTrip)?;
+    // 4. The report.
+    let scores = confusion.scores();
     println!(
-        "wrote {}, {} and {}",
-        annulus_png.display(),
-        pano_png.display(),
-        calib.display()
+        "\nOneOcc demo: shipped model `{}` on an unseen scene (seed {}, {} / {}), {} frames, \
+         {} classes (all values in %)",
+        config.name,
+        args.seed,
+        world.look.time.name(),
+        world.look.weather.name(),
+        gts.len(),
+        class_set.name
     );
+    print!("{}", scores_table(class_set, &scores));
+    let med = median_times(&cpu_times);
     println!(
-        "unwarp it yourself: oneocc unwarp --calib {} --in {} --out er.png --width {} --height {} --annulus {},{}",
-        calib.display(),
-        annulus_png.display(),
-        er.width(),
-        er.height(),
-        params.r_inner,
-        params.r_outer
+        "\nstage timings, {} (median of {} frames, ms):",
+        cpu.describe(),
+        cpu_times.len()
+    );
+    println!("{med}");
+    if let Some((name, t, agree)) = &vulkan {
+        println!("\n{name} (ms):\n{t}");
+        println!(
+            "vulkan vs cpu labels: {:.3}% of voxels agree",
+            agree * 100.0
+        );
+    }
+    let doc = serde_json::json!({
+        "seed": args.seed,
+        "look": {"time": world.look.time.name(), "weather": world.look.weather.name()},
+        "frames": frames,
+        "precision": scores.precision, "recall": scores.recall, "iou": scores.iou, "miou": scores.miou,
+        "per_class_iou": class_set.names[1..].iter().zip(&scores.per_class_iou)
+            .map(|(n, v)| (n.to_string(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
+        "cpu_ms": {"enc2d": med.enc2d, "lift2cart": med.lift2cart, "cart2polar": med.cart2polar,
+                   "decoder3d": med.decoder3d, "total": med.total},
+        "vulkan_agreement": vulkan.as_ref().map(|v| v.2),
+    });
+    let path = args.out.join("metrics.json");
+    ocam::write_atomic(
+        &path,
+        (serde_json::to_string_pretty(&doc)? + "\n").as_bytes(),
+    )
+    .with_context(|| format!("{}: cannot write", path.display()))?;
+    println!(
+        "\nwrote {} (pictures: prediction above ground truth), {}, {} in {:.0} s",
+        pic_dir.display(),
+        pred_dir.display(),
+        path.display(),
+        start.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// Runs the frames on Vulkan when `which` asks for it (or `auto` finds a hardware GPU) and
+/// compares the labels with the CPU backend's: `(device, timings, agreement)`.
+fn vulkan_check(
+    which: BackendArg,
+    config: &model::ModelConfig,
+    weights: &model::Weights,
+    tables: &Tables,
+    inputs: &[Vec<f32>],
+    cpu_labels: &[Vec<u8>],
+) -> Result<Option<(String, StageTimes, f64)>> {
+    if which == BackendArg::Cpu {
+        return Ok(None);
+    }
+    let mut net = match AnyNet::new(which, config, weights, tables) {
+        Ok(n @ AnyNet::Vulkan(_)) => n,
+        Ok(_) => {
+            eprintln!(
+                "demo: no hardware Vulkan GPU, so the CPU backend only (`--backend vulkan` runs a software device too)"
+            );
+            return Ok(None);
+        }
+        Err(e) => {
+            eprintln!("demo: Vulkan skipped: {e:#}");
+            return Ok(None);
+        }
+    };
+    let software = !net.on_gpu();
+    let n = if software { 1 } else { inputs.len() };
+    eprintln!("demo: {} on {n} frame(s)", net.describe());
+    let (mut same, mut total) = (0usize, 0usize);
+    let mut times = Vec::new();
+    for (input, want) in inputs.iter().zip(cpu_labels).take(n) {
+        if times.is_empty() && !software {
+            net.run(input, None)?;
+        }
+        let (labels, t) = net.run_timed(input, None)?;
+        times.push(t);
+        same += labels.iter().zip(want).filter(|(a, b)| a == b).count();
+        total += labels.len();
+    }
+    Ok(Some((
+        net.describe(),
+        median_times(&times),
+        same as f64 / total.max(1) as f64,
+    )))
 }

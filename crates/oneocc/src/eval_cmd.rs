@@ -197,7 +197,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-fn print_table(classes: &ClassSet, s: &Scores, frames: usize, args: &EvalArgs) {
+/// The metrics as a Markdown table: P, R, IoU, per-class IoU and mIoU, in %.
+pub fn scores_table(classes: &ClassSet, s: &Scores) -> String {
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
     let mut head = vec!["P".to_string(), "R".into(), "IoU".into()];
     head.extend(classes.names[1..].iter().map(|n| n.to_string()));
@@ -216,8 +217,17 @@ fn print_table(classes: &ClassSet, s: &Scores, frames: usize, args: &EvalArgs) {
             .zip(&widths)
             .map(|(c, w)| format!("{c:>w$}"))
             .collect();
-        format!("| {} |", cells.join(" | "))
+        format!("| {} |\n", cells.join(" | "))
     };
+    let rule = widths
+        .iter()
+        .map(|w| "-".repeat(w + 2))
+        .collect::<Vec<_>>()
+        .join("|");
+    format!("{}|{rule}|\n{}", line(&head), line(&row))
+}
+
+fn print_table(classes: &ClassSet, s: &Scores, frames: usize, args: &EvalArgs) {
     println!(
         "{} frames, {} classes, range {:?}, FoV {} deg, grid {} (all values in %)",
         frames,
@@ -226,16 +236,7 @@ fn print_table(classes: &ClassSet, s: &Scores, frames: usize, args: &EvalArgs) {
         args.fov,
         args.grid.map(|n| n.to_string()).join("x")
     );
-    println!("{}", line(&head));
-    println!(
-        "|{}|",
-        widths
-            .iter()
-            .map(|w| "-".repeat(w + 2))
-            .collect::<Vec<_>>()
-            .join("|")
-    );
-    println!("{}", line(&row));
+    print!("{}", scores_table(classes, s));
     if let (Some(fps), Some(miou)) = (args.fps, s.miou) {
         println!(
             "AET = mIoU x FPS = {miou:.2} x {fps} = {:.1}",

@@ -1,13 +1,18 @@
 //! `oneocc`: the OneOcc command-line tool. Every subcommand reports a bad input as one line
 //! naming the file and the problem, exits non-zero, and leaves no partial output file.
 
+mod bench_cmd;
 mod demo;
 mod eval_cmd;
 mod gt_cmd;
+mod infer;
 mod io;
 mod ocam_cmd;
+mod picture;
+mod predict_cmd;
 mod progress;
 mod sim_cmd;
+mod tables_cmd;
 mod unwarp_cmd;
 
 use std::process::ExitCode;
@@ -42,6 +47,12 @@ enum Command {
         #[command(subcommand)]
         command: gt_cmd::GtCommand,
     },
+    /// Write the network's projection tables (sample positions, FoV masks, J) for a camera set-up.
+    Tables(tables_cmd::TablesArgs),
+    /// Predict semantic occupancy from a panorama (+ raw annulus) with the network.
+    Predict(predict_cmd::PredictArgs),
+    /// Time the network per stage on each backend beside PyTorch and onnxruntime.
+    Bench(bench_cmd::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +64,9 @@ fn main() -> ExitCode {
         Command::Demo(args) => demo::run(&args),
         Command::Sim(args) => sim_cmd::run(&args),
         Command::Gt { command } => gt_cmd::run(command),
+        Command::Tables(args) => tables_cmd::run(&args),
+        Command::Predict(args) => predict_cmd::run(&args),
+        Command::Bench(args) => bench_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use sim::pcd::PcdEncoding;
 use sim::sequence::{SimOptions, sequence_seed, write_h3o_sequence, write_quadocc_sequence};
-use sim::{Preset, SceneConfig, World};
+use sim::{LookChoices, Preset, SceneConfig, TimeOfDay, Weather, World};
 
 use crate::progress::Progress;
 
@@ -25,6 +25,26 @@ pub enum PcdArg {
     Ascii,
     /// Packed little-endian records.
     Binary,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum TimeArg {
+    /// High sun.
+    Day,
+    /// Low warm sun.
+    Dusk,
+    /// Street lights and lit windows.
+    Night,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum WeatherArg {
+    /// Clear air.
+    Clear,
+    /// Exponential fog.
+    Fog,
+    /// Rain streaks, wet and darker surfaces.
+    Rain,
 }
 
 #[derive(Args, Debug)]
@@ -65,6 +85,43 @@ pub struct SimArgs {
     /// Leave out parked vehicles and standing people.
     #[arg(long)]
     no_parked: bool,
+    /// Times of day a sequence's look may take, comma list (default all); drawn from the seed
+    /// with the preset's quotas over the listed values.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    time: Vec<TimeArg>,
+    /// Weathers a sequence's look may take, comma list (default all); drawn like `--time`
+    /// (QuadOcc's quota is all clear, so fog and rain without clear are drawn evenly).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    weather: Vec<WeatherArg>,
+}
+
+/// The looks `--time` and `--weather` allow (an empty list allows every value).
+fn look_choices(args: &SimArgs) -> LookChoices {
+    let times: Vec<TimeOfDay> = if args.time.is_empty() {
+        TimeOfDay::ALL.to_vec()
+    } else {
+        args.time
+            .iter()
+            .map(|t| match t {
+                TimeArg::Day => TimeOfDay::Day,
+                TimeArg::Dusk => TimeOfDay::Dusk,
+                TimeArg::Night => TimeOfDay::Night,
+            })
+            .collect()
+    };
+    let weathers: Vec<Weather> = if args.weather.is_empty() {
+        Weather::ALL.to_vec()
+    } else {
+        args.weather
+            .iter()
+            .map(|w| match w {
+                WeatherArg::Clear => Weather::Clear,
+                WeatherArg::Fog => Weather::Fog,
+                WeatherArg::Rain => Weather::Rain,
+            })
+            .collect()
+    };
+    LookChoices::new(&times, &weathers).expect("both lists are non-empty")
 }
 
 fn parse_size(text: &str) -> Result<[u32; 2], String> {
@@ -110,6 +167,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         let mut config = SceneConfig::new(preset, args.frames as f64 / args.tick_rate);
         config.moving_actors = !args.no_moving;
         config.parked_actors = !args.no_parked;
+        config.look_choices = look_choices(args);
         let world = World::generate(sequence_seed(args.seed, k), &config);
         let mut tick = || progress.tick();
         match preset {
@@ -142,4 +200,103 @@ pub fn run(args: &SimArgs) -> Result<()> {
         frames as f64 / secs
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+    use std::path::Path;
+
+    use clap::Parser;
+    use serde_json::Value;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        sim: SimArgs,
+    }
+
+    /// `oneocc sim` of two one-frame 32x16 H3O sequences of seed 7 into `out`, plus `extra`.
+    fn sim(out: &Path, extra: &[&str]) {
+        let mut argv = vec!["sim", "--out", out.to_str().unwrap(), "--preset", "h3o"];
+        argv.extend([
+            "--sequences",
+            "2",
+            "--frames",
+            "1",
+            "--seed",
+            "7",
+            "--size",
+            "32x16",
+        ]);
+        argv.extend(extra);
+        run(&Cli::try_parse_from(argv).unwrap().sim).unwrap();
+    }
+
+    /// Every file under `dir`, relative path -> bytes.
+    fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+        let mut out = BTreeMap::new();
+        let mut stack = vec![dir.to_path_buf()];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                    out.insert(rel, std::fs::read(&p).unwrap());
+                }
+            }
+        }
+        out
+    }
+
+    fn meta(dir: &Path, seq: usize) -> Value {
+        let path = dir.join(format!("seq_{seq:04}/sequence_meta.json"));
+        serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn time_and_weather_restrict_the_look_and_the_default_stays() {
+        let root = std::env::temp_dir().join(format!("oneocc-sim-looks-{}", std::process::id()));
+        let (fog, default, all) = (root.join("fog"), root.join("default"), root.join("all"));
+        let _ = std::fs::remove_dir_all(&root);
+        sim(&fog, &["--time", "night", "--weather", "fog"]);
+        for seq in 0..2 {
+            let m = meta(&fog, seq);
+            assert_eq!(m["time_of_day"], "night");
+            assert_eq!(m["weather"]["type"], "fog");
+            let k = m["weather"]["fog_density"].as_f64().unwrap();
+            assert!((0.02..0.06).contains(&k), "{k}");
+        }
+        // The default is the quota draw it always was (sequence 0 of seed 7: dusk, rain;
+        // `sim::world` pins more), and listing every value is the default, byte for byte.
+        sim(&default, &[]);
+        let m = meta(&default, 0);
+        assert_eq!(m["time_of_day"], "dusk");
+        assert_eq!(m["weather"]["type"], "rain");
+        assert_eq!(m["weather"]["rain_intensity"], 0.6067262454719955);
+        sim(
+            &all,
+            &["--time", "day,dusk,night", "--weather", "rain,clear,fog"],
+        );
+        assert!(tree(&default) == tree(&all));
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn looks_are_comma_lists_of_known_names() {
+        let parse = |extra: &[&str]| {
+            let argv = ["sim", "--out", "x", "--preset", "quadocc"];
+            Cli::try_parse_from(argv.iter().chain(extra)).map(|c| look_choices(&c.sim))
+        };
+        assert_eq!(parse(&[]).unwrap(), LookChoices::ALL);
+        let dusk = parse(&["--time", "dusk,day", "--weather", "clear"]).unwrap();
+        assert!(dusk.allows_time(TimeOfDay::Dusk) && dusk.allows_time(TimeOfDay::Day));
+        assert!(!dusk.allows_time(TimeOfDay::Night) && !dusk.allows_weather(Weather::Fog));
+        assert!(parse(&["--time", "noon"]).is_err());
+        assert!(parse(&["--weather", "fog,snow"]).is_err());
+    }
 }

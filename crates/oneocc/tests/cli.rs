@@ -191,54 +191,223 @@ fn file_count(dir: &Path) -> usize {
 }
 
 #[test]
-fn demo_then_unwarp_reproduces_the_panorama() {
+fn unwarp_of_the_simulated_annulus_is_the_simulated_panorama() {
+    let dir = temp_dir("unwarp");
+    let d = dir.to_str().unwrap();
+    let out = oneocc(
+        &[
+            "sim",
+            "--out",
+            d,
+            "--preset",
+            "quadocc",
+            "--frames",
+            "1",
+            "--raw",
+            "256",
+            "--size",
+            "360x60",
+            "--lidar-points",
+            "100",
+        ],
+        "",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let seq = dir.join("sequences/00");
+    let er = dir.join("er.png");
+    let (calib, raw) = (
+        seq.join("calib_results.txt"),
+        seq.join("images_raw/000000.png"),
+    );
+    // The simulator's annulus is 0.156 / 0.488 of the side (crates/sim, `quadocc_pal`).
+    let args = [
+        "unwarp",
+        "--calib",
+        calib.to_str().unwrap(),
+        "--in",
+        raw.to_str().unwrap(),
+        "--out",
+        er.to_str().unwrap(),
+        "--width",
+        "360",
+        "--height",
+        "60",
+        "--annulus",
+        "39.936,124.928",
+    ];
+    let out = oneocc(&args, "");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let a = image::open(&er).unwrap().into_rgb8();
+    let b = image::open(seq.join("images_unfold/000000.png"))
+        .unwrap()
+        .into_rgb8();
+    assert_eq!(a.dimensions(), (360, 60));
+    assert!(
+        a == b,
+        "unwarp of the simulated annulus differs from the simulator's unwrap"
+    );
+}
+
+/// A tiny H3O sequence: `DIR/seq_0000/panorama_rgb/00000{0,1}.png`.
+fn h3o_frames(dir: &Path) -> PathBuf {
+    let out = oneocc(
+        &[
+            "sim",
+            "--out",
+            dir.to_str().unwrap(),
+            "--preset",
+            "h3o",
+            "--frames",
+            "2",
+            "--size",
+            "512x256",
+            "--seed",
+            "3",
+        ],
+        "",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    dir.join("seq_0000/panorama_rgb")
+}
+
+#[test]
+fn predict_writes_volumes_and_pictures_for_a_frame_and_a_folder() {
+    let dir = temp_dir("predict");
+    let pano = h3o_frames(&dir);
+    let one = dir.join("one.npy");
+    let pic = dir.join("one.png");
+    let frame = pano.join("000000.png");
+    let out = oneocc(
+        &[
+            "predict",
+            "--er",
+            frame.to_str().unwrap(),
+            "--out",
+            one.to_str().unwrap(),
+            "--png",
+            pic.to_str().unwrap(),
+            "--backend",
+            "cpu",
+            "--timings",
+        ],
+        "",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("resized to the config's 384x192"),
+        "{}",
+        stderr(&out)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for stage in [
+        "2D enc+dec",
+        "Lift2Cart",
+        "Cart2Polar",
+        "3D decoder",
+        "total",
+    ] {
+        assert!(stdout.contains(stage), "{stdout}");
+    }
+    let bytes = std::fs::read(&one).unwrap();
+    let volume = voxel::npy::read_label_volume(&bytes).unwrap();
+    assert_eq!(volume.dims(), [64, 64, 8]);
+    assert!(volume.as_slice().iter().all(|&l| l < 11));
+    let picture = image::open(&pic).unwrap().into_rgb8();
+    assert!(picture.width() > picture.height());
+    // The folder form gives the same volume for the same frame.
+    let folder = dir.join("pred");
+    let out = oneocc(
+        &[
+            "predict",
+            "--er",
+            pano.to_str().unwrap(),
+            "--out",
+            folder.to_str().unwrap(),
+            "--backend",
+            "cpu",
+        ],
+        "",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(std::fs::read(folder.join("000000.npy")).unwrap(), bytes);
+    assert!(folder.join("000001.npy").is_file());
+}
+
+#[test]
+fn predict_refuses_bad_inputs_and_leaves_nothing() {
+    let dir = temp_dir("predict-bad");
+    let pano = h3o_frames(&dir).join("000000.png");
+    let npy = dir.join("p.npy");
+    let (p, n) = (pano.to_str().unwrap(), npy.to_str().unwrap());
+    let net = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data/net");
+    let dual_cfg = format!("{net}/dual/config.json");
+    let q0_w = format!("{net}/q0/weights.safetensors");
+    let cases: [(Vec<&str>, &str); 4] = [
+        (
+            vec!["--er", FISHEYE],
+            "fisheye_640x480.txt: not a readable image",
+        ),
+        (
+            vec!["--er", p, "--weights", &q0_w],
+            "weights were exported for config `golden-q0`",
+        ),
+        (
+            vec!["--config", &dual_cfg, "--er", p, "--weights", &q0_w],
+            "needs --raw and --calib",
+        ),
+        (vec!["--er", p, "--raw", p], "lifts no raw view"),
+    ];
+    for (args, message) in cases {
+        let mut all = vec!["predict", "--out", n, "--backend", "cpu"];
+        all.extend(args);
+        let out = oneocc(&all, "");
+        assert!(!out.status.success(), "{all:?} succeeded");
+        let err = stderr(&out);
+        assert!(err.contains(message), "{all:?}: {err}");
+        let errors = err.lines().filter(|l| l.starts_with("error")).count();
+        assert_eq!(errors, 1, "one error line: {err}");
+        assert!(!npy.exists(), "{all:?} left {n}");
+    }
+}
+
+#[test]
+fn demo_simulates_predicts_and_scores_an_unseen_scene() {
     let dir = temp_dir("demo");
     let out = oneocc(
         &[
             "demo",
             "--out",
             dir.to_str().unwrap(),
-            "--size",
-            "512",
-            "--er-width",
-            "720",
-            "--er-height",
-            "120",
+            "--frames",
+            "12",
+            "--every",
+            "5",
+            "--backend",
+            "cpu",
         ],
         "",
     );
     assert!(out.status.success(), "{}", stderr(&out));
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("round trip"), "{stdout}");
-    let er = dir.join("er.png");
-    let calib = dir.join("pal_calib_results.txt");
-    let annulus = dir.join("pal_annulus.png");
-    let args = [
-        "unwarp",
-        "--calib",
-        calib.to_str().unwrap(),
-        "--in",
-        annulus.to_str().unwrap(),
-        "--out",
-        er.to_str().unwrap(),
-        "--width",
-        "720",
-        "--height",
-        "120",
-        "--annulus",
-        "80,250",
-    ];
-    let out = oneocc(&args, "");
-    assert!(out.status.success(), "{}", stderr(&out));
-    let a = image::open(&er).unwrap().into_rgb8();
-    let b = image::open(dir.join("er_panorama.png"))
-        .unwrap()
-        .into_rgb8();
-    assert_eq!(a.dimensions(), (720, 120));
-    assert!(
-        a == b,
-        "unwarp of the demo's files differs from the demo's panorama"
-    );
+    for word in [" P |", " R |", "mIoU |", "road", "3D decoder", "frames/s"] {
+        assert!(stdout.contains(word), "{word}: {stdout}");
+    }
+    let metrics: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("metrics.json")).unwrap()).unwrap();
+    let frames = metrics["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 2, "{metrics}");
+    // The shipped model on an unseen day scene (docs/results.md: Homo IoU 70.8).
+    let iou = metrics["iou"].as_f64().unwrap();
+    assert!(iou > 50.0 && iou <= 100.0, "{metrics}");
+    for f in frames {
+        let name = format!("{:06}", f.as_u64().unwrap());
+        assert!(dir.join(format!("pictures/{name}.png")).is_file());
+        assert!(dir.join(format!("pred/{name}.npy")).is_file());
+        assert!(
+            dir.join(format!("seq_0000/occupancy_gt/{name}.npy"))
+                .is_file()
+        );
+    }
 }
 
 #[test]

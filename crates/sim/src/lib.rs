@@ -31,4 +31,6 @@ pub mod world;
 
 pub use class::{SimClass, Taxonomy};
 pub use render::{ErCamera, ErImage, LidarConfig, LidarPoint};
-pub use world::{Look, Pose, Preset, SceneConfig, Snapshot, TimeOfDay, Weather, World, flip_y};
+pub use world::{
+    Look, LookChoices, Pose, Preset, SceneConfig, Snapshot, TimeOfDay, Weather, World, flip_y,
+};

@@ -58,6 +58,9 @@ pub enum Weather {
 }
 
 impl TimeOfDay {
+    /// Every time of day, in quota-table order.
+    pub const ALL: [TimeOfDay; 3] = [Self::Day, Self::Dusk, Self::Night];
+
     /// Lower-case name (`day`, `dusk`, `night`).
     pub fn name(self) -> &'static str {
         match self {
@@ -69,6 +72,9 @@ impl TimeOfDay {
 }
 
 impl Weather {
+    /// Every weather, in quota-table order.
+    pub const ALL: [Weather; 3] = [Self::Clear, Self::Fog, Self::Rain];
+
     /// Lower-case name (`clear`, `fog`, `rain`).
     pub fn name(self) -> &'static str {
         match self {
@@ -90,6 +96,54 @@ pub struct Look {
     pub fog_density: f64,
     /// Rain intensity in `[0, 1]` (streak density and darkening).
     pub rain_intensity: f64,
+}
+
+/// The times of day and weathers a sampled [`Look`] may take (e.g. H3O's Homo / Heter
+/// protocol: day and dusk in clear weather for training, night, fog and rain held out). The
+/// draw follows the preset's quotas over the allowed values, renormalised. Allowed values
+/// without a quota are drawn only when no allowed value has one (fog or rain alone for QuadOcc,
+/// recorded in clear weather only), then with equal weights; a single candidate is taken
+/// without a draw. [`LookChoices::ALL`] is the unrestricted quota draw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LookChoices {
+    times: [bool; 3],
+    weathers: [bool; 3],
+}
+
+impl LookChoices {
+    /// Every time of day and weather: the preset's quotas unchanged.
+    pub const ALL: LookChoices = LookChoices {
+        times: [true; 3],
+        weathers: [true; 3],
+    };
+
+    /// Only `times` and `weathers` (repeats allowed); `None` if either list is empty.
+    pub fn new(times: &[TimeOfDay], weathers: &[Weather]) -> Option<Self> {
+        if times.is_empty() || weathers.is_empty() {
+            return None;
+        }
+        let mut choices = LookChoices {
+            times: [false; 3],
+            weathers: [false; 3],
+        };
+        for &t in times {
+            choices.times[t as usize] = true;
+        }
+        for &w in weathers {
+            choices.weathers[w as usize] = true;
+        }
+        Some(choices)
+    }
+
+    /// Whether time of day `t` may be drawn.
+    pub fn allows_time(&self, t: TimeOfDay) -> bool {
+        self.times[t as usize]
+    }
+
+    /// Whether weather `w` may be drawn.
+    pub fn allows_weather(&self, w: Weather) -> bool {
+        self.weathers[w as usize]
+    }
 }
 
 /// The speed-dependent gait bob of supplementary Eq. 10:
@@ -317,6 +371,8 @@ pub struct SceneConfig {
     pub parked_actors: bool,
     /// A fixed look instead of the sampled one.
     pub look: Option<Look>,
+    /// What the sampled look may be (ignored with a fixed `look`).
+    pub look_choices: LookChoices,
 }
 
 impl SceneConfig {
@@ -328,6 +384,7 @@ impl SceneConfig {
             moving_actors: true,
             parked_actors: true,
             look: None,
+            look_choices: LookChoices::ALL,
         }
     }
 }
@@ -374,6 +431,25 @@ fn pick<T: Copy>(rng: &mut Rng, options: &[(T, f64)]) -> T {
         x -= w;
     }
     options[options.len() - 1].0
+}
+
+/// [`pick`] over the `quotas` whose value is `allowed` (at least one must be): those with a
+/// positive quota, renormalised, or all allowed values with equal weights if none has one; a
+/// single candidate is taken without a draw. With every value allowed and every quota positive
+/// it is exactly `pick(rng, quotas)`.
+fn pick_allowed<T: Copy>(rng: &mut Rng, quotas: &[(T, f64)], allowed: impl Fn(T) -> bool) -> T {
+    let allowed: Vec<(T, f64)> = quotas.iter().copied().filter(|o| allowed(o.0)).collect();
+    assert!(!allowed.is_empty(), "pick_allowed: nothing allowed");
+    let positive: Vec<(T, f64)> = allowed.iter().copied().filter(|o| o.1 > 0.0).collect();
+    let kept = if positive.is_empty() {
+        allowed.iter().map(|o| (o.0, 1.0)).collect()
+    } else {
+        positive
+    };
+    if kept.len() == 1 {
+        return kept[0].0;
+    }
+    pick(rng, &kept)
 }
 
 fn yaw_box(centre: Vec3, yaw: f32, half: Vec3) -> Shape {
@@ -829,37 +905,35 @@ impl World {
         }
 
         let look = config.look.unwrap_or_else(|| {
-            let (time, weather) = match config.preset {
+            let (times, weathers) = match config.preset {
                 Preset::H3o => (
-                    pick(
-                        &mut rng,
-                        &[
-                            (TimeOfDay::Day, 56.9),
-                            (TimeOfDay::Dusk, 19.4),
-                            (TimeOfDay::Night, 23.8),
-                        ],
-                    ),
-                    pick(
-                        &mut rng,
-                        &[
-                            (Weather::Clear, 60.6),
-                            (Weather::Fog, 21.9),
-                            (Weather::Rain, 17.5),
-                        ],
-                    ),
+                    [
+                        (TimeOfDay::Day, 56.9),
+                        (TimeOfDay::Dusk, 19.4),
+                        (TimeOfDay::Night, 23.8),
+                    ],
+                    [
+                        (Weather::Clear, 60.6),
+                        (Weather::Fog, 21.9),
+                        (Weather::Rain, 17.5),
+                    ],
                 ),
                 Preset::QuadOcc => (
-                    pick(
-                        &mut rng,
-                        &[
-                            (TimeOfDay::Day, 78.5),
-                            (TimeOfDay::Dusk, 12.1),
-                            (TimeOfDay::Night, 9.4),
-                        ],
-                    ),
-                    Weather::Clear,
+                    [
+                        (TimeOfDay::Day, 78.5),
+                        (TimeOfDay::Dusk, 12.1),
+                        (TimeOfDay::Night, 9.4),
+                    ],
+                    [
+                        (Weather::Clear, 100.0),
+                        (Weather::Fog, 0.0),
+                        (Weather::Rain, 0.0),
+                    ],
                 ),
             };
+            let choices = config.look_choices;
+            let time = pick_allowed(&mut rng, &times, |t| choices.allows_time(t));
+            let weather = pick_allowed(&mut rng, &weathers, |w| choices.allows_weather(w));
             Look {
                 time,
                 weather,
@@ -1041,6 +1115,81 @@ mod tests {
         let t = 0.77;
         let want = 1.4 + a * (core::f64::consts::TAU * f * t + 0.3).sin();
         assert!((bob.height(t, 1.25) - want).abs() < 1e-12);
+    }
+
+    /// The quota draw as it was before [`LookChoices`] (looks of `oneocc sim --seed 7
+    /// --frames 1`, sequences 0, 1, 2, 18, 27 for H3O and 0, 3 for QuadOcc): the default
+    /// choices must keep every existing seed's look, bit for bit.
+    #[test]
+    fn the_default_look_draw_is_unchanged() {
+        use crate::sequence::sequence_seed;
+        use TimeOfDay::{Day, Dusk, Night};
+        use Weather::{Clear, Fog, Rain};
+        let h3o = [
+            (0, Dusk, Rain, 0.0, 0.6067262454719955),
+            (1, Day, Clear, 0.0, 0.0),
+            (2, Day, Rain, 0.0, 0.5423813873405406),
+            (18, Day, Fog, 0.02994851263388253, 0.0),
+            (27, Night, Fog, 0.024200251480308722, 0.0),
+        ];
+        let quadocc = [(0, Day, Clear, 0.0, 0.0), (3, Dusk, Clear, 0.0, 0.0)];
+        for (preset, table) in [(Preset::H3o, &h3o[..]), (Preset::QuadOcc, &quadocc[..])] {
+            let cfg = SceneConfig::new(preset, 0.1);
+            for &(k, time, weather, fog_density, rain_intensity) in table {
+                let look = World::generate(sequence_seed(7, k), &cfg).look;
+                let want = Look {
+                    time,
+                    weather,
+                    fog_density,
+                    rain_intensity,
+                };
+                assert_eq!(look, want, "{} sequence {k}", preset.name());
+            }
+        }
+    }
+
+    #[test]
+    fn look_choices_restrict_the_draw() {
+        assert_eq!(LookChoices::new(&[], &Weather::ALL), None);
+        assert_eq!(LookChoices::new(&TimeOfDay::ALL, &[]), None);
+        assert_eq!(
+            LookChoices::new(&TimeOfDay::ALL, &Weather::ALL),
+            Some(LookChoices::ALL)
+        );
+        let mut cfg = SceneConfig::new(Preset::H3o, 0.1);
+        cfg.look_choices = LookChoices::new(&[TimeOfDay::Night], &[Weather::Fog]).unwrap();
+        for seed in 0..20 {
+            let look = World::generate(seed, &cfg).look;
+            assert_eq!((look.time, look.weather), (TimeOfDay::Night, Weather::Fog));
+            assert!((0.02..0.06).contains(&look.fog_density) && look.rain_intensity == 0.0);
+        }
+        // Two of three: both appear, the excluded one never; deterministic from the seed.
+        cfg.look_choices = LookChoices::new(
+            &[TimeOfDay::Day, TimeOfDay::Dusk],
+            &[Weather::Clear, Weather::Rain],
+        )
+        .unwrap();
+        let looks: Vec<Look> = (0..60).map(|s| World::generate(s, &cfg).look).collect();
+        for t in TimeOfDay::ALL {
+            let n = looks.iter().filter(|l| l.time == t).count();
+            assert_eq!(n > 0, t != TimeOfDay::Night, "{} x{n}", t.name());
+        }
+        for w in Weather::ALL {
+            let n = looks.iter().filter(|l| l.weather == w).count();
+            assert_eq!(n > 0, w != Weather::Fog, "{} x{n}", w.name());
+        }
+        assert_eq!(World::generate(5, &cfg).look, looks[5]);
+        // QuadOcc has no fog or rain quota: asked for alone, they are drawn evenly.
+        let mut cfg = SceneConfig::new(Preset::QuadOcc, 0.1);
+        cfg.look_choices =
+            LookChoices::new(&TimeOfDay::ALL, &[Weather::Fog, Weather::Rain]).unwrap();
+        let weathers: Vec<Weather> = (0..40)
+            .map(|s| World::generate(s, &cfg).look.weather)
+            .collect();
+        assert!(weathers.contains(&Weather::Fog) && weathers.contains(&Weather::Rain));
+        cfg.look_choices =
+            LookChoices::new(&TimeOfDay::ALL, &[Weather::Clear, Weather::Fog]).unwrap();
+        assert!((0..20).all(|s| World::generate(s, &cfg).look.weather == Weather::Clear));
     }
 
     #[test]

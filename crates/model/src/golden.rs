@@ -1,0 +1,162 @@
+//! Parity with the PyTorch reference: a golden model folder (`tests/data/net/{model}/`,
+//! `docs/network.md` section 5: `config.json`, `weights.safetensors`, `golden.safetensors`,
+//! `calib_results.txt` for raw views) and its check on any backend. The end-to-end tolerance
+//! of SPEC section 6: max relative error `|a - b| / max(|b|, rms(b))` <= 1e-4 on every stage,
+//! argmax agreement >= 99.99% of the voxels.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::{ModelConfig, NetBackend, Network, RawCamera, Tables, Weights};
+
+/// The end-to-end tolerance on every stage (max relative error).
+pub const STAGE_TOLERANCE: f64 = 1e-4;
+/// The least fraction of voxels whose labels must agree.
+pub const MIN_AGREEMENT: f64 = 0.9999;
+
+/// One golden model: its configuration, tables, weights, and every stage the reference
+/// computed for its fixed input.
+pub struct Golden {
+    /// The model's configuration.
+    pub config: ModelConfig,
+    /// The tables Rust builds for it (the same the reference sampled).
+    pub tables: Tables,
+    /// Its weights.
+    pub weights: Weights,
+    /// `name -> (shape, values)` of every `f32` stage.
+    pub stages: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    /// The reference's labels `[X, Y, Z]`.
+    pub labels: Vec<u8>,
+}
+
+/// The outcome of [`Golden::check`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct GoldenReport {
+    /// `(stage, max relative error)` in name order.
+    pub stages: Vec<(String, f64)>,
+    /// The fraction of voxels whose labels agree.
+    pub agreement: f64,
+    /// Stages the reference has and the backend did not produce (or the other way round), or
+    /// whose shapes differ.
+    pub mismatched: Vec<String>,
+}
+
+impl GoldenReport {
+    /// The worst stage and its error.
+    pub fn worst(&self) -> (&str, f64) {
+        self.stages
+            .iter()
+            .fold(("", 0.0), |w, (n, e)| if *e >= w.1 { (n, *e) } else { w })
+    }
+
+    /// Whether every stage is within [`STAGE_TOLERANCE`] and the labels agree on at least
+    /// [`MIN_AGREEMENT`] of the voxels.
+    pub fn pass(&self) -> bool {
+        self.mismatched.is_empty()
+            && self.stages.iter().all(|(_, e)| *e <= STAGE_TOLERANCE)
+            && self.agreement >= MIN_AGREEMENT
+    }
+}
+
+/// Max relative error `|a - b| / max(|b|, rms(b))` of `got` against `want` (SPEC section 6);
+/// infinite when the lengths differ.
+pub fn max_rel(got: &[f32], want: &[f32]) -> f64 {
+    if got.len() != want.len() {
+        return f64::INFINITY;
+    }
+    let rms =
+        (want.iter().map(|&v| f64::from(v).powi(2)).sum::<f64>() / want.len().max(1) as f64).sqrt();
+    got.iter()
+        .zip(want)
+        .map(|(&a, &b)| {
+            let d = (f64::from(a) - f64::from(b)).abs();
+            if d == 0.0 {
+                0.0
+            } else {
+                d / f64::from(b).abs().max(rms)
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
+/// The fraction of voxels whose labels agree.
+pub fn agreement(got: &[u8], want: &[u8]) -> f64 {
+    if got.len() != want.len() || want.is_empty() {
+        return 0.0;
+    }
+    got.iter().zip(want).filter(|(a, b)| a == b).count() as f64 / want.len() as f64
+}
+
+impl Golden {
+    /// Loads the golden model folder `dir`; errors name the file.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let config = ModelConfig::load(dir.join("config.json"))?;
+        let calib = dir.join("calib_results.txt");
+        let raw = match calib.exists() {
+            true => Some(RawCamera {
+                model: ocam::OcamModel::load(&calib)
+                    .map_err(|e| Error::Input(format!("{}: {e}", calib.display())))?,
+                annulus: None,
+            }),
+            false => None,
+        };
+        let tables = Tables::build(&config, raw.as_ref())?;
+        let weights = Weights::load(dir.join("weights.safetensors"), &config)?;
+        let path = dir.join("golden.safetensors");
+        let bad = |m: String| Error::Input(format!("{}: {m}", path.display()));
+        let bytes = std::fs::read(&path).map_err(|e| bad(e.to_string()))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+        let (mut stages, mut labels) = (BTreeMap::new(), Vec::new());
+        for (name, t) in st.tensors() {
+            match (name.as_str(), t.dtype()) {
+                ("labels", safetensors::Dtype::U8) => labels = t.data().to_vec(),
+                (_, safetensors::Dtype::F32) => {
+                    let v = t
+                        .data()
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                        .collect();
+                    stages.insert(name, (t.shape().to_vec(), v));
+                }
+                (_, d) => return Err(bad(format!("stage {name} is {d:?}, need F32 (labels U8)"))),
+            }
+        }
+        Ok(Self {
+            config,
+            tables,
+            weights,
+            stages,
+            labels,
+        })
+    }
+
+    /// Runs the golden input through the network on `b` and compares every stage.
+    pub fn check<B: NetBackend>(&self, b: &mut B) -> Result<GoldenReport> {
+        let mut net = Network::new(b, &self.config, &self.weights, &self.tables)?;
+        let er = self.stages.get("input.er").map_or(&[][..], |s| &s.1[..]);
+        let raw = self.stages.get("input.raw").map(|s| &s.1[..]);
+        let trace = net.run_traced(b, er, raw)?;
+        let mut mismatched: Vec<String> = self
+            .stages
+            .keys()
+            .filter(|k| trace.stage(k).is_none())
+            .cloned()
+            .collect();
+        let mut stages = Vec::new();
+        for (name, shape, got) in &trace.stages {
+            match self.stages.get(name) {
+                Some((want_shape, want)) if want_shape[..] == *shape.dims() => {
+                    stages.push((name.clone(), max_rel(got, want)));
+                }
+                _ => mismatched.push(name.clone()),
+            }
+        }
+        stages.sort_by(|a, b| a.0.cmp(&b.0));
+        Ok(GoldenReport {
+            stages,
+            agreement: agreement(&trace.labels, &self.labels),
+            mismatched,
+        })
+    }
+}

@@ -1,0 +1,855 @@
+//! The OneOcc graph (`docs/network.md` section 3), assembled once against the backend seam:
+//! 2D encoders (MBConv backbone, UNet decoder, GroupNorm + 1x1 heads), GDC, FLoSP lifting
+//! with scale fusion, dual projection, polar-to-Cartesian, DWLite3D with AMoE-3D, head and
+//! argmax. Conventions: SPEC section 2 (channels last, `[H, W, C]` and `[X, Y, Z, C]`).
+
+use std::time::Instant;
+
+use decoder::{
+    CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams, ExpertMixtureParams,
+    GateParams, GatherParams, Routing,
+};
+use lift::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce, mask_words};
+use nn2d::{
+    Activation, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams,
+    LinearParams, PointwiseParams, PoolKind, SqueezeExciteParams,
+};
+use tensor::Shape;
+use tensor::layout::{
+    conv_weight_from_torch, depthwise_weight_from_torch, linear_weight_from_torch,
+};
+
+use crate::config::{Fusion, GateKind, GridName, GridType, ModelConfig, SamplingKind, ViewName};
+use crate::error::{Error, Result};
+use crate::graph::{Builder, Graph, Id, NetBackend, Phase, ScaleIds};
+use crate::tables::Tables;
+use crate::weights::Weights;
+
+/// ImageNet mean of the input normalisation (RGB).
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// ImageNet standard deviation of the input normalisation (RGB).
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// The network input of an RGB8 image `[H, W, 3]` (row 0 at the top): per channel
+/// `x = (rgb / 255 - mean) / std` with the ImageNet mean and std (`docs/network.md`
+/// section 2), `[H, W, 3]` f32.
+pub fn normalise_rgb(rgb8: &[u8]) -> Vec<f32> {
+    rgb8.iter()
+        .enumerate()
+        .map(|(i, &v)| (f32::from(v) / 255.0 - IMAGENET_MEAN[i % 3]) / IMAGENET_STD[i % 3])
+        .collect()
+}
+
+/// Wall-clock time of each part of one frame, milliseconds (the paper's Table 10), measured
+/// with `Backend::flush` at the part boundaries.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// 2D encoders + decoders + GDC (input upload included).
+    pub enc2d: f64,
+    /// Cartesian lifting + scale fusion (+ dual fusion of the Cartesian volumes).
+    pub lift2cart: f64,
+    /// Polar lifting + scale fusion (+ dual) + gather + align + reduce.
+    pub cart2polar: f64,
+    /// DWLite3D + AMoE-3D + head + argmax.
+    pub decoder3d: f64,
+    /// The whole frame.
+    pub total: f64,
+}
+
+impl core::fmt::Display for StageTimes {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        writeln!(f, "{:<14} {:>9}", "stage", "ms")?;
+        for (name, v) in [
+            ("2D enc+dec", self.enc2d),
+            ("Lift2Cart", self.lift2cart),
+            ("Cart2Polar", self.cart2polar),
+            ("3D decoder", self.decoder3d),
+            ("total", self.total),
+        ] {
+            writeln!(f, "{name:<14} {v:>9.2}")?;
+        }
+        let fps = if self.total > 0.0 {
+            1e3 / self.total
+        } else {
+            0.0
+        };
+        write!(f, "{:<14} {fps:>9.1}", "frames/s")
+    }
+}
+
+/// Every golden stage of one frame (`docs/network.md` section 5), downloaded.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trace {
+    /// `(name, shape, values)` of every `f32` stage, in graph order: `input.{v}`,
+    /// `enc.{v}.{i}`, `gdc.{v}.{i}`, `lift.{v}.{g}.{l}`, `level.{l}`, `dec.{l}`, `logits`.
+    pub stages: Vec<(String, Shape, Vec<f32>)>,
+    /// `labels` `[X, Y, Z]`.
+    pub labels: Vec<u8>,
+}
+
+impl Trace {
+    /// The stage called `name`.
+    pub fn stage(&self, name: &str) -> Option<&[f32]> {
+        self.stages
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .map(|(_, _, v)| v.as_slice())
+    }
+}
+
+/// The OneOcc network on backend `B`: weights and tables uploaded, every activation
+/// preallocated; a frame runs the recorded steps and allocates nothing.
+pub struct Network<B: NetBackend> {
+    config: ModelConfig,
+    graph: Graph<B>,
+    inputs: Vec<(ViewName, Id)>,
+    stages: Vec<(String, Id)>,
+    logits: Id,
+    labels: Id,
+}
+
+/// Uploads weights in the seam's layouts: the helpers of one assembly.
+struct Loader<'a, 'b, B: NetBackend> {
+    bld: Builder<'b, B>,
+    w: &'a Weights,
+}
+
+fn silu() -> Activation {
+    Activation::Silu
+}
+
+impl<B: NetBackend> Loader<'_, '_, B> {
+    fn vec(&mut self, name: &str) -> Result<Id> {
+        let v = self.w.get(name)?;
+        self.bld.konst(&[v.len()], v)
+    }
+
+    /// Dense conv2d `{conv}` (`[cout, cin, k, k]`) with BatchNorm `{bn}` folded:
+    /// `[k, k, cin, cout]` and bias `[cout]`.
+    fn conv2d_bn(
+        &mut self,
+        conv: &str,
+        bn: &str,
+        cout: usize,
+        cin: usize,
+        k: usize,
+    ) -> Result<[Id; 2]> {
+        let (w, b) = self.w.conv_bn(conv, bn, cout)?;
+        let w = conv_weight_from_torch(&w, cout, cin, &[k, k])?;
+        Ok([
+            self.bld.konst(&[k, k, cin, cout], &w)?,
+            self.bld.konst(&[cout], &b)?,
+        ])
+    }
+
+    /// Depthwise conv `{conv}` (`[c, 1, k...]`, `dims` kernel axes) with BatchNorm folded:
+    /// `[k..., c]` and bias `[c]`.
+    fn depthwise_bn(
+        &mut self,
+        conv: &str,
+        bn: &str,
+        c: usize,
+        k: usize,
+        dims: usize,
+    ) -> Result<[Id; 2]> {
+        let (w, b) = self.w.conv_bn(conv, bn, c)?;
+        let kernel = vec![k; dims];
+        let w = depthwise_weight_from_torch(&w, c, &kernel)?;
+        let mut shape = kernel;
+        shape.push(c);
+        Ok([self.bld.konst(&shape, &w)?, self.bld.konst(&[c], &b)?])
+    }
+
+    /// 1x1 (x1) conv `{conv}` (`[cout, cin, 1...]`) with BatchNorm folded: `[cin, cout]`,
+    /// bias `[cout]`.
+    fn pointwise_bn(&mut self, conv: &str, bn: &str, cout: usize, cin: usize) -> Result<[Id; 2]> {
+        let (w, b) = self.w.conv_bn(conv, bn, cout)?;
+        let w = linear_weight_from_torch(&w, cout, cin)?;
+        Ok([
+            self.bld.konst(&[cin, cout], &w)?,
+            self.bld.konst(&[cout], &b)?,
+        ])
+    }
+
+    /// 1x1 (x1) conv or linear `{p}.weight` (`[cout, cin, 1...]`) + `{p}.bias`: `[cin, cout]`,
+    /// `[cout]`.
+    fn pointwise(&mut self, p: &str, cout: usize, cin: usize) -> Result<[Id; 2]> {
+        let w = linear_weight_from_torch(self.w.get(&format!("{p}.weight"))?, cout, cin)?;
+        Ok([
+            self.bld.konst(&[cin, cout], &w)?,
+            self.vec(&format!("{p}.bias"))?,
+        ])
+    }
+
+    /// Dense conv3d `{p}.weight` (`[cout, cin, k, k, k]`) + `{p}.bias`:
+    /// `[k, k, k, cin, cout]`, `[cout]`.
+    fn conv3d(&mut self, p: &str, cout: usize, cin: usize, k: usize) -> Result<[Id; 2]> {
+        let w = conv_weight_from_torch(self.w.get(&format!("{p}.weight"))?, cout, cin, &[k; 3])?;
+        Ok([
+            self.bld.konst(&[k, k, k, cin, cout], &w)?,
+            self.vec(&format!("{p}.bias"))?,
+        ])
+    }
+
+    /// `y = x W + b` through a 1x1 conv `{p}` (`act` fused).
+    fn apply_pointwise(
+        &mut self,
+        x: Id,
+        p: &str,
+        cout: usize,
+        cin: usize,
+        act: Activation,
+    ) -> Result<Id> {
+        let [w, b] = self.pointwise(p, cout, cin)?;
+        self.bld.pointwise(x, w, Some(b), PointwiseParams { act })
+    }
+
+    /// The 2D encoder of view `v` on input `x`: `F_{v,s}` for every entry of `scales`.
+    ///
+    /// `stem = SiLU(BN(conv3x3/2(x)))`; MBConv `y = BN(W_p SE(SiLU(BN(dw(SiLU(BN(W_e x))))))) (+ x)`;
+    /// UNet `d16 = CBA(e16)`, `d8 = CBA([up2(d16), e8])`, `d4 = CBA([up2(d8), e4])`;
+    /// heads `F_s = W GN(d_s) + b`.
+    fn encoder(&mut self, cfg: &ModelConfig, v: ViewName, x: Id) -> Result<Vec<Id>> {
+        let e = format!("encoders.{}", v.as_str());
+        let enc = &cfg.encoder;
+        let [w, b] = self.conv2d_bn(
+            &format!("{e}.stem.conv"),
+            &format!("{e}.stem.bn"),
+            enc.stem,
+            3,
+            3,
+        )?;
+        let stem = Conv2dParams {
+            kernel: 3,
+            stride: 2,
+            padding: 1,
+            act: silu(),
+        };
+        let mut x = self.bld.conv2d(x, w, Some(b), stem)?;
+        let taps = cfg.taps().ok_or_else(|| {
+            Error::Config(format!("config `{}`: the encoder misses a tap", cfg.name))
+        })?;
+        let mut e_taps = [x; 3];
+        for (i, bl) in cfg.blocks().iter().enumerate() {
+            let p = format!("{e}.blocks.{i}");
+            let mut y = x;
+            if bl.expand {
+                let [w, b] = self.pointwise_bn(
+                    &format!("{p}.expand.conv"),
+                    &format!("{p}.expand.bn"),
+                    bl.ce,
+                    bl.cin,
+                )?;
+                y = self
+                    .bld
+                    .pointwise(y, w, Some(b), PointwiseParams { act: silu() })?;
+            }
+            let [w, b] = self.depthwise_bn(
+                &format!("{p}.dw.conv"),
+                &format!("{p}.dw.bn"),
+                bl.ce,
+                bl.kernel,
+                2,
+            )?;
+            let dw = DepthwiseConv2dParams {
+                kernel: bl.kernel,
+                stride: bl.stride,
+                padding: bl.kernel / 2,
+                act: silu(),
+            };
+            y = self.bld.depthwise2d(y, w, Some(b), dw)?;
+            let [w1, b1] = self.pointwise(&format!("{p}.se.reduce"), bl.cs, bl.ce)?;
+            let [w2, b2] = self.pointwise(&format!("{p}.se.expand"), bl.ce, bl.cs)?;
+            y = self.bld.squeeze_excite(
+                y,
+                [w1, b1, w2, b2],
+                SqueezeExciteParams { act: silu() },
+            )?;
+            let [w, b] = self.pointwise_bn(
+                &format!("{p}.project.conv"),
+                &format!("{p}.project.bn"),
+                bl.cout,
+                bl.ce,
+            )?;
+            y = self
+                .bld
+                .pointwise(y, w, Some(b), PointwiseParams::default())?;
+            if bl.residual {
+                y = self.bld.add(y, x)?;
+            }
+            x = y;
+            for (t, &tb) in taps.blocks.iter().enumerate() {
+                if tb == i {
+                    e_taps[t] = x;
+                }
+            }
+        }
+        let cba = Conv2dParams {
+            kernel: 3,
+            stride: 1,
+            padding: 1,
+            act: silu(),
+        };
+        let d = enc.decoder;
+        let tc = taps.channels;
+        let dec = |ld: &mut Self, i: usize, x: Id, cout: usize, cin: usize| -> Result<Id> {
+            let p = format!("{e}.decoder.{i}");
+            let [w, b] = ld.conv2d_bn(&format!("{p}.conv"), &format!("{p}.bn"), cout, cin, 3)?;
+            ld.bld.conv2d(x, w, Some(b), cba)
+        };
+        let d16 = dec(self, 0, e_taps[2], d[0], tc[2])?;
+        let up = self.bld.upsample2d(d16)?;
+        let cat = self.bld.concat(up, e_taps[1])?;
+        let d8 = dec(self, 1, cat, d[1], d[0] + tc[1])?;
+        let up = self.bld.upsample2d(d8)?;
+        let cat = self.bld.concat(up, e_taps[0])?;
+        let d4 = dec(self, 2, cat, d[2], d[1] + tc[0])?;
+        let mut feats = Vec::new();
+        for (i, &s) in cfg.scales.iter().enumerate() {
+            let ds = match s {
+                16 => d16,
+                8 => d8,
+                _ => d4,
+            };
+            let p = format!("{e}.heads.{i}");
+            let gamma = self.vec(&format!("{p}.norm.weight"))?;
+            let beta = self.vec(&format!("{p}.norm.bias"))?;
+            let gn = GroupNormParams {
+                groups: cfg.gn_groups,
+                eps: 1e-5,
+                act: Activation::Identity,
+            };
+            let n = self.bld.group_norm(ds, gamma, beta, gn)?;
+            let f = self.apply_pointwise(
+                n,
+                &format!("{p}.proj"),
+                cfg.features,
+                cfg.decoder_width(s),
+                Activation::Identity,
+            )?;
+            feats.push(f);
+        }
+        Ok(feats)
+    }
+
+    /// `DW(c)`: `x + BN2(W_pw GELU(BN1(dw3(x))))`; `Down(a, b)` (stride 2, `a -> b`): no
+    /// residual.
+    fn dw3d(&mut self, p: &str, x: Id, a: usize, b: usize, stride: usize) -> Result<Id> {
+        let [w, bias] = self.depthwise_bn(&format!("{p}.dw"), &format!("{p}.bn1"), a, 3, 3)?;
+        let dp = DepthwiseConv3dParams {
+            kernel: 3,
+            stride,
+            padding: 1,
+            act: Activation::Gelu,
+        };
+        let h = self.bld.depthwise3d(x, w, Some(bias), dp)?;
+        let [w, bias] = self.pointwise_bn(&format!("{p}.pw"), &format!("{p}.bn2"), b, a)?;
+        let y = self
+            .bld
+            .pointwise(h, w, Some(bias), PointwiseParams::default())?;
+        if stride == 1 {
+            self.bld.add(y, x)
+        } else {
+            Ok(y)
+        }
+    }
+
+    /// AMoE-3D at level `l` of width `c`: `X1 = X sigmoid(mlp(GAP) + mlp(GMP))`,
+    /// `Y = X1 sigmoid(conv_k([mean_c; max_c]))`, `alpha = route(conv3(GradEnergy3D(Y)))`,
+    /// `Y' = Y + sum_k alpha_k W2_k GELU(W1_k Y + b1_k) + b2_k`.
+    fn amoe(&mut self, cfg: &ModelConfig, l: usize, x: Id) -> Result<Id> {
+        let Some(a) = &cfg.amoe else {
+            return Ok(x);
+        };
+        let p = format!("decoder3d.amoe.{l}");
+        let c = cfg.decoder3d[l];
+        let h = cfg.cbam_hidden(l);
+        let [w1, b1] = self.pointwise(&format!("{p}.ca.fc1"), h, c)?;
+        let [w2, b2] = self.pointwise(&format!("{p}.ca.fc2"), c, h)?;
+        let x1 = self.bld.cbam_channel(
+            x,
+            [w1, b1, w2, b2],
+            CbamChannelParams {
+                act: Activation::Relu,
+            },
+        )?;
+        let k = a.spatial_kernel;
+        let [sw, sb] = self.conv3d(&format!("{p}.sa.conv"), 1, 2, k)?;
+        let y = self
+            .bld
+            .cbam_spatial(x1, sw, sb, CbamSpatialParams { kernel: k })?;
+        let n = a.experts;
+        let gates = match a.gate {
+            GateKind::Uniform => {
+                let shape = self.bld.shape(y).with_channels(n);
+                let ones = vec![1.0 / n as f32; shape.len()];
+                self.bld.konst(shape.dims(), &ones)?
+            }
+            kind => {
+                let e = self.bld.grad_energy(y)?;
+                let [gw, gb] = self.conv3d(&format!("{p}.gate"), n, 1, 3)?;
+                let cp = Conv3dParams {
+                    kernel: 3,
+                    stride: 1,
+                    padding: 1,
+                    act: Activation::Identity,
+                };
+                let logits = self.bld.conv3d(e, gw, Some(gb), cp)?;
+                let routing = if kind == GateKind::Topk {
+                    Routing::TopK(2)
+                } else {
+                    Routing::Softmax
+                };
+                self.bld.gate(logits, GateParams { routing })?
+            }
+        };
+        let hid = a.hidden;
+        let (mut w1, mut b1, mut w2, mut b2) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for e in 0..n {
+            let q = format!("{p}.experts.{e}");
+            w1.extend(linear_weight_from_torch(
+                self.w.get(&format!("{q}.fc1.weight"))?,
+                hid,
+                c,
+            )?);
+            b1.extend_from_slice(self.w.get(&format!("{q}.fc1.bias"))?);
+            w2.extend(linear_weight_from_torch(
+                self.w.get(&format!("{q}.fc2.weight"))?,
+                c,
+                hid,
+            )?);
+            b2.extend_from_slice(self.w.get(&format!("{q}.fc2.bias"))?);
+        }
+        let mlp = [
+            self.bld.konst(&[n, c, hid], &w1)?,
+            self.bld.konst(&[n, hid], &b1)?,
+            self.bld.konst(&[n, hid, c], &w2)?,
+            self.bld.konst(&[n, c], &b2)?,
+        ];
+        self.bld.experts(
+            y,
+            gates,
+            mlp,
+            ExpertMixtureParams {
+                act: Activation::Gelu,
+            },
+        )
+    }
+}
+
+impl<B: NetBackend> Network<B> {
+    /// Assembles the network of `config` on `backend`: uploads the (folded, converted) weights
+    /// and the tables, records every step and preallocates every activation. `weights` must
+    /// have been checked against the same configuration, `tables` built for it.
+    pub fn new(
+        backend: &mut B,
+        config: &ModelConfig,
+        weights: &Weights,
+        tables: &Tables,
+    ) -> Result<Self> {
+        if weights.config() != config {
+            return Err(Error::Weights(format!(
+                "the weights were checked against config `{}`, not `{}`",
+                weights.config().name,
+                config.name
+            )));
+        }
+        check_tables(config, tables)?;
+        let mut ld = Loader {
+            bld: Builder::new(backend),
+            w: weights,
+        };
+        let mut stages: Vec<(String, Id)> = Vec::new();
+        let mut inputs = Vec::new();
+        let mut feats = Vec::new();
+        let mut offsets = Vec::new();
+        for v in config.views() {
+            let [w, h] = config.image_size(v).unwrap_or([0, 0]);
+            let x = ld.bld.input(Shape::hwc(h as usize, w as usize, 3));
+            inputs.push((v, x));
+            stages.push((format!("input.{}", v.as_str()), x));
+            let fs = ld.encoder(config, v, x)?;
+            let mut offs = Vec::new();
+            for (i, &f) in fs.iter().enumerate() {
+                stages.push((format!("enc.{}.{i}", v.as_str()), f));
+                if config.gdc {
+                    let m = ld.bld.global_pool(
+                        f,
+                        GlobalPoolParams {
+                            kind: PoolKind::Avg,
+                        },
+                    )?;
+                    let [w, b] =
+                        ld.pointwise(&format!("gdc.{}.{i}", v.as_str()), 2, config.features)?;
+                    let o = ld.bld.linear(m, w, Some(b), LinearParams::default())?;
+                    stages.push((format!("gdc.{}.{i}", v.as_str()), o));
+                    offs.push(Some(o));
+                } else {
+                    offs.push(None);
+                }
+            }
+            feats.push(fs);
+            offsets.push(offs);
+        }
+        let c = config.features;
+        let levels = config.grid.levels as usize;
+        let s_count = config.scales.len();
+        // Per grid, per level: the lifted volume after scale and dual fusion.
+        let mut volumes: Vec<(GridName, Vec<Id>)> = Vec::new();
+        for g in config.grids() {
+            ld.bld.set_phase(match g {
+                GridName::Cart => Phase::Lift2Cart,
+                GridName::Polar => Phase::Cart2Polar,
+            });
+            let mut per_level = Vec::new();
+            for l in 0..levels {
+                let dims = tables.dims(g, l).ok_or_else(|| {
+                    Error::Tables(format!("tables lack the {} grid's level {l}", g.as_str()))
+                })?;
+                let mut vols = Vec::new();
+                for (vi, v) in config.views().into_iter().enumerate() {
+                    let vt = tables.view(v).ok_or_else(|| {
+                        Error::Tables(format!("tables lack the {} view", v.as_str()))
+                    })?;
+                    let lt = tables.level(v, g, l).ok_or_else(|| {
+                        Error::Tables(format!("tables lack {}.{}.{l}", v.as_str(), g.as_str()))
+                    })?;
+                    let n = lt.table.len();
+                    let mut scales = Vec::new();
+                    for (i, smp) in lt.samples.iter().enumerate() {
+                        let flat: Vec<f32> = smp.positions.iter().flatten().copied().collect();
+                        scales.push(ScaleIds {
+                            features: feats[vi][i],
+                            positions: ld.bld.konst(&[n, 2], &flat)?,
+                            offset: offsets[vi][i],
+                        });
+                    }
+                    let mask = ld.bld.konst_u32(&[n], &mask_words(lt.table.mask()))?;
+                    let p = FlospParams {
+                        dims,
+                        sampling: match config.sampling {
+                            SamplingKind::Bilinear => Sampling::Bilinear,
+                            SamplingKind::Nearest => Sampling::Nearest,
+                        },
+                        wrap: vt.wrap,
+                        reduce: match config.fusion {
+                            Fusion::Softmax => ScaleReduce::Stack,
+                            Fusion::Sum => ScaleReduce::Sum,
+                        },
+                    };
+                    let mut vol = ld.bld.flosp(&scales, mask, p)?;
+                    if config.fusion == Fusion::Softmax {
+                        let q = format!("lift.{}.{}.{l}", v.as_str(), g.as_str());
+                        let w = ld.w.get(&format!("{q}.weight"))?;
+                        let w = ld.bld.konst(&[s_count, c], w)?;
+                        let b = ld.vec(&format!("{q}.bias"))?;
+                        vol = ld.bld.scale_fusion(
+                            vol,
+                            w,
+                            b,
+                            ScaleFusionParams { scales: s_count },
+                        )?;
+                    }
+                    stages.push((format!("lift.{}.{}.{l}", v.as_str(), g.as_str()), vol));
+                    vols.push(vol);
+                }
+                let vol = match vols[..] {
+                    [a, b] => {
+                        let cat = ld.bld.concat(a, b)?;
+                        ld.apply_pointwise(
+                            cat,
+                            &format!("dual.{}.{l}", g.as_str()),
+                            c,
+                            2 * c,
+                            Activation::Identity,
+                        )?
+                    }
+                    _ => vols[0],
+                };
+                per_level.push(vol);
+            }
+            volumes.push((g, per_level));
+        }
+        let cart = volumes
+            .iter()
+            .find(|(g, _)| *g == GridName::Cart)
+            .map(|(_, v)| v.clone());
+        let polar = volumes
+            .iter()
+            .find(|(g, _)| *g == GridName::Polar)
+            .map(|(_, v)| v.clone());
+        let mut level_in = Vec::new();
+        for l in 0..levels {
+            let lv = match (config.grid_type, &cart, &polar) {
+                (GridType::Cartesian, Some(cv), _) => cv[l],
+                (_, _, Some(pv)) => {
+                    let cross = tables
+                        .cross
+                        .get(l)
+                        .ok_or_else(|| Error::Tables(format!("tables lack J of level {l}")))?;
+                    let j = ld
+                        .bld
+                        .konst_u32(&[cross.as_slice().len()], cross.as_slice())?;
+                    let gathered = ld.bld.gather(
+                        pv[l],
+                        j,
+                        GatherParams {
+                            dims: cross.cart_dims(),
+                        },
+                    )?;
+                    let aligned = ld.apply_pointwise(
+                        gathered,
+                        &format!("p2c.{l}.align"),
+                        c,
+                        c,
+                        Activation::Identity,
+                    )?;
+                    match &cart {
+                        Some(cv) => {
+                            let cat = ld.bld.concat(cv[l], aligned)?;
+                            ld.apply_pointwise(
+                                cat,
+                                &format!("p2c.{l}.reduce"),
+                                c,
+                                2 * c,
+                                Activation::Identity,
+                            )?
+                        }
+                        None => aligned,
+                    }
+                }
+                _ => {
+                    return Err(Error::Config(format!(
+                        "config `{}`: no grid to decode",
+                        config.name
+                    )));
+                }
+            };
+            stages.push((format!("level.{l}"), lv));
+            level_in.push(lv);
+        }
+        ld.bld.set_phase(Phase::Decoder3d);
+        let wd = config.decoder3d;
+        let id = Activation::Identity;
+        let x0 = ld.apply_pointwise(level_in[0], "decoder3d.in_proj.0", wd[0], c, id)?;
+        let e0 = ld.dw3d("decoder3d.enc.0", x0, wd[0], wd[0], 1)?;
+        let d0 = ld.dw3d("decoder3d.down.0", e0, wd[0], wd[1], 2)?;
+        let p1 = ld.apply_pointwise(level_in[1], "decoder3d.in_proj.1", wd[1], c, id)?;
+        let x1 = ld.bld.add(d0, p1)?;
+        let e1 = ld.dw3d("decoder3d.enc.1", x1, wd[1], wd[1], 1)?;
+        let d1 = ld.dw3d("decoder3d.down.1", e1, wd[1], wd[2], 2)?;
+        let p2 = ld.apply_pointwise(level_in[2], "decoder3d.in_proj.2", wd[2], c, id)?;
+        let x2 = ld.bld.add(d1, p2)?;
+        let e2 = ld.dw3d("decoder3d.enc.2", x2, wd[2], wd[2], 1)?;
+        let y2 = ld.amoe(config, 2, e2)?;
+        let u = ld.apply_pointwise(y2, "decoder3d.up.1", wd[1], wd[2], id)?;
+        let u = ld.bld.upsample3d(u)?;
+        let s = ld.bld.add(u, e1)?;
+        let s = ld.dw3d("decoder3d.dec.1", s, wd[1], wd[1], 1)?;
+        let y1 = ld.amoe(config, 1, s)?;
+        let u = ld.apply_pointwise(y1, "decoder3d.up.0", wd[0], wd[1], id)?;
+        let u = ld.bld.upsample3d(u)?;
+        let s = ld.bld.add(u, e0)?;
+        let s = ld.dw3d("decoder3d.dec.0", s, wd[0], wd[0], 1)?;
+        let y0 = ld.amoe(config, 0, s)?;
+        for (l, y) in [y0, y1, y2].into_iter().enumerate() {
+            stages.push((format!("dec.{l}"), y));
+        }
+        let logits = ld.apply_pointwise(y0, "decoder3d.head", config.n_classes(), wd[0], id)?;
+        stages.push(("logits".into(), logits));
+        let labels = ld.bld.argmax(logits)?;
+        ld.bld.pin(labels);
+        for &(_, s) in &stages {
+            ld.bld.pin(s);
+        }
+        Ok(Self {
+            config: config.clone(),
+            graph: ld.bld.finish()?,
+            inputs,
+            stages,
+            logits,
+            labels,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// Number of device buffers (weights, tables and activations together).
+    pub fn buffers(&self) -> usize {
+        self.graph.buffers()
+    }
+
+    /// Shape of the logits, `[X, Y, Z, n_classes]`.
+    pub fn logits_shape(&self) -> Shape {
+        self.graph.shape(self.logits)
+    }
+
+    fn write_inputs(&mut self, b: &mut B, er: &[f32], raw: Option<&[f32]>) -> Result<()> {
+        let reads = |v: ViewName| self.inputs.iter().any(|(w, _)| *w == v);
+        if !reads(ViewName::Er) && !er.is_empty() {
+            return Err(Error::Input(format!(
+                "the projection of config `{}` reads no ER image; pass an empty one",
+                self.config.name
+            )));
+        }
+        if !reads(ViewName::Raw) && raw.is_some() {
+            return Err(Error::Input(format!(
+                "the projection of config `{}` reads no raw image",
+                self.config.name
+            )));
+        }
+        for k in 0..self.inputs.len() {
+            let (v, id) = self.inputs[k];
+            let data = match v {
+                ViewName::Er => er,
+                ViewName::Raw => raw.ok_or_else(|| {
+                    Error::Input(format!("config `{}` needs the raw image", self.config.name))
+                })?,
+            };
+            let want = self.graph.shape(id);
+            if data.len() != want.len() {
+                return Err(Error::Input(format!(
+                    "{} input has {} values, need {} ({want})",
+                    v.as_str(),
+                    data.len(),
+                    want.len()
+                )));
+            }
+            let t = self.graph.tensor_mut(id)?;
+            b.write_f32(t, data)?;
+        }
+        Ok(())
+    }
+
+    /// Runs one frame without reading anything back: `er` is the normalised panorama
+    /// `[H, W, 3]` ([`normalise_rgb`]; empty when the projection is `raw`), `raw` the
+    /// normalised raw image (projections `raw` and `dual`). A recording backend may still be
+    /// running it; the downloads wait.
+    pub fn forward(&mut self, b: &mut B, er: &[f32], raw: Option<&[f32]>) -> Result<()> {
+        self.write_inputs(b, er, raw)?;
+        self.graph.run(b, |_, _| Ok(()))
+    }
+
+    /// Runs one frame and returns the labels `[X, Y, Z]` (C order, `u8`, argmax of the
+    /// logits).
+    pub fn run(&mut self, b: &mut B, er: &[f32], raw: Option<&[f32]>) -> Result<Vec<u8>> {
+        self.forward(b, er, raw)?;
+        self.labels(b)
+    }
+
+    /// The labels of the last frame, `[X, Y, Z]`.
+    pub fn labels(&self, b: &mut B) -> Result<Vec<u8>> {
+        Ok(b.to_vec_u8(self.graph.tensor(self.labels)?)?)
+    }
+
+    /// The labels of the last frame into `out` (`X * Y * Z` values; allocates nothing).
+    pub fn labels_into(&self, b: &mut B, out: &mut [u8]) -> Result<()> {
+        Ok(b.download_u8(self.graph.tensor(self.labels)?, out)?)
+    }
+
+    /// The logits of the last frame, `[X, Y, Z, n_classes]` channels last.
+    pub fn logits(&self, b: &mut B) -> Result<Vec<f32>> {
+        Ok(b.to_vec_f32(self.graph.tensor(self.logits)?)?)
+    }
+
+    /// Runs one frame and downloads every golden stage (`docs/network.md` section 5).
+    pub fn run_traced(&mut self, b: &mut B, er: &[f32], raw: Option<&[f32]>) -> Result<Trace> {
+        self.forward(b, er, raw)?;
+        let mut stages = Vec::new();
+        for (name, id) in &self.stages {
+            let t = self.graph.tensor(*id)?;
+            stages.push((name.clone(), b.shape(t), b.to_vec_f32(t)?));
+        }
+        Ok(Trace {
+            stages,
+            labels: self.labels(b)?,
+        })
+    }
+
+    /// Runs one frame, flushing the backend at the boundaries of the paper's Table 10 parts,
+    /// and returns the labels and the time of each part.
+    pub fn run_timed(
+        &mut self,
+        b: &mut B,
+        er: &[f32],
+        raw: Option<&[f32]>,
+    ) -> Result<(Vec<u8>, StageTimes)> {
+        let start = Instant::now();
+        let mut t = StageTimes::default();
+        self.write_inputs(b, er, raw)?;
+        let mut mark = start;
+        let mut current: Option<Phase> = None;
+        self.graph.run(b, |b, next| {
+            if current.is_some() {
+                b.flush()?;
+            }
+            let now = Instant::now();
+            let ms = (now - mark).as_secs_f64() * 1e3;
+            match current {
+                Some(Phase::Enc2d) | None => t.enc2d += ms,
+                Some(Phase::Lift2Cart) => t.lift2cart += ms,
+                Some(Phase::Cart2Polar) => t.cart2polar += ms,
+                Some(Phase::Decoder3d) => t.decoder3d += ms,
+            }
+            mark = now;
+            current = next;
+            Ok(())
+        })?;
+        t.total = (Instant::now() - start).as_secs_f64() * 1e3;
+        Ok((self.labels(b)?, t))
+    }
+}
+
+/// Checks that `tables` were built for `config`'s views, grids, levels and scales.
+fn check_tables(config: &ModelConfig, tables: &Tables) -> Result<()> {
+    let fail = |m: String| {
+        Err(Error::Tables(format!(
+            "tables do not fit config `{}`: {m}",
+            config.name
+        )))
+    };
+    let cart = config.cartesian_grid()?;
+    for l in 0..config.grid.levels as usize {
+        let want = cart.level(l as u32).map(|g| g.dims()).ok();
+        if tables.dims(GridName::Cart, l) != want {
+            return fail(format!(
+                "Cartesian level {l} is {:?}, need {want:?}",
+                tables.dims(GridName::Cart, l)
+            ));
+        }
+    }
+    if config.grids().contains(&GridName::Polar) {
+        let polar = config.polar_grid()?;
+        for l in 0..config.grid.levels as usize {
+            let want = polar.level(l as u32).map(|g| g.dims()).ok();
+            if tables.dims(GridName::Polar, l) != want || tables.cross.len() <= l {
+                return fail(format!(
+                    "polar level {l} is {:?}, need {want:?} and its J",
+                    tables.dims(GridName::Polar, l)
+                ));
+            }
+        }
+    }
+    let views: Vec<ViewName> = tables.views.iter().map(|v| v.view).collect();
+    if views != config.views() {
+        return fail(format!("views {views:?}, need {:?}", config.views()));
+    }
+    for vt in &tables.views {
+        let grids: Vec<GridName> = vt.grids.iter().map(|(g, _)| *g).collect();
+        if grids != config.grids() {
+            return fail(format!("grids {grids:?}, need {:?}", config.grids()));
+        }
+        for (_, levels) in &vt.grids {
+            for lt in levels {
+                let scales: Vec<u32> = lt.samples.iter().map(|s| s.scale).collect();
+                if scales != config.scales {
+                    return fail(format!("scales {scales:?}, need {:?}", config.scales));
+                }
+            }
+        }
+    }
+    Ok(())
+}

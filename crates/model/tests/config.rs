@@ -1,0 +1,212 @@
+//! Configuration files: the presets load, every problem is one error naming the file (or
+//! preset) and the problem.
+
+mod common;
+
+use model::{GridName, ModelConfig, ViewName};
+
+fn write(name: &str, text: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("model-config-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The tiny preset's JSON with `edit` applied, as a file; returns the error of loading it.
+fn load_err(name: &str, edit: impl FnOnce(&mut serde_json::Value)) -> (String, String) {
+    let mut v: serde_json::Value =
+        serde_json::from_str(include_str!("../../../configs/tiny.json")).unwrap();
+    edit(&mut v);
+    let p = write(name, &v.to_string());
+    let e = ModelConfig::load(&p).unwrap_err().to_string();
+    (p.display().to_string(), e)
+}
+
+#[test]
+fn presets_load_and_match_the_files() {
+    for name in ModelConfig::preset_names() {
+        let c = ModelConfig::preset(name).unwrap();
+        assert_eq!(c.name, name);
+        let path = format!("{}/../../configs/{name}.json", env!("CARGO_MANIFEST_DIR"));
+        assert_eq!(ModelConfig::load(&path).unwrap(), c);
+        assert_eq!(ModelConfig::from_arg(name).unwrap(), c);
+        assert_eq!(ModelConfig::from_arg(&path).unwrap(), c);
+        // The JSON written back parses to the same configuration.
+        assert_eq!(
+            ModelConfig::from_json(&c.to_json(), "round trip").unwrap(),
+            c
+        );
+    }
+    let tiny = ModelConfig::preset("tiny").unwrap();
+    assert_eq!(tiny.n_classes(), 11);
+    assert_eq!(tiny.views(), [ViewName::Er]);
+    assert_eq!(tiny.grids(), [GridName::Cart, GridName::Polar]);
+    let taps = tiny.taps().unwrap();
+    assert_eq!(taps.channels, [24, 32, 48]);
+    assert_eq!(tiny.polar_grid().unwrap().dims(), [32, 128, 8]);
+    let q = ModelConfig::preset("paper-quadocc").unwrap();
+    assert_eq!(q.views(), [ViewName::Er, ViewName::Raw]);
+    assert_eq!(q.n_classes(), 7);
+}
+
+#[test]
+fn unknown_preset_and_missing_file() {
+    assert_eq!(
+        ModelConfig::preset("huge").unwrap_err().to_string(),
+        "no preset `huge` (presets: tiny, paper-h3o, paper-quadocc)"
+    );
+    let e = ModelConfig::load("/nonexistent/x.json")
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        e,
+        "/nonexistent/x.json: cannot read: No such file or directory (os error 2)"
+    );
+}
+
+#[test]
+fn unknown_keys_are_errors() {
+    let (p, e) = load_err("unknown.json", |v| v["dropout"] = 0.1.into());
+    assert!(
+        e.starts_with(&format!(
+            "{p}: invalid config: unknown field `dropout`, expected one of"
+        )),
+        "{e}"
+    );
+    let (p, e) = load_err("unknown-nested.json", |v| {
+        v["amoe"]["temperature"] = 2.into()
+    });
+    assert!(
+        e.starts_with(&format!("{p}: invalid config: unknown field `temperature`")),
+        "{e}"
+    );
+    let (p, e) = load_err("bad-enum.json", |v| v["grid_type"] = "spherical".into());
+    assert!(
+        e.starts_with(&format!("{p}: invalid config: unknown variant `spherical`")),
+        "{e}"
+    );
+    let (p, e) = load_err("no-amoe.json", |v| {
+        v.as_object_mut().unwrap().remove("amoe");
+    });
+    assert!(
+        e.starts_with(&format!("{p}: invalid config: missing field `amoe`")),
+        "{e}"
+    );
+    let p = write("not-json.json", "{\"name\": ");
+    let e = ModelConfig::load(&p).unwrap_err().to_string();
+    assert!(
+        e.starts_with(&format!("{}: invalid config: EOF", p.display())),
+        "{e}"
+    );
+}
+
+#[test]
+fn inconsistent_configs_are_errors() {
+    type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        (
+            "width.json",
+            Box::new(|v| v["er"]["width"] = 392.into()),
+            "er.width 392 is not a positive multiple of 16",
+        ),
+        (
+            "dual.json",
+            Box::new(|v| v["projection"] = "dual".into()),
+            "projection `dual` needs a `raw` entry",
+        ),
+        (
+            "levels.json",
+            Box::new(|v| v["grid"]["levels"] = 2.into()),
+            "grid.levels is 2, must be 3 (the decoder has three levels)",
+        ),
+        (
+            "groups.json",
+            Box::new(|v| v["gn_groups"] = 5.into()),
+            "gn_groups 5 does not divide the decoder width 24 at scale 4",
+        ),
+        (
+            "taps.json",
+            Box::new(|v| v["encoder"]["stages"][3]["stride"] = 1.into()),
+            "encoder stages must reach the taps 4, 8 and 16 (block strides: 2, 4, 4, 8, 8, 8, 8)",
+        ),
+        (
+            "deep.json",
+            Box::new(|v| v["encoder"]["stages"][0]["stride"] = 2.into()),
+            "encoder block 5 reaches stride 32; the deepest tap is 16",
+        ),
+        (
+            "kernel.json",
+            Box::new(|v| v["encoder"]["stages"][1]["kernel"] = 4.into()),
+            "encoder.stages[1].kernel 4 must be odd",
+        ),
+        (
+            "scale.json",
+            Box::new(|v| v["scales"] = serde_json::json!([4, 32])),
+            "scales[1] = 32 is not one of 4, 8, 16",
+        ),
+        (
+            "voxel.json",
+            Box::new(|v| v["grid"]["voxel"] = 0.3.into()),
+            "grid dims [85, 85, 10] do not halve twice (each must be a multiple of 4)",
+        ),
+        (
+            "topk.json",
+            Box::new(|v| v["amoe"]["experts"] = 1.into()),
+            "amoe.gate `topk` routes to 2 experts but there are 1",
+        ),
+        (
+            "polar.json",
+            Box::new(|v| v["polar"]["phi_bins"] = 90.into()),
+            "polar grid dims [32, 90, 8] do not halve twice (each must be a multiple of 4)",
+        ),
+    ];
+    for (name, edit, want) in cases {
+        let (p, e) = if name == "topk.json" {
+            load_err(name, |v| {
+                v["amoe"]["gate"] = "topk".into();
+                edit(v);
+            })
+        } else {
+            load_err(name, edit)
+        };
+        assert_eq!(e, format!("{p}: {want}"));
+    }
+    // A preset's origin is named too.
+    let e = ModelConfig::from_json("{}", "preset `x`")
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        e,
+        "preset `x`: invalid config: missing field `name` at line 1 column 2"
+    );
+}
+
+#[test]
+fn every_committed_config_loads_and_switches_what_its_name_says() {
+    let root = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
+    let mut seen = 0;
+    for dir in ["configs", "configs/ablations", "models/tiny"] {
+        for entry in std::fs::read_dir(root.join(dir)).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "json") {
+                let c = ModelConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                let stem = path.file_stem().unwrap().to_string_lossy().into_owned();
+                match stem.as_str() {
+                    "k1" | "k2" | "k8" => {
+                        assert_eq!(c.amoe.unwrap().experts.to_string(), stem[1..], "{stem}")
+                    }
+                    "grid-cartesian" => assert_eq!(c.grids(), [GridName::Cart]),
+                    "grid-polar" => assert_eq!(c.grids(), [GridName::Polar]),
+                    "q0-tiny" => {
+                        assert!(c.amoe.is_none() && !c.gdc && c.grids() == [GridName::Cart])
+                    }
+                    "res128" => assert_eq!(c.cartesian_grid().unwrap().dims(), [128, 128, 16]),
+                    _ => {}
+                }
+                seen += 1;
+            }
+        }
+    }
+    assert!(seen >= 15, "{seen} configs");
+}

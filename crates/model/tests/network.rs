@@ -1,0 +1,166 @@
+//! The network with seeded random weights: the CPU backend (and the Vulkan backend where a
+//! device exists) computes every golden stage as the reference oracle does (max relative
+//! error 1e-4, argmax agreement >= 99.99%), for the switches of the paper's ablations.
+
+mod common;
+
+use common::{agreement, max_rel, random_input, small_config, small_pal};
+use model::{ModelConfig, NetBackend, Network, Tables, Trace, Weights};
+use tensor::{BackendError, Reference};
+
+fn trace<B: NetBackend>(
+    b: &mut B,
+    cfg: &ModelConfig,
+    w: &Weights,
+    t: &Tables,
+    er: &[f32],
+    raw: Option<&[f32]>,
+) -> Trace {
+    let mut net = Network::new(b, cfg, w, t).unwrap();
+    net.run_traced(b, er, raw).unwrap()
+}
+
+/// Every stage of `got` within 1e-4 of `want`, labels agreeing on >= 99.99% of the voxels.
+fn assert_close(what: &str, cfg: &ModelConfig, got: &Trace, want: &Trace) {
+    assert_eq!(got.stages.len(), want.stages.len());
+    for ((n, s, g), (n2, s2, w)) in got.stages.iter().zip(&want.stages) {
+        assert_eq!((n, s), (n2, s2));
+        let e = max_rel(g, w);
+        assert!(e <= 1e-4, "{what}: stage {n} {s}: max rel err {e:.3e}");
+    }
+    let logits = want.stage("logits").unwrap();
+    let a = agreement(&got.labels, &want.labels, logits, cfg.n_classes(), 1e-5);
+    assert!(a >= 0.9999, "{what}: argmax agreement {a}");
+}
+
+fn check(cfg: &ModelConfig, raw_cam: Option<model::RawCamera>) {
+    let tables = Tables::build(cfg, raw_cam.as_ref()).unwrap();
+    let w = Weights::random(cfg, 7);
+    let er_len = (cfg.er.width * cfg.er.height * 3) as usize;
+    let er = if cfg.views().contains(&model::ViewName::Er) {
+        random_input(er_len, 1)
+    } else {
+        Vec::new()
+    };
+    let raw = cfg
+        .image_size(model::ViewName::Raw)
+        .filter(|_| cfg.views().contains(&model::ViewName::Raw))
+        .map(|[w, h]| random_input((w * h * 3) as usize, 2));
+    let want = trace(&mut Reference, cfg, &w, &tables, &er, raw.as_deref());
+    // The stages are really there and not degenerate.
+    let logits = want.stage("logits").unwrap();
+    assert!(logits.iter().any(|&v| v != 0.0) && logits.iter().all(|v| v.is_finite()));
+    let mut cpu = cpu::Cpu::new().unwrap();
+    let got = trace(&mut cpu, cfg, &w, &tables, &er, raw.as_deref());
+    assert_close(&format!("{} cpu", cfg.name), cfg, &got, &want);
+    match gpu_vk::Vulkan::new() {
+        Ok(mut vk) => {
+            let got = trace(&mut vk, cfg, &w, &tables, &er, raw.as_deref());
+            assert_close(&format!("{} vulkan", cfg.name), cfg, &got, &want);
+        }
+        Err(BackendError::Unavailable(why)) => eprintln!("SKIP vulkan: {why}"),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[test]
+fn oneocc_bigrid_er_matches_the_reference() {
+    check(&small_config(|_| {}), None);
+}
+
+#[test]
+fn q0_monoscene_baseline_matches_the_reference() {
+    let cfg = small_config(|v| {
+        v["name"] = "q0".into();
+        v["grid_type"] = "cartesian".into();
+        v["sampling"] = "nearest".into();
+        v["fusion"] = "sum".into();
+        v["gdc"] = false.into();
+        v["amoe"] = serde_json::Value::Null;
+        v["aux_heads"] = false.into();
+    });
+    check(&cfg, None);
+}
+
+#[test]
+fn polar_only_with_uniform_and_topk_gates_matches_the_reference() {
+    for gate in ["uniform", "topk"] {
+        let cfg = small_config(|v| {
+            v["name"] = format!("polar-{gate}").into();
+            v["grid_type"] = "polar".into();
+            v["amoe"]["gate"] = gate.into();
+            v["scales"] = serde_json::json!([16, 4]);
+        });
+        check(&cfg, None);
+    }
+}
+
+#[test]
+fn dual_projection_with_a_pal_matches_the_reference() {
+    let cfg = small_config(|v| {
+        v["name"] = "dual".into();
+        v["projection"] = "dual".into();
+        v["raw"] = serde_json::json!({"width": 64, "height": 64});
+        v["er"]["elevation_deg"] = serde_json::json!([-50.0, 10.0]);
+        v["classes"] = "quadocc".into();
+    });
+    check(&cfg, Some(small_pal()));
+}
+
+#[test]
+fn raw_only_projection_matches_the_reference() {
+    let cfg = small_config(|v| {
+        v["name"] = "raw".into();
+        v["projection"] = "raw".into();
+        v["raw"] = serde_json::json!({"width": 64, "height": 64});
+    });
+    check(&cfg, Some(small_pal()));
+}
+
+#[test]
+fn a_frame_is_repeatable_and_inputs_are_checked() {
+    let cfg = small_config(|_| {});
+    let tables = Tables::build(&cfg, None).unwrap();
+    let w = Weights::random(&cfg, 3);
+    let mut cpu = cpu::Cpu::new().unwrap();
+    let mut net = Network::new(&mut cpu, &cfg, &w, &tables).unwrap();
+    let er = random_input(64 * 32 * 3, 5);
+    let a = net.run(&mut cpu, &er, None).unwrap();
+    let la = net.logits(&mut cpu).unwrap();
+    let other = random_input(64 * 32 * 3, 6);
+    net.run(&mut cpu, &other, None).unwrap();
+    let b = net.run(&mut cpu, &er, None).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(la, net.logits(&mut cpu).unwrap());
+    assert_eq!(a.len(), 32 * 32 * 4);
+    assert_eq!(net.logits_shape().dims(), &[32, 32, 4, 11]);
+    let (c, times) = net.run_timed(&mut cpu, &er, None).unwrap();
+    assert_eq!(a, c);
+    assert!(times.total >= times.enc2d && times.enc2d > 0.0);
+    let e = net.run(&mut cpu, &er[1..], None).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "er input has 6143 values, need 6144 ([32, 64, 3])"
+    );
+    let e = net.run(&mut cpu, &er, Some(&er)).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "the projection of config `small` reads no raw image"
+    );
+}
+
+#[test]
+fn normalisation_is_imagenet() {
+    let x = model::normalise_rgb(&[0, 128, 255, 255, 0, 0]);
+    let want = [
+        -0.485 / 0.229,
+        (128.0 / 255.0 - 0.456) / 0.224,
+        (1.0 - 0.406) / 0.225,
+        (1.0 - 0.485) / 0.229,
+        -0.456 / 0.224,
+        -0.406 / 0.225,
+    ];
+    for (a, b) in x.iter().zip(want) {
+        assert!((a - b as f32).abs() < 1e-6);
+    }
+}

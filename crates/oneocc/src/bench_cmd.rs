@@ -1,0 +1,255 @@
+//! `oneocc bench`: the network's stage breakdown (the paper's Table 10) per backend, median of
+//! `--runs` frames after a warm-up, beside the same network exported from the PyTorch
+//! reference and run in onnxruntime and in PyTorch on the CPU, in the same command.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use model::{ModelConfig, RawCamera, StageTimes, Tables, ViewName, Weights};
+
+use crate::infer::{AnyNet, BackendArg, median_times};
+
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Network configuration: a preset name (tiny, paper-h3o, paper-quadocc) or a JSON file.
+    #[arg(long, default_value = "tiny")]
+    config: String,
+    /// Timed frames per backend (after 3 warm-up frames).
+    #[arg(long, default_value_t = 20)]
+    runs: usize,
+    /// Backends to time (comma list of cpu, vulkan, auto): `auto` is Vulkan on a hardware GPU
+    /// and is skipped otherwise; `vulkan` forces any device (lavapipe takes tens of seconds
+    /// per frame of the tiny preset).
+    #[arg(long, default_value = "cpu,auto", value_delimiter = ',')]
+    backend: Vec<BackendArg>,
+    /// Python interpreter with torch, onnx and onnxruntime for the peers (default: $PYTHON,
+    /// else `python3`); `none` skips them.
+    #[arg(long)]
+    python: Option<String>,
+    /// Threads for the peers (onnxruntime intra-op, torch).
+    #[arg(long, default_value_t = 2)]
+    peer_threads: usize,
+    /// Also write the results as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// The raw camera of a benchmark: the synthetic PAL at the config's raw size.
+fn bench_camera(config: &ModelConfig) -> Result<Option<RawCamera>> {
+    let Some([w, h]) = config.image_size(ViewName::Raw) else {
+        return Ok(None);
+    };
+    if w != h {
+        bail!(
+            "config `{}`: the benchmark's synthetic PAL needs a square raw view",
+            config.name
+        );
+    }
+    let pal = sim::sequence::quadocc_pal(w)
+        .map_err(|e| anyhow::anyhow!("synthetic PAL for the raw view: {e}"))?;
+    Ok(Some(RawCamera {
+        annulus: Some([pal.params.r_inner, pal.params.r_outer]),
+        model: pal.model,
+    }))
+}
+
+/// A deterministic, non-constant input of `n` normalised values.
+fn test_input(n: usize, seed: u32) -> Vec<f32> {
+    (0..n)
+        .map(|i| {
+            let h = (i as u32 ^ seed)
+                .wrapping_mul(2_654_435_761)
+                .rotate_left(13);
+            (h % 2001) as f32 / 1000.0 - 1.0
+        })
+        .collect()
+}
+
+fn times_json(t: &StageTimes) -> serde_json::Value {
+    serde_json::json!({
+        "enc2d_ms": t.enc2d, "lift2cart_ms": t.lift2cart, "cart2polar_ms": t.cart2polar,
+        "decoder3d_ms": t.decoder3d, "total_ms": t.total,
+    })
+}
+
+pub fn run(args: &BenchArgs) -> Result<()> {
+    if args.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let config = ModelConfig::from_arg(&args.config)?;
+    let weights = Weights::random(&config, 7);
+    let camera = bench_camera(&config)?;
+    let tables = Tables::build(&config, camera.as_ref())?;
+    let er_in = config
+        .image_size(ViewName::Er)
+        .map(|[w, h]| test_input(w as usize * h as usize * 3, 1))
+        .unwrap_or_default();
+    let raw_in = config
+        .image_size(ViewName::Raw)
+        .map(|[w, h]| test_input(w as usize * h as usize * 3, 2));
+    let mut rows: Vec<(String, StageTimes)> = Vec::new();
+    for &which in &args.backend {
+        let mut net = match AnyNet::new(which, &config, &weights, &tables) {
+            Ok(n) => n,
+            Err(e) => {
+                eprintln!("bench: {which:?} skipped: {e:#}");
+                continue;
+            }
+        };
+        if which == BackendArg::Auto && !net.on_gpu() {
+            eprintln!(
+                "bench: auto: no hardware Vulkan GPU, skipped (`--backend vulkan` forces a software device)"
+            );
+            continue;
+        }
+        let name = net.describe();
+        eprintln!("bench: {name}: 3 warm-up + {} timed frames", args.runs);
+        for _ in 0..3 {
+            net.run(&er_in, raw_in.as_deref())?;
+        }
+        let mut times = Vec::with_capacity(args.runs);
+        for _ in 0..args.runs {
+            times.push(net.run_timed(&er_in, raw_in.as_deref())?.1);
+        }
+        rows.push((name, median_times(&times)));
+    }
+    let peers = run_peers(args, &config, &weights, &tables)?;
+    println!("{}\n", model::ParamCounts::of(&config));
+    print_table(&config, &rows, peers.as_ref());
+    if let Some(path) = &args.json {
+        let doc = serde_json::json!({
+            "config": config.name,
+            "runs": args.runs,
+            "backends": rows.iter().map(|(n, t)| serde_json::json!({"backend": n, "median": times_json(t)})).collect::<Vec<_>>(),
+            "peers": peers,
+        });
+        ocam::write_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Runs `python -m oneocc_ref.bench_peer` on the same weights and tables; `None` when the
+/// peers are skipped (with the reason on stderr).
+fn run_peers(
+    args: &BenchArgs,
+    config: &ModelConfig,
+    weights: &Weights,
+    tables: &Tables,
+) -> Result<Option<serde_json::Value>> {
+    let python = args
+        .python
+        .clone()
+        .or_else(|| std::env::var("PYTHON").ok())
+        .unwrap_or_else(|| "python3".into());
+    if python == "none" {
+        return Ok(None);
+    }
+    let package = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../python");
+    let dir = std::env::temp_dir().join(format!("oneocc-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let result = (|| -> Result<Option<serde_json::Value>> {
+        let cfg = dir.join("config.json");
+        std::fs::write(&cfg, config.to_json())?;
+        std::fs::write(dir.join("weights.safetensors"), weights.to_safetensors()?)?;
+        tables.write(dir.join("tables.safetensors"))?;
+        let out = dir.join("peer.json");
+        eprintln!("bench: peers (PyTorch, onnxruntime) via {python}");
+        let status = Command::new(&python)
+            .env("PYTHONPATH", &package)
+            .args(["-m", "oneocc_ref.bench_peer", "--config"])
+            .arg(&cfg)
+            .arg("--weights")
+            .arg(dir.join("weights.safetensors"))
+            .arg("--tables")
+            .arg(dir.join("tables.safetensors"))
+            .args([
+                "--runs",
+                &args.runs.to_string(),
+                "--threads",
+                &args.peer_threads.to_string(),
+            ])
+            .arg("--json")
+            .arg(&out)
+            .status();
+        match status {
+            Ok(s) if s.success() => {
+                let text = std::fs::read_to_string(&out)?;
+                Ok(Some(serde_json::from_str(&text)?))
+            }
+            Ok(s) => {
+                eprintln!(
+                    "bench: peers skipped ({python} exited with {s}; needs torch, onnx, onnxruntime, safetensors: pip install -r python/requirements.txt)"
+                );
+                Ok(None)
+            }
+            Err(e) => {
+                eprintln!("bench: peers skipped (cannot run {python}: {e})");
+                Ok(None)
+            }
+        }
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    result
+}
+
+fn peer_ms(peers: Option<&serde_json::Value>, who: &str, what: &str) -> Option<f64> {
+    peers?.get(who)?.get(what)?.as_f64()
+}
+
+fn print_table(
+    config: &ModelConfig,
+    rows: &[(String, StageTimes)],
+    peers: Option<&serde_json::Value>,
+) {
+    println!("oneocc bench, config {} (median ms per frame)", config.name);
+    print!("{:<14}", "stage");
+    for (name, _) in rows {
+        print!(" {:>22}", name);
+    }
+    println!(" {:>12} {:>12}", "pytorch", "onnxruntime");
+    let lift3d = |t: &StageTimes| t.lift2cart + t.cart2polar + t.decoder3d;
+    /// A row: its label, its value of a breakdown, and the peers' JSON key.
+    type Row<'a> = (&'a str, fn(&StageTimes) -> f64, Option<&'a str>);
+    let stages: [Row<'_>; 6] = [
+        ("2D enc+dec", |t| t.enc2d, Some("enc2d_ms")),
+        ("Lift2Cart", |t| t.lift2cart, None),
+        ("Cart2Polar", |t| t.cart2polar, None),
+        ("3D decoder", |t| t.decoder3d, None),
+        ("lift+3D", lift3d, Some("lift3d_ms")),
+        ("total", |t| t.total, Some("total_ms")),
+    ];
+    let cell = |v: Option<f64>| v.map_or_else(|| format!("{:>12}", "-"), |v| format!("{v:>12.2}"));
+    for (label, f, key) in stages {
+        print!("{label:<14}");
+        for (_, t) in rows {
+            print!(" {:>22.2}", f(t));
+        }
+        let key = key.unwrap_or("");
+        println!(
+            " {} {}",
+            cell(peer_ms(peers, "torch", key)),
+            cell(peer_ms(peers, "onnxruntime", key))
+        );
+    }
+    for (name, t) in rows {
+        println!("{name}: {:.1} frames/s", 1e3 / t.total);
+        for (who, key, ours) in [
+            ("onnxruntime", "total_ms", t.total),
+            ("onnxruntime", "lift3d_ms", lift3d(t)),
+            ("torch", "total_ms", t.total),
+            ("torch", "lift3d_ms", lift3d(t)),
+        ] {
+            if let Some(p) = peer_ms(peers, who, key) {
+                let what = if key == "total_ms" {
+                    "end to end"
+                } else {
+                    "lifting + 3D decoder"
+                };
+                println!("  {:.2}x faster than {who} ({what})", p / ours);
+            }
+        }
+    }
+}

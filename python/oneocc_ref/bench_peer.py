@@ -1,0 +1,92 @@
+"""The peers of `oneocc bench`: the same network (config, weights, tables written by the Rust
+command) in PyTorch on the CPU and exported to ONNX and run in onnxruntime, timed per part.
+
+    python -m oneocc_ref.bench_peer --config C --weights W --tables T --runs 20 --threads 2 --json OUT
+
+Parts: `enc2d_ms` (the 2D encoders + decoders), `lift3d_ms` (GDC + lifting + polar-to-Cartesian
++ DWLite3D + AMoE-3D + head: the `LiftDecoder` module, whose ONNX export takes the 2D feature
+maps) and `total_ms` (the whole network). Medians of `--runs` after 3 warm-up runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from .config import load_config
+from .export import LiftDecoder, WholeNetwork, _onnx_export, example_inputs, lift_decoder_inputs, load_checkpoint
+from .model import OneOcc
+from .tables import Tables
+
+
+def _median_ms(fn, runs: int) -> float:
+    for _ in range(3):
+        fn()
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m oneocc_ref.bench_peer")
+    ap.add_argument("--config", required=True, type=Path)
+    ap.add_argument("--weights", required=True, type=Path)
+    ap.add_argument("--tables", required=True, type=Path)
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", required=True, type=Path)
+    args = ap.parse_args(argv)
+
+    torch.set_num_threads(args.threads)
+    cfg = load_config(args.config)
+    net = OneOcc(cfg, Tables.load(args.tables))
+    load_checkpoint(net, args.weights)
+    net.eval()
+    images = example_inputs(net, seed=1)
+    names, maps = lift_decoder_inputs(net, seed=1)
+    whole, lift = WholeNetwork(net), LiftDecoder(net)
+    out: dict = {"threads": args.threads, "runs": args.runs, "torch_version": torch.__version__}
+    with torch.no_grad():
+        d = dict(zip(cfg.views, images))
+        out["torch"] = {
+            "enc2d_ms": _median_ms(lambda: net.encode(d), args.runs),
+            "lift3d_ms": _median_ms(lambda: lift(*maps), args.runs),
+            "total_ms": _median_ms(lambda: whole(*images), args.runs),
+        }
+    print(f"bench_peer: torch {out['torch']}", file=sys.stderr)
+    try:
+        import onnxruntime as ort
+    except ImportError as e:
+        print(f"bench_peer: onnxruntime skipped ({e})", file=sys.stderr)
+    else:
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = args.threads
+        so.inter_op_num_threads = 1
+        with tempfile.TemporaryDirectory() as tmp:
+            whole_path, lift_path = Path(tmp) / "whole.onnx", Path(tmp) / "lift.onnx"
+            _onnx_export(whole, images, list(cfg.views), whole_path)
+            _onnx_export(lift, maps, names, lift_path)
+            sw = ort.InferenceSession(str(whole_path), so, providers=["CPUExecutionProvider"])
+            sl = ort.InferenceSession(str(lift_path), so, providers=["CPUExecutionProvider"])
+            feed_w = {n: x.numpy() for n, x in zip(cfg.views, images)}
+            feed_l = {n: x.numpy() for n, x in zip(names, maps)}
+            total = _median_ms(lambda: sw.run(["logits"], feed_w), args.runs)
+            lift3d = _median_ms(lambda: sl.run(["logits"], feed_l), args.runs)
+        out["onnxruntime"] = {"lift3d_ms": lift3d, "total_ms": total, "version": ort.__version__}
+        print(f"bench_peer: onnxruntime {out['onnxruntime']}", file=sys.stderr)
+    args.json.write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""H3O-layout splits as a PyTorch dataset, the class weights, and the 360-degree augmentations.
+
+A split is a folder of `seq_%04d/` sequences (README "H3O layout"). Every frame that has a
+ground-truth volume `occupancy_gt/%06d.npy` (u8 [X, Y, Z], 0 empty, 255 ignored) is a sample;
+its input is `panorama_rgb/%06d.png` resized to the config's `er` size with PIL's BILINEAR
+filter (a triangle filter, antialiased when shrinking, as the Rust side's image-rs Triangle) and
+normalised with the ImageNet mean / std of docs/network.md section 2.
+
+The resized RGB8 images and the labels are cached once per split and size under
+`SPLIT/.cache_{W}x{H}/` (`images.npy` u8 [N, H, W, 3], `labels.npy` u8 [N, X, Y, Z],
+`index.json`), so an epoch reads two memory-mapped arrays.
+
+Geometry of the augmentations (SPEC section 2): ER column `u` grows with azimuth to the RIGHT of
+forward, azimuth(c) = 2 pi (c + 0.5) / W - pi, so forward (+X) is the boundary between columns
+W/2 - 1 and W/2; the grid is X forward, Y left, so phi = atan2(y, x) = -azimuth.
+- mirror: column c -> W - 1 - c maps azimuth a -> -a, i.e. y -> -y: the label volume flips along
+  its Y axis (j -> Ny - 1 - j). Exact when the Y bounds are symmetric.
+- yaw by q quarter turns: np.roll(image, q * W / 4, axis=width) moves the content at azimuth a to
+  a + q * 90 deg (to the right), i.e. the world turns by -q * 90 deg about Z in the grid frame:
+  a point (x, y) goes to (y, -x) for q = 1, which is np.rot90(volume, k=-q, axes=(0, 1)). Exact
+  when W is divisible by 4 and the XY bounds are a centred square.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+IGNORE = 255
+
+
+def split_frames(root: Path) -> list[tuple[str, str]]:
+    """(sequence folder name, frame stem) of every frame with a GT volume, in order."""
+    root = Path(root)
+    out = []
+    for seq in sorted(p for p in root.glob("seq_*") if p.is_dir()):
+        gt = seq / "occupancy_gt"
+        if not gt.is_dir():
+            continue
+        for f in sorted(gt.glob("*.npy")):
+            if not (seq / "panorama_rgb" / (f.stem + ".png")).is_file():
+                raise FileNotFoundError(f"{seq / 'panorama_rgb' / (f.stem + '.png')}: no panorama for {f}")
+            out.append((seq.name, f.stem))
+    if not out:
+        raise FileNotFoundError(f"{root}: no seq_*/occupancy_gt/*.npy (run `oneocc gt h3o --data {root}`)")
+    return out
+
+
+def load_image(path: Path, width: int, height: int) -> np.ndarray:
+    """RGB8 [H, W, 3] at the network's size (PIL BILINEAR = triangle filter)."""
+    with Image.open(path) as im:
+        im = im.convert("RGB")
+        if im.size != (width, height):
+            im = im.resize((width, height), Image.BILINEAR)
+        return np.asarray(im, dtype=np.uint8).copy()
+
+
+def normalise(rgb: np.ndarray) -> np.ndarray:
+    """RGB8 [..., H, W, 3] -> float32 [..., 3, H, W], (rgb / 255 - mean) / std."""
+    x = (rgb.astype(np.float32) / 255.0 - MEAN) / STD
+    return np.moveaxis(x, -1, -3).copy()
+
+
+def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Path:
+    """Write (or reuse) SPLIT/.cache_{W}x{H}/ and return its folder."""
+    root = Path(root)
+    frames = split_frames(root)
+    cache = root / f".cache_{width}x{height}"
+    index = [f"{s}/{f}" for s, f in frames]
+    idx_file = cache / "index.json"
+    if idx_file.is_file():
+        try:
+            if json.loads(idx_file.read_text())["frames"] == index:
+                return cache
+        except (ValueError, KeyError):
+            pass
+    cache.mkdir(exist_ok=True)
+    shape = np.load(root / frames[0][0] / "occupancy_gt" / (frames[0][1] + ".npy"), mmap_mode="r").shape
+    tmp_i, tmp_l = cache / "images.npy.tmp", cache / "labels.npy.tmp"
+    images = np.lib.format.open_memmap(tmp_i, mode="w+", dtype=np.uint8, shape=(len(frames), height, width, 3))
+    labels = np.lib.format.open_memmap(tmp_l, mode="w+", dtype=np.uint8, shape=(len(frames), *shape))
+    for n, (s, f) in enumerate(frames):
+        images[n] = load_image(root / s / "panorama_rgb" / (f + ".png"), width, height)
+        lab = np.load(root / s / "occupancy_gt" / (f + ".npy"))
+        if lab.shape != shape or lab.dtype != np.uint8:
+            raise ValueError(f"{root / s / 'occupancy_gt' / (f + '.npy')}: {lab.dtype} {lab.shape}, expected uint8 {shape}")
+        labels[n] = lab
+        if verbose and (n % 50 == 0 or n == len(frames) - 1):
+            print(f"\rcaching {root.name}: {n + 1}/{len(frames)}", end="", flush=True)
+    if verbose:
+        print(flush=True)
+    images.flush()
+    labels.flush()
+    del images, labels
+    os.replace(tmp_i, cache / "images.npy")
+    os.replace(tmp_l, cache / "labels.npy")
+    idx_file.write_text(json.dumps({"width": width, "height": height, "frames": index}) + "\n")
+    return cache
+
+
+def class_counts(labels: np.ndarray, n_classes: int) -> np.ndarray:
+    """Voxel count per class 0..n_classes-1 (255 ignored)."""
+    c = np.bincount(np.asarray(labels).ravel(), minlength=256)
+    return c[:n_classes].astype(np.float64)
+
+
+def class_weights(counts: np.ndarray, min_count: float = 2.0) -> np.ndarray:
+    """MonoScene's CE weights 1 / log(freq + 0.001) with freq the raw voxel COUNTS of the
+    training split, empty included (the log of a fraction would be negative). Counts are
+    clamped to `min_count` first, so an absent class gets a finite positive weight
+    (1 / log 2.001); it never occurs as a target there. The same formula as
+    `losses.class_weights_from_counts`."""
+    c = np.maximum(np.asarray(counts, dtype=np.float64), min_count)
+    return (1.0 / np.log(c + 0.001)).astype(np.float32)
+
+
+# --- augmentations ------------------------------------------------------------------------
+
+def mirror(rgb: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Left-right mirror about the forward column: image columns c -> W-1-c, grid y -> -y."""
+    return rgb[..., :, ::-1, :], labels[..., :, ::-1, :]
+
+
+def yaw90(rgb: np.ndarray, labels: np.ndarray, q: int) -> tuple[np.ndarray, np.ndarray]:
+    """Turn the scene by q quarter turns: content at azimuth a moves to a + q*90 deg (to the
+    right), i.e. the grid rotates by -q*90 deg about Z: (x, y) -> (y, -x) for q = 1."""
+    w = rgb.shape[-2]
+    if w % 4:
+        raise ValueError(f"yaw90 needs an image width divisible by 4, got {w}")
+    nx, ny = labels.shape[-3], labels.shape[-2]
+    if nx != ny:
+        raise ValueError(f"yaw90 needs a square XY grid, got {nx}x{ny}")
+    q %= 4
+    return (np.roll(rgb, q * (w // 4), axis=-2),
+            np.rot90(labels, k=-q, axes=(labels.ndim - 3, labels.ndim - 2)))
+
+
+def color_jitter(rgb: np.ndarray, rng: np.random.Generator, strength: float) -> np.ndarray:
+    """Brightness, contrast and saturation jitter in [1 - s, 1 + s] (torchvision's ColorJitter
+    (s, s, s) in spirit), random order, on RGB8 -> float32 in [0, 255]."""
+    x = rgb.astype(np.float32)
+    if strength <= 0:
+        return x
+    ops = rng.permutation(3)
+    for op in ops:
+        f = rng.uniform(max(0.0, 1 - strength), 1 + strength)
+        if op == 0:
+            x = x * f
+        elif op == 1:
+            mean = (x @ np.array([0.299, 0.587, 0.114], np.float32)).mean()
+            x = (x - mean) * f + mean
+        else:
+            gray = (x @ np.array([0.299, 0.587, 0.114], np.float32))[..., None]
+            x = (x - gray) * f + gray
+        x = np.clip(x, 0, 255)
+    return x
+
+
+def geometry_ok(cfg: dict, width: int) -> bool:
+    """The exactness conditions of mirror / yaw90 for a config's grid and ER image."""
+    cfg = getattr(cfg, "raw", cfg)
+    g = cfg["grid"]
+    lo, hi = g["min"], g["max"]
+    return (width % 4 == 0 and abs(lo[0] + hi[0]) < 1e-9 and abs(lo[1] + hi[1]) < 1e-9
+            and abs((hi[0] - lo[0]) - (hi[1] - lo[1])) < 1e-9)
+
+
+class H3OSplit(torch.utils.data.Dataset):
+    """One split: (image float32 [3, H, W], labels int64 [X, Y, Z]) per GT frame."""
+
+    def __init__(self, root: Path, cfg: dict, augment: bool = False, jitter: float = 0.4,
+                 seed: int = 0, verbose: bool = True):
+        cfg = getattr(cfg, "raw", cfg)  # a config.Config or its plain dict
+        self.root = Path(root)
+        self.width, self.height = int(cfg["er"]["width"]), int(cfg["er"]["height"])
+        cache = build_cache(self.root, self.width, self.height, verbose)
+        self.images = np.load(cache / "images.npy", mmap_mode="r")
+        self.labels = np.load(cache / "labels.npy", mmap_mode="r")
+        self.frames = json.loads((cache / "index.json").read_text())["frames"]
+        self.augment = augment and geometry_ok(cfg, self.width)
+        self.jitter = jitter
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __getitem__(self, n: int):
+        rgb = np.asarray(self.images[n])
+        lab = np.asarray(self.labels[n])
+        if self.augment:
+            # deterministic per (seed, epoch, sample): a resumed run sees the same augmentations
+            rng = np.random.default_rng([self.seed, self.epoch, n])
+            if rng.random() < 0.5:
+                rgb, lab = mirror(rgb, lab)
+            rgb, lab = yaw90(rgb, lab, int(rng.integers(4)))
+            x = color_jitter(rgb, rng, self.jitter)
+            x = ((x / 255.0 - MEAN) / STD).transpose(2, 0, 1)
+        else:
+            x = normalise(rgb)
+        return (torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),
+                torch.from_numpy(np.ascontiguousarray(lab).astype(np.int64)))

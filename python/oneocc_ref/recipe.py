@@ -1,0 +1,129 @@
+"""The synthetic H3O dataset recipe: `oneocc sim` + `oneocc gt h3o` for three splits.
+
+    python -m oneocc_ref.recipe --oneocc target/release/oneocc --out data/h3o-syn [--scale small|full]
+
+Writes DIR/{train,val,heldout}/seq_%04d/ (the H3O layout of the README) and DIR/splits.json
+(seeds, looks, sequences, frames, the commands and how long each took). The split mirrors
+H3O's Homo / Heter protocol (docs/dataset.md):
+
+- train:   seed 1001, day or dusk, clear       (Homo conditions)
+- val:     seed 2002, day or dusk, clear       (unseen scenes, same conditions: within distribution)
+- heldout: seed 3003, night, fog or rain       (unseen scenes and unseen looks: Heter)
+
+Rendering is 1024x512 full-sphere ER (the GT needs the resolution; the network resizes to its
+config's `er` size), GT at the native 64x64x8 only. Where the `oneocc` binary has no
+`--time/--weather` options yet, the sequences get the simulator's default look quotas and
+splits.json says so (`looks_forced: false`); re-run with `--only heldout` once it has them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+# name -> (seed, times, weathers, {scale: (sequences, frames)})
+SPLITS = {
+    "train": (1001, ["day", "dusk"], ["clear"], {"small": (2, 20), "full": (12, 60)}),
+    "val": (2002, ["day", "dusk"], ["clear"], {"small": (1, 20), "full": (3, 40)}),
+    "heldout": (3003, ["night"], ["fog", "rain"], {"small": (1, 20), "full": (4, 40)}),
+}
+SIZE = "1024x512"
+GT_RES = "64"
+
+
+def sim_has_looks(oneocc: str) -> bool:
+    """Whether `oneocc sim` takes `--time` and `--weather`."""
+    out = subprocess.run([oneocc, "sim", "--help"], capture_output=True, text=True)
+    return "--time" in out.stdout and "--weather" in out.stdout
+
+
+def split_commands(oneocc: str, out: Path, name: str, scale: str, looks: bool) -> list[list[str]]:
+    seed, times, weathers, sizes = SPLITS[name]
+    seqs, frames = sizes[scale]
+    sim = [oneocc, "sim", "--out", str(out / name), "--preset", "h3o",
+           "--sequences", str(seqs), "--frames", str(frames), "--seed", str(seed), "--size", SIZE]
+    if looks:
+        sim += ["--time", ",".join(times), "--weather", ",".join(weathers)]
+    gt = [oneocc, "gt", "h3o", "--data", str(out / name), "--res", GT_RES]
+    return [sim, gt]
+
+
+def du(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def describe_split(root: Path) -> dict:
+    """Per-sequence look and frame counts, read back from what was written."""
+    seqs = []
+    for seq in sorted(root.glob("seq_*")):
+        meta = json.loads((seq / "sequence_meta.json").read_text())
+        seqs.append({
+            "sequence": seq.name,
+            "scene_id": meta.get("scene_id"),
+            "frames": meta.get("frames"),
+            "gt_frames": len(list((seq / "occupancy_gt").glob("*.npy"))),
+            "time_of_day": meta.get("time_of_day"),
+            "weather": (meta.get("weather") or {}).get("type"),
+        })
+    return {"sequences": seqs, "frames": sum(s["gt_frames"] for s in seqs), "bytes": du(root)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m oneocc_ref.recipe", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--oneocc", required=True, help="the oneocc binary")
+    ap.add_argument("--out", required=True, type=Path, help="dataset root")
+    ap.add_argument("--scale", choices=["small", "full"], default="full")
+    ap.add_argument("--only", action="append", choices=list(SPLITS), help="regenerate only these splits (repeatable)")
+    ap.add_argument("--drop-depth", action="store_true", help="delete depth/ after the GT (saves ~2 MB a frame)")
+    ap.add_argument("--dry-run", action="store_true", help="print the commands only")
+    args = ap.parse_args(argv)
+
+    looks = sim_has_looks(args.oneocc)
+    if not looks:
+        print("note: this oneocc sim has no --time/--weather; the default look quotas are used "
+              "(re-run `--only heldout` once it has them)", file=sys.stderr)
+    names = args.only or list(SPLITS)
+    args.out.mkdir(parents=True, exist_ok=True)
+    splits_file = args.out / "splits.json"
+    record = json.loads(splits_file.read_text()) if splits_file.exists() else {}
+    record.update({"preset": "h3o", "size": SIZE, "gt_res": GT_RES, "scale": args.scale})
+    record.setdefault("splits", {})
+    t_all = time.time()
+    for name in names:
+        seed, times, weathers, sizes = SPLITS[name]
+        cmds = split_commands(args.oneocc, args.out, name, args.scale, looks)
+        entry = {"seed": seed, "time": times, "weather": weathers, "looks_forced": looks,
+                 "sequences_requested": sizes[args.scale][0], "frames_per_sequence": sizes[args.scale][1],
+                 "commands": [" ".join(c) for c in cmds], "seconds": {}}
+        for cmd in cmds:
+            print("+ " + " ".join(cmd), flush=True)
+            if args.dry_run:
+                continue
+            if cmd[1] == "sim" and (args.out / name).exists():
+                shutil.rmtree(args.out / name)  # a stale split would mix old and new sequences
+            t0 = time.time()
+            subprocess.run(cmd, check=True)
+            entry["seconds"][cmd[1]] = round(time.time() - t0, 1)
+        if args.dry_run:
+            continue
+        if args.drop_depth:
+            for d in (args.out / name).glob("seq_*/depth"):
+                shutil.rmtree(d)
+        entry.update(describe_split(args.out / name))
+        record["splits"][name] = entry
+        print(f"{name}: {entry['frames']} frames in {len(entry['sequences'])} sequences, "
+              f"sim {entry['seconds'].get('sim')} s, gt {entry['seconds'].get('gt')} s, "
+              f"{entry['bytes'] / 2**20:.0f} MiB", flush=True)
+        splits_file.write_text(json.dumps(record, indent=2) + "\n")
+    if not args.dry_run:
+        print(f"recipe done in {time.time() - t_all:.0f} s; wrote {splits_file}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,499 @@
+"""Train the PyTorch reference on an H3O-layout dataset and score the Rust backend's predictions.
+
+    python -m oneocc_ref.train --config configs/tiny.json --data data/h3o-syn --out runs/tiny \\
+        --minutes 35 --batch 2 --lr 2e-3 [--resume] [--seed 0] [--threads 2] [--oneocc BIN]
+
+DATA holds `train/`, `val/` and (optionally) `heldout/` splits (`python -m oneocc_ref.recipe`).
+What it does, in order:
+- projection tables: `BIN tables --config FILE --out OUT/tables.safetensors` (once; `--tables`
+  to give a file);
+- class weights 1 / log(count + 0.001) from the training split's voxel counts (MonoScene);
+- AdamW with a one-cycle schedule (linear warm-up over the first 5%, cosine down to 1% of the
+  peak) driven by the run's progress, which is `step / total steps` with `--epochs` and
+  `elapsed / budget` with `--minutes` (so a time budget always ends at the low learning rate);
+- 360-degree-valid augmentation (mirror, quarter-turn yaw, colour jitter; `data.py`);
+- a progress bar with the loss, learning rate and ETA; OUT/ckpt.pt (model, optimizer, step,
+  epoch, position in the epoch, elapsed time, RNG) every `--ckpt-minutes` and at each epoch end;
+  `--resume` continues from it exactly where it stopped (same data order and augmentations);
+- after each epoch the val loss, IoU and mIoU in Python; the best (val mIoU) weights kept in
+  OUT/best.pt;
+- at the end: the best weights exported to OUT/weights.safetensors (`oneocc_ref.export`), and if
+  `BIN predict` exists, `BIN predict` on every val / heldout sequence with the CPU backend and
+  `BIN eval` over each split: OUT/metrics_{val,heldout}.json are the shipped code path's numbers.
+  Without `predict` the commands are printed (and written to OUT/eval_commands.sh) for later.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import data as D
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_BIN = REPO / "target" / "release" / "oneocc"
+
+
+# --- small utilities ----------------------------------------------------------------------
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def lr_factor(progress: float, warmup: float = 0.05, floor: float = 0.01) -> float:
+    """One-cycle: linear 0.04 -> 1 over `warmup`, then cosine 1 -> `floor`."""
+    p = min(max(progress, 0.0), 1.0)
+    if p < warmup:
+        return 0.04 + 0.96 * p / warmup
+    q = (p - warmup) / (1 - warmup)
+    return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * q))
+
+
+def fmt_time(s: float) -> str:
+    s = int(max(s, 0))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60:02d}:{s % 60:02d}"
+
+
+class Progress:
+    """A one-line progress bar on stderr (tqdm when installed)."""
+
+    def __init__(self, total: float, unit: str):
+        self.total, self.unit = total, unit
+        self.t0 = time.time()
+        self.last = 0.0
+        try:
+            from tqdm import tqdm  # noqa: F401
+            self.tqdm = tqdm(total=total, unit=unit, dynamic_ncols=True)
+        except ImportError:
+            self.tqdm = None
+        self.done = 0.0
+
+    def update(self, done: float, text: str, force: bool = False) -> None:
+        if self.tqdm is not None:
+            self.tqdm.n = min(done, self.total)
+            self.tqdm.set_postfix_str(text, refresh=True)
+            return
+        now = time.time()
+        if not force and now - self.last < 1.0:
+            return
+        self.last = now
+        frac = min(done / self.total, 1.0) if self.total else 1.0
+        el = now - self.t0
+        eta = el * (1 - frac) / frac if frac > 0 else float("nan")
+        bar = "#" * int(frac * 24) + "-" * (24 - int(frac * 24))
+        eta_s = fmt_time(eta) if math.isfinite(eta) else "--:--"
+        sys.stderr.write(f"\r[{bar}] {100 * frac:5.1f}% {text} | {fmt_time(el)} < {eta_s}   ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.tqdm is not None:
+            self.tqdm.close()
+        else:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def pct(v) -> str:
+    """A percentage for people; `-` where it is undefined."""
+    return "-" if v is None else f"{v:.2f}"
+
+
+def atomic_save(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def confusion(pred: torch.Tensor, target: torch.Tensor, n: int) -> torch.Tensor:
+    """n x n counts (rows = target), 255 ignored."""
+    keep = target != D.IGNORE
+    t, p = target[keep].long(), pred[keep].long()
+    return torch.bincount(t * n + p, minlength=n * n).reshape(n, n)
+
+
+def scores(cm: torch.Tensor) -> dict:
+    """P, R, IoU of occupied vs empty and per-class IoU / mIoU over classes 1.. (percent), as
+    `oneocc eval`: a class in neither prediction nor GT is undefined and left out of the mean."""
+    cm = cm.double()
+    occ_t, occ_p = cm[1:, :].sum(1), cm[:, 1:].sum(0)
+    tp = cm[1:, 1:].sum()
+    fp, fn = occ_p.sum() - tp, occ_t.sum() - tp
+    out = {"precision": 100 * float(tp / (tp + fp)) if tp + fp > 0 else None,
+           "recall": 100 * float(tp / (tp + fn)) if tp + fn > 0 else None,
+           "iou": 100 * float(tp / (tp + fp + fn)) if tp + fp + fn > 0 else None}
+    ious = []
+    for c in range(1, cm.shape[0]):
+        den = cm[c, :].sum() + cm[:, c].sum() - cm[c, c]
+        ious.append(100 * float(cm[c, c] / den) if den > 0 else None)
+    out["per_class_iou"] = ious
+    defined = [v for v in ious if v is not None]
+    out["miou"] = float(np.mean(defined)) if defined else None
+    return out
+
+
+# --- the model seam -----------------------------------------------------------------------
+
+class OneOccTask:
+    """The reference model and its losses behind three calls (the toy model of the tests
+    implements the same)."""
+
+    def __init__(self, cfg, tables, class_weights: torch.Tensor):
+        from .model import OneOcc
+        from . import losses
+        self.cfg, self.tables = cfg, tables
+        self.model = OneOcc(cfg, tables)
+        self.losses = losses
+        self.class_weights = class_weights
+
+    def loss(self, outputs, target) -> tuple[torch.Tensor, dict]:
+        out = self.losses.total_loss(outputs, target, self.class_weights, self.tables, self.cfg)
+        if isinstance(out, tuple):
+            total, parts = out
+        elif isinstance(out, dict):
+            total, parts = out["total"], out
+        else:
+            total, parts = out, {}
+        return total, {k: float(v) for k, v in parts.items() if k != "total" and torch.is_tensor(v) and v.numel() == 1}
+
+    @staticmethod
+    def logits(outputs) -> torch.Tensor:
+        """[B, C, X, Y, Z] logits of level 0."""
+        if torch.is_tensor(outputs):
+            return outputs
+        if isinstance(outputs, dict):
+            return outputs["logits"]
+        return outputs[0]
+
+
+def make_tables(args, cfg, out: Path):
+    from .tables import Tables
+    path = Path(args.tables) if args.tables else out / "tables.safetensors"
+    if not path.is_file():
+        cmd = [str(args.oneocc), "tables", "--config", str(args.config), "--out", str(path)]
+        print("+ " + " ".join(cmd), flush=True)
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f"error: `{' '.join(cmd)}` failed: {(r.stderr or r.stdout).strip()}")
+    t = Tables.load(path)
+    t.check(cfg)
+    return t, path
+
+
+# --- training -----------------------------------------------------------------------------
+
+def evaluate(task, ds, batch: int, n_classes: int) -> dict:
+    """Val loss and scores in Python (monitoring; the shipped numbers come from `oneocc eval`)."""
+    task.model.eval()
+    cm = torch.zeros(n_classes, n_classes, dtype=torch.long)
+    losses = []
+    dl = torch.utils.data.DataLoader(ds, batch_size=batch, shuffle=False, num_workers=0)
+    with torch.no_grad():
+        for x, y in dl:
+            out = task.model(x)
+            loss, _ = task.loss(out, y)
+            losses.append(float(loss) * len(x))
+            cm += confusion(task.logits(out).argmax(1), y, n_classes)
+    task.model.train()
+    s = scores(cm)
+    s["loss"] = float(np.sum(losses) / len(ds))
+    return s
+
+
+def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) -> dict:
+    """The loop. Returns the final state summary. Stops at `args.epochs` epochs, at
+    `args.minutes` of wall time, or after `args.max_steps` steps (tests)."""
+    model = task.model
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.wd)
+    steps_per_epoch = len(train_ds) // args.batch
+    if steps_per_epoch == 0:
+        raise SystemExit(f"error: the training split has {len(train_ds)} frames, fewer than --batch {args.batch}")
+    total_steps = steps_per_epoch * args.epochs if args.epochs else None
+    budget = args.minutes * 60 if args.minutes else None
+    state = {"step": 0, "epoch": 0, "pos": 0, "elapsed": 0.0, "best_miou": -1.0, "ema": None, "history": []}
+    ckpt_path = out / "ckpt.pt"
+    if args.resume and ckpt_path.is_file():
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        state = ck["state"]
+        torch.set_rng_state(ck["torch_rng"])
+        log(f"resumed from {ckpt_path}: step {state['step']}, epoch {state['epoch']} "
+            f"(+{state['pos']} batches), {fmt_time(state['elapsed'])} elapsed")
+    elif args.resume:
+        log(f"note: --resume but no {ckpt_path}; starting fresh")
+
+    def progress() -> float:
+        p = []
+        if total_steps:
+            p.append(state["step"] / total_steps)
+        if budget:
+            p.append(state["elapsed"] / budget)
+        return max(p) if p else 0.0
+
+    def checkpoint():
+        atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "state": state,
+                     "torch_rng": torch.get_rng_state(), "config": task.cfg_text, "args": vars(args)},
+                    ckpt_path)
+
+    def keep_best(s: dict) -> None:
+        if s["miou"] is not None and s["miou"] > state["best_miou"]:
+            state["best_miou"] = s["miou"]
+            atomic_save({"model": model.state_dict(), "state": dict(state), "val": s}, out / "best.pt")
+
+    bar = Progress(1.0, "run")
+    bar.t0 = time.time() - state["elapsed"]
+    t_start = time.time() - state["elapsed"]
+    last_ckpt = time.time()
+    model.train()
+    done = progress() >= 1.0 or (args.max_steps and state["step"] >= args.max_steps)
+    while not done:
+        train_ds.set_epoch(state["epoch"])
+        g = torch.Generator().manual_seed(args.seed * 1000003 + state["epoch"])
+        order = torch.randperm(len(train_ds), generator=g).tolist()
+        while state["pos"] < steps_per_epoch:
+            idx = order[state["pos"] * args.batch:(state["pos"] + 1) * args.batch]
+            items = [train_ds[i] for i in idx]
+            x = torch.stack([a for a, _ in items])
+            y = torch.stack([b for _, b in items])
+            for gparam in opt.param_groups:
+                gparam["lr"] = args.lr * lr_factor(progress())
+            out_ = model(x)
+            loss, parts = task.loss(out_, y)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if args.clip > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
+            opt.step()
+            state["step"] += 1
+            state["pos"] += 1
+            state["elapsed"] = time.time() - t_start
+            lv = float(loss.detach())
+            ema = lv if state.get("ema") is None else 0.95 * state["ema"] + 0.05 * lv
+            state["ema"] = ema
+            if state["step"] % args.log_every == 0:
+                state["history"].append({"step": state["step"], "elapsed": round(state["elapsed"], 1),
+                                         "loss": lv, "loss_ema": ema, **parts})
+            bar.update(progress(), f"ep {state['epoch']} step {state['step']} loss {lv:.3f} (ema {ema:.3f}) "
+                       f"lr {opt.param_groups[0]['lr']:.2e}")
+            if time.time() - last_ckpt > args.ckpt_minutes * 60:
+                checkpoint()
+                last_ckpt = time.time()
+            if progress() >= 1.0 or (args.max_steps and state["step"] >= args.max_steps):
+                done = True
+                break
+        if state["pos"] >= steps_per_epoch:
+            state["epoch"] += 1
+            state["pos"] = 0
+            bar.update(progress(), f"epoch {state['epoch']} done, validating", force=True)
+            if val_ds is not None and not args.no_val:
+                s = evaluate(task, val_ds, args.batch, n_classes)
+                state["history"].append({"step": state["step"], "epoch": state["epoch"],
+                                         "val_loss": s["loss"], "val_iou": s["iou"], "val_miou": s["miou"]})
+                bar.close()
+                log(f"epoch {state['epoch']}: step {state['step']}, train loss (ema) {state['ema']:.4f}, "
+                    f"val loss {s['loss']:.4f}, IoU {pct(s['iou'])}, mIoU {pct(s['miou'])} "
+                    f"[{fmt_time(state['elapsed'])}]")
+                bar = Progress(1.0, "run")
+                bar.t0 = time.time() - state["elapsed"]
+                keep_best(s)
+            checkpoint()
+            last_ckpt = time.time()
+            if total_steps and state["step"] >= total_steps:
+                done = True
+        state["elapsed"] = time.time() - t_start
+        if budget and state["elapsed"] >= budget:
+            done = True
+    bar.close()
+    if state["pos"] and val_ds is not None and not args.no_val:
+        # a budget that ends inside an epoch ends at the lowest learning rate: score those
+        # weights too, they are usually the best
+        s = evaluate(task, val_ds, args.batch, n_classes)
+        state["history"].append({"step": state["step"], "epoch": state["epoch"], "val_loss": s["loss"],
+                                 "val_iou": s["iou"], "val_miou": s["miou"], "final": True})
+        log(f"end (step {state['step']}): val loss {s['loss']:.4f}, IoU {pct(s['iou'])}, mIoU {pct(s['miou'])}")
+        keep_best(s)
+    checkpoint()
+    (out / "history.json").write_text(json.dumps(state["history"], indent=1) + "\n")
+    return state
+
+
+# --- the end: export and the Rust path ----------------------------------------------------
+
+def has_predict(oneocc: Path) -> bool:
+    try:
+        r = subprocess.run([str(oneocc), "predict", "--help"], capture_output=True, text=True)
+    except OSError:
+        return False
+    return r.returncode == 0
+
+
+def rust_eval(args, data: Path, out: Path, weights: Path, split: str, run: bool) -> list[list[str]]:
+    """`BIN predict` per sequence, then one `BIN eval` over the split (TP/FP/FN summed over
+    every frame, as the protocol says) through a folder of links named seq_xxxx_frame.npy."""
+    root = data / split
+    cmds = []
+    seqs = sorted(p for p in root.glob("seq_*") if (p / "occupancy_gt").is_dir())
+    for seq in seqs:
+        cmds.append([str(args.oneocc), "predict", "--config", str(args.config), "--weights", str(weights),
+                     "--er", str(seq / "panorama_rgb"), "--out", str(out / "pred" / split / seq.name),
+                     "--backend", args.backend])
+    link = out / "eval" / split
+    cmds.append([str(args.oneocc), "eval", "--pred", str(link / "pred"), "--gt", str(link / "gt"),
+                 "--classes", args.classes, "--json", str(out / f"metrics_{split}.json")])
+    if not run:
+        return cmds
+    for c in cmds[:-1]:
+        print("+ " + " ".join(c), flush=True)
+        subprocess.run(c, check=True)
+    if link.exists():
+        shutil.rmtree(link)
+    (link / "pred").mkdir(parents=True)
+    (link / "gt").mkdir(parents=True)
+    for seq in seqs:
+        for f in sorted((seq / "occupancy_gt").glob("*.npy")):
+            p = out / "pred" / split / seq.name / f.name
+            if not p.is_file():
+                raise SystemExit(f"error: {p}: `oneocc predict` wrote no volume for {f}")
+            os.symlink(p.resolve(), link / "pred" / f"{seq.name}_{f.name}")
+            os.symlink(f.resolve(), link / "gt" / f"{seq.name}_{f.name}")
+    print("+ " + " ".join(cmds[-1]), flush=True)
+    subprocess.run(cmds[-1], check=True)
+    return cmds
+
+
+def export_weights(task, best: Path, dst: Path) -> None:
+    from . import export
+    if not best.is_file():
+        raise SystemExit(f"error: {best}: no checkpoint to export")
+    task.model.load_state_dict(torch.load(best, map_location="cpu", weights_only=False)["model"])
+    task.model.eval()
+    export.export_weights(task.model, dst)
+
+
+# --- the command line ---------------------------------------------------------------------
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m oneocc_ref.train", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", required=True, type=Path)
+    ap.add_argument("--data", required=True, type=Path, help="dataset root with train/ val/ [heldout/]")
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--minutes", type=float, help="wall-clock budget (validation included)")
+    ap.add_argument("--epochs", type=int, help="epochs (with --minutes: whichever ends first)")
+    ap.add_argument("--batch", type=int, default=2)
+    ap.add_argument("--lr", type=float, default=2e-3, help="peak learning rate")
+    ap.add_argument("--wd", type=float, default=1e-4, help="AdamW weight decay")
+    ap.add_argument("--clip", type=float, default=5.0, help="gradient-norm clip (0: off)")
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--jitter", type=float, default=0.4, help="colour jitter strength (0: off)")
+    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--no-val", action="store_true", help="skip the per-epoch Python validation")
+    ap.add_argument("--ckpt-minutes", type=float, default=5.0)
+    ap.add_argument("--log-every", type=int, default=10, help="steps between history entries")
+    ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (0: no limit)")
+    ap.add_argument("--oneocc", type=Path, default=DEFAULT_BIN, help="the oneocc binary")
+    ap.add_argument("--tables", help="projection tables file (default: made with `oneocc tables`)")
+    ap.add_argument("--backend", default="cpu", help="backend for `oneocc predict`")
+    ap.add_argument("--eval-splits", default="val,heldout")
+    ap.add_argument("--skip-final", action="store_true", help="no export / Rust evaluation")
+    ap.add_argument("--final-only", action="store_true",
+                    help="no training: export OUT/best.pt (else OUT/ckpt.pt) and run the Rust evaluation")
+    args = ap.parse_args(argv)
+    if not args.minutes and not args.epochs and not args.final_only:
+        ap.error("give --minutes or --epochs")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from .config import load_config
+    torch.set_num_threads(args.threads)
+    seed_everything(args.seed)
+    cfg = load_config(args.config)
+    args.classes = cfg.classes
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(cfg.text)
+
+    train_ds = D.H3OSplit(args.data / "train", cfg, augment=not args.no_augment, jitter=args.jitter, seed=args.seed)
+    val_ds = D.H3OSplit(args.data / "val", cfg) if (args.data / "val").is_dir() else None
+    counts = D.class_counts(train_ds.labels, cfg.n_classes)
+    w = D.class_weights(counts)
+    (out / "class_weights.json").write_text(json.dumps({"counts": counts.tolist(), "weights": w.tolist()}) + "\n")
+    print(f"train {len(train_ds)} frames, val {len(val_ds) if val_ds else 0}; class weights "
+          + " ".join(f"{v:.3f}" for v in w), flush=True)
+
+    tables, _ = make_tables(args, cfg, out)
+    task = OneOccTask(cfg, tables, torch.from_numpy(w))
+    task.cfg_text = cfg.text
+    n_par = sum(p.numel() for p in task.model.parameters())
+    print(f"model {cfg.name}: {n_par / 1e6:.3f} M parameters; batch {args.batch}, lr {args.lr}, "
+          f"{args.threads} threads", flush=True)
+    if args.final_only:
+        best = out / "best.pt" if (out / "best.pt").is_file() else out / "ckpt.pt"
+        return final(args, task, cfg, out, best)
+    state = train(task, train_ds, val_ds, args, out, cfg.n_classes)
+    print(f"trained {state['step']} steps, {state['epoch']} epochs (+{state['pos']} batches) in "
+          f"{fmt_time(state['elapsed'])}; best val mIoU {state['best_miou']:.2f}", flush=True)
+    if args.skip_final:
+        return 0
+    best = out / "best.pt" if (out / "best.pt").is_file() else out / "ckpt.pt"
+    return final(args, task, cfg, out, best)
+
+
+def final(args, task, cfg, out: Path, best: Path) -> int:
+    """Export `best` and score it: PyTorch in-process and the Rust backend through the CLI."""
+    weights = out / "weights.safetensors"
+    export_weights(task, best, weights)
+    print(f"wrote {weights}", flush=True)
+    run = has_predict(args.oneocc)
+    splits = [s for s in args.eval_splits.split(",") if s and (args.data / s).is_dir()]
+    script = []
+    for split in splits:
+        # the PyTorch numbers beside the Rust ones (same weights), for the record
+        ds = D.H3OSplit(args.data / split, cfg)
+        s = evaluate(task, ds, args.batch, cfg.n_classes)
+        (out / f"metrics_{split}_torch.json").write_text(json.dumps(s, indent=2) + "\n")
+        print(f"{split} (PyTorch): IoU {pct(s['iou'])}, mIoU {pct(s['miou'])} over {len(ds)} frames", flush=True)
+        cmds = rust_eval(args, args.data, out, weights, split, run)
+        script += [" ".join(c) for c in cmds]
+        if run:
+            m = json.loads((out / f"metrics_{split}.json").read_text())
+            print(f"{split} (Rust {args.backend}, oneocc eval): IoU {pct(m['iou'])}, mIoU {pct(m['miou'])}", flush=True)
+    if not run:
+        (out / "eval_commands.sh").write_text("\n".join(script) + "\n")
+        print(f"`{args.oneocc} predict` does not exist yet: once it does, re-run this command with "
+              "--final-only (it links the volumes for a split-wide `oneocc eval`); it will run:", flush=True)
+        for c in script:
+            print("  " + c)
+    return 0
+
+
+def _passive_openmp() -> None:
+    """Re-runs this command with OMP_WAIT_POLICY=PASSIVE unless the variable is set. The
+    OpenMP runtime reads it when torch loads (the package imports torch before this module
+    runs), so it has to be in the environment of a new process. On a 2-core machine shared
+    with compilers, spinning OpenMP threads made a tiny training step 6x slower (19.3 s vs
+    3.1 s per batch of 2, load average 6)."""
+    if "OMP_WAIT_POLICY" not in os.environ:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+        os.execv(sys.executable, [sys.executable, "-m", "oneocc_ref.train", *sys.argv[1:]])
+
+
+if __name__ == "__main__":
+    _passive_openmp()
+    sys.exit(main())

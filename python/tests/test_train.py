@@ -1,0 +1,261 @@
+"""Tests of the training side: augmentation geometry, class weights, resume.
+
+    /tmp/venv-torch/bin/python python/tests/test_train.py      # plain asserts
+    pytest python/tests/test_train.py                          # or under pytest
+
+The geometry is SPEC section 2: ER column c looks at azimuth 2 pi (c + 0.5) / W - pi, azimuth
+grows to the RIGHT of forward; the grid is X forward, Y left (phi = atan2(y, x) = -azimuth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from oneocc_ref import data as D  # noqa: E402
+from oneocc_ref import train as T  # noqa: E402
+
+LO, VOX = -12.8, 0.4  # the default grid: 64 x 64 in XY
+
+
+def column_of(i: int, j: int, n: int, width: int) -> int:
+    """The ER column that sees the centroid of voxel (i, j) of an n x n grid over [LO, -LO]."""
+    x, y = LO + VOX * (i + 0.5), LO + VOX * (j + 0.5)
+    az = -math.atan2(y, x)
+    return int(math.floor((az + math.pi) / (2 * math.pi) * width)) % width
+
+
+def one_voxel_scene(width=384, height=192, n=64, nz=8):
+    """A volume with one voxel straight ahead-left (x = 6.2, y = 2.2 m) and an image whose
+    only non-zero column is the one that sees it."""
+    lab = np.zeros((n, n, nz), np.uint8)
+    i, j, k = 47, 37, 4  # centroid (6.2, 2.2, -0.2): ahead (x > 0) and left (y > 0)
+    lab[i, j, k] = 3
+    img = np.zeros((height, width, 3), np.uint8)
+    c = column_of(i, j, n, width)
+    img[:, c] = 255
+    assert c < width // 2, "ahead-left is left of the forward column"
+    return img, lab
+
+
+def occupied(lab):
+    ijk = np.argwhere(lab > 0)
+    assert len(ijk) == 1
+    return tuple(int(v) for v in ijk[0])
+
+
+def bright_column(img):
+    cols = np.nonzero(img[0, :, 0])[0]
+    assert len(cols) == 1
+    return int(cols[0])
+
+
+def test_mirror_maps_voxel_and_column():
+    img, lab = one_voxel_scene()
+    W, n = img.shape[1], lab.shape[0]
+    i, j, k = occupied(lab)
+    c = bright_column(img)
+    mi, ml = D.mirror(img, lab)
+    i2, j2, k2 = occupied(ml)
+    # y -> -y: same x and z, mirrored Y index; the column mirrors about the forward boundary
+    assert (i2, j2, k2) == (i, n - 1 - j, k)
+    assert bright_column(mi) == W - 1 - c
+    assert column_of(i2, j2, n, W) == bright_column(mi)  # image and volume agree
+    assert bright_column(mi) >= W // 2  # now ahead-right
+    assert ml[i2, j2, k2] == 3
+
+
+def test_yaw90_maps_voxel_and_column():
+    img, lab = one_voxel_scene()
+    W, n = img.shape[1], lab.shape[0]
+    i, j, k = occupied(lab)
+    x, y = LO + VOX * (i + 0.5), LO + VOX * (j + 0.5)
+    for q in (1, 2, 3):
+        ri, rl = D.yaw90(img, lab, q)
+        i2, j2, k2 = occupied(rl)
+        assert k2 == k and rl[i2, j2, k2] == 3
+        # content moves q quarter turns to the right: the grid turns by -q * 90 deg about Z
+        a = -q * math.pi / 2
+        xe, ye = x * math.cos(a) - y * math.sin(a), x * math.sin(a) + y * math.cos(a)
+        assert abs(LO + VOX * (i2 + 0.5) - xe) < 1e-9 and abs(LO + VOX * (j2 + 0.5) - ye) < 1e-9, (q, i2, j2, xe, ye)
+        assert bright_column(ri) == (bright_column(img) + q * W // 4) % W
+        assert column_of(i2, j2, n, W) == bright_column(ri), q
+    # q = 1 by hand: ahead-left (6.2, 2.2) -> (2.2, -6.2), i.e. right and a little ahead
+    _, rl = D.yaw90(img, lab, 1)
+    i2, j2, _ = occupied(rl)
+    assert (round(LO + VOX * (i2 + 0.5), 6), round(LO + VOX * (j2 + 0.5), 6)) == (2.2, -6.2)
+    # four quarter turns and two mirrors are the identity
+    ri, rl = img, lab
+    for _ in range(4):
+        ri, rl = D.yaw90(ri, rl, 1)
+    assert np.array_equal(ri, img) and np.array_equal(rl, lab)
+    mi, ml = D.mirror(*D.mirror(img, lab))
+    assert np.array_equal(mi, img) and np.array_equal(ml, lab)
+
+
+def test_class_weight_formula():
+    counts = np.array([100000.0, 1000.0, 0.0, 10.0, 1.0])
+    w = D.class_weights(counts)
+    for c in (0, 1, 3):
+        assert abs(w[c] - 1.0 / math.log(counts[c] + 0.001)) < 1e-6
+    assert abs(w[0] - 1 / math.log(100000.001)) < 1e-7  # 0.0868589
+    assert abs(w[3] - 1 / math.log(10.001)) < 1e-6      # 0.434273
+    # absent (and singleton) classes: counts clamped to 2, a finite positive weight
+    assert abs(w[2] - 1 / math.log(2.001)) < 1e-6 and w[2] == w[4] == w.max()
+    assert (w > 0).all()
+    try:  # one formula on both sides
+        from oneocc_ref.losses import class_weights_from_counts
+        assert np.allclose(class_weights_from_counts(counts).numpy(), w)
+    except ImportError:
+        pass
+    lab = np.array([[0, 0, 1], [255, 3, 3]], np.uint8)
+    assert D.class_counts(lab, 4).tolist() == [2, 1, 0, 2]
+
+
+def test_scores_match_the_eval_definitions():
+    # rows = GT: 0 empty, 1, 2; a class in neither is undefined and left out of the mean
+    cm = torch.tensor([[5, 1, 0, 0], [2, 3, 1, 0], [0, 0, 4, 0], [0, 0, 0, 0]])
+    s = T.scores(cm)
+    tp, fp, fn = 3 + 1 + 4, 1, 2
+    assert abs(s["iou"] - 100 * tp / (tp + fp + fn)) < 1e-9
+    assert abs(s["per_class_iou"][0] - 100 * 3 / (6 + 4 - 3)) < 1e-9
+    assert abs(s["per_class_iou"][1] - 100 * 4 / (4 + 5 - 4)) < 1e-9
+    assert s["per_class_iou"][2] is None
+    assert abs(s["miou"] - (s["per_class_iou"][0] + s["per_class_iou"][1]) / 2) < 1e-9
+
+
+def test_lr_schedule():
+    assert abs(T.lr_factor(0.0) - 0.04) < 1e-12
+    assert abs(T.lr_factor(0.05) - 1.0) < 1e-12
+    assert abs(T.lr_factor(1.0) - 0.01) < 1e-12
+    vals = [T.lr_factor(p / 100) for p in range(5, 101)]
+    assert all(a >= b for a, b in zip(vals, vals[1:]))
+
+
+# --- resume --------------------------------------------------------------------------------
+
+TOY_CFG = {"er": {"width": 32, "height": 16, "elevation_deg": [-90.0, 90.0]},
+           "grid": {"min": [-1.6, -1.6, -0.4], "max": [1.6, 1.6, 0.4], "voxel": 0.4, "levels": 3}}
+
+
+def make_split(root: Path, seqs=2, frames=3, seed=0):
+    from PIL import Image
+    rng = np.random.default_rng(seed)
+    for s in range(seqs):
+        d = root / f"seq_{s:04d}"
+        (d / "panorama_rgb").mkdir(parents=True)
+        (d / "occupancy_gt").mkdir()
+        for f in range(frames):
+            Image.fromarray(rng.integers(0, 255, (32, 64, 3), dtype=np.uint8)).save(d / "panorama_rgb" / f"{f:06d}.png")
+            np.save(d / "occupancy_gt" / f"{f:06d}.npy", rng.integers(0, 4, (8, 8, 2)).astype(np.uint8))
+
+
+class ToyTask:
+    """The OneOccTask seam over a tiny conv net: image -> [B, 4, 8, 8, 2] logits."""
+
+    def __init__(self):
+        torch.manual_seed(0)
+        self.model = torch.nn.Sequential(torch.nn.Conv2d(3, 8, 3, padding=1), torch.nn.AdaptiveAvgPool2d((8, 8)),
+                                         torch.nn.Conv2d(8, 8, 1))
+        self.cfg_text = json.dumps(TOY_CFG)
+
+    def loss(self, out, y):
+        lg = self.logits(out)
+        return torch.nn.functional.cross_entropy(lg, y, ignore_index=255), {}
+
+    @staticmethod
+    def logits(out):
+        if isinstance(out, dict):
+            return out["logits"]
+        b = out.shape[0]
+        return out.reshape(b, 4, 2, 8, 8).permute(0, 1, 3, 4, 2)
+
+
+def toy_args(out: Path, **kw):
+    a = dict(epochs=3, minutes=None, batch=2, lr=1e-2, wd=1e-4, clip=5.0, resume=False, seed=3, ckpt_minutes=100.0,
+             log_every=1, max_steps=0, no_val=False)
+    a.update(kw)
+    return argparse.Namespace(**a)
+
+
+def test_resume_continues_from_the_saved_step():
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        make_split(tmp / "train", seqs=2, frames=4)
+        make_split(tmp / "val", seqs=1, frames=2, seed=1)
+        quiet = lambda *a, **k: None  # noqa: E731
+        tr = D.H3OSplit(tmp / "train", TOY_CFG, augment=True, seed=3, verbose=False)
+        va = D.H3OSplit(tmp / "val", TOY_CFG, verbose=False)
+        assert len(tr) == 8 and tr.images.shape == (8, 16, 32, 3) and (tmp / "train" / ".cache_32x16").is_dir()
+
+        # straight through: 3 epochs x 4 steps
+        a = ToyTask()
+        (tmp / "a").mkdir()
+        sa = T.train(a, tr, va, toy_args(tmp / "a"), tmp / "a", 4, log=quiet)
+        assert sa["step"] == 12 and sa["epoch"] == 3
+
+        # stopped after 6 steps (mid epoch 1), then resumed in a fresh process-like state
+        b = ToyTask()
+        (tmp / "b").mkdir()
+        sb = T.train(b, tr, va, toy_args(tmp / "b", max_steps=6), tmp / "b", 4, log=quiet)
+        assert sb["step"] == 6 and sb["epoch"] == 1 and sb["pos"] == 2
+        ck = torch.load(tmp / "b" / "ckpt.pt", weights_only=False)
+        assert ck["state"]["step"] == 6 and "optimizer" in ck
+        c = ToyTask()  # new weights: everything must come from the checkpoint
+        seen = []
+        sc = T.train(c, tr, va, toy_args(tmp / "b", resume=True), tmp / "b", 4, log=seen.append)
+        assert any("resumed" in m and "step 6" in m for m in seen), seen
+        assert sc["step"] == 12 and sc["epoch"] == 3
+        steps = [h["step"] for h in sc["history"] if "loss" in h]
+        assert steps == list(range(1, 13)), steps
+        for (ka, va_), (kc, vc) in zip(a.model.state_dict().items(), c.model.state_dict().items()):
+            assert ka == kc and torch.allclose(va_, vc, atol=1e-6), ka
+        assert (tmp / "b" / "best.pt").is_file()
+
+
+def test_augmentations_agree_with_rendered_data():
+    """On a rendered sequence (if the recipe's dataset is there): GT voxels project onto pixels
+    of their own class as often after mirror / yaw of both image and volume as before, and much
+    less often when only the image is transformed."""
+    seq = Path(__file__).resolve().parents[2] / "data" / "h3o-syn" / "train" / "seq_0000"
+    if not (seq / "depth").is_dir():
+        print("  (skipped: no data/h3o-syn/train/seq_0000/depth)")
+        return
+    from PIL import Image
+
+    def agree(sem, depth, lab):
+        H, W = sem.shape
+        i, j, k = np.nonzero((lab > 0) & (lab < 255))
+        x, y, z = LO + VOX * (i + 0.5), LO + VOX * (j + 0.5), -2.0 + VOX * (k + 0.5)
+        c = np.floor((-np.arctan2(y, x) + np.pi) / (2 * np.pi) * W).astype(int) % W
+        r = np.clip(np.floor((np.pi / 2 - np.arctan2(z, np.hypot(x, y))) / np.pi * H).astype(int), 0, H - 1)
+        vis = np.abs(depth[r, c] - np.sqrt(x * x + y * y + z * z)) < 0.35
+        return float((sem[r, c][vis] == lab[i, j, k][vis]).mean())
+
+    f = "000010"
+    sem = np.asarray(Image.open(seq / "semantic" / f"{f}.png")).astype(np.float32)
+    S = np.stack([sem, np.load(seq / "depth" / f"{f}.npy").astype(np.float32)], -1)
+    lab = np.load(seq / "occupancy_gt" / f"{f}.npy")
+    base = agree(S[..., 0], S[..., 1], lab)
+    assert base > 0.9, base
+    for s, l in [D.mirror(S, lab)] + [D.yaw90(S, lab, q) for q in (1, 2, 3)]:
+        assert abs(agree(s[..., 0], s[..., 1], l) - base) < 0.01
+    s, _ = D.mirror(S, lab)
+    assert agree(s[..., 0], s[..., 1], lab) < base - 0.2
+    s, _ = D.yaw90(S, lab, 1)
+    assert agree(s[..., 0], s[..., 1], np.rot90(lab, 1, axes=(0, 1))) < base - 0.2
+
+
+if __name__ == "__main__":
+    for name, fn in list(globals().items()):
+        if name.startswith("test_") and callable(fn):
+            fn()
+            print(f"ok {name}")
