@@ -285,18 +285,18 @@ pub fn run(args: &PredictArgs) -> Result<()> {
         ocam::write_atomic(&f.out, &voxel::npy::write_label_volume(&volume))
             .with_context(|| format!("{}: cannot write", f.out.display()))?;
         if let Some(png) = &f.png {
-            let pano = match &er_img {
-                Some(img) => img.clone(),
-                None => raw_img.clone().expect("one view"),
+            // The voxels are projected onto the ER panorama; a raw-only set-up shows the map.
+            let pic = match &er_img {
+                Some(pano) => prediction_picture(
+                    pano,
+                    &volume,
+                    &grid,
+                    &er_model,
+                    config.classes.set(),
+                    "PREDICTION",
+                ),
+                None => crate::picture::bev(&volume, &grid, config.classes.set().palette),
             };
-            let pic = prediction_picture(
-                &pano,
-                &volume,
-                &grid,
-                &er_model,
-                config.classes.set(),
-                "PREDICTION",
-            );
             write_png(png, &pic)?;
         }
         progress.tick();

@@ -56,7 +56,10 @@ pub fn random_input(n: usize, seed: u64) -> Vec<f32> {
     (0..n).map(|_| 2.0 * rng.next_signed() as f32).collect()
 }
 
-#[allow(unused_imports, reason = "each test binary uses its own subset of the helpers")]
+#[allow(
+    unused_imports,
+    reason = "each test binary uses its own subset of the helpers"
+)]
 pub use model::golden::max_rel;
 
 /// Fraction of voxels whose labels agree, counting as agreeing the voxels whose two best
