@@ -12,6 +12,21 @@ pub fn load_calib(path: &Path) -> Result<OcamModel> {
     Ok(OcamModel::load(path)?)
 }
 
+/// The raw camera of `--calib FILE [--annulus R_IN,R_OUT]`, if a calibration is given.
+pub fn raw_camera(
+    calib: Option<&Path>,
+    annulus: Option<[f64; 2]>,
+) -> Result<Option<model::RawCamera>> {
+    calib
+        .map(|path| {
+            Ok(model::RawCamera {
+                model: load_calib(path)?,
+                annulus,
+            })
+        })
+        .transpose()
+}
+
 /// Reads a PNG (or any format `image` decodes) as RGB8.
 pub fn read_rgb(path: &Path) -> Result<RgbImage> {
     let img = image::ImageReader::open(path)

@@ -5,13 +5,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use model::{ModelConfig, ProjectionKind, RawCamera, StageTimes, Tables, ViewName};
+use model::{ModelConfig, ProjectionKind, StageTimes, Tables, ViewName};
 use voxel::LabelVolume;
 
 use crate::infer::{
     AnyNet, BackendArg, fit_image, input_of, load_config, load_weights, median_times,
 };
-use crate::io::{load_calib, read_rgb, write_png};
+use crate::io::{raw_camera, read_rgb, write_png};
 use crate::picture::prediction_picture;
 use crate::progress::Progress;
 use crate::unwarp_cmd::parse_list;
@@ -189,13 +189,7 @@ pub fn run(args: &PredictArgs) -> Result<()> {
     let config = load_config(args.config.as_deref())?;
     let frames = frames(args, &config)?;
     let weights = load_weights(args.weights.as_deref(), &config)?;
-    let raw_camera = match &args.calib {
-        Some(path) => Some(RawCamera {
-            model: load_calib(path)?,
-            annulus: args.annulus,
-        }),
-        None => None,
-    };
+    let raw_camera = raw_camera(args.calib.as_deref(), args.annulus)?;
     if raw_camera.is_some()
         && !matches!(
             config.projection,

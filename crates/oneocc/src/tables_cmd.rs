@@ -5,9 +5,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use model::{ModelConfig, RawCamera, Tables};
+use model::{ModelConfig, Tables};
 
-use crate::io::load_calib;
+use crate::io::raw_camera;
 use crate::unwarp_cmd::parse_list;
 
 #[derive(Args, Debug)]
@@ -28,13 +28,7 @@ pub struct TablesArgs {
 
 pub fn run(args: &TablesArgs) -> Result<()> {
     let config = ModelConfig::from_arg(&args.config)?;
-    let raw = match &args.calib {
-        Some(path) => Some(RawCamera {
-            model: load_calib(path)?,
-            annulus: args.annulus,
-        }),
-        None => None,
-    };
+    let raw = raw_camera(args.calib.as_deref(), args.annulus)?;
     let tables = Tables::build(&config, raw.as_ref()).with_context(|| match &args.calib {
         Some(p) => format!("config {}, calibration {}", config.name, p.display()),
         None => format!("config {}", config.name),
