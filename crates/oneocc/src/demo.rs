@@ -14,14 +14,14 @@ use model::{StageTimes, Tables, ViewName};
 use sim::gt_h3o::{H3oGtConfig, Resolution, load_sequence, reference_volumes};
 use sim::sequence::{SimOptions, sequence_seed, write_h3o_sequence};
 use sim::{LookChoices, Preset, SceneConfig, TimeOfDay, Weather, World};
+use voxel::LabelVolume;
 use voxel::metrics::Confusion;
-use voxel::{LabelVolume, npy};
 
 use crate::eval_cmd::scores_table;
 use crate::infer::{
     AnyNet, BackendArg, fit_image, input_of, load_config, load_weights, median_times,
 };
-use crate::io::{read_rgb, write_png};
+use crate::io::{read_rgb, write_png, write_volume};
 use crate::picture::prediction_picture;
 use crate::predict_cmd::equirect_of;
 use crate::progress::Progress;
@@ -180,11 +180,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let mut gts = gts.into_inner().expect("lock");
     gts.sort_by_key(|(f, _)| *f);
     let gt_dir = seq_dir.join("occupancy_gt");
+    std::fs::create_dir_all(&gt_dir)
+        .with_context(|| format!("{}: cannot create folder", gt_dir.display()))?;
     for (f, v) in &gts {
-        let path = gt_dir.join(format!("{f:06}.npy"));
-        std::fs::create_dir_all(&gt_dir)?;
-        ocam::write_atomic(&path, &npy::write_label_volume(v))
-            .with_context(|| format!("{}: cannot write", path.display()))?;
+        write_volume(&gt_dir.join(format!("{f:06}.npy")), v)?;
     }
     eprintln!(
         "demo: ground truth of {} frames (T = {}) in {:.1} s",
@@ -217,9 +216,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         cpu_times.push(t);
         let volume = LabelVolume::from_vec(grid.dims(), labels.clone()).context("output size")?;
         confusion.add(volume.as_slice(), gt.as_slice(), None)?;
-        let path = pred_dir.join(format!("{f:06}.npy"));
-        ocam::write_atomic(&path, &npy::write_label_volume(&volume))
-            .with_context(|| format!("{}: cannot write", path.display()))?;
+        write_volume(&pred_dir.join(format!("{f:06}.npy")), &volume)?;
         let pic = stack(
             &prediction_picture(&pano, &volume, &grid, &er_model, class_set, "PREDICTION"),
             &prediction_picture(&pano, gt, &grid, &er_model, class_set, "GROUND TRUTH"),

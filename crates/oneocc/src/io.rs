@@ -27,6 +27,12 @@ pub fn raw_camera(
         .transpose()
 }
 
+/// Writes a label volume as `.npy` atomically.
+pub fn write_volume(path: &Path, volume: &voxel::LabelVolume) -> Result<()> {
+    ocam::write_atomic(path, &voxel::npy::write_label_volume(volume))
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
 /// Reads a PNG (or any format `image` decodes) as RGB8.
 pub fn read_rgb(path: &Path) -> Result<RgbImage> {
     let img = image::ImageReader::open(path)

@@ -11,7 +11,7 @@ use voxel::LabelVolume;
 use crate::infer::{
     AnyNet, BackendArg, fit_image, input_of, load_config, load_weights, median_times,
 };
-use crate::io::{raw_camera, read_rgb, write_png};
+use crate::io::{raw_camera, read_rgb, write_png, write_volume};
 use crate::picture::prediction_picture;
 use crate::progress::Progress;
 use crate::unwarp_cmd::parse_list;
@@ -240,24 +240,15 @@ pub fn run(args: &PredictArgs) -> Result<()> {
     let mut times: Vec<StageTimes> = Vec::new();
     let mut progress = Progress::new("predict", frames.len());
     for (n, f) in frames.iter().enumerate() {
-        let er_img = match &f.er {
-            Some(p) => Some(fit_image(
-                read_rgb(p)?,
-                config.image_size(ViewName::Er).expect("er"),
-                p,
-                &mut warned[0],
-            )),
-            None => None,
-        };
-        let raw_img = match &f.raw {
-            Some(p) => Some(fit_image(
-                read_rgb(p)?,
-                config.image_size(ViewName::Raw).expect("raw"),
-                p,
-                &mut warned[1],
-            )),
-            None => None,
-        };
+        let mut load =
+            |path: &Option<PathBuf>, view: ViewName| -> Result<Option<image::RgbImage>> {
+                let Some(p) = path else { return Ok(None) };
+                let size = config.image_size(view).expect("a view of the config");
+                let warned = &mut warned[usize::from(view == ViewName::Raw)];
+                Ok(Some(fit_image(read_rgb(p)?, size, p, warned)))
+            };
+        let er_img = load(&f.er, ViewName::Er)?;
+        let raw_img = load(&f.raw, ViewName::Raw)?;
         if let Some(noise) = &noise {
             let id = frame_id(f.er.as_ref().or(f.raw.as_ref()), n);
             let t = noisy_tables(&tables, noise, id, &config.scales)?;
@@ -276,8 +267,7 @@ pub fn run(args: &PredictArgs) -> Result<()> {
             net.run(&er_in, raw_in.as_deref())?
         };
         let volume = LabelVolume::from_vec(dims, labels).context("network output size")?;
-        ocam::write_atomic(&f.out, &voxel::npy::write_label_volume(&volume))
-            .with_context(|| format!("{}: cannot write", f.out.display()))?;
+        write_volume(&f.out, &volume)?;
         if let Some(png) = &f.png {
             // The voxels are projected onto the ER panorama; a raw-only set-up shows the map.
             let pic = match &er_img {
