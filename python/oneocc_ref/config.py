@@ -145,10 +145,11 @@ class Config:
 
     # ---- validation ---------------------------------------------------------------------
     def _validate(self) -> None:
-        d = _keys(self.raw, "config", {
+        # `exposure` is the one optional key (configs written before it mean "fixed").
+        d = _keys({"exposure": "fixed", **self.raw}, "config", {
             "name", "classes", "er", "raw", "raw_mount", "grid", "polar", "encoder", "features",
             "gn_groups", "scales", "sampling", "fusion", "gdc", "grid_type", "projection",
-            "decoder3d", "amoe", "aux_heads"})
+            "decoder3d", "amoe", "aux_heads", "exposure"})
         if not isinstance(d["name"], str):
             raise ConfigError("name: expected a string")
         self.name: str = d["name"]
@@ -244,6 +245,7 @@ class Config:
             if self.amoe.spatial_kernel % 2 == 0:
                 raise ConfigError("amoe.spatial_kernel: must be odd")
         self.aux_heads = _bool(d["aux_heads"], "aux_heads")
+        self.exposure: str = _choice(d["exposure"], "exposure", ("fixed", "auto"))
 
         for v in self.views:
             w, h = self.view_size(v)

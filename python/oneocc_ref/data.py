@@ -4,7 +4,7 @@ A split is a folder of `seq_%04d/` sequences (README "H3O layout"). Every frame 
 ground-truth volume `occupancy_gt/%06d.npy` (u8 [X, Y, Z], 0 empty, 255 ignored) is a sample;
 its input is `panorama_rgb/%06d.png` resized to the config's `er` size with PIL's BILINEAR
 filter (a triangle filter, antialiased when shrinking, as the Rust side's image-rs Triangle) and
-normalised with the ImageNet mean / std of docs/network.md section 2.
+normalised as docs/network.md section 2 says (the config's exposure, then the ImageNet mean / std).
 
 The resized RGB8 images and the labels are cached once per split and size under
 `SPLIT/.cache_{W}x{H}/` (`images.npy` u8 [N, H, W, 3], `labels.npy` u8 [N, X, Y, Z],
@@ -62,9 +62,34 @@ def load_image(path: Path, width: int, height: int) -> np.ndarray:
         return np.asarray(im, dtype=np.uint8).copy()
 
 
-def normalise(rgb: np.ndarray) -> np.ndarray:
-    """RGB8 [..., H, W, 3] -> float32 [..., 3, H, W], (rgb / 255 - mean) / std."""
-    x = (rgb.astype(np.float32) / 255.0 - MEAN) / STD
+#: The mean luma (of 255) that the `auto` exposure scales an image to, and the gain's range
+#: (docs/network.md section 2; `model::AUTO_EXPOSURE_TARGET` / `AUTO_EXPOSURE_GAIN_RANGE`).
+AUTO_EXPOSURE_TARGET = 110.0
+AUTO_EXPOSURE_GAIN_RANGE = (0.5, 16.0)
+
+
+def exposure_gain(rgb: np.ndarray) -> np.float32:
+    """The auto-exposure gain of one RGB8 image [H, W, 3]: g = clamp(T / max(m, 1), lo, hi),
+    m the mean BT.601 luma 0.299 R + 0.587 G + 0.114 B (integer channel sums, then f64, the
+    Rust `model::exposure_gain` operation for operation); 1 for an empty image."""
+    px = np.asarray(rgb).reshape(-1, 3)
+    if px.shape[0] == 0:
+        return np.float32(1.0)
+    s = px.sum(axis=0, dtype=np.uint64)
+    luma = (0.299 * float(s[0]) + 0.587 * float(s[1]) + 0.114 * float(s[2])) / px.shape[0]
+    lo, hi = AUTO_EXPOSURE_GAIN_RANGE
+    return np.float32(min(max(AUTO_EXPOSURE_TARGET / max(luma, 1.0), lo), hi))
+
+
+def normalise(rgb: np.ndarray, exposure: str = "fixed") -> np.ndarray:
+    """RGB8 [H, W, 3] -> float32 [3, H, W], (min(g rgb, 255) / 255 - mean) / std with g = 1
+    (`fixed`) or `exposure_gain(rgb)` (`auto`), docs/network.md section 2."""
+    x = np.asarray(rgb).astype(np.float32)
+    if exposure == "auto":
+        x = np.minimum(x * exposure_gain(rgb), np.float32(255.0))
+    elif exposure != "fixed":
+        raise ValueError(f"exposure must be fixed or auto, got {exposure!r}")
+    x = (x / np.float32(255.0) - MEAN) / STD
     return np.moveaxis(x, -1, -3).copy()
 
 
@@ -83,7 +108,8 @@ def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Pa
             pass
     cache.mkdir(exist_ok=True)
     shape = np.load(root / frames[0][0] / "occupancy_gt" / (frames[0][1] + ".npy"), mmap_mode="r").shape
-    tmp_i, tmp_l = cache / "images.npy.tmp", cache / "labels.npy.tmp"
+    # per-process temporaries: two runs building the same cache at once both finish
+    tmp_i, tmp_l = cache / f"images.{os.getpid()}.tmp", cache / f"labels.{os.getpid()}.tmp"
     images = np.lib.format.open_memmap(tmp_i, mode="w+", dtype=np.uint8, shape=(len(frames), height, width, 3))
     labels = np.lib.format.open_memmap(tmp_l, mode="w+", dtype=np.uint8, shape=(len(frames), *shape))
     for n, (s, f) in enumerate(frames):
@@ -163,6 +189,26 @@ def color_jitter(rgb: np.ndarray, rng: np.random.Generator, strength: float) -> 
     return x
 
 
+def low_light(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A darker, hazier, noisier exposure of an RGB image (float32 [H, W, 3] in 0..255 ->
+    RGB8): scene light times s, log-uniform in [0.03, 0.5]; with probability 1/2 a uniform
+    haze toward a dark grey c ~ U(0, 40) with weight U(0, 0.6); with probability 1/3 bright
+    streak pixels (a fraction U(0, 0.03) set to 0.6 v + 90 s); Gaussian sensor noise with
+    sigma ~ U(0.5, 3); rounded to 8 bits, as a camera would quantise it. Geometry is
+    untouched."""
+    s = float(np.exp(rng.uniform(np.log(0.03), np.log(0.5))))
+    x = x * np.float32(s)
+    if rng.random() < 0.5:
+        h = np.float32(rng.uniform(0.0, 0.6))
+        c = np.float32(rng.uniform(0.0, 40.0))
+        x = (1 - h) * x + h * c
+    if rng.random() < 1 / 3:
+        streak = rng.random(x.shape[:2]) < rng.uniform(0.0, 0.03)
+        x[streak] = x[streak] * np.float32(0.6) + np.float32(90.0 * s)
+    x = x + rng.normal(0.0, rng.uniform(0.5, 3.0), x.shape).astype(np.float32)
+    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+
+
 def geometry_ok(cfg: dict, width: int) -> bool:
     """The exactness conditions of mirror / yaw90 for a config's grid and ER image."""
     cfg = getattr(cfg, "raw", cfg)
@@ -176,8 +222,10 @@ class H3OSplit(torch.utils.data.Dataset):
     """One split: (image float32 [3, H, W], labels int64 [X, Y, Z]) per GT frame."""
 
     def __init__(self, root: Path, cfg: dict, augment: bool = False, jitter: float = 0.4,
-                 seed: int = 0, verbose: bool = True):
+                 seed: int = 0, verbose: bool = True, low_light: float = 0.0):
         cfg = getattr(cfg, "raw", cfg)  # a config.Config or its plain dict
+        self.exposure = cfg.get("exposure", "fixed")
+        self.low_light = low_light
         self.root = Path(root)
         self.width, self.height = int(cfg["er"]["width"]), int(cfg["er"]["height"])
         cache = build_cache(self.root, self.width, self.height, verbose)
@@ -205,8 +253,10 @@ class H3OSplit(torch.utils.data.Dataset):
                 rgb, lab = mirror(rgb, lab)
             rgb, lab = yaw90(rgb, lab, int(rng.integers(4)))
             x = color_jitter(rgb, rng, self.jitter)
-            x = ((x / 255.0 - MEAN) / STD).transpose(2, 0, 1)
-        else:
-            x = normalise(rgb)
+            if rng.random() < self.low_light:
+                rgb = low_light(x, rng)
+            else:
+                rgb = np.clip(np.rint(x), 0, 255).astype(np.uint8)
+        x = normalise(rgb, self.exposure)
         return (torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),
                 torch.from_numpy(np.ascontiguousarray(lab).astype(np.int64)))

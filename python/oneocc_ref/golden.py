@@ -222,8 +222,8 @@ def build(name: str, cfg_dict: dict, out: Path, oneocc: str, seed: int, calib: P
         s = seed + attempt
         torch.manual_seed(s)
         rgb = {v: random_image(*cfg.view_size(v), seed=s * 10 + k) for k, v in enumerate(cfg.views)}
-        images = {v: normalise(x) for v, x in rgb.items()}
-        calib_imgs = {v: torch.cat([x, normalise(random_image(*cfg.view_size(v), seed=s * 10 + 5 + k))])
+        images = {v: normalise(x, cfg.exposure) for v, x in rgb.items()}
+        calib_imgs = {v: torch.cat([x, normalise(random_image(*cfg.view_size(v), seed=s * 10 + 5 + k), cfg.exposure)])
                       for k, (v, x) in enumerate(images.items())}
         net = OneOcc(cfg, tables)
         randomise(net, calib_imgs, s)

@@ -82,6 +82,18 @@ def test_config_strict():
         pass
     for n in preset_names():
         preset(n)
+    # `exposure` is the one optional key: absent means "fixed"; other values are errors
+    d = copy.deepcopy(golden_configs()["tiny"])
+    d.pop("exposure", None)
+    assert Config.from_dict(d).exposure == "fixed"
+    d["exposure"] = "auto"
+    assert Config.from_dict(d).exposure == "auto"
+    d["exposure"] = "bright"
+    try:
+        Config.from_dict(d)
+        raise AssertionError("exposure 'bright' accepted")
+    except ConfigError:
+        pass
 
 
 def test_state_dict_keys():

@@ -120,6 +120,37 @@ def test_class_weight_formula():
     assert D.class_counts(lab, 4).tolist() == [2, 1, 0, 2]
 
 
+def test_auto_exposure_gain_and_normalisation():
+    # the hand-computed case of the Rust test (crates/model/tests/network.rs): two pixels of
+    # luma 30.60 and 17.94, mean 24.27, gain 110 / 24.27
+    rgb = np.array([[[20, 40, 10], [60, 0, 0]]], np.uint8)
+    g = D.exposure_gain(rgb)
+    assert abs(float(g) - 110.0 / 24.27) < 1e-6
+    x = D.normalise(rgb, "auto")
+    want = (np.minimum(rgb.astype(np.float64) * 110.0 / 24.27, 255.0) / 255.0 - D.MEAN) / D.STD
+    assert np.abs(x - np.moveaxis(want, -1, -3)).max() < 1e-5
+    assert D.exposure_gain(np.zeros((2, 5, 3), np.uint8)) == 16.0
+    assert D.exposure_gain(np.full((2, 5, 3), 255, np.uint8)) == 0.5
+    assert np.array_equal(D.normalise(rgb, "fixed"), D.normalise(rgb))
+    from oneocc_ref.model import normalise as torch_normalise
+    t = torch_normalise(torch.from_numpy(rgb), "auto")[0].numpy()
+    assert np.array_equal(t, x)
+
+
+def test_low_light_darkens_and_stays_8_bit():
+    rng = np.random.default_rng(0)
+    img = rng.integers(60, 255, (16, 32, 3)).astype(np.float32)
+    for k in range(20):
+        out = D.low_light(img.copy(), np.random.default_rng([1, k]))
+        assert out.dtype == np.uint8 and out.shape == img.shape
+        # light times <= 0.5, haze toward <= 40, sparse streaks: the mean at most halves + 40
+        assert out.mean() < 0.5 * img.mean() + 40
+    # deterministic per generator state (a resumed run sees the same pictures)
+    a = D.low_light(img.copy(), np.random.default_rng([7]))
+    b = D.low_light(img.copy(), np.random.default_rng([7]))
+    assert np.array_equal(a, b)
+
+
 def test_scores_match_the_eval_definitions():
     # rows = GT: 0 empty, 1, 2; a class in neither is undefined and left out of the mean
     cm = torch.tensor([[5, 1, 0, 0], [2, 3, 1, 0], [0, 0, 4, 0], [0, 0, 0, 0]])

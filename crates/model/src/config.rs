@@ -68,6 +68,22 @@ pub struct ModelConfig {
     pub amoe: Option<AmoeConfig>,
     /// Whether the (training-only) auxiliary heads exist in the weights.
     pub aux_heads: bool,
+    /// The input's exposure normalisation (`docs/network.md` section 2). The one optional
+    /// key: configurations written before it existed mean `fixed`.
+    #[serde(default)]
+    pub exposure: Exposure,
+}
+
+/// How an input image's brightness is normalised before the ImageNet standardisation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Exposure {
+    /// The image as it is.
+    #[default]
+    Fixed,
+    /// One gain per image scales its mean luma to [`crate::AUTO_EXPOSURE_TARGET`]
+    /// ([`crate::exposure_gain`]), as a camera's auto-exposure would.
+    Auto,
 }
 
 /// The class set.

@@ -28,13 +28,16 @@ mod tables;
 mod weights;
 
 pub use config::{
-    AmoeConfig, BlockSpec, Classes, EncoderConfig, ErConfig, Fusion, GateKind, GridConfig,
-    GridName, GridType, MAX_SCALE, ModelConfig, PolarConfig, ProjectionKind, RawConfig, RawMount,
-    SamplingKind, StageConfig, Taps, ViewName,
+    AmoeConfig, BlockSpec, Classes, EncoderConfig, ErConfig, Exposure, Fusion, GateKind,
+    GridConfig, GridName, GridType, MAX_SCALE, ModelConfig, PolarConfig, ProjectionKind, RawConfig,
+    RawMount, SamplingKind, StageConfig, Taps, ViewName,
 };
 pub use error::{Error, Result};
 pub use graph::NetBackend;
-pub use network::{IMAGENET_MEAN, IMAGENET_STD, Network, StageTimes, Trace, normalise_rgb};
+pub use network::{
+    AUTO_EXPOSURE_GAIN_RANGE, AUTO_EXPOSURE_TARGET, IMAGENET_MEAN, IMAGENET_STD, Network,
+    StageTimes, Trace, exposure_gain, normalise_rgb,
+};
 pub use params::ParamCounts;
 pub use tables::{RawCamera, Tables, ViewTables};
 pub use weights::{BN_EPS, Part, TensorSpec, Weights, expected_tensors};

@@ -19,7 +19,9 @@ use tensor::layout::{
     conv_weight_from_torch, depthwise_weight_from_torch, linear_weight_from_torch,
 };
 
-use crate::config::{Fusion, GateKind, GridName, GridType, ModelConfig, SamplingKind, ViewName};
+use crate::config::{
+    Exposure, Fusion, GateKind, GridName, GridType, ModelConfig, SamplingKind, ViewName,
+};
 use crate::error::{Error, Result};
 use crate::graph::{Builder, Graph, Id, NetBackend, Phase, ScaleIds};
 use crate::tables::Tables;
@@ -30,13 +32,47 @@ pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 /// ImageNet standard deviation of the input normalisation (RGB).
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
+/// The mean luma (of 255) that [`Exposure::Auto`] scales an image to.
+pub const AUTO_EXPOSURE_TARGET: f64 = 110.0;
+/// The range [`exposure_gain`] clamps its gain to.
+pub const AUTO_EXPOSURE_GAIN_RANGE: [f64; 2] = [0.5, 16.0];
+
+/// The auto-exposure gain of an RGB8 image `[H, W, 3]`:
+/// `g = clamp(T / max(m, 1), g_lo, g_hi)` with `m` the mean BT.601 luma
+/// `0.299 R + 0.587 G + 0.114 B` over all pixels (f64 sums), `T` = [`AUTO_EXPOSURE_TARGET`]
+/// and `[g_lo, g_hi]` = [`AUTO_EXPOSURE_GAIN_RANGE`] (`docs/network.md` section 2). An empty
+/// image has gain 1.
+pub fn exposure_gain(rgb8: &[u8]) -> f32 {
+    let pixels = rgb8.len() / 3;
+    if pixels == 0 {
+        return 1.0;
+    }
+    let mut sum = [0u64; 3];
+    for px in rgb8.chunks_exact(3) {
+        for (s, &v) in sum.iter_mut().zip(px) {
+            *s += u64::from(v);
+        }
+    }
+    let luma =
+        (0.299 * sum[0] as f64 + 0.587 * sum[1] as f64 + 0.114 * sum[2] as f64) / pixels as f64;
+    let [lo, hi] = AUTO_EXPOSURE_GAIN_RANGE;
+    (AUTO_EXPOSURE_TARGET / luma.max(1.0)).clamp(lo, hi) as f32
+}
+
 /// The network input of an RGB8 image `[H, W, 3]` (row 0 at the top): per channel
-/// `x = (rgb / 255 - mean) / std` with the ImageNet mean and std (`docs/network.md`
+/// `x = (min(g rgb, 255) / 255 - mean) / std` with the ImageNet mean and std and `g` = 1
+/// ([`Exposure::Fixed`]) or [`exposure_gain`] ([`Exposure::Auto`]) (`docs/network.md`
 /// section 2), `[H, W, 3]` f32.
-pub fn normalise_rgb(rgb8: &[u8]) -> Vec<f32> {
+pub fn normalise_rgb(rgb8: &[u8], exposure: Exposure) -> Vec<f32> {
+    let gain = match exposure {
+        Exposure::Fixed => 1.0,
+        Exposure::Auto => exposure_gain(rgb8),
+    };
     rgb8.iter()
         .enumerate()
-        .map(|(i, &v)| (f32::from(v) / 255.0 - IMAGENET_MEAN[i % 3]) / IMAGENET_STD[i % 3])
+        .map(|(i, &v)| {
+            ((f32::from(v) * gain).min(255.0) / 255.0 - IMAGENET_MEAN[i % 3]) / IMAGENET_STD[i % 3]
+        })
         .collect()
 }
 

@@ -102,6 +102,30 @@ fn unknown_keys_are_errors() {
 }
 
 #[test]
+fn exposure_is_the_one_optional_key() {
+    let tiny: serde_json::Value =
+        serde_json::from_str(include_str!("../../../configs/tiny.json")).unwrap();
+    let with = |value: Option<&str>| {
+        let mut v = tiny.clone();
+        match value {
+            Some(e) => v["exposure"] = e.into(),
+            None => {
+                v.as_object_mut().unwrap().remove("exposure");
+            }
+        }
+        ModelConfig::from_json(&v.to_string(), "test")
+    };
+    assert_eq!(with(None).unwrap().exposure, model::Exposure::Fixed);
+    assert_eq!(
+        with(Some("fixed")).unwrap().exposure,
+        model::Exposure::Fixed
+    );
+    assert_eq!(with(Some("auto")).unwrap().exposure, model::Exposure::Auto);
+    let e = with(Some("bright")).unwrap_err().to_string();
+    assert!(e.contains("unknown variant `bright`"), "{e}");
+}
+
+#[test]
 fn inconsistent_configs_are_errors() {
     type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
     let cases: Vec<(&str, Edit, &str)> = vec![
@@ -199,9 +223,14 @@ fn every_committed_config_loads_and_switches_what_its_name_says() {
                     "grid-cartesian" => assert_eq!(c.grids(), [GridName::Cart]),
                     "grid-polar" => assert_eq!(c.grids(), [GridName::Polar]),
                     "q0-tiny" => {
-                        assert!(c.amoe.is_none() && !c.gdc && c.grids() == [GridName::Cart])
+                        assert!(c.amoe.is_none() && !c.gdc && c.grids() == [GridName::Cart]);
+                        assert_eq!(c.exposure, model::Exposure::Auto);
                     }
                     "res128" => assert_eq!(c.cartesian_grid().unwrap().dims(), [128, 128, 16]),
+                    "exposure-fixed" => assert_eq!(c.exposure, model::Exposure::Fixed),
+                    "tiny" | "config" => {
+                        assert_eq!(c.exposure, model::Exposure::Auto, "{}", path.display())
+                    }
                     _ => {}
                 }
                 seen += 1;

@@ -151,7 +151,7 @@ fn a_frame_is_repeatable_and_inputs_are_checked() {
 
 #[test]
 fn normalisation_is_imagenet() {
-    let x = model::normalise_rgb(&[0, 128, 255, 255, 0, 0]);
+    let x = model::normalise_rgb(&[0, 128, 255, 255, 0, 0], model::Exposure::Fixed);
     let want = [
         -0.485 / 0.229,
         (128.0 / 255.0 - 0.456) / 0.224,
@@ -163,4 +163,27 @@ fn normalisation_is_imagenet() {
     for (a, b) in x.iter().zip(want) {
         assert!((a - b as f32).abs() < 1e-6);
     }
+}
+
+#[test]
+fn auto_exposure_scales_the_mean_luma_to_the_target() {
+    // Two pixels, luma 0.299*20 + 0.587*40 + 0.114*10 = 30.60 and 0.299*60 = 17.94: mean 24.27,
+    // gain 110 / 24.27 = 4.5323...
+    let rgb = [20u8, 40, 10, 60, 0, 0];
+    let g = model::exposure_gain(&rgb);
+    assert!((f64::from(g) - 110.0 / 24.27).abs() < 1e-6, "{g}");
+    let x = model::normalise_rgb(&rgb, model::Exposure::Auto);
+    for (i, (&v, &xi)) in rgb.iter().zip(&x).enumerate() {
+        let c = i % 3;
+        let want = ((f64::from(v) * 110.0 / 24.27).min(255.0) / 255.0
+            - f64::from(model::IMAGENET_MEAN[c]))
+            / f64::from(model::IMAGENET_STD[c]);
+        assert!((f64::from(xi) - want).abs() < 1e-5, "{i}: {xi} vs {want}");
+    }
+    // Clamped at both ends: black gets the top gain, white the bottom one.
+    assert_eq!(model::exposure_gain(&[0; 30]), 16.0);
+    assert_eq!(model::exposure_gain(&[255; 30]), 0.5);
+    // A white image is darkened to half grey: 0.5 * 255 / 255 = 0.5.
+    let w = model::normalise_rgb(&[255; 3], model::Exposure::Auto);
+    assert!((w[0] - (0.5 - 0.485) / 0.229).abs() < 1e-6);
 }

@@ -208,7 +208,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     for (f, gt) in &gts {
         let pano_path = seq_dir.join("panorama_rgb").join(format!("{f:06}.png"));
         let pano = read_rgb(&pano_path)?;
-        let input = input_of(&fit_image(pano.clone(), er_size, &pano_path, &mut warned));
+        let input = input_of(
+            &config,
+            &fit_image(pano.clone(), er_size, &pano_path, &mut warned),
+        );
         if cpu_times.is_empty() {
             cpu.run(&input, None)?;
         }

@@ -163,9 +163,10 @@ impl AnyNet {
     }
 }
 
-/// The normalised network input of an RGB8 image (`docs/network.md` section 2).
-pub fn input_of(img: &RgbImage) -> Vec<f32> {
-    normalise_rgb(img.as_raw())
+/// The normalised network input of an RGB8 image under `config`'s exposure
+/// (`docs/network.md` section 2).
+pub fn input_of(config: &ModelConfig, img: &RgbImage) -> Vec<f32> {
+    normalise_rgb(img.as_raw(), config.exposure)
 }
 
 /// The element-wise median of stage breakdowns (`times` non-empty).

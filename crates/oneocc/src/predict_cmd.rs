@@ -254,8 +254,11 @@ pub fn run(args: &PredictArgs) -> Result<()> {
             let t = noisy_tables(&tables, noise, id, &config.scales)?;
             net = AnyNet::new(args.backend, &config, &weights, &t)?;
         }
-        let er_in = er_img.as_ref().map(input_of).unwrap_or_default();
-        let raw_in = raw_img.as_ref().map(input_of);
+        let er_in = er_img
+            .as_ref()
+            .map(|i| input_of(&config, i))
+            .unwrap_or_default();
+        let raw_in = raw_img.as_ref().map(|i| input_of(&config, i));
         let labels = if args.timings {
             if n == 0 {
                 net.run(&er_in, raw_in.as_deref())?;
