@@ -21,6 +21,9 @@ from typing import Any
 #: repository root / configs). Install the package editable (`pip install -e python`).
 CONFIG_DIR = (Path(__file__).resolve().parent / ".." / ".." / "configs").resolve()
 
+#: The exposure of a config without the (optional) `exposure` key.
+DEFAULT_EXPOSURE = "fixed"
+
 #: Number of classes (empty included) of each class set.
 CLASS_COUNTS = {"h3o": 11, "quadocc": 7}
 
@@ -145,8 +148,8 @@ class Config:
 
     # ---- validation ---------------------------------------------------------------------
     def _validate(self) -> None:
-        # `exposure` is the one optional key (configs written before it mean "fixed").
-        d = _keys({"exposure": "fixed", **self.raw}, "config", {
+        # `exposure` is the one optional key (configs written before it mean DEFAULT_EXPOSURE).
+        d = _keys({"exposure": DEFAULT_EXPOSURE, **self.raw}, "config", {
             "name", "classes", "er", "raw", "raw_mount", "grid", "polar", "encoder", "features",
             "gn_groups", "scales", "sampling", "fusion", "gdc", "grid_type", "projection",
             "decoder3d", "amoe", "aux_heads", "exposure"})

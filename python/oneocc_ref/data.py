@@ -31,6 +31,8 @@ import numpy as np
 import torch
 from PIL import Image
 
+from .config import DEFAULT_EXPOSURE
+
 MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 IGNORE = 255
@@ -224,7 +226,7 @@ class H3OSplit(torch.utils.data.Dataset):
     def __init__(self, root: Path, cfg: dict, augment: bool = False, jitter: float = 0.4,
                  seed: int = 0, verbose: bool = True, low_light: float = 0.0):
         cfg = getattr(cfg, "raw", cfg)  # a config.Config or its plain dict
-        self.exposure = cfg.get("exposure", "fixed")
+        self.exposure = cfg.get("exposure", DEFAULT_EXPOSURE)
         self.low_light = low_light
         self.root = Path(root)
         self.width, self.height = int(cfg["er"]["width"]), int(cfg["er"]["height"])

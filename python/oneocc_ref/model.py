@@ -17,38 +17,25 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 from .config import Config
+from .data import normalise as normalise_image
 from .tables import Tables
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 BN_EPS = 1e-5
 GN_EPS = 1e-5
 
 
 def normalise(rgb8: torch.Tensor, exposure: str = "fixed") -> torch.Tensor:
-    """RGB8 `[B, H, W, 3]` or `[H, W, 3]` (uint8 or float 0..255) -> `[B, 3, H, W]` f32,
-    `(min(g rgb, 255) / 255 - mean) / std` with g = 1 (`fixed`) or each image's
-    `data.exposure_gain` (`auto`) (docs/network.md section 2)."""
-    x = rgb8
-    if x.dim() == 3:
-        x = x.unsqueeze(0)
-    x = x.to(torch.float32)
-    if exposure == "auto":
-        from .data import exposure_gain
-        gains = torch.tensor([float(exposure_gain(im.numpy())) for im in x.to(torch.uint8)],
-                             dtype=torch.float32).view(-1, 1, 1, 1)
-        x = torch.clamp(x * gains, max=255.0)
-    elif exposure != "fixed":
-        raise ValueError(f"exposure must be fixed or auto, got {exposure!r}")
-    x = x.permute(0, 3, 1, 2) / 255.0
-    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(1, 3, 1, 1)
-    return ((x - mean) / std).contiguous()
+    """RGB8 `[B, H, W, 3]` or `[H, W, 3]` (uint8 or float 0..255) -> `[B, 3, H, W]` f32: each
+    image through `data.normalise` (the exposure gain, then the ImageNet mean / std of
+    docs/network.md section 2)."""
+    x = rgb8 if rgb8.dim() == 4 else rgb8.unsqueeze(0)
+    return torch.from_numpy(np.stack([normalise_image(im.numpy(), exposure) for im in x.cpu()]))
 
 
 def load_image(path, width: int, height: int) -> torch.Tensor:
