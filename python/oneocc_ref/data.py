@@ -8,7 +8,10 @@ normalised as docs/network.md section 2 says (the config's exposure, then the Im
 
 The resized RGB8 images and the labels are cached once per split and size under
 `SPLIT/.cache_{W}x{H}/` (`images.npy` u8 [N, H, W, 3], `labels.npy` u8 [N, X, Y, Z],
-`index.json`), so an epoch reads two memory-mapped arrays.
+`index.json`), so an epoch reads two memory-mapped arrays. Where every frame also has its
+`depth/%06d.npy` (f32 ray range in metres, 0 where the ray hit nothing), `range.npy` (f16
+[N, H, W], misses set to the renderer's `MAX_RANGE`, resized as the image) is cached too: the
+fog augmentation reads it.
 
 Geometry of the augmentations (SPEC section 2): ER column `u` grows with azimuth to the RIGHT of
 forward, azimuth(c) = 2 pi (c + 0.5) / W - pi, so forward (+X) is the boundary between columns
@@ -36,6 +39,8 @@ from .config import DEFAULT_EXPOSURE
 MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 IGNORE = 255
+#: The range (m) the renderer gives a ray that hits nothing (`sim::render::MAX_RANGE`).
+MAX_RANGE = 250.0
 
 
 def split_frames(root: Path) -> list[tuple[str, str]]:
@@ -95,6 +100,18 @@ def normalise(rgb: np.ndarray, exposure: str = "fixed") -> np.ndarray:
     return np.moveaxis(x, -1, -3).copy()
 
 
+def load_range(path: Path, width: int, height: int) -> np.ndarray:
+    """Ray range f32 [H, W] (m) at the network's size: a `depth/` frame with its misses (0)
+    set to MAX_RANGE, then PIL BILINEAR as the image."""
+    d = np.load(path)
+    if d.ndim != 2 or d.dtype != np.float32:
+        raise ValueError(f"{path}: {d.dtype} {d.shape}, expected float32 [H, W]")
+    d = np.where((d > 0) & np.isfinite(d), d, np.float32(MAX_RANGE)).astype(np.float32)
+    if d.shape != (height, width):
+        d = np.asarray(Image.fromarray(d, mode="F").resize((width, height), Image.BILINEAR))
+    return d
+
+
 def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Path:
     """Write (or reuse) SPLIT/.cache_{W}x{H}/ and return its folder."""
     root = Path(root)
@@ -102,9 +119,11 @@ def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Pa
     cache = root / f".cache_{width}x{height}"
     index = [f"{s}/{f}" for s, f in frames]
     idx_file = cache / "index.json"
+    has_depth = all((root / s / "depth" / (f + ".npy")).is_file() for s, f in frames)
     if idx_file.is_file():
         try:
-            if json.loads(idx_file.read_text())["frames"] == index:
+            if (json.loads(idx_file.read_text())["frames"] == index
+                    and (cache / "range.npy").is_file() >= has_depth):
                 return cache
         except (ValueError, KeyError):
             pass
@@ -114,7 +133,12 @@ def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Pa
     tmp_i, tmp_l = cache / f"images.{os.getpid()}.tmp", cache / f"labels.{os.getpid()}.tmp"
     images = np.lib.format.open_memmap(tmp_i, mode="w+", dtype=np.uint8, shape=(len(frames), height, width, 3))
     labels = np.lib.format.open_memmap(tmp_l, mode="w+", dtype=np.uint8, shape=(len(frames), *shape))
+    tmp_r = cache / f"range.{os.getpid()}.tmp"
+    ranges = (np.lib.format.open_memmap(tmp_r, mode="w+", dtype=np.float16, shape=(len(frames), height, width))
+              if has_depth else None)
     for n, (s, f) in enumerate(frames):
+        if ranges is not None:
+            ranges[n] = load_range(root / s / "depth" / (f + ".npy"), width, height)
         images[n] = load_image(root / s / "panorama_rgb" / (f + ".png"), width, height)
         lab = np.load(root / s / "occupancy_gt" / (f + ".npy"))
         if lab.shape != shape or lab.dtype != np.uint8:
@@ -127,6 +151,10 @@ def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Pa
     images.flush()
     labels.flush()
     del images, labels
+    if ranges is not None:
+        ranges.flush()
+        del ranges
+        os.replace(tmp_r, cache / "range.npy")
     os.replace(tmp_i, cache / "images.npy")
     os.replace(tmp_l, cache / "labels.npy")
     idx_file.write_text(json.dumps({"width": width, "height": height, "frames": index}) + "\n")
@@ -191,6 +219,18 @@ def color_jitter(rgb: np.ndarray, rng: np.random.Generator, strength: float) -> 
     return x
 
 
+def fog(x: np.ndarray, ray_range: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Koschmieder's homogeneous fog (the model of Foggy Cityscapes, Sakaridis et al. 2018) on
+    an RGB image (float32 [H, W, 3] in 0..255) with its per-pixel ray range r (m, [H, W]):
+    x' = t x + (1 - t) c, transmission t = exp(-k r), extinction k log-uniform in
+    [0.01, 0.12] 1/m, airlight c a grey of level U(20, 220) tinted by U(0.9, 1.1) per channel.
+    Geometry is untouched."""
+    k = float(np.exp(rng.uniform(np.log(0.01), np.log(0.12))))
+    c = (rng.uniform(20.0, 220.0) * rng.uniform(0.9, 1.1, 3)).astype(np.float32)
+    t = np.exp(np.float32(-k) * np.asarray(ray_range, dtype=np.float32))[..., None]
+    return t * x + (1 - t) * c
+
+
 def low_light(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """A darker, hazier, noisier exposure of an RGB image (float32 [H, W, 3] in 0..255 ->
     RGB8): scene light times s, log-uniform in [0.03, 0.5]; with probability 1/2 a uniform
@@ -224,7 +264,7 @@ class H3OSplit(torch.utils.data.Dataset):
     """One split: (image float32 [3, H, W], labels int64 [X, Y, Z]) per GT frame."""
 
     def __init__(self, root: Path, cfg: dict, augment: bool = False, jitter: float = 0.4,
-                 seed: int = 0, verbose: bool = True, low_light: float = 0.0):
+                 seed: int = 0, verbose: bool = True, low_light: float = 0.0, fog: float = 0.0):
         cfg = getattr(cfg, "raw", cfg)  # a config.Config or its plain dict
         self.exposure = cfg.get("exposure", DEFAULT_EXPOSURE)
         self.low_light = low_light
@@ -233,6 +273,14 @@ class H3OSplit(torch.utils.data.Dataset):
         cache = build_cache(self.root, self.width, self.height, verbose)
         self.images = np.load(cache / "images.npy", mmap_mode="r")
         self.labels = np.load(cache / "labels.npy", mmap_mode="r")
+        self.fog = fog if augment else 0.0
+        self.ranges = None
+        if self.fog > 0:
+            if not (cache / "range.npy").is_file():
+                raise FileNotFoundError(
+                    f"{self.root}: the fog augmentation needs every frame's depth/%06d.npy (make the split "
+                    f"without --drop-depth, or train with --fog 0)")
+            self.ranges = np.load(cache / "range.npy", mmap_mode="r")
         self.frames = json.loads((cache / "index.json").read_text())["frames"]
         self.augment = augment and geometry_ok(cfg, self.width)
         self.jitter = jitter
@@ -250,15 +298,20 @@ class H3OSplit(torch.utils.data.Dataset):
         lab = np.asarray(self.labels[n])
         if self.augment:
             # deterministic per (seed, epoch, sample): a resumed run sees the same augmentations
+            # (the photometric steps are per pixel, so they commute with mirror / yaw90)
             rng = np.random.default_rng([self.seed, self.epoch, n])
-            if rng.random() < 0.5:
-                rgb, lab = mirror(rgb, lab)
-            rgb, lab = yaw90(rgb, lab, int(rng.integers(4)))
+            flip = rng.random() < 0.5
+            quarter_turns = int(rng.integers(4))
             x = color_jitter(rgb, rng, self.jitter)
+            if self.fog > 0 and rng.random() < self.fog:
+                x = fog(x, self.ranges[n], rng)
             if rng.random() < self.low_light:
                 rgb = low_light(x, rng)
             else:
                 rgb = np.clip(np.rint(x), 0, 255).astype(np.uint8)
+            if flip:
+                rgb, lab = mirror(rgb, lab)
+            rgb, lab = yaw90(rgb, lab, quarter_turns)
         x = normalise(rgb, self.exposure)
         return (torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),
                 torch.from_numpy(np.ascontiguousarray(lab).astype(np.int64)))

@@ -79,7 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, type=Path, help="dataset root")
     ap.add_argument("--scale", choices=["small", "full"], default="full")
     ap.add_argument("--only", action="append", choices=list(SPLITS), help="regenerate only these splits (repeatable)")
-    ap.add_argument("--drop-depth", action="store_true", help="delete depth/ after the GT (saves ~2 MB a frame)")
+    ap.add_argument("--drop-depth", action="store_true",
+                    help="delete val's and heldout's depth/ after the GT (saves ~2 MB a frame; train keeps "
+                         "its depth for the fog augmentation)")
     ap.add_argument("--dry-run", action="store_true", help="print the commands only")
     args = ap.parse_args(argv)
 
@@ -111,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             entry["seconds"][cmd[1]] = round(time.time() - t0, 1)
         if args.dry_run:
             continue
-        if args.drop_depth:
+        if args.drop_depth and name != "train":
             for d in (args.out / name).glob("seq_*/depth"):
                 shutil.rmtree(d)
         entry.update(describe_split(args.out / name))

@@ -11,8 +11,9 @@ What it does, in order:
 - AdamW with a one-cycle schedule (linear warm-up over the first 5%, cosine down to 1% of the
   peak) driven by the run's progress, which is `step / total steps` with `--epochs` and
   `elapsed / budget` with `--minutes` (so a time budget always ends at the low learning rate);
-- 360-degree-valid augmentation (mirror, quarter-turn yaw, colour jitter, and with probability
-  `--low-light` a darker, hazier, noisier 8-bit exposure; `data.py`);
+- 360-degree-valid augmentation (mirror, quarter-turn yaw, colour jitter, with probability
+  `--fog` Koschmieder fog from the split's depth, and with probability `--low-light` a darker,
+  hazier, noisier 8-bit exposure; `data.py`);
 - a progress bar with the loss, learning rate and ETA; OUT/ckpt.pt (model, optimizer, step,
   epoch, position in the epoch, elapsed time, RNG) every `--ckpt-minutes` and at each epoch end;
   `--resume` continues from it exactly where it stopped (same data order and augmentations);
@@ -403,6 +404,8 @@ def parse_args(argv=None):
     ap.add_argument("--jitter", type=float, default=0.4, help="colour jitter strength (0: off)")
     ap.add_argument("--low-light", type=float, default=0.5,
                     help="probability of the low-light exposure augmentation (0: off)")
+    ap.add_argument("--fog", type=float, default=0.3,
+                    help="probability of the depth-driven fog augmentation (0: off; needs the split's depth/)")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--no-val", action="store_true", help="skip the per-epoch Python validation")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
@@ -433,7 +436,7 @@ def main(argv=None) -> int:
     (out / "config.json").write_text(cfg.text)
 
     train_ds = D.H3OSplit(args.data / "train", cfg, augment=not args.no_augment, jitter=args.jitter, seed=args.seed,
-                         low_light=args.low_light)
+                         low_light=args.low_light, fog=args.fog)
     val_ds = D.H3OSplit(args.data / "val", cfg) if (args.data / "val").is_dir() else None
     counts = D.class_counts(train_ds.labels, cfg.n_classes)
     w = D.class_weights(counts)

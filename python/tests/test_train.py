@@ -151,6 +151,54 @@ def test_low_light_darkens_and_stays_8_bit():
     assert np.array_equal(a, b)
 
 
+def test_fog_is_koschmieder_in_the_ray_range():
+    rng = np.random.default_rng(0)
+    img = rng.uniform(0, 255, (6, 8, 3)).astype(np.float32)
+    r = np.tile(np.array([0.0, 1.0, 5.0, 10.0, 20.0, 50.0, 100.0, 250.0], np.float32), (6, 1))
+    for k in range(20):
+        out = D.fog(img, r, np.random.default_rng([2, k]))
+        # the same draws by hand: k log-uniform [0.01, 0.12], airlight level x tint
+        g = np.random.default_rng([2, k])
+        ext = float(np.exp(g.uniform(np.log(0.01), np.log(0.12))))
+        c = g.uniform(20.0, 220.0) * g.uniform(0.9, 1.1, 3)
+        assert 0.01 <= ext <= 0.12 and np.all((18.0 <= c) & (c <= 242.0))
+        t = np.exp(-ext * r.astype(np.float64))[..., None]
+        assert np.abs(out - (t * img + (1 - t) * c)).max() < 1e-3
+        assert np.array_equal(out[:, 0], img[:, 0])  # range 0: no fog in front of the lens
+        # farther pixels are nearer the airlight: |x' - c| = t |x - c| falls with r
+        d = np.abs(out - c).mean(axis=(0, 2)) / np.abs(img - c).mean(axis=(0, 2))
+        assert np.all(np.diff(d) < 0) and d[-1] < 0.1
+
+
+def test_range_cache_sets_misses_to_max_range(tmp_path=None):
+    tmp = Path(tmp_path or tempfile.mkdtemp())
+    seq = tmp / "train" / "seq_0000"
+    for sub in ("occupancy_gt", "panorama_rgb", "depth"):
+        (seq / sub).mkdir(parents=True)
+    from PIL import Image
+    Image.fromarray(np.zeros((4, 8, 3), np.uint8)).save(seq / "panorama_rgb" / "000000.png")
+    np.save(seq / "occupancy_gt" / "000000.npy", np.zeros((4, 4, 2), np.uint8))
+    depth = np.full((4, 8), 3.0, np.float32)
+    depth[0] = 0.0  # the top row saw only sky
+    np.save(seq / "depth" / "000000.npy", depth)
+    cache = D.build_cache(tmp / "train", 8, 4, verbose=False)
+    rng = np.load(cache / "range.npy")
+    assert rng.dtype == np.float16 and rng.shape == (1, 4, 8)
+    assert np.all(rng[0, 0] == D.MAX_RANGE) and np.all(rng[0, 1:] == 3.0)
+    # a split without depth caches no range, and asking it for fog is a clear error
+    (seq / "depth" / "000000.npy").unlink()
+    (seq / "depth").rmdir()
+    import shutil
+    shutil.rmtree(cache)
+    assert not (D.build_cache(tmp / "train", 8, 4, verbose=False) / "range.npy").exists()
+    cfg = {"er": {"width": 8, "height": 4}, "grid": {"min": [-1, -1, 0], "max": [1, 1, 1]}}
+    try:
+        D.H3OSplit(tmp / "train", cfg, augment=True, fog=0.5, verbose=False)
+        raise AssertionError("fog without depth must fail")
+    except FileNotFoundError as e:
+        assert "depth" in str(e) and "--fog 0" in str(e)
+
+
 def test_scores_match_the_eval_definitions():
     # rows = GT: 0 empty, 1, 2; a class in neither is undefined and left out of the mean
     cm = torch.tensor([[5, 1, 0, 0], [2, 3, 1, 0], [0, 0, 4, 0], [0, 0, 0, 0]])
@@ -257,8 +305,8 @@ def test_augmentations_agree_with_rendered_data():
     of their own class as often after mirror / yaw of both image and volume as before, and much
     less often when only the image is transformed."""
     seq = Path(__file__).resolve().parents[2] / "data" / "h3o-syn" / "train" / "seq_0000"
-    if not (seq / "depth").is_dir():
-        print("  (skipped: no data/h3o-syn/train/seq_0000/depth)")
+    if not ((seq / "depth").is_dir() and (seq / "semantic").is_dir()):
+        print("  (skipped: no data/h3o-syn/train/seq_0000/{depth,semantic})")
         return
     from PIL import Image
 
