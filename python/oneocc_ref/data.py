@@ -273,7 +273,9 @@ class H3OSplit(torch.utils.data.Dataset):
         cache = build_cache(self.root, self.width, self.height, verbose)
         self.images = np.load(cache / "images.npy", mmap_mode="r")
         self.labels = np.load(cache / "labels.npy", mmap_mode="r")
-        self.fog = fog if augment else 0.0
+        self.frames = json.loads((cache / "index.json").read_text())["frames"]
+        self.augment = augment and geometry_ok(cfg, self.width)
+        self.fog = fog if self.augment else 0.0
         self.ranges = None
         if self.fog > 0:
             if not (cache / "range.npy").is_file():
@@ -281,8 +283,6 @@ class H3OSplit(torch.utils.data.Dataset):
                     f"{self.root}: the fog augmentation needs every frame's depth/%06d.npy (make the split "
                     f"without --drop-depth, or train with --fog 0)")
             self.ranges = np.load(cache / "range.npy", mmap_mode="r")
-        self.frames = json.loads((cache / "index.json").read_text())["frames"]
-        self.augment = augment and geometry_ok(cfg, self.width)
         self.jitter = jitter
         self.seed = seed
         self.epoch = 0
