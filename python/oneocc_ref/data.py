@@ -88,7 +88,7 @@ def exposure_gain(rgb: np.ndarray) -> np.float32:
     return np.float32(min(max(AUTO_EXPOSURE_TARGET / max(luma, 1.0), lo), hi))
 
 
-def normalise(rgb: np.ndarray, exposure: str = "fixed") -> np.ndarray:
+def normalise(rgb: np.ndarray, exposure: str = DEFAULT_EXPOSURE) -> np.ndarray:
     """RGB8 [H, W, 3] -> float32 [3, H, W], (min(g rgb, 255) / 255 - mean) / std with g = 1
     (`fixed`) or `exposure_gain(rgb)` (`auto`), docs/network.md section 2."""
     x = np.asarray(rgb).astype(np.float32)
@@ -106,7 +106,7 @@ def load_range(path: Path, width: int, height: int) -> np.ndarray:
     d = np.load(path)
     if d.ndim != 2 or d.dtype != np.float32:
         raise ValueError(f"{path}: {d.dtype} {d.shape}, expected float32 [H, W]")
-    d = np.where((d > 0) & np.isfinite(d), d, np.float32(MAX_RANGE)).astype(np.float32)
+    d = np.where((d > 0) & np.isfinite(d), d, np.float32(MAX_RANGE))
     if d.shape != (height, width):
         d = np.asarray(Image.fromarray(d, mode="F").resize((width, height), Image.BILINEAR))
     return d
@@ -122,8 +122,8 @@ def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Pa
     has_depth = all((root / s / "depth" / (f + ".npy")).is_file() for s, f in frames)
     if idx_file.is_file():
         try:
-            if (json.loads(idx_file.read_text())["frames"] == index
-                    and (cache / "range.npy").is_file() >= has_depth):
+            range_ok = (cache / "range.npy").is_file() or not has_depth
+            if range_ok and json.loads(idx_file.read_text())["frames"] == index:
                 return cache
         except (ValueError, KeyError):
             pass

@@ -22,7 +22,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .config import Config
+from .config import DEFAULT_EXPOSURE, Config
 from .data import normalise as normalise_image
 from .tables import Tables
 
@@ -30,7 +30,7 @@ BN_EPS = 1e-5
 GN_EPS = 1e-5
 
 
-def normalise(rgb8: torch.Tensor, exposure: str = "fixed") -> torch.Tensor:
+def normalise(rgb8: torch.Tensor, exposure: str = DEFAULT_EXPOSURE) -> torch.Tensor:
     """RGB8 `[B, H, W, 3]` or `[H, W, 3]` (uint8 or float 0..255) -> `[B, 3, H, W]` f32: each
     image through `data.normalise` (the exposure gain, then the ImageNet mean / std of
     docs/network.md section 2)."""

@@ -161,7 +161,6 @@ def test_fog_is_koschmieder_in_the_ray_range():
         g = np.random.default_rng([2, k])
         ext = float(np.exp(g.uniform(np.log(0.01), np.log(0.12))))
         c = g.uniform(20.0, 220.0) * g.uniform(0.9, 1.1, 3)
-        assert 0.01 <= ext <= 0.12 and np.all((18.0 <= c) & (c <= 242.0))
         t = np.exp(-ext * r.astype(np.float64))[..., None]
         assert np.abs(out - (t * img + (1 - t) * c)).max() < 1e-3
         assert np.array_equal(out[:, 0], img[:, 0])  # range 0: no fog in front of the lens
