@@ -107,6 +107,31 @@ def flosp_sample(feat: torch.Tensor, pos: torch.Tensor, offset: torch.Tensor | N
     return (val * wt.unsqueeze(-1)).sum(dim=2)
 
 
+def flosp_sample_grid(feat: torch.Tensor, pos: torch.Tensor, offset: torch.Tensor | None,
+                      mask: torch.Tensor, wrap: bool) -> torch.Tensor:
+    """The bilinear `flosp_sample` through `F.grid_sample` (one fused kernel and its backward,
+    5x faster to train than the gathers): the same function to f32 rounding, equal in f64
+    (tests/test_ref.py). With `wrap`, `x` is reduced modulo `w` as `(floor(x) mod w) + frac(x)`
+    and column 0 is appended after column `w - 1`, so the tap `w` reads column 0; `y` taps
+    outside `[0, h)` read 0 (`padding_mode="zeros"`). Pixel index `x` maps to the grid
+    coordinate `2 x / (w' - 1) - 1` (`align_corners=True`). Training only: ONNX export and the
+    golden stages use the gathers."""
+    B, C, h, w = feat.shape
+    N = pos.shape[0]
+    p = pos.unsqueeze(0)
+    p = p + offset.to(pos.dtype).unsqueeze(1) if offset is not None else p.expand(B, N, 2)
+    px, py = p[..., 0], p[..., 1]
+    if wrap:
+        x0 = torch.floor(px)
+        px = torch.remainder(x0, w) + (px - x0)
+        feat = torch.cat([feat, feat[..., :1]], dim=3)
+    wp = feat.shape[3]
+    grid = torch.stack([px * (2.0 / max(wp - 1, 1)) - 1, py * (2.0 / max(h - 1, 1)) - 1], dim=-1)
+    v = F.grid_sample(feat, grid.unsqueeze(1).to(feat.dtype), mode="bilinear", padding_mode="zeros",
+                      align_corners=True)[:, :, 0]  # [B, C, N]
+    return (v * mask.to(feat.dtype).view(1, 1, N)).permute(0, 2, 1)
+
+
 # ---------------------------------------------------------------------------------------------
 # 2D encoder
 # ---------------------------------------------------------------------------------------------
@@ -126,6 +151,32 @@ class Pointwise3d(nn.Conv3d):
         if self.bias is not None:
             y = y + self.bias.view(1, -1, 1)
         return y.view(b, self.out_channels, *x.shape[2:])
+
+
+class ZFoldConv3d(nn.Conv3d):
+    """A stride-1, same-padded Conv3d with few channels (CBAM's `k^3` 2 -> 1 conv, the AMoE
+    gate) computed in training as one Conv2d over `(X, Y)` with `Z` folded into the channels:
+    `W2[o Z + z_o, c Z + z_i, :, :] = W[o, c, :, :, z_i - z_o + k/2]` (0 outside the kernel), which
+    is the zero-padded Z convolution written as a banded matrix. The same parameters and
+    state_dict keys as `nn.Conv3d`; mkldnn's 3D backward for these shapes is 10x slower. Eval
+    (ONNX export, golden stages) runs the plain Conv3d."""
+
+    def __init__(self, cin: int, cout: int, k: int, bias: bool = True):
+        super().__init__(cin, cout, k, padding=k // 2, bias=bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return super().forward(x)
+        B, C, X, Y, Z = x.shape
+        O, _, kx, ky, kz = self.weight.shape
+        t = torch.arange(Z, device=x.device).view(1, Z) - torch.arange(Z, device=x.device).view(Z, 1) + kz // 2
+        tap = torch.where((t >= 0) & (t < kz), t, torch.full_like(t, kz))  # [z_o, z_i]; kz: the zero tap
+        w = torch.cat([self.weight, self.weight.new_zeros(O, C, kx, ky, 1)], dim=4)[..., tap]
+        w = w.permute(0, 4, 1, 5, 2, 3).reshape(O * Z, C * Z, kx, ky)  # [O, z_o, C, z_i, kx, ky]
+        b = self.bias.repeat_interleave(Z) if self.bias is not None else None
+        y = F.conv2d(x.permute(0, 1, 4, 2, 3).reshape(B, C * Z, X, Y), w, b, padding=(kx // 2, ky // 2))
+        return y.view(B, O, Z, X, Y).permute(0, 1, 3, 4, 2)
+
 
 class ConvBn(nn.Module):
     """`.conv` Conv2d (no bias) + `.bn` BatchNorm2d (+ SiLU when `act`)."""
@@ -336,7 +387,7 @@ class ChannelAttention(nn.Module):
 class SpatialAttention(nn.Module):
     def __init__(self, k: int):
         super().__init__()
-        self.conv = nn.Conv3d(2, 1, k, padding=k // 2, bias=True)
+        self.conv = ZFoldConv3d(2, 1, k, bias=True)
 
     def forward(self, x):
         s = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)
@@ -360,7 +411,7 @@ class AMoE3D(nn.Module):
         super().__init__()
         self.ca = ChannelAttention(c, max(1, c // reduction))
         self.sa = SpatialAttention(spatial_kernel)
-        self.gate = nn.Conv3d(1, experts, 3, padding=1, bias=True)
+        self.gate = ZFoldConv3d(1, experts, 3, bias=True)
         self.experts = nn.ModuleList(Expert(c, hidden) for _ in range(experts))
         self.gate_kind = gate
         self.k = experts
@@ -530,7 +581,9 @@ class OneOcc(nn.Module):
         """`V_{v,g,l}` after scale fusion, `[B, C, X, Y, Z]`."""
         cfg = self.cfg
         mask = self._t(f"{v}.{g}.{l}.mask")
-        vs = [flosp_sample(f, self._t(f"{v}.{g}.{l}.{i}.positions"), offsets[i], mask, cfg.sampling, self.wrap[v])
+        fast = self.training and cfg.sampling == "bilinear"
+        vs = [flosp_sample_grid(f, self._t(f"{v}.{g}.{l}.{i}.positions"), offsets[i], mask, self.wrap[v]) if fast
+              else flosp_sample(f, self._t(f"{v}.{g}.{l}.{i}.positions"), offsets[i], mask, cfg.sampling, self.wrap[v])
               for i, f in enumerate(feats)]
         if self.lift is not None:
             V = self.lift[v][g][l](vs)

@@ -20,7 +20,7 @@ from .export import (LiftDecoder, WholeNetwork, check_onnx, example_inputs, expe
                      export_onnx, lift_decoder_inputs, load_checkpoint, weights_dict, export_weights)
 from .golden import golden_configs, randomise
 from .losses import (class_weights_from_counts, downsample_labels, frustum_ids, total_loss)
-from .model import OneOcc, flosp_sample, grad_energy3d, top2_softmax
+from .model import OneOcc, ZFoldConv3d, flosp_sample, flosp_sample_grid, grad_energy3d, top2_softmax
 from .tables import Tables
 
 REPO = Path(__file__).resolve().parents[2]
@@ -180,6 +180,47 @@ def test_flosp_gradients():
     for wrap in (False, True):
         fn = lambda f, o: flosp_sample(f, pos, o, mask, "bilinear", wrap)  # noqa: E731
         assert torch.autograd.gradcheck(fn, (feat, off), eps=1e-6, atol=1e-5)
+
+
+def test_training_flosp_is_the_definition():
+    """The training kernel (`flosp_sample_grid`) against the gathers, values and gradients in
+    f64, with taps off every edge, far wraps, an offset and a mask."""
+    g = torch.Generator().manual_seed(2)
+    B, C, h, w, N = 2, 4, 6, 9, 500
+    feat = torch.randn(B, C, h, w, generator=g, dtype=torch.float64, requires_grad=True)
+    pos = torch.rand(N, 2, generator=g, dtype=torch.float64) * torch.tensor([3.0 * w, h + 3.0]) \
+        - torch.tensor([w, 1.5])
+    pos[:4] = torch.tensor([[-1.0, 0.0], [w - 1.0, h - 1.0], [w - 0.5, -1.0], [2.0 * w, 2.5]], dtype=torch.float64)
+    off = (torch.randn(B, 2, generator=g, dtype=torch.float64) * 0.7).requires_grad_(True)
+    mask = (torch.rand(N, generator=g) < 0.8).double()
+    for wrap in (False, True):
+        want = flosp_sample(feat, pos, off, mask, "bilinear", wrap)
+        got = flosp_sample_grid(feat, pos, off, mask, wrap)
+        assert (got - want).abs().max() < 1e-12, (wrap, float((got - want).abs().max()))
+        wf, wo = torch.autograd.grad((want * want).sum(), (feat, off))
+        gf, go = torch.autograd.grad((got * got).sum(), (feat, off))
+        assert (gf - wf).abs().max() < 1e-11 and (go - wo).abs().max() < 1e-9, (wrap, (go - wo).abs().max())
+        assert torch.all(got[:, mask == 0] == 0)
+
+
+def test_zfold_conv3d_is_conv3d():
+    """`ZFoldConv3d` in training (the Z-folded Conv2d) against `F.conv3d`: values and every
+    gradient in f64, for the CBAM and gate shapes and a depth shorter than the kernel."""
+    g = torch.Generator().manual_seed(3)
+    for cin, cout, k, (X, Y, Z) in [(2, 1, 7, (9, 6, 8)), (1, 4, 3, (5, 7, 4)), (2, 1, 7, (4, 4, 2))]:
+        conv = ZFoldConv3d(cin, cout, k).double().train()
+        with torch.no_grad():
+            conv.weight.copy_(torch.randn(conv.weight.shape, generator=g, dtype=torch.float64))
+            conv.bias.copy_(torch.randn(conv.bias.shape, generator=g, dtype=torch.float64))
+        x = torch.randn(2, cin, X, Y, Z, generator=g, dtype=torch.float64, requires_grad=True)
+        got = conv(x)
+        want = F.conv3d(x, conv.weight, conv.bias, padding=k // 2)
+        assert got.shape == want.shape and (got - want).abs().max() < 1e-12, (cin, cout, k)
+        ga = torch.autograd.grad((got * got).sum(), (x, conv.weight, conv.bias))
+        gb = torch.autograd.grad((want * want).sum(), (x, conv.weight, conv.bias))
+        for a, b in zip(ga, gb):
+            assert (a - b).abs().max() < 1e-9 * (1 + b.abs().max()), (cin, cout, k)
+        assert torch.equal(conv.eval()(x), want)  # eval runs the plain Conv3d
 
 
 def test_gdc_zero_init_is_identity():
