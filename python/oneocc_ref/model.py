@@ -110,8 +110,8 @@ def flosp_sample(feat: torch.Tensor, pos: torch.Tensor, offset: torch.Tensor | N
 def flosp_sample_grid(feat: torch.Tensor, pos: torch.Tensor, offset: torch.Tensor | None,
                       mask: torch.Tensor, wrap: bool) -> torch.Tensor:
     """The bilinear `flosp_sample` through `F.grid_sample` (one fused kernel and its backward,
-    5x faster to train than the gathers): the same function to f32 rounding, equal in f64
-    (tests/test_ref.py). With `wrap`, `x` is reduced modulo `w` as `(floor(x) mod w) + frac(x)`
+    5.5x faster to train than the gathers): the same function to f32 rounding, equal in f64
+    (`selftest.test_training_flosp_is_the_definition`). With `wrap`, `x` is reduced modulo `w` as `(floor(x) mod w) + frac(x)`
     and column 0 is appended after column `w - 1`, so the tap `w` reads column 0; `y` taps
     outside `[0, h)` read 0 (`padding_mode="zeros"`). Pixel index `x` maps to the grid
     coordinate `2 x / (w' - 1) - 1` (`align_corners=True`). Training only: ONNX export and the
@@ -126,7 +126,7 @@ def flosp_sample_grid(feat: torch.Tensor, pos: torch.Tensor, offset: torch.Tenso
         px = torch.remainder(x0, w) + (px - x0)
         feat = torch.cat([feat, feat[..., :1]], dim=3)
     wp = feat.shape[3]
-    grid = torch.stack([px * (2.0 / max(wp - 1, 1)) - 1, py * (2.0 / max(h - 1, 1)) - 1], dim=-1)
+    grid = torch.stack([px * (2.0 / (wp - 1)) - 1, py * (2.0 / (h - 1)) - 1], dim=-1)
     v = F.grid_sample(feat, grid.unsqueeze(1).to(feat.dtype), mode="bilinear", padding_mode="zeros",
                       align_corners=True)[:, :, 0]  # [B, C, N]
     return (v * mask.to(feat.dtype).view(1, 1, N)).permute(0, 2, 1)
@@ -158,7 +158,7 @@ class ZFoldConv3d(nn.Conv3d):
     gate) computed in training as one Conv2d over `(X, Y)` with `Z` folded into the channels:
     `W2[o Z + z_o, c Z + z_i, :, :] = W[o, c, :, :, z_i - z_o + k/2]` (0 outside the kernel), which
     is the zero-padded Z convolution written as a banded matrix. The same parameters and
-    state_dict keys as `nn.Conv3d`; mkldnn's 3D backward for these shapes is 10x slower. Eval
+    state_dict keys as `nn.Conv3d`; mkldnn's 3D backward for these shapes is 4-13x slower. Eval
     (ONNX export, golden stages) runs the plain Conv3d."""
 
     def __init__(self, cin: int, cout: int, k: int, bias: bool = True):
