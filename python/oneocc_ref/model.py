@@ -62,6 +62,13 @@ def gelu(x: torch.Tensor) -> torch.Tensor:
 # FLoSP sampling (the Rust `lift::flosp` definition, written with gathers)
 # ---------------------------------------------------------------------------------------------
 
+def _sample_points(pos: torch.Tensor, offset: torch.Tensor | None, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """`p = pos [N, 2] + offset [B, 2]` (the f32 sum of the Rust definition) as `(x, y)`, each `[B, N]`."""
+    p = pos.unsqueeze(0)
+    p = p + offset.to(pos.dtype).unsqueeze(1) if offset is not None else p.expand(batch, -1, 2)
+    return p[..., 0], p[..., 1]
+
+
 def flosp_sample(feat: torch.Tensor, pos: torch.Tensor, offset: torch.Tensor | None,
                  mask: torch.Tensor, sampling: str, wrap: bool) -> torch.Tensor:
     """Samples `feat [B, C, h, w]` at `p = pos [N, 2] + offset [B, 2]` (f32, `[x, y]` index
@@ -74,12 +81,7 @@ def flosp_sample(feat: torch.Tensor, pos: torch.Tensor, offset: torch.Tensor | N
     `offset`; exports to ONNX (Floor, Gather, Mod, arithmetic)."""
     B, C, h, w = feat.shape
     N = pos.shape[0]
-    p = pos.unsqueeze(0)
-    if offset is not None:
-        p = p + offset.to(pos.dtype).unsqueeze(1)  # f32 sum, as the Rust definition
-    else:
-        p = p.expand(B, N, 2)
-    px, py = p[..., 0], p[..., 1]
+    px, py = _sample_points(pos, offset, B)
     flat = feat.permute(0, 2, 3, 1).reshape(B * h * w, C)
     base = (torch.arange(B, device=feat.device) * (h * w)).view(B, 1, 1)
     x0f, y0f = torch.floor(px), torch.floor(py)
@@ -118,9 +120,7 @@ def flosp_sample_grid(feat: torch.Tensor, pos: torch.Tensor, offset: torch.Tenso
     golden stages use the gathers."""
     B, C, h, w = feat.shape
     N = pos.shape[0]
-    p = pos.unsqueeze(0)
-    p = p + offset.to(pos.dtype).unsqueeze(1) if offset is not None else p.expand(B, N, 2)
-    px, py = p[..., 0], p[..., 1]
+    px, py = _sample_points(pos, offset, B)
     if wrap:
         x0 = torch.floor(px)
         px = torch.remainder(x0, w) + (px - x0)
@@ -174,7 +174,7 @@ class ZFoldConv3d(nn.Conv3d):
         w = torch.cat([self.weight, self.weight.new_zeros(O, C, kx, ky, 1)], dim=4)[..., tap]
         w = w.permute(0, 4, 1, 5, 2, 3).reshape(O * Z, C * Z, kx, ky)  # [O, z_o, C, z_i, kx, ky]
         b = self.bias.repeat_interleave(Z) if self.bias is not None else None
-        y = F.conv2d(x.permute(0, 1, 4, 2, 3).reshape(B, C * Z, X, Y), w, b, padding=(kx // 2, ky // 2))
+        y = F.conv2d(x.permute(0, 1, 4, 2, 3).reshape(B, C * Z, X, Y), w, b, padding=self.padding[:2])
         return y.view(B, O, Z, X, Y).permute(0, 1, 3, 4, 2)
 
 
@@ -581,10 +581,11 @@ class OneOcc(nn.Module):
         """`V_{v,g,l}` after scale fusion, `[B, C, X, Y, Z]`."""
         cfg = self.cfg
         mask = self._t(f"{v}.{g}.{l}.mask")
-        fast = self.training and cfg.sampling == "bilinear"
-        vs = [flosp_sample_grid(f, self._t(f"{v}.{g}.{l}.{i}.positions"), offsets[i], mask, self.wrap[v]) if fast
-              else flosp_sample(f, self._t(f"{v}.{g}.{l}.{i}.positions"), offsets[i], mask, cfg.sampling, self.wrap[v])
-              for i, f in enumerate(feats)]
+        positions = [self._t(f"{v}.{g}.{l}.{i}.positions") for i in range(len(feats))]
+        if self.training and cfg.sampling == "bilinear":  # the training kernel, same function
+            vs = [flosp_sample_grid(f, p, o, mask, self.wrap[v]) for f, p, o in zip(feats, positions, offsets)]
+        else:
+            vs = [flosp_sample(f, p, o, mask, cfg.sampling, self.wrap[v]) for f, p, o in zip(feats, positions, offsets)]
         if self.lift is not None:
             V = self.lift[v][g][l](vs)
         else:
