@@ -231,6 +231,50 @@ def fog(x: np.ndarray, ray_range: np.ndarray, rng: np.random.Generator) -> np.nd
     return t * x + (1 - t) * c
 
 
+def lamp_tint(rng: np.random.Generator) -> np.ndarray:
+    """A lamp's RGB colour relative to daylight: (1, U(0.7, 1), U(0.45, 0.9)), sodium to halogen."""
+    return np.array([1.0, rng.uniform(0.7, 1.0), rng.uniform(0.45, 0.9)], np.float32)
+
+
+def street_lamps(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Lamp light instead of daylight on an ER image (float32 [H, W, 3] in 0..255, the scene at
+    full light -> float32, unclipped): x' = x (t_0 + sum_j a_j g_j t_j). The whole scene takes
+    one lamp tint t_0 (`lamp_tint`: at night the lamps are the light); n ~ U{1..6} pools of
+    light add to it, each an axis-aligned Gaussian g_j = exp(-du^2 / (2 s_u^2) - dv^2 / (2 s_v^2))
+    centred at a column anywhere and a row in the lower 60% of the image (where lit ground and
+    walls are), du the azimuth difference wrapped across the ER seam (du in [-W/2, W/2)), widths
+    s_u ~ U(0.01, 0.08) W and s_v ~ U(0.03, 0.2) H, peak gain a_j log-uniform in [1, 20] and
+    its own tint t_j. Meant to precede `low_light`, whose scale turns the scene dark and the
+    pools into the brightest parts of the frame. Geometry is untouched."""
+    h, w = x.shape[:2]
+    u = np.arange(w, dtype=np.float32) + np.float32(0.5)
+    v = np.arange(h, dtype=np.float32) + np.float32(0.5)
+    light = np.broadcast_to(lamp_tint(rng), (h, w, 3)).copy()
+    for _ in range(int(rng.integers(1, 7))):
+        cu, cv = rng.uniform(0.0, w), rng.uniform(0.4 * h, h)
+        su, sv = rng.uniform(0.01, 0.08) * w, rng.uniform(0.03, 0.2) * h
+        gain = float(np.exp(rng.uniform(0.0, np.log(20.0))))
+        du = (u - np.float32(cu) + np.float32(w / 2)) % np.float32(w) - np.float32(w / 2)
+        dv = v - np.float32(cv)
+        g = np.exp(-(dv[:, None] / np.float32(sv)) ** 2 / 2) * np.exp(-(du[None, :] / np.float32(su)) ** 2 / 2)
+        light += (np.float32(gain) * g)[..., None] * lamp_tint(rng)
+    return x * light
+
+
+def rain_streaks(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Rain lit against a dark scene on an ER image (RGB8 [H, W, 3] -> RGB8): the image is cut
+    into cells one column wide and L ~ U{2..6} rows tall, a fraction U(0.005, 0.03) of them
+    turn into streaks, x' = 0.6 x + b with b ~ U(40, 120) in absolute 8-bit levels (so at night
+    a streak is far brighter than the scene it crosses). Geometry is untouched."""
+    h, w = rgb.shape[:2]
+    tall = int(rng.integers(2, 7))
+    cells = rng.random((-(-h // tall), w)) < rng.uniform(0.005, 0.03)
+    streak = np.repeat(cells, tall, axis=0)[:h]
+    out = rgb.copy()
+    out[streak] = np.clip(np.rint(0.6 * rgb[streak].astype(np.float32) + rng.uniform(40.0, 120.0)), 0, 255)
+    return out
+
+
 def low_light(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """A darker, hazier, noisier exposure of an RGB image (float32 [H, W, 3] in 0..255 ->
     RGB8): scene light times s, log-uniform in [0.03, 0.5]; with probability 1/2 a uniform
@@ -264,10 +308,12 @@ class H3OSplit(torch.utils.data.Dataset):
     """One split: (image float32 [3, H, W], labels int64 [X, Y, Z]) per GT frame."""
 
     def __init__(self, root: Path, cfg: dict, augment: bool = False, jitter: float = 0.4,
-                 seed: int = 0, verbose: bool = True, low_light: float = 0.0, fog: float = 0.0):
+                 seed: int = 0, verbose: bool = True, low_light: float = 0.0, fog: float = 0.0,
+                 night: float = 0.0):
         cfg = getattr(cfg, "raw", cfg)  # a config.Config or its plain dict
         self.exposure = cfg.get("exposure", DEFAULT_EXPOSURE)
         self.low_light = low_light
+        self.night = night
         self.root = Path(root)
         self.width, self.height = int(cfg["er"]["width"]), int(cfg["er"]["height"])
         cache = build_cache(self.root, self.width, self.height, verbose)
@@ -306,7 +352,12 @@ class H3OSplit(torch.utils.data.Dataset):
             if self.fog > 0 and rng.random() < self.fog:
                 x = fog(x, self.ranges[n], rng)
             if rng.random() < self.low_light:
+                night = self.night > 0 and rng.random() < self.night
+                if night:
+                    x = street_lamps(x, rng)
                 rgb = low_light(x, rng)
+                if night and rng.random() < 1 / 3:
+                    rgb = rain_streaks(rgb, rng)
             else:
                 rgb = np.clip(np.rint(x), 0, 255).astype(np.uint8)
             if flip:

@@ -406,6 +406,9 @@ def parse_args(argv=None):
                     help="probability of the low-light exposure augmentation (0: off)")
     ap.add_argument("--fog", type=float, default=0.3,
                     help="probability of the depth-driven fog augmentation (0: off; needs the split's depth/)")
+    ap.add_argument("--night", type=float, default=0.0,
+                    help="probability that a low-light sample is lit by street lamps instead of daylight, "
+                         "a third of them with rain streaks (0: off)")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--no-val", action="store_true", help="skip the per-epoch Python validation")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
@@ -436,7 +439,7 @@ def main(argv=None) -> int:
     (out / "config.json").write_text(cfg.text)
 
     train_ds = D.H3OSplit(args.data / "train", cfg, augment=not args.no_augment, jitter=args.jitter, seed=args.seed,
-                         low_light=args.low_light, fog=args.fog)
+                         low_light=args.low_light, fog=args.fog, night=args.night)
     val_ds = D.H3OSplit(args.data / "val", cfg) if (args.data / "val").is_dir() else None
     counts = D.class_counts(train_ds.labels, cfg.n_classes)
     w = D.class_weights(counts)

@@ -151,6 +151,49 @@ def test_low_light_darkens_and_stays_8_bit():
     assert np.array_equal(a, b)
 
 
+def test_street_lamps_is_the_formula_and_wraps_across_the_seam():
+    h, w = 24, 96
+    img = np.random.default_rng(3).uniform(10, 250, (h, w, 3)).astype(np.float32)
+    u, v = np.arange(w) + 0.5, np.arange(h) + 0.5
+    for k in range(30):
+        out = D.street_lamps(img, np.random.default_rng([4, k]))
+        # the same draws by hand, in float64
+        g = np.random.default_rng([4, k])
+        light = np.broadcast_to(D.lamp_tint(g).astype(np.float64), (h, w, 3)).copy()
+        for _ in range(int(g.integers(1, 7))):
+            cu, cv = g.uniform(0, w), g.uniform(0.4 * h, h)
+            su, sv = g.uniform(0.01, 0.08) * w, g.uniform(0.03, 0.2) * h
+            gain = np.exp(g.uniform(0, np.log(20.0)))
+            du = np.minimum(np.abs(u - cu), w - np.abs(u - cu))  # azimuth distance on the circle
+            pool = np.exp(-((v[:, None] - cv) / sv) ** 2 / 2 - (du[None, :] / su) ** 2 / 2)
+            light += gain * pool[..., None] * D.lamp_tint(g)
+        assert np.abs(out - img * light).max() < 1e-3 * 255 * 21
+        # the light is continuous across the ER seam: the step from column W-1 to column 0 is
+        # no larger than the largest step between neighbouring columns inside the image
+        lit = out / img
+        seam = np.abs(lit[:, 0] - lit[:, -1]).max()
+        assert seam <= np.abs(np.diff(lit, axis=1)).max() + 1e-4
+    a = D.street_lamps(img, np.random.default_rng([9]))
+    assert np.array_equal(a, D.street_lamps(img, np.random.default_rng([9])))
+
+
+def test_rain_streaks_are_vertical_bright_cells():
+    rgb = np.random.default_rng(5).integers(0, 30, (40, 64, 3)).astype(np.uint8)
+    for k in range(20):
+        out = D.rain_streaks(rgb, np.random.default_rng([6, k]))
+        assert out.dtype == np.uint8 and out.shape == rgb.shape
+        g = np.random.default_rng([6, k])
+        tall = int(g.integers(2, 7))
+        cells = g.random((-(-40 // tall), 64)) < g.uniform(0.005, 0.03)
+        b = g.uniform(40, 120)
+        streak = np.repeat(cells, tall, axis=0)[:40]
+        assert np.array_equal(out[~streak], rgb[~streak])
+        want = np.clip(np.rint(0.6 * rgb[streak].astype(np.float64) + b), 0, 255)
+        assert np.abs(out[streak].astype(np.float64) - want).max() <= 1
+        # a streak is far brighter than the dark scene it crosses
+        assert np.all(out[streak] >= 40)
+
+
 def test_fog_is_koschmieder_in_the_ray_range():
     rng = np.random.default_rng(0)
     img = rng.uniform(0, 255, (6, 8, 3)).astype(np.float32)
