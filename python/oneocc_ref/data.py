@@ -352,6 +352,7 @@ class H3OSplit(torch.utils.data.Dataset):
             if self.fog > 0 and rng.random() < self.fog:
                 x = fog(x, self.ranges[n], rng)
             if rng.random() < self.low_light:
+                # no draw when --night is 0: older runs keep their augmentation draws
                 night = self.night > 0 and rng.random() < self.night
                 if night:
                     x = street_lamps(x, rng)
