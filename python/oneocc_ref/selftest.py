@@ -20,7 +20,8 @@ from .export import (LiftDecoder, WholeNetwork, check_onnx, example_inputs, expe
                      export_onnx, lift_decoder_inputs, load_checkpoint, weights_dict, export_weights)
 from .golden import golden_configs, randomise
 from .losses import (class_weights_from_counts, downsample_labels, frustum_ids, total_loss)
-from .model import OneOcc, ZFoldConv3d, flosp_sample, flosp_sample_grid, grad_energy3d, top2_softmax
+from .model import (AMoE3D, OneOcc, ZFoldConv3d, _ExpertMixture, expert_mixture_chunked, flosp_sample,
+                    flosp_sample_grid, grad_energy3d, top2_softmax)
 from .tables import Tables
 
 REPO = Path(__file__).resolve().parents[2]
@@ -221,6 +222,30 @@ def test_zfold_conv3d_is_conv3d():
         for a, b in zip(ga, gb):
             assert (a - b).abs().max() < 1e-9 * (1 + b.abs().max()), (cin, cout, k)
         assert torch.equal(conv.eval()(x), want)  # eval runs the plain Conv3d
+
+
+def test_chunked_expert_mixture_is_the_definition():
+    """The training kernel of the expert mixture (`_ExpertMixture`, chunked, hidden layer
+    recomputed in backward) against `AMoE3D.mixture` (expert by expert): values and every
+    gradient in f64, with voxel counts below one chunk and across one and two chunk boundaries."""
+    g = torch.Generator().manual_seed(4)
+    for experts, (X, Y, Z) in [(4, (16, 16, 9)), (1, (3, 5, 2)), (3, (24, 24, 8))]:
+        amoe = AMoE3D(5, experts, "gradenergy", 6, 2, 3).double()
+        for prm in amoe.parameters():
+            with torch.no_grad():
+                prm.copy_(torch.randn(prm.shape, generator=g, dtype=torch.float64))
+        y = torch.randn(2, 5, X, Y, Z, generator=g, dtype=torch.float64, requires_grad=True)
+        alpha = torch.softmax(torch.randn(2, experts, X, Y, Z, generator=g, dtype=torch.float64), 1)
+        alpha.requires_grad_(True)
+        want = amoe.mixture(y, alpha)
+        got = expert_mixture_chunked(y, alpha, amoe.experts)
+        assert got.shape == want.shape and (got - want).abs().max() < 1e-12, experts
+        wrt = (y, alpha, *amoe.experts.parameters())
+        ga = torch.autograd.grad((got * got).sum(), wrt)
+        gb = torch.autograd.grad((want * want).sum(), wrt)
+        for a, b in zip(ga, gb):
+            assert (a - b).abs().max() < 1e-10 * (1 + b.abs().max()), experts
+    assert X * Y * Z > 2 * _ExpertMixture.CHUNK  # the last shape crosses chunk boundaries
 
 
 def test_gdc_zero_init_is_identity():

@@ -396,7 +396,7 @@ fn demo_simulates_predicts_and_scores_an_unseen_scene() {
         serde_json::from_slice(&std::fs::read(dir.join("metrics.json")).unwrap()).unwrap();
     let frames = metrics["frames"].as_array().unwrap();
     assert_eq!(frames.len(), 2, "{metrics}");
-    // The shipped model on an unseen day scene (docs/results.md: Homo IoU 70.5).
+    // The shipped model on an unseen day scene (docs/results.md: Homo IoU 71.2).
     let iou = metrics["iou"].as_f64().unwrap();
     assert!(iou > 50.0 && iou <= 100.0, "{metrics}");
     for f in frames {
