@@ -415,16 +415,20 @@ class _ExpertMixture(torch.autograd.Function):
     CHUNK = 2048
 
     @staticmethod
+    def chunks(y: torch.Tensor):
+        """(batch index, voxel slice) over `y [B, C, N]`, `CHUNK` voxels at a time."""
+        return ((b, slice(s, s + _ExpertMixture.CHUNK))
+                for b in range(y.shape[0]) for s in range(0, y.shape[2], _ExpertMixture.CHUNK))
+
+    @staticmethod
     def forward(ctx, y, alpha, w1, b1, w2, b2):  # y [B, C, N], alpha [B, K, N]
         k = alpha.shape[1]
         out = torch.empty_like(y)
-        for b in range(y.shape[0]):
-            for s in range(0, y.shape[2], _ExpertMixture.CHUNK):
-                yc = y[b, :, s:s + _ExpertMixture.CHUNK]
-                ac = alpha[b, :, s:s + _ExpertMixture.CHUNK]
-                h = F.gelu(torch.addmm(b1.unsqueeze(1), w1, yc))
-                hs = (h.view(k, -1, h.shape[1]) * ac.unsqueeze(1)).view_as(h)
-                out[b, :, s:s + _ExpertMixture.CHUNK] = torch.addmm(yc, w2, hs).addmm_(b2, ac)
+        for b, n in _ExpertMixture.chunks(y):
+            yc, ac = y[b, :, n], alpha[b, :, n]
+            h = F.gelu(torch.addmm(b1.unsqueeze(1), w1, yc))
+            hs = (h.view(k, -1, h.shape[1]) * ac.unsqueeze(1)).view_as(h)
+            out[b, :, n] = torch.addmm(yc, w2, hs).addmm_(b2, ac)
         ctx.save_for_backward(y, alpha, w1, b1, w2, b2)
         return out
 
@@ -435,28 +439,26 @@ class _ExpertMixture(torch.autograd.Function):
         grad = grad.contiguous()
         dy, dalpha = torch.empty_like(y), torch.empty_like(alpha)
         dw1, db1, dw2, db2 = (torch.zeros_like(t) for t in (w1, b1, w2, b2))
-        for b in range(y.shape[0]):
-            for s in range(0, y.shape[2], _ExpertMixture.CHUNK):
-                yc = y[b, :, s:s + _ExpertMixture.CHUNK]
-                ac = alpha[b, :, s:s + _ExpertMixture.CHUNK]
-                gc = grad[b, :, s:s + _ExpertMixture.CHUNK]
-                u = torch.addmm(b1.unsqueeze(1), w1, yc)
-                h = F.gelu(u).view(k, -1, u.shape[1])  # [K, h, n]
-                dw2.addmm_(gc, (h * ac.unsqueeze(1)).view_as(u).t())
-                db2.addmm_(gc, ac.t())
-                dh = torch.mm(w2.t(), gc).view_as(h)  # d out / d (alpha_k H_k)
-                dalpha[b, :, s:s + _ExpertMixture.CHUNK] = (dh * h).sum(1).addmm_(b2.t(), gc)
-                du = torch.ops.aten.gelu_backward(dh.mul_(ac.unsqueeze(1)).view_as(u), u)
-                dw1.addmm_(du, yc.t())
-                db1.add_(du.sum(1))
-                dy[b, :, s:s + _ExpertMixture.CHUNK] = torch.addmm(gc, w1.t(), du)
+        for b, n in _ExpertMixture.chunks(y):
+            yc, ac, gc = y[b, :, n], alpha[b, :, n], grad[b, :, n]
+            u = torch.addmm(b1.unsqueeze(1), w1, yc)
+            h = F.gelu(u).view(k, -1, u.shape[1])  # [K, h, n]
+            dw2.addmm_(gc, (h * ac.unsqueeze(1)).view_as(u).t())
+            db2.addmm_(gc, ac.t())
+            dh = torch.mm(w2.t(), gc).view_as(h)  # d out / d (alpha_k H_k)
+            dalpha[b, :, n] = (dh * h).sum(1).addmm_(b2.t(), gc)
+            du = torch.ops.aten.gelu_backward(dh.mul_(ac.unsqueeze(1)).view_as(u), u)
+            dw1.addmm_(du, yc.t())
+            db1.add_(du.sum(1))
+            dy[b, :, n] = torch.addmm(gc, w1.t(), du)
         return dy, dalpha, dw1, db1, dw2, db2
 
 
 def expert_mixture_chunked(y: torch.Tensor, alpha: torch.Tensor, experts: nn.ModuleList) -> torch.Tensor:
-    """`AMoE3D.mixture` as one chunked kernel (`_ExpertMixture`): training only; 2.3x faster
-    forward + backward than the per-expert definition at level 0 of `tiny` (165 -> 70 ms,
-    `[2, 16, 64, 64, 8]`, 4 experts, 1 thread), where the per-expert tensors do not fit in cache."""
+    """`AMoE3D.mixture` as one chunked kernel (`_ExpertMixture`): training only; about 2x faster
+    forward + backward than the per-expert definition at level 0 of `tiny` (`[2, 16, 64, 64, 8]`,
+    4 experts, 1 thread: 70-110 ms against 150-205 ms over repeated runs), where the per-expert
+    tensors do not fit in cache."""
     B, C = y.shape[:2]
     K = len(experts)
     hidden = experts[0].fc1.out_channels
