@@ -426,7 +426,7 @@ class _ExpertMixture(torch.autograd.Function):
         out = torch.empty_like(y)
         for b, n in _ExpertMixture.chunks(y):
             yc, ac = y[b, :, n], alpha[b, :, n]
-            h = F.gelu(torch.addmm(b1.unsqueeze(1), w1, yc))
+            h = gelu(torch.addmm(b1.unsqueeze(1), w1, yc))
             hs = (h.view(k, -1, h.shape[1]) * ac.unsqueeze(1)).view_as(h)
             out[b, :, n] = torch.addmm(yc, w2, hs).addmm_(b2, ac)
         ctx.save_for_backward(y, alpha, w1, b1, w2, b2)
@@ -442,12 +442,12 @@ class _ExpertMixture(torch.autograd.Function):
         for b, n in _ExpertMixture.chunks(y):
             yc, ac, gc = y[b, :, n], alpha[b, :, n], grad[b, :, n]
             u = torch.addmm(b1.unsqueeze(1), w1, yc)
-            h = F.gelu(u).view(k, -1, u.shape[1])  # [K, h, n]
+            h = gelu(u).view(k, -1, u.shape[1])  # [K, h, n]
             dw2.addmm_(gc, (h * ac.unsqueeze(1)).view_as(u).t())
             db2.addmm_(gc, ac.t())
             dh = torch.mm(w2.t(), gc).view_as(h)  # d out / d (alpha_k H_k)
             dalpha[b, :, n] = (dh * h).sum(1).addmm_(b2.t(), gc)
-            du = torch.ops.aten.gelu_backward(dh.mul_(ac.unsqueeze(1)).view_as(u), u)
+            du = torch.ops.aten.gelu_backward(dh.mul_(ac.unsqueeze(1)).view_as(u), u, approximate="none")
             dw1.addmm_(du, yc.t())
             db1.add_(du.sum(1))
             dy[b, :, n] = torch.addmm(gc, w1.t(), du)
