@@ -19,10 +19,15 @@ What it does, in order:
   `--resume` continues from it exactly where it stopped (same data order and augmentations);
 - after each epoch the val loss, IoU and mIoU in Python; the best (val mIoU) weights kept in
   OUT/best.pt;
-- at the end: the best weights exported to OUT/weights.safetensors (`oneocc_ref.export`), and if
-  `BIN predict` exists, `BIN predict` on every val / heldout sequence with the CPU backend and
-  `BIN eval` over each split: OUT/metrics_{val,heldout}.json are the shipped code path's numbers.
-  Without `predict` the commands are printed (and written to OUT/eval_commands.sh) for later.
+- with `--average T`, an exponential moving average of the weights (BatchNorm statistics
+  included) whose time constant is the fraction T of the run, `avg += (1 - exp(-dp / T)) (w - avg)`
+  per step of progress dp (so a time budget averages over the same minutes whatever the model's
+  step time); kept in the checkpoint and written to OUT/average.pt, which is then what is exported;
+- at the end: the averaged (else the best, else the last) weights exported to
+  OUT/weights.safetensors (`oneocc_ref.export`), and if `BIN predict` exists, `BIN predict` on
+  every val / heldout sequence with the CPU backend and `BIN eval` over each split:
+  OUT/metrics_{val,heldout}.json are the shipped code path's numbers. Without `predict`
+  the commands are printed (and written to OUT/eval_commands.sh) for later.
 """
 
 from __future__ import annotations
@@ -226,9 +231,12 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
     budget = args.minutes * 60 if args.minutes else None
     state = {"step": 0, "epoch": 0, "pos": 0, "elapsed": 0.0, "best_miou": -1.0, "ema": None, "history": []}
     ckpt_path = out / "ckpt.pt"
+    average = getattr(args, "average", 0.0)
+    avg = None
     if args.resume and ckpt_path.is_file():
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         model.load_state_dict(ck["model"])
+        avg = ck.get("model_avg") if average else None
         opt.load_state_dict(ck["optimizer"])
         state = ck["state"]
         torch.set_rng_state(ck["torch_rng"])
@@ -247,7 +255,8 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
 
     def checkpoint():
         atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "state": state,
-                     "torch_rng": torch.get_rng_state(), "config": task.cfg_text, "args": vars(args)},
+                     "torch_rng": torch.get_rng_state(), "config": task.cfg_text, "args": vars(args),
+                     **({"model_avg": avg} if avg is not None else {})},
                     ckpt_path)
 
     def keep_best(s: dict) -> None:
@@ -260,6 +269,9 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
     t_start = time.time() - state["elapsed"]
     last_ckpt = time.time()
     model.train()
+    if average and avg is None:
+        avg = average_into(None, model, 0.0)
+    p_averaged = progress()
     done = progress() >= 1.0 or (args.max_steps and state["step"] >= args.max_steps)
     while not done:
         train_ds.set_epoch(state["epoch"])
@@ -282,6 +294,9 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
             state["step"] += 1
             state["pos"] += 1
             state["elapsed"] = time.time() - t_start
+            if average:
+                average_into(avg, model, -math.expm1(-(progress() - p_averaged) / average))
+                p_averaged = progress()
             lv = float(loss.detach())
             ema = lv if state.get("ema") is None else 0.95 * state["ema"] + 0.05 * lv
             state["ema"] = ema
@@ -328,6 +343,8 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
         log(f"end (step {state['step']}): val loss {s['loss']:.4f}, IoU {pct(s['iou'])}, mIoU {pct(s['miou'])}")
         keep_best(s)
     checkpoint()
+    if avg is not None:
+        atomic_save({"model": avg, "state": dict(state)}, out / "average.pt")
     (out / "history.json").write_text(json.dumps(state["history"], indent=1) + "\n")
     return state
 
@@ -376,6 +393,20 @@ def rust_eval(args, data: Path, out: Path, weights: Path, split: str, run: bool)
     return cmds
 
 
+def average_into(avg: dict | None, model: torch.nn.Module, w: float) -> dict:
+    """`avg <- avg + w (theta - avg)` over the model's floating-point state (parameters and
+    BatchNorm statistics); integer buffers are copied. `avg = None` starts it at `theta`."""
+    sd = model.state_dict()
+    if avg is None:
+        return {k: v.detach().clone() for k, v in sd.items()}
+    for k, v in sd.items():
+        if v.is_floating_point():
+            avg[k].lerp_(v.detach(), w)
+        else:
+            avg[k].copy_(v)
+    return avg
+
+
 def export_weights(task, best: Path, dst: Path) -> None:
     from . import export
     if not best.is_file():
@@ -409,6 +440,8 @@ def parse_args(argv=None):
     ap.add_argument("--night", type=float, default=0.0,
                     help="probability that a low-light sample is lit by street lamps instead of daylight, "
                          "a third of them with rain streaks (0: off)")
+    ap.add_argument("--average", type=float, default=0.0,
+                    help="average the weights with this time constant, as a fraction of the run (0: off)")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--no-val", action="store_true", help="skip the per-epoch Python validation")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
@@ -420,7 +453,7 @@ def parse_args(argv=None):
     ap.add_argument("--eval-splits", default="val,heldout")
     ap.add_argument("--skip-final", action="store_true", help="no export / Rust evaluation")
     ap.add_argument("--final-only", action="store_true",
-                    help="no training: export OUT/best.pt (else OUT/ckpt.pt) and run the Rust evaluation")
+                    help="no training: export OUT/average.pt (else best.pt, else ckpt.pt) and run the Rust evaluation")
     args = ap.parse_args(argv)
     if not args.minutes and not args.epochs and not args.final_only:
         ap.error("give --minutes or --epochs")
@@ -454,15 +487,20 @@ def main(argv=None) -> int:
     print(f"model {cfg.name}: {n_par / 1e6:.3f} M parameters; batch {args.batch}, lr {args.lr}, "
           f"{args.threads} threads", flush=True)
     if args.final_only:
-        best = out / "best.pt" if (out / "best.pt").is_file() else out / "ckpt.pt"
+        best = exported_checkpoint(out)
         return final(args, task, cfg, out, best)
     state = train(task, train_ds, val_ds, args, out, cfg.n_classes)
     print(f"trained {state['step']} steps, {state['epoch']} epochs (+{state['pos']} batches) in "
           f"{fmt_time(state['elapsed'])}; best val mIoU {state['best_miou']:.2f}", flush=True)
     if args.skip_final:
         return 0
-    best = out / "best.pt" if (out / "best.pt").is_file() else out / "ckpt.pt"
+    best = exported_checkpoint(out)
     return final(args, task, cfg, out, best)
+
+
+def exported_checkpoint(out: Path) -> Path:
+    """The weights a run ships: OUT/average.pt, else OUT/best.pt, else OUT/ckpt.pt."""
+    return next((p for p in (out / "average.pt", out / "best.pt") if p.is_file()), out / "ckpt.pt")
 
 
 def final(args, task, cfg, out: Path, best: Path) -> int:

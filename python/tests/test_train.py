@@ -380,3 +380,53 @@ if __name__ == "__main__":
         if name.startswith("test_") and callable(fn):
             fn()
             print(f"ok {name}")
+
+
+def test_weight_average_is_the_exponential_average_of_progress_and_resumes():
+    """`--average T`: with T tiny the average is the last weights, with T huge the first; in
+    between it differs from both, and a resumed run ends with the straight-through average."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        make_split(tmp / "train", seqs=2, frames=4)
+        quiet = lambda *a, **k: None  # noqa: E731
+        tr = D.H3OSplit(tmp / "train", TOY_CFG, augment=True, seed=3, verbose=False)
+
+        def run(name, **kw):
+            t = ToyTask()
+            (tmp / name).mkdir(exist_ok=True)
+            T.train(t, tr, None, toy_args(tmp / name, **kw), tmp / name, 4, log=quiet)
+            return t, torch.load(tmp / name / "average.pt", weights_only=False)["model"]
+
+        first = ToyTask().model.state_dict()
+        last, near = run("near", average=1e-9)
+        _, far = run("far", average=1e9)
+        for k, v in last.model.state_dict().items():
+            assert torch.allclose(near[k], v, atol=1e-6), k
+            assert torch.allclose(far[k], first[k], atol=1e-6), k
+
+        # by hand: 12 steps of progress 1/12 each with T = 1/4, so every step weighs
+        # 1 - exp(-1/3) against the weights the optimizer has just made (seen at the next loss)
+        class Recording(ToyTask):
+            def loss(self, out, y):
+                seen.append({k: v.detach().clone() for k, v in self.model.state_dict().items()})
+                return super().loss(out, y)
+        seen = []
+        rec = Recording()
+        (tmp / "mid").mkdir()
+        T.train(rec, tr, None, toy_args(tmp / "mid", average=0.25), tmp / "mid", 4, log=quiet)
+        mid = torch.load(tmp / "mid" / "average.pt", weights_only=False)["model"]
+        thetas = seen[1:] + [rec.model.state_dict()]
+        assert len(thetas) == 12
+        w = 1 - math.exp(-1 / 3)
+        for k in mid:
+            want = first[k].clone()
+            for th in thetas:
+                want = want + w * (th[k] - want) if want.is_floating_point() else th[k]
+            assert torch.allclose(mid[k], want, atol=1e-6), k
+            assert not torch.allclose(mid[k], last.model.state_dict()[k], atol=1e-4), k
+        run("b", average=0.25, max_steps=5)
+        _, resumed = run("b", average=0.25, resume=True)
+        for k in mid:
+            assert torch.allclose(resumed[k], mid[k], atol=1e-6), k
+        assert T.exported_checkpoint(tmp / "mid") == tmp / "mid" / "average.pt"
+        assert T.exported_checkpoint(tmp) == tmp / "ckpt.pt"
