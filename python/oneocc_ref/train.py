@@ -270,7 +270,7 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
     last_ckpt = time.time()
     model.train()
     if average and avg is None:
-        avg = average_into(None, model, 0.0)
+        avg = {k: v.detach().clone() for k, v in model.state_dict().items()}
     p_averaged = progress()
     done = progress() >= 1.0 or (args.max_steps and state["step"] >= args.max_steps)
     while not done:
@@ -393,18 +393,14 @@ def rust_eval(args, data: Path, out: Path, weights: Path, split: str, run: bool)
     return cmds
 
 
-def average_into(avg: dict | None, model: torch.nn.Module, w: float) -> dict:
+def average_into(avg: dict, model: torch.nn.Module, w: float) -> None:
     """`avg <- avg + w (theta - avg)` over the model's floating-point state (parameters and
-    BatchNorm statistics); integer buffers are copied. `avg = None` starts it at `theta`."""
-    sd = model.state_dict()
-    if avg is None:
-        return {k: v.detach().clone() for k, v in sd.items()}
-    for k, v in sd.items():
+    BatchNorm statistics), in place; integer buffers are copied."""
+    for k, v in model.state_dict().items():
         if v.is_floating_point():
             avg[k].lerp_(v.detach(), w)
         else:
             avg[k].copy_(v)
-    return avg
 
 
 def export_weights(task, best: Path, dst: Path) -> None:

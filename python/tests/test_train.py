@@ -375,13 +375,6 @@ def test_augmentations_agree_with_rendered_data():
     assert agree(s[..., 0], s[..., 1], np.rot90(lab, 1, axes=(0, 1))) < base - 0.2
 
 
-if __name__ == "__main__":
-    for name, fn in list(globals().items()):
-        if name.startswith("test_") and callable(fn):
-            fn()
-            print(f"ok {name}")
-
-
 def test_weight_average_is_the_exponential_average_of_progress_and_resumes():
     """`--average T`: with T tiny the average is the last weights, with T huge the first; in
     between it differs from both, and a resumed run ends with the straight-through average."""
@@ -424,9 +417,18 @@ def test_weight_average_is_the_exponential_average_of_progress_and_resumes():
                 want = want + w * (th[k] - want) if want.is_floating_point() else th[k]
             assert torch.allclose(mid[k], want, atol=1e-6), k
             assert not torch.allclose(mid[k], last.model.state_dict()[k], atol=1e-4), k
+            assert not torch.allclose(mid[k], first[k], atol=1e-4), k
         run("b", average=0.25, max_steps=5)
         _, resumed = run("b", average=0.25, resume=True)
         for k in mid:
             assert torch.allclose(resumed[k], mid[k], atol=1e-6), k
         assert T.exported_checkpoint(tmp / "mid") == tmp / "mid" / "average.pt"
         assert T.exported_checkpoint(tmp) == tmp / "ckpt.pt"
+
+
+if __name__ == "__main__":
+    for name, fn in list(globals().items()):
+        if name.startswith("test_") and callable(fn):
+            fn()
+            print(f"ok {name}")
+
