@@ -231,7 +231,7 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
     budget = args.minutes * 60 if args.minutes else None
     state = {"step": 0, "epoch": 0, "pos": 0, "elapsed": 0.0, "best_miou": -1.0, "ema": None, "history": []}
     ckpt_path = out / "ckpt.pt"
-    average = getattr(args, "average", 0.0)
+    average = args.average
     avg = None
     if args.resume and ckpt_path.is_file():
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
@@ -295,8 +295,9 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
             state["pos"] += 1
             state["elapsed"] = time.time() - t_start
             if average:
-                average_into(avg, model, -math.expm1(-(progress() - p_averaged) / average))
-                p_averaged = progress()
+                p_now = progress()
+                average_into(avg, model, -math.expm1(-(p_now - p_averaged) / average))
+                p_averaged = p_now
             lv = float(loss.detach())
             ema = lv if state.get("ema") is None else 0.95 * state["ema"] + 0.05 * lv
             state["ema"] = ema

@@ -302,7 +302,7 @@ class ToyTask:
 
 def toy_args(out: Path, **kw):
     a = dict(epochs=3, minutes=None, batch=2, lr=1e-2, wd=1e-4, clip=5.0, resume=False, seed=3, ckpt_minutes=100.0,
-             log_every=1, max_steps=0, no_val=False)
+             log_every=1, max_steps=0, no_val=False, average=0.0)
     a.update(kw)
     return argparse.Namespace(**a)
 
@@ -384,8 +384,8 @@ def test_weight_average_is_the_exponential_average_of_progress_and_resumes():
         quiet = lambda *a, **k: None  # noqa: E731
         tr = D.H3OSplit(tmp / "train", TOY_CFG, augment=True, seed=3, verbose=False)
 
-        def run(name, **kw):
-            t = ToyTask()
+        def run(name, task=None, **kw):
+            t = task or ToyTask()
             (tmp / name).mkdir(exist_ok=True)
             T.train(t, tr, None, toy_args(tmp / name, **kw), tmp / name, 4, log=quiet)
             return t, torch.load(tmp / name / "average.pt", weights_only=False)["model"]
@@ -404,10 +404,7 @@ def test_weight_average_is_the_exponential_average_of_progress_and_resumes():
                 seen.append({k: v.detach().clone() for k, v in self.model.state_dict().items()})
                 return super().loss(out, y)
         seen = []
-        rec = Recording()
-        (tmp / "mid").mkdir()
-        T.train(rec, tr, None, toy_args(tmp / "mid", average=0.25), tmp / "mid", 4, log=quiet)
-        mid = torch.load(tmp / "mid" / "average.pt", weights_only=False)["model"]
+        rec, mid = run("mid", Recording(), average=0.25)
         thetas = seen[1:] + [rec.model.state_dict()]
         assert len(thetas) == 12
         w = 1 - math.exp(-1 / 3)
@@ -431,4 +428,3 @@ if __name__ == "__main__":
         if name.startswith("test_") and callable(fn):
             fn()
             print(f"ok {name}")
-
