@@ -29,6 +29,25 @@ pub struct RawCamera {
     pub annulus: Option<[f64; 2]>,
 }
 
+impl RawCamera {
+    /// The camera seen through its image resized to `width x height`
+    /// ([`OcamModel::resized`]; the annulus radii scale with the columns). The same camera
+    /// when the size is already that.
+    pub fn resized(&self, width: u32, height: u32) -> Result<Self> {
+        if (self.model.width(), self.model.height()) == (width, height) {
+            return Ok(self.clone());
+        }
+        let sc = f64::from(width) / f64::from(self.model.width());
+        Ok(Self {
+            model: self
+                .model
+                .resized(width, height)
+                .map_err(|e| Error::Tables(format!("cannot resize the calibration: {e}")))?,
+            annulus: self.annulus.map(|a| a.map(|r| r * sc)),
+        })
+    }
+}
+
 /// The tables of one view.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ViewTables {
@@ -58,8 +77,8 @@ pub struct Tables {
 impl Tables {
     /// Builds the tables of `config` for its views: the ER panorama (full azimuth turn over
     /// the elevation band, wrapping), the raw camera (`raw`, posed by the config's
-    /// `raw_mount`, needed for the raw / dual projections and checked against the config's
-    /// raw size); for each lifted grid the tables of levels `0..3` at the config's scales; and
+    /// `raw_mount`, needed for the raw / dual projections; a calibration of another image
+    /// size is resized to the config's raw size, as the image is); for each lifted grid the tables of levels `0..3` at the config's scales; and
     /// `J` per level when a polar grid is lifted.
     pub fn build(config: &ModelConfig, raw: Option<&RawCamera>) -> Result<Self> {
         let fail = |m: String| Error::Tables(m);
@@ -90,15 +109,11 @@ impl Tables {
                         ))
                     })?;
                     let [w, h] = config.image_size(ViewName::Raw).unwrap_or([0, 0]);
-                    let (mw, mh) = (cam.model.width(), cam.model.height());
-                    if (mw, mh) != (w, h) {
-                        return Err(fail(format!(
-                            "the calibration is for {mw}x{mh} images but the config's raw view \
-                             is {w}x{h}"
-                        )));
-                    }
+                    let cam = cam
+                        .resized(w, h)
+                        .map_err(|e| fail(format!("raw camera: {e}")))?;
                     let pose = DAffine3::from_mat3(config.raw_mount.rotation());
-                    RawView::new(cam.model.clone(), pose, cam.annulus)
+                    RawView::new(cam.model, pose, cam.annulus)
                         .map_err(|e| fail(format!("raw view: {e}")))?
                         .into()
                 }

@@ -73,11 +73,32 @@ fn camera_problems_are_errors() {
         Tables::build(&cfg, None).unwrap_err().to_string(),
         "projection `raw` needs the raw camera's calibration"
     );
+}
+
+#[test]
+fn a_calibration_of_another_size_is_resized_to_the_raw_view() {
+    let cfg = small_config(|v| {
+        v["projection"] = "raw".into();
+        v["raw"] = serde_json::json!({"width": 64, "height": 48});
+    });
+    let pal = small_pal();
+    let by_hand = model::RawCamera {
+        model: pal.model.resized(64, 48).unwrap(),
+        annulus: pal.annulus,
+    };
     assert_eq!(
-        Tables::build(&cfg, Some(&small_pal()))
-            .unwrap_err()
-            .to_string(),
-        "the calibration is for 64x64 images but the config's raw view is 64x48"
+        Tables::build(&cfg, Some(&pal)).unwrap(),
+        Tables::build(&cfg, Some(&by_hand)).unwrap()
+    );
+    let half = small_config(|v| {
+        v["projection"] = "raw".into();
+        v["raw"] = serde_json::json!({"width": 32, "height": 32});
+    });
+    let resized = pal.resized(32, 32).unwrap();
+    assert_eq!(resized.annulus, pal.annulus.map(|a| a.map(|r| r / 2.0)));
+    assert_eq!(
+        Tables::build(&half, Some(&pal)).unwrap(),
+        Tables::build(&half, Some(&resized)).unwrap()
     );
 }
 

@@ -175,6 +175,44 @@ impl OcamModel {
         )
     }
 
+    /// The same lens seen through the image resized to `width x height` (every ray keeps its
+    /// point of the scene). With `s_r = H' / H`, `s_c = W' / W` and pixel centres at
+    /// `+ 0.5` (`row' + 0.5 = s_r (row + 0.5)`), the sensor plane is scaled by `s_c` so that
+    /// `A` keeps its unit entry:
+    /// - centre `xc' = s_r (xc + 0.5) - 0.5`, `yc' = s_c (yc + 0.5) - 0.5`;
+    /// - affine `[c s_r / s_c, d s_r / s_c, e]`;
+    /// - direct polynomial `a_i' = a_i s_c^(1 - i)` (`f'(rho') = s_c f(rho' / s_c)`);
+    /// - inverse polynomial `p_i' = s_c p_i` (the sensor radius of each angle times `s_c`).
+    ///
+    /// Sensor-plane lengths (an annulus radius) scale by `s_c` = `width / self.width()`.
+    pub fn resized(&self, width: u32, height: u32) -> Result<Self, ModelError> {
+        if width == 0 || height == 0 {
+            return Err(ModelError::ZeroSize);
+        }
+        let sr = f64::from(height) / f64::from(self.height);
+        let sc = f64::from(width) / f64::from(self.width);
+        let mut factor = sc; // s_c^(1 - i)
+        let ss = self
+            .ss
+            .iter()
+            .map(|a| {
+                let scaled = a * factor;
+                factor /= sc;
+                scaled
+            })
+            .collect();
+        let invpol = self.invpol.iter().map(|p| p * sc).collect();
+        let [xc, yc] = self.centre;
+        let [c, d, e] = self.affine;
+        Self::new(
+            ss,
+            invpol,
+            [sr * (xc + 0.5) - 0.5, sc * (yc + 0.5) - 0.5],
+            [c * sr / sc, d * sr / sc, e],
+            [height, width],
+        )
+    }
+
     /// Sensor-plane point `[x', y'] = A^-1 ([row, col] - [xc, yc])`, in pixels.
     #[inline]
     pub fn undo_affine(&self, row: f64, col: f64) -> [f64; 2] {

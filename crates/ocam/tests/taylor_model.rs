@@ -227,3 +227,52 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn resized_by_hand() {
+    // 100x50 image, centre (row 24.5, col 49.5) = the image centre; halved to 50x25: the
+    // centre stays the image centre (12, 24.5), a_i' = a_i 0.5^(1 - i), p_i' = 0.5 p_i,
+    // and A keeps c when both axes halve.
+    let m = OcamModel::new(
+        vec![-40.0, 0.0, 0.002, 1e-5],
+        vec![30.0, 12.0, 1.5],
+        [24.5, 49.5],
+        [1.01, 0.002, -0.003],
+        [50, 100],
+    )
+    .unwrap();
+    let r = m.resized(50, 25).unwrap();
+    assert_eq!(r.centre(), [12.0, 24.5]);
+    assert_eq!(r.ss(), &[-20.0, 0.0, 0.004, 4e-5]);
+    assert_eq!(r.invpol(), &[15.0, 6.0, 0.75]);
+    assert_eq!(r.affine(), [1.01, 0.002, -0.003]);
+    assert_eq!([r.height(), r.width()], [25, 50]);
+    // anisotropic: rows x 2, columns x 1: c and d double, e stays
+    let a = m.resized(100, 100).unwrap();
+    assert_eq!(a.affine(), [2.02, 0.004, -0.003]);
+    assert_eq!(a.centre(), [49.5, 49.5]);
+    assert_eq!(a.ss(), m.ss());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+
+    /// A resized model sees the scene through the resized pixel grid: the pixel whose
+    /// continuous coordinate is `s (p + 0.5)` has the same ray, and every point lands there.
+    #[test]
+    fn resized_model_keeps_every_ray(m in any_model(), w in 32u32..2500, h in 32u32..2500,
+                                     fr in 0.0f64..1.0, fc in 0.0f64..1.0) {
+        let r = m.resized(w, h).unwrap();
+        let (sr, sc) = (f64::from(h) / f64::from(m.height()), f64::from(w) / f64::from(m.width()));
+        let row = -0.5 + fr * f64::from(m.height());
+        let col = -0.5 + fc * f64::from(m.width());
+        prop_assume!(m.is_valid_pixel(row, col));
+        let moved = [sr * (row + 0.5) - 0.5, sc * (col + 0.5) - 0.5];
+        let (a, b) = (m.cam2world(row, col), r.cam2world(moved[0], moved[1]));
+        prop_assert!((a - b).length() < 1e-12, "{a} vs {b}");
+        let p = a * 2.3;
+        let (pa, pb) = (m.world2cam(p), r.world2cam(p));
+        let back = [sr * (pa[0] + 0.5) - 0.5, sc * (pa[1] + 0.5) - 0.5];
+        prop_assert!(dist(back, pb) < 1e-9 * (1.0 + f64::from(w.max(h))), "{back:?} vs {pb:?}");
+    }
+}
