@@ -31,7 +31,8 @@ def _eval(bin_: Path, pred: Path, gt: Path, extra: list[str]) -> dict:
         cmd = [str(bin_), "eval", "--pred", str(pred), "--gt", str(gt), "--classes", "h3o", "--json", str(out)] + extra
         subprocess.run(cmd, check=True, capture_output=True, text=True)
         m = json.loads(out.read_text())
-    return {k: m[k] for k in ("precision", "recall", "iou", "miou", "per_class_iou")}
+    # `miou` is MonoScene's (all classes, absent ones 0); `miou_present` the present-classes mean
+    return {k: m[k] for k in ("precision", "recall", "iou", "miou", "miou_present", "per_class_iou", "absent_classes")}
 
 
 def _noisy(args, split: str, mode: str, p: float) -> dict:

@@ -61,7 +61,8 @@ def metrics(pred, gt, n=11):
     valid = gt != U
     cm = np.bincount(gt[valid].astype(np.int64) * n + pred[valid], minlength=n * n).reshape(n, n)
     tp = np.diag(cm)
-    ious = [100 * tp[c] / (cm[c].sum() + cm[:, c].sum() - tp[c]) for c in range(1, n) if cm[c].sum() + cm[:, c].sum() > 0]
+    # MonoScene's sscMetrics: IoU_c = TP / (TP + FP + FN + 1e-5), mIoU over all classes 1..n-1
+    ious = [100 * (tp[c] / (cm[c].sum() + cm[:, c].sum() - tp[c] + 1e-5)) for c in range(1, n)]
     return cm, float(np.mean(ious))
 
 

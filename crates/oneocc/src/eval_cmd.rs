@@ -179,7 +179,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             "recall": scores.recall,
             "iou": scores.iou,
             "miou": scores.miou,
+            "miou_present": scores.miou_present,
             "per_class_iou": per_class,
+            "absent_classes": absent_classes(classes, &scores),
             "frames": gt_names.len(),
             "classes": classes.name,
             "range": format!("{:?}", args.range).to_lowercase(),
@@ -197,15 +199,33 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// The metrics as a Markdown table: P, R, IoU, per-class IoU and mIoU, in %.
+/// The names of the classes absent from both prediction and ground truth (scored 0).
+pub fn absent_classes<'a>(classes: &'a ClassSet, s: &Scores) -> Vec<&'a str> {
+    classes.names[1..]
+        .iter()
+        .zip(&s.present)
+        .filter(|(_, p)| !**p)
+        .map(|(n, _)| *n)
+        .collect()
+}
+
+/// The metrics as a Markdown table: P, R, IoU, per-class IoU, MonoScene's mIoU and the
+/// present-classes mean, in %. A class absent from both prediction and ground truth shows
+/// `0.00*` (the 0 MonoScene scores it, which counts in the mIoU), explained by a line under
+/// the table.
 pub fn scores_table(classes: &ClassSet, s: &Scores) -> String {
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
     let mut head = vec!["P".to_string(), "R".into(), "IoU".into()];
     head.extend(classes.names[1..].iter().map(|n| n.to_string()));
     head.push("mIoU".into());
+    head.push("mIoU present".into());
     let mut row = vec![fmt(s.precision), fmt(s.recall), fmt(s.iou)];
-    row.extend(s.per_class_iou.iter().map(|v| fmt(*v)));
+    row.extend(s.per_class_iou.iter().zip(&s.present).map(|(v, p)| {
+        let v = fmt(Some(*v));
+        if *p { v } else { v + "*" }
+    }));
     row.push(fmt(s.miou));
+    row.push(fmt(s.miou_present));
     let widths: Vec<usize> = head
         .iter()
         .zip(&row)
@@ -224,7 +244,17 @@ pub fn scores_table(classes: &ClassSet, s: &Scores) -> String {
         .map(|w| "-".repeat(w + 2))
         .collect::<Vec<_>>()
         .join("|");
-    format!("{}|{rule}|\n{}", line(&head), line(&row))
+    let mut table = format!("{}|{rule}|\n{}", line(&head), line(&row));
+    let n_absent = absent_classes(classes, s).len();
+    if n_absent > 0 {
+        let n = s.per_class_iou.len();
+        table += &format!(
+            "* absent from both prediction and ground truth: 0, as MonoScene scores it; mIoU is \
+             the mean over all {n} classes (MonoScene's), mIoU present over the other {}\n",
+            n - n_absent
+        );
+    }
+    table
 }
 
 fn print_table(classes: &ClassSet, s: &Scores, frames: usize, args: &EvalArgs) {

@@ -1,14 +1,17 @@
-//! Occupancy metrics with MonoScene's definitions (SPEC section 4): TP / FP / FN summed over a
+//! Occupancy metrics exactly as MonoScene's `sscMetrics.py` (Cao & de Charette, CVPR 2022,
+//! `monoscene/loss/sscMetrics.py`, `SSCMetrics`; SPEC section 4): TP / FP / FN summed over a
 //! whole dataset, ground-truth voxels labelled 255 ignored everywhere.
 //!
-//! - Completion (occupied = label > 0): `P = TP / (TP + FP)`, `R = TP / (TP + FN)`,
-//!   `IoU = TP / (TP + FP + FN)`.
-//! - Semantics: per class `c`, `IoU_c = TP_c / (TP_c + FP_c + FN_c)` over all valid voxels;
-//!   `mIoU` = mean over classes `1..=C` (empty excluded).
-//!
-//! One deviation, on purpose: MonoScene adds `1e-5` to every denominator, which scores a
-//! class that appears in neither prediction nor ground truth as 0. Here such a class is
-//! *undefined* (`None`) and left out of the mean, so identical volumes score 100.
+//! - Completion (occupied = label > 0, `get_score_completion`): `P = TP / (TP + FP)`,
+//!   `R = TP / (TP + FN)`, `IoU = TP / (TP + FP + FN)` (a 0 / 0 ratio is `None` here, where
+//!   MonoScene prints 0).
+//! - Semantics (`get_score_semantic_and_completion`, `get_stats`): per class `c`,
+//!   `IoU_c = TP_c / (TP_c + FP_c + FN_c + 1e-5)` over all valid voxels, and
+//!   `mIoU` = the mean of `IoU_c` over ALL classes `1..=C` (empty excluded). A class that
+//!   appears in neither the prediction nor the ground truth (of the valid voxels) scores 0 and
+//!   counts in the mean, so figures compare with the paper's.
+//! - Beside it, [`Scores::miou_present`] is the mean of the same `IoU_c` over the classes that
+//!   do appear (this project's earlier mIoU), named so wherever it is printed.
 
 use alloc::vec;
 use alloc::vec::Vec;
@@ -60,19 +63,30 @@ pub struct Confusion {
     counts: Vec<u64>,
 }
 
-/// Metrics in percent; `None` where a ratio is 0 / 0.
+/// The `1e-5` MonoScene adds to every per-class denominator (`iou_ssc` in `get_stats`).
+pub const MONOSCENE_EPS: f64 = 1e-5;
+
+/// Metrics in percent.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scores {
-    /// Completion precision.
+    /// Completion precision (`None` where `TP + FP = 0`).
     pub precision: Option<f64>,
-    /// Completion recall.
+    /// Completion recall (`None` where `TP + FN = 0`).
     pub recall: Option<f64>,
-    /// Completion IoU.
+    /// Completion IoU (`None` where `TP + FP + FN = 0`).
     pub iou: Option<f64>,
-    /// Mean of the defined per-class IoUs over classes `1..=C`.
+    /// MonoScene's mIoU: the mean of [`Scores::per_class_iou`] over all classes `1..=C`,
+    /// absent classes counting 0 (`None` only for a class set without classes).
     pub miou: Option<f64>,
-    /// IoU of classes `1..=C` (index 0 is class 1).
-    pub per_class_iou: Vec<Option<f64>>,
+    /// The mean of [`Scores::per_class_iou`] over the classes present only (`None` where no
+    /// class is present). Not MonoScene's: print it named as such.
+    pub miou_present: Option<f64>,
+    /// MonoScene's `100 TP_c / (TP_c + FP_c + FN_c + 1e-5)` of classes `1..=C` (index 0 is
+    /// class 1): 0 for an absent class.
+    pub per_class_iou: Vec<f64>,
+    /// Whether class `c` (index `c - 1`) is present: predicted or labelled on at least one
+    /// scored voxel (`TP_c + FP_c + FN_c > 0`). An absent class scores 0.
+    pub present: Vec<bool>,
 }
 
 fn percent(num: u64, den: u64) -> Option<f64> {
@@ -234,21 +248,27 @@ impl Confusion {
     /// All scores, in percent.
     pub fn scores(&self) -> Scores {
         let (tp, fp, fn_) = self.completion_counts();
-        let per_class_iou: Vec<Option<f64>> = (1..self.n_labels)
+        let (per_class_iou, present): (Vec<f64>, Vec<bool>) = (1..self.n_labels)
             .map(|c| {
                 let (tp, fp, fn_) = self.class_counts(c);
-                percent(tp, tp + fp + fn_)
+                let den = (tp + fp + fn_) as f64 + MONOSCENE_EPS;
+                (100.0 * (tp as f64 / den), tp + fp + fn_ > 0)
             })
+            .unzip();
+        let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        let present_ious: Vec<f64> = per_class_iou
+            .iter()
+            .zip(&present)
+            .filter_map(|(&v, &p)| p.then_some(v))
             .collect();
-        let defined: Vec<f64> = per_class_iou.iter().flatten().copied().collect();
-        let miou =
-            (!defined.is_empty()).then(|| defined.iter().sum::<f64>() / defined.len() as f64);
         Scores {
             precision: percent(tp, tp + fp),
             recall: percent(tp, tp + fn_),
             iou: percent(tp, tp + fp + fn_),
-            miou,
+            miou: mean(&per_class_iou),
+            miou_present: mean(&present_ious),
             per_class_iou,
+            present,
         }
     }
 }

@@ -1,10 +1,16 @@
-//! Metrics against hand-computed confusion matrices and a NumPy fixture.
+//! Metrics against hand-computed confusion matrices and a fixture scored by a NumPy
+//! transcription of MonoScene's sscMetrics (`tests/data/voxel/sscmetrics.py`).
 
-use voxel::metrics::{self, Confusion, MetricsError, Range};
+use voxel::metrics::{self, Confusion, MONOSCENE_EPS, MetricsError, Range};
 use voxel::{CartesianGrid, npy};
 
 fn close(a: Option<f64>, b: f64) -> bool {
     a.is_some_and(|a| (a - b).abs() < 1e-9)
+}
+
+/// MonoScene's per-class IoU in percent: `100 TP / (TP + FP + FN + 1e-5)`.
+fn ssc_iou(tp: u64, den: u64) -> f64 {
+    100.0 * tp as f64 / (den as f64 + 1e-5)
 }
 
 #[test]
@@ -20,10 +26,32 @@ fn hand_computed_frame() {
     assert_eq!(c.completion_counts(), (4, 1, 1));
     let s = c.scores();
     assert!(close(s.precision, 80.0) && close(s.recall, 80.0) && close(s.iou, 400.0 / 6.0));
-    // Class 1: TP 2 (idx 2, 7), FP 1 (idx 1), FN 1 (idx 3) -> 50. Class 2: TP 1, FP 1, FN 1 -> 33.3.
+    // Class 1: TP 2 (idx 2, 7), FP 1 (idx 1), FN 1 (idx 3) -> 50. Class 2: TP 1, FP 1, FN 1 -> 33.3
+    // (MonoScene's 1e-5 in each denominator).
     assert_eq!(c.class_counts(1), (2, 1, 1));
-    assert!(close(s.per_class_iou[0], 50.0) && close(s.per_class_iou[1], 100.0 / 3.0));
-    assert!(close(s.miou, (50.0 + 100.0 / 3.0) / 2.0));
+    assert_eq!(MONOSCENE_EPS, 1e-5);
+    let (c1, c2) = (ssc_iou(2, 4), ssc_iou(1, 3));
+    assert!((c1 - 50.0).abs() < 2e-4 && (c2 - 100.0 / 3.0).abs() < 2e-4);
+    assert_eq!(s.per_class_iou, [c1, c2]);
+    assert_eq!(s.present, [true, true]);
+    assert!(close(s.miou, (c1 + c2) / 2.0) && close(s.miou_present, (c1 + c2) / 2.0));
+}
+
+#[test]
+fn absent_classes_score_zero_and_count_in_the_miou() {
+    // Labels 0..5 (classes 1..4). Class 1 right once, class 2 only predicted (FP), class 3
+    // only predicted where the ground truth is 255 (absent), class 4 nowhere (absent).
+    let gt = [1, 0, 255, 0];
+    let pred = [1, 2, 3, 0];
+    let mut c = Confusion::new(5);
+    c.add(&pred, &gt, None).unwrap();
+    let s = c.scores();
+    let one = ssc_iou(1, 1);
+    assert_eq!(s.per_class_iou, [one, 0.0, 0.0, 0.0]);
+    assert_eq!(s.present, [true, true, false, false]);
+    // MonoScene: mean over all four classes; the present mean over classes 1 and 2.
+    assert!(close(s.miou, one / 4.0), "{s:?}");
+    assert!(close(s.miou_present, one / 2.0), "{s:?}");
 }
 
 #[test]
@@ -40,14 +68,19 @@ fn identical_volumes_score_100_and_255_never_counts() {
         .for_each(|(p, _)| *p = 3);
     c.add(&pred, &gt, None).unwrap();
     let s = c.scores();
+    assert!(close(s.precision, 100.0) && close(s.recall, 100.0) && close(s.iou, 100.0));
+    // Classes 1..4 are perfect (100 up to MonoScene's 1e-5); classes 5..10 appear nowhere:
+    // 0, and they count in the mIoU (MonoScene) but not in the present-classes mean.
     assert!(
-        close(s.precision, 100.0)
-            && close(s.recall, 100.0)
-            && close(s.iou, 100.0)
-            && close(s.miou, 100.0)
+        s.per_class_iou[..4]
+            .iter()
+            .all(|&v| (v - 100.0).abs() < 1e-4)
     );
-    // Classes 5..10 appear nowhere: undefined, not 0.
-    assert_eq!(s.per_class_iou[5..], [None; 5]);
+    assert_eq!(s.per_class_iou[4..], [0.0; 6]);
+    assert_eq!(s.present, [[true; 4].as_slice(), &[false; 6]].concat());
+    let sum: f64 = s.per_class_iou.iter().sum();
+    assert!(close(s.miou, sum / 10.0) && (s.miou.unwrap() - 40.0).abs() < 1e-4);
+    assert!(close(s.miou_present, sum / 4.0) && (s.miou_present.unwrap() - 100.0).abs() < 1e-4);
     let total: u64 = (0..11)
         .flat_map(|g| (0..11).map(move |p| (g, p)))
         .map(|(g, p)| c.count(g, p))
@@ -84,45 +117,75 @@ fn bad_frames_are_errors_and_leave_counts_alone() {
         })
     );
     assert_eq!(c, Confusion::new(3));
-    assert!(c.scores().iou.is_none() && c.scores().miou.is_none());
+    // Nothing scored: completion undefined, every class absent (MonoScene's mIoU 0).
+    let s = c.scores();
+    assert!(s.iou.is_none() && s.miou == Some(0.0) && s.miou_present.is_none());
+    assert!(Confusion::new(1).scores().miou.is_none());
 }
 
-#[test]
-fn matches_the_numpy_fixture() {
-    let pred = npy::read_label_volume(&frames(include_bytes!(
-        "../../../tests/data/voxel/metrics_pred.npy"
-    )));
-    let gt = npy::read_label_volume(&frames(include_bytes!(
-        "../../../tests/data/voxel/metrics_gt.npy"
-    )));
-    let (pred, gt) = (pred.unwrap(), gt.unwrap());
-    let mut c = Confusion::new(11);
-    // Accumulate frame by frame (5 frames of 8x8x4 = 256 voxels).
-    for f in 0..5 {
-        let r = f * 256..(f + 1) * 256;
-        c.add(&pred.as_slice()[r.clone()], &gt.as_slice()[r], None)
-            .unwrap();
-    }
-    let s = c.scores();
-    for line in include_str!("../../../tests/data/voxel/metrics_expected.txt").lines() {
+/// Checks `s` against a golden of `tests/data/voxel` (the sscMetrics transcription) to 1e-9
+/// points (the target is 1e-3).
+fn check_golden(s: &metrics::Scores, golden: &str) {
+    let mut seen = 0;
+    for line in golden.lines().filter(|l| !l.starts_with('#')) {
         let parts: Vec<&str> = line.split_whitespace().collect();
+        let class = |c: &str| c.parse::<usize>().unwrap() - 1;
         match parts[..] {
             ["precision", v] => assert!(close(s.precision, v.parse().unwrap()), "{line}"),
             ["recall", v] => assert!(close(s.recall, v.parse().unwrap()), "{line}"),
             ["iou", v] => assert!(close(s.iou, v.parse().unwrap()), "{line}"),
             ["miou", v] => assert!(close(s.miou, v.parse().unwrap()), "{line}: {:?}", s.miou),
-            ["class", c, "undefined"] => {
-                assert_eq!(s.per_class_iou[c.parse::<usize>().unwrap() - 1], None)
-            }
-            ["class", c, v] => assert!(
-                close(
-                    s.per_class_iou[c.parse::<usize>().unwrap() - 1],
-                    v.parse().unwrap()
-                ),
-                "{line}"
+            ["miou_present", v] => assert!(
+                close(s.miou_present, v.parse().unwrap()),
+                "{line}: {:?}",
+                s.miou_present
             ),
+            ["class", c, v] => assert!(
+                close(Some(s.per_class_iou[class(c)]), v.parse().unwrap()),
+                "{line}: {}",
+                s.per_class_iou[class(c)]
+            ),
+            ["absent", ..] => {
+                let absent: Vec<usize> = parts[1..].iter().map(|c| class(c)).collect();
+                for (i, &p) in s.present.iter().enumerate() {
+                    assert_eq!(p, !absent.contains(&i), "class {}: {line}", i + 1);
+                }
+                assert!(!absent.is_empty(), "the fixture must have absent classes");
+            }
             _ => panic!("unexpected fixture line {line}"),
         }
+        seen += 1;
+    }
+    assert_eq!(seen, 3 + 10 + 3, "{golden}");
+}
+
+#[test]
+fn matches_monoscene_sscmetrics_on_the_numpy_fixture() {
+    let read = |bytes: &[u8]| npy::read_label_volume(&frames(bytes)).unwrap();
+    let pred = read(include_bytes!("../../../tests/data/voxel/metrics_pred.npy"));
+    let gt = read(include_bytes!("../../../tests/data/voxel/metrics_gt.npy"));
+    let mask = read(include_bytes!("../../../tests/data/voxel/metrics_mask.npy"));
+    let mask: Vec<bool> = mask.as_slice().iter().map(|&m| m == 1).collect();
+    assert!(gt.as_slice().contains(&255) && mask.contains(&false));
+    for (golden, masked) in [
+        (
+            include_str!("../../../tests/data/voxel/metrics_expected.txt"),
+            false,
+        ),
+        (
+            include_str!("../../../tests/data/voxel/metrics_expected_masked.txt"),
+            true,
+        ),
+    ] {
+        let mut c = Confusion::new(11);
+        // Accumulate frame by frame (5 frames of 8x8x4 = 256 voxels).
+        for f in 0..5 {
+            let r = f * 256..(f + 1) * 256;
+            let m = masked.then(|| &mask[r.clone()]);
+            c.add(&pred.as_slice()[r.clone()], &gt.as_slice()[r], m)
+                .unwrap();
+        }
+        check_golden(&c.scores(), golden);
     }
 }
 
