@@ -1,5 +1,5 @@
 //! The network on a chosen backend, for `predict`, `bench` and `demo`: backend selection
-//! (`cpu`, `vulkan`, `auto`), the shipped default weights, and input preparation (resize to the
+//! (`cpu`, `vulkan`, `auto`), the shipped models and `--model` choice, and input preparation (resize to the
 //! configuration's size, ImageNet normalisation; `docs/network.md` section 2).
 
 use std::path::Path;
@@ -21,54 +21,154 @@ pub enum BackendArg {
     Auto,
 }
 
-/// The configuration and weights that ship with the tool (`models/tiny/`): what `predict` and
-/// `demo` use when no `--weights` is given.
-pub const SHIPPED_CONFIG: &str = include_str!("../../../models/tiny/config.json");
-/// The shipped weights (safetensors).
-pub const SHIPPED_WEIGHTS: &[u8] = include_bytes!("../../../models/tiny/weights.safetensors");
+/// A model that ships inside the binary (`models/NAME/`: `config.json`, `weights.safetensors`).
+pub struct ShippedModel {
+    /// Its name (`--model NAME`).
+    pub name: &'static str,
+    config: &'static str,
+    weights: &'static [u8],
+}
 
-/// The configuration named by `arg` (a file or a preset name), or the shipped one.
-pub fn load_config(arg: Option<&str>) -> Result<ModelConfig> {
-    match arg {
-        Some(a) => Ok(ModelConfig::from_arg(a)?),
-        None => Ok(ModelConfig::from_json(
-            SHIPPED_CONFIG,
-            "models/tiny/config.json",
-        )?),
+/// `tiny`: the H3O full-sphere ER model (the default for `--er`).
+pub const TINY: &str = "tiny";
+/// `tiny-quadocc`: the QuadOcc dual-projection model (the default for `--raw`).
+pub const TINY_QUADOCC: &str = "tiny-quadocc";
+
+/// The shipped models.
+pub const SHIPPED_MODELS: [ShippedModel; 2] = [
+    ShippedModel {
+        name: TINY,
+        config: include_str!("../../../models/tiny/config.json"),
+        weights: include_bytes!("../../../models/tiny/weights.safetensors"),
+    },
+    ShippedModel {
+        name: TINY_QUADOCC,
+        config: include_str!("../../../models/tiny-quadocc/config.json"),
+        weights: include_bytes!("../../../models/tiny-quadocc/weights.safetensors"),
+    },
+];
+
+impl ShippedModel {
+    /// The shipped model called `name`.
+    pub fn named(name: &str) -> Option<&'static Self> {
+        SHIPPED_MODELS.iter().find(|m| m.name == name)
+    }
+
+    /// Its configuration.
+    pub fn config(&self) -> Result<ModelConfig> {
+        let source = format!("models/{}/config.json", self.name);
+        Ok(ModelConfig::from_json(self.config, &source)?)
+    }
+
+    /// Its weights, checked against `config`.
+    pub fn weights(&self, config: &ModelConfig) -> Result<Weights> {
+        let source = format!("models/{}/weights.safetensors", self.name);
+        Ok(Weights::from_bytes(self.weights, &source, config)?)
     }
 }
 
-/// The weights at `path`, or the shipped ones when `path` is `None` (then `config` must be the
-/// shipped configuration).
-pub fn load_weights(path: Option<&Path>, config: &ModelConfig) -> Result<Weights> {
-    match path {
-        Some(p) => Ok(Weights::load(p, config)?),
-        None => {
-            let shipped = ModelConfig::from_json(SHIPPED_CONFIG, "models/tiny/config.json")?;
-            if &shipped != config {
-                bail!(
-                    "config `{}` has no shipped weights: pass --weights FILE (the shipped model is `{}`)",
-                    config.name,
-                    shipped.name
-                );
-            }
-            Ok(Weights::from_bytes(
-                SHIPPED_WEIGHTS,
-                "models/tiny/weights.safetensors",
-                config,
-            )?)
+/// The shipped models' names, `a, b`.
+pub fn shipped_names() -> String {
+    SHIPPED_MODELS.map(|m| m.name).join(", ")
+}
+
+/// How a command names its network: `--model NAME|DIR`, or `--config FILE|PRESET` and
+/// `--weights FILE` (each optional), falling back to the shipped model `default`.
+#[derive(Clone, Copy, Debug)]
+pub struct ModelChoice<'a> {
+    /// `--model`: a shipped model's name or a folder with `config.json` and
+    /// `weights.safetensors`.
+    pub model: Option<&'a str>,
+    /// `--config`.
+    pub config: Option<&'a str>,
+    /// `--weights`.
+    pub weights: Option<&'a Path>,
+    /// The shipped model used for what is not given.
+    pub default: &'a str,
+}
+
+impl ModelChoice<'_> {
+    /// The configuration and weights chosen ([`ModelChoice::config`],
+    /// [`ModelChoice::weights`]).
+    pub fn load(&self) -> Result<(ModelConfig, Weights)> {
+        let config = self.config()?;
+        let weights = self.weights(&config)?;
+        Ok((config, weights))
+    }
+
+    /// The configuration chosen: the `--model`'s (a shipped name wins over a folder of that
+    /// name; `./tiny` names the folder), else `--config`, else the default model's.
+    pub fn config(&self) -> Result<ModelConfig> {
+        match (self.model, self.config) {
+            (Some(model), _) => match ShippedModel::named(model) {
+                Some(shipped) => shipped.config(),
+                None => Ok(ModelConfig::load(model_dir(model)?.join("config.json"))?),
+            },
+            (None, Some(arg)) => Ok(ModelConfig::from_arg(arg)?),
+            (None, None) => ShippedModel::named(self.default)
+                .expect("a shipped default")
+                .config(),
+        }
+    }
+
+    /// The weights of `config` chosen: the `--model`'s, else `--weights`, else the shipped
+    /// weights of exactly this configuration.
+    pub fn weights(&self, config: &ModelConfig) -> Result<Weights> {
+        match (self.model, self.weights) {
+            (Some(model), _) => match ShippedModel::named(model) {
+                Some(shipped) => shipped.weights(config),
+                None => Ok(Weights::load(
+                    model_dir(model)?.join("weights.safetensors"),
+                    config,
+                )?),
+            },
+            (None, Some(path)) => Ok(Weights::load(path, config)?),
+            (None, None) => shipped_weights_of(config),
         }
     }
 }
 
-/// `img` at `size` (`[W, H]`), resized with a triangle filter when it is another size (the
-/// PyTorch side's PIL bilinear); `warned` makes the warning appear once per run.
-pub fn fit_image(img: RgbImage, size: [u32; 2], what: &Path, warned: &mut bool) -> RgbImage {
+/// The folder `--model DIR` names.
+fn model_dir(model: &str) -> Result<&Path> {
+    let dir = Path::new(model);
+    if !dir.is_dir() {
+        bail!(
+            "--model {model}: neither a shipped model ({}) nor a folder with config.json and weights.safetensors",
+            shipped_names()
+        );
+    }
+    Ok(dir)
+}
+
+/// The shipped weights of `config`: those of the shipped model with exactly this
+/// configuration.
+fn shipped_weights_of(config: &ModelConfig) -> Result<Weights> {
+    for shipped in &SHIPPED_MODELS {
+        if shipped.config()? == *config {
+            return shipped.weights(config);
+        }
+    }
+    bail!(
+        "config `{}` has no shipped weights: pass --weights FILE (the shipped models are {})",
+        config.name,
+        shipped_names()
+    )
+}
+
+/// `img` at `size` (`[W, H]`), resized with a triangle filter (the PyTorch side's PIL
+/// bilinear) when it is another size.
+pub fn resized(img: RgbImage, size: [u32; 2]) -> RgbImage {
     let [w, h] = size;
     if img.dimensions() == (w, h) {
         return img;
     }
-    if !*warned {
+    imageops::resize(&img, w, h, FilterType::Triangle)
+}
+
+/// [`resized`] with a warning naming `what`, once per run (`warned`).
+pub fn fit_image(img: RgbImage, size: [u32; 2], what: &Path, warned: &mut bool) -> RgbImage {
+    let [w, h] = size;
+    if img.dimensions() != (w, h) && !*warned {
         eprintln!(
             "warning: {} is {}x{}, resized to the config's {w}x{h}",
             what.display(),
@@ -77,7 +177,7 @@ pub fn fit_image(img: RgbImage, size: [u32; 2], what: &Path, warned: &mut bool) 
         );
         *warned = true;
     }
-    imageops::resize(&img, w, h, FilterType::Triangle)
+    resized(img, size)
 }
 
 /// The network assembled on one backend.

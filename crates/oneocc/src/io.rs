@@ -1,4 +1,5 @@
-//! File helpers shared by the subcommands: PNG read/write (atomic) and calibration loading.
+//! File helpers shared by the subcommands: image reading (PNG, JPEG), atomic PNG and volume
+//! writing, and calibration loading.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -33,7 +34,7 @@ pub fn write_volume(path: &Path, volume: &voxel::LabelVolume) -> Result<()> {
         .with_context(|| format!("{}: cannot write", path.display()))
 }
 
-/// Reads a PNG (or any format `image` decodes) as RGB8.
+/// Reads a PNG or JPEG (any format the `image` build decodes, found from the content) as RGB8.
 pub fn read_rgb(path: &Path) -> Result<RgbImage> {
     let img = image::ImageReader::open(path)
         .with_context(|| format!("{}: cannot open", path.display()))?
@@ -42,6 +43,17 @@ pub fn read_rgb(path: &Path) -> Result<RgbImage> {
         .decode()
         .with_context(|| format!("{}: not a readable image", path.display()))?;
     Ok(img.into_rgb8())
+}
+
+/// The `[width, height]` of an image file, from its header only.
+pub fn image_size(path: &Path) -> Result<[u32; 2]> {
+    let (w, h) = image::ImageReader::open(path)
+        .with_context(|| format!("{}: cannot open", path.display()))?
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .into_dimensions()
+        .with_context(|| format!("{}: not a readable image", path.display()))?;
+    Ok([w, h])
 }
 
 /// Writes an RGB8 PNG atomically: encoded in memory, then a temporary file renamed into place.

@@ -3,6 +3,7 @@
 
 mod bench_cmd;
 mod demo;
+mod demo_quadocc;
 mod eval_cmd;
 mod gt_cmd;
 mod infer;
@@ -36,9 +37,11 @@ enum Command {
     },
     /// Unwarp a camera image (e.g. a PAL annulus) to an equirectangular panorama.
     Unwarp(unwarp_cmd::UnwarpArgs),
-    /// Score predicted volumes against ground truth (P, R, IoU, per-class IoU, mIoU).
+    /// Score predicted volumes against ground truth (P, R, IoU, per-class IoU, MonoScene mIoU,
+    /// present-classes mIoU).
     Eval(eval_cmd::EvalArgs),
-    /// Render a synthetic PAL annulus, unwarp it and write both PNGs and its calibration.
+    /// The main job: simulate an unseen scene, build its ground truth, run the shipped model
+    /// on it and print the metrics and timings (`--preset quadocc`: the PAL robot).
     Demo(demo::DemoArgs),
     /// Simulate a synthetic H3O or QuadOcc dataset (seeded, deterministic).
     Sim(sim_cmd::SimArgs),
@@ -49,7 +52,8 @@ enum Command {
     },
     /// Write the network's projection tables (sample positions, FoV masks, J) for a camera set-up.
     Tables(tables_cmd::TablesArgs),
-    /// Predict semantic occupancy from a panorama (+ raw annulus) with the network.
+    /// Predict semantic occupancy with the network from an ER panorama and/or a PAL's raw
+    /// annulus and its calibration (the ER strip is then computed).
     Predict(predict_cmd::PredictArgs),
     /// Time the network per stage on each backend beside PyTorch and onnxruntime.
     Bench(bench_cmd::BenchArgs),

@@ -1,6 +1,6 @@
 //! Pictures of label volumes for people (`oneocc predict --png`, `oneocc demo`): a bird's-eye
-//! class map, the occupied voxels projected onto the panorama, both side by side under a title
-//! and over a class legend. Text is drawn with a built-in 5 x 7 bitmap font (digits, capitals,
+//! class map, the occupied voxels projected onto the panorama (and, for a PAL, onto its raw
+//! annulus), side by side under a title and over a class legend. Text is drawn with a built-in 5 x 7 bitmap font (digits, capitals,
 //! `-`, `.`, space and a lower-case `m` for metres); no font files.
 //!
 //! Geometry follows SPEC section 2: the grid frame is X forward, Y left, Z up with the camera
@@ -8,10 +8,10 @@
 //! view is a map seen from above with the robot facing up: X forward is drawn up, Y left is
 //! drawn left.
 
-use glam::{DVec2, DVec3};
+use glam::{DMat3, DVec2, DVec3};
 use image::imageops::{self, FilterType};
 use image::{Rgb, RgbImage};
-use ocam::Equirect;
+use ocam::{Equirect, OcamModel};
 use voxel::{CartesianGrid, ClassSet, EMPTY, LabelVolume, UNKNOWN};
 
 /// Bird's-eye colour of a column with no occupied voxel and at least one known-empty one.
@@ -248,30 +248,64 @@ fn dots(volume: &LabelVolume, grid: &CartesianGrid, er: &Equirect, size: [u32; 2
     out
 }
 
-/// The occupied voxels of `volume` on `grid` projected onto `pano`, an image of any size with
-/// ER geometry `er` (its formulas scaled to the image size): every occupied centroid (grid
-/// frame, camera at the origin) is a filled dot in its class colour, sized by its apparent
-/// size, farthest first so that near voxels end on top, blended at 60 % over the panorama
-/// dimmed to 45 %. A full turn wraps dots across the left and right edges.
-///
-/// # Panics
-/// If the volume's dims are not the grid's.
-pub fn projected(
-    pano: &RgbImage,
+/// The occupied voxels of `volume` seen through a raw camera `model` posed by
+/// `R_grid<-cam = rotation` (the camera at the grid origin), in its image: every centroid in
+/// front of the lens (within the model's valid range) at `world2cam(R^T p)` whose sensor
+/// radius lies in `annulus` (the lens's ring; voxels outside its band would land off it),
+/// farthest first.
+/// A dot's radius is [`DOT_FILL`] of the image distance between the centroid and a point half
+/// a voxel beside it (perpendicular to the ray, horizontal), at least 1 pixel and at most
+/// 0.7 % of the image width (or 2 pixels).
+fn raw_dots(
     volume: &LabelVolume,
     grid: &CartesianGrid,
-    er: &Equirect,
-    palette: &[[u8; 3]],
-) -> RgbImage {
-    assert_eq!(
-        volume.dims(),
-        grid.dims(),
-        "projected: volume and grid differ"
-    );
+    model: &OcamModel,
+    rotation: DMat3,
+    annulus: [f64; 2],
+) -> Vec<Dot> {
+    let to_cam = rotation.transpose();
+    let project = |p: DVec3| -> Option<DVec2> {
+        let dir = to_cam * p;
+        model.world2cam_exact(dir)?;
+        let [row, col] = model.world2cam(dir);
+        if !(annulus[0]..=annulus[1]).contains(&model.sensor_radius(row, col)) {
+            return None;
+        }
+        // OCam (row, col) has integer pixel centres; continuous image coordinates are + 0.5.
+        Some(DVec2::new(col + 0.5, row + 0.5))
+    };
+    let max_radius = (0.007 * f64::from(model.width())).max(2.0);
+    let half = 0.5 * grid.voxel_size();
+    let mut out: Vec<Dot> = volume
+        .as_slice()
+        .iter()
+        .enumerate()
+        .filter(|&(_, &l)| l != EMPTY && l != UNKNOWN)
+        .filter_map(|(n, &label)| {
+            let p: DVec3 = grid.centroid(grid.unlinear(n));
+            let at = project(p)?;
+            let side = DVec3::Z.cross(p).try_normalize().unwrap_or(DVec3::Y);
+            let beside = project(p + half * side).unwrap_or(at);
+            let radius = (DOT_FILL * at.distance(beside)).clamp(1.0, max_radius);
+            Some(Dot {
+                at,
+                radius,
+                label,
+                distance: p.length(),
+            })
+        })
+        .collect();
+    out.sort_by(|a, b| b.distance.total_cmp(&a.distance));
+    out
+}
+
+/// `dots` (farthest first) painted onto `pano`: each a filled disc in its class colour
+/// blended at 60 % over the image dimmed to 45 %, wrapped across the left and right edges
+/// when `wraps`.
+fn paint(pano: &RgbImage, dots: &[Dot], wraps: bool, palette: &[[u8; 3]]) -> RgbImage {
     let (w, h) = pano.dimensions();
     let mut top: Vec<Option<[u8; 3]>> = vec![None; w as usize * h as usize];
-    let wraps = er.is_full_turn();
-    for dot in dots(volume, grid, er, [w, h]) {
+    for dot in dots {
         let c = colour(palette, dot.label);
         let (r, r2) = (dot.radius, dot.radius * dot.radius);
         let ys = (dot.at.y - r).floor().max(0.0) as i64
@@ -298,6 +332,51 @@ pub fn projected(
         };
     }
     out
+}
+
+/// The occupied voxels of `volume` on `grid` projected onto `pano`, an image of any size with
+/// ER geometry `er` (its formulas scaled to the image size): every occupied centroid (grid
+/// frame, camera at the origin) is a filled dot in its class colour, sized by its apparent
+/// size, farthest first so that near voxels end on top, blended at 60 % over the panorama
+/// dimmed to 45 %. A full turn wraps dots across the left and right edges.
+///
+/// # Panics
+/// If the volume's dims are not the grid's.
+pub fn projected(
+    pano: &RgbImage,
+    volume: &LabelVolume,
+    grid: &CartesianGrid,
+    er: &Equirect,
+    palette: &[[u8; 3]],
+) -> RgbImage {
+    assert_eq!(
+        volume.dims(),
+        grid.dims(),
+        "projected: volume and grid differ"
+    );
+    let (w, h) = pano.dimensions();
+    let dots = dots(volume, grid, er, [w, h]);
+    paint(pano, &dots, er.is_full_turn(), palette)
+}
+
+/// The occupied voxels of `volume` on `grid` projected onto `frame.raw`, an image of
+/// `frame.model`'s size (inside `frame.annulus`), drawn as [`projected`] draws them.
+///
+/// # Panics
+/// If the volume's dims are not the grid's.
+pub fn projected_raw(
+    frame: &PalFrame<'_>,
+    volume: &LabelVolume,
+    grid: &CartesianGrid,
+    palette: &[[u8; 3]],
+) -> RgbImage {
+    assert_eq!(
+        volume.dims(),
+        grid.dims(),
+        "projected_raw: volume and grid differ"
+    );
+    let dots = raw_dots(volume, grid, frame.model, frame.rotation, frame.annulus);
+    paint(frame.raw, &dots, false, palette)
 }
 
 /// `alpha a + (1 - alpha) b`, rounded.
@@ -433,22 +512,95 @@ pub fn prediction_picture(
     title: &str,
 ) -> RgbImage {
     let map = bev(volume, grid, class_set.palette);
+    let view = er_view(pano, volume, grid, er, class_set.palette, map.height());
+    titled(&side_by_side(&[&map, &view]), title, class_set)
+}
+
+/// One PAL frame as the pictures show it.
+pub struct PalFrame<'a> {
+    /// The raw annulus, an image of `model`'s size.
+    pub raw: &'a RgbImage,
+    /// The raw camera.
+    pub model: &'a OcamModel,
+    /// Its pose `R_grid<-cam`.
+    pub rotation: DMat3,
+    /// The lens's ring `[r_in, r_out]`, sensor radius in `model`'s pixels.
+    pub annulus: [f64; 2],
+    /// The unwarped strip.
+    pub strip: &'a RgbImage,
+    /// The strip's ER geometry.
+    pub er: &'a Equirect,
+}
+
+/// A PAL frame's picture of one volume, as [`prediction_picture`] with three panels: the
+/// [`bev`] map, the voxels projected onto the raw annulus (scaled to the map's height with
+/// its calibration, [`OcamModel::resized`]; the ring's radii scale with the columns) and onto the unwarped strip (front half over back
+/// half). Fails only if the calibration cannot be resized.
+///
+/// # Panics
+/// If the volume's dims are not the grid's.
+pub fn pal_picture(
+    frame: &PalFrame<'_>,
+    volume: &LabelVolume,
+    grid: &CartesianGrid,
+    class_set: &ClassSet,
+    title: &str,
+) -> Result<RgbImage, ocam::ModelError> {
+    let map = bev(volume, grid, class_set.palette);
+    let h = map.height();
+    let (raw_w, raw_h) = frame.raw.dimensions();
+    let w = (f64::from(raw_w) * f64::from(h) / f64::from(raw_h))
+        .round()
+        .max(1.0) as u32;
+    let small = frame.model.resized(w, h)?;
+    let img = imageops::resize(frame.raw, w, h, FilterType::Triangle);
+    let scale = f64::from(w) / f64::from(frame.model.width());
+    let small_frame = PalFrame {
+        raw: &img,
+        model: &small,
+        annulus: frame.annulus.map(|r| r * scale),
+        ..*frame
+    };
+    let palette = class_set.palette;
+    let annulus = projected_raw(&small_frame, volume, grid, palette);
+    let view = er_view(frame.strip, volume, grid, frame.er, palette, h);
+    Ok(titled(
+        &side_by_side(&[&map, &annulus, &view]),
+        title,
+        class_set,
+    ))
+}
+
+/// The voxels projected onto `pano` (ER geometry `er`) at `height` pixels: the panorama
+/// scaled to that height before the voxels are drawn, a full turn wider than 3:1 cut into its
+/// front half over its back half (each half that height less the separator).
+fn er_view(
+    pano: &RgbImage,
+    volume: &LabelVolume,
+    grid: &CartesianGrid,
+    er: &Equirect,
+    palette: &[[u8; 3]],
+    height: u32,
+) -> RgbImage {
     let aspect = f64::from(pano.width()) / f64::from(pano.height());
     let split = er.is_full_turn() && aspect > SPLIT_ASPECT;
     let h = if split {
-        (map.height() - SEPARATOR_PX) / 2
+        (height - SEPARATOR_PX) / 2
     } else {
-        map.height()
+        height
     };
     let w = (aspect * f64::from(h)).round().max(1.0) as u32;
     let pano = imageops::resize(pano, w, h, FilterType::Triangle);
-    let view = projected(&pano, volume, grid, er, class_set.palette);
-    let view = if split {
-        front_over_back(&view, map.height())
+    let view = projected(&pano, volume, grid, er, palette);
+    if split {
+        front_over_back(&view, height)
     } else {
         view
-    };
-    let body = side_by_side(&[&map, &view]);
+    }
+}
+
+/// `body` under a header with `title` in capitals and over the [`legend`] of `class_set`.
+fn titled(body: &RgbImage, title: &str, class_set: &ClassSet) -> RgbImage {
     let mut header = RgbImage::from_pixel(body.width(), HEADER_PX, Rgb(STRIP));
     let title = title.to_ascii_uppercase();
     draw_text(
@@ -460,7 +612,7 @@ pub fn prediction_picture(
         INK,
     );
     let legend = legend(class_set, body.width());
-    stacked(&[&header, &body, &legend])
+    stacked(&[&header, body, &legend])
 }
 
 /// A full-turn panorama cut in two rows with a separator: the front half (columns
@@ -767,6 +919,34 @@ mod tests {
         // Nothing mirrored to the right, nothing above the horizon.
         assert_eq!(px(&img, 256 - lx, ly), dim);
         assert_eq!(px(&img, 128, 10), dim);
+    }
+
+    #[test]
+    fn raw_dots_follow_the_up_mount_and_keep_to_the_annulus() {
+        // The QuadOcc PAL (-50..+10 deg on radii 0.156 / 0.488 of 256 px), looking up with
+        // the image top forward: forward is up the image, the robot's left (+Y) is right.
+        let pal = sim::sequence::quadocc_pal(256).unwrap();
+        let annulus = [pal.params.r_inner, pal.params.r_outer];
+        let grid =
+            CartesianGrid::new(DVec3::new(-4.0, -4.0, -2.0), DVec3::splat(4.0), 0.5).unwrap();
+        let mut vol = LabelVolume::filled(grid.dims(), 0);
+        vol.set([14, 8, 2], 3); // (3.25, 0.25, -0.75): ahead, 13 deg down
+        vol.set([9, 12, 2], 5); // (0.75, 2.25, -0.75): left, nearer, 18 deg down
+        vol.set([8, 8, 7], 4); // (0.25, 0.25, 1.75): 82 deg up, above the band
+        vol.set([8, 8, 0], 6); // (0.25, 0.25, -1.75): 82 deg down, below it
+        let d = raw_dots(&vol, &grid, &pal.model, ocam::mount_up(), annulus);
+        assert_eq!(d.iter().map(|d| d.label).collect::<Vec<_>>(), [3, 5]);
+        let centre = DVec2::splat(128.0);
+        let (ahead, left) = (d[0].at - centre, d[1].at - centre);
+        assert!(ahead.y < -annulus[0] && ahead.x > 0.0 && ahead.x < 0.1 * -ahead.y);
+        assert!(
+            left.x > annulus[0] && left.y.abs() < 0.5 * left.x,
+            "{left:?}"
+        );
+        for dot in &d {
+            let r = (dot.at - centre).length();
+            assert!(r > annulus[0] && r < annulus[1], "{dot:?}");
+        }
     }
 
     #[test]

@@ -1,47 +1,64 @@
-//! `oneocc predict`: panorama (+ raw annulus and calibration) -> occupancy `.npy` (+ picture),
-//! for one frame or a folder of frames, on the CPU or the Vulkan backend.
+//! `oneocc predict`: an ER panorama and/or a PAL's raw annulus with its calibration ->
+//! occupancy `.npy` (+ picture), for one frame or a folder of frames, on the CPU or the
+//! Vulkan backend. With `--raw --calib` and no `--er`, the ER view is computed from the raw
+//! frame ([`StripUnwarp`], the pixels `oneocc unwarp` writes); an ER image of another aspect
+//! ratio than the model's is refused, never stretched.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use model::{ModelConfig, ProjectionKind, StageTimes, Tables, ViewName};
+use image::RgbImage;
+use model::{ModelConfig, RawMount, StageTimes, Tables, ViewName};
 use voxel::LabelVolume;
 
 use crate::infer::{
-    AnyNet, BackendArg, fit_image, input_of, load_config, load_weights, median_times,
+    AnyNet, BackendArg, ModelChoice, TINY, TINY_QUADOCC, fit_image, input_of, median_times, resized,
 };
-use crate::io::{raw_camera, read_rgb, write_png, write_volume};
+use crate::io::{image_size, raw_camera, read_rgb, write_png, write_volume};
 use crate::picture::prediction_picture;
 use crate::progress::Progress;
-use crate::unwarp_cmd::parse_list;
+use crate::unwarp_cmd::{StripUnwarp, check_calib_size, parse_list};
 
 #[derive(Args, Debug)]
 pub struct PredictArgs {
-    /// Network configuration: a JSON file or a preset name (default: the shipped model's).
+    /// The model: `tiny` (shipped: H3O, a full-sphere 2:1 ER panorama), `tiny-quadocc`
+    /// (shipped: QuadOcc, a PAL's raw annulus + its ER strip over -50..+10 deg) or a folder
+    /// with config.json and weights.safetensors. Default: `tiny-quadocc` with --raw, `tiny`
+    /// with --er alone.
+    #[arg(long)]
+    model: Option<String>,
+    /// Network configuration: a JSON file or a preset name (default: the default model's).
     #[arg(long)]
     config: Option<String>,
-    /// Weights (safetensors, exported by the PyTorch reference); default: the shipped model.
+    /// Weights (safetensors, exported by the PyTorch reference); default: the shipped
+    /// weights of the configuration.
     #[arg(long)]
     weights: Option<PathBuf>,
-    /// The equirectangular panorama (PNG), or a folder of them.
+    /// The equirectangular panorama (PNG or JPEG), or a folder of them. Its aspect ratio
+    /// must be the model's within 1%: another size of that aspect is resized (triangle
+    /// filter), another aspect is refused, never stretched. With a dual model it replaces the
+    /// strip computed from --raw.
     #[arg(long)]
     er: Option<PathBuf>,
-    /// The raw annulus image (PNG) or a folder of them (file names as in --er), for the
-    /// `raw` and `dual` projections.
+    /// The raw camera image (PNG or JPEG, the calibration's size), or a folder of them (file
+    /// names as in --er): the raw view, resized to the model's raw size with the
+    /// calibration, and, without --er, the source of the ER view (unwarped at the model's ER
+    /// size and elevation band from the full-resolution image, as `oneocc unwarp` does).
     #[arg(long)]
     raw: Option<PathBuf>,
     /// The raw camera's `calib_results.txt` (needed with --raw).
     #[arg(long)]
     calib: Option<PathBuf>,
-    /// Mask the raw view to the annulus R_INNER,R_OUTER (sensor radius, pixels).
+    /// Use only the annulus R_INNER,R_OUTER of the raw camera (sensor radius in the
+    /// calibration's pixels), in the raw view and in the computed ER strip.
     #[arg(long, value_parser = parse_list::<2>)]
     annulus: Option<[f64; 2]>,
-    /// Output `.npy` (u8 [X, Y, Z], 0 empty), or a folder when --er is a folder.
+    /// Output `.npy` (u8 [X, Y, Z], 0 empty), or a folder when the input is a folder.
     #[arg(long)]
     out: PathBuf,
-    /// Picture (PNG): bird's-eye class map and voxels projected onto the panorama; a folder
-    /// when --er is a folder.
+    /// Picture (PNG): bird's-eye class map and voxels projected onto the ER view; a folder
+    /// when the input is a folder.
     #[arg(long)]
     png: Option<PathBuf>,
     /// Backend.
@@ -108,42 +125,30 @@ struct Frame {
     png: Option<PathBuf>,
 }
 
-fn pngs_in(dir: &Path) -> Result<Vec<PathBuf>> {
+/// The image files of `dir` (`.png`, `.jpg`, `.jpeg`, any case), sorted.
+fn images_in(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("{}: cannot read folder", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")))
+        .filter(|p| {
+            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                ["png", "jpg", "jpeg"]
+                    .iter()
+                    .any(|x| e.eq_ignore_ascii_case(x))
+            })
+        })
         .collect();
     v.sort();
     if v.is_empty() {
-        bail!("{}: no .png files", dir.display());
+        bail!("{}: no .png, .jpg or .jpeg files", dir.display());
     }
     Ok(v)
 }
 
-/// The frames of the arguments: one, or every PNG of the --er (else --raw) folder.
-fn frames(args: &PredictArgs, config: &ModelConfig) -> Result<Vec<Frame>> {
-    let views = config.views();
-    let needs_er = views.contains(&ViewName::Er);
-    let needs_raw = views.contains(&ViewName::Raw);
-    match (needs_er, &args.er) {
-        (true, None) => bail!("config `{}` needs --er (an ER panorama)", config.name),
-        (false, Some(_)) => bail!("config `{}` lifts no ER view: drop --er", config.name),
-        _ => {}
-    }
-    match (needs_raw, &args.raw) {
-        (true, None) => bail!(
-            "config `{}` ({:?} projection) needs --raw and --calib",
-            config.name,
-            config.projection
-        ),
-        (false, Some(_)) => bail!("config `{}` lifts no raw view: drop --raw", config.name),
-        _ => {}
-    }
-    if args.raw.is_some() && args.calib.is_none() {
-        bail!("a raw view needs its calibration: pass --calib calib_results.txt");
-    }
-    let lead = args.er.as_ref().or(args.raw.as_ref()).expect("one view");
+/// The frames of the arguments: one, or every image of the --er (else --raw) folder, paired
+/// by file name with the other folder.
+fn frames(args: &PredictArgs) -> Result<Vec<Frame>> {
+    let lead = args.er.as_ref().or(args.raw.as_ref()).expect("checked");
     if !lead.is_dir() {
         return Ok(vec![Frame {
             er: args.er.clone(),
@@ -158,10 +163,19 @@ fn frames(args: &PredictArgs, config: &ModelConfig) -> Result<Vec<Frame>> {
             args.out.display()
         );
     }
-    let mut list = Vec::new();
-    for file in pngs_in(lead)? {
+    let mut list: Vec<Frame> = Vec::new();
+    for file in images_in(lead)? {
         let name = file.file_name().expect("a file").to_owned();
-        let stem = Path::new(&name).with_extension("npy");
+        let out = args.out.join(Path::new(&name).with_extension("npy"));
+        if let Some(twin) = list.iter().find(|f| f.out == out) {
+            let twin = twin.er.as_ref().or(twin.raw.as_ref()).expect("an input");
+            bail!(
+                "{}: {} would write the same {} as it",
+                file.display(),
+                twin.display(),
+                out.display()
+            );
+        }
         let other = |dir: &Option<PathBuf>| -> Result<Option<PathBuf>> {
             match dir {
                 Some(d) if d != lead => {
@@ -178,113 +192,338 @@ fn frames(args: &PredictArgs, config: &ModelConfig) -> Result<Vec<Frame>> {
         list.push(Frame {
             er: other(&args.er)?,
             raw: other(&args.raw)?,
-            out: args.out.join(&stem),
+            out,
             png: args.png.as_ref().map(|d| d.join(&name)),
         });
     }
     Ok(list)
 }
 
-pub fn run(args: &PredictArgs) -> Result<()> {
-    let config = load_config(args.config.as_deref())?;
-    let frames = frames(args, &config)?;
-    let weights = load_weights(args.weights.as_deref(), &config)?;
-    let raw_camera = raw_camera(args.calib.as_deref(), args.annulus)?;
-    if raw_camera.is_some()
-        && !matches!(
-            config.projection,
-            ProjectionKind::Raw | ProjectionKind::Dual
-        )
-    {
-        bail!("config `{}` lifts no raw view: drop --calib", config.name);
+/// The largest relative difference `|(w / h) / (W / H) - 1|` between an ER image's aspect
+/// ratio and the model's ER view that is resized rather than refused: 1%.
+pub const ASPECT_TOLERANCE: f64 = 0.01;
+
+/// `w:h` in lowest terms (`384x64` -> `6:1`).
+fn ratio(w: u32, h: u32) -> String {
+    let gcd = |mut a: u32, mut b: u32| {
+        while b != 0 {
+            (a, b) = (b, a % b);
+        }
+        a.max(1)
+    };
+    let g = gcd(w, h);
+    format!("{}:{}", w / g, h / g)
+}
+
+/// What ER image `config` takes and how to make one: a full-sphere panorama, or for a
+/// band-limited view the `oneocc unwarp` line (or `--raw --calib`, which computes it).
+fn er_fit_hint(config: &ModelConfig) -> String {
+    let (w, h) = (config.er.width, config.er.height);
+    let [e0, e1] = config.er.elevation_deg;
+    let aspect = format!(
+        "{} (another size within {}% of that aspect is resized)",
+        ratio(w, h),
+        ASPECT_TOLERANCE * 100.0
+    );
+    if e0 <= -90.0 && e1 >= 90.0 {
+        return format!(
+            "a full-sphere equirectangular panorama (azimuth -180..180, elevation -90..90 deg) of {w}x{h}, {aspect}; for a PAL camera pass --raw ANNULUS.png --calib calib_results.txt (model `{TINY_QUADOCC}`)"
+        );
     }
-    let tables = Tables::build(&config, raw_camera.as_ref())
-        .with_context(|| format!("projection tables of config `{}`", config.name))?;
-    let noise = match (args.calib_noise, args.noise_ratio) {
+    let mount = match config.raw_mount {
+        RawMount::Up => "up",
+        RawMount::Forward => "forward",
+    };
+    format!(
+        "an ER strip over elevation {e0}..{e1} deg of {w}x{h}, {aspect}: make it with `oneocc unwarp --calib calib_results.txt --in RAW.png --out ER.png --width {w} --height {h} --el-min {e0} --el-max {e1} --mount {mount}`, or pass --raw RAW.png --calib calib_results.txt instead of --er"
+    )
+}
+
+/// Refuses an ER image (`path`, `[w, h]`) whose aspect ratio is not `config`'s ER view's
+/// within [`ASPECT_TOLERANCE`]: it covers another field of view, and stretching it would put
+/// its pixels on the wrong rays.
+pub fn check_er_aspect(path: &Path, size: [u32; 2], config: &ModelConfig) -> Result<()> {
+    let [w, h] = size;
+    let found = f64::from(w) / f64::from(h.max(1));
+    let want = f64::from(config.er.width) / f64::from(config.er.height);
+    if (found / want - 1.0).abs() <= ASPECT_TOLERANCE {
+        return Ok(());
+    }
+    bail!(
+        "{}: {w}x{h} ({}) does not fit model `{}`: it takes {}",
+        path.display(),
+        ratio(w, h),
+        config.name,
+        er_fit_hint(config)
+    )
+}
+
+/// How the network's views of a frame are made from its input files, the same for every
+/// frame: the ER view from `--er` (resized to the model's size; refused at another aspect)
+/// or unwarped from the raw frame, the raw view resized to the model's raw size.
+pub struct FrameViews {
+    config: ModelConfig,
+    /// The ER strip of the raw frame, when the model lifts an ER view and no --er is given.
+    strip: Option<StripUnwarp>,
+    /// The calibration file and its image size `[W, H]`, when raw frames are given.
+    calib: Option<(PathBuf, [u32; 2])>,
+}
+
+impl FrameViews {
+    /// The views of `config` from ER files (`er_given`) and/or raw frames of the camera
+    /// `raw` (its calibration file and model); the strip is computed when the model lifts an
+    /// ER view and `er_given` is false.
+    pub fn new(
+        config: &ModelConfig,
+        er_given: bool,
+        raw: Option<(&Path, &model::RawCamera)>,
+    ) -> Result<Self> {
+        let views = config.views();
+        let strip = match raw {
+            Some((calib, cam)) if views.contains(&ViewName::Er) && !er_given => {
+                let er = equirect_of(config)?;
+                let rotation = config.raw_mount.rotation();
+                Some(StripUnwarp::new(
+                    calib,
+                    &cam.model,
+                    &er,
+                    rotation,
+                    cam.annulus,
+                )?)
+            }
+            _ => None,
+        };
+        let calib =
+            raw.map(|(calib, cam)| (calib.to_path_buf(), [cam.model.width(), cam.model.height()]));
+        Ok(Self {
+            config: config.clone(),
+            strip,
+            calib,
+        })
+    }
+
+    /// Checks a frame's files from their headers only (size and aspect), so that a folder
+    /// is refused before the first output is written.
+    fn check(&self, frame: &Frame) -> Result<()> {
+        if let Some(p) = &frame.er {
+            check_er_aspect(p, image_size(p)?, &self.config)?;
+        }
+        if let (Some(p), Some((calib, size))) = (&frame.raw, &self.calib) {
+            check_calib_size(p, image_size(p)?, calib, *size)?;
+        }
+        Ok(())
+    }
+
+    /// The network's ER and raw images of one frame (files `er`, `raw`); `warned` makes the
+    /// ER resize warning appear once per run.
+    pub fn images(
+        &self,
+        er: Option<&Path>,
+        raw: Option<&Path>,
+        warned: &mut bool,
+    ) -> Result<(Option<RgbImage>, Option<RgbImage>)> {
+        let raw_full = match raw {
+            Some(p) => Some((p, read_rgb(p)?)),
+            None => None,
+        };
+        if let (Some((p, img)), Some((calib, size))) = (&raw_full, &self.calib) {
+            check_calib_size(p, [img.width(), img.height()], calib, *size)?;
+        }
+        let er_img = match (er, &self.strip, &raw_full) {
+            (Some(p), _, _) => {
+                let img = read_rgb(p)?;
+                check_er_aspect(p, [img.width(), img.height()], &self.config)?;
+                let size = self.config.image_size(ViewName::Er).expect("an ER view");
+                Some(fit_image(img, size, p, warned))
+            }
+            (None, Some(strip), Some((p, img))) => Some(strip.apply(p, img)?),
+            _ => None,
+        };
+        let raw_size = self.config.image_size(ViewName::Raw);
+        let raw_img = match (raw_full, self.config.views().contains(&ViewName::Raw)) {
+            (Some((_, img)), true) => Some(resized(img, raw_size.expect("a raw view"))),
+            _ => None,
+        };
+        Ok((er_img, raw_img))
+    }
+}
+
+/// Refuses arguments that do not give `config` its views (or give it views it does not lift).
+fn check_views(args: &PredictArgs, config: &ModelConfig) -> Result<()> {
+    let views = config.views();
+    let (needs_er, needs_raw) = (
+        views.contains(&ViewName::Er),
+        views.contains(&ViewName::Raw),
+    );
+    let name = &config.name;
+    if needs_raw && args.raw.is_none() {
+        bail!(
+            "config `{name}` ({:?} projection) needs --raw and --calib",
+            config.projection
+        );
+    }
+    if needs_er && args.er.is_none() && args.raw.is_none() {
+        bail!(
+            "config `{name}` needs --er (an ER panorama), or --raw and --calib (the ER strip is computed)"
+        );
+    }
+    if !needs_er && args.er.is_some() {
+        bail!("config `{name}` lifts no ER view: drop --er");
+    }
+    if !needs_raw && args.raw.is_some() && args.er.is_some() {
+        bail!("config `{name}` lifts no raw view: drop --raw");
+    }
+    Ok(())
+}
+
+/// The calibration-noise protocol of the arguments, if asked for.
+fn noise_of(args: &PredictArgs) -> Result<Option<lift::CalibrationNoise>> {
+    match (args.calib_noise, args.noise_ratio) {
         (Some(mode), Some(p)) => {
             let mode = match mode {
                 NoiseArg::Intrinsic => lift::NoiseMode::Intrinsic,
                 NoiseArg::Extrinsic => lift::NoiseMode::Extrinsic,
                 NoiseArg::Both => lift::NoiseMode::Both,
             };
-            Some(
-                lift::CalibrationNoise::new(mode, p, args.noise_seed)
-                    .map_err(|e| anyhow::anyhow!("--noise-ratio {p}: {e}"))?,
-            )
+            let noise = lift::CalibrationNoise::new(mode, p, args.noise_seed)
+                .map_err(|e| anyhow::anyhow!("--noise-ratio {p}: {e}"))?;
+            Ok(Some(noise))
         }
         (None, Some(_)) => bail!("--noise-ratio needs --calib-noise intrinsic|extrinsic|both"),
-        _ => None,
-    };
-    let mut net = AnyNet::new(args.backend, &config, &weights, &tables)?;
-    eprintln!(
-        "predict: config {}, backend {}",
-        config.name,
-        net.describe()
-    );
-    for dir in [Some(&args.out), args.png.as_ref()].into_iter().flatten() {
-        if frames.len() > 1
-            || args
-                .er
-                .as_ref()
-                .or(args.raw.as_ref())
-                .is_some_and(|p| p.is_dir())
-        {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("{}: cannot create folder", dir.display()))?;
-        }
+        _ => Ok(None),
     }
-    let grid = config.cartesian_grid()?;
-    let dims = grid.dims();
-    let er_model = equirect_of(&config)?;
-    let mut warned = [false; 2];
-    let mut times: Vec<StageTimes> = Vec::new();
-    let mut progress = Progress::new("predict", frames.len());
-    for (n, f) in frames.iter().enumerate() {
-        let mut load =
-            |path: &Option<PathBuf>, view: ViewName| -> Result<Option<image::RgbImage>> {
-                let Some(p) = path else { return Ok(None) };
-                let size = config.image_size(view).expect("a view of the config");
-                let warned = &mut warned[usize::from(view == ViewName::Raw)];
-                Ok(Some(fit_image(read_rgb(p)?, size, p, warned)))
-            };
-        let er_img = load(&f.er, ViewName::Er)?;
-        let raw_img = load(&f.raw, ViewName::Raw)?;
-        if let Some(noise) = &noise {
-            let id = frame_id(f.er.as_ref().or(f.raw.as_ref()), n);
-            let t = noisy_tables(&tables, noise, id, &config.scales)?;
-            net = AnyNet::new(args.backend, &config, &weights, &t)?;
-        }
-        let er_in = er_img
-            .as_ref()
-            .map(|i| input_of(&config, i))
-            .unwrap_or_default();
-        let raw_in = raw_img.as_ref().map(|i| input_of(&config, i));
-        let labels = if args.timings {
-            if n == 0 {
+}
+
+/// Runs the network on one frame's images; with `times`, the Table 10 breakdown is recorded
+/// (after one warm-up run on the first frame).
+pub fn infer_frame(
+    net: &mut AnyNet,
+    config: &ModelConfig,
+    er: Option<&RgbImage>,
+    raw: Option<&RgbImage>,
+    times: Option<&mut Vec<StageTimes>>,
+) -> Result<LabelVolume> {
+    let er_in = er.map(|i| input_of(config, i)).unwrap_or_default();
+    let raw_in = raw.map(|i| input_of(config, i));
+    let labels = match times {
+        Some(times) => {
+            if times.is_empty() {
                 net.run(&er_in, raw_in.as_deref())?;
             }
             let (labels, t) = net.run_timed(&er_in, raw_in.as_deref())?;
             times.push(t);
             labels
+        }
+        None => net.run(&er_in, raw_in.as_deref())?,
+    };
+    LabelVolume::from_vec(config.cartesian_grid()?.dims(), labels).context("network output size")
+}
+
+/// The picture of a predicted `volume`: projected onto the ER view `er` when there is one,
+/// else the bird's-eye map alone.
+fn picture(config: &ModelConfig, er: Option<&RgbImage>, volume: &LabelVolume) -> Result<RgbImage> {
+    let grid = config.cartesian_grid()?;
+    let classes = config.classes.set();
+    Ok(match er {
+        Some(pano) => prediction_picture(
+            pano,
+            volume,
+            &grid,
+            &equirect_of(config)?,
+            classes,
+            "PREDICTION",
+        ),
+        None => crate::picture::bev(volume, &grid, classes.palette),
+    })
+}
+
+/// The model of the arguments: `--model`, or `--config`/`--weights`, defaulting to
+/// `tiny-quadocc` for raw frames and `tiny` for ER panoramas.
+fn model_of(args: &PredictArgs) -> ModelChoice<'_> {
+    ModelChoice {
+        model: args.model.as_deref(),
+        config: args.config.as_deref(),
+        weights: args.weights.as_deref(),
+        default: if args.raw.is_some() {
+            TINY_QUADOCC
         } else {
-            net.run(&er_in, raw_in.as_deref())?
-        };
-        let volume = LabelVolume::from_vec(dims, labels).context("network output size")?;
+            TINY
+        },
+    }
+}
+
+/// Refuses flags that need others.
+fn check_flags(args: &PredictArgs) -> Result<()> {
+    if args.er.is_none() && args.raw.is_none() {
+        bail!("give --er PANORAMA and/or --raw ANNULUS --calib calib_results.txt");
+    }
+    if args.model.is_some() && (args.config.is_some() || args.weights.is_some()) {
+        bail!("--model names both a configuration and weights: drop --config and --weights");
+    }
+    match (&args.raw, &args.calib) {
+        (Some(_), None) => {
+            bail!("a raw view needs its calibration: pass --calib calib_results.txt")
+        }
+        (None, Some(_)) => bail!("--calib is the raw camera's calibration: pass --raw too"),
+        _ => {}
+    }
+    if args.annulus.is_some() && args.calib.is_none() {
+        bail!("--annulus is the raw camera's: pass --raw and --calib too");
+    }
+    Ok(())
+}
+
+/// Creates the --out and --png folders of a folder of inputs.
+fn create_output_folders(args: &PredictArgs) -> Result<()> {
+    let lead_is_dir = args
+        .er
+        .as_ref()
+        .or(args.raw.as_ref())
+        .is_some_and(|p| p.is_dir());
+    for dir in [Some(&args.out), args.png.as_ref()].into_iter().flatten() {
+        if lead_is_dir {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("{}: cannot create folder", dir.display()))?;
+        }
+    }
+    Ok(())
+}
+
+pub fn run(args: &PredictArgs) -> Result<()> {
+    check_flags(args)?;
+    let choice = model_of(args);
+    let config = choice.config()?;
+    check_views(args, &config)?;
+    let raw_camera = raw_camera(args.calib.as_deref(), args.annulus)?;
+    let raw_input = args.calib.as_deref().zip(raw_camera.as_ref());
+    let views = FrameViews::new(&config, args.er.is_some(), raw_input)?;
+    let frames = frames(args)?;
+    for f in &frames {
+        views.check(f)?;
+    }
+    let weights = choice.weights(&config)?;
+    let lifted_raw = raw_camera.filter(|_| config.views().contains(&ViewName::Raw));
+    let tables = Tables::build(&config, lifted_raw.as_ref())
+        .with_context(|| format!("projection tables of config `{}`", config.name))?;
+    let noise = noise_of(args)?;
+    let mut net = AnyNet::new(args.backend, &config, &weights, &tables)?;
+    eprintln!("predict: model {}, backend {}", config.name, net.describe());
+    create_output_folders(args)?;
+    let mut warned = false;
+    let mut times: Vec<StageTimes> = Vec::new();
+    let mut progress = Progress::new("predict", frames.len());
+    for (n, f) in frames.iter().enumerate() {
+        let (er_img, raw_img) = views.images(f.er.as_deref(), f.raw.as_deref(), &mut warned)?;
+        if let Some(noise) = &noise {
+            let id = frame_id(f.er.as_ref().or(f.raw.as_ref()), n);
+            let t = noisy_tables(&tables, noise, id, &config.scales)?;
+            net = AnyNet::new(args.backend, &config, &weights, &t)?;
+        }
+        let timed = args.timings.then_some(&mut times);
+        let volume = infer_frame(&mut net, &config, er_img.as_ref(), raw_img.as_ref(), timed)?;
         write_volume(&f.out, &volume)?;
         if let Some(png) = &f.png {
-            // The voxels are projected onto the ER panorama; a raw-only set-up shows the map.
-            let pic = match &er_img {
-                Some(pano) => prediction_picture(
-                    pano,
-                    &volume,
-                    &grid,
-                    &er_model,
-                    config.classes.set(),
-                    "PREDICTION",
-                ),
-                None => crate::picture::bev(&volume, &grid, config.classes.set().palette),
-            };
-            write_png(png, &pic)?;
+            write_png(png, &picture(&config, er_img.as_ref(), &volume)?)?;
         }
         progress.tick();
     }

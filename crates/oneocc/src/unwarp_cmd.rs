@@ -1,11 +1,12 @@
 //! `oneocc unwarp`: camera image + calibration -> equirectangular panorama.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use image::RgbImage;
 use ocam::glam::DMat3;
-use ocam::{Equirect, UnwarpMap};
+use ocam::{Equirect, OcamModel, UnwarpMap};
 
 use crate::io::{load_calib, read_rgb, write_png};
 
@@ -31,12 +32,17 @@ pub struct PoseArgs {
 }
 
 impl PoseArgs {
-    /// `R_grid<-cam`.
+    /// `R_grid<-cam = Rz(yaw) Ry(pitch) Rx(roll) R_mount`; exactly `R_mount` (the matrix a
+    /// model config's `raw_mount` gives) when the extra rotation is zero, so that
+    /// `unwarp --mount up` and `predict --raw` sample at bit-identical positions.
     pub fn rotation(&self) -> DMat3 {
         let mount = match self.mount {
             Mount::Up => ocam::mount_up(),
             Mount::Forward => ocam::mount_forward(),
         };
+        if self.ypr == [0.0; 3] {
+            return mount;
+        }
         let [y, p, r] = self.ypr.map(f64::to_radians);
         ocam::ypr_rotation(y, p, r) * mount
     }
@@ -47,7 +53,7 @@ pub struct UnwarpArgs {
     /// The camera's `calib_results.txt`.
     #[arg(long)]
     calib: PathBuf,
-    /// The camera image (PNG), of the calibration's size.
+    /// The camera image (PNG or JPEG), of the calibration's size.
     #[arg(long = "in")]
     input: PathBuf,
     /// The equirectangular panorama to write (PNG).
@@ -75,41 +81,101 @@ pub struct UnwarpArgs {
 pub fn run(args: &UnwarpArgs) -> Result<()> {
     let model = load_calib(&args.calib)?;
     let img = read_rgb(&args.input)?;
-    if (img.width(), img.height()) != (model.width(), model.height()) {
-        bail!(
-            "{}: image is {}x{} but the calibration {} is for {}x{}",
-            args.input.display(),
-            img.width(),
-            img.height(),
-            args.calib.display(),
-            model.width(),
-            model.height()
-        );
-    }
     let er = Equirect::panorama(
         args.width,
         args.height,
         [args.el_min.to_radians(), args.el_max.to_radians()],
     )
     .context("bad panorama geometry")?;
-    let annulus = match args.annulus {
-        Some([lo, hi]) if lo >= 0.0 && lo < hi => Some((lo, hi)),
-        Some(_) => bail!("--annulus must be R_INNER,R_OUTER with 0 <= R_INNER < R_OUTER"),
-        None => None,
-    };
-    let map = UnwarpMap::build(&er, &model, args.pose.rotation(), |row, col| {
-        annulus.is_none_or(|(lo, hi)| (lo..=hi).contains(&model.sensor_radius(row, col)))
-    })?;
-    let valid = map.valid().iter().filter(|&&v| v).count();
-    let out = map.remap_image(&img)?;
+    let strip = StripUnwarp::new(&args.calib, &model, &er, args.pose.rotation(), args.annulus)?;
+    let out = strip.apply(&args.input, &img)?;
     write_png(&args.out, &out)?;
     eprintln!(
         "wrote {} ({}x{}, {:.1}% of pixels see the image)",
         args.out.display(),
         er.width(),
         er.height(),
-        100.0 * valid as f64 / map.valid().len() as f64
+        100.0 * strip.seen_fraction()
     );
+    Ok(())
+}
+
+/// The equirectangular view of a calibrated camera's images: one [`UnwarpMap`] (bilinear,
+/// zeros where no ray lands) from the full-resolution image of the calibration's size to the
+/// ER geometry `er`, the camera posed by `R_grid<-cam`. `oneocc unwarp` and `oneocc predict
+/// --raw` (and the QuadOcc demo) all make their ER strips here, so the PyTorch side's strips
+/// (made with `oneocc unwarp`) are exactly the pixels `predict` feeds the network.
+pub struct StripUnwarp {
+    map: UnwarpMap,
+    calib: PathBuf,
+    size: [u32; 2],
+}
+
+impl StripUnwarp {
+    /// The map of `model` (loaded from `calib`) onto `er`; with `annulus = [r_in, r_out]`
+    /// only source pixels whose sensor radius (calibration pixels) lies in it are sampled.
+    pub fn new(
+        calib: &Path,
+        model: &OcamModel,
+        er: &Equirect,
+        rotation: DMat3,
+        annulus: Option<[f64; 2]>,
+    ) -> Result<Self> {
+        let annulus = match annulus {
+            Some([lo, hi]) if lo >= 0.0 && lo < hi => Some((lo, hi)),
+            Some(_) => bail!("--annulus must be R_INNER,R_OUTER with 0 <= R_INNER < R_OUTER"),
+            None => None,
+        };
+        let map = UnwarpMap::build(er, model, rotation, |row, col| {
+            annulus.is_none_or(|(lo, hi)| (lo..=hi).contains(&model.sensor_radius(row, col)))
+        })
+        .with_context(|| format!("{}: cannot unwarp", calib.display()))?;
+        Ok(Self {
+            map,
+            calib: calib.to_path_buf(),
+            size: [model.width(), model.height()],
+        })
+    }
+
+    /// Refuses an image of `path` whose `[width, height]` is not the calibration's.
+    pub fn check_size(&self, path: &Path, size: [u32; 2]) -> Result<()> {
+        check_calib_size(path, size, &self.calib, self.size)
+    }
+
+    /// The ER image of `img` (read from `path`, of the calibration's size).
+    pub fn apply(&self, path: &Path, img: &RgbImage) -> Result<RgbImage> {
+        self.check_size(path, [img.width(), img.height()])?;
+        self.map
+            .remap_image(img)
+            .with_context(|| format!("{}: cannot unwarp", path.display()))
+    }
+
+    /// The fraction of ER pixels that see the image.
+    pub fn seen_fraction(&self) -> f64 {
+        let valid = self.map.valid();
+        valid.iter().filter(|&&v| v).count() as f64 / valid.len().max(1) as f64
+    }
+}
+
+/// Refuses a camera image (`path`, `[width, height]`) of another size than its calibration
+/// `calib` (`calib_size`): the calibration's pixels are only that image's.
+pub fn check_calib_size(
+    path: &Path,
+    size: [u32; 2],
+    calib: &Path,
+    calib_size: [u32; 2],
+) -> Result<()> {
+    if size != calib_size {
+        bail!(
+            "{}: image is {}x{} but the calibration {} is for {}x{}",
+            path.display(),
+            size[0],
+            size[1],
+            calib.display(),
+            calib_size[0],
+            calib_size[1]
+        );
+    }
     Ok(())
 }
 

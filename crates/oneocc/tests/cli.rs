@@ -355,7 +355,10 @@ fn predict_refuses_bad_inputs_and_leaves_nothing() {
             vec!["--config", &dual_cfg, "--er", p, "--weights", &q0_w],
             "needs --raw and --calib",
         ),
-        (vec!["--er", p, "--raw", p], "lifts no raw view"),
+        (
+            vec!["--model", "tiny", "--er", p, "--raw", p, "--calib", FISHEYE],
+            "lifts no raw view",
+        ),
     ];
     for (args, message) in cases {
         let mut all = vec!["predict", "--out", n, "--backend", "cpu"];
@@ -367,6 +370,310 @@ fn predict_refuses_bad_inputs_and_leaves_nothing() {
         let errors = err.lines().filter(|l| l.starts_with("error")).count();
         assert_eq!(errors, 1, "one error line: {err}");
         assert!(!npy.exists(), "{all:?} left {n}");
+    }
+}
+
+/// One simulated QuadOcc frame with a `raw` x `raw` annulus: (the annulus, its calibration).
+fn quadocc_frame(dir: &Path, raw: &str) -> (PathBuf, PathBuf) {
+    let args = ["--preset", "quadocc", "--frames", "1", "--raw", raw];
+    let mut all = vec!["sim", "--out", dir.to_str().unwrap()];
+    all.extend(args);
+    all.extend(["--size", "384x64", "--lidar-points", "100", "--seed", "5"]);
+    let out = oneocc(&all, "");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let seq = dir.join("sequences/00");
+    (
+        seq.join("images_raw/000000.png"),
+        seq.join("calib_results.txt"),
+    )
+}
+
+/// `oneocc predict ARGS --backend cpu`, which must succeed.
+fn predict_ok(args: &[&str]) -> Output {
+    let mut all = vec!["predict", "--backend", "cpu"];
+    all.extend(args);
+    let out = oneocc(&all, "");
+    assert!(out.status.success(), "{all:?}: {}", stderr(&out));
+    out
+}
+
+/// `oneocc predict ARGS --backend cpu`, which must fail with one error line holding every
+/// one of `messages`.
+fn predict_fails(args: &[&str], messages: &[&str]) {
+    let mut all = vec!["predict", "--backend", "cpu"];
+    all.extend(args);
+    let out = oneocc(&all, "");
+    assert!(!out.status.success(), "{all:?} succeeded");
+    let err = stderr(&out);
+    assert_eq!(err.lines().count(), 1, "one line: {err}");
+    for m in messages {
+        assert!(err.contains(m), "{all:?}: {m:?} not in {err}");
+    }
+}
+
+fn read_npy(path: &Path) -> voxel::LabelVolume {
+    voxel::npy::read_label_volume(&std::fs::read(path).unwrap()).unwrap()
+}
+
+#[test]
+fn predict_from_a_raw_annulus_feeds_the_pixels_unwarp_writes() {
+    let dir = temp_dir("predict-raw");
+    // A 320x320 annulus: the raw view is resized to the model's 256x256 with its calibration.
+    let (raw, calib) = quadocc_frame(&dir, "320");
+    let (r, c) = (raw.to_str().unwrap(), calib.to_str().unwrap());
+    let path = |name: &str| dir.join(name).to_str().unwrap().to_string();
+    let (a, a_png) = (path("a.npy"), path("a.png"));
+    let out = predict_ok(&["--raw", r, "--calib", c, "--out", &a, "--png", &a_png]);
+    assert!(
+        stderr(&out).contains("model tiny-quadocc"),
+        "{}",
+        stderr(&out)
+    );
+    let volume = read_npy(Path::new(&a));
+    assert_eq!(volume.dims(), [64, 64, 8]);
+    assert!(volume.as_slice().iter().all(|&l| l < 7));
+    // The training side's strip: `oneocc unwarp` at the model's ER geometry.
+    let unwarp = |out: &str, el_max: &str| {
+        let args = ["unwarp", "--calib", c, "--in", r, "--out", out];
+        let mut all = args.to_vec();
+        all.extend(["--width", "384", "--height", "64", "--el-min", "-50"]);
+        all.extend(["--el-max", el_max, "--mount", "up"]);
+        let o = oneocc(&all, "");
+        assert!(o.status.success(), "{}", stderr(&o));
+    };
+    let strip = path("strip.png");
+    unwarp(&strip, "10");
+    let (b, b_png) = (path("b.npy"), path("b.png"));
+    predict_ok(&[
+        "--er", &strip, "--raw", r, "--calib", c, "--out", &b, "--png", &b_png,
+    ]);
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    // The picture shows the ER input under the voxels: the same pixels, byte for byte ...
+    assert!(std::fs::read(&a_png).unwrap() == std::fs::read(&b_png).unwrap());
+    // ... and a strip over another band is seen to differ.
+    let other = path("other.png");
+    unwarp(&other, "11");
+    let c_png = path("c.png");
+    predict_ok(&[
+        "--er",
+        &other,
+        "--raw",
+        r,
+        "--calib",
+        c,
+        "--out",
+        &path("c.npy"),
+        "--png",
+        &c_png,
+    ]);
+    assert!(std::fs::read(&a_png).unwrap() != std::fs::read(&c_png).unwrap());
+    // A strip of another aspect is refused with the command that makes a fitting one.
+    let narrow = dir.join("narrow.png");
+    image::RgbImage::new(720, 100).save(&narrow).unwrap();
+    let n = path("n.npy");
+    let unwarp_line = "`oneocc unwarp --calib calib_results.txt --in RAW.png --out ER.png \
+                       --width 384 --height 64 --el-min -50 --el-max 10 --mount up`";
+    predict_fails(
+        &[
+            "--er",
+            narrow.to_str().unwrap(),
+            "--raw",
+            r,
+            "--calib",
+            c,
+            "--out",
+            &n,
+        ],
+        &[
+            "narrow.png: 720x100 (36:5) does not fit model `tiny-quadocc`",
+            "384x64",
+            unwarp_line,
+        ],
+    );
+    assert!(!Path::new(&n).exists());
+}
+
+#[test]
+fn predict_takes_a_real_ocamcalib_camera_in_png_or_jpeg() {
+    let dir = temp_dir("predict-fisheye");
+    let img = image::RgbImage::from_fn(640, 480, |x, y| image::Rgb([x as u8, y as u8, 90]));
+    let (png, jpg) = (dir.join("fish.png"), dir.join("fish.jpg"));
+    img.save(&png).unwrap();
+    img.save(&jpg).unwrap();
+    for input in [&png, &jpg] {
+        let npy = dir.join("fish.npy");
+        let args = ["--raw", input.to_str().unwrap(), "--calib", FISHEYE];
+        predict_ok(&[&args[..], &["--out", npy.to_str().unwrap()]].concat());
+        let volume = read_npy(&npy);
+        assert_eq!(volume.dims(), [64, 64, 8]);
+        assert!(volume.as_slice().iter().all(|&l| l < 7));
+        std::fs::remove_file(&npy).unwrap();
+    }
+    // An image of another size than the calibration's is refused, and nothing written.
+    let turned = dir.join("turned.png");
+    image::RgbImage::new(480, 640).save(&turned).unwrap();
+    let npy = dir.join("turned.npy");
+    predict_fails(
+        &[
+            "--raw",
+            turned.to_str().unwrap(),
+            "--calib",
+            FISHEYE,
+            "--out",
+            npy.to_str().unwrap(),
+        ],
+        &[
+            "turned.png: image is 480x640 but the calibration",
+            "fisheye_640x480.txt is for 640x480",
+        ],
+    );
+    assert!(!npy.exists());
+}
+
+#[test]
+fn er_images_of_another_aspect_are_refused_before_anything_is_written() {
+    let dir = temp_dir("predict-aspect");
+    let pano = image::open(h3o_frames(&dir).join("000000.png"))
+        .unwrap()
+        .into_rgb8();
+    let folder = dir.join("frames");
+    std::fs::create_dir_all(&folder).unwrap();
+    pano.save(folder.join("a.png")).unwrap();
+    pano.save(folder.join("b.jpg")).unwrap();
+    // Sorted last, so that writing as it goes would already have written a.npy and b.npy.
+    let strip = folder.join("zz.png");
+    image::RgbImage::new(1440, 240).save(&strip).unwrap();
+    let out = dir.join("pred");
+    let full_sphere = "it takes a full-sphere equirectangular panorama";
+    let messages = [
+        "zz.png: 1440x240 (6:1) does not fit model `tiny`",
+        full_sphere,
+        "384x192, 2:1",
+    ];
+    predict_fails(
+        &[
+            "--er",
+            folder.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &messages,
+    );
+    assert!(!out.exists(), "a refused folder leaves no output folder");
+    let one = dir.join("zz.npy");
+    predict_fails(
+        &[
+            "--er",
+            strip.to_str().unwrap(),
+            "--out",
+            one.to_str().unwrap(),
+        ],
+        &messages,
+    );
+    assert!(!one.exists());
+    // Without it the folder runs, JPEG included; 512x256 is 2:1, so it is resized.
+    std::fs::remove_file(&strip).unwrap();
+    predict_ok(&[
+        "--er",
+        folder.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    for name in ["a.npy", "b.npy"] {
+        assert_eq!(read_npy(&out.join(name)).dims(), [64, 64, 8]);
+    }
+}
+
+#[test]
+fn demo_quadocc_scores_the_lidar_ground_truth_through_predict_and_gt() {
+    let dir = temp_dir("demo-quadocc");
+    let d = dir.to_str().unwrap();
+    let args = ["demo", "--preset", "quadocc", "--out", d, "--frames", "12"];
+    let out = oneocc(
+        &[&args[..], &["--every", "5", "--backend", "cpu"]].concat(),
+        "",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for word in [
+        " IoU |",
+        "vehicle",
+        "terrain",
+        "mIoU |",
+        "3D decoder",
+        "frames/s",
+    ] {
+        assert!(stdout.contains(word), "{word}: {stdout}");
+    }
+    let metrics: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("metrics.json")).unwrap()).unwrap();
+    let frames: Vec<String> = metrics["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| format!("{:06}", f.as_u64().unwrap()))
+        .collect();
+    assert_eq!(frames.len(), 2, "{metrics}");
+    let seq = dir.join("sequences/00");
+    // The ground truth is `oneocc gt quadocc`'s, the prediction `oneocc predict --raw`'s.
+    let gt = oneocc(
+        &[
+            "gt",
+            "quadocc",
+            "--data",
+            seq.to_str().unwrap(),
+            "--tag",
+            "_cli",
+        ],
+        "",
+    );
+    assert!(gt.status.success(), "{}", stderr(&gt));
+    let calib = seq.join("calib_results.txt");
+    for f in &frames {
+        assert!(dir.join(format!("pictures/{f}.png")).is_file());
+        let labels = std::fs::read(seq.join(format!("labels/{f}.npy"))).unwrap();
+        assert!(labels == std::fs::read(seq.join(format!("labels_cli/{f}.npy"))).unwrap());
+        let volume = voxel::npy::read_label_volume(&labels).unwrap();
+        assert!(
+            volume.as_slice().contains(&3),
+            "road in the LiDAR ground truth"
+        );
+        let raw = seq.join(format!("images_raw/{f}.png"));
+        let npy = dir.join("predicted.npy");
+        let r = raw.to_str().unwrap();
+        predict_ok(&[
+            "--raw",
+            r,
+            "--calib",
+            calib.to_str().unwrap(),
+            "--out",
+            npy.to_str().unwrap(),
+        ]);
+        let want = std::fs::read(dir.join(format!("pred/{f}.npy"))).unwrap();
+        assert!(std::fs::read(&npy).unwrap() == want, "frame {f}");
+    }
+    // The printed metrics are `oneocc eval`'s over the written volumes.
+    let json = dir.join("eval.json");
+    let pred = dir.join("pred");
+    let eval = oneocc(
+        &[
+            "eval",
+            "--pred",
+            pred.to_str().unwrap(),
+            "--gt",
+            seq.join("labels").to_str().unwrap(),
+            "--classes",
+            "quadocc",
+            "--json",
+            json.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert!(eval.status.success(), "{}", stderr(&eval));
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    for key in ["precision", "recall", "iou"] {
+        assert!(metrics[key].is_f64(), "{key}: {metrics}");
+        assert_eq!(metrics[key], doc[key], "{key}");
     }
 }
 
@@ -399,6 +706,13 @@ fn demo_simulates_predicts_and_scores_an_unseen_scene() {
     // The shipped model on an unseen day scene (docs/results.md: Homo IoU 71.2).
     let iou = metrics["iou"].as_f64().unwrap();
     assert!(iou > 50.0 && iou <= 100.0, "{metrics}");
+    // MonoScene's mIoU (absent classes 0) beside the present-classes mean, in both outputs.
+    let (miou, present) = (&metrics["miou"], &metrics["miou_present"]);
+    assert!(
+        miou.as_f64().unwrap() <= present.as_f64().unwrap(),
+        "{metrics}"
+    );
+    assert!(metrics["absent_classes"].is_array() && stdout.contains("mIoU present |"));
     for f in frames {
         let name = format!("{:06}", f.as_u64().unwrap());
         assert!(dir.join(format!("pictures/{name}.png")).is_file());
@@ -523,8 +837,9 @@ fn eval_scores_folders_and_writes_json() {
     write_volume(&pred.join("b.npy"), [64, 64, 8], vec![0; n]);
     write_volume(&gt.join("b.npy"), [64, 64, 8], b_gt);
     let (doc, stdout) = eval_json(&dir, &pred, &gt, &[]);
-    // The table: header P, R, IoU, the ten H3O classes, mIoU; row P = R = IoU = 100 (car
-    // counts as occupied), car 0, absent classes "-", mIoU 50.
+    // The table: header P, R, IoU, the ten H3O classes, mIoU, mIoU present; row P = R = IoU =
+    // 100 (car counts as occupied), car 0, absent classes "0.00*", mIoU (MonoScene's, over all
+    // ten classes) 10, mIoU present 50; a line under the table explains the star.
     let cells = |line: &str| -> Vec<String> {
         line.split('|')
             .map(str::trim)
@@ -534,26 +849,119 @@ fn eval_scores_folders_and_writes_json() {
     };
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(cells(lines[1])[..4], ["P", "R", "IoU", "road"], "{stdout}");
-    assert_eq!(cells(lines[1]).last().map(String::as_str), Some("mIoU"));
+    assert_eq!(cells(lines[1])[12..], ["pole", "mIoU", "mIoU present"]);
     let row = cells(lines[3]);
-    assert_eq!(row.len(), 14, "{stdout}");
+    assert_eq!(row.len(), 15, "{stdout}");
     assert_eq!(row[..3], ["100.00", "100.00", "100.00"]);
     assert_eq!(
-        (row[7].as_str(), row[4].as_str(), row[13].as_str()),
-        ("0.00", "-", "50.00")
+        (row[3].as_str(), row[7].as_str(), row[4].as_str()),
+        ("100.00", "0.00", "0.00*")
+    );
+    assert_eq!((row[13].as_str(), row[14].as_str()), ("10.00", "50.00"));
+    assert!(
+        lines[4].starts_with("* absent from both prediction and ground truth: 0")
+            && lines[4].contains("all 10 classes")
+            && lines[4].contains("other 2"),
+        "{stdout}"
     );
     assert_eq!(doc["precision"], 100.0);
     assert_eq!(doc["iou"], 100.0);
-    // Road: TP n-1, FN 1 -> IoU = (n-1)/n; car: TP 0, FP 1 -> 0; other classes undefined.
+    // Road: TP n-1, FN 1 -> IoU = (n-1)/(n+1e-5); car: TP 0, FP 1 -> 0; the other eight
+    // classes are absent: 0 (numeric, as MonoScene), listed in `absent_classes`.
     let road = doc["per_class_iou"]["road"].as_f64().unwrap();
-    assert!((road - 100.0 * (n - 1) as f64 / n as f64).abs() < 1e-9);
+    assert!((road - 100.0 * (n - 1) as f64 / (n as f64 + 1e-5)).abs() < 1e-9);
     assert_eq!(doc["per_class_iou"]["car"], 0.0);
-    assert!(doc["per_class_iou"]["pole"].is_null());
-    assert!((doc["miou"].as_f64().unwrap() - road / 2.0).abs() < 1e-9);
+    assert_eq!(doc["per_class_iou"]["pole"], 0.0);
+    let absent: Vec<&str> = doc["absent_classes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(absent.len(), 8);
+    assert!(absent.contains(&"pole") && !absent.contains(&"car") && !absent.contains(&"road"));
+    assert!((doc["miou"].as_f64().unwrap() - road / 10.0).abs() < 1e-9);
+    assert!((doc["miou_present"].as_f64().unwrap() - road / 2.0).abs() < 1e-9);
     assert_eq!(doc["frames"], 2);
     // The near range keeps only |x|, |y| <= 3.2 m: voxel 0 (a corner) drops out -> road 100.
     let (doc, _) = eval_json(&dir, &pred, &gt, &["--range", "near"]);
-    assert_eq!(doc["per_class_iou"]["road"], 100.0);
+    let road = doc["per_class_iou"]["road"].as_f64().unwrap();
+    assert!(road < 100.0 && road > 100.0 - 1e-6, "{doc}");
+}
+
+/// `oneocc eval` on the frames of `tests/data/voxel` (5 frames of 8x8x4 with 255 voxels and
+/// classes 9, 10 absent) equals the golden written by the NumPy transcription of MonoScene's
+/// sscMetrics (`tests/data/voxel/sscmetrics.py`) to 1e-9 points (the target is 1e-3).
+#[test]
+fn eval_equals_monoscene_sscmetrics() {
+    let dir = temp_dir("eval-ssc");
+    let (pred, gt) = (dir.join("pred"), dir.join("gt"));
+    std::fs::create_dir_all(&pred).unwrap();
+    std::fs::create_dir_all(&gt).unwrap();
+    let stacked = |bytes: &[u8]| {
+        let (header, data) = voxel::npy::parse(bytes).unwrap();
+        assert_eq!(header.shape, [5, 8, 8, 4]);
+        data.to_vec()
+    };
+    let p = stacked(include_bytes!("../../../tests/data/voxel/metrics_pred.npy"));
+    let g = stacked(include_bytes!("../../../tests/data/voxel/metrics_gt.npy"));
+    for f in 0..5 {
+        let r = f * 256..(f + 1) * 256;
+        let name = format!("{f:06}.npy");
+        write_volume(&pred.join(&name), [8, 8, 4], p[r.clone()].to_vec());
+        write_volume(&gt.join(&name), [8, 8, 4], g[r].to_vec());
+    }
+    let grid = ["--grid", "8x8x4", "--bounds", "0,0,0,3.2,3.2,1.6"];
+    let (doc, stdout) = eval_json(&dir, &pred, &gt, &grid);
+    let names = &voxel::H3O.names;
+    let close = |key: &serde_json::Value, v: f64| (key.as_f64().unwrap() - v).abs() < 1e-9;
+    let mut absent = vec![];
+    for line in include_str!("../../../tests/data/voxel/metrics_expected.txt")
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+    {
+        let parts: Vec<&str> = line.split_whitespace().collect();
+        match parts[..] {
+            [
+                key @ ("precision" | "recall" | "iou" | "miou" | "miou_present"),
+                v,
+            ] => {
+                assert!(close(&doc[key], v.parse().unwrap()), "{line}: {doc}")
+            }
+            ["class", c, v] => {
+                let name = names[c.parse::<usize>().unwrap()];
+                assert!(
+                    close(&doc["per_class_iou"][name], v.parse().unwrap()),
+                    "{line}: {doc}"
+                );
+            }
+            ["absent", ..] => {
+                absent = parts[1..]
+                    .iter()
+                    .map(|c| names[c.parse::<usize>().unwrap()])
+                    .collect()
+            }
+            _ => panic!("unexpected fixture line {line}"),
+        }
+    }
+    assert_eq!(absent, ["person", "pole"]);
+    assert_eq!(doc["absent_classes"], serde_json::json!(absent));
+    // The table shows the same mIoU, rounded, beside the present-classes mean.
+    let row: Vec<&str> = stdout
+        .lines()
+        .nth(3)
+        .unwrap()
+        .split('|')
+        .map(str::trim)
+        .collect();
+    let n = row.len();
+    let fmt = |key: &str| format!("{:.2}", doc[key].as_f64().unwrap());
+    assert_eq!(
+        row[n - 3..n - 1],
+        [fmt("miou"), fmt("miou_present")],
+        "{stdout}"
+    );
+    assert_eq!(row[n - 5..n - 3], ["0.00*", "0.00*"], "{stdout}");
 }
 
 #[test]
