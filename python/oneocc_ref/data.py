@@ -295,6 +295,27 @@ def low_light(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(np.rint(x), 0, 255).astype(np.uint8)
 
 
+def photometric(rgb: np.ndarray, rng: np.random.Generator, jitter: float, low_light_p: float,
+                night_p: float, fog_p: float = 0.0, ray_range: np.ndarray | None = None) -> np.ndarray:
+    """The photometric augmentations of one image in their order (RGB8 -> RGB8): colour
+    jitter; fog with probability `fog_p` (needs the image's `ray_range`); with probability
+    `low_light_p` a low-light exposure, lit by street lamps instead of daylight with
+    probability `night_p` and then with rain streaks with probability 1/3."""
+    x = color_jitter(rgb, rng, jitter)
+    if fog_p > 0 and rng.random() < fog_p:
+        x = fog(x, ray_range, rng)
+    if rng.random() < low_light_p:
+        # no draw when --night is 0: older runs keep their augmentation draws
+        night = night_p > 0 and rng.random() < night_p
+        if night:
+            x = street_lamps(x, rng)
+        rgb = low_light(x, rng)
+        if night and rng.random() < 1 / 3:
+            rgb = rain_streaks(rgb, rng)
+        return rgb
+    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+
+
 def geometry_ok(cfg: dict, width: int) -> bool:
     """The exactness conditions of mirror / yaw90 for a config's grid and ER image."""
     cfg = getattr(cfg, "raw", cfg)
@@ -348,22 +369,252 @@ class H3OSplit(torch.utils.data.Dataset):
             rng = np.random.default_rng([self.seed, self.epoch, n])
             flip = rng.random() < 0.5
             quarter_turns = int(rng.integers(4))
-            x = color_jitter(rgb, rng, self.jitter)
-            if self.fog > 0 and rng.random() < self.fog:
-                x = fog(x, self.ranges[n], rng)
-            if rng.random() < self.low_light:
-                # no draw when --night is 0: older runs keep their augmentation draws
-                night = self.night > 0 and rng.random() < self.night
-                if night:
-                    x = street_lamps(x, rng)
-                rgb = low_light(x, rng)
-                if night and rng.random() < 1 / 3:
-                    rgb = rain_streaks(rgb, rng)
-            else:
-                rgb = np.clip(np.rint(x), 0, 255).astype(np.uint8)
+            rgb = photometric(rgb, rng, self.jitter, self.low_light, self.night,
+                              fog_p=self.fog, ray_range=self.ranges[n] if self.fog > 0 else None)
             if flip:
                 rgb, lab = mirror(rgb, lab)
             rgb, lab = yaw90(rgb, lab, quarter_turns)
         x = normalise(rgb, self.exposure)
         return (torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),
                 torch.from_numpy(np.ascontiguousarray(lab).astype(np.int64)))
+
+
+# --- the QuadOcc layout -------------------------------------------------------------------
+
+def is_quadocc(root: Path) -> bool:
+    """Whether a split folder is in the QuadOcc layout (`sequences/%02d/`)."""
+    return (Path(root) / "sequences").is_dir()
+
+
+def quadocc_frames(root: Path) -> list[tuple[str, str]]:
+    """(sequence folder name, frame stem) of every frame with a label volume, in order."""
+    root = Path(root)
+    out = []
+    for seq in sorted(p for p in (root / "sequences").glob("*") if p.is_dir()):
+        for f in sorted((seq / "labels").glob("*.npy")):
+            raw = seq / "images_raw" / (f.stem + ".png")
+            if not raw.is_file():
+                raise FileNotFoundError(f"{raw}: no raw image for {f}")
+            out.append((seq.name, f.stem))
+    if not out:
+        raise FileNotFoundError(f"{root}: no sequences/*/labels/*.npy (run `oneocc gt quadocc --data {root}`)")
+    return out
+
+
+def quadocc_calib(root: Path) -> Path:
+    """The calibration every sequence of a split shares (`calib_results.txt`, one camera per
+    split: the tables are built once)."""
+    files = sorted(Path(root).glob("sequences/*/calib_results.txt"))
+    if not files:
+        raise FileNotFoundError(f"{root}: no sequences/*/calib_results.txt")
+    text = files[0].read_text()
+    for f in files[1:]:
+        if f.read_text() != text:
+            raise ValueError(f"{f}: another camera than {files[0]} (a split must have one calibration)")
+    return files[0]
+
+
+def unwarp_command(oneocc: Path, cfg, calib: Path, raw: Path, out: Path) -> list[str]:
+    """The `oneocc unwarp` call that makes a band-limited model's ER strip from a raw frame:
+    the config's `er` size and elevation band, the raw view's mount, from the full-resolution
+    image. `oneocc predict --raw` computes exactly these pixels (the same Rust function), so
+    training sees what a robot's `predict` feeds the network."""
+    cfg = getattr(cfg, "raw", cfg)
+    e0, e1 = cfg["er"]["elevation_deg"]
+    return [str(oneocc), "unwarp", "--calib", str(calib), "--in", str(raw), "--out", str(out),
+            "--width", str(cfg["er"]["width"]), "--height", str(cfg["er"]["height"]),
+            "--el-min", repr(float(e0)), "--el-max", repr(float(e1)), "--mount", cfg.get("raw_mount", "up")]
+
+
+def strip_folder(root: Path, cfg) -> Path:
+    """Where a split keeps its ER strips for a config's `er` geometry (PNG, one folder per
+    sequence, the frames' names): `SPLIT/.strips_{W}x{H}_{e0}_{e1}_{mount}/`."""
+    cfg = getattr(cfg, "raw", cfg)
+    e0, e1 = cfg["er"]["elevation_deg"]
+    return Path(root) / (f".strips_{cfg['er']['width']}x{cfg['er']['height']}_{float(e0):g}_{float(e1):g}_"
+                         f"{cfg.get('raw_mount', 'up')}")
+
+
+def make_strips(root: Path, cfg, oneocc: Path, verbose: bool = True) -> Path:
+    """Writes (or reuses) every frame's ER strip with `oneocc unwarp` (two at a time)."""
+    from concurrent.futures import ThreadPoolExecutor
+    import subprocess
+    root = Path(root)
+    calib = quadocc_calib(root)
+    folder = strip_folder(root, cfg)
+    todo = []
+    for s, f in quadocc_frames(root):
+        dst = folder / s / (f + ".png")
+        if not dst.is_file():
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            todo.append(unwarp_command(oneocc, cfg, calib, root / "sequences" / s / "images_raw" / (f + ".png"), dst))
+
+    def run(cmd):
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"`{' '.join(cmd)}` failed: {(r.stderr or r.stdout).strip()}")
+
+    with ThreadPoolExecutor(2) as pool:
+        for n, _ in enumerate(pool.map(run, todo)):
+            if verbose and (n % 50 == 0 or n == len(todo) - 1):
+                print(f"\runwarping {root.name}: {n + 1}/{len(todo)}", end="", flush=True)
+    if verbose and todo:
+        print(flush=True)
+    return folder
+
+
+def build_quadocc_cache(root: Path, cfg, oneocc: Path, verbose: bool = True) -> Path:
+    """Write (or reuse) SPLIT/.cache_quadocc_{views}/ with `er.npy` (u8 [N, h, w, 3], the
+    strips of `make_strips`), `raw.npy` (u8 [N, h, w, 3], `images_raw` resized to the raw
+    view's size with PIL BILINEAR, as `oneocc predict` resizes it), `labels.npy` and
+    `index.json`; only the views the config uses."""
+    from .config import Config
+    c = cfg if isinstance(cfg, Config) else Config(cfg)
+    root = Path(root)
+    frames = quadocc_frames(root)
+    sizes = {v: c.view_size(v) for v in c.views}
+    key = "_".join(f"{v}{w}x{h}" for v, (w, h) in sizes.items())
+    if "er" in sizes:
+        e0, e1 = c.raw["er"]["elevation_deg"]
+        key += f"_{float(e0):g}_{float(e1):g}_{c.raw_mount}"
+    cache = root / f".cache_quadocc_{key}"
+    index = [f"{s}/{f}" for s, f in frames]
+    idx_file = cache / "index.json"
+    if idx_file.is_file():
+        try:
+            if json.loads(idx_file.read_text())["frames"] == index:
+                return cache
+        except (ValueError, KeyError):
+            pass
+    strips = make_strips(root, c.raw, oneocc, verbose) if "er" in sizes else None
+    cache.mkdir(exist_ok=True)
+    seq = root / "sequences"
+    shape = np.load(seq / frames[0][0] / "labels" / (frames[0][1] + ".npy"), mmap_mode="r").shape
+    pid = os.getpid()
+    arrays = {v: np.lib.format.open_memmap(cache / f"{v}.{pid}.tmp", mode="w+", dtype=np.uint8,
+                                           shape=(len(frames), h, w, 3)) for v, (w, h) in sizes.items()}
+    labels = np.lib.format.open_memmap(cache / f"labels.{pid}.tmp", mode="w+", dtype=np.uint8,
+                                       shape=(len(frames), *shape))
+    for n, (s, f) in enumerate(frames):
+        for v, (w, h) in sizes.items():
+            src = strips / s / (f + ".png") if v == "er" else seq / s / "images_raw" / (f + ".png")
+            arrays[v][n] = load_image(src, w, h)
+        lab = np.load(seq / s / "labels" / (f + ".npy"))
+        if lab.shape != shape or lab.dtype != np.uint8:
+            raise ValueError(f"{seq / s / 'labels' / (f + '.npy')}: {lab.dtype} {lab.shape}, expected uint8 {shape}")
+        labels[n] = lab
+        if verbose and (n % 50 == 0 or n == len(frames) - 1):
+            print(f"\rcaching {root.name}: {n + 1}/{len(frames)}", end="", flush=True)
+    if verbose:
+        print(flush=True)
+    for v, a in arrays.items():
+        a.flush()
+        os.replace(cache / f"{v}.{pid}.tmp", cache / f"{v}.npy")
+    labels.flush()
+    del arrays, labels
+    os.replace(cache / f"labels.{pid}.tmp", cache / "labels.npy")
+    idx_file.write_text(json.dumps({"views": {v: list(wh) for v, wh in sizes.items()}, "frames": index}) + "\n")
+    return cache
+
+
+def raw_symmetric(calib: Path) -> bool:
+    """Whether a raw camera's image turns and mirrors with the scene: a square image, the lens
+    centre at the image centre (`(N - 1) / 2` in OCam's pixel-centre convention) and no affine
+    skew (`c = 1, d = e = 0`), as the simulator's PAL. Then `mirror_raw` and `yaw90_raw` are
+    exact (`python/tests/test_train.py` checks it on the projection tables)."""
+    lines = [ln.split() for ln in Path(calib).read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    try:
+        (xc, yc), (c, d, e), (h, w) = (tuple(map(float, lines[i])) for i in (2, 3, 4))
+    except (ValueError, IndexError):
+        return False
+    return h == w and xc == yc == (h - 1) / 2 and (c, d, e) == (1.0, 0.0, 0.0)
+
+
+def mirror_raw(rgb: np.ndarray) -> np.ndarray:
+    """The annulus of a scene mirrored about the forward axis (y -> -y): image columns
+    c -> W - 1 - c, as the ER mirror (for a `raw_symmetric` camera mounted up)."""
+    return rgb[..., :, ::-1, :]
+
+
+def yaw90_raw(rgb: np.ndarray, q: int) -> np.ndarray:
+    """The annulus of the scene turned as `yaw90` turns it ((x, y) -> (y, -x) for q = 1):
+    `np.rot90(image, k=q)` over (rows, columns), for a `raw_symmetric` camera mounted up."""
+    return np.rot90(rgb, k=q % 4, axes=(rgb.ndim - 3, rgb.ndim - 2))
+
+
+def turn_views(images: dict, lab: np.ndarray, flip: bool, q: int) -> tuple[dict, np.ndarray]:
+    """Mirror (when `flip`) and then turn by `q` quarter turns every view and the labels."""
+    out = {}
+    for v, rgb in images.items():
+        if v == "raw":
+            out[v] = yaw90_raw(mirror_raw(rgb) if flip else rgb, q)
+        else:
+            out[v] = yaw90(*(mirror(rgb, lab) if flip else (rgb, lab)), q)[0]
+    if flip:
+        lab = lab[..., :, ::-1, :]
+    nx, ny = lab.shape[-3], lab.shape[-2]
+    if nx != ny:
+        raise ValueError(f"a quarter turn needs a square XY grid, got {nx}x{ny}")
+    return out, np.rot90(lab, k=-(q % 4), axes=(lab.ndim - 3, lab.ndim - 2))
+
+
+class QuadOccSplit(torch.utils.data.Dataset):
+    """One QuadOcc-layout split: ({view: image float32 [3, H, W]}, labels int64 [X, Y, Z]) per
+    labelled frame, the views the config uses (`er`: the unwrap strip of `make_strips`, `raw`:
+    the annulus). Labels keep 255 (unobserved: ignored by the losses and metrics).
+
+    Augmentation (training only): mirror and quarter-turn yaw where they are exact
+    (`geometry_ok`, and for a raw view `raw_symmetric`: the lens centre at the image centre,
+    no affine skew, a square image), on every view and the labels at once (`mirror_raw`,
+    `yaw90_raw` for the annulus); then the photometric chain of `photometric`, with the same
+    random stream for both views of a frame (one camera: the same jitter and exposure draws).
+    No fog: the layout has no depth."""
+
+    def __init__(self, root: Path, cfg, oneocc: Path, augment: bool = False, jitter: float = 0.4,
+                 seed: int = 0, verbose: bool = True, low_light: float = 0.0, fog: float = 0.0,
+                 night: float = 0.0):
+        from .config import Config
+        c = cfg if isinstance(cfg, Config) else Config(cfg)
+        if augment and fog > 0:
+            raise ValueError(f"{root}: the QuadOcc layout has no depth for the fog augmentation (train with --fog 0)")
+        self.exposure = c.exposure
+        self.views = list(c.views)
+        self.root = Path(root)
+        cache = build_quadocc_cache(self.root, c, oneocc, verbose)
+        self.images = {v: np.load(cache / f"{v}.npy", mmap_mode="r") for v in self.views}
+        self.labels = np.load(cache / "labels.npy", mmap_mode="r")
+        self.frames = json.loads((cache / "index.json").read_text())["frames"]
+        self.augment, self.jitter, self.low_light, self.night = augment, jitter, low_light, night
+        self.geometry = augment and geometry_ok(c.raw, c.er_size[0]) and (
+            "raw" not in self.views or raw_symmetric(quadocc_calib(self.root)))
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __getitem__(self, n: int):
+        lab = np.asarray(self.labels[n])
+        images = {v: np.asarray(self.images[v][n]) for v in self.views}
+        if self.augment:
+            # deterministic per (seed, epoch, sample), as H3OSplit
+            draw = np.random.default_rng([self.seed, self.epoch, n])
+            flip, quarter_turns = draw.random() < 0.5, int(draw.integers(4))
+            for v, rgb in images.items():
+                rng = np.random.default_rng([self.seed, self.epoch, n, 1])
+                images[v] = photometric(rgb, rng, self.jitter, self.low_light, self.night)
+            if self.geometry:
+                images, lab = turn_views(images, lab, flip, quarter_turns)
+        x = {v: torch.from_numpy(np.ascontiguousarray(normalise(rgb, self.exposure), dtype=np.float32))
+             for v, rgb in images.items()}
+        return x, torch.from_numpy(np.ascontiguousarray(lab).astype(np.int64))
+
+
+def open_split(root: Path, cfg, oneocc: Path, **kw):
+    """The split at `root` in whichever layout it is (H3O `seq_*/` or QuadOcc `sequences/`)."""
+    if is_quadocc(root):
+        return QuadOccSplit(root, cfg, oneocc, **kw)
+    return H3OSplit(root, cfg, **kw)

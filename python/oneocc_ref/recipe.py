@@ -1,6 +1,7 @@
-"""The synthetic H3O dataset recipe: `oneocc sim` + `oneocc gt h3o` for three splits.
+"""The synthetic dataset recipes: `oneocc sim` + `oneocc gt h3o|quadocc` for three splits.
 
     python -m oneocc_ref.recipe --oneocc target/release/oneocc --out data/h3o-syn [--scale small|full]
+    python -m oneocc_ref.recipe --preset quadocc --oneocc target/release/oneocc --out data/quadocc-syn
 
 Writes DIR/{train,val,heldout}/seq_%04d/ (the H3O layout of the README) and DIR/splits.json
 (seeds, looks, sequences, frames, the commands and how long each took). The split mirrors
@@ -11,7 +12,17 @@ H3O's Homo / Heter protocol (docs/dataset.md):
 - heldout: seed 3003, night, fog or rain       (unseen scenes and unseen looks: Heter)
 
 Rendering is 1024x512 full-sphere ER (the GT needs the resolution; the network resizes to its
-config's `er` size), GT at the native 64x64x8 only. Where the `oneocc` binary has no
+config's `er` size), GT at the native 64x64x8 only.
+
+`--preset quadocc` writes DIR/{train,val,heldout}/sequences/%02d/ (the QuadOcc layout: the raw
+PAL annulus, its unwrap, LiDAR scans, calibration, poses) with the LiDAR ground truth of
+`oneocc gt quadocc` (Supplementary Sec. 4), and mirrors QuadOcc's day / night split:
+
+- train:   seed 1001, day or dusk, clear
+- val:     seed 2002, day or dusk, clear       (Homo)
+- night:   seed 3003, night, clear             (unseen scenes at night: QuadOcc's night split)
+- heldout: seed 3003, night, rain              (Heter: the same scenes at night in rain; the
+  simulator's QuadOcc weather quota is all clear, so `--weather rain` is what makes it rain) Where the `oneocc` binary has no
 `--time/--weather` options yet, the sequences get the simulator's default look quotas and
 splits.json says so (`looks_forced: false`); re-run with `--only heldout` once it has them.
 """
@@ -26,13 +37,23 @@ import sys
 import time
 from pathlib import Path
 
-# name -> (seed, times, weathers, {scale: (sequences, frames)})
-SPLITS = {
-    "train": (1001, ["day", "dusk"], ["clear"], {"small": (2, 20), "full": (12, 60)}),
-    "val": (2002, ["day", "dusk"], ["clear"], {"small": (1, 20), "full": (3, 40)}),
-    "heldout": (3003, ["night"], ["fog", "rain"], {"small": (1, 20), "full": (4, 40)}),
+# preset -> name -> (seed, times, weathers, {scale: (sequences, frames)})
+PRESETS = {
+    "h3o": {
+        "train": (1001, ["day", "dusk"], ["clear"], {"small": (2, 20), "full": (12, 60)}),
+        "val": (2002, ["day", "dusk"], ["clear"], {"small": (1, 20), "full": (3, 40)}),
+        "heldout": (3003, ["night"], ["fog", "rain"], {"small": (1, 20), "full": (4, 40)}),
+    },
+    "quadocc": {
+        "train": (1001, ["day", "dusk"], ["clear"], {"small": (2, 20), "full": (12, 60)}),
+        "val": (2002, ["day", "dusk"], ["clear"], {"small": (1, 20), "full": (3, 40)}),
+        "night": (3003, ["night"], ["clear"], {"small": (1, 20), "full": (4, 40)}),
+        "heldout": (3003, ["night"], ["rain"], {"small": (1, 20), "full": (4, 40)}),
+    },
 }
-SIZE = "1024x512"
+#: The rendered image size per preset (`--size`): H3O's full-sphere ER panorama, QuadOcc's
+#: unwrap strip (the raw annulus keeps the simulator's default 1024 x 1024).
+SIZES = {"h3o": "1024x512", "quadocc": "1440x240"}
 GT_RES = "64"
 
 
@@ -42,14 +63,18 @@ def sim_has_looks(oneocc: str) -> bool:
     return "--time" in out.stdout and "--weather" in out.stdout
 
 
-def split_commands(oneocc: str, out: Path, name: str, scale: str, looks: bool) -> list[list[str]]:
-    seed, times, weathers, sizes = SPLITS[name]
+def split_commands(oneocc: str, out: Path, name: str, scale: str, looks: bool,
+                   preset: str = "h3o") -> list[list[str]]:
+    seed, times, weathers, sizes = PRESETS[preset][name]
     seqs, frames = sizes[scale]
-    sim = [oneocc, "sim", "--out", str(out / name), "--preset", "h3o",
-           "--sequences", str(seqs), "--frames", str(frames), "--seed", str(seed), "--size", SIZE]
+    sim = [oneocc, "sim", "--out", str(out / name), "--preset", preset,
+           "--sequences", str(seqs), "--frames", str(frames), "--seed", str(seed), "--size", SIZES[preset]]
     if looks:
         sim += ["--time", ",".join(times), "--weather", ",".join(weathers)]
-    gt = [oneocc, "gt", "h3o", "--data", str(out / name), "--res", GT_RES]
+    if preset == "quadocc":
+        gt = [oneocc, "gt", "quadocc", "--data", str(out / name)]
+    else:
+        gt = [oneocc, "gt", "h3o", "--data", str(out / name), "--res", GT_RES]
     return [sim, gt]
 
 
@@ -60,13 +85,14 @@ def du(path: Path) -> int:
 def describe_split(root: Path) -> dict:
     """Per-sequence look and frame counts, read back from what was written."""
     seqs = []
-    for seq in sorted(root.glob("seq_*")):
+    quadocc = (root / "sequences").is_dir()
+    for seq in sorted(root.glob("sequences/*") if quadocc else root.glob("seq_*")):
         meta = json.loads((seq / "sequence_meta.json").read_text())
         seqs.append({
             "sequence": seq.name,
             "scene_id": meta.get("scene_id"),
             "frames": meta.get("frames"),
-            "gt_frames": len(list((seq / "occupancy_gt").glob("*.npy"))),
+            "gt_frames": len(list((seq / ("labels" if quadocc else "occupancy_gt")).glob("*.npy"))),
             "time_of_day": meta.get("time_of_day"),
             "weather": (meta.get("weather") or {}).get("type"),
         })
@@ -77,8 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m oneocc_ref.recipe", description=__doc__.split("\n\n")[0])
     ap.add_argument("--oneocc", required=True, help="the oneocc binary")
     ap.add_argument("--out", required=True, type=Path, help="dataset root")
+    ap.add_argument("--preset", choices=list(PRESETS), default="h3o")
     ap.add_argument("--scale", choices=["small", "full"], default="full")
-    ap.add_argument("--only", action="append", choices=list(SPLITS), help="regenerate only these splits (repeatable)")
+    ap.add_argument("--only", action="append", choices=sorted({n for p in PRESETS.values() for n in p}),
+                    help="regenerate only these splits of the preset (repeatable)")
     ap.add_argument("--drop-depth", action="store_true",
                     help="delete val's and heldout's depth/ after the GT (saves ~2 MB a frame; train keeps "
                          "its depth for the fog augmentation)")
@@ -89,16 +117,19 @@ def main(argv: list[str] | None = None) -> int:
     if not looks:
         print("note: this oneocc sim has no --time/--weather; the default look quotas are used "
               "(re-run `--only heldout` once it has them)", file=sys.stderr)
-    names = args.only or list(SPLITS)
+    names = args.only or list(PRESETS[args.preset])
+    unknown = [n for n in names if n not in PRESETS[args.preset]]
+    if unknown:
+        ap.error(f"preset {args.preset} has no split {', '.join(unknown)}")
     args.out.mkdir(parents=True, exist_ok=True)
     splits_file = args.out / "splits.json"
     record = json.loads(splits_file.read_text()) if splits_file.exists() else {}
-    record.update({"preset": "h3o", "size": SIZE, "gt_res": GT_RES, "scale": args.scale})
+    record.update({"preset": args.preset, "size": SIZES[args.preset], "gt_res": GT_RES, "scale": args.scale})
     record.setdefault("splits", {})
     t_all = time.time()
     for name in names:
-        seed, times, weathers, sizes = SPLITS[name]
-        cmds = split_commands(args.oneocc, args.out, name, args.scale, looks)
+        seed, times, weathers, sizes = PRESETS[args.preset][name]
+        cmds = split_commands(args.oneocc, args.out, name, args.scale, looks, args.preset)
         entry = {"seed": seed, "time": times, "weather": weathers, "looks_forced": looks,
                  "sequences_requested": sizes[args.scale][0], "frames_per_sequence": sizes[args.scale][1],
                  "commands": [" ".join(c) for c in cmds], "seconds": {}}
@@ -113,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
             entry["seconds"][cmd[1]] = round(time.time() - t0, 1)
         if args.dry_run:
             continue
-        if args.drop_depth and name != "train":
+        if args.drop_depth and name != "train" and args.preset == "h3o":
             for d in (args.out / name).glob("seq_*/depth"):
                 shutil.rmtree(d)
         entry.update(describe_split(args.out / name))

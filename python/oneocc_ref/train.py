@@ -3,14 +3,18 @@
     python -m oneocc_ref.train --config configs/tiny.json --data data/h3o-syn --out runs/tiny \\
         --minutes 35 --batch 2 --lr 2e-3 [--resume] [--seed 0] [--threads 2] [--oneocc BIN]
 
-DATA holds `train/`, `val/` and (optionally) `heldout/` splits (`python -m oneocc_ref.recipe`).
+DATA holds `train/`, `val/` and (optionally) `heldout/` splits (`python -m oneocc_ref.recipe`), in the
+H3O layout (`seq_%04d/`) or the QuadOcc one (`sequences/%02d/`: the views of a raw / dual config
+come from the raw annulus, its calibration and the ER strips `oneocc unwarp` makes from it).
 What it does, in order:
 - projection tables: `BIN tables --config FILE --out OUT/tables.safetensors` (once; `--tables`
   to give a file);
 - class weights 1 / log(count + 0.001) from the training split's voxel counts (MonoScene);
 - AdamW with a one-cycle schedule (linear warm-up over the first 5%, cosine down to 1% of the
   peak) driven by the run's progress, which is `step / total steps` with `--epochs` and
-  `elapsed / budget` with `--minutes` (so a time budget always ends at the low learning rate);
+  `elapsed / budget` with `--minutes` (so a time budget always ends at the low learning rate) or
+  `cpu / budget` with `--cpu-minutes` (the process's own CPU time: a budget that means the same
+  on an idle machine and on one shared with other runs, and across machines of one kind);
 - 360-degree-valid augmentation (mirror, quarter-turn yaw, colour jitter, with probability
   `--fog` Koschmieder fog from the split's depth, and with probability `--low-light` a darker,
   hazier, noisier 8-bit exposure; `data.py`);
@@ -133,7 +137,10 @@ def confusion(pred: torch.Tensor, target: torch.Tensor, n: int) -> torch.Tensor:
 
 def scores(cm: torch.Tensor) -> dict:
     """P, R, IoU of occupied vs empty and per-class IoU / mIoU over classes 1.. (percent), as
-    `oneocc eval`: a class in neither prediction nor GT is undefined and left out of the mean."""
+    `oneocc eval` and MonoScene's sscMetrics (`monoscene/loss/sscMetrics.py`, `get_stats`):
+    IoU_c = TP / (TP + FP + FN + 1e-5), so a class in neither prediction nor GT scores 0, and
+    `miou` is the mean over ALL classes 1..C. `miou_present` is the mean over the classes with
+    TP + FP + FN > 0 (not MonoScene's)."""
     cm = cm.double()
     occ_t, occ_p = cm[1:, :].sum(1), cm[:, 1:].sum(0)
     tp = cm[1:, 1:].sum()
@@ -141,13 +148,15 @@ def scores(cm: torch.Tensor) -> dict:
     out = {"precision": 100 * float(tp / (tp + fp)) if tp + fp > 0 else None,
            "recall": 100 * float(tp / (tp + fn)) if tp + fn > 0 else None,
            "iou": 100 * float(tp / (tp + fp + fn)) if tp + fp + fn > 0 else None}
-    ious = []
+    ious, present = [], []
     for c in range(1, cm.shape[0]):
-        den = cm[c, :].sum() + cm[:, c].sum() - cm[c, c]
-        ious.append(100 * float(cm[c, c] / den) if den > 0 else None)
+        den = float(cm[c, :].sum() + cm[:, c].sum() - cm[c, c])
+        ious.append(100 * (float(cm[c, c]) / (den + 1e-5)))
+        present.append(den > 0)
     out["per_class_iou"] = ious
-    defined = [v for v in ious if v is not None]
-    out["miou"] = float(np.mean(defined)) if defined else None
+    out["miou"] = float(np.mean(ious)) if ious else None
+    kept = [v for v, p in zip(ious, present) if p]
+    out["miou_present"] = float(np.mean(kept)) if kept else None
     return out
 
 
@@ -185,11 +194,18 @@ class OneOccTask:
         return outputs[0]
 
 
+def forward(model, x):
+    """The model on one batch: an image tensor (the ER view) or a {view: tensor} dict."""
+    return model(**x) if isinstance(x, dict) else model(x)
+
+
 def make_tables(args, cfg, out: Path):
     from .tables import Tables
     path = Path(args.tables) if args.tables else out / "tables.safetensors"
     if not path.is_file():
         cmd = [str(args.oneocc), "tables", "--config", str(args.config), "--out", str(path)]
+        if "raw" in cfg.views:
+            cmd += ["--calib", str(D.quadocc_calib(args.data / "train"))]
         print("+ " + " ".join(cmd), flush=True)
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:
@@ -209,7 +225,7 @@ def evaluate(task, ds, batch: int, n_classes: int) -> dict:
     dl = torch.utils.data.DataLoader(ds, batch_size=batch, shuffle=False, num_workers=0)
     with torch.no_grad():
         for x, y in dl:
-            out = task.model(x)
+            out = forward(task.model, x)
             loss, _ = task.loss(out, y)
             losses.append(float(loss) * len(x))
             cm += confusion(task.logits(out).argmax(1), y, n_classes)
@@ -229,7 +245,9 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
         raise SystemExit(f"error: the training split has {len(train_ds)} frames, fewer than --batch {args.batch}")
     total_steps = steps_per_epoch * args.epochs if args.epochs else None
     budget = args.minutes * 60 if args.minutes else None
-    state = {"step": 0, "epoch": 0, "pos": 0, "elapsed": 0.0, "best_miou": -1.0, "ema": None, "history": []}
+    cpu_budget = args.cpu_minutes * 60 if args.cpu_minutes else None
+    state = {"step": 0, "epoch": 0, "pos": 0, "elapsed": 0.0, "cpu": 0.0, "best_miou": -1.0, "ema": None,
+             "history": []}
     ckpt_path = out / "ckpt.pt"
     average = args.average
     avg = None
@@ -251,6 +269,8 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
             p.append(state["step"] / total_steps)
         if budget:
             p.append(state["elapsed"] / budget)
+        if cpu_budget:
+            p.append(state.get("cpu", 0.0) / cpu_budget)
         return max(p) if p else 0.0
 
     def checkpoint():
@@ -267,6 +287,7 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
     bar = Progress(1.0, "run")
     bar.t0 = time.time() - state["elapsed"]
     t_start = time.time() - state["elapsed"]
+    cpu_start = time.process_time() - state.get("cpu", 0.0)
     last_ckpt = time.time()
     model.train()
     if average and avg is None:
@@ -279,12 +300,10 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
         order = torch.randperm(len(train_ds), generator=g).tolist()
         while state["pos"] < steps_per_epoch:
             idx = order[state["pos"] * args.batch:(state["pos"] + 1) * args.batch]
-            items = [train_ds[i] for i in idx]
-            x = torch.stack([a for a, _ in items])
-            y = torch.stack([b for _, b in items])
+            x, y = torch.utils.data.default_collate([train_ds[i] for i in idx])
             for gparam in opt.param_groups:
                 gparam["lr"] = args.lr * lr_factor(progress())
-            out_ = model(x)
+            out_ = forward(model, x)
             loss, parts = task.loss(out_, y)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -294,6 +313,7 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
             state["step"] += 1
             state["pos"] += 1
             state["elapsed"] = time.time() - t_start
+            state["cpu"] = time.process_time() - cpu_start
             if average:
                 p_now = progress()
                 average_into(avg, model, -math.expm1(-(p_now - p_averaged) / average))
@@ -332,7 +352,8 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
             if total_steps and state["step"] >= total_steps:
                 done = True
         state["elapsed"] = time.time() - t_start
-        if budget and state["elapsed"] >= budget:
+        state["cpu"] = time.process_time() - cpu_start
+        if progress() >= 1.0:
             done = True
     bar.close()
     if state["pos"] and val_ds is not None and not args.no_val:
@@ -365,11 +386,18 @@ def rust_eval(args, data: Path, out: Path, weights: Path, split: str, run: bool)
     every frame, as the protocol says) through a folder of links named seq_xxxx_frame.npy."""
     root = data / split
     cmds = []
-    seqs = sorted(p for p in root.glob("seq_*") if (p / "occupancy_gt").is_dir())
+    quadocc = D.is_quadocc(root)
+    gt_name = "labels" if quadocc else "occupancy_gt"
+    seqs = sorted(p for p in (root.glob("sequences/*") if quadocc else root.glob("seq_*")) if (p / gt_name).is_dir())
     for seq in seqs:
+        if quadocc:
+            # the robot's command: the raw frames and their calibration, whatever the views (a
+            # band-limited ER view gets the strip `predict` computes, the training strips' pixels)
+            views = ["--raw", str(seq / "images_raw"), "--calib", str(seq / "calib_results.txt")]
+        else:
+            views = ["--er", str(seq / "panorama_rgb")]
         cmds.append([str(args.oneocc), "predict", "--config", str(args.config), "--weights", str(weights),
-                     "--er", str(seq / "panorama_rgb"), "--out", str(out / "pred" / split / seq.name),
-                     "--backend", args.backend])
+                     *views, "--out", str(out / "pred" / split / seq.name), "--backend", args.backend])
     link = out / "eval" / split
     cmds.append([str(args.oneocc), "eval", "--pred", str(link / "pred"), "--gt", str(link / "gt"),
                  "--classes", args.classes, "--json", str(out / f"metrics_{split}.json")])
@@ -383,7 +411,7 @@ def rust_eval(args, data: Path, out: Path, weights: Path, split: str, run: bool)
     (link / "pred").mkdir(parents=True)
     (link / "gt").mkdir(parents=True)
     for seq in seqs:
-        for f in sorted((seq / "occupancy_gt").glob("*.npy")):
+        for f in sorted((seq / gt_name).glob("*.npy")):
             p = out / "pred" / split / seq.name / f.name
             if not p.is_file():
                 raise SystemExit(f"error: {p}: `oneocc predict` wrote no volume for {f}")
@@ -421,6 +449,9 @@ def parse_args(argv=None):
     ap.add_argument("--data", required=True, type=Path, help="dataset root with train/ val/ [heldout/]")
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--minutes", type=float, help="wall-clock budget (validation included)")
+    ap.add_argument("--cpu-minutes", type=float,
+                    help="budget in the process's CPU time (with --threads 1: minutes of one core, "
+                         "whatever else shares the machine)")
     ap.add_argument("--epochs", type=int, help="epochs (with --minutes: whichever ends first)")
     ap.add_argument("--batch", type=int, default=2)
     ap.add_argument("--lr", type=float, default=2e-3, help="peak learning rate")
@@ -432,8 +463,9 @@ def parse_args(argv=None):
     ap.add_argument("--jitter", type=float, default=0.4, help="colour jitter strength (0: off)")
     ap.add_argument("--low-light", type=float, default=0.5,
                     help="probability of the low-light exposure augmentation (0: off)")
-    ap.add_argument("--fog", type=float, default=0.3,
-                    help="probability of the depth-driven fog augmentation (0: off; needs the split's depth/)")
+    ap.add_argument("--fog", type=float,
+                    help="probability of the depth-driven fog augmentation (0: off; needs the split's depth/; "
+                         "default 0.3 for H3O-layout data, 0 for the QuadOcc layout, which has no depth)")
     ap.add_argument("--night", type=float, default=0.0,
                     help="probability that a low-light sample is lit by street lamps instead of daylight, "
                          "a third of them with rain streaks (0: off)")
@@ -452,8 +484,8 @@ def parse_args(argv=None):
     ap.add_argument("--final-only", action="store_true",
                     help="no training: export OUT/average.pt (else best.pt, else ckpt.pt) and run the Rust evaluation")
     args = ap.parse_args(argv)
-    if not args.minutes and not args.epochs and not args.final_only:
-        ap.error("give --minutes or --epochs")
+    if not args.minutes and not args.cpu_minutes and not args.epochs and not args.final_only:
+        ap.error("give --minutes, --cpu-minutes or --epochs")
     return args
 
 
@@ -468,9 +500,12 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(cfg.text)
 
-    train_ds = D.H3OSplit(args.data / "train", cfg, augment=not args.no_augment, jitter=args.jitter, seed=args.seed,
-                         low_light=args.low_light, fog=args.fog, night=args.night)
-    val_ds = D.H3OSplit(args.data / "val", cfg) if (args.data / "val").is_dir() else None
+    if args.fog is None:
+        args.fog = 0.0 if D.is_quadocc(args.data / "train") else 0.3
+    train_ds = D.open_split(args.data / "train", cfg, args.oneocc, augment=not args.no_augment, jitter=args.jitter,
+                            seed=args.seed, low_light=args.low_light, fog=args.fog, night=args.night)
+    val_ds = (D.open_split(args.data / "val", cfg, args.oneocc)
+              if not args.no_val and (args.data / "val").is_dir() else None)
     counts = D.class_counts(train_ds.labels, cfg.n_classes)
     w = D.class_weights(counts)
     (out / "class_weights.json").write_text(json.dumps({"counts": counts.tolist(), "weights": w.tolist()}) + "\n")
@@ -510,7 +545,7 @@ def final(args, task, cfg, out: Path, best: Path) -> int:
     script = []
     for split in splits:
         # the PyTorch numbers beside the Rust ones (same weights), for the record
-        ds = D.H3OSplit(args.data / split, cfg)
+        ds = D.open_split(args.data / split, cfg, args.oneocc)
         s = evaluate(task, ds, args.batch, cfg.n_classes)
         (out / f"metrics_{split}_torch.json").write_text(json.dumps(s, indent=2) + "\n")
         print(f"{split} (PyTorch): IoU {pct(s['iou'])}, mIoU {pct(s['miou'])} over {len(ds)} frames", flush=True)

@@ -14,6 +14,7 @@ import json
 import math
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +100,56 @@ def test_yaw90_maps_voxel_and_column():
     assert np.array_equal(ri, img) and np.array_equal(rl, lab)
     mi, ml = D.mirror(*D.mirror(img, lab))
     assert np.array_equal(mi, img) and np.array_equal(ml, lab)
+
+
+def test_quadocc_turns_move_every_view_with_the_labels():
+    """For the dual golden set-up (the simulator's PAL, 128x128, and an ER strip over -50..+10
+    deg): after `turn_views`, the content of each voxel is where the projection tables say its
+    new voxel is seen, in both views, at every scale, for the mirror and all quarter turns."""
+    from safetensors import safe_open
+    net = Path(__file__).resolve().parents[2] / "tests" / "data" / "net" / "dual"
+    assert D.raw_symmetric(net / "calib_results.txt")
+    cfg = json.loads((net / "config.json").read_text())
+    with safe_open(str(net / "tables.safetensors"), "np") as f:
+        meta = f.metadata()
+        dims = [int(v) for v in meta["dims.cart.0"].split(",")]
+        tables = {k: f.get_tensor(k) for k in f.keys()}
+    n = int(np.prod(dims))
+    index = np.arange(n).reshape(dims)
+    checked = 0
+    for flip in (False, True):
+        for q in range(4):
+            for v in ("er", "raw"):
+                mask = tables[f"{v}.cart.0.mask"].astype(bool)
+                for i, _ in enumerate(cfg["scales"]):
+                    h, w = (int(t) for t in meta[f"feature_size.{v}.{i}"].split(","))
+                    pos = tables[f"{v}.cart.0.{i}.positions"]
+                    # coordinate images at the feature size: where does each pixel centre go?
+                    cols, rows = np.meshgrid(np.arange(w), np.arange(h))
+                    img = np.stack([cols, rows, np.zeros_like(cols)], -1)
+                    other = "raw" if v == "er" else "er"
+                    moved, lab = D.turn_views({v: img, other: np.zeros((4, 4, 3))}, index, flip, q)
+                    moved = moved[v]
+                    old = lab.reshape(-1)  # new voxel n' holds the content of voxel old[n']
+                    ok = mask & mask[old]
+                    want, p = pos[ok].astype(np.float64), pos[old[ok]].astype(np.float64)
+                    if v == "raw":
+                        # old pixel (x, y) = moved[r', c'] now sits at (c', r'): an affine map
+                        src = moved[..., :2].reshape(-1, 2).astype(np.float64)
+                        dst = np.stack([cols, rows], -1).reshape(-1, 2).astype(np.float64)
+                        a, *_ = np.linalg.lstsq(np.c_[src, np.ones(len(src))], dst, rcond=None)
+                        err = np.abs(np.c_[p, np.ones(len(p))] @ a - want)
+                    else:
+                        # the strip's rows stay and its columns go x -> (s x + t) mod w
+                        assert (moved[..., 1] == rows).all()
+                        at = [int(np.flatnonzero(moved[0, :, 0] == x)[0]) for x in (0, 1)]
+                        sign = (at[1] - at[0] + w // 2) % w - w // 2
+                        assert abs(sign) == 1
+                        dx = np.abs((sign * p[:, 0] + at[0]) % w - want[:, 0])
+                        err = np.c_[np.minimum(dx, w - dx), np.abs(p[:, 1] - want[:, 1])]
+                    assert err.max() < 1e-3, (flip, q, v, i, err.max())
+                    checked += int(ok.sum())
+    assert checked > 10000
 
 
 def test_class_weight_formula():
@@ -242,15 +293,44 @@ def test_range_cache_sets_misses_to_max_range(tmp_path=None):
 
 
 def test_scores_match_the_eval_definitions():
-    # rows = GT: 0 empty, 1, 2; a class in neither is undefined and left out of the mean
+    # rows = GT: 0 empty, 1, 2; class 3 in neither: MonoScene scores it 0 and counts it in the
+    # mean (IoU_c = TP / (TP + FP + FN + 1e-5)); the present-classes mean leaves it out
     cm = torch.tensor([[5, 1, 0, 0], [2, 3, 1, 0], [0, 0, 4, 0], [0, 0, 0, 0]])
     s = T.scores(cm)
     tp, fp, fn = 3 + 1 + 4, 1, 2
     assert abs(s["iou"] - 100 * tp / (tp + fp + fn)) < 1e-9
-    assert abs(s["per_class_iou"][0] - 100 * 3 / (6 + 4 - 3)) < 1e-9
-    assert abs(s["per_class_iou"][1] - 100 * 4 / (4 + 5 - 4)) < 1e-9
-    assert s["per_class_iou"][2] is None
-    assert abs(s["miou"] - (s["per_class_iou"][0] + s["per_class_iou"][1]) / 2) < 1e-9
+    assert abs(s["per_class_iou"][0] - 100 * 3 / (6 + 4 - 3 + 1e-5)) < 1e-12
+    assert abs(s["per_class_iou"][1] - 100 * 4 / (4 + 5 - 4 + 1e-5)) < 1e-12
+    assert s["per_class_iou"][2] == 0.0
+    both = s["per_class_iou"][0] + s["per_class_iou"][1]
+    assert abs(s["miou"] - both / 3) < 1e-9
+    assert abs(s["miou_present"] - both / 2) < 1e-9
+
+
+def test_scores_equal_monoscene_sscmetrics_golden():
+    # tests/data/voxel: 5 frames with 255 voxels and two absent classes, scored by the NumPy
+    # transcription of MonoScene's sscMetrics (sscmetrics.py), with and without its mask
+    d = Path(__file__).resolve().parents[2] / "tests" / "data" / "voxel"
+    pred, gt, mask = (np.load(d / f"metrics_{k}.npy") for k in ("pred", "gt", "mask"))
+    for name, m in (("metrics_expected.txt", None), ("metrics_expected_masked.txt", mask)):
+        target = gt if m is None else np.where(m == 1, gt, 255).astype(np.uint8)
+        cm = sum(T.confusion(torch.from_numpy(p), torch.from_numpy(t), 11) for p, t in zip(pred, target))
+        s = T.scores(cm)
+        seen = 0
+        for line in (d / name).read_text().splitlines():
+            if line.startswith("#"):
+                continue
+            key, *vals = line.split()
+            if key == "class":
+                got, want = s["per_class_iou"][int(vals[0]) - 1], float(vals[1])
+            elif key == "absent":
+                assert vals and all(s["per_class_iou"][int(c) - 1] == 0.0 for c in vals), line
+                continue
+            else:
+                got, want = s[key], float(vals[0])
+            assert abs(got - want) < 1e-9, (name, line, got)
+            seen += 1
+        assert seen == 3 + 10 + 2, name
 
 
 def test_lr_schedule():
@@ -302,9 +382,31 @@ class ToyTask:
 
 def toy_args(out: Path, **kw):
     a = dict(epochs=3, minutes=None, batch=2, lr=1e-2, wd=1e-4, clip=5.0, resume=False, seed=3, ckpt_minutes=100.0,
-             log_every=1, max_steps=0, no_val=False, average=0.0)
+             log_every=1, max_steps=0, no_val=False, average=0.0, cpu_minutes=None)
     a.update(kw)
     return argparse.Namespace(**a)
+
+
+def test_cpu_budget_counts_the_process_cpu_time_and_resumes():
+    """`--cpu-minutes`: the run's progress is its own CPU time over the budget (not the wall
+    clock), it stops there, and a resumed run goes on from the CPU time it had used."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        make_split(tmp / "train", seqs=1, frames=4)
+        tr = D.H3OSplit(tmp / "train", TOY_CFG, verbose=False)
+        quiet = lambda *a, **k: None  # noqa: E731
+        (tmp / "a").mkdir()
+        budget = 0.5 / 60  # half a second of CPU
+        wall = time.time()
+        sa = T.train(ToyTask(), tr, None, toy_args(tmp / "a", epochs=None, cpu_minutes=budget), tmp / "a", 4,
+                     log=quiet)
+        assert budget * 60 <= sa["cpu"] <= time.time() - wall + 0.05, sa
+        assert sa["step"] > 0
+        ck = torch.load(tmp / "a" / "ckpt.pt", weights_only=False)
+        assert ck["state"]["cpu"] == sa["cpu"]
+        sb = T.train(ToyTask(), tr, None, toy_args(tmp / "a", epochs=None, cpu_minutes=2 * budget, resume=True),
+                     tmp / "a", 4, log=quiet)
+        assert sb["step"] > sa["step"] and sb["cpu"] >= 2 * budget * 60, sb
 
 
 def test_resume_continues_from_the_saved_step():
@@ -428,3 +530,19 @@ if __name__ == "__main__":
         if name.startswith("test_") and callable(fn):
             fn()
             print(f"ok {name}")
+
+
+def test_recipe_commands_per_preset():
+    """The recipes run what docs/dataset.md lists: H3O unchanged, QuadOcc with its layout's GT."""
+    from oneocc_ref import recipe as R
+    out = Path("/d")
+    sim, gt = R.split_commands("B", out, "heldout", "full", True, "h3o")
+    assert sim == ["B", "sim", "--out", "/d/heldout", "--preset", "h3o", "--sequences", "4", "--frames", "40",
+                   "--seed", "3003", "--size", "1024x512", "--time", "night", "--weather", "fog,rain"]
+    assert gt == ["B", "gt", "h3o", "--data", "/d/heldout", "--res", "64"]
+    sim, gt = R.split_commands("B", out, "heldout", "full", True, "quadocc")
+    assert sim == ["B", "sim", "--out", "/d/heldout", "--preset", "quadocc", "--sequences", "4", "--frames", "40",
+                   "--seed", "3003", "--size", "1440x240", "--time", "night", "--weather", "rain"]
+    assert gt == ["B", "gt", "quadocc", "--data", "/d/heldout"]
+    assert list(R.PRESETS["quadocc"]) == ["train", "val", "night", "heldout"]
+    assert R.PRESETS["quadocc"]["night"][0] == R.PRESETS["quadocc"]["heldout"][0]  # the same scenes
