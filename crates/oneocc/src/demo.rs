@@ -59,7 +59,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 4)]
     pub every: usize,
     /// Unseen conditions instead of day / dusk clear: night, fog or rain (H3O's held-out
-    /// split), night (QuadOcc).
+    /// split), night in rain (QuadOcc's held-out split).
     #[arg(long)]
     pub heter: bool,
     /// Backend beside the CPU: `auto` adds Vulkan on a hardware GPU, `vulkan` forces it (a

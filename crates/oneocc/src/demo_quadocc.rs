@@ -26,13 +26,14 @@ use crate::picture::{PalFrame, pal_picture};
 use crate::predict_cmd::FrameViews;
 use crate::progress::Progress;
 
-/// Simulates the QuadOcc scene (day, or night with `--heter`) into `seq_dir`.
+/// Simulates the QuadOcc scene (day, or night in rain with `--heter`: the held-out look) into
+/// `seq_dir`.
 fn simulate(args: &DemoArgs, seq_dir: &Path) -> Result<World> {
     let opts = SimOptions::new(Preset::QuadOcc, args.frames);
     let mut scene = SceneConfig::new(Preset::QuadOcc, args.frames as f64 / opts.tick_rate);
     scene.look_choices = args.looks(
         (&[TimeOfDay::Day], &[Weather::Clear]),
-        (&[TimeOfDay::Night], &[Weather::Clear]),
+        (&[TimeOfDay::Night], &[Weather::Rain]),
     );
     let world = World::generate(sequence_seed(args.seed, 0), &scene);
     let t0 = Instant::now();
