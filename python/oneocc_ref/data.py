@@ -325,7 +325,21 @@ def geometry_ok(cfg: dict, width: int) -> bool:
             and abs((hi[0] - lo[0]) - (hi[1] - lo[1])) < 1e-9)
 
 
-class H3OSplit(torch.utils.data.Dataset):
+class _Split(torch.utils.data.Dataset):
+    """What both layouts' splits share: one sample per entry of `frames`, and the epoch the
+    augmentation draws are seeded with."""
+
+    frames: list
+    epoch: int = 0
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+
+class H3OSplit(_Split):
     """One split: (image float32 [3, H, W], labels int64 [X, Y, Z]) per GT frame."""
 
     def __init__(self, root: Path, cfg: dict, augment: bool = False, jitter: float = 0.4,
@@ -354,11 +368,6 @@ class H3OSplit(torch.utils.data.Dataset):
         self.seed = seed
         self.epoch = 0
 
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
 
     def __getitem__(self, n: int):
         rgb = np.asarray(self.images[n])
@@ -558,7 +567,7 @@ def turn_views(images: dict, lab: np.ndarray, flip: bool, q: int) -> tuple[dict,
     return out, np.rot90(lab, k=-(q % 4), axes=(lab.ndim - 3, lab.ndim - 2))
 
 
-class QuadOccSplit(torch.utils.data.Dataset):
+class QuadOccSplit(_Split):
     """One QuadOcc-layout split: ({view: image float32 [3, H, W]}, labels int64 [X, Y, Z]) per
     labelled frame, the views the config uses (`er`: the unwrap strip of `make_strips`, `raw`:
     the annulus). Labels keep 255 (unobserved: ignored by the losses and metrics).
@@ -590,11 +599,6 @@ class QuadOccSplit(torch.utils.data.Dataset):
         self.seed = seed
         self.epoch = 0
 
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
 
     def __getitem__(self, n: int):
         lab = np.asarray(self.labels[n])

@@ -324,34 +324,63 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     }
 }
 
-/// Simulates the H3O scene into `seq_dir`.
-fn simulate_h3o(args: &DemoArgs, seq_dir: &Path) -> Result<World> {
-    let opts = SimOptions::new(Preset::H3o, args.frames);
-    let mut scene = SceneConfig::new(Preset::H3o, args.frames as f64 / opts.tick_rate);
-    scene.look_choices = args.looks(
-        (&[TimeOfDay::Day, TimeOfDay::Dusk], &[Weather::Clear]),
-        (
-            &[TimeOfDay::Night, TimeOfDay::Dusk],
-            &[Weather::Fog, Weather::Rain],
-        ),
-    );
+/// The signature of `sim`'s sequence writers (`write_h3o_sequence`, `write_quadocc_sequence`).
+pub type SequenceWriter = fn(
+    &Path,
+    &World,
+    usize,
+    &SimOptions,
+    &mut dyn FnMut(),
+) -> Result<(), sim::dataset::DatasetError>;
+
+/// Simulates one sequence of `preset` into `seq_dir` with `write`, its look drawn from `homo`
+/// (or `heter` with `--heter`), and says what it made (`frames`: what one frame is).
+pub fn simulate(
+    args: &DemoArgs,
+    seq_dir: &Path,
+    preset: Preset,
+    looks: [(&[TimeOfDay], &[Weather]); 2],
+    write: SequenceWriter,
+    frames: impl Fn(&SimOptions) -> String,
+) -> Result<World> {
+    let opts = SimOptions::new(preset, args.frames);
+    let mut scene = SceneConfig::new(preset, args.frames as f64 / opts.tick_rate);
+    scene.look_choices = args.looks(looks[0], looks[1]);
     let world = World::generate(sequence_seed(args.seed, 0), &scene);
     let t0 = Instant::now();
     let mut progress = Progress::new("sim", args.frames);
-    write_h3o_sequence(seq_dir, &world, 0, &opts, &mut || progress.tick())?;
+    write(seq_dir, &world, 0, &opts, &mut || progress.tick())?;
     eprintln!(
-        "demo: scene {} (seed {}), {} / {}, {} actors, {} frames of {}x{} in {:.1} s",
+        "demo: scene {} (seed {}), {} / {}, {} actors, {} frames of {} in {:.1} s",
         world.scene_id,
         args.seed,
         world.look.time.name(),
         world.look.weather.name(),
         world.actors.len(),
         args.frames,
-        opts.size[0],
-        opts.size[1],
+        frames(&opts),
         t0.elapsed().as_secs_f64()
     );
     Ok(world)
+}
+
+/// Simulates the H3O scene into `seq_dir` (day / dusk clear, or night / dusk in fog or rain).
+fn simulate_h3o(args: &DemoArgs, seq_dir: &Path) -> Result<World> {
+    let heter: (&[TimeOfDay], &[Weather]) = (
+        &[TimeOfDay::Night, TimeOfDay::Dusk],
+        &[Weather::Fog, Weather::Rain],
+    );
+    simulate(
+        args,
+        seq_dir,
+        Preset::H3o,
+        [
+            (&[TimeOfDay::Day, TimeOfDay::Dusk], &[Weather::Clear]),
+            heter,
+        ],
+        write_h3o_sequence,
+        |o| format!("{}x{}", o.size[0], o.size[1]),
+    )
 }
 
 /// The H3O ground truth of the scored frames (written to `seq_dir/occupancy_gt/`).

@@ -12,45 +12,33 @@ use std::time::Instant;
 use anyhow::{Result, bail};
 use model::{Classes, ModelConfig, Tables, ViewName};
 use sim::gt_quadocc::{QuadOccGtConfig, QuadOccSequence, frame_result, load_sequence};
-use sim::sequence::{SimOptions, sequence_seed, write_quadocc_sequence};
-use sim::{Preset, SceneConfig, TimeOfDay, Weather, World};
+use sim::sequence::write_quadocc_sequence;
+use sim::{Preset, TimeOfDay, Weather, World};
 use voxel::LabelVolume;
 
 use crate::demo::{
-    DemoArgs, SceneInfo, Tally, fresh_sequence_folder, par_frames, report, scored_frames, stack,
-    vulkan_check, write_volumes,
+    DemoArgs, SceneInfo, Tally, fresh_sequence_folder, par_frames, report, scored_frames, simulate,
+    stack, vulkan_check, write_volumes,
 };
 use crate::infer::{AnyNet, BackendArg, TINY_QUADOCC};
 use crate::io::{raw_camera, read_rgb, write_png, write_volume};
 use crate::picture::{PalFrame, pal_picture};
 use crate::predict_cmd::FrameViews;
-use crate::progress::Progress;
 
 /// Simulates the QuadOcc scene (day, or night in rain with `--heter`: the held-out look) into
 /// `seq_dir`.
-fn simulate(args: &DemoArgs, seq_dir: &Path) -> Result<World> {
-    let opts = SimOptions::new(Preset::QuadOcc, args.frames);
-    let mut scene = SceneConfig::new(Preset::QuadOcc, args.frames as f64 / opts.tick_rate);
-    scene.look_choices = args.looks(
-        (&[TimeOfDay::Day], &[Weather::Clear]),
-        (&[TimeOfDay::Night], &[Weather::Rain]),
-    );
-    let world = World::generate(sequence_seed(args.seed, 0), &scene);
-    let t0 = Instant::now();
-    let mut progress = Progress::new("sim", args.frames);
-    write_quadocc_sequence(seq_dir, &world, 0, &opts, &mut || progress.tick())?;
-    eprintln!(
-        "demo: scene {} (seed {}), {} / {}, {} actors, {} frames of a {r}x{r} PAL annulus + LiDAR in {:.1} s",
-        world.scene_id,
-        args.seed,
-        world.look.time.name(),
-        world.look.weather.name(),
-        world.actors.len(),
-        args.frames,
-        t0.elapsed().as_secs_f64(),
-        r = opts.raw_size,
-    );
-    Ok(world)
+fn simulate_quadocc(args: &DemoArgs, seq_dir: &Path) -> Result<World> {
+    simulate(
+        args,
+        seq_dir,
+        Preset::QuadOcc,
+        [
+            (&[TimeOfDay::Day], &[Weather::Clear]),
+            (&[TimeOfDay::Night], &[Weather::Rain]),
+        ],
+        write_quadocc_sequence,
+        |o| format!("a {r}x{r} PAL annulus + LiDAR", r = o.raw_size),
+    )
 }
 
 /// The sequence in `seq_dir` and the QuadOcc ground truth `V_ref` (255 = unobserved) of its
@@ -129,7 +117,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     }
     let out = args.out_dir();
     let seq_dir = fresh_sequence_folder(args, "sequences/00")?;
-    let world = simulate(args, &seq_dir)?;
+    let world = simulate_quadocc(args, &seq_dir)?;
     let calib = seq_dir.join("calib_results.txt");
     // The camera as `predict --raw FRAME --calib calib_results.txt` sees it.
     let camera = raw_camera(Some(&calib), None)?.expect("a calibration");

@@ -226,6 +226,19 @@ fn dots(volume: &LabelVolume, grid: &CartesianGrid, er: &Equirect, size: [u32; 2
     let px_per_rad = f64::from(size[0]) / (az1 - az0);
     let max_radius = (0.007 * f64::from(size[0])).max(2.0);
     let half = 0.5 * grid.voxel_size();
+    occupied_dots(volume, grid, |p| {
+        let radius = (DOT_FILL * half / p.length() * px_per_rad).clamp(1.0, max_radius);
+        Some((er.pixel(p)? * scale, radius))
+    })
+}
+
+/// The occupied voxels of `volume` whose centroid `p` `place(p)` puts in the image (its
+/// position and dot radius), farthest first.
+fn occupied_dots(
+    volume: &LabelVolume,
+    grid: &CartesianGrid,
+    place: impl Fn(DVec3) -> Option<(DVec2, f64)>,
+) -> Vec<Dot> {
     let mut out: Vec<Dot> = volume
         .as_slice()
         .iter()
@@ -233,14 +246,12 @@ fn dots(volume: &LabelVolume, grid: &CartesianGrid, er: &Equirect, size: [u32; 2
         .filter(|&(_, &l)| l != EMPTY && l != UNKNOWN)
         .filter_map(|(n, &label)| {
             let p: DVec3 = grid.centroid(grid.unlinear(n));
-            let uv = er.pixel(p)?;
-            let distance = p.length();
-            let radius = (DOT_FILL * half / distance * px_per_rad).clamp(1.0, max_radius);
+            let (at, radius) = place(p)?;
             Some(Dot {
-                at: uv * scale,
+                at,
                 radius,
                 label,
-                distance,
+                distance: p.length(),
             })
         })
         .collect();
@@ -276,27 +287,12 @@ fn raw_dots(
     };
     let max_radius = (0.007 * f64::from(model.width())).max(2.0);
     let half = 0.5 * grid.voxel_size();
-    let mut out: Vec<Dot> = volume
-        .as_slice()
-        .iter()
-        .enumerate()
-        .filter(|&(_, &l)| l != EMPTY && l != UNKNOWN)
-        .filter_map(|(n, &label)| {
-            let p: DVec3 = grid.centroid(grid.unlinear(n));
-            let at = project(p)?;
-            let side = DVec3::Z.cross(p).try_normalize().unwrap_or(DVec3::Y);
-            let beside = project(p + half * side).unwrap_or(at);
-            let radius = (DOT_FILL * at.distance(beside)).clamp(1.0, max_radius);
-            Some(Dot {
-                at,
-                radius,
-                label,
-                distance: p.length(),
-            })
-        })
-        .collect();
-    out.sort_by(|a, b| b.distance.total_cmp(&a.distance));
-    out
+    occupied_dots(volume, grid, |p| {
+        let at = project(p)?;
+        let side = DVec3::Z.cross(p).try_normalize().unwrap_or(DVec3::Y);
+        let beside = project(p + half * side).unwrap_or(at);
+        Some((at, (DOT_FILL * at.distance(beside)).clamp(1.0, max_radius)))
+    })
 }
 
 /// `dots` (farthest first) painted onto `pano`: each a filled disc in its class colour
