@@ -112,6 +112,20 @@ def load_range(path: Path, width: int, height: int) -> np.ndarray:
     return d
 
 
+def load_labels(path: Path, shape: tuple) -> np.ndarray:
+    """A label volume that must be u8 of `shape` (the split's first frame's)."""
+    lab = np.load(path)
+    if lab.shape != tuple(shape) or lab.dtype != np.uint8:
+        raise ValueError(f"{path}: {lab.dtype} {lab.shape}, expected uint8 {tuple(shape)}")
+    return lab
+
+
+def caching_progress(root: Path, n: int, total: int, verbose: bool) -> None:
+    """The cache builders' progress line (frame `n` of `total` just written)."""
+    if verbose and (n % 50 == 0 or n == total - 1):
+        print(f"\rcaching {Path(root).name}: {n + 1}/{total}", end="\n" if n == total - 1 else "", flush=True)
+
+
 def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Path:
     """Write (or reuse) SPLIT/.cache_{W}x{H}/ and return its folder."""
     root = Path(root)
@@ -140,14 +154,8 @@ def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Pa
         if ranges is not None:
             ranges[n] = load_range(root / s / "depth" / (f + ".npy"), width, height)
         images[n] = load_image(root / s / "panorama_rgb" / (f + ".png"), width, height)
-        lab = np.load(root / s / "occupancy_gt" / (f + ".npy"))
-        if lab.shape != shape or lab.dtype != np.uint8:
-            raise ValueError(f"{root / s / 'occupancy_gt' / (f + '.npy')}: {lab.dtype} {lab.shape}, expected uint8 {shape}")
-        labels[n] = lab
-        if verbose and (n % 50 == 0 or n == len(frames) - 1):
-            print(f"\rcaching {root.name}: {n + 1}/{len(frames)}", end="", flush=True)
-    if verbose:
-        print(flush=True)
+        labels[n] = load_labels(root / s / "occupancy_gt" / (f + ".npy"), shape)
+        caching_progress(root, n, len(frames), verbose)
     images.flush()
     labels.flush()
     del images, labels
@@ -366,7 +374,6 @@ class H3OSplit(_Split):
             self.ranges = np.load(cache / "range.npy", mmap_mode="r")
         self.jitter = jitter
         self.seed = seed
-        self.epoch = 0
 
 
     def __getitem__(self, n: int):
@@ -508,14 +515,8 @@ def build_quadocc_cache(root: Path, cfg, oneocc: Path, verbose: bool = True) -> 
         for v, (w, h) in sizes.items():
             src = strips / s / (f + ".png") if v == "er" else seq / s / "images_raw" / (f + ".png")
             arrays[v][n] = load_image(src, w, h)
-        lab = np.load(seq / s / "labels" / (f + ".npy"))
-        if lab.shape != shape or lab.dtype != np.uint8:
-            raise ValueError(f"{seq / s / 'labels' / (f + '.npy')}: {lab.dtype} {lab.shape}, expected uint8 {shape}")
-        labels[n] = lab
-        if verbose and (n % 50 == 0 or n == len(frames) - 1):
-            print(f"\rcaching {root.name}: {n + 1}/{len(frames)}", end="", flush=True)
-    if verbose:
-        print(flush=True)
+        labels[n] = load_labels(seq / s / "labels" / (f + ".npy"), shape)
+        caching_progress(root, n, len(frames), verbose)
     for v, a in arrays.items():
         a.flush()
         os.replace(cache / f"{v}.{pid}.tmp", cache / f"{v}.npy")
@@ -597,7 +598,6 @@ class QuadOccSplit(_Split):
         self.geometry = augment and geometry_ok(c.raw, c.er_size[0]) and (
             "raw" not in self.views or raw_symmetric(quadocc_calib(self.root)))
         self.seed = seed
-        self.epoch = 0
 
 
     def __getitem__(self, n: int):

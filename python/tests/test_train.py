@@ -14,7 +14,6 @@ import json
 import math
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -397,10 +396,16 @@ def test_cpu_budget_counts_the_process_cpu_time_and_resumes():
         quiet = lambda *a, **k: None  # noqa: E731
         (tmp / "a").mkdir()
         budget = 0.5 / 60  # half a second of CPU
-        wall = time.time()
-        sa = T.train(ToyTask(), tr, None, toy_args(tmp / "a", epochs=None, cpu_minutes=budget), tmp / "a", 4,
-                     log=quiet)
-        assert budget * 60 <= sa["cpu"] <= time.time() - wall + 0.05, sa
+        # the process's CPU clock, faked: 10 ms per reading, whatever the wall clock and the
+        # thread count do (torch's threads make the real one run faster than the wall clock)
+        clock = iter(np.arange(0.0, 1e6, 0.01))
+        real, T.time.process_time = T.time.process_time, lambda: float(next(clock))
+        try:
+            sa = T.train(ToyTask(), tr, None, toy_args(tmp / "a", epochs=None, cpu_minutes=budget), tmp / "a", 4,
+                         log=quiet)
+        finally:
+            T.time.process_time = real
+        assert budget * 60 <= sa["cpu"] <= budget * 60 + 0.05, sa
         assert sa["step"] > 0
         ck = torch.load(tmp / "a" / "ckpt.pt", weights_only=False)
         assert ck["state"]["cpu"] == sa["cpu"]
