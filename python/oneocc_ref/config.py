@@ -159,7 +159,15 @@ class Config:
         self.classes: str = _choice(d["classes"], "classes", tuple(CLASS_COUNTS))
         self.n_classes: int = CLASS_COUNTS[self.classes]
 
-        er = _keys(d["er"], "er", {"width", "height", "elevation_deg"})
+        er = dict(d["er"]) if isinstance(d["er"], dict) else d["er"]
+        # a forward-centred FoV crop (`oneocc predict --fov`) narrows the azimuth band; the
+        # tables carry the geometry, so only the band's validity matters here
+        az = er.pop("azimuth_deg", [-180.0, 180.0]) if isinstance(er, dict) else None
+        er = _keys(er, "er", {"width", "height", "elevation_deg"})
+        if not (isinstance(az, list) and len(az) == 2 and -180.0 <= _num(az[0], "er.azimuth_deg[0]")
+                < _num(az[1], "er.azimuth_deg[1]") <= 180.0):
+            raise ConfigError(f"er.azimuth_deg: need -180 <= lo < hi <= 180, got {az}")
+        self.azimuth_deg = (float(az[0]), float(az[1]))
         self.er_size = (_int(er["width"], "er.width"), _int(er["height"], "er.height"))
         el = er["elevation_deg"]
         if not isinstance(el, list) or len(el) != 2:

@@ -95,6 +95,19 @@ def test_config_strict():
         raise AssertionError("exposure 'bright' accepted")
     except ConfigError:
         pass
+    # `er.azimuth_deg` (a FoV crop, written by `oneocc predict --fov`) is optional too
+    d = copy.deepcopy(golden_configs()["tiny"])
+    assert Config.from_dict(d).azimuth_deg == (-180.0, 180.0)
+    d["er"]["azimuth_deg"] = [-45.0, 45.0]
+    assert Config.from_dict(d).azimuth_deg == (-45.0, 45.0)
+    assert "azimuth_deg" in d["er"], "the caller's dict is left as it was"
+    for bad in ([45.0, -45.0], [-200.0, 0.0], [0.0], "x"):
+        d["er"]["azimuth_deg"] = bad
+        try:
+            Config.from_dict(d)
+            raise AssertionError(f"azimuth_deg {bad!r} accepted")
+        except ConfigError:
+            pass
 
 
 def test_state_dict_keys():

@@ -106,7 +106,9 @@ impl Classes {
     }
 }
 
-/// The equirectangular view: `width x height` over the full azimuth turn and `elevation_deg`.
+/// The equirectangular view: `width x height` over `azimuth_deg` (the full turn unless a FoV
+/// crop narrowed it) and `elevation_deg`. Column `u` grows with azimuth to the right of
+/// forward (+X), row `v` downward from `el_max`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ErConfig {
@@ -116,6 +118,29 @@ pub struct ErConfig {
     pub height: u32,
     /// `[el_min, el_max]`, degrees.
     pub elevation_deg: [f64; 2],
+    /// `[az_min, az_max]`, degrees: `[-180, 180]` (omitted in JSON) for a panorama, a
+    /// forward-centred band for an input cropped to a narrower field of view
+    /// ([`ModelConfig::crop_fov`]).
+    #[serde(default = "full_turn", skip_serializing_if = "is_full_turn")]
+    pub azimuth_deg: [f64; 2],
+}
+
+fn full_turn() -> [f64; 2] {
+    [-180.0, 180.0]
+}
+
+fn is_full_turn(az: &[f64; 2]) -> bool {
+    *az == full_turn()
+}
+
+impl ErConfig {
+    /// The ER camera of this view (radians inside).
+    pub fn equirect(&self) -> Result<ocam::Equirect> {
+        let [a0, a1] = self.azimuth_deg.map(f64::to_radians);
+        let [e0, e1] = self.elevation_deg.map(f64::to_radians);
+        ocam::Equirect::new(self.width, self.height, [a0, a1], [e0, e1])
+            .map_err(|e| Error::Config(format!("er view: {e}")))
+    }
 }
 
 /// The raw camera view's image size (the calibration file must have it).
@@ -434,6 +459,36 @@ impl ModelConfig {
         }
     }
 
+    /// This configuration with its ER input cropped to the forward-centred horizontal field
+    /// of view `fov_deg` (supplementary Sec. 1.2: the network sees only those columns, the
+    /// same weights), and the first panorama column the crop keeps: columns
+    /// `first..first + er.width` of the full-size ER image are the cropped input. The crop
+    /// must be a whole number of columns, centred on forward, whose width is a multiple of
+    /// [`MAX_SCALE`].
+    pub fn crop_fov(&self, fov_deg: f64) -> Result<(Self, u32)> {
+        let fail = |m: String| Error::Config(format!("--fov {fov_deg}: {m}"));
+        let (crop, first) = self
+            .er
+            .equirect()?
+            .crop_fov(fov_deg.to_radians())
+            .map_err(|e| fail(e.to_string()))?;
+        if crop.width() % MAX_SCALE != 0 {
+            return Err(fail(format!(
+                "the crop is {} of the {} columns of model `{}`, not a multiple of {MAX_SCALE}",
+                crop.width(),
+                self.er.width,
+                self.name
+            )));
+        }
+        let mut out = self.clone();
+        if crop.is_full_turn() {
+            return Ok((out, first));
+        }
+        out.er.width = crop.width();
+        out.er.azimuth_deg = crop.azimuth_range().map(f64::to_degrees);
+        Ok((out, first))
+    }
+
     /// The Cartesian grid of level 0.
     pub fn cartesian_grid(&self) -> Result<voxel::CartesianGrid> {
         let g = &self.grid;
@@ -545,6 +600,12 @@ impl ModelConfig {
         if !(el0.is_finite() && el1.is_finite() && -90.0 <= el0 && el0 < el1 && el1 <= 90.0) {
             return Err(format!(
                 "er.elevation_deg [{el0}, {el1}] is not a band inside [-90, 90]"
+            ));
+        }
+        let [az0, az1] = self.er.azimuth_deg;
+        if !(az0.is_finite() && az1.is_finite() && -180.0 <= az0 && az0 < az1 && az1 <= 180.0) {
+            return Err(format!(
+                "er.azimuth_deg [{az0}, {az1}] is not a band inside [-180, 180]"
             ));
         }
         match (&self.raw, self.projection) {

@@ -380,7 +380,9 @@ impl<'b, B: NetBackend> Builder<'b, B> {
         for (i, node) in self.nodes.iter().enumerate() {
             node.step.inputs(&mut |id| last_use[id] = Some(i));
         }
+        let constants = self.consts.len();
         let mut slots: Vec<Option<B::Tensor>> = self.consts.into_iter().map(Some).collect();
+        let mut slot_bytes = vec![0; constants];
         let mut slot_of = vec![usize::MAX; n];
         let mut free: Vec<(Shape, DType, usize)> = Vec::new();
         let mut new_slot = |slots: &mut Vec<Option<B::Tensor>>, s: Shape, d: DType| {
@@ -390,9 +392,11 @@ impl<'b, B: NetBackend> Builder<'b, B> {
         for (id, kind) in self.kinds.iter().enumerate() {
             if let Some(c) = kind {
                 slot_of[id] = *c;
+                slot_bytes[*c] = bytes_of(self.shapes[id]);
             } else if self.pinned[id] {
                 let (s, d) = self.shapes[id];
                 slot_of[id] = new_slot(&mut slots, s, d)?;
+                slot_bytes.push(bytes_of((s, d)));
             }
         }
         for (i, node) in self.nodes.iter().enumerate() {
@@ -401,7 +405,10 @@ impl<'b, B: NetBackend> Builder<'b, B> {
                 let (s, d) = self.shapes[out];
                 slot_of[out] = match free.iter().position(|&(fs, fd, _)| fs == s && fd == d) {
                     Some(k) => free.swap_remove(k).2,
-                    None => new_slot(&mut slots, s, d)?,
+                    None => {
+                        slot_bytes.push(bytes_of((s, d)));
+                        new_slot(&mut slots, s, d)?
+                    }
                 };
             }
             let mut release = |id: Id| {
@@ -423,16 +430,31 @@ impl<'b, B: NetBackend> Builder<'b, B> {
         Ok(Graph {
             slots,
             slot_of,
+            slot_bytes,
+            constants,
             nodes: self.nodes,
             shapes: self.shapes,
         })
     }
 }
 
+/// Bytes of a buffer of `shape` and element type `dtype`.
+fn bytes_of((shape, dtype): (Shape, DType)) -> usize {
+    let size = match dtype {
+        DType::F32 | DType::U32 => 4,
+        DType::U8 => 1,
+    };
+    shape.len() * size
+}
+
 /// The assembled graph: buffers (constants first), the logical -> buffer map, the steps.
 pub(crate) struct Graph<B: NetBackend> {
     slots: Vec<Option<B::Tensor>>,
     slot_of: Vec<usize>,
+    /// Bytes of each buffer.
+    slot_bytes: Vec<usize>,
+    /// Number of constant buffers (the first slots).
+    constants: usize,
     nodes: Vec<Node>,
     shapes: Vec<(Shape, DType)>,
 }
@@ -450,6 +472,23 @@ impl<B: NetBackend> Graph<B> {
     /// Shape of logical tensor `id`.
     pub fn shape(&self, id: Id) -> Shape {
         self.shapes[id].0
+    }
+
+    /// Bytes of the constant buffers, of the activation buffers, and per phase (in
+    /// [`Phase`] order) of the distinct activation buffers its steps write.
+    pub fn buffer_bytes(&self) -> (usize, usize, [usize; 4]) {
+        let constants = self.slot_bytes[..self.constants].iter().sum();
+        let activations = self.slot_bytes[self.constants..].iter().sum();
+        let mut written = vec![[false; 4]; self.slot_bytes.len()];
+        let mut phases = [0; 4];
+        for node in &self.nodes {
+            let (slot, p) = (self.slot_of[node.out], node.phase as usize);
+            if !written[slot][p] {
+                written[slot][p] = true;
+                phases[p] += self.slot_bytes[slot];
+            }
+        }
+        (constants, activations, phases)
     }
 
     /// The tensor of logical id `id`.
@@ -551,4 +590,60 @@ where
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nn2d::Activation;
+    use tensor::Reference;
+
+    #[test]
+    fn buffer_bytes_count_shared_buffers_once_and_per_phase() {
+        // input [8, 8, 2] -> pointwise 3 -> pointwise 3 -> pointwise 3. The third output
+        // takes the first's buffer back (its last reader ran); the second cannot (it is still
+        // being read while the second is written).
+        let mut be = Reference;
+        let mut b = Builder::new(&mut be);
+        let x = b.input(Shape::new(&[8, 8, 2]).unwrap());
+        let w1 = b.konst(&[2, 3], &[0.5; 6]).unwrap();
+        let w = b.konst(&[3, 3], &[0.25; 9]).unwrap();
+        let bias = b.konst(&[3], &[0.0; 3]).unwrap();
+        let p = PointwiseParams {
+            act: Activation::Identity,
+        };
+        let y1 = b.pointwise(x, w1, Some(bias), p).unwrap();
+        let y2 = b.pointwise(y1, w, Some(bias), p).unwrap();
+        b.set_phase(Phase::Decoder3d);
+        let y3 = b.pointwise(y2, w, Some(bias), p).unwrap();
+        b.pin(y3);
+        let g = b.finish().unwrap();
+        let (constants, activations, phases) = g.buffer_bytes();
+        assert_eq!(constants, 4 * (6 + 9 + 3));
+        let (input, out) = (8 * 8 * 2 * 4, 8 * 8 * 3 * 4);
+        // y3 is pinned: its own buffer; y1 and y2 one each.
+        assert_eq!(activations, input + 3 * out);
+        assert_eq!(phases, [2 * out, 0, 0, out]);
+    }
+
+    #[test]
+    fn an_unpinned_last_value_reuses_a_released_buffer() {
+        let mut be = Reference;
+        let mut b = Builder::new(&mut be);
+        let x = b.input(Shape::new(&[4, 4, 3]).unwrap());
+        let w = b.konst(&[3, 3], &[1.0; 9]).unwrap();
+        let p = PointwiseParams {
+            act: Activation::Identity,
+        };
+        let y1 = b.pointwise(x, w, None, p).unwrap();
+        let y2 = b.pointwise(y1, w, None, p).unwrap();
+        let y3 = b.pointwise(y2, w, None, p).unwrap();
+        let _ = y3;
+        let g = b.finish().unwrap();
+        let (_, activations, phases) = g.buffer_bytes();
+        let t = 4 * 4 * 3 * 4;
+        // The input, y1, y2; y3 writes y1's buffer again.
+        assert_eq!(activations, 3 * t);
+        assert_eq!(phases, [2 * t, 0, 0, 0]);
+    }
 }

@@ -36,7 +36,7 @@ pub use error::{Error, Result};
 pub use graph::NetBackend;
 pub use network::{
     AUTO_EXPOSURE_GAIN_RANGE, AUTO_EXPOSURE_TARGET, IMAGENET_MEAN, IMAGENET_STD, Network,
-    StageTimes, Trace, exposure_gain, normalise_rgb,
+    StageTimes, Trace, Workspace, exposure_gain, normalise_rgb,
 };
 pub use params::ParamCounts;
 pub use tables::{RawCamera, Tables, ViewTables};

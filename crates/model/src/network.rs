@@ -92,6 +92,50 @@ pub struct StageTimes {
     pub total: f64,
 }
 
+/// The network's buffers in bytes (the paper's Mem columns, without allocator slack or the
+/// host's image and table copies): the constants (weights and projection tables), the
+/// activation buffers (each shared by steps whose values are never live at once), and per
+/// Table 10 stage the activation buffers its steps write (a buffer two stages share counts in
+/// both; the input images count in none).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Workspace {
+    /// Weights and projection tables.
+    pub constants: usize,
+    /// Every activation buffer, inputs included.
+    pub activations: usize,
+    /// Written by the 2D encoders + decoders + GDC.
+    pub enc2d: usize,
+    /// Written by the Cartesian lifting and fusion.
+    pub lift2cart: usize,
+    /// Written by the polar lifting, fusion, gather, align and reduce.
+    pub cart2polar: usize,
+    /// Written by DWLite3D, AMoE-3D, the head and the argmax.
+    pub decoder3d: usize,
+}
+
+impl core::fmt::Display for Workspace {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let mib = |b: usize| b as f64 / (1024.0 * 1024.0);
+        writeln!(f, "{:<24} {:>9}", "network buffers", "MiB")?;
+        for (name, v) in [
+            ("weights + tables", self.constants),
+            ("activations (all)", self.activations),
+            ("  written by 2D enc+dec", self.enc2d),
+            ("  written by Lift2Cart", self.lift2cart),
+            ("  written by Cart2Polar", self.cart2polar),
+            ("  written by 3D decoder", self.decoder3d),
+        ] {
+            writeln!(f, "{name:<24} {:>9.2}", mib(v))?;
+        }
+        write!(
+            f,
+            "{:<24} {:>9.2}",
+            "total",
+            mib(self.constants + self.activations)
+        )
+    }
+}
+
 impl core::fmt::Display for StageTimes {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         writeln!(f, "{:<14} {:>9}", "stage", "ms")?;
@@ -716,6 +760,20 @@ impl<B: NetBackend> Network<B> {
     /// Number of device buffers (weights, tables and activations together).
     pub fn buffers(&self) -> usize {
         self.graph.buffers()
+    }
+
+    /// The bytes of its buffers ([`Workspace`]).
+    pub fn workspace(&self) -> Workspace {
+        let (constants, activations, [enc2d, lift2cart, cart2polar, decoder3d]) =
+            self.graph.buffer_bytes();
+        Workspace {
+            constants,
+            activations,
+            enc2d,
+            lift2cart,
+            cart2polar,
+            decoder3d,
+        }
     }
 
     /// Shape of the logits, `[X, Y, Z, n_classes]`.

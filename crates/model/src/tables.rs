@@ -13,7 +13,7 @@ use std::path::Path;
 
 use glam::DAffine3;
 use lift::{ErView, LevelTables, RawView, View};
-use ocam::{Equirect, OcamModel};
+use ocam::OcamModel;
 use voxel::CrossIndex;
 
 use crate::config::{GridName, ModelConfig, ViewName};
@@ -75,8 +75,8 @@ pub struct Tables {
 }
 
 impl Tables {
-    /// Builds the tables of `config` for its views: the ER panorama (full azimuth turn over
-    /// the elevation band, wrapping), the raw camera (`raw`, posed by the config's
+    /// Builds the tables of `config` for its views: the ER view (its azimuth and elevation
+    /// bands; a full turn wraps), the raw camera (`raw`, posed by the config's
     /// `raw_mount`, needed for the raw / dual projections; a calibration of another image
     /// size is resized to the config's raw size, as the image is); for each lifted grid the tables of levels `0..3` at the config's scales; and
     /// `J` per level when a polar grid is lifted.
@@ -91,12 +91,7 @@ impl Tables {
         let mut views = Vec::new();
         for v in config.views() {
             let view: View = match v {
-                ViewName::Er => {
-                    let [e0, e1] = config.er.elevation_deg.map(f64::to_radians);
-                    let er = Equirect::panorama(config.er.width, config.er.height, [e0, e1])
-                        .map_err(|e| fail(format!("er view: {e}")))?;
-                    ErView::new(er).into()
-                }
+                ViewName::Er => ErView::new(config.er.equirect()?).into(),
                 ViewName::Raw => {
                     let cam = raw.ok_or_else(|| {
                         fail(format!(

@@ -384,6 +384,25 @@ impl Weights {
         &self.config
     }
 
+    /// The same weights checked against `crop`, a FoV crop of their configuration
+    /// ([`ModelConfig::crop_fov`]): no tensor depends on the ER image's width or azimuth
+    /// band. A `crop` that differs in anything else is an error.
+    pub fn for_crop(&self, crop: &ModelConfig) -> Result<Self> {
+        let mut uncropped = crop.clone();
+        uncropped.er.width = self.config.er.width;
+        uncropped.er.azimuth_deg = self.config.er.azimuth_deg;
+        if uncropped != self.config {
+            return Err(Error::Weights(format!(
+                "config `{}` is not a FoV crop of `{}`, the weights' config",
+                crop.name, self.config.name
+            )));
+        }
+        Ok(Self {
+            config: crop.clone(),
+            tensors: self.tensors.clone(),
+        })
+    }
+
     /// The weights as a safetensors file (PyTorch layout, metadata `config` = the
     /// configuration's JSON), as the PyTorch exporter writes it.
     pub fn to_safetensors(&self) -> Result<Vec<u8>> {

@@ -102,7 +102,7 @@ fn unknown_keys_are_errors() {
 }
 
 #[test]
-fn exposure_is_the_one_optional_key() {
+fn exposure_is_optional() {
     let tiny: serde_json::Value =
         serde_json::from_str(include_str!("../../../configs/tiny.json")).unwrap();
     let with = |value: Option<&str>| {
@@ -238,4 +238,71 @@ fn every_committed_config_loads_and_switches_what_its_name_says() {
         }
     }
     assert!(seen >= 15, "{seen} configs");
+}
+
+#[test]
+fn a_fov_crop_is_the_config_of_the_forward_columns() {
+    let tiny = ModelConfig::preset("tiny").unwrap();
+    assert!(
+        !tiny.to_json().contains("azimuth_deg"),
+        "a full turn is not written"
+    );
+    // 90 of 360 degrees of 384 columns, centred on column 192 (forward).
+    let (c90, first) = tiny.crop_fov(90.0).unwrap();
+    assert_eq!((c90.er.width, first), (96, 144));
+    let [a0, a1] = c90.er.azimuth_deg;
+    assert!(
+        (a0 + 45.0).abs() < 1e-9 && (a1 - 45.0).abs() < 1e-9,
+        "{a0} {a1}"
+    );
+    assert_eq!(ModelConfig::from_json(&c90.to_json(), "crop").unwrap(), c90);
+    assert_eq!(tiny.crop_fov(360.0).unwrap(), (tiny.clone(), 0));
+    for (fov, message) in [
+        (100.0, "not a whole number of columns"),
+        (22.5, "not a multiple of 16"),
+        (400.0, "wider than the image"),
+    ] {
+        let e = tiny.crop_fov(fov).unwrap_err().to_string();
+        assert!(e.contains(message), "{fov}: {e}");
+    }
+    // Its tables do not wrap, its feature maps are a quarter as wide, and a voxel it sees is
+    // seen by the panorama `first` columns further right.
+    let full = model::Tables::build(&tiny, None).unwrap();
+    let crop = model::Tables::build(&c90, None).unwrap();
+    assert!(full.views[0].wrap && !crop.views[0].wrap);
+    for (f, c) in full.views[0]
+        .feature_sizes
+        .iter()
+        .zip(&crop.views[0].feature_sizes)
+    {
+        assert_eq!((c[0], 4 * c[1]), (f[0], f[1]));
+    }
+    for ((_, full_levels), (_, crop_levels)) in full.views[0].grids.iter().zip(&crop.views[0].grids)
+    {
+        for (lf, lc) in full_levels.iter().zip(crop_levels) {
+            let (tf, tc) = (&lf.table, &lc.table);
+            let ratio = tc.visible() as f64 / tf.visible() as f64;
+            assert!((0.2..0.3).contains(&ratio), "{ratio}");
+            for n in 0..tc.mask().len() {
+                if tc.mask()[n] {
+                    assert!(tf.mask()[n]);
+                    let shift = tf.positions()[n].x - f64::from(first) - tc.positions()[n].x;
+                    assert!(shift.abs() < 1e-9, "{shift}");
+                    assert_eq!(tf.positions()[n].y, tc.positions()[n].y);
+                }
+            }
+        }
+    }
+    // The weights carry over to the crop and to nothing else.
+    let w = model::Weights::random(&tiny, 1);
+    let wc = w.for_crop(&c90).unwrap();
+    assert_eq!(wc.config(), &c90);
+    assert_eq!(
+        wc.get("decoder3d.head.weight").unwrap(),
+        w.get("decoder3d.head.weight").unwrap()
+    );
+    let mut other = c90.clone();
+    other.aux_heads = !other.aux_heads;
+    let e = w.for_crop(&other).unwrap_err().to_string();
+    assert!(e.contains("is not a FoV crop of `tiny`"), "{e}");
 }

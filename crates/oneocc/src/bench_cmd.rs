@@ -7,7 +7,7 @@ use std::process::Command;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use model::{ModelConfig, RawCamera, StageTimes, Tables, ViewName, Weights};
+use model::{ModelConfig, RawCamera, StageTimes, Tables, ViewName, Weights, Workspace};
 
 use crate::infer::{AnyNet, BackendArg, median_times};
 
@@ -89,7 +89,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let raw_in = config
         .image_size(ViewName::Raw)
         .map(|[w, h]| test_input(w as usize * h as usize * 3, 2));
-    let mut rows: Vec<(String, StageTimes)> = Vec::new();
+    let mut rows: Vec<(String, StageTimes, Workspace)> = Vec::new();
     for &which in &args.backend {
         let mut net = match AnyNet::new(which, &config, &weights, &tables) {
             Ok(n) => n,
@@ -113,16 +113,19 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         for _ in 0..args.runs {
             times.push(net.run_timed(&er_in, raw_in.as_deref())?.1);
         }
-        rows.push((name, median_times(&times)));
+        rows.push((name, median_times(&times), net.workspace()));
     }
     let peers = run_peers(args, &config, &weights, &tables)?;
     println!("{}\n", model::ParamCounts::of(&config));
     print_table(&config, &rows, peers.as_ref());
+    for (name, _, workspace) in &rows {
+        println!("\n{name}:\n{}", crate::memory::report(workspace));
+    }
     if let Some(path) = &args.json {
         let doc = serde_json::json!({
             "config": config.name,
             "runs": args.runs,
-            "backends": rows.iter().map(|(n, t)| serde_json::json!({"backend": n, "median": times_json(t)})).collect::<Vec<_>>(),
+            "backends": rows.iter().map(|(n, t, w)| serde_json::json!({"backend": n, "median": times_json(t), "memory": crate::memory::json(w)})).collect::<Vec<_>>(),
             "peers": peers,
         });
         ocam::write_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())
@@ -201,12 +204,12 @@ fn peer_ms(peers: Option<&serde_json::Value>, who: &str, what: &str) -> Option<f
 
 fn print_table(
     config: &ModelConfig,
-    rows: &[(String, StageTimes)],
+    rows: &[(String, StageTimes, Workspace)],
     peers: Option<&serde_json::Value>,
 ) {
     println!("oneocc bench, config {} (median ms per frame)", config.name);
     print!("{:<14}", "stage");
-    for (name, _) in rows {
+    for (name, ..) in rows {
         print!(" {:>22}", name);
     }
     println!(" {:>12} {:>12}", "pytorch", "onnxruntime");
@@ -224,7 +227,7 @@ fn print_table(
     let cell = |v: Option<f64>| v.map_or_else(|| format!("{:>12}", "-"), |v| format!("{v:>12.2}"));
     for (label, f, key) in stages {
         print!("{label:<14}");
-        for (_, t) in rows {
+        for (_, t, _) in rows {
             print!(" {:>22.2}", f(t));
         }
         let key = key.unwrap_or("");
@@ -234,7 +237,7 @@ fn print_table(
             cell(peer_ms(peers, "onnxruntime", key))
         );
     }
-    for (name, t) in rows {
+    for (name, t, _) in rows {
         println!("{name}: {:.1} frames/s", 1e3 / t.total);
         for (who, key, ours) in [
             ("onnxruntime", "total_ms", t.total),

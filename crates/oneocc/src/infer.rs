@@ -8,7 +8,9 @@ use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
 use image::RgbImage;
 use image::imageops::{self, FilterType};
-use model::{ModelConfig, NetBackend, Network, StageTimes, Tables, Weights, normalise_rgb};
+use model::{
+    ModelConfig, NetBackend, Network, StageTimes, Tables, Weights, Workspace, normalise_rgb,
+};
 
 /// Which backend runs the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -252,6 +254,22 @@ impl AnyNet {
             Self::Cpu(n) => n.1.run(&mut n.0, er, raw)?,
             Self::Vulkan(n) => n.1.run(&mut n.0, er, raw)?,
         })
+    }
+
+    /// The logits of the last frame, `[X, Y, Z, n_classes]` channels last.
+    pub fn logits(&mut self) -> Result<Vec<f32>> {
+        Ok(match self {
+            Self::Cpu(n) => n.1.logits(&mut n.0)?,
+            Self::Vulkan(n) => n.1.logits(&mut n.0)?,
+        })
+    }
+
+    /// The bytes of the network's buffers.
+    pub fn workspace(&self) -> Workspace {
+        match self {
+            Self::Cpu(n) => n.1.workspace(),
+            Self::Vulkan(n) => n.1.workspace(),
+        }
     }
 
     /// [`AnyNet::run`] with the Table 10 stage breakdown.

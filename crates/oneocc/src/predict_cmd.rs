@@ -4,19 +4,23 @@
 //! frame ([`StripUnwarp`], the pixels `oneocc unwarp` writes); an ER image of another aspect
 //! ratio than the model's is refused, never stretched.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use image::RgbImage;
 use model::{ModelConfig, RawMount, StageTimes, Tables, ViewName};
 use voxel::LabelVolume;
+use voxel::temporal::{PosedProbabilities, argmax, average_by_pose, softmax_in_place};
 
 use crate::infer::{
     AnyNet, BackendArg, ModelChoice, TINY, TINY_QUADOCC, fit_image, input_of, median_times, resized,
 };
 use crate::io::{image_size, raw_camera, read_rgb, write_png, write_volume};
 use crate::picture::prediction_picture;
+use crate::poses::FramePoses;
 use crate::progress::Progress;
 use crate::unwarp_cmd::{StripUnwarp, check_calib_size, parse_list};
 
@@ -77,6 +81,23 @@ pub struct PredictArgs {
     /// The noise seed; frame ids are the frames' file numbers (000123.png -> 123).
     #[arg(long, default_value_t = 0)]
     noise_seed: u64,
+    /// FoV robustness (supplementary Sec. 1.2): the network sees only the forward-centred
+    /// DEG degrees of the ER panorama (90, 180, 270 in the paper; the same weights, the
+    /// crop's columns only, voxels outside it lift to zeros). Score it inside the crop with
+    /// `oneocc eval --fov DEG`. ER-only models.
+    #[arg(long)]
+    fov: Option<f64>,
+    /// Temporal aggregation (supplementary Table 7, "temporal average by GT pose"): the class
+    /// probabilities of this frame and the K - 1 frames before it in the folder, warped into
+    /// this frame's grid with the frames' poses and averaged (a voxel no earlier grid holds
+    /// keeps this frame's). Needs a folder; poses from --poses.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=16))]
+    temporal: u8,
+    /// The frames' poses for --temporal: a `poses.txt` (T_world<-grid per frame id) or a
+    /// `ground_truth/` folder (T_world<-cam per %06d.json). Default: the one beside the
+    /// input folder (DIR/../poses.txt, else DIR/../ground_truth).
+    #[arg(long)]
+    poses: Option<PathBuf>,
 }
 
 /// `--calib-noise`.
@@ -470,7 +491,99 @@ fn check_flags(args: &PredictArgs) -> Result<()> {
     if args.annulus.is_some() && args.calib.is_none() {
         bail!("--annulus is the raw camera's: pass --raw and --calib too");
     }
+    let lead_is_dir = args
+        .er
+        .as_ref()
+        .or(args.raw.as_ref())
+        .is_some_and(|p| p.is_dir());
+    if args.temporal > 1 && !lead_is_dir {
+        bail!(
+            "--temporal {} averages consecutive frames: pass a folder of frames",
+            args.temporal
+        );
+    }
+    if args.poses.is_some() && args.temporal == 1 {
+        bail!("--poses is for --temporal K (K > 1)");
+    }
     Ok(())
+}
+
+/// The configuration the network runs: `config`, or with `--fov` its forward-centred crop
+/// and the first panorama column the crop keeps.
+fn cropped(args: &PredictArgs, config: &ModelConfig) -> Result<(ModelConfig, Option<u32>)> {
+    let Some(fov) = args.fov else {
+        return Ok((config.clone(), None));
+    };
+    if config.views() != [ViewName::Er] {
+        bail!(
+            "--fov crops an ER panorama; model `{}` ({:?} projection) lifts the raw view",
+            config.name,
+            config.projection
+        );
+    }
+    let (crop, first) = config.crop_fov(fov)?;
+    Ok((crop, Some(first)))
+}
+
+/// The temporal window of `predict --temporal K`: the last `K - 1` frames' probabilities and
+/// poses, and the time the aggregation takes per frame.
+struct Window {
+    poses: FramePoses,
+    size: usize,
+    grid: voxel::CartesianGrid,
+    classes: usize,
+    past: VecDeque<(Vec<f32>, glam::DAffine3)>,
+    ms: Vec<f64>,
+}
+
+impl Window {
+    fn new(args: &PredictArgs, config: &ModelConfig) -> Result<Option<Self>> {
+        if args.temporal == 1 {
+            return Ok(None);
+        }
+        let lead = args.er.as_ref().or(args.raw.as_ref()).expect("checked");
+        let poses = match &args.poses {
+            Some(p) => FramePoses::load(p)?,
+            None => FramePoses::beside(lead)?,
+        };
+        Ok(Some(Self {
+            poses,
+            size: usize::from(args.temporal),
+            grid: config.cartesian_grid()?,
+            classes: config.n_classes(),
+            past: VecDeque::new(),
+            ms: Vec::new(),
+        }))
+    }
+
+    /// The labels of the frame the network just ran (`id`, file `path`): its probabilities
+    /// averaged with the window's, then the window moved on.
+    fn labels(&mut self, net: &mut AnyNet, id: u64, path: &Path) -> Result<LabelVolume> {
+        let start = Instant::now();
+        let pose = self.poses.get(id, path)?;
+        let mut probs = net.logits()?;
+        softmax_in_place(&mut probs, self.classes);
+        let past: Vec<PosedProbabilities> = self
+            .past
+            .iter()
+            .map(|(p, t)| PosedProbabilities {
+                probs: p,
+                t_world_grid: *t,
+            })
+            .collect();
+        let mut avg = vec![0.0; probs.len()];
+        let current = PosedProbabilities {
+            probs: &probs,
+            t_world_grid: pose,
+        };
+        average_by_pose(&self.grid, self.classes, current, &past, &mut avg)
+            .map_err(|e| anyhow::anyhow!("temporal aggregation: {e}"))?;
+        self.past.push_front((probs, pose));
+        self.past.truncate(self.size - 1);
+        let labels = argmax(&avg, self.classes);
+        self.ms.push(start.elapsed().as_secs_f64() * 1e3);
+        LabelVolume::from_vec(self.grid.dims(), labels).context("aggregated labels")
+    }
 }
 
 /// Creates the --out and --png folders of a folder of inputs.
@@ -494,6 +607,8 @@ pub fn run(args: &PredictArgs) -> Result<()> {
     let choice = model_of(args);
     let config = choice.config()?;
     check_views(args, &config)?;
+    let (net_config, crop) = cropped(args, &config)?;
+    let mut window = Window::new(args, &config)?;
     let raw_camera = raw_camera(args.calib.as_deref(), args.annulus)?;
     let raw_input = args.calib.as_deref().zip(raw_camera.as_ref());
     let views = FrameViews::new(&config, args.er.is_some(), raw_input)?;
@@ -501,29 +616,56 @@ pub fn run(args: &PredictArgs) -> Result<()> {
     for f in &frames {
         views.check(f)?;
     }
-    let weights = choice.weights(&config)?;
+    let weights = match crop {
+        Some(_) => choice.weights(&config)?.for_crop(&net_config)?,
+        None => choice.weights(&config)?,
+    };
     let lifted_raw = raw_camera.filter(|_| config.views().contains(&ViewName::Raw));
-    let tables = Tables::build(&config, lifted_raw.as_ref())
+    let tables = Tables::build(&net_config, lifted_raw.as_ref())
         .with_context(|| format!("projection tables of config `{}`", config.name))?;
     let noise = noise_of(args)?;
-    let mut net = AnyNet::new(args.backend, &config, &weights, &tables)?;
+    let mut net = AnyNet::new(args.backend, &net_config, &weights, &tables)?;
     eprintln!("predict: model {}, backend {}", config.name, net.describe());
+    if let (Some(first), Some(fov)) = (crop.filter(|_| net_config != config), args.fov) {
+        eprintln!(
+            "predict: --fov {fov}: the network sees ER columns {first}..{} of {}",
+            first + net_config.er.width,
+            config.er.width
+        );
+    }
     create_output_folders(args)?;
     let mut warned = false;
     let mut times: Vec<StageTimes> = Vec::new();
     let mut progress = Progress::new("predict", frames.len());
     for (n, f) in frames.iter().enumerate() {
         let (er_img, raw_img) = views.images(f.er.as_deref(), f.raw.as_deref(), &mut warned)?;
+        let er_img = match (er_img, crop) {
+            (Some(img), Some(first)) => Some(
+                image::imageops::crop_imm(&img, first, 0, net_config.er.width, img.height())
+                    .to_image(),
+            ),
+            (img, _) => img,
+        };
+        let input = f.er.as_ref().or(f.raw.as_ref());
+        let id = frame_id(input, n);
         if let Some(noise) = &noise {
-            let id = frame_id(f.er.as_ref().or(f.raw.as_ref()), n);
             let t = noisy_tables(&tables, noise, id, &config.scales)?;
-            net = AnyNet::new(args.backend, &config, &weights, &t)?;
+            net = AnyNet::new(args.backend, &net_config, &weights, &t)?;
         }
         let timed = args.timings.then_some(&mut times);
-        let volume = infer_frame(&mut net, &config, er_img.as_ref(), raw_img.as_ref(), timed)?;
+        let mut volume = infer_frame(
+            &mut net,
+            &net_config,
+            er_img.as_ref(),
+            raw_img.as_ref(),
+            timed,
+        )?;
+        if let (Some(w), Some(path)) = (&mut window, input) {
+            volume = w.labels(&mut net, id, path)?;
+        }
         write_volume(&f.out, &volume)?;
         if let Some(png) = &f.png {
-            write_png(png, &picture(&config, er_img.as_ref(), &volume)?)?;
+            write_png(png, &picture(&net_config, er_img.as_ref(), &volume)?)?;
         }
         progress.tick();
     }
@@ -534,14 +676,24 @@ pub fn run(args: &PredictArgs) -> Result<()> {
     }
     if args.timings {
         println!("{}", median_times(&times));
+        if let Some(w) = &window {
+            let mut ms = w.ms.clone();
+            ms.sort_by(f64::total_cmp);
+            println!(
+                "temporal K={}      {:>9.2} ms per frame (median; logits download, softmax, warp, argmax)",
+                w.size,
+                ms[ms.len() / 2]
+            );
+        }
+        println!("{}", crate::memory::report(&net.workspace()));
     }
     Ok(())
 }
 
-/// The ER camera of `config` (the full azimuth turn over its elevation band), as the tables
-/// build it.
+/// The ER camera of `config` (its azimuth and elevation bands), as the tables build it.
 pub fn equirect_of(config: &ModelConfig) -> Result<ocam::Equirect> {
-    let [e0, e1] = config.er.elevation_deg.map(f64::to_radians);
-    ocam::Equirect::panorama(config.er.width, config.er.height, [e0, e1])
-        .with_context(|| format!("config `{}`: er view", config.name))
+    config
+        .er
+        .equirect()
+        .with_context(|| format!("config `{}`", config.name))
 }

@@ -1020,3 +1020,184 @@ fn eval_names_the_missing_partner_and_bad_files() {
     );
     assert!(!json.exists(), "no JSON after a failed evaluation");
 }
+
+/// The value of the `--timings` line starting with `label` (its last number).
+fn timing(stdout: &str, label: &str) -> f64 {
+    let line = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with(label))
+        .unwrap_or_else(|| panic!("no {label:?} in {stdout}"));
+    line.split_whitespace().last().unwrap().parse().unwrap()
+}
+
+#[test]
+fn predict_fov_shows_the_network_only_the_forward_crop() {
+    let dir = temp_dir("predict-fov");
+    let frame = h3o_frames(&dir).join("000000.png");
+    let (f, full, crop) = (
+        frame.to_str().unwrap(),
+        dir.join("full.npy"),
+        dir.join("crop.npy"),
+    );
+    let base = predict_ok(&["--er", f, "--out", full.to_str().unwrap(), "--timings"]);
+    let out = predict_ok(&[
+        "--er",
+        f,
+        "--out",
+        crop.to_str().unwrap(),
+        "--fov",
+        "90",
+        "--timings",
+    ]);
+    // 90 of 360 degrees of the 384 columns, centred on forward (column 192).
+    assert!(
+        stderr(&out).contains("the network sees ER columns 144..240 of 384"),
+        "{}",
+        stderr(&out)
+    );
+    let (a, b) = (
+        String::from_utf8_lossy(&base.stdout),
+        String::from_utf8_lossy(&out.stdout),
+    );
+    // The 2D encoder's buffers scale with the columns it sees; the 3D ones do not.
+    let (enc_full, enc_crop) = (
+        timing(&a, "written by 2D enc+dec"),
+        timing(&b, "written by 2D enc+dec"),
+    );
+    assert!(
+        (enc_crop / enc_full - 0.25).abs() < 0.02,
+        "{enc_crop} vs {enc_full}"
+    );
+    assert_eq!(
+        timing(&a, "written by 3D decoder"),
+        timing(&b, "written by 3D decoder")
+    );
+    let peak = b
+        .lines()
+        .find(|l| l.starts_with("peak resident memory (process):"))
+        .unwrap_or_else(|| panic!("{b}"));
+    let mib: f64 = peak
+        .split_whitespace()
+        .rev()
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(mib > enc_crop, "{peak}");
+    assert_eq!(read_npy(&crop).dims(), [64, 64, 8]);
+    // Crops that are not whole, forward-centred sets of columns, and raw views, are refused.
+    let bad = dir.join("bad.npy");
+    let b_ = bad.to_str().unwrap();
+    predict_fails(
+        &["--er", f, "--out", b_, "--fov", "100"],
+        &["--fov 100", "not a whole number of columns"],
+    );
+    predict_fails(
+        &["--er", f, "--out", b_, "--fov", "22.5"],
+        &["not a multiple of 16"],
+    );
+    let (annulus, calib) = quadocc_frame(&dir.join("q"), "256");
+    predict_fails(
+        &[
+            "--raw",
+            annulus.to_str().unwrap(),
+            "--calib",
+            calib.to_str().unwrap(),
+            "--out",
+            b_,
+            "--fov",
+            "90",
+        ],
+        &["--fov crops an ER panorama", "lifts the raw view"],
+    );
+    assert!(!bad.exists());
+}
+
+#[test]
+fn predict_temporal_averages_the_posed_probabilities_of_a_window() {
+    let dir = temp_dir("predict-temporal");
+    let pano = h3o_frames(&dir);
+    let p = pano.to_str().unwrap();
+    let labels = |sub: &str, extra: &[&str]| -> [voxel::LabelVolume; 2] {
+        let out = dir.join(sub);
+        let mut args = vec!["--er", p, "--out", out.to_str().unwrap()];
+        args.extend(extra);
+        predict_ok(&args);
+        ["000000.npy", "000001.npy"].map(|n| read_npy(&out.join(n)))
+    };
+    let plain = labels("plain", &[]);
+    assert_eq!(labels("k1", &["--temporal", "1"]), plain);
+    // Two poses 100 m apart: no voxel of frame 1 lies in frame 0's grid.
+    let far = dir.join("far.txt");
+    std::fs::write(
+        &far,
+        "# frame T_world_grid\n000000 1 0 0 0 0 1 0 0 0 0 1 0\n000001 1 0 0 100 0 1 0 0 0 0 1 0\n",
+    )
+    .unwrap();
+    let apart = labels(
+        "far",
+        &["--temporal", "2", "--poses", far.to_str().unwrap()],
+    );
+    assert_eq!(apart, plain);
+    // One pose for both: frame 1 averages the two frames voxel by voxel. Where both frames
+    // predict one class, so does the average; elsewhere the past frame shows.
+    let same = dir.join("same.txt");
+    std::fs::write(
+        &same,
+        "000000 1 0 0 0 0 1 0 0 0 0 1 0\n000001 1 0 0 0 0 1 0 0 0 0 1 0\n",
+    )
+    .unwrap();
+    let avg = labels(
+        "same",
+        &["--temporal", "3", "--poses", same.to_str().unwrap()],
+    );
+    assert_eq!(avg[0], plain[0], "the first frame has no past");
+    let (a, b, t) = (plain[0].as_slice(), plain[1].as_slice(), avg[1].as_slice());
+    let mut changed = 0;
+    for n in 0..t.len() {
+        if a[n] == b[n] {
+            assert_eq!(t[n], a[n], "voxel {n}");
+        } else if t[n] != b[n] {
+            changed += 1;
+        }
+    }
+    assert!(changed > 0, "the past frame changed no voxel");
+    // The H3O layout's ground_truth/ beside the folder is the default pose source.
+    let out = predict_ok(&[
+        "--er",
+        p,
+        "--out",
+        dir.join("gt").to_str().unwrap(),
+        "--temporal",
+        "2",
+        "--timings",
+    ]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("temporal K=2"));
+    // A single frame, or a folder without poses, is refused.
+    let one = pano.join("000000.png");
+    predict_fails(
+        &[
+            "--er",
+            one.to_str().unwrap(),
+            "--out",
+            dir.join("x.npy").to_str().unwrap(),
+            "--temporal",
+            "3",
+        ],
+        &["pass a folder of frames"],
+    );
+    let lone = dir.join("lone/panorama_rgb");
+    std::fs::create_dir_all(&lone).unwrap();
+    std::fs::copy(&one, lone.join("000000.png")).unwrap();
+    predict_fails(
+        &[
+            "--er",
+            lone.to_str().unwrap(),
+            "--out",
+            dir.join("y").to_str().unwrap(),
+            "--temporal",
+            "3",
+        ],
+        &["poses.txt", "ground_truth", "--poses"],
+    );
+}

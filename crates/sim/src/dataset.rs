@@ -509,6 +509,22 @@ pub fn poses_text(poses: &[DAffine3]) -> String {
 
 /// Reads a `poses.txt` with exactly `frames` poses, ids `0..frames` in order, finite entries.
 pub fn read_poses(path: &Path, frames: usize) -> Result<Vec<DAffine3>, DatasetError> {
+    let out = read_pose_file(path)?;
+    if out.len() != frames {
+        return Err(err(
+            path,
+            format!(
+                "holds {} poses, sequence_meta.json says {frames} frames",
+                out.len()
+            ),
+        ));
+    }
+    Ok(out)
+}
+
+/// Reads a `poses.txt` (`T_world<-grid` per frame, ids `0, 1, ...` in order, finite entries;
+/// `#` lines are comments).
+pub fn read_pose_file(path: &Path) -> Result<Vec<DAffine3>, DatasetError> {
     let bytes = read_file(path)?;
     let text = std::str::from_utf8(&bytes).map_err(|_| err(path, "not UTF-8 text"))?;
     let mut out = Vec::new();
@@ -536,15 +552,6 @@ pub fn read_poses(path: &Path, frames: usize) -> Result<Vec<DAffine3>, DatasetEr
             0.0, 1.0,
         ]);
         out.push(affine_of(rows.transpose()));
-    }
-    if out.len() != frames {
-        return Err(err(
-            path,
-            format!(
-                "holds {} poses, sequence_meta.json says {frames} frames",
-                out.len()
-            ),
-        ));
     }
     Ok(out)
 }

@@ -1,7 +1,8 @@
 //! Voxel geometry for panoramic semantic occupancy: the Cartesian grid and the camera-centred
 //! cylindrical (polar) grid with their multi-level views and the cross-grid index `J`, `u8`
 //! label volumes with strict `.npy` I/O, the ground-truth voxel operations of the OneOcc
-//! supplementary (Sec. 4.5-4.6, 5.3-5.5), and the occupancy metrics (MonoScene definitions).
+//! supplementary (Sec. 4.5-4.6, 5.3-5.5), the occupancy metrics (MonoScene definitions), and
+//! the temporal aggregation of predicted probabilities by pose ([`temporal`]).
 //!
 //! `no_std` + `alloc`; the `std` feature adds file reading and writing.
 //!
@@ -26,6 +27,7 @@ pub mod gt;
 mod math;
 pub mod metrics;
 pub mod npy;
+pub mod temporal;
 mod volume;
 
 pub use classes::{ClassSet, H3O, QUADOCC};
