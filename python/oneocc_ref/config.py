@@ -159,11 +159,13 @@ class Config:
         self.classes: str = _choice(d["classes"], "classes", tuple(CLASS_COUNTS))
         self.n_classes: int = CLASS_COUNTS[self.classes]
 
-        er = dict(d["er"]) if isinstance(d["er"], dict) else d["er"]
-        # a forward-centred FoV crop (`oneocc predict --fov`) narrows the azimuth band; the
-        # tables carry the geometry, so only the band's validity matters here
-        az = er.pop("azimuth_deg", [-180.0, 180.0]) if isinstance(er, dict) else None
-        er = _keys(er, "er", {"width", "height", "elevation_deg"})
+        # `er.azimuth_deg` is optional (a forward-centred FoV crop, `oneocc predict --fov`,
+        # narrows the full turn); the tables carry the geometry, so only its validity matters
+        er = d["er"]
+        if isinstance(er, dict):
+            er = {"azimuth_deg": [-180.0, 180.0], **er}
+        er = _keys(er, "er", {"width", "height", "elevation_deg", "azimuth_deg"})
+        az = er["azimuth_deg"]
         if not (isinstance(az, list) and len(az) == 2 and -180.0 <= _num(az[0], "er.azimuth_deg[0]")
                 < _num(az[1], "er.azimuth_deg[1]") <= 180.0):
             raise ConfigError(f"er.azimuth_deg: need -180 <= lo < hi <= 180, got {az}")

@@ -402,6 +402,16 @@ def is_quadocc(root: Path) -> bool:
     return (Path(root) / "sequences").is_dir()
 
 
+def labelled_sequences(root: Path) -> tuple[list[Path], bool, str]:
+    """The sequences of a split that have ground truth, whether the split is in the QuadOcc
+    layout, and the name of the ground-truth folder (`labels` or `occupancy_gt`)."""
+    root = Path(root)
+    quadocc = is_quadocc(root)
+    gt = "labels" if quadocc else "occupancy_gt"
+    seqs = sorted(p for p in (root.glob("sequences/*") if quadocc else root.glob("seq_*")) if (p / gt).is_dir())
+    return seqs, quadocc, gt
+
+
 def quadocc_frames(root: Path) -> list[tuple[str, str]]:
     """(sequence folder name, frame stem) of every frame with a label volume, in order."""
     root = Path(root)

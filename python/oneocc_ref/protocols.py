@@ -31,6 +31,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from .data import is_quadocc, labelled_sequences
+
 PROTOCOLS = ("range", "fov", "noise", "fov-crop", "temporal")
 
 
@@ -44,14 +46,6 @@ def _eval(bin_: Path, pred: Path, gt: Path, extra: list[str], classes: str = "h3
     return {k: m[k] for k in ("precision", "recall", "iou", "miou", "miou_present", "per_class_iou", "absent_classes")}
 
 
-def _sequences(root: Path) -> tuple[list[Path], bool]:
-    """The split's sequences with ground truth, and whether it is the QuadOcc layout."""
-    quadocc = (root / "sequences").is_dir()
-    gt = "labels" if quadocc else "occupancy_gt"
-    seqs = sorted(p for p in (root.glob("sequences/*") if quadocc else root.glob("seq_*")) if (p / gt).is_dir())
-    return seqs, quadocc
-
-
 def _timings(text: str) -> dict:
     """The medians `predict --timings` printed: frames/s, total ms, temporal ms, memory."""
     def num(pattern: str):
@@ -60,7 +54,7 @@ def _timings(text: str) -> dict:
     return {"fps": num(r"^frames/s\s+([\d.]+)"), "total_ms": num(r"^total\s+([\d.]+)$"),
             "temporal_ms": num(r"^temporal K=\d+\s+([\d.]+) ms"),
             "activations_mib": num(r"^activations \(all\)\s+([\d.]+)"),
-            "network_mib": num(r"^total\s+([\d.]+)\s*$(?![\s\S]*^total)"),
+            "network_mib": num(r"^buffers total\s+([\d.]+)"),
             "peak_rss_mib": num(r"peak resident memory \(process\): ([\d.]+) MiB")}
 
 
@@ -68,7 +62,7 @@ def _predict_split(args, split: str, tag: str, flags: list[str], eval_extra: lis
     """`oneocc predict FLAGS` on every sequence of `split` into RUN/TAG/SPLIT, one `oneocc eval`
     over the split; the metrics plus the median of the sequences' `--timings` figures."""
     root = args.data / split
-    seqs, quadocc = _sequences(root)
+    seqs, quadocc, gt_name = labelled_sequences(root)
     base = args.run / tag / split
     link = base / "links"
     if link.exists():
@@ -85,7 +79,7 @@ def _predict_split(args, split: str, tag: str, flags: list[str], eval_extra: lis
                             "--backend", "cpu", "--timings", *flags],
                            check=True, capture_output=True, text=True)
         timings.append(_timings(r.stdout))
-        for f in sorted((seq / ("labels" if quadocc else "occupancy_gt")).glob("*.npy")):
+        for f in sorted((seq / gt_name).glob("*.npy")):
             os.symlink((out / f.name).resolve(), link / "pred" / f"{seq.name}_{f.name}")
             os.symlink(f.resolve(), link / "gt" / f"{seq.name}_{f.name}")
     res = _eval(args.oneocc, link / "pred", link / "gt", eval_extra, "quadocc" if quadocc else "h3o")
@@ -128,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         if not only & {"range", "fov"}:
             break
         pred, gt = _plain(args, split)
-        classes = "quadocc" if _sequences(args.data / split)[1] else "h3o"
+        classes = "quadocc" if is_quadocc(args.data / split) else "h3o"
         if "range" in only:
             res.setdefault("range", {})[split] = {
                 r: _eval(args.oneocc, pred, gt, ["--range", r], classes) for r in ("near", "mid", "far")}

@@ -386,9 +386,7 @@ def rust_eval(args, data: Path, out: Path, weights: Path, split: str, run: bool)
     every frame, as the protocol says) through a folder of links named seq_xxxx_frame.npy."""
     root = data / split
     cmds = []
-    quadocc = D.is_quadocc(root)
-    gt_name = "labels" if quadocc else "occupancy_gt"
-    seqs = sorted(p for p in (root.glob("sequences/*") if quadocc else root.glob("seq_*")) if (p / gt_name).is_dir())
+    seqs, quadocc, gt_name = D.labelled_sequences(root)
     for seq in seqs:
         if quadocc:
             # the robot's command: the raw frames and their calibration, whatever the views (a

@@ -382,7 +382,6 @@ impl<'b, B: NetBackend> Builder<'b, B> {
         }
         let constants = self.consts.len();
         let mut slots: Vec<Option<B::Tensor>> = self.consts.into_iter().map(Some).collect();
-        let mut slot_bytes = vec![0; constants];
         let mut slot_of = vec![usize::MAX; n];
         let mut free: Vec<(Shape, DType, usize)> = Vec::new();
         let mut new_slot = |slots: &mut Vec<Option<B::Tensor>>, s: Shape, d: DType| {
@@ -392,11 +391,9 @@ impl<'b, B: NetBackend> Builder<'b, B> {
         for (id, kind) in self.kinds.iter().enumerate() {
             if let Some(c) = kind {
                 slot_of[id] = *c;
-                slot_bytes[*c] = bytes_of(self.shapes[id]);
             } else if self.pinned[id] {
                 let (s, d) = self.shapes[id];
                 slot_of[id] = new_slot(&mut slots, s, d)?;
-                slot_bytes.push(bytes_of((s, d)));
             }
         }
         for (i, node) in self.nodes.iter().enumerate() {
@@ -405,10 +402,7 @@ impl<'b, B: NetBackend> Builder<'b, B> {
                 let (s, d) = self.shapes[out];
                 slot_of[out] = match free.iter().position(|&(fs, fd, _)| fs == s && fd == d) {
                     Some(k) => free.swap_remove(k).2,
-                    None => {
-                        slot_bytes.push(bytes_of((s, d)));
-                        new_slot(&mut slots, s, d)?
-                    }
+                    None => new_slot(&mut slots, s, d)?,
                 };
             }
             let mut release = |id: Id| {
@@ -430,7 +424,6 @@ impl<'b, B: NetBackend> Builder<'b, B> {
         Ok(Graph {
             slots,
             slot_of,
-            slot_bytes,
             constants,
             nodes: self.nodes,
             shapes: self.shapes,
@@ -451,8 +444,6 @@ fn bytes_of((shape, dtype): (Shape, DType)) -> usize {
 pub(crate) struct Graph<B: NetBackend> {
     slots: Vec<Option<B::Tensor>>,
     slot_of: Vec<usize>,
-    /// Bytes of each buffer.
-    slot_bytes: Vec<usize>,
     /// Number of constant buffers (the first slots).
     constants: usize,
     nodes: Vec<Node>,
@@ -477,15 +468,22 @@ impl<B: NetBackend> Graph<B> {
     /// Bytes of the constant buffers, of the activation buffers, and per phase (in
     /// [`Phase`] order) of the distinct activation buffers its steps write.
     pub fn buffer_bytes(&self) -> (usize, usize, [usize; 4]) {
-        let constants = self.slot_bytes[..self.constants].iter().sum();
-        let activations = self.slot_bytes[self.constants..].iter().sum();
-        let mut written = vec![[false; 4]; self.slot_bytes.len()];
+        // Every logical tensor of a buffer has the buffer's shape and element type.
+        let mut bytes = vec![0; self.slots.len()];
+        for (&slot, &shape) in self.slot_of.iter().zip(&self.shapes) {
+            if let Some(b) = bytes.get_mut(slot) {
+                *b = bytes_of(shape);
+            }
+        }
+        let constants = bytes[..self.constants].iter().sum();
+        let activations = bytes[self.constants..].iter().sum();
+        let mut written = vec![[false; 4]; bytes.len()];
         let mut phases = [0; 4];
         for node in &self.nodes {
             let (slot, p) = (self.slot_of[node.out], node.phase as usize);
             if !written[slot][p] {
                 written[slot][p] = true;
-                phases[p] += self.slot_bytes[slot];
+                phases[p] += bytes[slot];
             }
         }
         (constants, activations, phases)

@@ -130,7 +130,7 @@ impl core::fmt::Display for Workspace {
         write!(
             f,
             "{:<24} {:>9.2}",
-            "total",
+            "buffers total",
             mib(self.constants + self.activations)
         )
     }

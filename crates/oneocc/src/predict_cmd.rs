@@ -13,7 +13,7 @@ use clap::Args;
 use image::RgbImage;
 use model::{ModelConfig, RawMount, StageTimes, Tables, ViewName};
 use voxel::LabelVolume;
-use voxel::temporal::{PosedProbabilities, argmax, average_by_pose, softmax_in_place};
+use voxel::temporal::{PosedProbabilities, average_by_pose, softmax_in_place};
 
 use crate::infer::{
     AnyNet, BackendArg, ModelChoice, TINY, TINY_QUADOCC, fit_image, input_of, median_times, resized,
@@ -491,12 +491,7 @@ fn check_flags(args: &PredictArgs) -> Result<()> {
     if args.annulus.is_some() && args.calib.is_none() {
         bail!("--annulus is the raw camera's: pass --raw and --calib too");
     }
-    let lead_is_dir = args
-        .er
-        .as_ref()
-        .or(args.raw.as_ref())
-        .is_some_and(|p| p.is_dir());
-    if args.temporal > 1 && !lead_is_dir {
+    if args.temporal > 1 && !lead_is_dir(args) {
         bail!(
             "--temporal {} averages consecutive frames: pass a folder of frames",
             args.temporal
@@ -580,21 +575,25 @@ impl Window {
             .map_err(|e| anyhow::anyhow!("temporal aggregation: {e}"))?;
         self.past.push_front((probs, pose));
         self.past.truncate(self.size - 1);
-        let labels = argmax(&avg, self.classes);
+        let mut labels = vec![0; self.grid.len()];
+        decoder::reference::argmax(&avg, self.classes, &mut labels);
         self.ms.push(start.elapsed().as_secs_f64() * 1e3);
         LabelVolume::from_vec(self.grid.dims(), labels).context("aggregated labels")
     }
 }
 
-/// Creates the --out and --png folders of a folder of inputs.
-fn create_output_folders(args: &PredictArgs) -> Result<()> {
-    let lead_is_dir = args
-        .er
+/// Whether the input (--er, else --raw) is a folder of frames.
+fn lead_is_dir(args: &PredictArgs) -> bool {
+    args.er
         .as_ref()
         .or(args.raw.as_ref())
-        .is_some_and(|p| p.is_dir());
+        .is_some_and(|p| p.is_dir())
+}
+
+/// Creates the --out and --png folders of a folder of inputs.
+fn create_output_folders(args: &PredictArgs) -> Result<()> {
     for dir in [Some(&args.out), args.png.as_ref()].into_iter().flatten() {
-        if lead_is_dir {
+        if lead_is_dir(args) {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("{}: cannot create folder", dir.display()))?;
         }

@@ -116,20 +116,3 @@ pub fn softmax_in_place(values: &mut [f32], classes: usize) {
         v.iter_mut().for_each(|x| *x /= sum);
     }
 }
-
-/// The class of each voxel: the index of the largest of its `classes` values (the first on a
-/// tie, as `torch.argmax`).
-pub fn argmax(values: &[f32], classes: usize) -> Vec<u8> {
-    values
-        .chunks_exact(classes.max(1))
-        .map(|v| {
-            let mut best = 0;
-            for (c, &x) in v.iter().enumerate() {
-                if x > v[best] {
-                    best = c;
-                }
-            }
-            best as u8
-        })
-        .collect()
-}

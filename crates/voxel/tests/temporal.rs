@@ -3,9 +3,7 @@
 use glam::{DAffine3, DVec3};
 use proptest::prelude::*;
 use voxel::CartesianGrid;
-use voxel::temporal::{
-    LengthMismatch, PosedProbabilities, argmax, average_by_pose, softmax_in_place,
-};
+use voxel::temporal::{LengthMismatch, PosedProbabilities, average_by_pose, softmax_in_place};
 
 fn grid() -> CartesianGrid {
     // 8 x 6 x 4 voxels of 0.5 m, centred on the camera in x and y.
@@ -137,12 +135,11 @@ fn wrong_lengths_are_named() {
 }
 
 #[test]
-fn softmax_and_argmax_by_hand() {
+fn softmax_by_hand() {
     let mut v = [0.0, 3f32.ln(), 5.0, 5.0];
     softmax_in_place(&mut v, 2);
     assert!((v[0] - 0.25).abs() < 1e-6 && (v[1] - 0.75).abs() < 1e-6);
     assert!((v[2] - 0.5).abs() < 1e-6 && (v[3] - 0.5).abs() < 1e-6);
-    assert_eq!(argmax(&v, 2), vec![1, 0], "a tie takes the first class");
     let mut big = [1000.0f32, 0.0];
     softmax_in_place(&mut big, 2);
     assert_eq!(big, [1.0, 0.0], "no overflow");
