@@ -64,6 +64,10 @@ pub struct SimArgs {
     /// Dataset seed (each sequence derives its own).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Write only shard I of N (zero-based): the sequences k with k mod N = I, each exactly as
+    /// the unsharded run writes it, so N machines together write the whole dataset.
+    #[arg(long, value_parser = parse_shard, value_name = "I/N")]
+    shard: Option<[usize; 2]>,
     /// ER image size WxH (default 1024x512 for h3o, the 1440x240 unwrap for quadocc).
     #[arg(long, value_parser = parse_size)]
     size: Option<[u32; 2]>,
@@ -124,6 +128,16 @@ fn look_choices(args: &SimArgs) -> LookChoices {
     LookChoices::new(&times, &weathers).expect("both lists are non-empty")
 }
 
+fn parse_shard(text: &str) -> Result<[usize; 2], String> {
+    let bad = || format!("{text:?} is not I/N with integers 0 <= I < N");
+    let (i, n) = text.split_once('/').ok_or_else(bad)?;
+    let (i, n): (usize, usize) = (i.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?);
+    if i >= n {
+        return Err(bad());
+    }
+    Ok([i, n])
+}
+
 fn parse_size(text: &str) -> Result<[u32; 2], String> {
     let bad = || format!("{text:?} is not WxH with positive integers");
     let (w, h) = text.split_once('x').ok_or_else(bad)?;
@@ -161,9 +175,11 @@ pub fn run(args: &SimArgs) -> Result<()> {
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
+    let [shard, shards] = args.shard.unwrap_or([0, 1]);
+    let sequences: Vec<usize> = (shard..args.sequences).step_by(shards).collect();
     let start = Instant::now();
-    let mut progress = Progress::new("sim", args.sequences * args.frames);
-    for k in 0..args.sequences {
+    let mut progress = Progress::new("sim", sequences.len() * args.frames);
+    for &k in &sequences {
         let mut config = SceneConfig::new(preset, args.frames as f64 / args.tick_rate);
         config.moving_actors = !args.no_moving;
         config.parked_actors = !args.no_parked;
@@ -189,10 +205,10 @@ pub fn run(args: &SimArgs) -> Result<()> {
         );
     }
     let secs = start.elapsed().as_secs_f64();
-    let frames = args.sequences * args.frames;
+    let frames = sequences.len() * args.frames;
     println!(
         "wrote {} {} sequence(s), {frames} frames of {}x{} into {} in {secs:.1} s ({:.2} frames/s including PNG/NPY encoding)",
-        args.sequences,
+        sequences.len(),
         preset.name(),
         opts.size[0],
         opts.size[1],
@@ -220,10 +236,15 @@ mod tests {
 
     /// `oneocc sim` of two one-frame 32x16 H3O sequences of seed 7 into `out`, plus `extra`.
     fn sim(out: &Path, extra: &[&str]) {
+        sim_n(out, "2", extra);
+    }
+
+    /// `sim` with `sequences` sequences.
+    fn sim_n(out: &Path, sequences: &str, extra: &[&str]) {
         let mut argv = vec!["sim", "--out", out.to_str().unwrap(), "--preset", "h3o"];
         argv.extend([
             "--sequences",
-            "2",
+            sequences,
             "--frames",
             "1",
             "--seed",
@@ -283,6 +304,28 @@ mod tests {
             &["--time", "day,dusk,night", "--weather", "rain,clear,fog"],
         );
         assert!(tree(&default) == tree(&all));
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn shards_together_are_the_unsharded_dataset_byte_for_byte() {
+        let root = std::env::temp_dir().join(format!("oneocc-sim-shards-{}", std::process::id()));
+        let (whole, parts) = (root.join("whole"), root.join("parts"));
+        let _ = std::fs::remove_dir_all(&root);
+        sim_n(&whole, "3", &[]);
+        sim_n(&parts, "3", &["--shard", "1/2"]);
+        let second = tree(&parts);
+        assert!(
+            second.keys().all(|k| k.starts_with("seq_0001")),
+            "{:?}",
+            second.keys()
+        );
+        sim_n(&parts, "3", &["--shard", "0/2"]);
+        assert!(tree(&parts) == tree(&whole));
+        for bad in ["2/2", "1", "a/2", "0/0"] {
+            let argv = ["sim", "--out", "x", "--preset", "h3o", "--shard", bad];
+            assert!(Cli::try_parse_from(argv).is_err(), "{bad}");
+        }
         let _ = std::fs::remove_dir_all(&root);
     }
 
