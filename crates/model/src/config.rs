@@ -20,8 +20,40 @@ const PRESETS: [(&str, &str); 3] = [
     ),
 ];
 
+/// The largest configuration file [`ModelConfig::load`] reads (the presets are about 2 KB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 /// The deepest feature scale of the 2D decoder: every image side must be a multiple of it.
 pub const MAX_SCALE: u32 = 16;
+
+/// Ceilings on the sizes a configuration may state, checked by [`ModelConfig::validate`] before
+/// anything is derived from them. Far above every preset (the largest, `paper-quadocc`: a
+/// 1280 x 384 strip, a 1024 x 1024 annulus, 64 features, 64 x 64 x 8 voxels), and low enough
+/// that no product of them overflows; [`limits::ACTIVATION_BYTES`] bounds the memory they imply.
+pub mod limits {
+    /// Image side, pixels (`er`, `raw`).
+    pub const IMAGE_SIDE: u32 = 8192;
+    /// Any width: stem, stage channels, 2D decoder, `features`, `decoder3d`, AMoE hidden and
+    /// reduction, `gn_groups`.
+    pub const CHANNELS: usize = 4096;
+    /// Encoder stages.
+    pub const STAGES: usize = 32;
+    /// Repeats of one stage.
+    pub const REPEATS: usize = 64;
+    /// MBConv expansion factor.
+    pub const EXPAND: usize = 16;
+    /// Kernel side (encoder stages, AMoE spatial attention).
+    pub const KERNEL: usize = 31;
+    /// AMoE experts.
+    pub const EXPERTS: usize = 64;
+    /// Bins along one polar axis (`rho_bins`, `phi_bins`).
+    pub const POLAR_BINS: usize = 4096;
+    /// Voxels of one level-0 grid (Cartesian or polar): 2^24, 512 times the presets' 64 x 64 x 8.
+    pub const GRID_VOXELS: usize = 1 << 24;
+    /// The largest single activation tensor the network would hold, f32 bytes (4 GiB):
+    /// [`super::ModelConfig::largest_activation_bytes`].
+    pub const ACTIVATION_BYTES: u64 = 1 << 32;
+}
 
 /// One OneOcc model (`docs/network.md` section 1).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -381,11 +413,21 @@ impl ModelConfig {
         Ok(cfg)
     }
 
-    /// Reads, parses and validates a configuration file; errors name the file and the problem.
+    /// Reads, parses and validates a configuration file (at most [`MAX_CONFIG_BYTES`]); errors
+    /// name the file and the problem.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        use std::io::Read;
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| Error::Config(format!("{}: cannot read: {e}", path.display())))?;
+        let fail = |m: String| Error::Config(format!("{}: {m}", path.display()));
+        let mut text = String::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_CONFIG_BYTES + 1).read_to_string(&mut text))
+            .map_err(|e| fail(format!("cannot read: {e}")))?;
+        if text.len() as u64 > MAX_CONFIG_BYTES {
+            return Err(fail(format!(
+                "larger than the limit of {MAX_CONFIG_BYTES} bytes for a config"
+            )));
+        }
         Self::from_json(&text, &path.display().to_string())
     }
 
@@ -573,11 +615,13 @@ impl ModelConfig {
         (self.decoder3d[level] / r).max(1)
     }
 
-    /// Checks everything the schema cannot: image sides divisible by 16, the stages reach the
+    /// Checks everything the schema cannot: every size within [`limits`] (first, so nothing
+    /// below overflows or allocates), image sides divisible by 16, the stages reach the
     /// taps 4 / 8 / 16 and go no deeper, 3 levels whose grids halve evenly, a `raw` entry for
     /// the raw / dual projections, GroupNorm groups dividing the head widths, odd kernels,
     /// positive widths. The error is the problem, without the file name.
     pub fn validate(&self) -> core::result::Result<(), String> {
+        self.check_limits()?;
         let positive = |what: &str, v: usize| {
             if v == 0 {
                 Err(format!("{what} must be positive"))
@@ -724,5 +768,133 @@ impl ModelConfig {
             }
         }
         Ok(())
+    }
+
+    /// The sizes against [`limits`], each error naming the field, its value and the ceiling.
+    fn check_limits(&self) -> core::result::Result<(), String> {
+        fn within<T: PartialOrd + core::fmt::Display>(
+            what: &str,
+            v: T,
+            max: T,
+        ) -> core::result::Result<(), String> {
+            if v > max {
+                Err(format!("{what} = {v} exceeds the limit {max}"))
+            } else {
+                Ok(())
+            }
+        }
+        use limits::*;
+        within("er.width", self.er.width, IMAGE_SIDE)?;
+        within("er.height", self.er.height, IMAGE_SIDE)?;
+        if let Some(r) = &self.raw {
+            within("raw.width", r.width, IMAGE_SIDE)?;
+            within("raw.height", r.height, IMAGE_SIDE)?;
+        }
+        let e = &self.encoder;
+        within("encoder.stem", e.stem, CHANNELS)?;
+        within("encoder.stages (count)", e.stages.len(), STAGES)?;
+        for (i, st) in e.stages.iter().enumerate() {
+            let at = format!("encoder.stages[{i}]");
+            within(&format!("{at}.expand"), st.expand, EXPAND)?;
+            within(&format!("{at}.kernel"), st.kernel, KERNEL)?;
+            within(&format!("{at}.channels"), st.channels, CHANNELS)?;
+            within(&format!("{at}.repeats"), st.repeats, REPEATS)?;
+        }
+        if e.se_ratio > 1.0 {
+            return Err(format!(
+                "encoder.se_ratio = {:?} exceeds the limit 1",
+                e.se_ratio
+            ));
+        }
+        for (i, &d) in e.decoder.iter().enumerate() {
+            within(&format!("encoder.decoder[{i}]"), d, CHANNELS)?;
+        }
+        within("features", self.features, CHANNELS)?;
+        within("gn_groups", self.gn_groups, CHANNELS)?;
+        for (l, &c) in self.decoder3d.iter().enumerate() {
+            within(&format!("decoder3d[{l}]"), c, CHANNELS)?;
+        }
+        if let Some(a) = &self.amoe {
+            within("amoe.experts", a.experts, EXPERTS)?;
+            within("amoe.hidden", a.hidden, CHANNELS)?;
+            within("amoe.reduction", a.reduction, CHANNELS)?;
+            within("amoe.spatial_kernel", a.spatial_kernel, KERNEL)?;
+        }
+        within("polar.rho_bins", self.polar.rho_bins, POLAR_BINS)?;
+        within("polar.phi_bins", self.polar.phi_bins, POLAR_BINS)?;
+        // the grid's voxel count in f64, before the grid type derives integer dims from it
+        let g = &self.grid;
+        let mut voxels = 1.0f64;
+        for a in 0..3 {
+            let n = (g.max[a] - g.min[a]) / g.voxel;
+            if n.is_finite() && n > 0.0 {
+                voxels *= n.ceil();
+            }
+        }
+        if voxels > GRID_VOXELS as f64 {
+            return Err(format!(
+                "grid {:?}..{:?} at voxel {} m has {voxels:.3e} voxels, above the limit {GRID_VOXELS}",
+                g.min, g.max, g.voxel
+            ));
+        }
+        let nz = ((g.max[2] - g.min[2]) / g.voxel).ceil().max(1.0);
+        let polar = (self.polar.rho_bins * self.polar.phi_bins) as f64 * nz;
+        if self.grid_type != GridType::Cartesian && polar > GRID_VOXELS as f64 {
+            return Err(format!(
+                "polar grid {} x {} x {nz} has {polar:.3e} voxels, above the limit {GRID_VOXELS}",
+                self.polar.rho_bins, self.polar.phi_bins
+            ));
+        }
+        let bytes = self.largest_activation_bytes(voxels.max(polar) as u64);
+        if bytes > ACTIVATION_BYTES {
+            return Err(format!(
+                "the network's largest activation would be {bytes} bytes ({:.1} GiB), above the limit \
+                 {ACTIVATION_BYTES} (4 GiB)",
+                bytes as f64 / (1u64 << 30) as f64
+            ));
+        }
+        Ok(())
+    }
+
+    /// An upper bound on the f32 bytes of the largest single activation: over each view, the
+    /// stem output (`H/2 x W/2 x stem`), each MBConv block's expanded tensor at its input
+    /// resolution (`H/s x W/s x cin expand`) and the 2D decoder at stride 4; over the 3D side,
+    /// `voxels x` the widest of `features`, `decoder3d`, the AMoE hidden layer of all experts.
+    /// Saturating arithmetic on values already within [`limits`].
+    pub fn largest_activation_bytes(&self, voxels: u64) -> u64 {
+        let mut views = vec![(u64::from(self.er.width), u64::from(self.er.height))];
+        if let Some(r) = &self.raw {
+            views.push((u64::from(r.width), u64::from(r.height)));
+        }
+        let e = &self.encoder;
+        let mut widest_2d = 0u64;
+        for (w, h) in views {
+            let pixels = |stride: u64| (w / stride.max(1)).saturating_mul(h / stride.max(1));
+            widest_2d = widest_2d.max(pixels(2).saturating_mul(e.stem as u64));
+            let mut stride = 2u64;
+            let mut cin = e.stem as u64;
+            for st in &e.stages {
+                for _ in 0..st.repeats {
+                    let ce = cin.saturating_mul(st.expand as u64);
+                    widest_2d = widest_2d.max(pixels(stride).saturating_mul(ce));
+                    cin = st.channels as u64;
+                }
+                stride = stride.saturating_mul(st.stride as u64);
+            }
+            let d = e.decoder.iter().copied().max().unwrap_or(0) as u64;
+            widest_2d = widest_2d.max(pixels(4).saturating_mul(d));
+        }
+        let hidden = self
+            .amoe
+            .as_ref()
+            .map_or(0, |a| a.hidden.saturating_mul(a.experts)) as u64;
+        let width_3d = [self.features as u64, hidden]
+            .into_iter()
+            .chain(self.decoder3d.iter().map(|&c| c as u64))
+            .max()
+            .unwrap_or(0);
+        widest_2d
+            .max(voxels.saturating_mul(width_3d))
+            .saturating_mul(4)
     }
 }

@@ -29,8 +29,8 @@ mod weights;
 
 pub use config::{
     AmoeConfig, BlockSpec, Classes, EncoderConfig, ErConfig, Exposure, Fusion, GateKind,
-    GridConfig, GridName, GridType, MAX_SCALE, ModelConfig, PolarConfig, ProjectionKind, RawConfig,
-    RawMount, SamplingKind, StageConfig, Taps, ViewName,
+    GridConfig, GridName, GridType, MAX_CONFIG_BYTES, MAX_SCALE, ModelConfig, PolarConfig,
+    ProjectionKind, RawConfig, RawMount, SamplingKind, StageConfig, Taps, ViewName, limits,
 };
 pub use error::{Error, Result};
 pub use graph::NetBackend;
@@ -40,4 +40,4 @@ pub use network::{
 };
 pub use params::ParamCounts;
 pub use tables::{RawCamera, Tables, ViewTables};
-pub use weights::{BN_EPS, Part, TensorSpec, Weights, expected_tensors};
+pub use weights::{BN_EPS, MAX_WEIGHTS_HEADER_BYTES, Part, TensorSpec, Weights, expected_tensors};

@@ -251,13 +251,66 @@ fn shape_str(s: &[usize]) -> String {
     format!("[{}]", parts.join(", "))
 }
 
+/// The longest safetensors JSON header [`Weights::load`] reads (the paper-size models' are
+/// about 60 KB).
+pub const MAX_WEIGHTS_HEADER_BYTES: u64 = 16 << 20;
+
 impl Weights {
     /// Reads `path` (safetensors, `f32`), checks it against `config` (see
     /// [`Weights::from_bytes`]); every error names the file.
+    ///
+    /// Size before read: the 8-byte header length and the JSON header first (at most
+    /// [`MAX_WEIGHTS_HEADER_BYTES`]), then exactly the data bytes its tensors declare, and one
+    /// more to see that the file ends there; a file longer or shorter than its header says is
+    /// refused without reading the rest.
     pub fn load(path: impl AsRef<Path>, config: &ModelConfig) -> Result<Self> {
+        use std::io::Read;
         let path = path.as_ref();
-        let bytes = std::fs::read(path)
-            .map_err(|e| Error::Weights(format!("{}: cannot read: {e}", path.display())))?;
+        let fail = |m: String| Error::Weights(format!("{}: {m}", path.display()));
+        let io = |e: std::io::Error| fail(format!("cannot read: {e}"));
+        let mut file = std::fs::File::open(path).map_err(io)?;
+        let mut bytes = Vec::new();
+        (&mut file).take(8).read_to_end(&mut bytes).map_err(io)?;
+        let header = <[u8; 8]>::try_from(bytes.as_slice())
+            .map(u64::from_le_bytes)
+            .map_err(|_| {
+                fail("not a safetensors file: shorter than its 8-byte header length".into())
+            })?;
+        if header > MAX_WEIGHTS_HEADER_BYTES {
+            return Err(fail(format!(
+                "not a safetensors file: the header claims {header} bytes, above the limit \
+                 {MAX_WEIGHTS_HEADER_BYTES}"
+            )));
+        }
+        (&mut file)
+            .take(header)
+            .read_to_end(&mut bytes)
+            .map_err(io)?;
+        let json: serde_json::Value = serde_json::from_slice(&bytes[8..])
+            .map_err(|e| fail(format!("not a safetensors file: header: {e}")))?;
+        let data = json
+            .as_object()
+            .into_iter()
+            .flatten()
+            .filter_map(|(_, t)| t.get("data_offsets")?.get(1)?.as_u64())
+            .max()
+            .unwrap_or(0);
+        (&mut file)
+            .take(data.saturating_add(1))
+            .read_to_end(&mut bytes)
+            .map_err(io)?;
+        let found = bytes.len() as u64 - 8 - header;
+        if found != data {
+            return Err(fail(format!(
+                "the header's tensors end at data byte {data} but the file holds {} \
+                 (truncated or lying header)",
+                if found > data {
+                    "more".to_string()
+                } else {
+                    found.to_string()
+                }
+            )));
+        }
         Self::from_bytes(&bytes, &path.display().to_string(), config)
     }
 

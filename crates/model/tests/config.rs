@@ -306,3 +306,125 @@ fn a_fov_crop_is_the_config_of_the_forward_columns() {
     let e = w.for_crop(&other).unwrap_err().to_string();
     assert!(e.contains("is not a FoV crop of `tiny`"), "{e}");
 }
+
+/// The absurd sizes of the hostile-input survey (each used to grow to gigabytes or abort with
+/// "capacity overflow"): refused by `validate` at once, one line naming the field, the value and
+/// the ceiling; every committed config stays far below `largest_activation_bytes`'s limit.
+#[test]
+fn sizes_beyond_the_limits_are_refused_before_anything_is_built() {
+    type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        (
+            "repeats.json",
+            Box::new(|v| v["encoder"]["stages"][1]["repeats"] = 1_000_000_000u64.into()),
+            "encoder.stages[1].repeats = 1000000000 exceeds the limit 64",
+        ),
+        (
+            "voxel.json",
+            Box::new(|v| v["grid"]["voxel"] = 1e-4.into()),
+            "grid [-12.8, -12.8, -2.0]..[12.8, 12.8, 1.2] at voxel 0.0001 m has 2.097e15 voxels, \
+             above the limit 16777216",
+        ),
+        (
+            "bounds.json",
+            Box::new(|v| {
+                v["grid"]["min"] = serde_json::json!([-20000.0, -20000.0, -2.0]);
+                v["grid"]["max"] = serde_json::json!([20000.0, 20000.0, 1.2]);
+            }),
+            "grid [-20000.0, -20000.0, -2.0]..[20000.0, 20000.0, 1.2] at voxel 0.4 m has 8.000e10 \
+             voxels, above the limit 16777216",
+        ),
+        (
+            "rho.json",
+            Box::new(|v| v["polar"]["rho_bins"] = 1_000_000_000u64.into()),
+            "polar.rho_bins = 1000000000 exceeds the limit 4096",
+        ),
+        (
+            "polar.json",
+            Box::new(|v| {
+                v["polar"]["rho_bins"] = 4096.into();
+                v["polar"]["phi_bins"] = 4096.into();
+            }),
+            "polar grid 4096 x 4096 x 8 has 1.342e8 voxels, above the limit 16777216",
+        ),
+        (
+            "features.json",
+            Box::new(|v| v["features"] = 1_000_000_000u64.into()),
+            "features = 1000000000 exceeds the limit 4096",
+        ),
+        (
+            "channels.json",
+            Box::new(|v| v["encoder"]["stages"][0]["channels"] = 1_000_000_000u64.into()),
+            "encoder.stages[0].channels = 1000000000 exceeds the limit 4096",
+        ),
+        (
+            "decoder3d.json",
+            Box::new(|v| v["decoder3d"][0] = 1_000_000_000u64.into()),
+            "decoder3d[0] = 1000000000 exceeds the limit 4096",
+        ),
+        (
+            "se.json",
+            Box::new(|v| v["encoder"]["se_ratio"] = 1e300.into()),
+            "encoder.se_ratio = 1e300 exceeds the limit 1",
+        ),
+        (
+            "kernel.json",
+            Box::new(|v| v["encoder"]["stages"][1]["kernel"] = 999_999_999u64.into()),
+            "encoder.stages[1].kernel = 999999999 exceeds the limit 31",
+        ),
+        (
+            "experts.json",
+            Box::new(|v| v["amoe"]["experts"] = 1_000_000_000u64.into()),
+            "amoe.experts = 1000000000 exceeds the limit 64",
+        ),
+        (
+            "side.json",
+            Box::new(|v| v["er"]["width"] = 65536.into()),
+            "er.width = 65536 exceeds the limit 8192",
+        ),
+        (
+            "activation.json",
+            Box::new(|v| {
+                v["er"]["width"] = 8192.into();
+                v["er"]["height"] = 4096.into();
+                v["encoder"]["stem"] = 1024.into();
+            }),
+            "the network's largest activation would be 34359738368 bytes (32.0 GiB), above the \
+             limit 4294967296 (4 GiB)",
+        ),
+    ];
+    for (name, edit, want) in cases {
+        let (p, e) = load_err(name, edit);
+        assert_eq!(e, format!("{p}: {want}"));
+    }
+    for name in ModelConfig::preset_names() {
+        let c = ModelConfig::preset(name).unwrap();
+        let voxels = c.cartesian_grid().unwrap().dims().iter().product::<usize>() as u64;
+        let bytes = c.largest_activation_bytes(voxels);
+        assert!(
+            bytes < model::limits::ACTIVATION_BYTES / 8,
+            "{name}: {bytes}"
+        );
+    }
+}
+
+/// A config file above `MAX_CONFIG_BYTES` (here a valid config padded with 1 MiB of spaces)
+/// and `/dev/zero` are refused naming the file, without reading them whole.
+#[test]
+fn config_files_are_capped() {
+    let padded = format!(
+        "{}{}",
+        include_str!("../../../configs/tiny.json"),
+        " ".repeat(1 << 20)
+    );
+    let p = write("padded.json", &padded);
+    assert_eq!(
+        ModelConfig::load(&p).unwrap_err().to_string(),
+        format!(
+            "{}: larger than the limit of 1048576 bytes for a config",
+            p.display()
+        )
+    );
+    let e = ModelConfig::load("/dev/zero").unwrap_err().to_string();
+    assert!(e.starts_with("/dev/zero: "), "{e}");
+}

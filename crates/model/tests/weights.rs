@@ -240,6 +240,62 @@ fn malformed_files_are_errors_naming_the_file() {
     );
 }
 
+/// `Weights::load` reads the header, then exactly the data it declares: a file with bytes after
+/// the data (a 3 GiB file whose header is a small model's used to be read whole), a cut file, a
+/// header length above the limit and `/dev/zero` are refused naming the file; the exact file loads.
+#[test]
+fn load_checks_the_header_against_the_file_before_reading_it() {
+    let small = small_config(|_| {});
+    let bytes = Weights::random(&small, 1).to_safetensors().unwrap();
+    let dir = std::env::temp_dir().join(format!("model-weights-load-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = |name: &str, b: &[u8]| {
+        let p = dir.join(name);
+        std::fs::write(&p, b).unwrap();
+        p
+    };
+    let exact = file("exact.safetensors", &bytes);
+    Weights::load(&exact, &small).unwrap();
+    let header = u64::from_le_bytes(bytes[..8].try_into().unwrap());
+    let data = bytes.len() as u64 - 8 - header;
+    let longer = file("longer.safetensors", &[&bytes[..], &[0u8; 4096]].concat());
+    assert_eq!(
+        Weights::load(&longer, &small).unwrap_err().to_string(),
+        format!(
+            "{}: the header's tensors end at data byte {data} but the file holds more (truncated or \
+             lying header)",
+            longer.display()
+        )
+    );
+    let cut = file("cut.safetensors", &bytes[..bytes.len() - 4]);
+    assert_eq!(
+        Weights::load(&cut, &small).unwrap_err().to_string(),
+        format!(
+            "{}: the header's tensors end at data byte {data} but the file holds {} (truncated or \
+             lying header)",
+            cut.display(),
+            data - 4
+        )
+    );
+    let mut claims = (1u64 << 40).to_le_bytes().to_vec();
+    claims.extend_from_slice(b"{}");
+    let claims = file("claims.safetensors", &claims);
+    assert_eq!(
+        Weights::load(&claims, &small).unwrap_err().to_string(),
+        format!(
+            "{}: not a safetensors file: the header claims 1099511627776 bytes, above the limit \
+             16777216",
+            claims.display()
+        )
+    );
+    let e = Weights::load("/dev/zero", &small).unwrap_err().to_string();
+    assert!(
+        e.starts_with("/dev/zero: not a safetensors file: header: "),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn batch_norm_folds_into_the_conv() {
     let cfg = small_config(|_| {});

@@ -408,16 +408,36 @@ impl fmt::Display for LoadError {
 #[cfg(feature = "std")]
 impl std::error::Error for LoadError {}
 
+/// The largest calibration file [`OcamModel::load`] reads (a toolbox file is about 1 KB).
+#[cfg(feature = "std")]
+pub const MAX_CALIB_BYTES: u64 = 1 << 20;
+
+/// The bytes of `path` if there are at most `limit` (no more than `limit + 1` are read).
+#[cfg(feature = "std")]
+fn read_capped(path: &std::path::Path, limit: u64) -> std::io::Result<std::vec::Vec<u8>> {
+    use std::io::Read;
+    let mut bytes = std::vec::Vec::new();
+    std::fs::File::open(path)?
+        .take(limit + 1)
+        .read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > limit {
+        let why = format!("larger than the limit of {limit} bytes for a calibration");
+        return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, why));
+    }
+    Ok(bytes)
+}
+
 #[cfg(feature = "std")]
 impl OcamModel {
-    /// Reads and parses a `calib_results.txt`; the error names the file.
+    /// Reads and parses a `calib_results.txt` (at most [`MAX_CALIB_BYTES`]); the error names
+    /// the file.
     pub fn load(path: impl AsRef<std::path::Path>) -> Result<Self, LoadError> {
         let path = path.as_ref();
         let fail = |source| LoadError {
             path: path.to_path_buf(),
             source,
         };
-        let bytes = std::fs::read(path).map_err(|e| fail(LoadErrorSource::Io(e)))?;
+        let bytes = read_capped(path, MAX_CALIB_BYTES).map_err(|e| fail(LoadErrorSource::Io(e)))?;
         Self::parse_bytes(&bytes).map_err(|e| fail(LoadErrorSource::Parse(e)))
     }
 

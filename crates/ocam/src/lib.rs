@@ -40,7 +40,7 @@ mod host;
 pub use atan::{atan_fast, atan2_fast};
 pub use calib::{CalibError, CalibErrorKind, MAX_POLY_LEN, Precision, Section as CalibSection};
 #[cfg(feature = "std")]
-pub use calib::{LoadError, LoadErrorSource};
+pub use calib::{LoadError, LoadErrorSource, MAX_CALIB_BYTES};
 pub use equirect::{Equirect, EquirectError};
 pub use model::{InvpolFit, ModelError, OcamModel};
 pub use mount::{mount_forward, mount_up, ypr_rotation};

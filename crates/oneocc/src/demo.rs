@@ -318,6 +318,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     if args.frames < 8 {
         bail!("--frames {} is too few (at least 8)", args.frames);
     }
+    crate::limits::at_most("--frames", args.frames, crate::limits::FRAMES)?;
     match args.preset {
         DemoPreset::H3o => run_h3o(args),
         DemoPreset::Quadocc => crate::demo_quadocc::run(args),

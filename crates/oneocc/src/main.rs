@@ -8,6 +8,7 @@ mod eval_cmd;
 mod gt_cmd;
 mod infer;
 mod io;
+mod limits;
 mod memory;
 mod ocam_cmd;
 mod picture;
@@ -61,7 +62,21 @@ enum Command {
     Bench(bench_cmd::BenchArgs),
 }
 
+/// A closed stdout or stderr pipe (`oneocc eval ... | head -1`) ends the process quietly by
+/// SIGPIPE, as other Unix tools do (the shell reports 128 + 13 = 141), instead of a panic in
+/// `println!` (Rust ignores SIGPIPE by default and turns the write into an error).
+#[cfg(unix)]
+fn default_sigpipe() {
+    // SAFETY: called once at the start of `main`, before any thread exists; SIG_DFL is a valid
+    // disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    #[cfg(unix)]
+    default_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Ocam { command } => ocam_cmd::run(command),

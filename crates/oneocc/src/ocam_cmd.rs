@@ -128,7 +128,7 @@ fn parse_numbers<const N: usize>(line: &str) -> Result<[f64; N]> {
             .parse()
             .ok()
             .filter(|v: &f64| v.is_finite())
-            .with_context(|| format!("{t:?} is not a finite number"))?;
+            .with_context(|| format!("{} is not a finite number", crate::limits::shorten(t)))?;
     }
     Ok(values)
 }

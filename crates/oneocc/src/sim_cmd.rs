@@ -149,12 +149,30 @@ fn parse_size(text: &str) -> Result<[u32; 2], String> {
 }
 
 pub fn run(args: &SimArgs) -> Result<()> {
+    use crate::limits::{self, at_most};
     if args.frames == 0 || args.sequences == 0 {
         bail!("--frames and --sequences must be positive");
     }
-    if !(args.tick_rate.is_finite() && args.tick_rate > 0.0) {
-        bail!("--tick-rate must be a positive number");
+    at_most("--frames", args.frames, limits::FRAMES)?;
+    at_most("--sequences", args.sequences, limits::SEQUENCES)?;
+    at_most(
+        "--sequences x --frames",
+        args.sequences * args.frames,
+        limits::DATASET_FRAMES,
+    )?;
+    let [slow, fast] = limits::TICK_RATE_HZ;
+    if !(slow..=fast).contains(&args.tick_rate) {
+        bail!(
+            "--tick-rate {:?} is outside [{slow}, {fast}] Hz",
+            args.tick_rate
+        );
     }
+    if let Some([w, h]) = args.size {
+        at_most("--size width", w, limits::IMAGE_SIDE)?;
+        at_most("--size height", h, limits::IMAGE_SIDE)?;
+    }
+    at_most("--raw", args.raw, limits::IMAGE_SIDE)?;
+    at_most("--lidar-points", args.lidar_points, limits::LIDAR_POINTS)?;
     if args.raw < 16 {
         bail!("--raw {} is too small (at least 16 pixels)", args.raw);
     }

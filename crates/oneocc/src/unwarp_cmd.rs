@@ -79,6 +79,8 @@ pub struct UnwarpArgs {
 }
 
 pub fn run(args: &UnwarpArgs) -> Result<()> {
+    crate::limits::at_most("--width", args.width, crate::limits::IMAGE_SIDE)?;
+    crate::limits::at_most("--height", args.height, crate::limits::IMAGE_SIDE)?;
     let model = load_calib(&args.calib)?;
     let img = read_rgb(&args.input)?;
     let er = Equirect::panorama(

@@ -53,6 +53,34 @@ fn hand_values(kind: &str) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// `oneocc ocam world2cam` into a pipe whose reader has gone (`... | head -0`): killed quietly by
+/// SIGPIPE (the shell's 141), nothing on stderr, no panic (exit 101).
+#[cfg(unix)]
+#[test]
+fn a_closed_stdout_ends_the_command_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_oneocc"))
+        .args(["ocam", "world2cam", "--calib", FISHEYE])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn oneocc");
+    drop(child.stdout.take());
+    let lines = "0.1 0.2 1.0\n".repeat(200_000);
+    let _ = child.stdin.take().unwrap().write_all(lines.as_bytes());
+    let out = child.wait_with_output().unwrap();
+    const SIGPIPE: i32 = 13; // Linux and the BSDs
+    assert_eq!(
+        out.status.signal(),
+        Some(SIGPIPE),
+        "{:?} {}",
+        out.status,
+        stderr(&out)
+    );
+    assert!(out.stderr.is_empty(), "{}", stderr(&out));
+}
+
 #[test]
 fn world2cam_and_cam2world_match_the_hand_values() {
     let cases = hand_values("world2cam");
@@ -159,6 +187,16 @@ fn a_bad_calibration_is_one_line_naming_file_and_line() {
         stderr(&missing).starts_with("error: /nonexistent/calib.txt: "),
         "{}",
         stderr(&missing)
+    );
+    // `/dev/zero` used to grow to 4 GB: at most 1 MiB + 1 byte is read.
+    let zero = oneocc(&["ocam", "cam2world", "--calib", "/dev/zero"], "");
+    assert_eq!(zero.status.code(), Some(1));
+    assert!(
+        stderr(&zero)
+            .trim_end()
+            .ends_with("larger than the limit of 1048576 bytes for a calibration"),
+        "{}",
+        stderr(&zero)
     );
 }
 
@@ -1200,4 +1238,113 @@ fn predict_temporal_averages_the_posed_probabilities_of_a_window() {
         ],
         &["poses.txt", "ground_truth", "--poses"],
     );
+}
+
+/// Sizes that parse but are absurd (the hostile-input survey: each used to allocate gigabytes,
+/// abort, or loop for hours): exit 1 at once, one line naming the flag, the value and the
+/// limit, and no output folder or file created.
+#[test]
+fn absurd_sizes_on_the_command_line_are_refused_before_anything_is_written() {
+    let dir = temp_dir("absurd");
+    let out = dir.join("out");
+    let o = out.to_str().unwrap();
+    let sim = |extra: &[&'static str]| {
+        let mut a = vec!["sim", "--out", o, "--preset", "h3o"];
+        a.extend_from_slice(extra);
+        a
+    };
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            sim(&["--size", "100000x100000"]),
+            "error: --size width 100000 exceeds the limit 16384",
+        ),
+        (
+            sim(&["--raw", "100000"]),
+            "error: --raw 100000 exceeds the limit 16384",
+        ),
+        (
+            sim(&["--lidar-points", "1000000000000"]),
+            "error: --lidar-points 1000000000000 exceeds the limit 10000000",
+        ),
+        (
+            sim(&["--frames", "1000000000"]),
+            "error: --frames 1000000000 exceeds the limit 100000",
+        ),
+        (
+            sim(&["--tick-rate", "1e-300"]),
+            "error: --tick-rate 1e-300 is outside [0.1, 1000] Hz",
+        ),
+        (
+            sim(&["--sequences", "4294967296", "--frames", "4294967296"]),
+            "error: --frames 4294967296 exceeds the limit 100000",
+        ),
+        (
+            sim(&["--sequences", "5000", "--frames", "5000"]),
+            "error: --sequences x --frames 25000000 exceeds the limit 1000000",
+        ),
+        (
+            vec!["demo", "--out", o, "--frames", "1000000000"],
+            "error: --frames 1000000000 exceeds the limit 100000",
+        ),
+        (
+            vec![
+                "unwarp", "--calib", FISHEYE, "--in", "x.png", "--out", o, "--width", "100000",
+                "--height", "100000",
+            ],
+            "error: --width 100000 exceeds the limit 16384",
+        ),
+        (
+            vec![
+                "eval",
+                "--pred",
+                o,
+                "--gt",
+                o,
+                "--classes",
+                "h3o",
+                "--grid",
+                "100000x100000x1000",
+                "--bounds",
+                "0,0,0,1000,1000,10",
+            ],
+            "error: bad --bounds [0.0, 0.0, 0.0, 1000.0, 1000.0, 10.0]: the grid holds 1.000e13 \
+             voxels, above the limit 67108864",
+        ),
+    ];
+    for (args, want) in cases {
+        let r = oneocc(&args, "");
+        let err = stderr(&r);
+        assert_eq!(r.status.code(), Some(1), "{args:?}: {err}");
+        assert_eq!(err.trim_end(), want, "{args:?}");
+        assert!(!out.exists(), "{args:?} created {}", out.display());
+    }
+}
+
+/// A `sequence_meta.json` whose grid is absurd (`voxel: 1e-6`, 2e21 voxels) is one error naming
+/// the file; it used to panic in a `gt h3o` worker thread. No ground truth is written.
+#[test]
+fn an_absurd_dataset_grid_is_refused_naming_the_file() {
+    let dir = temp_dir("absurd-meta");
+    let d = dir.to_str().unwrap();
+    let sim = oneocc(
+        &[
+            "sim", "--out", d, "--preset", "h3o", "--frames", "2", "--size", "64x32",
+        ],
+        "",
+    );
+    assert!(sim.status.success(), "{}", stderr(&sim));
+    let meta = dir.join("seq_0000/sequence_meta.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&meta).unwrap()).unwrap();
+    v["grid"]["voxel"] = 1e-6.into();
+    std::fs::write(&meta, v.to_string()).unwrap();
+    let r = oneocc(&["gt", "h3o", "--data", d], "");
+    assert_eq!(r.status.code(), Some(1), "{}", stderr(&r));
+    assert_eq!(
+        stderr(&r).trim_end(),
+        format!(
+            "error: {}: bad grid: the grid holds 2.097e21 voxels, above the limit 67108864",
+            meta.display()
+        )
+    );
+    assert!(!dir.join("seq_0000/occupancy_gt").exists());
 }

@@ -63,9 +63,34 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
     ocam::write_atomic(path, bytes).map_err(|e| err(path, format!("cannot write: {e}")))
 }
 
-/// Reads a whole file.
+/// The largest file [`read_file`] reads (a PCD scan of 10^7 points is 160 MB).
+pub const MAX_FILE_BYTES: u64 = 1 << 30;
+/// The largest text file (JSON, poses) [`read_text_file`] reads.
+pub const MAX_TEXT_BYTES: u64 = 64 << 20;
+
+/// Reads a whole file of at most `limit` bytes (never more than `limit + 1` are read, so
+/// `/dev/zero` is refused too).
+fn read_capped(path: &Path, limit: u64) -> Result<Vec<u8>, DatasetError> {
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    let file = std::fs::File::open(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    file.take(limit + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| err(path, format!("cannot read: {e}")))?;
+    if bytes.len() as u64 > limit {
+        return Err(err(path, format!("larger than the limit of {limit} bytes")));
+    }
+    Ok(bytes)
+}
+
+/// Reads a whole file (at most [`MAX_FILE_BYTES`]).
 pub fn read_file(path: &Path) -> Result<Vec<u8>, DatasetError> {
-    std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))
+    read_capped(path, MAX_FILE_BYTES)
+}
+
+/// Reads a whole text file: JSON, poses (at most [`MAX_TEXT_BYTES`]).
+pub fn read_text_file(path: &Path) -> Result<Vec<u8>, DatasetError> {
+    read_capped(path, MAX_TEXT_BYTES)
 }
 
 /// Encodes and writes an RGB8 PNG (`width x height x 3`).
@@ -331,7 +356,7 @@ impl FrameTruth {
 
     /// Reads and parses `path`.
     pub fn load(path: &Path) -> Result<Self, DatasetError> {
-        let bytes = read_file(path)?;
+        let bytes = read_text_file(path)?;
         let text = std::str::from_utf8(&bytes).map_err(|_| err(path, "not UTF-8 text"))?;
         Self::parse(text, path)
     }
@@ -392,7 +417,7 @@ impl SequenceMeta {
     /// Reads and checks `dir/sequence_meta.json`.
     pub fn load(dir: &Path) -> Result<Self, DatasetError> {
         let path = dir.join("sequence_meta.json");
-        let bytes = read_file(&path)?;
+        let bytes = read_text_file(&path)?;
         let v: Value = serde_json::from_slice(&bytes)
             .map_err(|e| err(&path, format!("not valid JSON: {e}")))?;
         let preset = v["preset"]
@@ -525,7 +550,7 @@ pub fn read_poses(path: &Path, frames: usize) -> Result<Vec<DAffine3>, DatasetEr
 /// Reads a `poses.txt` (`T_world<-grid` per frame, ids `0, 1, ...` in order, finite entries;
 /// `#` lines are comments).
 pub fn read_pose_file(path: &Path) -> Result<Vec<DAffine3>, DatasetError> {
-    let bytes = read_file(path)?;
+    let bytes = read_text_file(path)?;
     let text = std::str::from_utf8(&bytes).map_err(|_| err(path, "not UTF-8 text"))?;
     let mut out = Vec::new();
     for (n, line) in text.lines().enumerate() {

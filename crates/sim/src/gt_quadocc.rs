@@ -171,7 +171,7 @@ pub fn load_rig(dir: &Path, meta: &SequenceMeta) -> Result<Rig, DatasetError> {
     let meta_path = dir.join("sequence_meta.json");
     let annulus = json_pair(&meta.json["annulus_px"], &meta_path, "annulus_px")?;
     let ext_path = dir.join("lidar_to_camera.json");
-    let bytes = dataset::read_file(&ext_path)?;
+    let bytes = dataset::read_text_file(&ext_path)?;
     let v: serde_json::Value = serde_json::from_slice(&bytes)
         .map_err(|e| err(&ext_path, format!("not valid JSON: {e}")))?;
     let t_cam_lidar = dataset::affine_of(dataset::parse_mat4(

@@ -30,6 +30,10 @@ impl CylindricalGrid {
         if rho_max <= 0.0 || dims.contains(&0) {
             return Err(GridError::BadPolar);
         }
+        let voxels = dims.iter().map(|&n| n as f64).product::<f64>();
+        if voxels > crate::grid::MAX_VOXELS as f64 {
+            return Err(GridError::TooManyVoxels(voxels));
+        }
         if z_min >= z_max {
             return Err(GridError::EmptyBounds);
         }

@@ -9,6 +9,12 @@ use crate::math::floor;
 /// Tolerance for `floor((max - min) / d)` so that 25.6 / 0.4 counts 64 voxels, not 63.
 const COUNT_EPS: f64 = 1e-9;
 
+/// The most voxels a grid may hold (2^26, e.g. 512 x 512 x 256; the paper's grids hold
+/// 64 x 64 x 8 and 128 x 128 x 16): a bound checked before any count is turned into an
+/// integer, so that `len()` never overflows and no size a file or flag states allocates more
+/// than a label volume of 64 MiB.
+pub const MAX_VOXELS: usize = 1 << 26;
+
 /// A grid that cannot be built.
 #[derive(Clone, Debug, PartialEq)]
 pub enum GridError {
@@ -29,6 +35,8 @@ pub enum GridError {
     },
     /// A polar grid needs positive bin counts and `rho_max > 0`.
     BadPolar,
+    /// More than [`MAX_VOXELS`] voxels (the count, as a float: it may not fit an integer).
+    TooManyVoxels(f64),
 }
 
 impl fmt::Display for GridError {
@@ -46,6 +54,12 @@ impl fmt::Display for GridError {
                 )
             }
             Self::BadPolar => write!(f, "polar grid needs rho_max > 0 and positive bin counts"),
+            Self::TooManyVoxels(n) => {
+                write!(
+                    f,
+                    "the grid holds {n:.3e} voxels, above the limit {MAX_VOXELS}"
+                )
+            }
         }
     }
 }
@@ -54,7 +68,7 @@ impl core::error::Error for GridError {}
 
 /// An axis-aligned grid of cubic voxels in the grid frame.
 ///
-/// `N = floor((max - min) / d)` voxels per axis; voxel `(i, j, k) = floor((p - min) / d)`
+/// `N = floor((max - min) / d)` voxels per axis, at most [`MAX_VOXELS`] in all; voxel `(i, j, k) = floor((p - min) / d)`
 /// (Eq. 16); centroid `min + d (index + 0.5)`. Linear index `(i * Ny + j) * Nz + k` (C order).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CartesianGrid {
@@ -76,12 +90,17 @@ impl CartesianGrid {
         if !(min.cmplt(max).all()) {
             return Err(GridError::EmptyBounds);
         }
-        let count = |lo: f64, hi: f64| floor((hi - lo) / voxel + COUNT_EPS) as usize;
-        let dims = [
+        let count = |lo: f64, hi: f64| floor((hi - lo) / voxel + COUNT_EPS);
+        let counts = [
             count(min.x, max.x),
             count(min.y, max.y),
             count(min.z, max.z),
         ];
+        let voxels = counts[0] * counts[1] * counts[2];
+        if voxels > MAX_VOXELS as f64 {
+            return Err(GridError::TooManyVoxels(voxels));
+        }
+        let dims = counts.map(|n| n as usize);
         if dims.contains(&0) {
             return Err(GridError::ZeroDims);
         }

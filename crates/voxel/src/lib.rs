@@ -32,5 +32,5 @@ mod volume;
 
 pub use classes::{ClassSet, H3O, QUADOCC};
 pub use cylinder::{CrossIndex, CylindricalGrid};
-pub use grid::{CartesianGrid, GridError};
+pub use grid::{CartesianGrid, GridError, MAX_VOXELS};
 pub use volume::{EMPTY, LabelVolume, UNKNOWN};

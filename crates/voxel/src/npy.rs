@@ -355,17 +355,70 @@ impl fmt::Display for NpyFileError {
 #[cfg(feature = "std")]
 impl std::error::Error for NpyFileError {}
 
-/// Reads a file and parses it with `read`; the error names the file.
+/// The longest `.npy` header [`load`] reads (NumPy writes 128 bytes or a few more).
+pub const MAX_HEADER_BYTES: usize = 1 << 16;
+
+/// Reads a file and parses it with `read`; the error names the file. Size before read: the
+/// preamble and header first (at most [`MAX_HEADER_BYTES`]), then exactly the data bytes the
+/// header's shape and dtype declare, one more to see that the file ends there; so a file much
+/// longer than its header says costs no more than a correct one (`/dev/zero` included).
 #[cfg(feature = "std")]
 pub fn load<T>(
     path: impl AsRef<std::path::Path>,
     read: fn(&[u8]) -> Result<T, NpyError>,
 ) -> Result<T, NpyFileError> {
+    use std::io::Read;
     let path = path.as_ref();
     let fail = |message: String| NpyFileError {
         path: path.to_path_buf(),
         message,
     };
-    let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
+    let io = |e: std::io::Error| fail(e.to_string());
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let mut bytes = Vec::new();
+    (&mut file).take(12).read_to_end(&mut bytes).map_err(io)?;
+    let header_len = match bytes.get(6..8) {
+        Some([1, 0]) => bytes
+            .get(8..10)
+            .map(|b| 10 + usize::from(u16::from_le_bytes([b[0], b[1]]))),
+        Some([2, 0]) => bytes
+            .get(8..12)
+            .map(|b| 12 + u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize),
+        _ => None,
+    };
+    let Some(header_len) = header_len else {
+        return read(&bytes).map_err(|e| fail(e.to_string())); // the parser's own error
+    };
+    if header_len > MAX_HEADER_BYTES {
+        return Err(fail(format!(
+            "the .npy header claims {header_len} bytes, above the limit {MAX_HEADER_BYTES}"
+        )));
+    }
+    (&mut file)
+        .take((header_len - bytes.len().min(header_len)) as u64)
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    let (header, _) = parse(&bytes).map_err(|e| fail(e.to_string()))?;
+    let item = header
+        .descr
+        .trim_start_matches(['<', '>', '|', '='])
+        .get(1..)
+        .and_then(|n| n.parse::<usize>().ok())
+        .unwrap_or(1);
+    let data = header
+        .shape
+        .iter()
+        .try_fold(item, |n, &d| n.checked_mul(d))
+        .filter(|&n| n <= isize::MAX as usize - header_len)
+        .ok_or_else(|| fail(NpyError::ShapeOverflow.to_string()))?;
+    (&mut file)
+        .take(data as u64 + 1)
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes.len() > header_len + data {
+        return Err(fail(format!(
+            "the header's shape needs {data} data bytes but the file holds more (lying header)"
+        )));
+    }
     read(&bytes).map_err(|e| fail(e.to_string()))
 }

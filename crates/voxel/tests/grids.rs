@@ -71,6 +71,34 @@ fn bad_grids_are_refused() {
         CylindricalGrid::new(1.0, [0.0, 1.0], [1, 0, 1]),
         Err(GridError::BadPolar)
     );
+    // Sizes that parse but are absurd: refused before a count becomes an integer.
+    assert_eq!(
+        CartesianGrid::new(DVec3::ZERO, DVec3::splat(1.0), 1e-6),
+        Err(GridError::TooManyVoxels(1e18))
+    );
+    let e = CartesianGrid::new(DVec3::splat(-2e4), DVec3::splat(2e4), 1e-300).unwrap_err();
+    assert!(
+        matches!(e, GridError::TooManyVoxels(n) if n.is_infinite()),
+        "{e:?}"
+    );
+    assert_eq!(
+        CylindricalGrid::new(1.0, [0.0, 1.0], [1 << 20, 1 << 20, 8]),
+        Err(GridError::TooManyVoxels(8.0 * (1u64 << 40) as f64))
+    );
+    // The limit itself is a grid: 2^26 voxels exactly, and one row more is not.
+    let n = (1usize << 26) / (512 * 256);
+    assert_eq!(
+        CartesianGrid::new(DVec3::ZERO, DVec3::new(n as f64, 512.0, 256.0), 1.0)
+            .unwrap()
+            .len(),
+        voxel::MAX_VOXELS
+    );
+    assert_eq!(
+        CartesianGrid::new(DVec3::ZERO, DVec3::new(n as f64 + 1.0, 512.0, 256.0), 1.0)
+            .unwrap_err()
+            .to_string(),
+        "the grid holds 6.724e7 voxels, above the limit 67108864"
+    );
 }
 
 #[test]

@@ -178,3 +178,64 @@ proptest! {
         prop_assert_eq!(npy::read_label_volume(&bytes).unwrap(), v);
     }
 }
+
+/// `npy::load` reads the header first and then only the data it declares (+1 byte): a 64x64x8
+/// volume followed by endless bytes in a pipe is refused after reading about 32 KiB (the
+/// writer's count, with the pipe's 64 KiB buffer), and the correct file still loads; a header
+/// claiming more than `MAX_HEADER_BYTES` is refused before it is read.
+#[cfg(unix)]
+#[test]
+fn load_reads_the_declared_bytes_and_no_more() {
+    use std::io::Write;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let dir = std::env::temp_dir().join(format!("voxel-npy-load-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let good = dir.join("good.npy");
+    std::fs::write(&good, LABEL_64).unwrap();
+    assert_eq!(
+        npy::load(&good, npy::read_label_volume).unwrap(),
+        npy::read_label_volume(LABEL_64).unwrap()
+    );
+
+    let fifo = dir.join("endless.npy");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    static WRITTEN: AtomicUsize = AtomicUsize::new(0);
+    let path = fifo.clone();
+    let writer = std::thread::spawn(move || {
+        let mut f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+        let chunk = vec![0u8; 4096];
+        if f.write_all(LABEL_64).is_err() {
+            return;
+        }
+        WRITTEN.fetch_add(LABEL_64.len(), Ordering::Relaxed);
+        while WRITTEN.load(Ordering::Relaxed) < 1 << 30 && f.write_all(&chunk).is_ok() {
+            WRITTEN.fetch_add(chunk.len(), Ordering::Relaxed);
+        }
+    });
+    let e = npy::load(&fifo, npy::read_label_volume).unwrap_err();
+    assert!(e.message.contains("holds more (lying header)"), "{e}");
+    writer.join().unwrap();
+    let written = WRITTEN.load(Ordering::Relaxed);
+    assert!(
+        written < LABEL_64.len() + (256 << 10),
+        "{written} bytes written"
+    );
+
+    let mut big = LABEL_64[..8].to_vec();
+    big[6] = 2;
+    big.extend_from_slice(&(1u32 << 20).to_le_bytes());
+    let claims = dir.join("claims.npy");
+    std::fs::write(&claims, &big).unwrap();
+    assert_eq!(
+        npy::load(&claims, npy::read_label_volume)
+            .unwrap_err()
+            .message,
+        "the .npy header claims 1048588 bytes, above the limit 65536"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
