@@ -126,21 +126,29 @@ def export_weights(net: OneOcc, path: str | Path) -> None:
     save_file(weights_dict(net), str(path), metadata={"config": net.cfg.to_json()})
 
 
-def load_checkpoint(net: nn.Module, path: str | Path) -> None:
-    """Loads a safetensors or torch checkpoint into `net` (strict; `num_batches_tracked` may
-    be absent)."""
+def read_state(path: str | Path) -> dict[str, torch.Tensor]:
+    """The state_dict in a safetensors file (an export, a shipped model) or a torch checkpoint
+    (its `model` or `state_dict` entry; read with `weights_only=True`, so tensors and plain
+    containers only: `best.pt` and `average.pt` of a run load, `ckpt.pt` does not)."""
     path = Path(path)
     if path.suffix == ".safetensors":
         from safetensors.torch import load_file
 
-        sd = load_file(str(path))
-    else:
-        sd = torch.load(str(path), map_location="cpu", weights_only=True)
-        if isinstance(sd, dict):
-            for k in ("model", "state_dict"):
-                if k in sd and isinstance(sd[k], dict):
-                    sd = sd[k]
-                    break
+        return load_file(str(path))
+    sd = torch.load(str(path), map_location="cpu", weights_only=True)
+    if isinstance(sd, dict):
+        for k in ("model", "state_dict"):
+            if k in sd and isinstance(sd[k], dict):
+                return sd[k]
+    if not isinstance(sd, dict):
+        raise ValueError(f"not a state_dict: {type(sd).__name__}")
+    return sd
+
+
+def load_checkpoint(net: nn.Module, path: str | Path) -> None:
+    """Loads a safetensors or torch checkpoint into `net` (strict; `num_batches_tracked` may
+    be absent)."""
+    sd = read_state(path)
     own = net.state_dict()
     missing = [k for k in own if k not in sd and not k.endswith("num_batches_tracked")]
     unexpected = [k for k in sd if k not in own]

@@ -60,11 +60,23 @@ def _ratio(num: torch.Tensor, den: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     return torch.where(ok, num / torch.where(ok, den, torch.ones_like(den)), torch.ones_like(num)), ok
 
 
-def ce_loss(logits: torch.Tensor, target: torch.Tensor, class_weights: torch.Tensor) -> torch.Tensor:
+def _local(x: torch.Tensor) -> torch.Tensor:
+    return x
+
+
+def ce_loss(logits: torch.Tensor, target: torch.Tensor, class_weights: torch.Tensor,
+            allsum=_local) -> torch.Tensor:
+    """`cross_entropy(weight=w, ignore_index=255)`: `sum w_t nll / sum w_t` over the
+    non-ignored voxels of the (global) batch."""
     t = target.to(torch.int64)
-    if not bool((t != IGNORE).any()):
+    w = class_weights.to(device=logits.device, dtype=torch.float32)
+    nll = F.cross_entropy(logits.float(), t, weight=w, ignore_index=IGNORE, reduction="none")
+    keep = t != IGNORE
+    den = allsum(w[torch.where(keep, t, torch.zeros_like(t))].mul(keep).sum().reshape(1))[0]
+    num = allsum(nll.sum().reshape(1))[0]
+    if not bool(den > 0):
         return logits.sum() * 0.0
-    return F.cross_entropy(logits, t, weight=class_weights.to(logits), ignore_index=IGNORE)
+    return num / den
 
 
 def _flat(logits: torch.Tensor, target: torch.Tensor):
@@ -75,7 +87,7 @@ def _flat(logits: torch.Tensor, target: torch.Tensor):
     return prob, t, valid
 
 
-def sem_scal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def sem_scal_loss(logits: torch.Tensor, target: torch.Tensor, allsum=_local) -> torch.Tensor:
     """MonoScene `sem_scal_loss` (logits `[B, n, ...]`, target `[B, ...]`), vectorised over
     classes: for each class present among the non-ignored target voxels, BCE-to-1 of
     precision `sum(p T) / sum(p)`, recall `sum(p T) / sum(T)` and specificity
@@ -85,11 +97,11 @@ def sem_scal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     T = F.one_hot(torch.where(valid > 0, t, torch.zeros_like(t)), n).permute(0, 2, 1).to(prob.dtype)
     T = T * valid.unsqueeze(1)
     pv = prob * valid.unsqueeze(1)
-    nom = (pv * T).sum(dim=(0, 2))
-    psum = pv.sum(dim=(0, 2))
-    tsum = T.sum(dim=(0, 2))
-    nsum = valid.sum() - tsum  # sum(1 - T) over valid voxels
-    spec_num = ((1 - prob) * (1 - T) * valid.unsqueeze(1)).sum(dim=(0, 2))
+    nom = allsum((pv * T).sum(dim=(0, 2)))
+    psum = allsum(pv.sum(dim=(0, 2)))
+    tsum = allsum(T.sum(dim=(0, 2)))
+    nsum = allsum(valid.sum().reshape(1))[0] - tsum  # sum(1 - T) over valid voxels
+    spec_num = allsum(((1 - prob) * (1 - T) * valid.unsqueeze(1)).sum(dim=(0, 2)))
     present = tsum > 0
     prec, ok_p = _ratio(nom, psum)
     rec, _ = _ratio(nom, tsum)
@@ -101,7 +113,7 @@ def sem_scal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (per_class * present).sum() / count
 
 
-def geo_scal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def geo_scal_loss(logits: torch.Tensor, target: torch.Tensor, allsum=_local) -> torch.Tensor:
     """MonoScene `geo_scal_loss` (class 0 = empty) on the non-ignored voxels: BCE-to-1 of the
     precision, recall and specificity of the non-empty probability `1 - p_0`; a term whose
     denominator is 0 is left out."""
@@ -109,10 +121,12 @@ def geo_scal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     empty = prob[:, 0] * valid
     nonempty = (1 - prob[:, 0]) * valid
     nt = (t != 0).to(prob.dtype) * valid
-    inter = (nt * nonempty).sum()
-    prec, ok_p = _ratio(inter, nonempty.sum())
-    rec, ok_r = _ratio(inter, nt.sum())
-    spec, ok_s = _ratio(((valid - nt) * empty).sum(), (valid - nt).sum())
+    sums = allsum(torch.stack([(nt * nonempty).sum(), nonempty.sum(), nt.sum(), ((valid - nt) * empty).sum(),
+                               (valid - nt).sum()]))
+    inter = sums[0]
+    prec, ok_p = _ratio(inter, sums[1])
+    rec, ok_r = _ratio(inter, sums[2])
+    spec, ok_s = _ratio(sums[3], sums[4])
     return _bce1(prec) * ok_p + _bce1(rec) * ok_r + _bce1(spec) * ok_s
 
 
@@ -166,7 +180,7 @@ def frustum_ids(tables: Tables, cfg: Config, grid: tuple[int, int] = (8, 4)) -> 
 
 
 def frustum_proportion_loss(logits: torch.Tensor, target: torch.Tensor, ids: torch.Tensor,
-                            n_frustums: int) -> torch.Tensor:
+                            n_frustums: int, allsum=_local) -> torch.Tensor:
     """MonoScene's frustum proportion loss with precomputed frustum ids `[N]` (level 0)."""
     B, n = logits.shape[:2]
     prob = torch.softmax(logits, dim=1).reshape(B, n, -1)  # [B, n, N]
@@ -179,6 +193,7 @@ def frustum_proportion_loss(logits: torch.Tensor, target: torch.Tensor, ids: tor
     tcls = torch.where(valid, t, torch.zeros_like(t)).reshape(-1)
     cnt = torch.zeros(n_frustums + 1, n, dtype=prob.dtype, device=prob.device)
     cnt.index_put_((fid.reshape(-1), tcls), torch.ones_like(tcls, dtype=prob.dtype), accumulate=True)
+    cum_prob, cnt = allsum(cum_prob), allsum(cnt)
     loss = logits.sum() * 0.0
     nonempty = 0
     for f in range(n_frustums):
@@ -195,20 +210,22 @@ def frustum_proportion_loss(logits: torch.Tensor, target: torch.Tensor, ids: tor
 
 def total_loss(outputs: dict, target: torch.Tensor, class_weights: torch.Tensor, tables: Tables,
                cfg: Config, *, frustum_grid: tuple[int, int] = (8, 4), aux_weight: float = 1.0,
-               use_fp: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+               use_fp: bool = True, allsum=_local) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The training loss of `outputs = OneOcc(...)(...)` against `target [B, X, Y, Z]`.
 
     Level 0: `ce + sem_scal + geo_scal + fp`; each aux head l in (1, 2) (when present):
     `aux_weight * (ce + sem_scal + geo_scal)` against the target downsampled l times.
+    `allsum` sums a batch statistic over data-parallel ranks (`distributed.Dist.allsum`), so that
+    every rank computes the loss of the global batch; the default keeps the local batch.
     Returns `(total, parts)` with detached parts."""
     logits = outputs["logits"]
     parts: dict[str, torch.Tensor] = {}
-    parts["ce"] = ce_loss(logits, target, class_weights)
-    parts["sem_scal"] = sem_scal_loss(logits, target)
-    parts["geo_scal"] = geo_scal_loss(logits, target)
+    parts["ce"] = ce_loss(logits, target, class_weights, allsum)
+    parts["sem_scal"] = sem_scal_loss(logits, target, allsum)
+    parts["geo_scal"] = geo_scal_loss(logits, target, allsum)
     if use_fp:
         ids = frustum_ids(tables, cfg, frustum_grid).to(logits.device)
-        parts["fp"] = frustum_proportion_loss(logits, target, ids, frustum_grid[0] * frustum_grid[1])
+        parts["fp"] = frustum_proportion_loss(logits, target, ids, frustum_grid[0] * frustum_grid[1], allsum)
     total = sum(parts.values())
     aux = outputs.get("aux") or {}
     t = target
@@ -218,9 +235,9 @@ def total_loss(outputs: dict, target: torch.Tensor, class_weights: torch.Tensor,
                 raise ValueError(f"aux {l}: {tuple(aux[l].shape)} does not match the target {tuple(target.shape)}")
             t = downsample_labels(t)
         a = {
-            f"aux{l}.ce": ce_loss(aux[l], t, class_weights),
-            f"aux{l}.sem_scal": sem_scal_loss(aux[l], t),
-            f"aux{l}.geo_scal": geo_scal_loss(aux[l], t),
+            f"aux{l}.ce": ce_loss(aux[l], t, class_weights, allsum),
+            f"aux{l}.sem_scal": sem_scal_loss(aux[l], t, allsum),
+            f"aux{l}.geo_scal": geo_scal_loss(aux[l], t, allsum),
         }
         total = total + aux_weight * sum(a.values())
         parts.update(a)

@@ -466,8 +466,12 @@ def expert_mixture_chunked(y: torch.Tensor, alpha: torch.Tensor, experts: nn.Mod
     b1 = torch.cat([ex.fc1.bias for ex in experts])
     w2 = torch.cat([ex.fc2.weight.view(C, hidden) for ex in experts], dim=1)
     b2 = torch.stack([ex.fc2.bias for ex in experts], dim=1)
-    out = _ExpertMixture.apply(y.reshape(B, C, -1), alpha.reshape(B, K, -1), w1, b1, w2, b2)
-    return out.view(y.shape)
+    args = (y.reshape(B, C, -1), alpha.reshape(B, K, -1), w1, b1, w2, b2)
+    if not torch.is_autocast_enabled(y.device.type):
+        return _ExpertMixture.apply(*args).view(y.shape)
+    # a custom Function is not autocast: under mixed precision it runs in f32 (its inputs cast)
+    with torch.autocast(y.device.type, enabled=False):
+        return _ExpertMixture.apply(*(t.float() for t in args)).view(y.shape)
 
 
 class AMoE3D(nn.Module):

@@ -21,6 +21,11 @@ What it does, in order:
 - a progress bar with the loss, learning rate and ETA; OUT/ckpt.pt (model, optimizer, step,
   epoch, position in the epoch, elapsed time, RNG) every `--ckpt-minutes` and at each epoch end;
   `--resume` continues from it exactly where it stopped (same data order and augmentations);
+- with `--calib-noise-aug P`, every step a fresh draw of the test-time calibration-noise
+  protocol on the projection tables (`calib_noise.py`; the paper's dagger rows use 0.05, both);
+- `--device cuda` (mixed precision `--amp`, channels-last, `--workers` with pinned memory) and
+  `torchrun` data parallelism with the global batch's losses and, with `--sync-bn`, BatchNorm
+  statistics (`distributed.py`, docs/training.md); `--init WEIGHTS` fine-tunes a model;
 - after each epoch the val loss, IoU and mIoU in Python; the best (val mIoU) weights kept in
   OUT/best.pt;
 - with `--average T`, an exponential moving average of the weights (BatchNorm statistics
@@ -174,8 +179,9 @@ class OneOccTask:
         self.losses = losses
         self.class_weights = class_weights
 
-    def loss(self, outputs, target) -> tuple[torch.Tensor, dict]:
-        out = self.losses.total_loss(outputs, target, self.class_weights, self.tables, self.cfg)
+    def loss(self, outputs, target, allsum=None) -> tuple[torch.Tensor, dict]:
+        kw = {"allsum": allsum} if allsum is not None else {}
+        out = self.losses.total_loss(outputs, target, self.class_weights, self.tables, self.cfg, **kw)
         if isinstance(out, tuple):
             total, parts = out
         elif isinstance(out, dict):
@@ -217,29 +223,78 @@ def make_tables(args, cfg, out: Path):
 
 # --- training -----------------------------------------------------------------------------
 
-def evaluate(task, ds, batch: int, n_classes: int) -> dict:
+def to_device(x, device: torch.device, channels_last: bool = False):
+    """A batch (a tensor or a {view: tensor} dict) on `device`; images channels-last if asked."""
+    if isinstance(x, dict):
+        return {k: to_device(v, device, channels_last) for k, v in x.items()}
+    x = x.to(device, non_blocking=True)
+    return x.contiguous(memory_format=torch.channels_last) if channels_last and x.dim() == 4 else x
+
+
+def evaluate(task, ds, batch: int, n_classes: int, device: torch.device | None = None) -> dict:
     """Val loss and scores in Python (monitoring; the shipped numbers come from `oneocc eval`)."""
     task.model.eval()
+    device = device or torch.device("cpu")
     cm = torch.zeros(n_classes, n_classes, dtype=torch.long)
     losses = []
     dl = torch.utils.data.DataLoader(ds, batch_size=batch, shuffle=False, num_workers=0)
     with torch.no_grad():
         for x, y in dl:
+            x, y = to_device(x, device), y.to(device)
             out = forward(task.model, x)
             loss, _ = task.loss(out, y)
-            losses.append(float(loss) * len(x))
-            cm += confusion(task.logits(out).argmax(1), y, n_classes)
+            losses.append(float(loss) * len(y))
+            cm += confusion(task.logits(out).argmax(1).cpu(), y.cpu(), n_classes)
     task.model.train()
     s = scores(cm)
     s["loss"] = float(np.sum(losses) / len(ds))
     return s
 
 
-def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) -> dict:
+def amp_dtype(name: str, device: torch.device):
+    """The autocast dtype of `--amp` (None: full precision). `auto`: bf16 on a CUDA device that
+    supports it, else fp16 there; off on the CPU, where `bf16` may be asked for (fp16 may not)."""
+    if name == "off" or (name == "auto" and device.type != "cuda"):
+        return None
+    if device.type != "cuda" and name != "bf16":
+        raise SystemExit(f"error: --amp {name}: fp16 autocast is for CUDA devices (this run: {device}); "
+                         "the CPU takes --amp bf16 or off")
+    if name == "auto":
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    return {"bf16": torch.bfloat16, "fp16": torch.float16}[name]
+
+
+def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print, dist=None) -> dict:
     """The loop. Returns the final state summary. Stops at `args.epochs` epochs, at
-    `args.minutes` of wall time, or after `args.max_steps` steps (tests)."""
+    `args.minutes` of wall time, or after `args.max_steps` steps (tests). With `dist` (a
+    `distributed.Dist` of several ranks) every rank runs it on its shard of each global batch
+    (`distributed` module docs); rank 0 alone logs and writes files."""
+    from .distributed import Dist
+    dist = dist or Dist()
+    device = dist.device
+    main = dist.main
+    if not main:
+        log = lambda *a, **k: None  # noqa: E731
     model = task.model
+    net = model
+    if dist.active:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+        net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
+    amp = getattr(args, "amp_dtype", None)
+    scaler = torch.amp.GradScaler("cuda", enabled=amp == torch.float16)
+    channels_last = getattr(args, "channels_last", False)
+    workers = getattr(args, "workers", 0)
+    noise_aug = None
+    if getattr(args, "calib_noise_aug", 0.0):
+        from .calib_noise import CalibNoiseAugment
+        try:
+            noise_aug = CalibNoiseAugment(model, args.calib_noise_aug, args.calib_noise_mode)
+        except ValueError as e:
+            raise SystemExit(f"error: --calib-noise-aug: {e}")
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.wd)
+    if args.batch % dist.world:
+        raise SystemExit(f"error: --batch {args.batch} (the global batch) is not a multiple of the "
+                         f"{dist.world} processes")
     steps_per_epoch = len(train_ds) // args.batch
     if steps_per_epoch == 0:
         raise SystemExit(f"error: the training split has {len(train_ds)} frames, fewer than --batch {args.batch}")
@@ -252,12 +307,14 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
     average = args.average
     avg = None
     if args.resume and ckpt_path.is_file():
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
         model.load_state_dict(ck["model"])
         avg = ck.get("model_avg") if average else None
         opt.load_state_dict(ck["optimizer"])
+        if "scaler" in ck:
+            scaler.load_state_dict(ck["scaler"])
         state = ck["state"]
-        torch.set_rng_state(ck["torch_rng"])
+        torch.set_rng_state(ck["torch_rng"].cpu())
         log(f"resumed from {ckpt_path}: step {state['step']}, epoch {state['epoch']} "
             f"(+{state['pos']} batches), {fmt_time(state['elapsed'])} elapsed")
     elif args.resume:
@@ -271,11 +328,20 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
             p.append(state["elapsed"] / budget)
         if cpu_budget:
             p.append(state.get("cpu", 0.0) / cpu_budget)
+        if not p and args.max_steps:  # a step count alone is the run's length
+            p.append(state["step"] / args.max_steps)
         return max(p) if p else 0.0
 
+    def clocks() -> None:
+        # the largest over the ranks: the same learning rate and stopping step everywhere
+        state["elapsed"], state["cpu"] = dist.max([time.time() - t_start, time.process_time() - cpu_start])
+
     def checkpoint():
+        if not main:
+            return
         atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "state": state,
                      "torch_rng": torch.get_rng_state(), "config": task.cfg_text, "args": vars(args),
+                     **({"scaler": scaler.state_dict()} if scaler.is_enabled() else {}),
                      **({"model_avg": avg} if avg is not None else {})},
                     ckpt_path)
 
@@ -284,8 +350,25 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
             state["best_miou"] = s["miou"]
             atomic_save({"model": model.state_dict(), "state": dict(state), "val": s}, out / "best.pt")
 
-    bar = Progress(1.0, "run")
-    bar.t0 = time.time() - state["elapsed"]
+    def validate(final: bool) -> None:
+        """Rank 0 scores the val split (the others wait); a no-op without one."""
+        if val_ds is None or args.no_val:
+            return
+        if main:
+            s = evaluate(task, val_ds, args.batch, n_classes, device)
+            entry = {"step": state["step"], "epoch": state["epoch"], "val_loss": s["loss"], "val_iou": s["iou"],
+                     "val_miou": s["miou"]}
+            state["history"].append({**entry, "final": True} if final else entry)
+            what = f"end (step {state['step']})" if final else (
+                f"epoch {state['epoch']}: step {state['step']}, train loss (ema) {state['ema']:.4f},")
+            log(f"{what} val loss {s['loss']:.4f}, IoU {pct(s['iou'])}, mIoU {pct(s['miou'])} "
+                f"[{fmt_time(state['elapsed'])}]")
+            keep_best(s)
+        dist.barrier()
+
+    bar = Progress(1.0, "run") if main else None
+    if bar:
+        bar.t0 = time.time() - state["elapsed"]
     t_start = time.time() - state["elapsed"]
     cpu_start = time.process_time() - state.get("cpu", 0.0)
     last_ckpt = time.time()
@@ -298,22 +381,29 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
         train_ds.set_epoch(state["epoch"])
         g = torch.Generator().manual_seed(args.seed * 1000003 + state["epoch"])
         order = torch.randperm(len(train_ds), generator=g).tolist()
-        while state["pos"] < steps_per_epoch:
-            idx = order[state["pos"] * args.batch:(state["pos"] + 1) * args.batch]
-            x, y = torch.utils.data.default_collate([train_ds[i] for i in idx])
+        B = args.batch
+        batches = [dist.shard(order[p * B:(p + 1) * B]) for p in range(state["pos"], steps_per_epoch)]
+        loader = torch.utils.data.DataLoader(train_ds, batch_sampler=batches, num_workers=workers,
+                                             pin_memory=device.type == "cuda")
+        for x, y in loader:
+            x, y = to_device(x, device, channels_last), y.to(device, non_blocking=True)
             for gparam in opt.param_groups:
                 gparam["lr"] = args.lr * lr_factor(progress())
-            out_ = forward(model, x)
-            loss, parts = task.loss(out_, y)
+            if noise_aug is not None:
+                noise_aug.draw(args.seed, state["step"])
+            with torch.autocast(device.type, dtype=amp or torch.float32, enabled=amp is not None):
+                out_ = forward(net, x)
+                loss, parts = task.loss(out_, y, allsum=dist.allsum) if dist.active else task.loss(out_, y)
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            scaler.scale(loss).backward()
             if args.clip > 0:
+                scaler.unscale_(opt)
                 torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
-            opt.step()
+            scaler.step(opt)
+            scaler.update()
             state["step"] += 1
             state["pos"] += 1
-            state["elapsed"] = time.time() - t_start
-            state["cpu"] = time.process_time() - cpu_start
+            clocks()
             if average:
                 p_now = progress()
                 average_into(avg, model, -math.expm1(-(p_now - p_averaged) / average))
@@ -324,50 +414,51 @@ def train(task, train_ds, val_ds, args, out: Path, n_classes: int, log=print) ->
             if state["step"] % args.log_every == 0:
                 state["history"].append({"step": state["step"], "elapsed": round(state["elapsed"], 1),
                                          "loss": lv, "loss_ema": ema, **parts})
-            bar.update(progress(), f"ep {state['epoch']} step {state['step']} loss {lv:.3f} (ema {ema:.3f}) "
-                       f"lr {opt.param_groups[0]['lr']:.2e}")
+            if bar:
+                bar.update(progress(), f"ep {state['epoch']} step {state['step']} loss {lv:.3f} (ema {ema:.3f}) "
+                           f"lr {opt.param_groups[0]['lr']:.2e}")
             if time.time() - last_ckpt > args.ckpt_minutes * 60:
                 checkpoint()
                 last_ckpt = time.time()
             if progress() >= 1.0 or (args.max_steps and state["step"] >= args.max_steps):
                 done = True
                 break
+        del loader
         if state["pos"] >= steps_per_epoch:
             state["epoch"] += 1
             state["pos"] = 0
-            bar.update(progress(), f"epoch {state['epoch']} done, validating", force=True)
+            if bar:
+                bar.update(progress(), f"epoch {state['epoch']} done, validating", force=True)
+            if noise_aug is not None:
+                noise_aug.restore()
             if val_ds is not None and not args.no_val:
-                s = evaluate(task, val_ds, args.batch, n_classes)
-                state["history"].append({"step": state["step"], "epoch": state["epoch"],
-                                         "val_loss": s["loss"], "val_iou": s["iou"], "val_miou": s["miou"]})
-                bar.close()
-                log(f"epoch {state['epoch']}: step {state['step']}, train loss (ema) {state['ema']:.4f}, "
-                    f"val loss {s['loss']:.4f}, IoU {pct(s['iou'])}, mIoU {pct(s['miou'])} "
-                    f"[{fmt_time(state['elapsed'])}]")
-                bar = Progress(1.0, "run")
-                bar.t0 = time.time() - state["elapsed"]
-                keep_best(s)
+                if bar:
+                    bar.close()
+                validate(final=False)
+                if bar:
+                    bar = Progress(1.0, "run")
+                    bar.t0 = time.time() - state["elapsed"]
             checkpoint()
             last_ckpt = time.time()
             if total_steps and state["step"] >= total_steps:
                 done = True
-        state["elapsed"] = time.time() - t_start
-        state["cpu"] = time.process_time() - cpu_start
+        clocks()
         if progress() >= 1.0:
             done = True
-    bar.close()
-    if state["pos"] and val_ds is not None and not args.no_val:
+    if bar:
+        bar.close()
+    if noise_aug is not None:
+        noise_aug.restore()
+    if state["pos"]:
         # a budget that ends inside an epoch ends at the lowest learning rate: score those
         # weights too, they are usually the best
-        s = evaluate(task, val_ds, args.batch, n_classes)
-        state["history"].append({"step": state["step"], "epoch": state["epoch"], "val_loss": s["loss"],
-                                 "val_iou": s["iou"], "val_miou": s["miou"], "final": True})
-        log(f"end (step {state['step']}): val loss {s['loss']:.4f}, IoU {pct(s['iou'])}, mIoU {pct(s['miou'])}")
-        keep_best(s)
+        validate(final=True)
     checkpoint()
-    if avg is not None:
-        atomic_save({"model": avg, "state": dict(state)}, out / "average.pt")
-    (out / "history.json").write_text(json.dumps(state["history"], indent=1) + "\n")
+    if main:
+        if avg is not None:
+            atomic_save({"model": avg, "state": dict(state)}, out / "average.pt")
+        (out / "history.json").write_text(json.dumps(state["history"], indent=1) + "\n")
+    dist.barrier()
     return state
 
 
@@ -457,7 +548,21 @@ def parse_args(argv=None):
     ap.add_argument("--clip", type=float, default=5.0, help="gradient-norm clip (0: off)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="CPU threads of each process")
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"],
+                    help="where to train (cuda: the local rank's GPU under torchrun)")
+    ap.add_argument("--amp", default="auto", choices=["auto", "bf16", "fp16", "off"],
+                    help="mixed precision (auto: on CUDA bf16 where supported, else fp16 with a gradient "
+                         "scaler; on the CPU f32, or bf16 when asked)")
+    ap.add_argument("--no-channels-last", action="store_true",
+                    help="keep the 2D encoders in NCHW on CUDA (default: channels-last there)")
+    ap.add_argument("--workers", type=int, default=0,
+                    help="data-loader worker processes (pinned memory on CUDA); 0 loads in the training process")
+    ap.add_argument("--sync-bn", action="store_true",
+                    help="under torchrun, BatchNorm statistics over the global batch (all processes)")
+    ap.add_argument("--init", type=Path, metavar="WEIGHTS",
+                    help="start from an exported or shipped model (weights.safetensors) or a checkpoint: "
+                         "the tensors whose names and shapes match (fine-tuning)")
     ap.add_argument("--jitter", type=float, default=0.4, help="colour jitter strength (0: off)")
     ap.add_argument("--low-light", type=float, default=0.5,
                     help="probability of the low-light exposure augmentation (0: off)")
@@ -469,6 +574,12 @@ def parse_args(argv=None):
                          "a third of them with rain streaks (0: off)")
     ap.add_argument("--average", type=float, default=0.0,
                     help="average the weights with this time constant, as a fraction of the run (0: off)")
+    ap.add_argument("--calib-noise-aug", type=float, default=0.0, metavar="P",
+                    help="calibration-noise augmentation: every step a fresh draw of the test-time "
+                         "protocol with ratio P on the projection tables (the paper's dagger rows: 0.05; "
+                         "0: off; ER views only)")
+    ap.add_argument("--calib-noise-mode", choices=["intrinsic", "extrinsic", "both"], default="both",
+                    help="which calibration errors --calib-noise-aug draws")
     ap.add_argument("--no-augment", action="store_true")
     ap.add_argument("--no-val", action="store_true", help="skip the per-epoch Python validation")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
@@ -482,50 +593,111 @@ def parse_args(argv=None):
     ap.add_argument("--final-only", action="store_true",
                     help="no training: export OUT/average.pt (else best.pt, else ckpt.pt) and run the Rust evaluation")
     args = ap.parse_args(argv)
-    if not args.minutes and not args.cpu_minutes and not args.epochs and not args.final_only:
-        ap.error("give --minutes, --cpu-minutes or --epochs")
+    if not args.minutes and not args.cpu_minutes and not args.epochs and not args.max_steps and not args.final_only:
+        ap.error("give --minutes, --cpu-minutes, --epochs or --max-steps")
     return args
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     from .config import load_config
+    from .distributed import Dist, sync_batchnorm
     torch.set_num_threads(args.threads)
+    dist = Dist.from_env(args.device)
+    try:
+        return run(args, dist, load_config)
+    finally:
+        dist.close()
+
+
+def run(args, dist, load_config) -> int:
+    """`main` in one process of the job `dist`: rank 0 prepares the run folder, the data caches
+    and the tables before the others read them, and alone logs, checkpoints and exports."""
+    from .distributed import sync_batchnorm
+    say = print if dist.main else (lambda *a, **k: None)
     seed_everything(args.seed)
     cfg = load_config(args.config)
     args.classes = cfg.classes
+    args.amp_dtype = amp_dtype(args.amp, dist.device)
+    args.channels_last = dist.device.type == "cuda" and not args.no_channels_last
     out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(cfg.text)
+    if dist.main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(cfg.text)
 
     if args.fog is None:
         args.fog = 0.0 if D.is_quadocc(args.data / "train") else 0.3
-    train_ds = D.open_split(args.data / "train", cfg, args.oneocc, augment=not args.no_augment, jitter=args.jitter,
-                            seed=args.seed, low_light=args.low_light, fog=args.fog, night=args.night)
-    val_ds = (D.open_split(args.data / "val", cfg, args.oneocc)
+
+    def splits():
+        tr = D.open_split(args.data / "train", cfg, args.oneocc, augment=not args.no_augment, jitter=args.jitter,
+                          seed=args.seed, low_light=args.low_light, fog=args.fog, night=args.night)
+        va = (D.open_split(args.data / "val", cfg, args.oneocc)
               if not args.no_val and (args.data / "val").is_dir() else None)
+        return tr, va, make_tables(args, cfg, out)[0]
+
+    # rank 0 builds the caches and the tables file first, the others then read them
+    if dist.main:
+        train_ds, val_ds, tables = splits()
+    dist.barrier()
+    if not dist.main:
+        train_ds, val_ds, tables = splits()
     counts = D.class_counts(train_ds.labels, cfg.n_classes)
     w = D.class_weights(counts)
-    (out / "class_weights.json").write_text(json.dumps({"counts": counts.tolist(), "weights": w.tolist()}) + "\n")
-    print(f"train {len(train_ds)} frames, val {len(val_ds) if val_ds else 0}; class weights "
-          + " ".join(f"{v:.3f}" for v in w), flush=True)
+    if dist.main:
+        (out / "class_weights.json").write_text(json.dumps({"counts": counts.tolist(), "weights": w.tolist()}) + "\n")
+    say(f"train {len(train_ds)} frames, val {len(val_ds) if val_ds else 0}; class weights "
+        + " ".join(f"{v:.3f}" for v in w), flush=True)
 
-    tables, _ = make_tables(args, cfg, out)
     task = OneOccTask(cfg, tables, torch.from_numpy(w))
     task.cfg_text = cfg.text
+    if args.init:
+        say(init_from(task.model, args.init), flush=True)
     n_par = sum(p.numel() for p in task.model.parameters())
-    print(f"model {cfg.name}: {n_par / 1e6:.3f} M parameters; batch {args.batch}, lr {args.lr}, "
-          f"{args.threads} threads", flush=True)
+    say(f"model {cfg.name}: {n_par / 1e6:.3f} M parameters; batch {args.batch}"
+        f"{f' ({args.batch // dist.world} per process, {dist.world} processes)' if dist.active else ''}, "
+        f"lr {args.lr}, {args.threads} threads, device {dist.device}"
+        f"{f', autocast {args.amp_dtype}' if args.amp_dtype else ''}", flush=True)
     if args.final_only:
-        best = exported_checkpoint(out)
-        return final(args, task, cfg, out, best)
-    state = train(task, train_ds, val_ds, args, out, cfg.n_classes)
-    print(f"trained {state['step']} steps, {state['epoch']} epochs (+{state['pos']} batches) in "
-          f"{fmt_time(state['elapsed'])}; best val mIoU {state['best_miou']:.2f}", flush=True)
-    if args.skip_final:
+        if not dist.main:
+            return 0
+        return final(args, task, cfg, out, exported_checkpoint(out))
+    task.model.to(dist.device)
+    if args.channels_last:
+        task.model.encoders.to(memory_format=torch.channels_last)
+    if args.sync_bn and dist.active:
+        n = sync_batchnorm(task.model, dist)
+        say(f"--sync-bn: {n} BatchNorm layers normalise over the global batch", flush=True)
+    state = train(task, train_ds, val_ds, args, out, cfg.n_classes, dist=dist)
+    say(f"trained {state['step']} steps, {state['epoch']} epochs (+{state['pos']} batches) in "
+        f"{fmt_time(state['elapsed'])}; best val mIoU {state['best_miou']:.2f}", flush=True)
+    if args.skip_final or not dist.main:
         return 0
-    best = exported_checkpoint(out)
-    return final(args, task, cfg, out, best)
+    task.model.cpu()
+    return final(args, task, cfg, out, exported_checkpoint(out))
+
+
+def init_from(model: torch.nn.Module, path: Path) -> str:
+    """Loads the tensors of an exported or shipped model (`weights.safetensors`, or a training
+    checkpoint) whose names and shapes match `model`'s; the rest (a head for other classes, say)
+    keeps its fresh initialisation. Returns the one-line summary; refuses a file that matches
+    nothing."""
+    from .export import read_state
+    try:
+        sd = read_state(path)
+    except (OSError, ValueError, RuntimeError, KeyError) as e:
+        raise SystemExit(f"error: --init {path}: {e}")
+    own = model.state_dict()
+    take = {k: v for k, v in sd.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    left = [k for k in own if k not in take and not k.endswith("num_batches_tracked")]
+    if not take:
+        raise SystemExit(f"error: --init {path}: no tensor matches this config's model "
+                         f"(the file has {len(sd)}, e.g. {sorted(sd)[:3]})")
+    with torch.no_grad():
+        for k, v in take.items():
+            own[k].copy_(v)
+    head = f"; left at their initialisation: {', '.join(left[:6])}{' ...' if len(left) > 6 else ''}" if left else ""
+    n = sum(not k.endswith("num_batches_tracked") for k in own)
+    return f"--init {path}: {len(take)} of {n} tensors{head}"
 
 
 def exported_checkpoint(out: Path) -> Path:

@@ -450,14 +450,28 @@ def test_resume_continues_from_the_saved_step():
 
 
 def test_augmentations_agree_with_rendered_data():
-    """On a rendered sequence (if the recipe's dataset is there): GT voxels project onto pixels
-    of their own class as often after mirror / yaw of both image and volume as before, and much
-    less often when only the image is transformed."""
-    seq = Path(__file__).resolve().parents[2] / "data" / "h3o-syn" / "train" / "seq_0000"
-    if not ((seq / "depth").is_dir() and (seq / "semantic").is_dir()):
-        print("  (skipped: no data/h3o-syn/train/seq_0000/{depth,semantic})")
-        return
+    """On a rendered sequence (the recipe's first training sequence when it is there, else one of
+    12 frames rendered now with `target/release/oneocc sim` + `gt h3o`): GT voxels project onto
+    pixels of their own class as often after mirror / yaw of both image and volume as before, and
+    much less often when only the image is transformed."""
+    import subprocess
     from PIL import Image
+    root = Path(__file__).resolve().parents[2]
+    seq = root / "data" / "h3o-syn" / "train" / "seq_0000"
+    with tempfile.TemporaryDirectory() as tmp:
+        if not ((seq / "depth").is_dir() and (seq / "semantic").is_dir()):
+            binary = root / "target" / "release" / "oneocc"
+            assert binary.is_file(), f"{binary}: build it first (`cargo build --release -p oneocc`)"
+            data = Path(tmp) / "train"
+            for cmd in (["sim", "--out", str(data), "--preset", "h3o", "--sequences", "1", "--frames", "12",
+                         "--seed", "1001", "--size", "1024x512", "--time", "day", "--weather", "clear"],
+                        ["gt", "h3o", "--data", str(data), "--res", "64"]):
+                subprocess.run([str(binary), *cmd], check=True, capture_output=True)
+            seq = data / "seq_0000"
+        check_augmentations_on(seq, Image)
+
+
+def check_augmentations_on(seq: Path, Image) -> None:
 
     def agree(sem, depth, lab):
         H, W = sem.shape
@@ -530,6 +544,103 @@ def test_weight_average_is_the_exponential_average_of_progress_and_resumes():
         assert T.exported_checkpoint(tmp) == tmp / "ckpt.pt"
 
 
+def test_calibration_noise_is_the_protocol_by_hand():
+    """`calib_noise.perturb` on hand-computed points (W x H = 8 x 4, centre (4, 2), p = 0.5,
+    r = 0.5: scale factor 1.25 about the centre; offsets p (a W, b H))."""
+    from oneocc_ref.calib_noise import perturb
+    uv = torch.tensor([[7.0, 3.0], [1.0, 3.9], [6.0, 1.0], [2.0, 2.0]], dtype=torch.float64)
+    mask = torch.tensor([1.0, 1.0, 1.0, 0.0])
+    ab = torch.tensor([[0.0, 0.0], [0.0, 0.5], [0.5, 0.0], [0.9, 0.9]], dtype=torch.float64)
+    q, m = perturb(uv, mask, (8, 4), True, 0.5, 0.5, ab)
+    # (7, 3) -> (7.75, 3.25): inside. (1, 3.9) -> (0.25, 4.375) + (0, 1) = (0.25, 5.375): leaves
+    # the bottom, masked, v clipped to 4. (6, 1) -> (6.5, 0.75) + (2, 0) = (8.5, 0.75): wraps to
+    # u = 0.5 on a full turn. The masked point stays where it was.
+    assert torch.allclose(q, torch.tensor([[7.75, 3.25], [0.25, 4.0], [0.5, 0.75], [2.0, 2.0]],
+                                          dtype=torch.float64)), q
+    assert m.tolist() == [1.0, 0.0, 1.0, 0.0]
+    q, m = perturb(uv, mask, (8, 4), False, 0.5, 0.5, ab)  # no wrap: u = 8.5 leaves, clipped to 8
+    assert q[2].tolist() == [8.0, 0.75] and m.tolist() == [1.0, 0.0, 0.0, 0.0]
+    q, m = perturb(uv, mask, (8, 4), True, 0.0, 0.7, ab)  # p = 0: nothing moves
+    assert torch.equal(q, uv) and torch.equal(m, mask)
+
+
+def test_calibration_noise_augment_draws_per_step_and_restores_exactly():
+    """`CalibNoiseAugment` on the tiny model's tables: a draw moves visible voxels by about the
+    ratio (extrinsic: mean |offset| = p W / 2 in u), is the same for the same (seed, step) and
+    differs between steps; restore gives the clean buffers bit for bit; raw views are refused."""
+    from oneocc_ref.calib_noise import CalibNoiseAugment
+    from oneocc_ref.config import load_config
+    from oneocc_ref.model import OneOcc, _buf
+    from oneocc_ref.tables import Tables
+    root = Path(__file__).resolve().parents[2]
+    cfg = load_config(root / "configs" / "tiny.json")
+    model = OneOcc(cfg, Tables.synthetic(cfg, seed=0))
+    clean = {k: v.clone() for k, v in model.named_buffers()}
+    aug = CalibNoiseAugment(model, 0.05, "extrinsic")
+    key, mkey = _buf("er.cart.0.0.positions"), _buf("er.cart.0.mask")
+    aug.draw(7, 3)
+    a = getattr(model, key).clone()
+    vis = clean[mkey] > 0
+    s0 = cfg.scales[0]
+    du = ((a - clean[key])[vis, 0] * s0).abs()
+    W, H = cfg.view_size("er")
+    du = torch.minimum(du, W - du)  # wrapped across the seam
+    assert abs(float(du.mean()) - 0.05 * W / 2) < 0.05 * 0.05 * W, float(du.mean())
+    aug.draw(7, 3)
+    assert torch.equal(getattr(model, key), a)
+    aug.draw(7, 4)
+    assert not torch.equal(getattr(model, key), a)
+    aug.restore()
+    for k, v in model.named_buffers():
+        assert torch.equal(v, clean[k]), k
+    dual = load_config(root / "configs" / "tiny-quadocc.json")
+    try:
+        CalibNoiseAugment(OneOcc(dual, Tables.synthetic(dual, seed=0)), 0.05)
+    except ValueError as e:
+        assert "raw view" in str(e)
+    else:
+        raise AssertionError("a raw view was accepted")
+
+
+def test_init_loads_the_matching_tensors_of_a_shipped_model():
+    """`--init`: the shipped tiny model's weights load whole into the tiny config's model (equal
+    tensors); into tiny-quadocc (another class set, a second encoder) only the tensors whose names
+    and shapes match, the head and the raw encoder left as they were; an unrelated file is
+    refused."""
+    from oneocc_ref.config import load_config
+    from oneocc_ref.export import read_state
+    from oneocc_ref.model import OneOcc
+    root = Path(__file__).resolve().parents[2]
+    shipped = root / "models" / "tiny" / "weights.safetensors"
+    sd = read_state(shipped)
+    model = OneOcc(load_config(root / "configs" / "tiny.json"))
+    msg = T.init_from(model, shipped)
+    n = sum(not k.endswith("num_batches_tracked") for k in model.state_dict())
+    assert msg.startswith(f"--init {shipped}: {n} of {n} tensors") and "left" not in msg, msg
+    for k, v in model.state_dict().items():
+        if k in sd:
+            assert torch.equal(v, sd[k]), k
+    dual = OneOcc(load_config(root / "configs" / "tiny-quadocc.json"))
+    before = {k: v.clone() for k, v in dual.state_dict().items()}
+    msg = T.init_from(dual, shipped)
+    assert "left at their initialisation" in msg, msg
+    loaded = [k for k in before if k in sd and sd[k].shape == before[k].shape]
+    assert loaded and all(torch.equal(dual.state_dict()[k], sd[k]) for k in loaded)
+    head = [k for k in before if k.startswith(("decoder3d.head.", "decoder3d.aux."))]
+    assert head and all(torch.equal(dual.state_dict()[k], before[k]) for k in head)
+    assert all(torch.equal(dual.state_dict()[k], before[k]) for k in before if k.startswith("encoders.raw."))
+    with tempfile.TemporaryDirectory() as tmp:
+        from safetensors.torch import save_file
+        other = Path(tmp) / "other.safetensors"
+        save_file({"something.else": torch.zeros(3)}, str(other))
+        try:
+            T.init_from(model, other)
+        except SystemExit as e:
+            assert "no tensor matches" in str(e), e
+        else:
+            raise AssertionError("an unrelated file was accepted")
+
+
 if __name__ == "__main__":
     for name, fn in list(globals().items()):
         if name.startswith("test_") and callable(fn):
@@ -551,3 +662,35 @@ def test_recipe_commands_per_preset():
     assert gt == ["B", "gt", "quadocc", "--data", "/d/heldout"]
     assert list(R.PRESETS["quadocc"]) == ["train", "val", "night", "heldout"]
     assert R.PRESETS["quadocc"]["night"][0] == R.PRESETS["quadocc"]["heldout"][0]  # the same scenes
+
+
+def test_recipe_shards_together_are_the_unsharded_dataset():
+    """`recipe --shard 0/2` and `--shard 1/2` into one root write, file for file and byte for
+    byte, what one unsharded run writes (sim and ground truth; the preset shrunk to three
+    two-frame 64x32 sequences). Needs `target/release/oneocc` (built by `cargo xtask test`)."""
+    from oneocc_ref import recipe as R
+    binary = Path(__file__).resolve().parents[2] / "target" / "release" / "oneocc"
+    assert binary.is_file(), f"{binary}: build it first (`cargo build --release -p oneocc`)"
+    saved = R.PRESETS["h3o"], R.SIZES["h3o"]
+    R.PRESETS["h3o"] = {"train": (1001, ["day"], ["clear"], {"small": (3, 2), "full": (3, 2)})}
+    R.SIZES["h3o"] = "64x32"
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            base = ["--oneocc", str(binary), "--scale", "small"]
+            assert R.main([*base, "--out", str(tmp / "whole")]) == 0
+            for shard in ("1/2", "0/2"):
+                assert R.main([*base, "--out", str(tmp / "parts"), "--shard", shard]) == 0
+
+            def tree(root: Path) -> dict:
+                return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+                        if p.is_file() and p.parent != root}
+
+            whole, parts = tree(tmp / "whole"), tree(tmp / "parts")
+            assert any("occupancy_gt" in k for k in whole) and len(whole) > 20, sorted(whole)[:5]
+            assert whole.keys() == parts.keys() and whole == parts
+            rec = json.loads((tmp / "parts" / "splits.shard-1-of-2.json").read_text())
+            assert [s["sequence"] for s in rec["splits"]["train"]["sequences"]] == ["seq_0001"]
+            assert rec["splits"]["train"]["shard"] == [1, 2]
+    finally:
+        R.PRESETS["h3o"], R.SIZES["h3o"] = saved
