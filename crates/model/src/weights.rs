@@ -316,8 +316,9 @@ impl Weights {
 
     /// Parses a safetensors buffer (`origin` names it in errors) and checks it against
     /// `config`: the `config` metadata, when present, must be the same configuration (up to
-    /// its name); every expected tensor must be there with its shape and `f32`; BatchNorm's
-    /// `num_batches_tracked` is ignored. All misfits are reported in one error.
+    /// its name); every expected tensor must be there with its shape and `f32`, finite, and a
+    /// BatchNorm `running_var` non-negative; BatchNorm's `num_batches_tracked` is ignored. All
+    /// misfits are reported in one error.
     pub fn from_bytes(bytes: &[u8], origin: &str, config: &ModelConfig) -> Result<Self> {
         let fail = |m: String| Error::Weights(format!("{origin}: {m}"));
         let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
@@ -340,6 +341,7 @@ impl Weights {
         let expected = expected_tensors(config);
         let mut missing = Vec::new();
         let mut misfit = Vec::new();
+        let mut bad = Vec::new();
         let mut tensors = HashMap::new();
         for spec in &expected {
             let Ok(t) = st.tensor(&spec.name) else {
@@ -356,11 +358,24 @@ impl Weights {
             } else if t.dtype() != safetensors::Dtype::F32 {
                 misfit.push(format!("{} is {:?} instead of F32", spec.name, t.dtype()));
             } else {
-                let data = t
+                let data: Vec<f32> = t
                     .data()
                     .chunks_exact(4)
                     .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
                     .collect();
+                if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+                    bad.push(format!("{} holds {} at element {i}", spec.name, data[i]));
+                } else if let Some(i) = spec
+                    .name
+                    .ends_with(".running_var")
+                    .then(|| data.iter().position(|&v| v < 0.0))
+                    .flatten()
+                {
+                    bad.push(format!(
+                        "{} holds the negative variance {} at element {i}",
+                        spec.name, data[i]
+                    ));
+                }
                 tensors.insert(spec.name.clone(), data);
             }
         }
@@ -373,7 +388,7 @@ impl Weights {
             .map(String::from)
             .collect();
         unexpected.sort();
-        if missing.is_empty() && misfit.is_empty() && unexpected.is_empty() {
+        if missing.is_empty() && misfit.is_empty() && bad.is_empty() && unexpected.is_empty() {
             return Ok(Self {
                 config: config.clone(),
                 tensors,
@@ -384,6 +399,7 @@ impl Weights {
             ("missing", &missing),
             ("unexpected", &unexpected),
             ("mis-shaped", &misfit),
+            ("with bad values", &bad),
         ] {
             if !list.is_empty() {
                 parts.push(format!("{} {what} ({})", list.len(), list.join(", ")));

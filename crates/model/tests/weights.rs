@@ -319,3 +319,41 @@ fn batch_norm_folds_into_the_conv() {
         assert!((f64::from(shift[o]) - want).abs() <= 1e-6);
     }
 }
+
+/// Meaning, not only syntax: a NaN or infinite weight and a negative BatchNorm variance (which
+/// used to give an all-empty volume with exit 0) are refused, naming the tensor and the element.
+#[test]
+fn non_finite_weights_and_negative_variances_are_refused() {
+    let small = small_config(|_| {});
+    let bytes = Weights::random(&small, 1).to_safetensors().unwrap();
+    let var = expected_tensors(&small)
+        .into_iter()
+        .find(|s| s.name.ends_with(".running_var"))
+        .unwrap()
+        .name;
+    let head = "decoder3d.head.weight";
+    let edited = rewrite(&bytes, |list, _| {
+        for (name, _, _, data) in list.iter_mut() {
+            if *name == head {
+                data[8..12].copy_from_slice(&f32::NAN.to_le_bytes());
+            }
+            if *name == var {
+                data[4..8].copy_from_slice(&(-0.5f32).to_le_bytes());
+            }
+        }
+    });
+    let e = Weights::from_bytes(&edited, "bad.safetensors", &small)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("bad.safetensors: weights do not fit config `"),
+        "{e}"
+    );
+    for part in [
+        "2 with bad values (".to_string(),
+        format!("{head} holds NaN at element 2"),
+        format!("{var} holds the negative variance -0.5 at element 1"),
+    ] {
+        assert!(e.contains(&part), "{part} not in {e}");
+    }
+}

@@ -156,6 +156,14 @@ fn run_h3o(args: &H3oArgs) -> Result<()> {
 
 fn run_quadocc(args: &QuadoccArgs) -> Result<()> {
     check_tag(&args.tag)?;
+    for (flag, t) in [
+        ("--conf-threshold", args.conf_threshold),
+        ("--agreement-threshold", args.agreement_threshold),
+    ] {
+        if !(0.0..=1.0).contains(&t) {
+            bail!("{flag} {t} is not in [0, 1]");
+        }
+    }
     let cfg = QuadOccGtConfig {
         half_window: args.half_window,
         conf_threshold: args.conf_threshold,

@@ -50,6 +50,9 @@ pub fn run(command: OcamCommand) -> Result<()> {
             let model = load_calib(&calib)?;
             map_lines::<3>(|[x, y, z], out| {
                 let p = DVec3::new(x, y, z);
+                if !p.length_squared().is_finite() {
+                    bail!("the point's norm overflows (|p|^2 is not finite)");
+                }
                 let px = if exact {
                     model
                         .world2cam_exact(p)
@@ -64,6 +67,9 @@ pub fn run(command: OcamCommand) -> Result<()> {
             let model = load_calib(&calib)?;
             map_lines::<2>(|[row, col], out| {
                 let r = model.cam2world(row, col);
+                if !r.is_finite() {
+                    bail!("pixel ({row:?}, {col:?}) gives no finite ray");
+                }
                 Ok(writeln!(out, "{} {} {}", r.x, r.y, r.z)?)
             })
         }

@@ -1348,3 +1348,101 @@ fn an_absurd_dataset_grid_is_refused_naming_the_file() {
     );
     assert!(!dir.join("seq_0000/occupancy_gt").exists());
 }
+
+/// Meaning, not only syntax: a pixel with no finite ray (`1e154 1e154` used to print
+/// `NaN NaN NaN`) and a point whose norm overflows (it used to map to the centre) are errors
+/// naming the stdin line, and a NaN or out-of-range `gt quadocc` threshold is refused; exit 1.
+#[test]
+fn non_finite_geometry_on_stdin_is_an_error() {
+    let ray = oneocc(
+        &["ocam", "cam2world", "--calib", FISHEYE],
+        "240 320\n1e154 1e154\n",
+    );
+    assert_eq!(ray.status.code(), Some(1));
+    assert_eq!(
+        stderr(&ray).trim_end(),
+        "error: stdin line 2: pixel (1e154, 1e154) gives no finite ray"
+    );
+    for (flag, value, shown) in [
+        ("--conf-threshold", "nan", "NaN"),
+        ("--agreement-threshold", "1.5", "1.5"),
+    ] {
+        let r = oneocc(
+            &["gt", "quadocc", "--data", "/nonexistent", flag, value],
+            "",
+        );
+        assert_eq!(r.status.code(), Some(1));
+        assert_eq!(
+            stderr(&r).trim_end(),
+            format!("error: {flag} {shown} is not in [0, 1]")
+        );
+    }
+    let far = oneocc(
+        &["ocam", "world2cam", "--calib", FISHEYE],
+        "1e200 1e200 1e200\n",
+    );
+    assert_eq!(far.status.code(), Some(1));
+    assert_eq!(
+        stderr(&far).trim_end(),
+        "error: stdin line 1: the point's norm overflows (|p|^2 is not finite)"
+    );
+}
+
+/// Degenerate rigs are refused naming the file: a zero rotation in `T_cam_lidar` (accepted
+/// before, every point then projected to one pixel) and `tick_rate_hz: 0` in
+/// `sequence_meta.json`; no labels are written.
+#[test]
+fn degenerate_poses_and_tick_rates_are_refused() {
+    for (file, edit, want) in [
+        (
+            "lidar_to_camera.json",
+            "rotation",
+            "T_cam_lidar is not a rigid transform (its rotation is not orthonormal with det +1)",
+        ),
+        (
+            "sequence_meta.json",
+            "tick",
+            "tick_rate_hz 0 must be positive",
+        ),
+    ] {
+        let dir = temp_dir("degenerate");
+        let d = dir.to_str().unwrap();
+        let sim = oneocc(
+            &[
+                "sim",
+                "--out",
+                d,
+                "--preset",
+                "quadocc",
+                "--frames",
+                "2",
+                "--raw",
+                "256",
+                "--lidar-points",
+                "2000",
+            ],
+            "",
+        );
+        assert!(sim.status.success(), "{}", stderr(&sim));
+        let path = dir.join("sequences/00").join(file);
+        let mut v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        if edit == "rotation" {
+            for r in 0..3 {
+                for c in 0..3 {
+                    v["T_cam_lidar"][r][c] = 0.0.into();
+                }
+            }
+        } else {
+            v["tick_rate_hz"] = 0.into();
+        }
+        std::fs::write(&path, v.to_string()).unwrap();
+        let r = oneocc(&["gt", "quadocc", "--data", d], "");
+        assert_eq!(r.status.code(), Some(1), "{}", stderr(&r));
+        assert_eq!(
+            stderr(&r).trim_end(),
+            format!("error: {}: {want}", path.display())
+        );
+        assert!(!dir.join("sequences/00/labels").exists());
+    }
+}

@@ -231,6 +231,25 @@ pub fn affine_of(m: DMat4) -> DAffine3 {
     DAffine3::from_mat3_translation(DMat3::from_mat4(m), m.w_axis.truncate())
 }
 
+/// `m` (from [`parse_mat4`]) as a rigid transform, refusing (naming `path` and `what`) one
+/// whose 3x3 block is not a rotation within 1e-3 (`|R^T R - I|` entries, `det R` near +1): a
+/// zero, scaled or mirrored "rotation" is a broken file, not a pose.
+pub fn rigid_of(m: DMat4, path: &Path, what: &str) -> Result<DAffine3, DatasetError> {
+    let a = affine_of(m);
+    let r = a.matrix3;
+    let off = (r.transpose() * r - DMat3::IDENTITY).to_cols_array();
+    let orthonormal = off.iter().all(|v| v.abs() <= 1e-3) && (r.determinant() - 1.0).abs() <= 1e-3;
+    if !orthonormal {
+        return Err(err(
+            path,
+            format!(
+                "{what} is not a rigid transform (its rotation is not orthonormal with det +1)"
+            ),
+        ));
+    }
+    Ok(a)
+}
+
 /// An affine transform as a 4x4 matrix.
 pub fn mat4_of(a: DAffine3) -> DMat4 {
     DMat4::from_cols(
@@ -452,6 +471,12 @@ impl SequenceMeta {
         ];
         let grid = parse_grid(&v["grid"], &path)?;
         let tick_rate = number(&v["tick_rate_hz"], &path, "tick_rate_hz")?;
+        if tick_rate <= 0.0 {
+            return Err(err(
+                &path,
+                format!("tick_rate_hz {tick_rate} must be positive"),
+            ));
+        }
         Ok(Self {
             preset,
             frames,

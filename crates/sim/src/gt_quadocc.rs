@@ -174,17 +174,15 @@ pub fn load_rig(dir: &Path, meta: &SequenceMeta) -> Result<Rig, DatasetError> {
     let bytes = dataset::read_text_file(&ext_path)?;
     let v: serde_json::Value = serde_json::from_slice(&bytes)
         .map_err(|e| err(&ext_path, format!("not valid JSON: {e}")))?;
-    let t_cam_lidar = dataset::affine_of(dataset::parse_mat4(
-        &v["T_cam_lidar"],
-        &ext_path,
-        "T_cam_lidar",
-    )?);
-    let r_grid_cam = dataset::affine_of(dataset::parse_mat4(
-        &v["T_grid_cam"],
-        &ext_path,
-        "T_grid_cam",
-    )?)
-    .matrix3;
+    let rigid = |what: &str| {
+        dataset::rigid_of(
+            dataset::parse_mat4(&v[what], &ext_path, what)?,
+            &ext_path,
+            what,
+        )
+    };
+    let t_cam_lidar = rigid("T_cam_lidar")?;
+    let r_grid_cam = rigid("T_grid_cam")?.matrix3;
     let [w, h] = meta.image_size;
     let er = Equirect::panorama(w, h, meta.elevation)
         .map_err(|e| err(&meta_path, format!("bad unwrap geometry: {e}")))?;
