@@ -302,7 +302,9 @@ impl OcamModel {
             // Name the line that holds the offending numbers.
             let section = match e {
                 ModelError::EmptyInverse => Section::Inverse,
-                ModelError::SingularAffine(_) => Section::Affine,
+                ModelError::SingularAffine(_) | ModelError::IllConditionedAffine(_) => {
+                    Section::Affine
+                }
                 ModelError::ZeroSize => Section::Size,
                 _ => Section::Direct,
             };

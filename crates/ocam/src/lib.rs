@@ -42,7 +42,7 @@ pub use calib::{CalibError, CalibErrorKind, MAX_POLY_LEN, Precision, Section as 
 #[cfg(feature = "std")]
 pub use calib::{LoadError, LoadErrorSource, MAX_CALIB_BYTES};
 pub use equirect::{Equirect, EquirectError};
-pub use model::{InvpolFit, ModelError, OcamModel};
+pub use model::{InvpolFit, MAX_AFFINE_CONDITION, ModelError, OcamModel};
 pub use mount::{mount_forward, mount_up, ypr_rotation};
 pub use pal::{PalError, SyntheticPal, SyntheticPalParams};
 pub use poly::{PolyFitError, polyfit, polyval};

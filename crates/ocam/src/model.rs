@@ -28,6 +28,9 @@ pub enum ModelError {
     NonNegativeA0(f64),
     /// The affine matrix `[[c, d], [e, 1]]` is singular (`c - d*e = 0`).
     SingularAffine(f64),
+    /// The affine matrix is ill-conditioned: its condition number (given) exceeds
+    /// [`MAX_AFFINE_CONDITION`]; a real lens's is within a few percent of 1.
+    IllConditionedAffine(f64),
     /// Width or height is zero.
     ZeroSize,
     /// The direct polynomial is not monotonic anywhere near the centre.
@@ -46,6 +49,10 @@ impl fmt::Display for ModelError {
             Self::SingularAffine(det) => {
                 write!(f, "singular affine: c - d*e = {det}")
             }
+            Self::IllConditionedAffine(k) => write!(
+                f,
+                "ill-conditioned affine: condition number {k:.3e} above {MAX_AFFINE_CONDITION:e}"
+            ),
             Self::ZeroSize => write!(f, "image width and height must be positive"),
             Self::NoValidRange => write!(f, "the direct polynomial has no monotonic range"),
         }
@@ -53,6 +60,20 @@ impl fmt::Display for ModelError {
 }
 
 impl core::error::Error for ModelError {}
+
+/// The largest condition number `sigma_max / sigma_min` the affine `[[c, d], [e, 1]]` may have.
+pub const MAX_AFFINE_CONDITION: f64 = 1e3;
+
+/// The condition number of `[[c, d], [e, 1]]`: with `t = c^2 + d^2 + e^2 + 1` and
+/// `q = det^2`, `sigma^2 = (t +- sqrt(t^2 - 4 q)) / 2`, so `kappa = sigma_max / sigma_min`
+/// (computed as `(t + s)^2 / (4 q)` under the root, `s = sqrt(t^2 - 4 q)`, which is exact where
+/// `t - s` cancels).
+fn affine_condition(c: f64, d: f64, e: f64) -> f64 {
+    let t = c * c + d * d + e * e + 1.0;
+    let det = c - d * e;
+    let s = (t * t - 4.0 * det * det).max(0.0).sqrt();
+    (t + s) / (2.0 * det.abs())
+}
 
 /// The OCam/Taylor camera model (Scaramuzza 2006), as exported by OCamCalib.
 ///
@@ -117,6 +138,10 @@ impl OcamModel {
         let det = c - d * e;
         if det == 0.0 || !(1.0 / det).is_finite() {
             return Err(ModelError::SingularAffine(det));
+        }
+        let kappa = affine_condition(c, d, e);
+        if kappa > MAX_AFFINE_CONDITION {
+            return Err(ModelError::IllConditionedAffine(kappa));
         }
         let [height, width] = size;
         if height == 0 || width == 0 {

@@ -128,6 +128,22 @@ fn malformed_values_name_their_line_and_problem() {
         "{e}"
     );
     assert!(e.to_string().contains("c - d*e"), "{e}");
+    // Not singular but ill-conditioned (1 / det is finite): sigma = 1 and 1e-300.
+    let e = case(15, "1e-300 0 0");
+    assert_eq!(e.line, 15);
+    assert!(
+        matches!(e.kind, CalibErrorKind::Invalid(ocam::ModelError::IllConditionedAffine(k))
+            if (k / 1e300 - 1.0).abs() < 1e-12),
+        "{e}"
+    );
+    assert!(
+        e.to_string()
+            .ends_with("ill-conditioned affine: condition number 1.000e300 above 1e3"),
+        "{e}"
+    );
+    // A real lens's affine is near the identity (condition number of [[1.02, 0.01],
+    // [-0.02, 1]]: 1.0224 by NumPy) and loads.
+    assert!(OcamModel::parse(&with_line(text, 15, "1.02 0.01 -0.02")).is_ok());
     let e = case(19, "0 640");
     assert_eq!(e.line, 19);
     assert!(
