@@ -23,7 +23,6 @@ Definitions (astra-vision/MonoScene `monoscene/loss/ssc_loss.py`):
 
 from __future__ import annotations
 
-import math
 
 import torch
 import torch.nn.functional as F

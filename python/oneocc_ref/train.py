@@ -600,19 +600,19 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from .config import load_config
-    from .distributed import Dist, sync_batchnorm
+    from .distributed import Dist
     torch.set_num_threads(args.threads)
     dist = Dist.from_env(args.device)
     try:
-        return run(args, dist, load_config)
+        return run(args, dist)
     finally:
         dist.close()
 
 
-def run(args, dist, load_config) -> int:
+def run(args, dist) -> int:
     """`main` in one process of the job `dist`: rank 0 prepares the run folder, the data caches
     and the tables before the others read them, and alone logs, checkpoints and exports."""
+    from .config import load_config
     from .distributed import sync_batchnorm
     say = print if dist.main else (lambda *a, **k: None)
     seed_everything(args.seed)
