@@ -71,7 +71,7 @@ pub const MAX_AFFINE_CONDITION: f64 = 1e3;
 fn affine_condition(c: f64, d: f64, e: f64) -> f64 {
     let t = c * c + d * d + e * e + 1.0;
     let det = c - d * e;
-    let s = (t * t - 4.0 * det * det).max(0.0).sqrt();
+    let s = sqrt((t * t - 4.0 * det * det).max(0.0));
     (t + s) / (2.0 * det.abs())
 }
 
