@@ -63,13 +63,19 @@ def _local(x: torch.Tensor) -> torch.Tensor:
     return x
 
 
+def _wide(x: torch.Tensor) -> torch.Tensor:
+    """`x` in f32 when autocast made it f16 / bf16 (the losses are computed in f32 or wider)."""
+    return x.float() if x.dtype in (torch.float16, torch.bfloat16) else x
+
+
 def ce_loss(logits: torch.Tensor, target: torch.Tensor, class_weights: torch.Tensor,
             allsum=_local) -> torch.Tensor:
     """`cross_entropy(weight=w, ignore_index=255)`: `sum w_t nll / sum w_t` over the
     non-ignored voxels of the (global) batch."""
     t = target.to(torch.int64)
-    w = class_weights.to(device=logits.device, dtype=torch.float32)
-    nll = F.cross_entropy(logits.float(), t, weight=w, ignore_index=IGNORE, reduction="none")
+    x = _wide(logits)
+    w = class_weights.to(x)
+    nll = F.cross_entropy(x, t, weight=w, ignore_index=IGNORE, reduction="none")
     keep = t != IGNORE
     den = allsum(w[torch.where(keep, t, torch.zeros_like(t))].mul(keep).sum().reshape(1))[0]
     num = allsum(nll.sum().reshape(1))[0]
@@ -80,7 +86,7 @@ def ce_loss(logits: torch.Tensor, target: torch.Tensor, class_weights: torch.Ten
 
 def _flat(logits: torch.Tensor, target: torch.Tensor):
     B, n = logits.shape[:2]
-    prob = torch.softmax(logits, dim=1).reshape(B, n, -1)
+    prob = torch.softmax(_wide(logits), dim=1).reshape(B, n, -1)
     t = target.to(torch.int64).reshape(B, -1)
     valid = (t != IGNORE).to(prob.dtype)
     return prob, t, valid
@@ -182,7 +188,7 @@ def frustum_proportion_loss(logits: torch.Tensor, target: torch.Tensor, ids: tor
                             n_frustums: int, allsum=_local) -> torch.Tensor:
     """MonoScene's frustum proportion loss with precomputed frustum ids `[N]` (level 0)."""
     B, n = logits.shape[:2]
-    prob = torch.softmax(logits, dim=1).reshape(B, n, -1)  # [B, n, N]
+    prob = torch.softmax(_wide(logits), dim=1).reshape(B, n, -1)  # [B, n, N]
     t = target.to(torch.int64).reshape(B, -1)
     valid = (t != IGNORE) & (ids.view(1, -1) >= 0)
     fid = torch.where(valid, ids.view(1, -1).expand_as(t), torch.full_like(t, n_frustums))  # dump bin
