@@ -172,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         entry = {"seed": seed, "time": times, "weather": weathers, "looks_forced": looks,
                  "sequences_requested": sizes[args.scale][0], "frames_per_sequence": sizes[args.scale][1],
                  "commands": [" ".join(c) for c in cmds], "seconds": {}}
+        own = shard_sequences(sizes[args.scale][0], args.shard) if args.shard else None
         if args.shard:
             entry["shard"] = list(args.shard)
         for cmd in cmds:
@@ -180,9 +181,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             if cmd[1] == "sim":
                 # a stale split would mix old and new sequences (a shard clears only its own)
-                stale = ([sequence_dir(args.out, name, k, args.preset)
-                          for k in shard_sequences(sizes[args.scale][0], args.shard)]
-                         if args.shard else [args.out / name])
+                stale = ([sequence_dir(args.out, name, k, args.preset) for k in own] if own is not None
+                         else [args.out / name])
                 for d in stale:
                     if d.exists():
                         shutil.rmtree(d)
@@ -194,8 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.drop_depth and name != "train" and args.preset == "h3o":
             for d in (args.out / name).glob("seq_*/depth"):
                 shutil.rmtree(d)
-        entry.update(describe_split(args.out / name, shard_sequences(sizes[args.scale][0], args.shard)
-                                    if args.shard else None, args.preset))
+        entry.update(describe_split(args.out / name, own, args.preset))
         record["splits"][name] = entry
         print(f"{name}: {entry['frames']} frames in {len(entry['sequences'])} sequences, "
               f"sim {entry['seconds'].get('sim')} s, gt {entry['seconds'].get('gt')} s, "

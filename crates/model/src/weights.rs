@@ -251,8 +251,8 @@ fn shape_str(s: &[usize]) -> String {
     format!("[{}]", parts.join(", "))
 }
 
-/// The longest safetensors JSON header [`Weights::load`] reads (the paper-size models' are
-/// about 60 KB).
+/// The longest safetensors JSON header [`Weights::load`] reads (the shipped models' are 35 KB
+/// and 54 KB).
 pub const MAX_WEIGHTS_HEADER_BYTES: u64 = 16 << 20;
 
 impl Weights {
@@ -286,6 +286,8 @@ impl Weights {
             .take(header)
             .read_to_end(&mut bytes)
             .map_err(io)?;
+        // the data extent from the header alone (`SafeTensors::read_metadata` wants the whole
+        // file, the very read this avoids); `from_bytes` validates the offsets afterwards
         let json: serde_json::Value = serde_json::from_slice(&bytes[8..])
             .map_err(|e| fail(format!("not a safetensors file: header: {e}")))?;
         let data = json

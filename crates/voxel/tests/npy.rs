@@ -180,8 +180,8 @@ proptest! {
 }
 
 /// `npy::load` reads the header first and then only the data it declares (+1 byte): a 64x64x8
-/// volume followed by endless bytes in a pipe is refused after reading about 32 KiB (the
-/// writer's count, with the pipe's 64 KiB buffer), and the correct file still loads; a header
+/// volume followed by up to 1 GiB in a pipe is refused once the writer has put at most the file
+/// plus 256 KiB into it (its count; the pipe buffers 64 KiB), and the correct file still loads; a header
 /// claiming more than `MAX_HEADER_BYTES` is refused before it is read.
 #[cfg(unix)]
 #[test]
