@@ -253,7 +253,7 @@ impl Tables {
     pub fn write(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
         let bytes = self.to_safetensors()?;
-        ocam::write_atomic(path, &bytes)
+        staging::write_atomic(path, &bytes)
             .map_err(|e| Error::Tables(format!("{}: cannot write: {e}", path.display())))
     }
 }

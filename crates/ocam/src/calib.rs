@@ -451,7 +451,7 @@ impl OcamModel {
         precision: Precision,
     ) -> Result<(), LoadError> {
         let path = path.as_ref();
-        crate::host::write_atomic(path, self.to_calib_string(precision).as_bytes()).map_err(|e| {
+        staging::write_atomic(path, self.to_calib_string(precision).as_bytes()).map_err(|e| {
             LoadError {
                 path: path.to_path_buf(),
                 source: LoadErrorSource::Io(e),

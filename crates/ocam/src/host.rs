@@ -1,7 +1,4 @@
-//! Host services behind `std`: splitting work over the cores and atomic file writes.
-
-use std::io::Write as _;
-use std::path::Path;
+//! Host services behind `std`: splitting work over the cores.
 
 /// Worker threads to use: the machine's available parallelism.
 pub(crate) fn threads() -> usize {
@@ -46,30 +43,4 @@ pub(crate) fn par_rows<B: Send>(
             s.spawn(move || f(i * band, chunk));
         }
     });
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so that
-/// `path` is either the old file or the complete new one.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let name = path.file_name().ok_or_else(|| {
-        std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name")
-    })?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(std::format!(".{}.tmp", std::process::id()));
-    let tmp = dir.join(tmp_name);
-    let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }

@@ -49,8 +49,6 @@ pub use poly::{PolyFitError, polyfit, polyval};
 pub use unwarp::{RemapError, UnwarpMap};
 
 pub use glam;
-#[cfg(feature = "std")]
-pub use host::write_atomic;
 
 /// OCam `[row, col]` (integer = pixel centre) to SPEC continuous `(u, v)`: `u = col + 0.5`,
 /// `v = row + 0.5`.

@@ -128,7 +128,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "backends": rows.iter().map(|(n, t, w)| serde_json::json!({"backend": n, "median": times_json(t), "memory": crate::memory::json(w)})).collect::<Vec<_>>(),
             "peers": peers,
         });
-        ocam::write_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())
+        staging::write_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
     Ok(())

@@ -306,7 +306,7 @@ pub fn report(
         "vulkan_agreement": vulkan.map(|v| v.2),
     });
     let path = out.join("metrics.json");
-    ocam::write_atomic(
+    staging::write_atomic(
         &path,
         (serde_json::to_string_pretty(&doc)? + "\n").as_bytes(),
     )
@@ -327,6 +327,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 
 /// The signature of `sim`'s sequence writers (`write_h3o_sequence`, `write_quadocc_sequence`).
 pub type SequenceWriter = fn(
+    &sim::dataset::Staged,
     &Path,
     &World,
     usize,
@@ -350,7 +351,9 @@ pub fn simulate(
     let world = World::generate(sequence_seed(args.seed, 0), &scene);
     let t0 = Instant::now();
     let mut progress = Progress::new("sim", args.frames);
-    write(seq_dir, &world, 0, &opts, &mut || progress.tick())?;
+    let staged = sim::dataset::Staged::new();
+    write(&staged, seq_dir, &world, 0, &opts, &mut || progress.tick())?;
+    crate::io::commit(staged)?;
     eprintln!(
         "demo: scene {} (seed {}), {} / {}, {} actors, {} frames of {} in {:.1} s",
         world.scene_id,

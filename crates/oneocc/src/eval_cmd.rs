@@ -193,7 +193,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             doc["aet"] = json!(metrics::aet(miou, fps));
         }
         let text = serde_json::to_string_pretty(&doc)? + "\n";
-        ocam::write_atomic(path, text.as_bytes())
+        staging::write_atomic(path, text.as_bytes())
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
     Ok(())

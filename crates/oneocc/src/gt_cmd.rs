@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use sim::dataset::{SequenceMeta, sequence_dirs_of};
+use sim::dataset::{SequenceMeta, Staged, sequence_dirs_of};
 use sim::gt_h3o::{H3oGtConfig, Resolution};
 use sim::gt_quadocc::QuadOccGtConfig;
 use sim::pcd::PcdEncoding;
@@ -141,9 +141,12 @@ fn run_h3o(args: &H3oArgs) -> Result<()> {
     let tick = || progress.lock().unwrap_or_else(|p| p.into_inner()).tick();
     let start = Instant::now();
     let mut frames = 0;
+    let staged = Staged::new();
     for dir in &dirs {
-        frames += sim::gt_h3o::run_sequence(dir, &cfg, &tick)?;
+        frames += sim::gt_h3o::run_sequence(dir, &cfg, &tick, &staged)?;
     }
+    // Until here a failed run has written nothing.
+    crate::io::commit(staged)?;
     let secs = start.elapsed().as_secs_f64();
     println!(
         "gt h3o: {} sequence(s), {frames} frames, window T = {}, in {secs:.1} s ({:.3} s per frame)",
@@ -181,9 +184,12 @@ fn run_quadocc(args: &QuadoccArgs) -> Result<()> {
     let tick = || progress.lock().unwrap_or_else(|p| p.into_inner()).tick();
     let start = Instant::now();
     let mut frames = 0;
+    let staged = Staged::new();
     for dir in &dirs {
-        frames += sim::gt_quadocc::run_sequence(dir, &cfg, &tick)?;
+        frames += sim::gt_quadocc::run_sequence(dir, &cfg, &tick, &staged)?;
     }
+    // Until here a failed run has written nothing.
+    crate::io::commit(staged)?;
     let secs = start.elapsed().as_secs_f64();
     println!(
         "gt quadocc: {} sequence(s), {frames} frames, window [t-{n}, t+{n}], in {secs:.1} s ({:.3} s per frame)",

@@ -1,5 +1,5 @@
-//! File helpers shared by the subcommands: image reading (PNG, JPEG), atomic PNG and volume
-//! writing, and calibration loading.
+//! File helpers shared by the subcommands: image reading (PNG, JPEG), PNG and volume writing
+//! (atomic for one file, staged for a command's many), and calibration loading.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -7,6 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use image::RgbImage;
 use ocam::OcamModel;
+use staging::Staged;
 
 /// Loads a `calib_results.txt`; the error names the file, the line and the problem.
 pub fn load_calib(path: &Path) -> Result<OcamModel> {
@@ -30,8 +31,20 @@ pub fn raw_camera(
 
 /// Writes a label volume as `.npy` atomically.
 pub fn write_volume(path: &Path, volume: &voxel::LabelVolume) -> Result<()> {
-    ocam::write_atomic(path, &voxel::npy::write_label_volume(volume))
+    staging::write_atomic(path, &voxel::npy::write_label_volume(volume))
         .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// Stages a label volume as `.npy` in `out` (it lands when `out` is committed).
+pub fn stage_volume(out: &Staged, path: &Path, volume: &voxel::LabelVolume) -> Result<()> {
+    out.write(path, &voxel::npy::write_label_volume(volume))
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// Moves every file staged in `out` into place.
+pub fn commit(out: Staged) -> Result<()> {
+    out.commit()
+        .map_err(|(path, e)| anyhow::anyhow!("{}: cannot move into place: {e}", path.display()))
 }
 
 /// Reads a PNG or JPEG (any format the `image` build decodes, found from the content) as RGB8.
@@ -56,10 +69,22 @@ pub fn image_size(path: &Path) -> Result<[u32; 2]> {
     Ok([w, h])
 }
 
-/// Writes an RGB8 PNG atomically: encoded in memory, then a temporary file renamed into place.
-pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
+/// An RGB8 image encoded as PNG, in memory.
+fn png_bytes(path: &Path, img: &RgbImage) -> Result<Vec<u8>> {
     let mut bytes = Vec::new();
     img.write_to(&mut Cursor::new(&mut bytes), image::ImageFormat::Png)
         .with_context(|| format!("{}: cannot encode PNG", path.display()))?;
-    ocam::write_atomic(path, &bytes).with_context(|| format!("{}: cannot write", path.display()))
+    Ok(bytes)
+}
+
+/// Writes an RGB8 PNG atomically: encoded in memory, then a temporary file renamed into place.
+pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
+    staging::write_atomic(path, &png_bytes(path, img)?)
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// Stages an RGB8 PNG in `out` (it lands when `out` is committed).
+pub fn stage_png(out: &Staged, path: &Path, img: &RgbImage) -> Result<()> {
+    out.write(path, &png_bytes(path, img)?)
+        .with_context(|| format!("{}: cannot write", path.display()))
 }

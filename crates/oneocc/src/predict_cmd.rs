@@ -12,13 +12,14 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use image::RgbImage;
 use model::{ModelConfig, RawMount, StageTimes, Tables, ViewName};
+use staging::Staged;
 use voxel::LabelVolume;
 use voxel::temporal::{PosedProbabilities, average_by_pose, softmax_in_place};
 
 use crate::infer::{
     AnyNet, BackendArg, ModelChoice, TINY, TINY_QUADOCC, fit_image, input_of, median_times, resized,
 };
-use crate::io::{image_size, raw_camera, read_rgb, write_png, write_volume};
+use crate::io::{image_size, raw_camera, read_rgb, stage_png, stage_volume};
 use crate::picture::prediction_picture;
 use crate::poses::FramePoses;
 use crate::progress::Progress;
@@ -590,11 +591,13 @@ fn lead_is_dir(args: &PredictArgs) -> bool {
         .is_some_and(|p| p.is_dir())
 }
 
-/// Creates the --out and --png folders of a folder of inputs.
-fn create_output_folders(args: &PredictArgs) -> Result<()> {
+/// Creates the --out and --png folders of a folder of inputs (removed again by a rollback of
+/// `staged` if they were missing).
+fn create_output_folders(args: &PredictArgs, staged: &Staged) -> Result<()> {
     for dir in [Some(&args.out), args.png.as_ref()].into_iter().flatten() {
         if lead_is_dir(args) {
-            std::fs::create_dir_all(dir)
+            staged
+                .create_dir_all(dir)
                 .with_context(|| format!("{}: cannot create folder", dir.display()))?;
         }
     }
@@ -632,7 +635,9 @@ pub fn run(args: &PredictArgs) -> Result<()> {
             config.er.width
         );
     }
-    create_output_folders(args)?;
+    // Every output is staged and lands after the last frame: a failed run writes nothing.
+    let staged = Staged::new();
+    create_output_folders(args, &staged)?;
     let mut warned = false;
     let mut times: Vec<StageTimes> = Vec::new();
     let mut progress = Progress::new("predict", frames.len());
@@ -662,12 +667,17 @@ pub fn run(args: &PredictArgs) -> Result<()> {
         if let (Some(w), Some(path)) = (&mut window, input) {
             volume = w.labels(&mut net, id, path)?;
         }
-        write_volume(&f.out, &volume)?;
+        stage_volume(&staged, &f.out, &volume)?;
         if let Some(png) = &f.png {
-            write_png(png, &picture(&net_config, er_img.as_ref(), &volume)?)?;
+            stage_png(
+                &staged,
+                png,
+                &picture(&net_config, er_img.as_ref(), &volume)?,
+            )?;
         }
         progress.tick();
     }
+    crate::io::commit(staged)?;
     if frames.len() == 1 {
         eprintln!("wrote {}", frames[0].out.display());
     } else {

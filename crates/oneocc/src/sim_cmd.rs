@@ -1,10 +1,11 @@
 //! `oneocc sim`: simulate a synthetic H3O or QuadOcc dataset (README, "Synthetic datasets").
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use sim::dataset::Staged;
 use sim::pcd::PcdEncoding;
 use sim::sequence::{SimOptions, sequence_seed, write_h3o_sequence, write_quadocc_sequence};
 use sim::{LookChoices, Preset, SceneConfig, TimeOfDay, Weather, World};
@@ -49,9 +50,14 @@ pub enum WeatherArg {
 
 #[derive(Args, Debug)]
 pub struct SimArgs {
-    /// Output dataset root (created if missing).
+    /// Output dataset root (created if missing). It must be empty (with `--shard`: hold
+    /// nothing but other shards' sequence folders) unless `--force`.
     #[arg(long)]
     out: PathBuf,
+    /// Clear what is in `--out` first (with `--shard`: everything but other shards'
+    /// sequence folders).
+    #[arg(long)]
+    force: bool,
     /// Dataset layout and sensor rig.
     #[arg(long, value_enum)]
     preset: PresetArg,
@@ -148,6 +154,80 @@ fn parse_size(text: &str) -> Result<[u32; 2], String> {
     Ok([w, h])
 }
 
+/// The sequence folder of sequence `k` under the dataset root `out`.
+fn sequence_dir(out: &Path, preset: Preset, k: usize) -> PathBuf {
+    match preset {
+        Preset::H3o => out.join(format!("seq_{k:04}")),
+        Preset::QuadOcc => out.join("sequences").join(format!("{k:02}")),
+    }
+}
+
+/// What in `out` stands in this run's way: every entry, except the sequence folders of other
+/// shards when this run writes shard `[i, n]` (for QuadOcc, under `sequences/`).
+fn entries_in_the_way(out: &Path, preset: Preset, [i, n]: [usize; 2]) -> Result<Vec<PathBuf>> {
+    let list = |dir: &Path| -> Result<Vec<PathBuf>> {
+        match std::fs::read_dir(dir) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+            Err(e) => Err(e).with_context(|| format!("{}: cannot list", dir.display())),
+            Ok(entries) => {
+                let mut paths = Vec::new();
+                for entry in entries {
+                    paths.push(
+                        entry
+                            .with_context(|| format!("{}: cannot list", dir.display()))?
+                            .path(),
+                    );
+                }
+                paths.sort();
+                Ok(paths)
+            }
+        }
+    };
+    let other_shard = |path: &Path, prefix: &str| {
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        let index = name
+            .strip_prefix(prefix)
+            .and_then(|d| d.parse::<usize>().ok());
+        n > 1 && path.is_dir() && index.is_some_and(|k| k % n != i)
+    };
+    let mut in_the_way = Vec::new();
+    for path in list(out)? {
+        match preset {
+            Preset::H3o if other_shard(&path, "seq_") => {}
+            Preset::QuadOcc if n > 1 && path.is_dir() && path.ends_with("sequences") => {
+                in_the_way.extend(list(&path)?.into_iter().filter(|p| !other_shard(p, "")));
+            }
+            _ => in_the_way.push(path),
+        }
+    }
+    Ok(in_the_way)
+}
+
+/// Refuses an output root that holds anything in this run's way, or clears it with `--force`.
+fn prepare_output(args: &SimArgs, preset: Preset, shard: [usize; 2]) -> Result<()> {
+    let in_the_way = entries_in_the_way(&args.out, preset, shard)?;
+    let Some(first) = in_the_way.first() else {
+        return Ok(());
+    };
+    if !args.force {
+        bail!(
+            "{}: not empty ({} entries in the way, first {}); sim writes a dataset into an empty folder, --force clears it first",
+            args.out.display(),
+            in_the_way.len(),
+            first.display()
+        );
+    }
+    for path in &in_the_way {
+        let removed = if path.is_dir() && !path.is_symlink() {
+            std::fs::remove_dir_all(path)
+        } else {
+            std::fs::remove_file(path)
+        };
+        removed.with_context(|| format!("{}: cannot remove (--force)", path.display()))?;
+    }
+    Ok(())
+}
+
 pub fn run(args: &SimArgs) -> Result<()> {
     use crate::limits::{self, at_most};
     if args.frames == 0 || args.sequences == 0 {
@@ -191,9 +271,13 @@ pub fn run(args: &SimArgs) -> Result<()> {
         PcdArg::Ascii => PcdEncoding::Ascii,
         PcdArg::Binary => PcdEncoding::Binary,
     };
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
     let [shard, shards] = args.shard.unwrap_or([0, 1]);
+    prepare_output(args, preset, [shard, shards])?;
+    // Every file is staged and lands at the end: a failed run leaves `--out` as it was.
+    let staged = Staged::new();
+    staged
+        .create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
     let sequences: Vec<usize> = (shard..args.sequences).step_by(shards).collect();
     let start = Instant::now();
     let mut progress = Progress::new("sim", sequences.len() * args.frames);
@@ -204,15 +288,10 @@ pub fn run(args: &SimArgs) -> Result<()> {
         config.look_choices = look_choices(args);
         let world = World::generate(sequence_seed(args.seed, k), &config);
         let mut tick = || progress.tick();
+        let dir = sequence_dir(&args.out, preset, k);
         match preset {
-            Preset::H3o => {
-                let dir = args.out.join(format!("seq_{k:04}"));
-                write_h3o_sequence(&dir, &world, k, &opts, &mut tick)?;
-            }
-            Preset::QuadOcc => {
-                let dir = args.out.join("sequences").join(format!("{k:02}"));
-                write_quadocc_sequence(&dir, &world, k, &opts, &mut tick)?;
-            }
+            Preset::H3o => write_h3o_sequence(&staged, &dir, &world, k, &opts, &mut tick)?,
+            Preset::QuadOcc => write_quadocc_sequence(&staged, &dir, &world, k, &opts, &mut tick)?,
         }
         eprintln!(
             "sequence {k}: scene {}, {} / {}, {} actors",
@@ -222,6 +301,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
             world.actors.len()
         );
     }
+    crate::io::commit(staged)?;
     let secs = start.elapsed().as_secs_f64();
     let frames = sequences.len() * args.frames;
     println!(
@@ -344,6 +424,68 @@ mod tests {
             let argv = ["sim", "--out", "x", "--preset", "h3o", "--shard", bad];
             assert!(Cli::try_parse_from(argv).is_err(), "{bad}");
         }
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn a_folder_in_use_is_refused_untouched_and_force_clears_it() {
+        let root = std::env::temp_dir().join(format!("oneocc-sim-force-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        sim_n(&root, "2", &[]);
+        std::fs::write(root.join("notes.txt"), "mine").unwrap();
+        let before = tree(&root);
+        let argv = [
+            "sim",
+            "--out",
+            root.to_str().unwrap(),
+            "--preset",
+            "h3o",
+            "--sequences",
+            "1",
+            "--frames",
+            "1",
+            "--size",
+            "32x16",
+        ];
+        let e = run(&Cli::try_parse_from(argv).unwrap().sim)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not empty") && e.contains("--force"), "{e}");
+        assert!(tree(&root) == before);
+        // --force leaves exactly what the run writes: no stale sequence, no foreign file.
+        sim_n(&root, "1", &["--force"]);
+        let after = tree(&root);
+        assert!(
+            after.keys().all(|k| k.starts_with("seq_0000")),
+            "{:?}",
+            after.keys()
+        );
+        let fresh = root.with_extension("fresh");
+        sim_n(&fresh, "1", &[]);
+        assert!(tree(&fresh) == after);
+        let _ = std::fs::remove_dir_all(&root);
+        let _ = std::fs::remove_dir_all(&fresh);
+    }
+
+    #[test]
+    fn a_shard_is_refused_only_by_its_own_sequences_and_foreign_files() {
+        let root = std::env::temp_dir().join(format!("oneocc-sim-shardway-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        for (k, preset) in [(1, Preset::H3o), (3, Preset::QuadOcc), (2, Preset::QuadOcc)] {
+            std::fs::create_dir_all(sequence_dir(&root, preset, k)).unwrap();
+        }
+        let way = |preset, shard| entries_in_the_way(&root, preset, shard).unwrap();
+        // A QuadOcc `sequences/` folder is foreign to an H3O dataset.
+        assert_eq!(way(Preset::H3o, [0, 2]), [root.join("sequences")]);
+        assert_eq!(
+            way(Preset::H3o, [1, 2]),
+            [root.join("seq_0001"), root.join("sequences")]
+        );
+        assert_eq!(
+            way(Preset::QuadOcc, [0, 2]),
+            [root.join("seq_0001"), root.join("sequences/02")]
+        );
+        assert_eq!(way(Preset::H3o, [0, 1]).len(), 2);
         let _ = std::fs::remove_dir_all(&root);
     }
 

@@ -411,6 +411,92 @@ fn predict_refuses_bad_inputs_and_leaves_nothing() {
     }
 }
 
+/// Every entry under `dir` (folders too), relative, sorted.
+fn entries(dir: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            out.push(p.strip_prefix(dir).unwrap().display().to_string());
+            if p.is_dir() {
+                stack.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn a_predict_that_fails_midway_writes_nothing() {
+    let dir = temp_dir("predict-atomic");
+    let pano = h3o_frames(&dir);
+    // A third frame whose header reads (so every input check passes) but whose pixels do
+    // not: the failure comes after two frames were done.
+    let bytes = std::fs::read(pano.join("000001.png")).unwrap();
+    std::fs::write(pano.join("000002.png"), &bytes[..200]).unwrap();
+    let folder = dir.join("out/pred");
+    let before = entries(&dir);
+    let out = oneocc(
+        &[
+            "predict",
+            "--er",
+            pano.to_str().unwrap(),
+            "--out",
+            folder.to_str().unwrap(),
+            "--png",
+            dir.join("out/pics").to_str().unwrap(),
+            "--backend",
+            "cpu",
+        ],
+        "",
+    );
+    let err = stderr(&out);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("000002.png"), "{err}");
+    assert_eq!(entries(&dir), before, "the folders it made are gone too");
+    // Into an existing folder: the old volume stays as it was.
+    std::fs::create_dir_all(&folder).unwrap();
+    std::fs::write(folder.join("000000.npy"), b"old").unwrap();
+    let out = oneocc(
+        &[
+            "predict",
+            "--er",
+            pano.to_str().unwrap(),
+            "--out",
+            folder.to_str().unwrap(),
+            "--backend",
+            "cpu",
+        ],
+        "",
+    );
+    assert!(!out.status.success());
+    assert_eq!(entries(&folder), ["000000.npy"]);
+    assert_eq!(std::fs::read(folder.join("000000.npy")).unwrap(), b"old");
+    // One frame whose picture cannot be written (a folder has its name): no volume either.
+    let (one, pic) = (dir.join("one.npy"), dir.join("taken.png"));
+    std::fs::create_dir_all(&pic).unwrap();
+    let out = oneocc(
+        &[
+            "predict",
+            "--er",
+            pano.join("000000.png").to_str().unwrap(),
+            "--out",
+            one.to_str().unwrap(),
+            "--png",
+            pic.to_str().unwrap(),
+            "--backend",
+            "cpu",
+        ],
+        "",
+    );
+    let err = stderr(&out);
+    assert!(!out.status.success() && err.contains("taken.png"), "{err}");
+    assert!(!one.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// One simulated QuadOcc frame with a `raw` x `raw` annulus: (the annulus, its calibration).
 fn quadocc_frame(dir: &Path, raw: &str) -> (PathBuf, PathBuf) {
     let args = ["--preset", "quadocc", "--frames", "1", "--raw", raw];

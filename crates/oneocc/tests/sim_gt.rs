@@ -248,19 +248,20 @@ fn quadocc_sim_gt_eval_end_to_end() {
 fn the_same_seed_gives_byte_identical_files() {
     let (a, b) = (temp_dir("det-a"), temp_dir("det-b"));
     for d in [&a, &b] {
-        sim_h3o(d, "9");
-        sim_quadocc(d, "9");
+        let (h3o, quadocc) = (d.join("h3o"), d.join("quadocc"));
+        sim_h3o(&h3o, "9");
+        sim_quadocc(&quadocc, "9");
         ok(&[
             "gt",
             "h3o",
             "--data",
-            s(d),
+            s(&h3o),
             "--window",
             "4",
             "--pcd",
             "binary",
         ]);
-        ok(&["gt", "quadocc", "--data", s(d), "--half-window", "1"]);
+        ok(&["gt", "quadocc", "--data", s(&quadocc), "--half-window", "1"]);
     }
     let (ta, tb) = (tree(&a), tree(&b));
     assert!(ta.len() > 50, "{} files", ta.len());
@@ -272,7 +273,7 @@ fn the_same_seed_gives_byte_identical_files() {
     sim_h3o(&c, "10");
     assert_ne!(
         tree(&c)["seq_0000/depth/000000.npy"],
-        ta["seq_0000/depth/000000.npy"]
+        ta["h3o/seq_0000/depth/000000.npy"]
     );
     for d in [a, b, c] {
         let _ = std::fs::remove_dir_all(d);
@@ -355,4 +356,66 @@ fn bad_data_stops_with_the_file_named_and_no_output() {
         "semantic/000000.png: not a readable PNG",
     );
     let _ = std::fs::remove_dir_all(&src);
+}
+
+/// Every entry under `dir` (folders too), relative, sorted.
+fn entries(dir: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            out.push(p.strip_prefix(dir).unwrap().display().to_string());
+            if p.is_dir() {
+                stack.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn a_failed_gt_leaves_every_sequence_as_it_found_it() {
+    let root = temp_dir("gt-atomic");
+    ok(&[
+        "sim",
+        "--out",
+        s(&root),
+        "--preset",
+        "h3o",
+        "--sequences",
+        "2",
+        "--frames",
+        "2",
+        "--seed",
+        "9",
+        "--size",
+        "64x32",
+    ]);
+    std::fs::remove_file(root.join("seq_0001/depth/000001.npy")).unwrap();
+    let (files, folders) = (tree(&root), entries(&root));
+    let out = oneocc(&[
+        "gt",
+        "h3o",
+        "--data",
+        s(&root),
+        "--window",
+        "1",
+        "--res",
+        "both",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "gt should fail");
+    assert!(
+        err.lines()
+            .last()
+            .unwrap_or_default()
+            .contains("seq_0001/depth/000001.npy"),
+        "{err}"
+    );
+    // seq_0000 was done before seq_0001 failed: its volumes were staged, never landed.
+    assert_eq!(entries(&root), folders);
+    assert!(tree(&root) == files);
+    let _ = std::fs::remove_dir_all(&root);
 }

@@ -1,7 +1,8 @@
 //! Dataset formats: writers and strict readers for the H3O and QuadOcc layouts (documented
-//! in the README, section "Synthetic datasets"). Every writer goes through
-//! `ocam::write_atomic` (temporary file + rename), so a folder only ever holds complete
-//! files; every reader error names the file.
+//! in the README, section "Synthetic datasets"). Every writer stages its file in a
+//! [`Staged`] set (hidden temporary name, renamed into place when the caller commits the set),
+//! so a folder only ever holds complete files and a failed command leaves none of its own;
+//! every reader error names the file.
 //!
 //! H3O, one folder per sequence:
 //! - `panorama_rgb/%06d.png` RGB8; `depth/%06d.npy` float32 `[H, W]`, metres along the ray,
@@ -22,6 +23,7 @@ use std::path::{Path, PathBuf};
 
 use glam::{DAffine3, DMat3, DMat4, DVec3, DVec4};
 use serde_json::{Value, json};
+pub use staging::Staged;
 use voxel::CartesianGrid;
 use voxel::npy::{self, Array2};
 
@@ -55,12 +57,11 @@ pub fn frame_name(index: usize, ext: &str) -> String {
     format!("{index:06}.{ext}")
 }
 
-/// Writes `bytes` atomically, creating the parent folder.
-pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create folder: {e}")))?;
-    }
-    ocam::write_atomic(path, bytes).map_err(|e| err(path, format!("cannot write: {e}")))
+/// Stages `bytes` for `path` in `out` (creating the parent folder); the file lands when `out`
+/// is committed.
+pub fn write_file(out: &Staged, path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
+    out.write(path, bytes)
+        .map_err(|e| err(path, format!("cannot write: {e}")))
 }
 
 /// The largest file [`read_file`] reads (a PCD scan of 10^7 points is 160 MB).
@@ -94,7 +95,13 @@ pub fn read_text_file(path: &Path) -> Result<Vec<u8>, DatasetError> {
 }
 
 /// Encodes and writes an RGB8 PNG (`width x height x 3`).
-pub fn write_png_rgb(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), DatasetError> {
+pub fn write_png_rgb(
+    out: &Staged,
+    path: &Path,
+    width: u32,
+    height: u32,
+    rgb: &[u8],
+) -> Result<(), DatasetError> {
     let img = image::RgbImage::from_raw(width, height, rgb.to_vec())
         .ok_or_else(|| err(path, "RGB buffer does not match the image size"))?;
     let mut bytes = Vec::new();
@@ -103,11 +110,12 @@ pub fn write_png_rgb(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result
         image::ImageFormat::Png,
     )
     .map_err(|e| err(path, format!("cannot encode PNG: {e}")))?;
-    write_file(path, &bytes)
+    write_file(out, path, &bytes)
 }
 
 /// Encodes and writes an 8-bit grayscale PNG (class ids).
 pub fn write_png_gray(
+    out: &Staged,
     path: &Path,
     width: u32,
     height: u32,
@@ -121,7 +129,7 @@ pub fn write_png_gray(
         image::ImageFormat::Png,
     )
     .map_err(|e| err(path, format!("cannot encode PNG: {e}")))?;
-    write_file(path, &bytes)
+    write_file(out, path, &bytes)
 }
 
 /// Reads an 8-bit grayscale class-id PNG of exactly `width x height` with ids `<= max_id`.
@@ -158,6 +166,7 @@ pub fn read_png_labels(
 
 /// Writes a float32 `[H, W]` map as `.npy`.
 pub fn write_f32_map(
+    out: &Staged,
     path: &Path,
     width: u32,
     height: u32,
@@ -168,7 +177,7 @@ pub fn write_f32_map(
         cols: width as usize,
         data: data.to_vec(),
     };
-    write_file(path, &npy::write_f32_2d(&array))
+    write_file(out, path, &npy::write_f32_2d(&array))
 }
 
 /// Reads a float32 `[H, W]` `.npy` map of exactly `width x height`.
@@ -639,7 +648,8 @@ mod tests {
         let poses = vec![t.t_world_cam, DAffine3::IDENTITY];
         let dir = std::env::temp_dir().join(format!("sim-poses-{}", std::process::id()));
         let path = dir.join("poses.txt");
-        write_file(&path, poses_text(&poses).as_bytes()).unwrap();
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(&path, poses_text(&poses)).unwrap();
         assert_eq!(read_poses(&path, 2).unwrap(), poses);
         assert!(read_poses(&path, 3).is_err());
         let _ = std::fs::remove_dir_all(dir);

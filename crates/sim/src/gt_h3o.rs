@@ -35,7 +35,7 @@ use voxel::gt::{
 use voxel::{CartesianGrid, EMPTY, LabelVolume, npy};
 
 use crate::class::Taxonomy;
-use crate::dataset::{self, DatasetError, FrameTruth, SequenceMeta, err, frame_name};
+use crate::dataset::{self, DatasetError, FrameTruth, SequenceMeta, Staged, err, frame_name};
 use crate::pcd::{self, PcdEncoding};
 use crate::render::{par_chunks, par_frames};
 use crate::world::flip_y;
@@ -440,13 +440,15 @@ pub fn voxel_centres_pcd(
     pcd::write_xyzrgb(&pts, encoding)
 }
 
-/// Runs the pipeline over one sequence folder and writes `occupancy_gt*/%06d.npy` (and the
-/// PCDs) into it; `progress` is called once per reference frame (from worker threads).
-/// Every input is read and checked before the first output is written.
+/// Runs the pipeline over one sequence folder and stages `occupancy_gt*/%06d.npy` (and the
+/// PCDs) for it in `out` (they land when the caller commits `out`); `progress` is called once
+/// per reference frame (from worker threads). Every input is read and checked before the
+/// first output is staged.
 pub fn run_sequence(
     dir: &Path,
     cfg: &H3oGtConfig,
     progress: &(dyn Fn() + Sync),
+    out: &Staged,
 ) -> Result<usize, DatasetError> {
     let seq = load_sequence(dir, cfg)?;
     let named = grids(&seq.meta.grid, cfg.resolution, &cfg.tag)
@@ -459,6 +461,7 @@ pub fn run_sequence(
             reference_volumes(&seq, tau, &only, cfg).and_then(|volumes| {
                 for ((grid, name), volume) in named.iter().zip(&volumes) {
                     dataset::write_file(
+                        out,
                         &dir.join(name).join(frame_name(tau, "npy")),
                         &npy::write_label_volume(volume),
                     )?;
@@ -468,6 +471,7 @@ pub fn run_sequence(
                     ) {
                         let pcd_dir = format!("occupancy_pcd{}", cfg.tag);
                         dataset::write_file(
+                            out,
                             &dir.join(pcd_dir).join(frame_name(tau, "pcd")),
                             &voxel_centres_pcd(volume, grid, enc),
                         )?;

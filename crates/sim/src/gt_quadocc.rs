@@ -34,7 +34,7 @@ use voxel::gt::{
 use voxel::{CartesianGrid, EMPTY, LabelVolume, UNKNOWN, npy};
 
 use crate::class::Taxonomy;
-use crate::dataset::{self, DatasetError, SequenceMeta, err, frame_name};
+use crate::dataset::{self, DatasetError, SequenceMeta, Staged, err, frame_name};
 use crate::pcd;
 use crate::render::{er_pixel_index, par_frames};
 
@@ -438,13 +438,14 @@ pub fn frame_result(
     })
 }
 
-/// Runs the pipeline over one sequence folder: writes `labels/%06d.npy` (`V_ref`, unobserved
-/// voxels as `unknown_label`) and
-/// `review/%06d.json` (flagged voxels) into it. `progress` is called once per frame.
+/// Runs the pipeline over one sequence folder: stages `labels/%06d.npy` (`V_ref`, unobserved
+/// voxels as `unknown_label`) and `review/%06d.json` (flagged voxels) for it in `out` (they
+/// land when the caller commits `out`). `progress` is called once per frame.
 pub fn run_sequence(
     dir: &Path,
     cfg: &QuadOccGtConfig,
     progress: &(dyn Fn() + Sync),
+    out: &Staged,
 ) -> Result<usize, DatasetError> {
     let seq = load_sequence(dir)?;
     let grid = seq.meta.grid;
@@ -453,13 +454,13 @@ pub fn run_sequence(
         n,
         |cur| {
             frame_result(&seq, cur, &grid, cfg).and_then(|r| {
-            let mut out = r.v_ref.clone();
-            for l in out.as_mut_slice() {
+            let mut labels = r.v_ref.clone();
+            for l in labels.as_mut_slice() {
                 if *l == UNKNOWN {
                     *l = cfg.unknown_label;
                 }
             }
-            dataset::write_file(&dir.join(format!("labels{}", cfg.tag)).join(frame_name(cur, "npy")), &npy::write_label_volume(&out))?;
+            dataset::write_file(out, &dir.join(format!("labels{}", cfg.tag)).join(frame_name(cur, "npy")), &npy::write_label_volume(&labels))?;
             let voxels: Vec<serde_json::Value> = r
                 .flagged
                 .iter()
@@ -475,7 +476,7 @@ pub fn run_sequence(
                 "voxels": voxels,
             });
             let text = serde_json::to_string(&doc).unwrap_or_default() + "\n";
-            dataset::write_file(&dir.join(format!("review{}", cfg.tag)).join(frame_name(cur, "json")), text.as_bytes())
+            dataset::write_file(out, &dir.join(format!("review{}", cfg.tag)).join(frame_name(cur, "json")), text.as_bytes())
         })
         },
         progress,

@@ -9,7 +9,8 @@ use voxel::CartesianGrid;
 
 use crate::class::Taxonomy;
 use crate::dataset::{
-    self, ActorBox, DatasetError, FrameTruth, err, frame_name, grid_json, mat4_json, mat4_of,
+    self, ActorBox, DatasetError, FrameTruth, Staged, err, frame_name, grid_json, mat4_json,
+    mat4_of,
 };
 use crate::pcd::{self, PcdEncoding};
 use crate::render::{self, ErCamera, LidarConfig};
@@ -108,6 +109,7 @@ fn actor_boxes(world: &World, t: f64) -> Vec<ActorBox> {
 /// Simulates `world` into an H3O sequence folder `dir` (module docs of [`crate::dataset`]);
 /// `progress` is called after each frame. `sequence_meta.json` is written last.
 pub fn write_h3o_sequence(
+    out: &Staged,
     dir: &Path,
     world: &World,
     index: usize,
@@ -130,18 +132,21 @@ pub fn write_h3o_sequence(
             i as u32,
         );
         dataset::write_png_rgb(
+            out,
             &dir.join("panorama_rgb").join(frame_name(i, "png")),
             w,
             h,
             &img.rgb,
         )?;
         dataset::write_f32_map(
+            out,
             &dir.join("depth").join(frame_name(i, "npy")),
             w,
             h,
             &img.depth,
         )?;
         dataset::write_png_gray(
+            out,
             &dir.join("semantic").join(frame_name(i, "png")),
             w,
             h,
@@ -155,6 +160,7 @@ pub fn write_h3o_sequence(
             ego_speed: speed,
         };
         dataset::write_file(
+            out,
             &dir.join("ground_truth").join(frame_name(i, "json")),
             truth.to_json().as_bytes(),
         )?;
@@ -169,7 +175,7 @@ pub fn write_h3o_sequence(
         Taxonomy::H3o,
     );
     let text = serde_json::to_string_pretty(&meta).unwrap_or_default() + "\n";
-    dataset::write_file(&dir.join("sequence_meta.json"), text.as_bytes())
+    dataset::write_file(out, &dir.join("sequence_meta.json"), text.as_bytes())
 }
 
 /// The synthetic PAL of a QuadOcc sequence with an annulus of side `raw` pixels.
@@ -191,6 +197,7 @@ pub fn quadocc_pal(raw: u32) -> Result<SyntheticPal, String> {
 /// [`crate::dataset`]); `progress` is called after each frame. `sequence_meta.json` is
 /// written last.
 pub fn write_quadocc_sequence(
+    out: &Staged,
     dir: &Path,
     world: &World,
     index: usize,
@@ -207,10 +214,11 @@ pub fn write_quadocc_sequence(
         .map_err(|e| err(dir, e.to_string()))?;
     let camera = ErCamera::new(er);
     let calib = dir.join("calib_results.txt");
-    std::fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create folder: {e}")))?;
-    pal.model
-        .save(&calib, Precision::RoundTrip)
-        .map_err(|e| err(&calib, e.to_string()))?;
+    dataset::write_file(
+        out,
+        &calib,
+        pal.model.to_calib_string(Precision::RoundTrip).as_bytes(),
+    )?;
     let t_grid_cam = DAffine3::from_mat3(pal.rotation);
     let t_cam_lidar = t_grid_cam.inverse() * opts.lidar.mount;
     let extrinsics = json!({
@@ -219,6 +227,7 @@ pub fn write_quadocc_sequence(
         "note": "T_cam_lidar: LiDAR frame to the OCam toolbox camera frame of calib_results.txt; T_grid_cam: that camera frame to the body/grid frame (X forward, Y left, Z up) at the camera centre",
     });
     dataset::write_file(
+        out,
         &dir.join("lidar_to_camera.json"),
         (serde_json::to_string_pretty(&extrinsics).unwrap_or_default() + "\n").as_bytes(),
     )?;
@@ -238,6 +247,7 @@ pub fn write_quadocc_sequence(
             i as u32,
         );
         dataset::write_png_rgb(
+            out,
             &dir.join("images_raw").join(frame_name(i, "png")),
             raw,
             raw,
@@ -248,6 +258,7 @@ pub fn write_quadocc_sequence(
             .remap_rgb8(&annulus, &mut unfold)
             .map_err(|e| err(dir, e.to_string()))?;
         dataset::write_png_rgb(
+            out,
             &dir.join("images_unfold").join(frame_name(i, "png")),
             w,
             h,
@@ -262,6 +273,7 @@ pub fn write_quadocc_sequence(
             i as u32,
         );
         dataset::write_png_gray(
+            out,
             &dir.join("semantic").join(frame_name(i, "png")),
             w,
             h,
@@ -276,13 +288,20 @@ pub fn write_quadocc_sequence(
             world.seed,
             i as u32,
         );
-        dataset::write_f32_map(&dir.join("confidence").join(frame_name(i, "npy")), w, h, &q)?;
+        dataset::write_f32_map(
+            out,
+            &dir.join("confidence").join(frame_name(i, "npy")),
+            w,
+            h,
+            &q,
+        )?;
         let scan = render::lidar_scan(&snap, &pose, &opts.lidar, world.seed, i as u64);
         let records: Vec<[f32; 4]> = scan
             .iter()
             .map(|p| [p.position.x, p.position.y, p.position.z, p.intensity])
             .collect();
         dataset::write_file(
+            out,
             &dir.join("lidar").join(frame_name(i, "pcd")),
             &pcd::write_xyzi(&records, opts.pcd),
         )?;
@@ -290,6 +309,7 @@ pub fn write_quadocc_sequence(
         progress();
     }
     dataset::write_file(
+        out,
         &dir.join("poses.txt"),
         dataset::poses_text(&poses).as_bytes(),
     )?;
@@ -312,5 +332,5 @@ pub fn write_quadocc_sequence(
         "noise_sigma_m": l.noise_sigma,
     });
     let text = serde_json::to_string_pretty(&meta).unwrap_or_default() + "\n";
-    dataset::write_file(&dir.join("sequence_meta.json"), text.as_bytes())
+    dataset::write_file(out, &dir.join("sequence_meta.json"), text.as_bytes())
 }

@@ -59,7 +59,9 @@ fn render_and_gt_speed() {
         load / n as f64
     );
     let start = Instant::now();
-    let done = gt_h3o::run_sequence(&dir, &cfg, &|| {}).unwrap();
+    let staged = sim::dataset::Staged::new();
+    let done = gt_h3o::run_sequence(&dir, &cfg, &|| {}, &staged).unwrap();
+    staged.commit().unwrap();
     let secs = start.elapsed().as_secs_f64();
     println!(
         "gt h3o run_sequence: {done} frames in {secs:.2} s = {:.3} s per frame (load + votes + writes, all threads)",

@@ -162,7 +162,9 @@ fn two_planes_give_exactly_the_expected_voxels() {
         rain_intensity: 0.0,
     };
     let img = camera.render(&snap, &pose, &look, &[], 0, 0);
+    let staged = dataset::Staged::new();
     dataset::write_png_gray(
+        &staged,
         &dir.join("semantic").join(frame_name(0, "png")),
         w,
         h,
@@ -170,6 +172,7 @@ fn two_planes_give_exactly_the_expected_voxels() {
     )
     .unwrap();
     dataset::write_f32_map(
+        &staged,
         &dir.join("depth").join(frame_name(0, "npy")),
         w,
         h,
@@ -184,6 +187,7 @@ fn two_planes_give_exactly_the_expected_voxels() {
         ego_speed: 0.0,
     };
     dataset::write_file(
+        &staged,
         &dir.join("ground_truth").join(frame_name(0, "json")),
         truth.to_json().as_bytes(),
     )
@@ -191,7 +195,13 @@ fn two_planes_give_exactly_the_expected_voxels() {
     let grid =
         CartesianGrid::new(DVec3::new(-6.4, -6.4, -2.0), DVec3::new(6.4, 6.4, 1.2), 0.4).unwrap();
     let meta = json!({"preset": "h3o", "frames": 1, "image_size": [w, h], "elevation_deg": [-90.0, 90.0], "grid": grid_json(&grid), "tick_rate_hz": 10.0});
-    dataset::write_file(&dir.join("sequence_meta.json"), meta.to_string().as_bytes()).unwrap();
+    dataset::write_file(
+        &staged,
+        &dir.join("sequence_meta.json"),
+        meta.to_string().as_bytes(),
+    )
+    .unwrap();
+    staged.commit().unwrap();
     let cfg = H3oGtConfig {
         window: 1,
         ..H3oGtConfig::default()

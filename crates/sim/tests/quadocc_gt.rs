@@ -20,7 +20,9 @@ fn small_sequence(name: &str, seed: u64, frames: usize) -> (std::path::PathBuf, 
     opts.size = [720, 120];
     opts.raw_size = 512;
     opts.lidar.points = 6000;
-    write_quadocc_sequence(&dir, &world, 0, &opts, &mut || {}).unwrap();
+    let staged = dataset::Staged::new();
+    write_quadocc_sequence(&staged, &dir, &world, 0, &opts, &mut || {}).unwrap();
+    staged.commit().unwrap();
     (dir, world, opts)
 }
 

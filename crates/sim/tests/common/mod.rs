@@ -31,7 +31,9 @@ pub fn h3o_sequence(
     let world = World::generate(seed, &config);
     let mut opts = SimOptions::new(Preset::H3o, frames);
     opts.size = size;
-    write_h3o_sequence(dir, &world, 0, &opts, &mut || {}).unwrap();
+    let staged = sim::dataset::Staged::new();
+    write_h3o_sequence(&staged, dir, &world, 0, &opts, &mut || {}).unwrap();
+    staged.commit().unwrap();
     world
 }
 
