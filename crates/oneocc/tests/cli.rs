@@ -1483,12 +1483,17 @@ fn degenerate_poses_and_tick_rates_are_refused() {
         (
             "lidar_to_camera.json",
             "rotation",
-            "T_cam_lidar is not a rigid transform (its rotation is not orthonormal with det +1)",
+            "T_cam_lidar is not a rigid transform (its 3x3 block is not orthonormal with det +1)",
         ),
         (
             "sequence_meta.json",
             "tick",
             "tick_rate_hz 0 must be positive",
+        ),
+        (
+            "poses.txt",
+            "scale",
+            "line 3: the pose is not a rigid transform (its 3x3 block is not orthonormal with det +1)",
         ),
     ] {
         let dir = temp_dir("degenerate");
@@ -1511,18 +1516,33 @@ fn degenerate_poses_and_tick_rates_are_refused() {
         );
         assert!(sim.status.success(), "{}", stderr(&sim));
         let path = dir.join("sequences/00").join(file);
-        let mut v: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        if edit == "scale" {
+            let text = std::fs::read_to_string(&path).unwrap();
+            let scaled: Vec<String> = text
+                .lines()
+                .map(|l| match l.strip_prefix("000001 ") {
+                    Some(_) => "000001 2 0 0 0 0 2 0 0 0 0 2 0".to_string(),
+                    None => l.to_string(),
+                })
+                .collect();
+            std::fs::write(&path, scaled.join("\n") + "\n").unwrap();
+        }
+        let mut v: serde_json::Value = match edit {
+            "scale" => serde_json::Value::Null,
+            _ => serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap(),
+        };
         if edit == "rotation" {
             for r in 0..3 {
                 for c in 0..3 {
                     v["T_cam_lidar"][r][c] = 0.0.into();
                 }
             }
-        } else {
+        } else if edit == "tick" {
             v["tick_rate_hz"] = 0.into();
         }
-        std::fs::write(&path, v.to_string()).unwrap();
+        if !v.is_null() {
+            std::fs::write(&path, v.to_string()).unwrap();
+        }
         let r = oneocc(&["gt", "quadocc", "--data", d], "");
         assert_eq!(r.status.code(), Some(1), "{}", stderr(&r));
         assert_eq!(

@@ -244,15 +244,26 @@ pub fn affine_of(m: DMat4) -> DAffine3 {
 /// whose 3x3 block is not a rotation within 1e-3 (`|R^T R - I|` entries, `det R` near +1): a
 /// zero, scaled or mirrored "rotation" is a broken file, not a pose.
 pub fn rigid_of(m: DMat4, path: &Path, what: &str) -> Result<DAffine3, DatasetError> {
+    orthonormal_of(m, 1.0, path, what)
+}
+
+/// `m` as an orthonormal transform whose 3x3 block has determinant `det` (+1: a rotation;
+/// -1: a rotation times a mirror, as `T_world_cam` of the H3O camera frame), within 1e-3.
+pub fn orthonormal_of(
+    m: DMat4,
+    det: f64,
+    path: &Path,
+    what: &str,
+) -> Result<DAffine3, DatasetError> {
     let a = affine_of(m);
     let r = a.matrix3;
     let off = (r.transpose() * r - DMat3::IDENTITY).to_cols_array();
-    let orthonormal = off.iter().all(|v| v.abs() <= 1e-3) && (r.determinant() - 1.0).abs() <= 1e-3;
+    let orthonormal = off.iter().all(|v| v.abs() <= 1e-3) && (r.determinant() - det).abs() <= 1e-3;
     if !orthonormal {
         return Err(err(
             path,
             format!(
-                "{what} is not a rigid transform (its rotation is not orthonormal with det +1)"
+                "{what} is not a rigid transform (its 3x3 block is not orthonormal with det {det:+})"
             ),
         ));
     }
@@ -322,15 +333,18 @@ impl FrameTruth {
         serde_json::to_string(&doc).unwrap_or_default() + "\n"
     }
 
-    /// Parses and checks a `ground_truth/*.json` (finite poses, known classes, positive
+    /// Parses and checks a `ground_truth/*.json` (rigid poses: `T_world_cam` with det -1, boxes det +1; known classes, positive
     /// extents); errors name `path`.
     pub fn parse(text: &str, path: &Path) -> Result<Self, DatasetError> {
         let v: Value =
             serde_json::from_str(text).map_err(|e| err(path, format!("not valid JSON: {e}")))?;
-        let t_world_cam = affine_of(parse_mat4(&v["T_world_cam"], path, "T_world_cam")?);
-        if t_world_cam.matrix3.determinant().abs() < 1e-6 {
-            return Err(err(path, "T_world_cam is singular"));
-        }
+        // The camera frame (X forward, Y right, Z up) is the world's mirrored: det -1.
+        let t_world_cam = orthonormal_of(
+            parse_mat4(&v["T_world_cam"], path, "T_world_cam")?,
+            -1.0,
+            path,
+            "T_world_cam",
+        )?;
         let ego_speed = number(&v["ego"]["speed"], path, "ego.speed")?;
         let frame = v["frame"].as_u64().unwrap_or(0) as usize;
         let time = v["time"].as_f64().unwrap_or(0.0);
@@ -353,7 +367,11 @@ impl FrameTruth {
                 .filter(|&c| c > 0)
                 .ok_or_else(|| err(path, format!("actor {id}: unknown class {name:?}")))?
                 as u8;
-            let t_world_box = affine_of(parse_mat4(&a["T_world_box"], path, "T_world_box")?);
+            let t_world_box = rigid_of(
+                parse_mat4(&a["T_world_box"], path, "T_world_box")?,
+                path,
+                "T_world_box",
+            )?;
             let e = a["extent"]
                 .as_array()
                 .filter(|e| e.len() == 3)
@@ -581,11 +599,15 @@ pub fn read_poses(path: &Path, frames: usize) -> Result<Vec<DAffine3>, DatasetEr
     Ok(out)
 }
 
-/// Reads a `poses.txt` (`T_world<-grid` per frame, ids `0, 1, ...` in order, finite entries;
-/// `#` lines are comments).
+/// Reads a `poses.txt` (`T_world<-grid` per frame, ids `0, 1, ...` in order, finite entries,
+/// each a rigid transform; `#` lines are comments).
 pub fn read_pose_file(path: &Path) -> Result<Vec<DAffine3>, DatasetError> {
-    let bytes = read_text_file(path)?;
-    let text = std::str::from_utf8(&bytes).map_err(|_| err(path, "not UTF-8 text"))?;
+    parse_poses(&read_text_file(path)?, path)
+}
+
+/// Parses the bytes of a `poses.txt` ([`read_pose_file`]); errors name `path`.
+pub fn parse_poses(bytes: &[u8], path: &Path) -> Result<Vec<DAffine3>, DatasetError> {
+    let text = std::str::from_utf8(bytes).map_err(|_| err(path, "not UTF-8 text"))?;
     let mut out = Vec::new();
     for (n, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -610,7 +632,8 @@ pub fn read_pose_file(path: &Path) -> Result<Vec<DAffine3>, DatasetError> {
             v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8], v[9], v[10], v[11], 0.0, 0.0,
             0.0, 1.0,
         ]);
-        out.push(affine_of(rows.transpose()));
+        let what = format!("line {}: the pose", n + 1);
+        out.push(rigid_of(rows.transpose(), path, &what)?);
     }
     Ok(out)
 }
@@ -645,13 +668,75 @@ mod tests {
         let bad = text.replacen("1.4", "NaN", 1);
         let e = FrameTruth::parse(&bad, p).unwrap_err();
         assert!(e.to_string().starts_with("x.json: "), "{e}");
-        let poses = vec![t.t_world_cam, DAffine3::IDENTITY];
+        let poses = vec![actor_pose(), DAffine3::IDENTITY];
         let dir = std::env::temp_dir().join(format!("sim-poses-{}", std::process::id()));
-        let path = dir.join("poses.txt");
         std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("poses.txt");
         std::fs::write(&path, poses_text(&poses)).unwrap();
         assert_eq!(read_poses(&path, 2).unwrap(), poses);
         assert!(read_poses(&path, 3).is_err());
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    fn actor_pose() -> DAffine3 {
+        DAffine3::from_rotation_z(0.5) * DAffine3::from_translation(DVec3::new(3.0, 1.0, 0.75))
+    }
+
+    #[test]
+    fn poses_that_are_not_rigid_are_refused_naming_the_file_and_the_pose() {
+        let p = Path::new("g.json");
+        let mirrored = DAffine3::from_mat3(DMat3::from_diagonal(DVec3::new(1.0, -1.0, 1.0)));
+        let truth = |cam: DAffine3, actor: DAffine3| FrameTruth {
+            frame: 0,
+            time: 0.0,
+            t_world_cam: cam,
+            actors: vec![ActorBox {
+                id: 1,
+                class: 5,
+                t_world_box: actor,
+                extent: DVec3::ONE,
+            }],
+            ego_speed: 0.0,
+        };
+        assert!(FrameTruth::parse(&truth(mirrored, actor_pose()).to_json(), p).is_ok());
+        let cases = [
+            (
+                truth(DAffine3::IDENTITY, actor_pose()),
+                "T_world_cam is not a rigid transform",
+            ),
+            (
+                truth(
+                    mirrored * DAffine3::from_scale(DVec3::splat(2.0)),
+                    actor_pose(),
+                ),
+                "T_world_cam",
+            ),
+            (
+                truth(mirrored, mirrored),
+                "T_world_box is not a rigid transform",
+            ),
+            (
+                truth(mirrored, DAffine3::from_scale(DVec3::ZERO)),
+                "T_world_box",
+            ),
+        ];
+        for (t, message) in cases {
+            let e = FrameTruth::parse(&t.to_json(), p).unwrap_err().to_string();
+            assert!(e.starts_with("g.json: ") && e.contains(message), "{e}");
+        }
+        let dir = std::env::temp_dir().join(format!("sim-rigid-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("poses.txt");
+        let mut sheared = actor_pose();
+        sheared.matrix3.x_axis.y += 0.01;
+        for bad in [sheared, mirrored, DAffine3::from_scale(DVec3::splat(1.01))] {
+            std::fs::write(&path, poses_text(&[DAffine3::IDENTITY, bad])).unwrap();
+            let e = read_pose_file(&path).unwrap_err().to_string();
+            assert!(
+                e.contains("poses.txt: line 3: the pose is not a rigid"),
+                "{e}"
+            );
+        }
         let _ = std::fs::remove_dir_all(dir);
     }
 }
