@@ -9,11 +9,14 @@
 //!   against the reference, per backend.
 //! - `cargo xtask bench [ocam | voxel | ops | sim | all]`: throughput beside NumPy/SciPy (ops:
 //!   onnxruntime / PyTorch) peers run in the same command, with ratios.
+//! - `cargo xtask fuzz [--seconds N] [--target NAME]`: the cargo-fuzz target of every file
+//!   parser (nightly + cargo-fuzz), seeded from `tests/data`.
 
 mod bench;
 mod bench_ops;
 mod bench_voxel;
 mod conformance;
+mod fuzz;
 mod nostd;
 
 use std::path::{Path, PathBuf};
@@ -28,7 +31,7 @@ fn main() {
     }
 }
 
-const USAGE: &str = "usage: cargo xtask <test | no-std | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | sim | all]>";
+const USAGE: &str = "usage: cargo xtask <test | no-std | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | sim | all] | fuzz [--seconds N] [--target NAME]>";
 
 fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -40,6 +43,7 @@ fn run() -> Result<()> {
         }
         Some("no-std") => nostd::check_all(),
         Some("conformance") => conformance::run(&args[1..]),
+        Some("fuzz") => fuzz::run(&args[1..]),
         Some("bench") => bench::run(
             args.get(1).map(String::as_str).unwrap_or("ocam"),
             args.get(2..).unwrap_or_default(),

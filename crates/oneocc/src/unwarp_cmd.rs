@@ -187,8 +187,36 @@ pub fn parse_list<const N: usize>(text: &str) -> Result<[f64; N], String> {
         .split(',')
         .map(|t| t.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
         .collect::<Option<_>>()
-        .ok_or_else(|| format!("{text:?} is not a list of numbers"))?;
+        .ok_or_else(|| format!("{} is not a list of numbers", crate::limits::shorten(text)))?;
     values
         .try_into()
         .map_err(|v: Vec<f64>| format!("expected {N} comma-separated numbers, found {}", v.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use proptest::prelude::*;
+
+    use super::parse_list;
+
+    #[test]
+    fn number_lists_parse_exactly_n_finite_numbers() {
+        assert_eq!(parse_list::<2>("0.5, -3e2").unwrap(), [0.5, -300.0]);
+        for bad in ["1", "1,2,3", "1,nan", "1,inf", "1,,2", "", "1;2"] {
+            assert!(parse_list::<2>(bad).is_err(), "{bad}");
+        }
+        // A long token is echoed shortened: the error stays one short line.
+        let e = parse_list::<2>(&"9".repeat(10_000)).unwrap_err();
+        assert!(e.len() < 120 && e.contains("(10000 bytes)"), "{e}");
+    }
+
+    proptest! {
+        #[test]
+        fn any_text_is_a_list_or_a_short_error(text in ".{0,200}") {
+            match parse_list::<3>(&text) {
+                Ok(v) => prop_assert!(v.iter().all(|x| x.is_finite())),
+                Err(e) => prop_assert!(e.len() < 400, "{}", e),
+            }
+        }
+    }
 }

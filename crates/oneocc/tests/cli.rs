@@ -1552,3 +1552,78 @@ fn degenerate_poses_and_tick_rates_are_refused() {
         assert!(!dir.join("sequences/00/labels").exists());
     }
 }
+
+/// Config files whose sizes parse but are absurd (each one of the reported aborts or panics:
+/// 4 GB of repeats, a capacity overflow from the kernel, 2e21 voxels) are one error line
+/// naming the file and the field through `tables` and `predict --config`; nothing is written.
+#[test]
+fn absurd_configs_are_refused_naming_the_file_and_the_field() {
+    let dir = temp_dir("absurd-config");
+    let tiny = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/data/net/tiny/config.json"
+    ))
+    .unwrap();
+    let base: serde_json::Value = serde_json::from_str(&tiny).unwrap();
+    type Edit = fn(&mut serde_json::Value);
+    let cases: [(&str, Edit, &str); 6] = [
+        (
+            "repeats",
+            |v| v["encoder"]["stages"][0]["repeats"] = 1_000_000_000.into(),
+            "repeats = 1000000000 exceeds the limit",
+        ),
+        (
+            "kernel",
+            |v| v["encoder"]["stages"][0]["kernel"] = 999_999_999.into(),
+            "kernel = 999999999 exceeds the limit",
+        ),
+        (
+            "se",
+            |v| v["encoder"]["se_ratio"] = 1e300.into(),
+            "se_ratio",
+        ),
+        (
+            "voxel",
+            |v| v["grid"]["voxel"] = 1e-6.into(),
+            "voxels, above the limit",
+        ),
+        (
+            "rho",
+            |v| v["polar"]["rho_bins"] = 1_000_000_000.into(),
+            "exceeds the limit",
+        ),
+        (
+            "bounds",
+            |v| {
+                for axis in 0..2 {
+                    v["grid"]["min"][axis] = (-20000.0).into();
+                    v["grid"]["max"][axis] = 20000.0.into();
+                }
+            },
+            "above the limit",
+        ),
+    ];
+    for (name, edit, want) in cases {
+        let mut v = base.clone();
+        edit(&mut v);
+        let config = dir.join(format!("{name}.json"));
+        std::fs::write(&config, v.to_string()).unwrap();
+        let (c, out) = (config.to_str().unwrap(), dir.join(format!("{name}.out")));
+        let o = out.to_str().unwrap();
+        for args in [
+            vec!["tables", "--config", c, "--out", o],
+            vec!["predict", "--config", c, "--er", FISHEYE, "--out", o],
+        ] {
+            let r = oneocc(&args, "");
+            let err = stderr(&r);
+            assert_eq!(r.status.code(), Some(1), "{args:?}: {err}");
+            assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+            assert!(
+                err.contains(&format!("{name}.json")) && err.contains(want),
+                "{args:?}: {err}"
+            );
+            assert!(!out.exists(), "{args:?} wrote {o}");
+        }
+    }
+    assert_eq!(file_count(&dir), 6, "only the six configs");
+}

@@ -463,8 +463,13 @@ impl SequenceMeta {
     /// Reads and checks `dir/sequence_meta.json`.
     pub fn load(dir: &Path) -> Result<Self, DatasetError> {
         let path = dir.join("sequence_meta.json");
-        let bytes = read_text_file(&path)?;
-        let v: Value = serde_json::from_slice(&bytes)
+        Self::parse(&read_text_file(&path)?, &path)
+    }
+
+    /// Parses and checks the bytes of a `sequence_meta.json`; errors name `path`.
+    pub fn parse(bytes: &[u8], path: &Path) -> Result<Self, DatasetError> {
+        let path = path.to_path_buf();
+        let v: Value = serde_json::from_slice(bytes)
             .map_err(|e| err(&path, format!("not valid JSON: {e}")))?;
         let preset = v["preset"]
             .as_str()

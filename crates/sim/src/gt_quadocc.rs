@@ -171,18 +171,8 @@ pub fn load_rig(dir: &Path, meta: &SequenceMeta) -> Result<Rig, DatasetError> {
     let meta_path = dir.join("sequence_meta.json");
     let annulus = json_pair(&meta.json["annulus_px"], &meta_path, "annulus_px")?;
     let ext_path = dir.join("lidar_to_camera.json");
-    let bytes = dataset::read_text_file(&ext_path)?;
-    let v: serde_json::Value = serde_json::from_slice(&bytes)
-        .map_err(|e| err(&ext_path, format!("not valid JSON: {e}")))?;
-    let rigid = |what: &str| {
-        dataset::rigid_of(
-            dataset::parse_mat4(&v[what], &ext_path, what)?,
-            &ext_path,
-            what,
-        )
-    };
-    let t_cam_lidar = rigid("T_cam_lidar")?;
-    let r_grid_cam = rigid("T_grid_cam")?.matrix3;
+    let (t_cam_lidar, r_grid_cam) =
+        parse_extrinsics(&dataset::read_text_file(&ext_path)?, &ext_path)?;
     let [w, h] = meta.image_size;
     let er = Equirect::panorama(w, h, meta.elevation)
         .map_err(|e| err(&meta_path, format!("bad unwrap geometry: {e}")))?;
@@ -193,6 +183,17 @@ pub fn load_rig(dir: &Path, meta: &SequenceMeta) -> Result<Rig, DatasetError> {
         r_grid_cam,
         er,
     })
+}
+
+/// Parses the bytes of a `lidar_to_camera.json`: `T_cam_lidar` (LiDAR to the OCam camera
+/// frame) and the rotation of `T_grid_cam` (camera to grid frame), both checked rigid; errors
+/// name `path`.
+pub fn parse_extrinsics(bytes: &[u8], path: &Path) -> Result<(DAffine3, DMat3), DatasetError> {
+    let v: serde_json::Value =
+        serde_json::from_slice(bytes).map_err(|e| err(path, format!("not valid JSON: {e}")))?;
+    let rigid =
+        |what: &str| dataset::rigid_of(dataset::parse_mat4(&v[what], path, what)?, path, what);
+    Ok((rigid("T_cam_lidar")?, rigid("T_grid_cam")?.matrix3))
 }
 
 trait SourceMessage {

@@ -1,0 +1,4 @@
+//! The `ground_truth` parser of `oneocc_integration::parsers` on libFuzzer's inputs.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| (oneocc_integration::parsers::parser("ground_truth").parse)(data));

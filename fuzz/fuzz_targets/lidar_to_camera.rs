@@ -1,0 +1,4 @@
+//! The `lidar_to_camera` parser of `oneocc_integration::parsers` on libFuzzer's inputs.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| (oneocc_integration::parsers::parser("lidar_to_camera").parse)(data));

@@ -1,0 +1,4 @@
+//! The `pcd` parser of `oneocc_integration::parsers` on libFuzzer's inputs.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| (oneocc_integration::parsers::parser("pcd").parse)(data));
