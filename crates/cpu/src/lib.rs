@@ -13,7 +13,7 @@
 mod gemm;
 mod kernels;
 mod ops;
-pub mod simd;
+mod simd;
 pub mod suite;
 
 pub use gemm::matmul_faer_par;
