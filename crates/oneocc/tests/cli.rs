@@ -4,6 +4,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
+mod common;
+use common::entries;
+
 const FISHEYE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/../../tests/data/ocam/fisheye_640x480.txt"
@@ -409,23 +412,6 @@ fn predict_refuses_bad_inputs_and_leaves_nothing() {
         assert_eq!(errors, 1, "one error line: {err}");
         assert!(!npy.exists(), "{all:?} left {n}");
     }
-}
-
-/// Every entry under `dir` (folders too), relative, sorted.
-fn entries(dir: &Path) -> Vec<String> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            out.push(p.strip_prefix(dir).unwrap().display().to_string());
-            if p.is_dir() {
-                stack.push(p);
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 #[test]

@@ -5,6 +5,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod common;
+use common::entries;
+
 fn oneocc(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_oneocc"))
         .args(args)
@@ -356,23 +359,6 @@ fn bad_data_stops_with_the_file_named_and_no_output() {
         "semantic/000000.png: not a readable PNG",
     );
     let _ = std::fs::remove_dir_all(&src);
-}
-
-/// Every entry under `dir` (folders too), relative, sorted.
-fn entries(dir: &Path) -> Vec<String> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            out.push(p.strip_prefix(dir).unwrap().display().to_string());
-            if p.is_dir() {
-                stack.push(p);
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 #[test]
