@@ -146,7 +146,7 @@ pub fn fresh_sequence_folder(args: &DemoArgs, seq: &str) -> Result<PathBuf> {
 }
 
 /// `job(frame)` for every frame of `frames` on all cores, with a progress bar `label`;
-/// the results in frame order, or the first error.
+/// the results in frame order, or the first error (after which no worker starts a frame).
 pub fn par_frames<T: Send>(
     frames: &[usize],
     label: &'static str,
@@ -170,7 +170,8 @@ pub fn par_frames<T: Send>(
                     match job(frames[i]) {
                         Ok(v) => done.lock().expect("lock").push((frames[i], v)),
                         Err(e) => {
-                            *failure.lock().expect("lock") = Some(e);
+                            next.store(frames.len(), std::sync::atomic::Ordering::Relaxed);
+                            failure.lock().expect("lock").get_or_insert(e);
                             break;
                         }
                     }
@@ -524,4 +525,32 @@ pub fn vulkan_check(
         median_times(&times),
         same as f64 / total.max(1) as f64,
     )))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    use super::par_frames;
+
+    #[test]
+    fn the_first_error_stops_every_worker_and_is_the_one_returned() {
+        let frames: Vec<usize> = (0..1000).collect();
+        let started = AtomicUsize::new(0);
+        let result = par_frames(&frames, "test", |f| {
+            started.fetch_add(1, Ordering::Relaxed);
+            if f == 0 {
+                anyhow::bail!("frame {f} failed");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+            anyhow::ensure!(f != 500, "frame 500 failed too");
+            Ok(f)
+        });
+        assert_eq!(result.unwrap_err().to_string(), "frame 0 failed");
+        // Each other worker finishes the frame it holds, then stops; before, they ran on
+        // through all 1000 frames.
+        assert!(started.load(Ordering::Relaxed) < 20, "{started:?}");
+        let all = par_frames(&frames[..10], "test", |f| Ok(f * 2)).unwrap();
+        assert_eq!(all, (0..10).map(|f| (f, 2 * f)).collect::<Vec<_>>());
+    }
 }
