@@ -11,12 +11,14 @@
 //!   onnxruntime / PyTorch) peers run in the same command, with ratios.
 //! - `cargo xtask fuzz [--seconds N] [--target NAME]`: the cargo-fuzz target of every file
 //!   parser (nightly + cargo-fuzz), seeded from `tests/data`.
+//! - `cargo xtask msrv`: the workspace checked with the toolchain its `rust-version` names.
 
 mod bench;
 mod bench_ops;
 mod bench_voxel;
 mod conformance;
 mod fuzz;
+mod msrv;
 mod nostd;
 
 use std::path::{Path, PathBuf};
@@ -31,7 +33,7 @@ fn main() {
     }
 }
 
-const USAGE: &str = "usage: cargo xtask <test | no-std | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | sim | all] | fuzz [--seconds N] [--target NAME]>";
+const USAGE: &str = "usage: cargo xtask <test | no-std | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | sim | all] | fuzz [--seconds N] [--target NAME] | msrv>";
 
 fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -44,6 +46,7 @@ fn run() -> Result<()> {
         Some("no-std") => nostd::check_all(),
         Some("conformance") => conformance::run(&args[1..]),
         Some("fuzz") => fuzz::run(&args[1..]),
+        Some("msrv") => msrv::run(),
         Some("bench") => bench::run(
             args.get(1).map(String::as_str).unwrap_or("ocam"),
             args.get(2..).unwrap_or_default(),
