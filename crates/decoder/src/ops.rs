@@ -155,7 +155,7 @@ impl CbamSpatialParams {
     pub fn output_shape(&self, x: Shape, w: Shape, b: Shape) -> Result<Shape> {
         const OP: &str = "cbam_spatial";
         rank(OP, "x", x, 4)?;
-        if self.kernel % 2 == 0 {
+        if self.kernel.is_multiple_of(2) {
             return Err(BackendError::shape(
                 OP,
                 format!("kernel {} is even", self.kernel),

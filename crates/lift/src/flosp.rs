@@ -121,7 +121,7 @@ impl ScaleFusionParams {
     pub fn output_shape(&self, stacked: Shape, w: Shape, b: Shape) -> Result<Shape> {
         const OP: &str = "scale_fusion";
         let s = self.scales;
-        if s == 0 || stacked.channels() % s != 0 {
+        if s == 0 || !stacked.channels().is_multiple_of(s) {
             return Err(BackendError::shape(
                 OP,
                 format!("{} channels are not {s} scales", stacked.channels()),

@@ -91,10 +91,10 @@ impl RawView {
         if !(pose.is_finite() && orthonormal && r.determinant() > 0.0) {
             return Err(LiftError::BadPose);
         }
-        if let Some([a, b]) = annulus {
-            if !(a.is_finite() && b.is_finite() && a >= 0.0 && a < b) {
-                return Err(LiftError::BadAnnulus([a, b]));
-            }
+        if let Some([a, b]) = annulus
+            && !(a.is_finite() && b.is_finite() && a >= 0.0 && a < b)
+        {
+            return Err(LiftError::BadAnnulus([a, b]));
         }
         Ok(Self {
             model,

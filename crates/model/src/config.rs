@@ -630,7 +630,7 @@ impl ModelConfig {
             }
         };
         let side = |what: &str, v: u32| {
-            if v == 0 || v % MAX_SCALE != 0 {
+            if v == 0 || !v.is_multiple_of(MAX_SCALE) {
                 Err(format!(
                     "{what} {v} is not a positive multiple of {MAX_SCALE}"
                 ))
@@ -740,7 +740,7 @@ impl ModelConfig {
                 return Err(format!("scale {s} is listed twice"));
             }
             let d = self.decoder_width(s);
-            if d % self.gn_groups != 0 {
+            if !d.is_multiple_of(self.gn_groups) {
                 return Err(format!(
                     "gn_groups {} does not divide the decoder width {d} at scale {s}",
                     self.gn_groups

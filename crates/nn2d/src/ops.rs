@@ -217,7 +217,7 @@ impl GroupNormParams {
     /// shape of `x`.
     pub fn output_shape(&self, x: Shape, gamma: Shape, beta: Shape) -> Result<Shape> {
         const OP: &str = "group_norm";
-        if self.groups == 0 || x.channels() % self.groups != 0 {
+        if self.groups == 0 || !x.channels().is_multiple_of(self.groups) {
             return Err(BackendError::shape(
                 OP,
                 format!(

@@ -111,7 +111,7 @@ impl DemoArgs {
 pub fn scored_frames(frames: usize, every: usize) -> Vec<usize> {
     let margin = (frames / 8).min(5);
     (margin..frames.saturating_sub(margin))
-        .filter(|f| (f - margin) % every.max(1) == 0)
+        .filter(|f| (f - margin).is_multiple_of(every.max(1)))
         .collect()
 }
 

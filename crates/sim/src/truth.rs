@@ -118,10 +118,10 @@ pub fn visible_surface_volume(
     par_chunks(&mut voxel_of, 1, |first, chunk| {
         for (k, out) in chunk.iter_mut().enumerate() {
             let (p, _, _) = samples[first + k];
-            if let Some(ijk) = grid.index(t_grid_world.transform_point3(p.as_dvec3())) {
-                if visible(p) {
-                    *out = grid.linear(ijk);
-                }
+            if let Some(ijk) = grid.index(t_grid_world.transform_point3(p.as_dvec3()))
+                && visible(p)
+            {
+                *out = grid.linear(ijk);
             }
         }
     });

@@ -481,7 +481,7 @@ impl ModeFilter {
     /// A filter with odd kernel size `kernel`, fallback radius `r_max` (voxels) and ignore
     /// label `unknown`; the fallback offsets are sorted by distance here, once.
     pub fn new(kernel: usize, r_max: usize, unknown: u8) -> Result<Self, GtError> {
-        if kernel % 2 == 0 || kernel > Self::MAX_KERNEL {
+        if kernel.is_multiple_of(2) || kernel > Self::MAX_KERNEL {
             return Err(GtError::BadKernel(kernel));
         }
         if r_max > Self::MAX_RADIUS {

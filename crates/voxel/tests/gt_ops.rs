@@ -736,11 +736,11 @@ fn component_sizes(v: &LabelVolume) -> Vec<usize> {
     for n in 0..len {
         let [i, j, k] = grid.unlinear(n);
         for ijk in [[i + 1, j, k], [i, j + 1, k], [i, j, k + 1]] {
-            if let Some(l) = v.get(ijk) {
-                if l == v.as_slice()[n] {
-                    let (a, b) = (root(&mut id, n), root(&mut id, grid.linear(ijk)));
-                    id[a] = b;
-                }
+            if let Some(l) = v.get(ijk)
+                && l == v.as_slice()[n]
+            {
+                let (a, b) = (root(&mut id, n), root(&mut id, grid.linear(ijk)));
+                id[a] = b;
             }
         }
     }
