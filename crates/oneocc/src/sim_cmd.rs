@@ -170,14 +170,10 @@ fn entries_in_the_way(out: &Path, preset: Preset, [i, n]: [usize; 2]) -> Result<
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
             Err(e) => Err(e).with_context(|| format!("{}: cannot list", dir.display())),
             Ok(entries) => {
-                let mut paths = Vec::new();
-                for entry in entries {
-                    paths.push(
-                        entry
-                            .with_context(|| format!("{}: cannot list", dir.display()))?
-                            .path(),
-                    );
-                }
+                let mut paths = entries
+                    .map(|e| e.map(|e| e.path()))
+                    .collect::<std::io::Result<Vec<_>>>()
+                    .with_context(|| format!("{}: cannot list", dir.display()))?;
                 paths.sort();
                 Ok(paths)
             }

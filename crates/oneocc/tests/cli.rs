@@ -424,20 +424,14 @@ fn a_predict_that_fails_midway_writes_nothing() {
     std::fs::write(pano.join("000002.png"), &bytes[..200]).unwrap();
     let folder = dir.join("out/pred");
     let before = entries(&dir);
-    let out = oneocc(
-        &[
-            "predict",
-            "--er",
-            pano.to_str().unwrap(),
-            "--out",
-            folder.to_str().unwrap(),
-            "--png",
-            dir.join("out/pics").to_str().unwrap(),
-            "--backend",
-            "cpu",
-        ],
-        "",
-    );
+    let out = predict(&[
+        "--er",
+        pano.to_str().unwrap(),
+        "--out",
+        folder.to_str().unwrap(),
+        "--png",
+        dir.join("out/pics").to_str().unwrap(),
+    ]);
     let err = stderr(&out);
     assert!(!out.status.success(), "{err}");
     assert!(err.contains("000002.png"), "{err}");
@@ -445,38 +439,26 @@ fn a_predict_that_fails_midway_writes_nothing() {
     // Into an existing folder: the old volume stays as it was.
     std::fs::create_dir_all(&folder).unwrap();
     std::fs::write(folder.join("000000.npy"), b"old").unwrap();
-    let out = oneocc(
-        &[
-            "predict",
-            "--er",
-            pano.to_str().unwrap(),
-            "--out",
-            folder.to_str().unwrap(),
-            "--backend",
-            "cpu",
-        ],
-        "",
-    );
+    let out = predict(&[
+        "--er",
+        pano.to_str().unwrap(),
+        "--out",
+        folder.to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
     assert_eq!(entries(&folder), ["000000.npy"]);
     assert_eq!(std::fs::read(folder.join("000000.npy")).unwrap(), b"old");
     // One frame whose picture cannot be written (a folder has its name): no volume either.
     let (one, pic) = (dir.join("one.npy"), dir.join("taken.png"));
     std::fs::create_dir_all(&pic).unwrap();
-    let out = oneocc(
-        &[
-            "predict",
-            "--er",
-            pano.join("000000.png").to_str().unwrap(),
-            "--out",
-            one.to_str().unwrap(),
-            "--png",
-            pic.to_str().unwrap(),
-            "--backend",
-            "cpu",
-        ],
-        "",
-    );
+    let out = predict(&[
+        "--er",
+        pano.join("000000.png").to_str().unwrap(),
+        "--out",
+        one.to_str().unwrap(),
+        "--png",
+        pic.to_str().unwrap(),
+    ]);
     let err = stderr(&out);
     assert!(!out.status.success() && err.contains("taken.png"), "{err}");
     assert!(!one.exists());
@@ -500,24 +482,27 @@ fn quadocc_frame(dir: &Path, raw: &str) -> (PathBuf, PathBuf) {
 
 /// `oneocc predict ARGS --backend cpu`, which must succeed.
 fn predict_ok(args: &[&str]) -> Output {
+    let out = predict(args);
+    assert!(out.status.success(), "{args:?}: {}", stderr(&out));
+    out
+}
+
+/// `oneocc predict --backend cpu ARGS`, whatever its outcome.
+fn predict(args: &[&str]) -> Output {
     let mut all = vec!["predict", "--backend", "cpu"];
     all.extend(args);
-    let out = oneocc(&all, "");
-    assert!(out.status.success(), "{all:?}: {}", stderr(&out));
-    out
+    oneocc(&all, "")
 }
 
 /// `oneocc predict ARGS --backend cpu`, which must fail with one error line holding every
 /// one of `messages`.
 fn predict_fails(args: &[&str], messages: &[&str]) {
-    let mut all = vec!["predict", "--backend", "cpu"];
-    all.extend(args);
-    let out = oneocc(&all, "");
-    assert!(!out.status.success(), "{all:?} succeeded");
+    let out = predict(args);
+    assert!(!out.status.success(), "{args:?} succeeded");
     let err = stderr(&out);
     assert_eq!(err.lines().count(), 1, "one line: {err}");
     for m in messages {
-        assert!(err.contains(m), "{all:?}: {m:?} not in {err}");
+        assert!(err.contains(m), "{args:?}: {m:?} not in {err}");
     }
 }
 

@@ -333,8 +333,8 @@ impl FrameTruth {
         serde_json::to_string(&doc).unwrap_or_default() + "\n"
     }
 
-    /// Parses and checks a `ground_truth/*.json` (rigid poses: `T_world_cam` with det -1, boxes det +1; known classes, positive
-    /// extents); errors name `path`.
+    /// Parses and checks a `ground_truth/*.json` (rigid poses: `T_world_cam` with det -1, boxes
+    /// det +1; known classes, positive extents); errors name `path`.
     pub fn parse(text: &str, path: &Path) -> Result<Self, DatasetError> {
         let v: Value =
             serde_json::from_str(text).map_err(|e| err(path, format!("not valid JSON: {e}")))?;
@@ -468,44 +468,43 @@ impl SequenceMeta {
 
     /// Parses and checks the bytes of a `sequence_meta.json`; errors name `path`.
     pub fn parse(bytes: &[u8], path: &Path) -> Result<Self, DatasetError> {
-        let path = path.to_path_buf();
-        let v: Value = serde_json::from_slice(bytes)
-            .map_err(|e| err(&path, format!("not valid JSON: {e}")))?;
+        let v: Value =
+            serde_json::from_slice(bytes).map_err(|e| err(path, format!("not valid JSON: {e}")))?;
         let preset = v["preset"]
             .as_str()
-            .ok_or_else(|| err(&path, "preset must be a string"))?
+            .ok_or_else(|| err(path, "preset must be a string"))?
             .to_string();
         let frames = v["frames"]
             .as_u64()
             .filter(|&n| n > 0)
-            .ok_or_else(|| err(&path, "frames must be a positive integer"))?
+            .ok_or_else(|| err(path, "frames must be a positive integer"))?
             as usize;
         let size = v["image_size"]
             .as_array()
             .filter(|a| a.len() == 2)
-            .ok_or_else(|| err(&path, "image_size must be [W, H]"))?;
+            .ok_or_else(|| err(path, "image_size must be [W, H]"))?;
         let dim = |x: &Value| {
             x.as_u64()
                 .and_then(|n| u32::try_from(n).ok())
                 .filter(|&n| n > 0)
         };
         let image_size = [
-            dim(&size[0]).ok_or_else(|| err(&path, "image_size must be positive integers"))?,
-            dim(&size[1]).ok_or_else(|| err(&path, "image_size must be positive integers"))?,
+            dim(&size[0]).ok_or_else(|| err(path, "image_size must be positive integers"))?,
+            dim(&size[1]).ok_or_else(|| err(path, "image_size must be positive integers"))?,
         ];
         let el = v["elevation_deg"]
             .as_array()
             .filter(|a| a.len() == 2)
-            .ok_or_else(|| err(&path, "elevation_deg must be [min, max]"))?;
+            .ok_or_else(|| err(path, "elevation_deg must be [min, max]"))?;
         let elevation = [
-            number(&el[0], &path, "elevation_deg")?.to_radians(),
-            number(&el[1], &path, "elevation_deg")?.to_radians(),
+            number(&el[0], path, "elevation_deg")?.to_radians(),
+            number(&el[1], path, "elevation_deg")?.to_radians(),
         ];
-        let grid = parse_grid(&v["grid"], &path)?;
-        let tick_rate = number(&v["tick_rate_hz"], &path, "tick_rate_hz")?;
+        let grid = parse_grid(&v["grid"], path)?;
+        let tick_rate = number(&v["tick_rate_hz"], path, "tick_rate_hz")?;
         if tick_rate <= 0.0 {
             return Err(err(
-                &path,
+                path,
                 format!("tick_rate_hz {tick_rate} must be positive"),
             ));
         }

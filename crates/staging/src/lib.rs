@@ -11,6 +11,7 @@
 //! A process killed outright (`kill -9`, power loss) may leave `.partial` files behind, never
 //! a torn file under a real name.
 
+use std::collections::HashSet;
 use std::ffi::OsString;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -55,11 +56,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
-/// The staged files (temporary, final) in write order and the folders created, outermost
-/// first.
+/// The staged files (temporary, final) in write order, the set of their temporary names, and
+/// the folders created, outermost first.
 #[derive(Default)]
 struct Journal {
     files: Vec<(PathBuf, PathBuf)>,
+    staged: HashSet<PathBuf>,
     folders: Vec<PathBuf>,
 }
 
@@ -109,14 +111,17 @@ impl Staged {
             self.create_dir_all(dir)?;
         }
         let tmp = sibling(path, "partial")?;
-        let mut journal = self.journal();
-        let known = journal.files.iter().any(|(t, _)| *t == tmp);
+        // The write and its flush run outside the lock, so worker threads stage in parallel.
         if let Err(e) = write_synced(&tmp, bytes) {
             let _ = std::fs::remove_file(&tmp);
-            journal.files.retain(|(t, _)| *t != tmp);
+            let mut journal = self.journal();
+            if journal.staged.remove(&tmp) {
+                journal.files.retain(|(t, _)| *t != tmp);
+            }
             return Err(e);
         }
-        if !known {
+        let mut journal = self.journal();
+        if journal.staged.insert(tmp.clone()) {
             journal.files.push((tmp, path.to_path_buf()));
         }
         Ok(())
