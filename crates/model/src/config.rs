@@ -12,11 +12,11 @@ use crate::error::{Error, Result};
 
 /// The presets shipped in `configs/`: `(name, JSON text)`.
 const PRESETS: [(&str, &str); 3] = [
-    ("tiny", include_str!("../../../configs/tiny.json")),
-    ("paper-h3o", include_str!("../../../configs/paper-h3o.json")),
+    ("tiny", include_str!("../configs/tiny.json")),
+    ("paper-h3o", include_str!("../configs/paper-h3o.json")),
     (
         "paper-quadocc",
-        include_str!("../../../configs/paper-quadocc.json"),
+        include_str!("../configs/paper-quadocc.json"),
     ),
 ];
 

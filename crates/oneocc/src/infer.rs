@@ -40,13 +40,13 @@ pub const TINY_QUADOCC: &str = "tiny-quadocc";
 pub const SHIPPED_MODELS: [ShippedModel; 2] = [
     ShippedModel {
         name: TINY,
-        config: include_str!("../../../models/tiny/config.json"),
-        weights: include_bytes!("../../../models/tiny/weights.safetensors"),
+        config: include_str!("../models/tiny/config.json"),
+        weights: include_bytes!("../models/tiny/weights.safetensors"),
     },
     ShippedModel {
         name: TINY_QUADOCC,
-        config: include_str!("../../../models/tiny-quadocc/config.json"),
-        weights: include_bytes!("../../../models/tiny-quadocc/weights.safetensors"),
+        config: include_str!("../models/tiny-quadocc/config.json"),
+        weights: include_bytes!("../models/tiny-quadocc/weights.safetensors"),
     },
 ];
 
