@@ -21,7 +21,7 @@ pub fn run(what: &str, rest: &[String]) -> Result<()> {
         "sim" => crate::cargo(&[
             "test",
             "-p",
-            "sim",
+            "oneocc-sim",
             "--release",
             "--test",
             "bench",

@@ -1,8 +1,12 @@
 //! `cargo xtask`: the project's automation (matklad's xtask pattern). CI calls only these, so
 //! what CI checks is what a developer can run.
 //!
-//! - `cargo xtask test`: the whole test suite in release, the no_std check, then the
-//!   cross-backend conformance (reference vs CPU vs Vulkan; Vulkan on lavapipe in CI).
+//! - `cargo xtask test`: the whole test suite in release (doctests included), the no_std
+//!   check, the cross-backend conformance (reference vs CPU vs Vulkan; Vulkan on lavapipe in
+//!   CI), the docs with warnings as errors, and the packaging of every library crate.
+//! - `cargo xtask docs`: `cargo doc --workspace --no-deps` with `RUSTDOCFLAGS=-D warnings`.
+//! - `cargo xtask package`: `cargo package` of every published crate, each verified by
+//!   building it from its packaged sources against the others' packages.
 //! - `cargo xtask no-std`: links every no_std crate into a `#![no_std]` staticlib with its own
 //!   `#[panic_handler]`; std sneaking in fails with a duplicate `panic_impl`.
 //! - `cargo xtask conformance [--backend NAME] [--op NAME]`: every op of the backend seam
@@ -33,7 +37,7 @@ fn main() {
     }
 }
 
-const USAGE: &str = "usage: cargo xtask <test | no-std | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | sim | all] | fuzz [--seconds N] [--target NAME] | msrv>";
+const USAGE: &str = "usage: cargo xtask <test | no-std | docs | package | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | sim | all] | fuzz [--seconds N] [--target NAME] | msrv>";
 
 fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -41,9 +45,13 @@ fn run() -> Result<()> {
         Some("test") => {
             cargo(&["test", "--workspace", "--release"])?;
             nostd::check_all()?;
-            conformance::run(&[])
+            conformance::run(&[])?;
+            docs()?;
+            package()
         }
         Some("no-std") => nostd::check_all(),
+        Some("docs") => docs(),
+        Some("package") => package(),
         Some("conformance") => conformance::run(&args[1..]),
         Some("fuzz") => fuzz::run(&args[1..]),
         Some("msrv") => msrv::run(),
@@ -53,6 +61,34 @@ fn run() -> Result<()> {
         ),
         _ => bail!("{USAGE}"),
     }
+}
+
+/// The API docs of every crate, rustdoc warnings (broken or private links) as errors.
+fn docs() -> Result<()> {
+    let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+        .args(["doc", "--workspace", "--no-deps"])
+        .env("RUSTDOCFLAGS", "-D warnings")
+        .current_dir(root())
+        .status()
+        .context("cannot run cargo doc")?;
+    if !status.success() {
+        bail!("`cargo doc --workspace --no-deps` with RUSTDOCFLAGS=-D warnings failed ({status})");
+    }
+    Ok(())
+}
+
+/// The crates that are not published (`publish = false`), left out of `cargo package`.
+const UNPUBLISHED: [&str; 2] = ["xtask", "oneocc-integration"];
+
+/// `cargo package` of every published crate: each is packaged and then built from its
+/// packaged sources (a crate that reads a file outside itself, or a dependency without a
+/// version, fails here). `--allow-dirty` so that it checks the working tree as it is.
+fn package() -> Result<()> {
+    let mut args = vec!["package", "--workspace", "--allow-dirty"];
+    for name in UNPUBLISHED {
+        args.extend(["--exclude", name]);
+    }
+    cargo(&args)
 }
 
 /// The workspace root (xtask lives one folder below it).

@@ -179,7 +179,7 @@ crate-type = ["staticlib"]
 path = "lib.rs"
 
 [dependencies]
-{name} = {{ path = {path:?}, default-features = false, features = [{features}] }}
+{name} = {{ package = "oneocc-{name}", path = {path:?}, default-features = false, features = [{features}] }}
 glam = {{ version = "0.30", default-features = false, features = ["libm"] }}
 {probe_deps}
 
@@ -197,7 +197,7 @@ panic = "abort"
             .probe_deps
             .iter()
             .map(|d| format!(
-                "{d} = {{ path = {:?}, default-features = false }}\n",
+                "{d} = {{ package = \"oneocc-{d}\", path = {:?}, default-features = false }}\n",
                 root.join("crates").join(d)
             ))
             .collect::<String>(),
