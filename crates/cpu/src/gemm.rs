@@ -43,7 +43,7 @@ pub fn matmul_seq(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32], acc
 }
 
 /// faer's own multi-threaded GEMM `out = x w` on the current rayon pool (the benchmark's
-/// yardstick for [`gemm_bias_act`]).
+/// yardstick for this crate's blocked GEMM).
 pub fn matmul_faer_par(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
     let rows = out.len() / m;
     let lhs = MatRef::from_row_major_slice(x, rows, k);

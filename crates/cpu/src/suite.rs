@@ -56,7 +56,7 @@ pub enum Tolerance {
     Rel(f64),
 }
 
-/// The seam's per-op `f32` tolerance (SPEC section 6).
+/// The seam's per-op `f32` tolerance: max relative error 1e-5 against the reference.
 pub const F32_OP: Tolerance = Tolerance::Rel(1e-5);
 
 /// The host data of one input.

@@ -1,10 +1,10 @@
 //! FLoSP lifting and scale fusion: the sampling ops of the backend seam ([`LiftOps`]), their
-//! params, and their reference implementations ([`reference`]).
+//! params, and their reference implementations ([`reference`](mod@reference)).
 //!
 //! Lifting gathers, for every voxel of a level, bilinear (or nearest-pixel, MonoScene's
 //! baseline) samples of each feature scale at the voxel's table position
 //! ([`crate::ProjectionTable::sample_positions`]) plus that scale's GDC offset, with the
-//! sampling convention of SPEC section 2: index space `(u / s - 0.5 + dx, v / s - 0.5 + dy)`,
+//! crate's sampling convention: index space `(u / s - 0.5 + dx, v / s - 0.5 + dy)`,
 //! zeros outside the feature map (`grid_sample(align_corners=False, padding_mode='zeros')`),
 //! horizontal wrap for full-turn ER views ([`crate::View::wraps`]), zeros for voxels outside
 //! the FoV mask.

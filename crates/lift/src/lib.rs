@@ -1,5 +1,20 @@
 //! Lifting geometry: where every voxel centroid lands in each camera view.
 //!
+//! # Example
+//!
+//! ```
+//! // Where the centroids of a coarse grid land in a 64 x 32 full-sphere panorama, per
+//! // feature scale 4 and 8 (index space of `grid_sample(align_corners=False)`).
+//! let er = ocam::Equirect::full_sphere(64, 32)?;
+//! let view = lift::View::from(lift::ErView::new(er));
+//! let grid = voxel::CartesianGrid::paper(1.6)?;
+//! let levels = lift::for_levels(&grid, 1, &view, &[4, 8])?;
+//! let table = &levels[0].table;
+//! assert_eq!(table.positions().len(), grid.len());
+//! assert!(table.visible() > 0);
+//! # Ok::<(), Box<dyn core::error::Error>>(())
+//! ```
+//!
 //! - [`View`]: the equirectangular panorama ([`ErView`], camera at the grid origin) or the raw
 //!   OCam/Taylor image ([`RawView`], posed by `T_grid<-cam`, optional PAL annulus); each gives
 //!   a point's continuous image position and FoV test.
@@ -12,7 +27,7 @@
 //!
 //! `no_std` + `alloc`; `std` builds tables on all cores.
 //!
-//! # Conventions (SPEC section 2)
+//! # Conventions
 //! - Grid frame X forward, Y left, Z up; metres, radians; geometry in `f64`.
 //! - Continuous image coordinates `(u, v)`: `u` along the columns, pixel `(c, r)` covers
 //!   `[c, c+1) x [r, r+1)`; OCam `[row, col] = [v - 0.5, u - 0.5]`. Nothing is rounded.

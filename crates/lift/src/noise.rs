@@ -1,4 +1,4 @@
-//! The calibration-noise protocol (supplementary Sec. 1.6, SPEC section 4): deterministic
+//! The calibration-noise protocol (OneOcc supplementary Sec. 1.6): deterministic
 //! per-frame perturbations of a projection table's pixel positions.
 //!
 //! With ratio `p`, image `W x H` and centre `c = (W/2, H/2)`, a visible point at `uv` moves to

@@ -10,7 +10,7 @@ use voxel::{CartesianGrid, CylindricalGrid, GridError};
 use crate::error::LiftError;
 use crate::view::{ErView, View};
 
-/// The feature scales of the 2D decoder (SPEC section 5): `s = H / h` in `{4, 8, 16}`.
+/// The feature scales of the 2D decoder (OneOcc's 2D decoder): `s = H / h` in `{4, 8, 16}`.
 pub const FEATURE_SCALES: [u32; 3] = [4, 8, 16];
 
 /// A voxel grid whose levels and centroids can be projected (both grid kinds of `voxel`).

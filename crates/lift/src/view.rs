@@ -1,8 +1,8 @@
 //! The two camera views a voxel centroid is projected into: the equirectangular (ER) panorama
 //! and the raw OCam/Taylor image (PAL annulus or fisheye).
 //!
-//! Both answer, for a grid-frame point, its continuous image position `(u, v)` (SPEC section 2:
-//! `u` along the columns, pixel `(c, r)` covers `[c, c+1) x [r, r+1)`) and whether it is in the
+//! Both answer, for a grid-frame point, its continuous image position `(u, v)`
+//! (`u` along the columns, pixel `(c, r)` covers `[c, c+1) x [r, r+1)`) and whether it is in the
 //! view's field of view. Nothing is rounded.
 
 use alloc::boxed::Box;

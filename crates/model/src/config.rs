@@ -1,7 +1,7 @@
 //! The network configuration: exactly the JSON schema of `docs/network.md` section 1, read by
 //! both the PyTorch reference and this crate (unknown keys are errors on both sides).
 //!
-//! Conventions: SPEC section 2 (grid frame X forward, Y left, Z up; metres; ER images cover a
+//! Conventions (grid frame X forward, Y left, Z up; metres; ER images cover a
 //! full azimuth turn and an elevation band).
 
 use std::path::Path;
@@ -205,7 +205,7 @@ impl RawMount {
     }
 }
 
-/// The Cartesian grid (SPEC section 2).
+/// The Cartesian grid: bounds in metres in the grid frame, voxel edge, pyramid levels.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GridConfig {

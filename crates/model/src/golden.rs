@@ -1,7 +1,7 @@
 //! Parity with the PyTorch reference: a golden model folder (`tests/data/net/{model}/`,
 //! `docs/network.md` section 5: `config.json`, `weights.safetensors`, `golden.safetensors`,
-//! `calib_results.txt` for raw views) and its check on any backend. The end-to-end tolerance
-//! of SPEC section 6: max relative error `|a - b| / max(|b|, rms(b))` <= 1e-4 on every stage,
+//! `calib_results.txt` for raw views) and its check on any backend. The end-to-end tolerance:
+//! max relative error `|a - b| / max(|b|, rms(b))` <= 1e-4 on every stage,
 //! argmax agreement >= 99.99% of the voxels.
 
 use std::collections::BTreeMap;
@@ -59,7 +59,7 @@ impl GoldenReport {
     }
 }
 
-/// Max relative error `|a - b| / max(|b|, rms(b))` of `got` against `want` (SPEC section 6);
+/// Max relative error `|a - b| / max(|b|, rms(b))` of `got` against `want` (the end-to-end tolerance);
 /// infinite when the lengths differ.
 pub fn max_rel(got: &[f32], want: &[f32]) -> f64 {
     if got.len() != want.len() {

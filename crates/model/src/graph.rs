@@ -3,7 +3,7 @@
 //! value of the same shape once every reader of its previous value has run), and an executor
 //! that runs the steps without allocating.
 //!
-//! Conventions: SPEC section 2; tensors channels last (`tensor` crate docs), each step one op
+//! Conventions: the crate docs'; tensors channels last (`tensor` crate docs), each step one op
 //! of the seam with its `output_shape` checked when the step is recorded.
 
 use decoder::{

@@ -1,7 +1,27 @@
-//! The OneOcc network (`docs/network.md`, SPEC section 5): its configuration, the projection
+//! The OneOcc network (the OneOcc paper's network): its configuration, the projection
 //! tables of a camera set-up, safetensors weights, and the graph, written once against the
 //! backend seam (`B: nn2d::Ops2d + decoder::Ops3d + lift::flosp::LiftOps`) so it runs on the
 //! reference oracle, the CPU backend and the Vulkan backend alike.
+//!
+//! # Example
+//!
+//! ```
+//! use model::{ModelConfig, Network, ParamCounts, Tables, Weights};
+//! // The `tiny` preset with seeded random weights on the CPU backend (a trained model loads
+//! // with `Weights::load(path, &config)`).
+//! let config = ModelConfig::preset("tiny")?;
+//! let weights = Weights::random(&config, 7);
+//! let tables = Tables::build(&config, None)?; // an ER-only model needs no calibration
+//! let mut cpu = cpu::Cpu::new()?;
+//! let mut net = Network::new(&mut cpu, &config, &weights, &tables)?;
+//! // The input: the normalised RGB panorama, [H, W, 3] channels last.
+//! let (w, h) = (config.er.width as usize, config.er.height as usize);
+//! let labels = net.run(&mut cpu, &vec![0.1; h * w * 3], None)?;
+//! assert_eq!(labels.len(), 64 * 64 * 8); // the grid [X, Y, Z], C order
+//! assert!(labels.iter().all(|&c| usize::from(c) <= config.n_classes()));
+//! assert!(ParamCounts::of(&config).head > 0);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 //!
 //! - [`ModelConfig`]: the JSON schema shared with the PyTorch reference; presets `tiny`,
 //!   `paper-h3o`, `paper-quadocc`.
@@ -14,7 +34,7 @@
 //! - [`ParamCounts`]: parameters per part (the paper's Tables 8-9).
 //! - [`golden`]: parity with the PyTorch reference's golden tensors on any backend.
 //!
-//! # Conventions (SPEC section 2)
+//! # Conventions
 //! Grid frame X forward, Y left, Z up; metres, radians; tensors channels last (`[H, W, C]`,
 //! `[X, Y, Z, C]`, `tensor` crate docs); PyTorch weights are converted at load.
 

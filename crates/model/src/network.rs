@@ -1,7 +1,7 @@
 //! The OneOcc graph (`docs/network.md` section 3), assembled once against the backend seam:
 //! 2D encoders (MBConv backbone, UNet decoder, GroupNorm + 1x1 heads), GDC, FLoSP lifting
 //! with scale fusion, dual projection, polar-to-Cartesian, DWLite3D with AMoE-3D, head and
-//! argmax. Conventions: SPEC section 2 (channels last, `[H, W, C]` and `[X, Y, Z, C]`).
+//! argmax. Conventions: the crate docs' (channels last, `[H, W, C]` and `[X, Y, Z, C]`).
 
 use std::time::Instant;
 

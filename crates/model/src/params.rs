@@ -1,7 +1,7 @@
 //! Parameter counts per part of the network (the paper's Tables 8-9), from the expected
 //! `state_dict` of a configuration: learnt parameters only (BatchNorm running statistics are
 //! buffers, not parameters): `sum over tensors of prod(shape)`, the count PyTorch's
-//! `parameters()` gives. Conventions: SPEC section 2.
+//! `parameters()` gives. Conventions: the crate docs'.
 
 use core::fmt;
 

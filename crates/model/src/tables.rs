@@ -5,7 +5,7 @@
 //!
 //! Sample position of centroid `p` at scale `s`: `P = uv(p) / s - 0.5` (index space,
 //! `grid_sample(align_corners=False)`), `uv` the view's continuous projection
-//! ([`lift::ProjectionTable`]). Conventions: SPEC section 2.
+//! ([`lift::ProjectionTable`]). Conventions: the crate docs'.
 
 use std::borrow::Cow;
 use std::collections::HashMap;

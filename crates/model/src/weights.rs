@@ -6,7 +6,7 @@
 //! `b' = beta - mean * gamma / sqrt(var + eps)` (+ the conv's own bias times the same scale).
 //! Layouts: PyTorch NCHW / NCDHW weights `[Cout, Cin, K...]` become `[K..., Cin, Cout]`,
 //! depthwise `[C, 1, K...]` become `[K..., C]`, 1x1 convs and linears `[Cin, Cout]`
-//! (`tensor::layout`). Conventions: SPEC section 2.
+//! (`tensor::layout`). Conventions: the crate docs'.
 
 use std::collections::HashMap;
 use std::path::Path;

@@ -378,6 +378,7 @@ fn c_printf_e(v: f64) -> String {
 
 /// A calibration file that could not be loaded: names the file and the problem.
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 #[derive(Debug)]
 pub struct LoadError {
     /// The file.
@@ -388,6 +389,7 @@ pub struct LoadError {
 
 /// Why a calibration file could not be loaded.
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 #[derive(Debug)]
 pub enum LoadErrorSource {
     /// Reading or writing the file failed.
@@ -397,6 +399,7 @@ pub enum LoadErrorSource {
 }
 
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 impl fmt::Display for LoadError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match &self.source {
@@ -408,10 +411,12 @@ impl fmt::Display for LoadError {
 
 /// The message already holds the cause, so `source()` is `None` (no repeats in error chains).
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 impl std::error::Error for LoadError {}
 
 /// The largest calibration file [`OcamModel::load`] reads (a toolbox file is about 1 KB).
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 pub const MAX_CALIB_BYTES: u64 = 1 << 20;
 
 /// The bytes of `path` if there are at most `limit` (no more than `limit + 1` are read).
@@ -430,6 +435,7 @@ fn read_capped(path: &std::path::Path, limit: u64) -> std::io::Result<std::vec::
 }
 
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 impl OcamModel {
     /// Reads and parses a `calib_results.txt` (at most [`MAX_CALIB_BYTES`]); the error names
     /// the file.

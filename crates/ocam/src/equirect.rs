@@ -1,5 +1,5 @@
 //! The equirectangular (ER) camera: pixel <-> direction in the grid frame for any azimuth /
-//! elevation band (SPEC section 2).
+//! elevation band (the crate docs' conventions).
 //!
 //! Azimuth `az` is measured to the RIGHT of forward (+X) about +Z, elevation `el` up from the
 //! XY plane, so the grid-frame direction is `(cos el cos az, -cos el sin az, sin el)` (Y is

@@ -612,6 +612,7 @@ impl OcamModel {
 }
 
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 impl OcamModel {
     /// [`OcamModel::world2cam_batch`] split over the machine's cores (`std::thread::scope`).
     ///

@@ -220,6 +220,7 @@ impl UnwarpMap {
 
     /// Remaps an [`image::RgbImage`] of the source size into a new ER image.
     #[cfg(feature = "image")]
+    #[cfg_attr(docsrs, doc(cfg(feature = "image")))]
     pub fn remap_image(&self, src: &image::RgbImage) -> Result<image::RgbImage, RemapError> {
         let (w, h) = (self.target.width(), self.target.height());
         let mut out = alloc::vec![0u8; w as usize * h as usize * 3];

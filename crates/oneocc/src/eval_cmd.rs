@@ -1,5 +1,5 @@
 //! `oneocc eval`: prediction and ground-truth folders of `.npy` volumes -> the paper's metrics
-//! table and JSON (SPEC section 4).
+//! table and JSON (MonoScene's IoU / mIoU).
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};

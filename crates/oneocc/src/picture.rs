@@ -3,7 +3,7 @@
 //! annulus), side by side under a title and over a class legend. Text is drawn with a built-in 5 x 7 bitmap font (digits, capitals,
 //! `-`, `.`, space and a lower-case `m` for metres); no font files.
 //!
-//! Geometry follows SPEC section 2: the grid frame is X forward, Y left, Z up with the camera
+//! Geometry: the grid frame is X forward, Y left, Z up with the camera
 //! at its origin; ER column `u` grows with azimuth to the right of forward. The bird's-eye
 //! view is a map seen from above with the robot facing up: X forward is drawn up, Y left is
 //! drawn left.

@@ -72,7 +72,7 @@ pub struct PredictArgs {
     /// Print the paper's Table 10 stage breakdown (median over the frames after a warm-up).
     #[arg(long)]
     timings: bool,
-    /// Calibration-noise protocol (SPEC section 4): perturb every frame's sample positions
+    /// Calibration-noise protocol (supplementary Sec. 1.6): perturb every frame's sample positions
     /// (intrinsic = global pixel scaling, extrinsic = per-point offsets, both).
     #[arg(long, value_enum, requires = "noise_ratio")]
     calib_noise: Option<NoiseArg>,

@@ -3,9 +3,27 @@
 //! annulus and a Livox-Mid-360-like LiDAR, the H3O and QuadOcc dataset formats, and the two
 //! ground-truth pipelines of the OneOcc supplementary (Sec. 4.3-4.6 and 5.2-5.5).
 //!
+//! # Example
+//!
+//! ```
+//! use sim::{Preset, SceneConfig, World};
+//! // A seeded QuadOcc-like street scene of 4 s; the same seed gives the same world.
+//! let config = SceneConfig::new(Preset::QuadOcc, 4.0);
+//! let world = World::generate(7, &config);
+//! assert_eq!(world.statics.len(), World::generate(7, &config).statics.len());
+//! // The ego's body pose (the grid frame in the world) on its path, and an ER render there.
+//! let (pose, _speed) = world.ego.state(1.0);
+//! let snap = world.snapshot(1.0);
+//! let cam = sim::ErCamera::new(ocam::Equirect::full_sphere(64, 32)?);
+//! let frame = cam.render(&snap, &pose, &world.look, &world.lights, world.seed, 0);
+//! assert_eq!(frame.rgb.len(), 64 * 32 * 3);
+//! assert!(frame.depth.iter().any(|&d| d > 0.0)); // the ground is hit
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
 //! # Frames
 //! - **World**: right-handed, X east, Y north, Z up, ground at `z = 0`.
-//! - **Body / grid frame** at the camera centre: X forward, Y left, Z up (SPEC section 2);
+//! - **Body / grid frame** at the camera centre: X forward, Y left, Z up (the workspace's grid frame);
 //!   a [`Pose`] places it in the world (`T_world<-body`).
 //! - **H3O camera frame** (supplementary Eq. 11-12): X forward, Y right, Z up (left-handed),
 //!   `T_world<-cam = T_world<-body F_y` with `F_y = diag(1, -1, 1)` ([`flip_y`]), so the grid

@@ -50,7 +50,7 @@ impl SimOptions {
             raw_size: 1024,
             pcd: PcdEncoding::Binary,
             lidar: LidarConfig::default(),
-            grid: CartesianGrid::paper(0.4).expect("the paper grid (SPEC section 2) is valid"),
+            grid: CartesianGrid::paper(0.4).expect("the paper grid is valid"),
         }
     }
 }

@@ -3,7 +3,7 @@
 //!
 //! World frame: right-handed, X east, Y north, Z up, metres, ground at `z = 0`. The ego walks
 //! the sidewalk on the right (-Y side) of a main road that runs along X. A body pose (the
-//! camera centre with X forward, Y left, Z up, i.e. the grid frame of SPEC section 2) is a
+//! camera centre with X forward, Y left, Z up, i.e. the grid frame) is a
 //! [`Pose`]: position and yaw.
 
 use glam::{DAffine3, DMat3, DVec3, Vec2, Vec3};

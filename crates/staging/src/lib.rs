@@ -1,5 +1,20 @@
 //! All-or-nothing outputs for commands that write files.
 //!
+//! # Example
+//!
+//! ```
+//! let dir = std::env::temp_dir().join(format!("staging-doc-{}", std::process::id()));
+//! let staged = staging::Staged::new();
+//! staged.create_dir_all(&dir.join("pred"))?;
+//! staged.write(&dir.join("pred/0000.npy"), b"volume")?;
+//! staged.write(&dir.join("metrics.json"), b"{}")?;
+//! assert!(!dir.join("metrics.json").exists()); // nothing is visible before the commit
+//! staged.commit().map_err(|(path, e)| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+//! assert_eq!(std::fs::read(dir.join("pred/0000.npy"))?, b"volume");
+//! # std::fs::remove_dir_all(&dir)?;
+//! # Ok::<(), std::io::Error>(())
+//! ```
+//!
 //! - [`write_atomic`]: one file, through a temporary sibling and a rename, so the path holds
 //!   either its old content or the complete new one.
 //! - [`Staged`]: many files that land together. [`Staged::write`] puts each under a hidden

@@ -1,6 +1,18 @@
 //! The backend seam's base: tensor shapes and layouts, the [`Backend`] trait (allocate, upload,
 //! download, flush), its error type, and the host tensor of the reference and CPU backends.
 //!
+//! # Example
+//!
+//! ```
+//! use tensor::{Backend, DType, Reference, Shape};
+//! let mut b = Reference;
+//! let x = b.upload_f32(Shape::new(&[2, 3])?, &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0])?;
+//! assert_eq!(b.shape(&x).channels(), 3); // channels last: [N, C]
+//! assert_eq!(b.dtype(&x), DType::F32);
+//! assert_eq!(b.to_vec_f32(&x)?[4], 4.0);
+//! # Ok::<(), tensor::BackendError>(())
+//! ```
+//!
 //! The ops themselves live in the crates that own them, each as a trait extending [`Backend`]:
 //! `nn2d::Ops2d` (2D and channel ops), `decoder::Ops3d` (3D ops, gating, head) and
 //! `lift::flosp::LiftOps` (FLoSP lifting and scale fusion). A graph written against

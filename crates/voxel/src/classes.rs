@@ -1,4 +1,4 @@
-//! The two class sets of the paper (SPEC section 2), with palettes for pictures.
+//! The two class sets of the paper (H3O, QuadOcc), with palettes for pictures.
 
 /// A semantic class set: names and colours indexed by label (0 = empty).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -45,7 +45,7 @@ impl CylindricalGrid {
         })
     }
 
-    /// The SPEC default for a Cartesian grid: `32 x 128` (rho, phi) bins with
+    /// The paper's default for a Cartesian grid: `32 x 128` (rho, phi) bins with
     /// `rho_max = max(|x|, |y| bound) * sqrt(2)` (12.8 sqrt 2 for the paper's bounds, so the
     /// whole square footprint is covered) and exactly the Cartesian z bins.
     pub fn for_cartesian(cart: &CartesianGrid) -> Result<Self, GridError> {

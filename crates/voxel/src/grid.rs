@@ -112,7 +112,7 @@ impl CartesianGrid {
         })
     }
 
-    /// The SPEC default: x, y in [-12.8, 12.8], z in [-2.0, 1.2] m with `voxel` metres
+    /// The paper's default: x, y in [-12.8, 12.8], z in [-2.0, 1.2] m with `voxel` metres
     /// (0.4 gives 64 x 64 x 8, 0.2 gives 128 x 128 x 16).
     pub fn paper(voxel: f64) -> Result<Self, GridError> {
         Self::new(
@@ -163,7 +163,7 @@ impl CartesianGrid {
     }
 
     /// Level `l`: every dimension halved `l` times, voxel size doubled `l` times, same bounds
-    /// (SPEC section 2: 64x64x8, 32x32x4, 16x16x2).
+    /// (at 0.4 m: 64x64x8, 32x32x4, 16x16x2).
     pub fn level(&self, l: u32) -> Result<Self, GridError> {
         let f = 1usize.checked_shl(l).unwrap_or(0);
         if f == 0 || self.dims.iter().any(|&n| n % f != 0) {

@@ -1,5 +1,5 @@
 //! Occupancy metrics exactly as MonoScene's `sscMetrics.py` (Cao & de Charette, CVPR 2022,
-//! `monoscene/loss/sscMetrics.py`, `SSCMetrics`; SPEC section 4): TP / FP / FN summed over a
+//! `monoscene/loss/sscMetrics.py`, `SSCMetrics`): TP / FP / FN summed over a
 //! whole dataset, ground-truth voxels labelled 255 ignored everywhere.
 //!
 //! - Completion (occupied = label > 0, `get_score_completion`): `P = TP / (TP + FP)`,

@@ -337,6 +337,7 @@ pub fn write_u16_2d(array: &Array2<u16>) -> Vec<u8> {
 
 /// A `.npy` file that could not be read: names the file and the problem.
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 #[derive(Debug)]
 pub struct NpyFileError {
     /// The file.
@@ -346,6 +347,7 @@ pub struct NpyFileError {
 }
 
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 impl fmt::Display for NpyFileError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}: {}", self.path.display(), self.message)
@@ -353,6 +355,7 @@ impl fmt::Display for NpyFileError {
 }
 
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 impl std::error::Error for NpyFileError {}
 
 /// The longest `.npy` header [`load`] reads (NumPy writes 128 bytes or a few more).
@@ -363,6 +366,7 @@ pub const MAX_HEADER_BYTES: usize = 1 << 16;
 /// header's shape and dtype declare, one more to see that the file ends there; so a file much
 /// longer than its header says costs no more than a correct one (`/dev/zero` included).
 #[cfg(feature = "std")]
+#[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 pub fn load<T>(
     path: impl AsRef<std::path::Path>,
     read: fn(&[u8]) -> Result<T, NpyError>,
