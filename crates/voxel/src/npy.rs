@@ -329,6 +329,27 @@ pub fn write_f32_2d(array: &Array2<f32>) -> Vec<u8> {
     write("<f4", &[array.rows, array.cols], &bytes)
 }
 
+/// A `float32` array of any rank as `.npy` bytes (v1.0, `<f4`, C order), e.g. per-voxel class
+/// probabilities `[X, Y, Z, C]`.
+///
+/// # Errors
+/// [`NpyError::DataLength`] where `data` does not hold exactly `prod(shape)` elements,
+/// [`NpyError::ShapeOverflow`] where that product overflows.
+pub fn write_f32(shape: &[usize], data: &[f32]) -> Result<Vec<u8>, NpyError> {
+    let n = shape
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .ok_or(NpyError::ShapeOverflow)?;
+    if n != data.len() {
+        return Err(NpyError::DataLength {
+            expected: n.saturating_mul(4),
+            found: data.len().saturating_mul(4),
+        });
+    }
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+    Ok(write("<f4", shape, &bytes))
+}
+
 /// A rank-2 `uint16` array as `.npy` bytes (v1.0, `<u2`).
 pub fn write_u16_2d(array: &Array2<u16>) -> Vec<u8> {
     let bytes: Vec<u8> = array.data.iter().flat_map(|v| v.to_le_bytes()).collect();

@@ -239,3 +239,35 @@ fn load_reads_the_declared_bytes_and_no_more() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn f32_arrays_of_any_rank_are_written_as_numpy_writes_them() {
+    // NumPy's own bytes for a 3x4 float32 array: the rank-generic writer matches them exactly.
+    let depth = npy::read_f32_2d(DEPTH_F4).unwrap();
+    assert_eq!(npy::write_f32(&[3, 4], &depth.data).unwrap(), DEPTH_F4);
+    // Rank 4 (per-voxel class probabilities [X, Y, Z, C]): the header and the data round-trip.
+    let data: Vec<f32> = (0..2 * 3 * 4 * 5).map(|i| i as f32 * 0.25 - 3.0).collect();
+    let bytes = npy::write_f32(&[2, 3, 4, 5], &data).unwrap();
+    let (header, body) = npy::parse(&bytes).unwrap();
+    assert_eq!(
+        (header.descr.as_str(), header.shape),
+        ("<f4", vec![2, 3, 4, 5])
+    );
+    assert!(!header.fortran_order);
+    let back: Vec<f32> = body
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    assert_eq!(back, data);
+    assert_eq!(
+        npy::write_f32(&[2, 3], &[0.0; 5]),
+        Err(NpyError::DataLength {
+            expected: 24,
+            found: 20
+        })
+    );
+    assert_eq!(
+        npy::write_f32(&[usize::MAX, 2], &[]),
+        Err(NpyError::ShapeOverflow)
+    );
+}
