@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use model::{ModelConfig, RawCamera, StageTimes, Tables, ViewName, Weights, Workspace};
 
-use crate::infer::{AnyNet, BackendArg, median_times};
+use oneocc::infer::{AnyNet, BackendArg, median_times};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {

@@ -21,7 +21,9 @@ use voxel::metrics::{Confusion, Scores};
 use voxel::{ClassSet, LabelVolume};
 
 use crate::eval_cmd::scores_table;
-use crate::infer::{AnyNet, BackendArg, ModelChoice, TINY, fit_image, input_of, median_times};
+use oneocc::infer::{AnyNet, BackendArg, ModelChoice, TINY, input_of, median_times};
+
+use crate::io::fit_image;
 use crate::io::{read_rgb, write_png, write_volume};
 use crate::picture::prediction_picture;
 use crate::predict_cmd::{equirect_of, infer_frame};

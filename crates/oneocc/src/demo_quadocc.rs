@@ -20,10 +20,10 @@ use crate::demo::{
     DemoArgs, SceneInfo, Tally, fresh_sequence_folder, par_frames, report, scored_frames, simulate,
     stack, vulkan_check, write_volumes,
 };
-use crate::infer::{AnyNet, BackendArg, TINY_QUADOCC};
 use crate::io::{raw_camera, read_rgb, write_png, write_volume};
 use crate::picture::{PalFrame, pal_picture};
 use crate::predict_cmd::FrameViews;
+use oneocc::infer::{AnyNet, BackendArg, TINY_QUADOCC};
 
 /// Simulates the QuadOcc scene (day, or night in rain with `--heter`: the held-out look) into
 /// `seq_dir`.

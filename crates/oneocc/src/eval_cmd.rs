@@ -75,7 +75,8 @@ fn parse_dims(text: &str) -> Result<[usize; 3], String> {
         .map_err(|_| format!("{text:?} is not NXxNYxNZ"))
 }
 
-/// The `.npy` file names in `dir`.
+/// The `.npy` volume names in `dir` (the `*.probs.npy` class probabilities `predict --probs`
+/// writes beside them are not volumes).
 fn npy_names(dir: &Path) -> Result<BTreeSet<String>> {
     let entries = std::fs::read_dir(dir)
         .with_context(|| format!("{}: cannot list the folder", dir.display()))?;
@@ -83,12 +84,15 @@ fn npy_names(dir: &Path) -> Result<BTreeSet<String>> {
     for entry in entries {
         let entry = entry.with_context(|| format!("{}: cannot list the folder", dir.display()))?;
         let name = entry.file_name().to_string_lossy().into_owned();
-        if name.ends_with(".npy") && entry.path().is_file() {
+        if name.ends_with(".npy") && !name.ends_with(PROBS_SUFFIX) && entry.path().is_file() {
             names.insert(name);
         }
     }
     Ok(names)
 }
+
+/// The file name ending of `predict --probs`'s per-class probabilities.
+pub const PROBS_SUFFIX: &str = ".probs.npy";
 
 fn grid_of(args: &EvalArgs) -> Result<CartesianGrid> {
     let [x0, y0, z0, x1, y1, z1] = args.bounds;

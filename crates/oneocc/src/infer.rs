@@ -1,19 +1,20 @@
-//! The network on a chosen backend, for `predict`, `bench` and `demo`: backend selection
-//! (`cpu`, `vulkan`, `auto`), the shipped models and `--model` choice, and input preparation (resize to the
-//! configuration's size, ImageNet normalisation; `docs/network.md` section 2).
+//! The network on a chosen backend: backend selection (`cpu`, `vulkan`, `auto`), the shipped
+//! models and the choice between them and model folders, and input preparation (the ER
+//! aspect check, resizing to the configuration's size, ImageNet normalisation).
 
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use clap::ValueEnum;
 use image::RgbImage;
 use image::imageops::{self, FilterType};
 use model::{
-    ModelConfig, NetBackend, Network, StageTimes, Tables, Weights, Workspace, normalise_rgb,
+    ModelConfig, NetBackend, Network, RawMount, StageTimes, Tables, Weights, Workspace,
+    normalise_rgb,
 };
 
 /// Which backend runs the network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum BackendArg {
     /// The pure-CPU SIMD backend.
     Cpu,
@@ -36,8 +37,9 @@ pub const TINY: &str = "tiny";
 /// `tiny-quadocc`: the QuadOcc dual-projection model (the default for `--raw`).
 pub const TINY_QUADOCC: &str = "tiny-quadocc";
 
-/// The shipped models.
-pub const SHIPPED_MODELS: [ShippedModel; 2] = [
+/// The shipped models (none without the `shipped-models` feature).
+#[cfg(feature = "shipped-models")]
+pub const SHIPPED_MODELS: &[ShippedModel] = &[
     ShippedModel {
         name: TINY,
         config: include_str!("../models/tiny/config.json"),
@@ -49,6 +51,10 @@ pub const SHIPPED_MODELS: [ShippedModel; 2] = [
         weights: include_bytes!("../models/tiny-quadocc/weights.safetensors"),
     },
 ];
+
+/// The shipped models (none without the `shipped-models` feature).
+#[cfg(not(feature = "shipped-models"))]
+pub const SHIPPED_MODELS: &[ShippedModel] = &[];
 
 impl ShippedModel {
     /// The shipped model called `name`.
@@ -71,7 +77,11 @@ impl ShippedModel {
 
 /// The shipped models' names, `a, b`.
 pub fn shipped_names() -> String {
-    SHIPPED_MODELS.map(|m| m.name).join(", ")
+    SHIPPED_MODELS
+        .iter()
+        .map(|m| m.name)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// How a command names its network: `--model NAME|DIR`, or `--config FILE|PRESET` and
@@ -145,7 +155,7 @@ fn model_dir(model: &str) -> Result<&Path> {
 /// The shipped weights of `config`: those of the shipped model with exactly this
 /// configuration.
 fn shipped_weights_of(config: &ModelConfig) -> Result<Weights> {
-    for shipped in &SHIPPED_MODELS {
+    for shipped in SHIPPED_MODELS {
         if shipped.config()? == *config {
             return shipped.weights(config);
         }
@@ -165,21 +175,6 @@ pub fn resized(img: RgbImage, size: [u32; 2]) -> RgbImage {
         return img;
     }
     imageops::resize(&img, w, h, FilterType::Triangle)
-}
-
-/// [`resized`] with a warning naming `what`, once per run (`warned`).
-pub fn fit_image(img: RgbImage, size: [u32; 2], what: &Path, warned: &mut bool) -> RgbImage {
-    let [w, h] = size;
-    if img.dimensions() != (w, h) && !*warned {
-        eprintln!(
-            "warning: {} is {}x{}, resized to the config's {w}x{h}",
-            what.display(),
-            img.width(),
-            img.height()
-        );
-        *warned = true;
-    }
-    resized(img, size)
 }
 
 /// The network assembled on one backend.
@@ -301,4 +296,63 @@ pub fn median_times(times: &[StageTimes]) -> StageTimes {
         decoder3d: med(|t| t.decoder3d),
         total: med(|t| t.total),
     }
+}
+
+/// The largest relative difference `|(w / h) / (W / H) - 1|` between an ER image's aspect
+/// ratio and the model's ER view that is resized rather than refused: 1%.
+pub const ASPECT_TOLERANCE: f64 = 0.01;
+
+/// `w:h` in lowest terms (`384x64` -> `6:1`).
+fn ratio(w: u32, h: u32) -> String {
+    let gcd = |mut a: u32, mut b: u32| {
+        while b != 0 {
+            (a, b) = (b, a % b);
+        }
+        a.max(1)
+    };
+    let g = gcd(w, h);
+    format!("{}:{}", w / g, h / g)
+}
+
+/// What ER image `config` takes and how to make one: a full-sphere panorama, or for a
+/// band-limited view the `oneocc unwarp` line (or `--raw --calib`, which computes it).
+fn er_fit_hint(config: &ModelConfig) -> String {
+    let (w, h) = (config.er.width, config.er.height);
+    let [e0, e1] = config.er.elevation_deg;
+    let aspect = format!(
+        "{} (another size within {}% of that aspect is resized)",
+        ratio(w, h),
+        ASPECT_TOLERANCE * 100.0
+    );
+    if e0 <= -90.0 && e1 >= 90.0 {
+        return format!(
+            "a full-sphere equirectangular panorama (azimuth -180..180, elevation -90..90 deg) of {w}x{h}, {aspect}; for a PAL camera pass --raw ANNULUS.png --calib calib_results.txt (model `{TINY_QUADOCC}`)"
+        );
+    }
+    let mount = match config.raw_mount {
+        RawMount::Up => "up",
+        RawMount::Forward => "forward",
+    };
+    format!(
+        "an ER strip over elevation {e0}..{e1} deg of {w}x{h}, {aspect}: make it with `oneocc unwarp --calib calib_results.txt --in RAW.png --out ER.png --width {w} --height {h} --el-min {e0} --el-max {e1} --mount {mount}`, or pass --raw RAW.png --calib calib_results.txt instead of --er"
+    )
+}
+
+/// Refuses an ER image (`path`, `[w, h]`) whose aspect ratio is not `config`'s ER view's
+/// within [`ASPECT_TOLERANCE`]: it covers another field of view, and stretching it would put
+/// its pixels on the wrong rays.
+pub fn check_er_aspect(path: &Path, size: [u32; 2], config: &ModelConfig) -> Result<()> {
+    let [w, h] = size;
+    let found = f64::from(w) / f64::from(h.max(1));
+    let want = f64::from(config.er.width) / f64::from(config.er.height);
+    if (found / want - 1.0).abs() <= ASPECT_TOLERANCE {
+        return Ok(());
+    }
+    bail!(
+        "{}: {w}x{h} ({}) does not fit model `{}`: it takes {}",
+        path.display(),
+        ratio(w, h),
+        config.name,
+        er_fit_hint(config)
+    )
 }

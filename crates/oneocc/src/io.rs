@@ -35,6 +35,13 @@ pub fn write_volume(path: &Path, volume: &voxel::LabelVolume) -> Result<()> {
         .with_context(|| format!("{}: cannot write", path.display()))
 }
 
+/// Stages `value` as pretty JSON in `out` (it lands when `out` is committed).
+pub fn stage_json(out: &Staged, path: &Path, value: &serde_json::Value) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).context("JSON")? + "\n";
+    out.write(path, text.as_bytes())
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
 /// Stages a label volume as `.npy` in `out` (it lands when `out` is committed).
 pub fn stage_volume(out: &Staged, path: &Path, volume: &voxel::LabelVolume) -> Result<()> {
     out.write(path, &voxel::npy::write_label_volume(volume))
@@ -87,4 +94,19 @@ pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
 pub fn stage_png(out: &Staged, path: &Path, img: &RgbImage) -> Result<()> {
     out.write(path, &png_bytes(path, img)?)
         .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// [`resized`] with a warning naming `what`, once per run (`warned`).
+pub fn fit_image(img: RgbImage, size: [u32; 2], what: &Path, warned: &mut bool) -> RgbImage {
+    let [w, h] = size;
+    if img.dimensions() != (w, h) && !*warned {
+        eprintln!(
+            "warning: {} is {}x{}, resized to the config's {w}x{h}",
+            what.display(),
+            img.width(),
+            img.height()
+        );
+        *warned = true;
+    }
+    oneocc::infer::resized(img, size)
 }

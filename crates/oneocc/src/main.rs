@@ -6,7 +6,6 @@ mod demo;
 mod demo_quadocc;
 mod eval_cmd;
 mod gt_cmd;
-mod infer;
 mod io;
 mod limits;
 mod memory;

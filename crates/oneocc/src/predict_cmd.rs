@@ -11,19 +11,23 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use image::RgbImage;
-use model::{ModelConfig, RawMount, StageTimes, Tables, ViewName};
+use model::{ModelConfig, StageTimes, Tables, ViewName};
 use staging::Staged;
 use voxel::LabelVolume;
 use voxel::temporal::{PosedProbabilities, average_by_pose, softmax_in_place};
 
-use crate::infer::{
-    AnyNet, BackendArg, ModelChoice, TINY, TINY_QUADOCC, fit_image, input_of, median_times, resized,
+use oneocc::infer::{
+    AnyNet, BackendArg, ModelChoice, TINY, TINY_QUADOCC, check_er_aspect, input_of, median_times,
+    resized,
 };
-use crate::io::{image_size, raw_camera, read_rgb, stage_png, stage_volume};
+use oneocc::strip::{StripUnwarp, check_calib_size};
+
+use crate::eval_cmd::PROBS_SUFFIX;
+use crate::io::{fit_image, image_size, raw_camera, read_rgb, stage_json, stage_png, stage_volume};
 use crate::picture::prediction_picture;
 use crate::poses::FramePoses;
 use crate::progress::Progress;
-use crate::unwarp_cmd::{StripUnwarp, check_calib_size, parse_list};
+use crate::unwarp_cmd::parse_list;
 
 #[derive(Args, Debug)]
 pub struct PredictArgs {
@@ -59,9 +63,20 @@ pub struct PredictArgs {
     /// calibration's pixels), in the raw view and in the computed ER strip.
     #[arg(long, value_parser = parse_list::<2>)]
     annulus: Option<[f64; 2]>,
-    /// Output `.npy` (u8 [X, Y, Z], 0 empty), or a folder when the input is a folder.
+    /// Output `.npy` (u8 [X, Y, Z], 0 empty), or a folder when the input is a folder. Beside
+    /// every volume `NAME.npy` a sidecar `NAME.json` gives its grid (frame id, min, max,
+    /// voxel size, dims), the class names and the source image.
     #[arg(long)]
     out: PathBuf,
+    /// Also write every voxel's class probabilities beside its volume: `NAME.probs.npy`,
+    /// float32 `[X, Y, Z, L]` channels last (L labels, index = label, 0 empty), the softmax
+    /// of the network's logits (with --temporal, the pose-warped average), summing to 1 per
+    /// voxel; the volume is its argmax.
+    #[arg(long)]
+    probs: bool,
+    /// The frame id the sidecars name for the grid (X forward, Y left, Z up at the camera).
+    #[arg(long, default_value = oneocc::DEFAULT_FRAME_ID)]
+    frame_id: String,
     /// Picture (PNG): bird's-eye class map and voxels projected onto the ER view; a folder
     /// when the input is a folder.
     #[arg(long)]
@@ -219,65 +234,6 @@ fn frames(args: &PredictArgs) -> Result<Vec<Frame>> {
         });
     }
     Ok(list)
-}
-
-/// The largest relative difference `|(w / h) / (W / H) - 1|` between an ER image's aspect
-/// ratio and the model's ER view that is resized rather than refused: 1%.
-pub const ASPECT_TOLERANCE: f64 = 0.01;
-
-/// `w:h` in lowest terms (`384x64` -> `6:1`).
-fn ratio(w: u32, h: u32) -> String {
-    let gcd = |mut a: u32, mut b: u32| {
-        while b != 0 {
-            (a, b) = (b, a % b);
-        }
-        a.max(1)
-    };
-    let g = gcd(w, h);
-    format!("{}:{}", w / g, h / g)
-}
-
-/// What ER image `config` takes and how to make one: a full-sphere panorama, or for a
-/// band-limited view the `oneocc unwarp` line (or `--raw --calib`, which computes it).
-fn er_fit_hint(config: &ModelConfig) -> String {
-    let (w, h) = (config.er.width, config.er.height);
-    let [e0, e1] = config.er.elevation_deg;
-    let aspect = format!(
-        "{} (another size within {}% of that aspect is resized)",
-        ratio(w, h),
-        ASPECT_TOLERANCE * 100.0
-    );
-    if e0 <= -90.0 && e1 >= 90.0 {
-        return format!(
-            "a full-sphere equirectangular panorama (azimuth -180..180, elevation -90..90 deg) of {w}x{h}, {aspect}; for a PAL camera pass --raw ANNULUS.png --calib calib_results.txt (model `{TINY_QUADOCC}`)"
-        );
-    }
-    let mount = match config.raw_mount {
-        RawMount::Up => "up",
-        RawMount::Forward => "forward",
-    };
-    format!(
-        "an ER strip over elevation {e0}..{e1} deg of {w}x{h}, {aspect}: make it with `oneocc unwarp --calib calib_results.txt --in RAW.png --out ER.png --width {w} --height {h} --el-min {e0} --el-max {e1} --mount {mount}`, or pass --raw RAW.png --calib calib_results.txt instead of --er"
-    )
-}
-
-/// Refuses an ER image (`path`, `[w, h]`) whose aspect ratio is not `config`'s ER view's
-/// within [`ASPECT_TOLERANCE`]: it covers another field of view, and stretching it would put
-/// its pixels on the wrong rays.
-pub fn check_er_aspect(path: &Path, size: [u32; 2], config: &ModelConfig) -> Result<()> {
-    let [w, h] = size;
-    let found = f64::from(w) / f64::from(h.max(1));
-    let want = f64::from(config.er.width) / f64::from(config.er.height);
-    if (found / want - 1.0).abs() <= ASPECT_TOLERANCE {
-        return Ok(());
-    }
-    bail!(
-        "{}: {w}x{h} ({}) does not fit model `{}`: it takes {}",
-        path.display(),
-        ratio(w, h),
-        config.name,
-        er_fit_hint(config)
-    )
 }
 
 /// How the network's views of a frame are made from its input files, the same for every
@@ -552,9 +508,15 @@ impl Window {
         }))
     }
 
-    /// The labels of the frame the network just ran (`id`, file `path`): its probabilities
-    /// averaged with the window's, then the window moved on.
-    fn labels(&mut self, net: &mut AnyNet, id: u64, path: &Path) -> Result<LabelVolume> {
+    /// The labels of the frame the network just ran (`id`, file `path`) and the class
+    /// probabilities they are the argmax of: its probabilities averaged with the window's,
+    /// then the window moved on.
+    fn labels(
+        &mut self,
+        net: &mut AnyNet,
+        id: u64,
+        path: &Path,
+    ) -> Result<(LabelVolume, Vec<f32>)> {
         let start = Instant::now();
         let pose = self.poses.get(id, path)?;
         let mut probs = net.logits()?;
@@ -579,7 +541,9 @@ impl Window {
         let mut labels = vec![0; self.grid.len()];
         decoder::reference::argmax(&avg, self.classes, &mut labels);
         self.ms.push(start.elapsed().as_secs_f64() * 1e3);
-        LabelVolume::from_vec(self.grid.dims(), labels).context("aggregated labels")
+        let volume =
+            LabelVolume::from_vec(self.grid.dims(), labels).context("aggregated labels")?;
+        Ok((volume, avg))
     }
 }
 
@@ -635,6 +599,7 @@ pub fn run(args: &PredictArgs) -> Result<()> {
             config.er.width
         );
     }
+    let grid = oneocc::GridInfo::of(&net_config, &args.frame_id)?;
     // Every output is staged and lands after the last frame: a failed run writes nothing.
     let staged = Staged::new();
     create_output_folders(args, &staged)?;
@@ -664,10 +629,36 @@ pub fn run(args: &PredictArgs) -> Result<()> {
             raw_img.as_ref(),
             timed,
         )?;
+        let mut probs = None;
         if let (Some(w), Some(path)) = (&mut window, input) {
-            volume = w.labels(&mut net, id, path)?;
+            let (labels, averaged) = w.labels(&mut net, id, path)?;
+            volume = labels;
+            probs = Some(averaged);
         }
         stage_volume(&staged, &f.out, &volume)?;
+        let source = input.map(|p| p.display().to_string());
+        stage_json(
+            &staged,
+            &f.out.with_extension("json"),
+            &grid.sidecar(source.as_deref(), None),
+        )?;
+        if args.probs {
+            let probs = match probs {
+                Some(p) => p,
+                None => {
+                    let mut p = net.logits()?;
+                    softmax_in_place(&mut p, grid.classes.len());
+                    p
+                }
+            };
+            let [x, y, z] = grid.dims;
+            let bytes = voxel::npy::write_f32(&[x, y, z, grid.classes.len()], &probs)
+                .map_err(|e| anyhow::anyhow!("class probabilities: {e}"))?;
+            let path = f.out.with_extension(&PROBS_SUFFIX[1..]);
+            staged
+                .write(&path, &bytes)
+                .with_context(|| format!("{}: cannot write", path.display()))?;
+        }
         if let Some(png) = &f.png {
             stage_png(
                 &staged,

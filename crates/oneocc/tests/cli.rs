@@ -366,12 +366,58 @@ fn predict_writes_volumes_and_pictures_for_a_frame_and_a_folder() {
             folder.to_str().unwrap(),
             "--backend",
             "cpu",
+            "--probs",
+            "--frame-id",
+            "base_link",
         ],
         "",
     );
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(std::fs::read(folder.join("000000.npy")).unwrap(), bytes);
     assert!(folder.join("000001.npy").is_file());
+    // Beside every volume: its grid as JSON, and with --probs the class probabilities whose
+    // argmax it is.
+    let sidecar: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(folder.join("000000.json")).unwrap()).unwrap();
+    assert_eq!(sidecar["frame_id"], "base_link");
+    assert_eq!(sidecar["dims"], serde_json::json!([64, 64, 8]));
+    assert_eq!(sidecar["min"], serde_json::json!([-12.8, -12.8, -2.0]));
+    assert_eq!(sidecar["voxel_size"], 0.4);
+    assert_eq!(sidecar["classes"][0], "empty");
+    assert_eq!(sidecar["classes"].as_array().unwrap().len(), 11);
+    assert!(sidecar["source"].as_str().unwrap().ends_with("000000.png"));
+    let probs = std::fs::read(folder.join("000000.probs.npy")).unwrap();
+    let (header, data) = voxel::npy::parse(&probs).unwrap();
+    assert_eq!(
+        (header.descr.as_str(), &header.shape[..]),
+        ("<f4", &[64, 64, 8, 11][..])
+    );
+    let p: Vec<f32> = data
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    for (v, &label) in p.chunks_exact(11).zip(volume.as_slice()) {
+        assert!((v.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+        let best = (0..11).max_by(|&a, &b| v[a].total_cmp(&v[b])).unwrap();
+        assert!(
+            v[best] - v[usize::from(label)] < 1e-6,
+            "the label is the argmax"
+        );
+    }
+    // eval reads the volumes only: the sidecars and probabilities beside them are skipped.
+    let out = oneocc(
+        &[
+            "eval",
+            "--pred",
+            folder.to_str().unwrap(),
+            "--gt",
+            folder.to_str().unwrap(),
+            "--classes",
+            "h3o",
+        ],
+        "",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
 }
 
 #[test]
@@ -1597,4 +1643,56 @@ fn absurd_configs_are_refused_naming_the_file_and_the_field() {
         }
     }
     assert_eq!(file_count(&dir), 6, "only the six configs");
+}
+
+#[test]
+fn the_library_predictor_gives_the_volumes_and_probabilities_predict_writes() {
+    // The library entry point and the command run the same model on the same pixels: a PAL
+    // frame with its calibration (the ER strip computed), and an ER panorama.
+    let dir = temp_dir("library");
+    let (raw, calib) = quadocc_frame(&dir.join("q"), "256");
+    let out = dir.join("q.npy");
+    predict_ok(&[
+        "--raw",
+        raw.to_str().unwrap(),
+        "--calib",
+        calib.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--probs",
+    ]);
+    let mut pal =
+        oneocc::Predictor::new("tiny-quadocc", oneocc::Backend::Cpu, Some(&calib), None).unwrap();
+    let frame = image::open(&raw).unwrap().into_rgb8();
+    let got = pal.predict_raw(&frame, "frame", true).unwrap();
+    assert_eq!(got.labels, read_npy(&out));
+    let probs = std::fs::read(dir.join("q.probs.npy")).unwrap();
+    let want = voxel::npy::write_f32(&[64, 64, 8, 7], got.probabilities.as_ref().unwrap());
+    assert_eq!(want.unwrap(), probs);
+    // Its grid is the sidecar's.
+    let sidecar: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("q.json")).unwrap()).unwrap();
+    assert_eq!(
+        pal.grid().sidecar(sidecar["source"].as_str(), None),
+        sidecar
+    );
+    // An ER model refuses raw frames without a calibration, a PAL model ER panoramas.
+    let err = pal.predict_er(&frame, "frame.png", false).unwrap_err();
+    assert!(err.to_string().contains("predict_raw"), "{err}");
+    let pano = h3o_frames(&dir.join("h")).join("000000.png");
+    let one = dir.join("h.npy");
+    predict_ok(&[
+        "--er",
+        pano.to_str().unwrap(),
+        "--out",
+        one.to_str().unwrap(),
+    ]);
+    let mut er = oneocc::Predictor::new("tiny", oneocc::Backend::Cpu, None, None).unwrap();
+    let image = image::open(&pano).unwrap().into_rgb8();
+    assert_eq!(
+        er.predict_er(&image, "p", false).unwrap().labels,
+        read_npy(&one)
+    );
+    let err = er.predict_raw(&image, "p", false).unwrap_err();
+    assert!(err.to_string().contains("without a calibration"), "{err}");
 }
