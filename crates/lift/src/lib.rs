@@ -45,6 +45,9 @@ extern crate std;
 mod error;
 pub mod flosp;
 mod math;
+#[cfg(feature = "nalgebra")]
+#[cfg_attr(docsrs, doc(cfg(feature = "nalgebra")))]
+mod na;
 mod noise;
 mod tables;
 mod view;

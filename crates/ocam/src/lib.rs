@@ -31,7 +31,8 @@
 //! ```
 //!
 //! `no_std` + `alloc` by default-off features; `std` adds file I/O and multi-threaded batches,
-//! `image` adds `image::RgbImage` helpers.
+//! `image` adds `image::RgbImage` helpers, `nalgebra` the conversions and projections of
+//! the `na` module (poses as `Isometry3`, points, vectors, rotations).
 //!
 //! # Conventions (written once; every crate of the workspace uses them)
 //! - Units are metres and radians; all geometry is `f64`.
@@ -65,6 +66,9 @@ mod unwarp;
 
 #[cfg(feature = "std")]
 mod host;
+#[cfg(feature = "nalgebra")]
+#[cfg_attr(docsrs, doc(cfg(feature = "nalgebra")))]
+pub mod na;
 
 pub use atan::{atan_fast, atan2_fast};
 pub use calib::{CalibError, CalibErrorKind, MAX_POLY_LEN, Precision, Section as CalibSection};

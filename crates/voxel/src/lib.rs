@@ -26,7 +26,8 @@
 //! # Ok::<(), Box<dyn core::error::Error>>(())
 //! ```
 //!
-//! `no_std` + `alloc`; the `std` feature adds file reading and writing.
+//! `no_std` + `alloc`; the `std` feature adds file reading and writing, `nalgebra` the
+//! lookups and pose conversion of the `na` module.
 //!
 //! # Conventions
 //! - Grid frame X forward, Y left, Z up, origin at the camera centre; metres; `f64` geometry.
@@ -49,6 +50,9 @@ mod grid;
 pub mod gt;
 mod math;
 pub mod metrics;
+#[cfg(feature = "nalgebra")]
+#[cfg_attr(docsrs, doc(cfg(feature = "nalgebra")))]
+pub mod na;
 pub mod npy;
 pub mod temporal;
 mod volume;
