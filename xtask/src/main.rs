@@ -88,7 +88,18 @@ fn package() -> Result<()> {
     for name in UNPUBLISHED {
         args.extend(["--exclude", name]);
     }
-    cargo(&args)
+    // The verification builds only need to compile: no debug info makes them faster.
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let status = Command::new(&cargo)
+        .args(&args)
+        .env("CARGO_PROFILE_DEV_DEBUG", "0")
+        .current_dir(root())
+        .status()
+        .with_context(|| format!("cannot run {cargo}"))?;
+    if !status.success() {
+        bail!("`cargo {}` failed ({status})", args.join(" "));
+    }
+    Ok(())
 }
 
 /// The workspace root (xtask lives one folder below it).
