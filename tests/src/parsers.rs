@@ -72,6 +72,12 @@ fn poses(bytes: &[u8]) {
     let _ = sim::dataset::parse_poses(bytes, Path::new("poses.txt"));
 }
 
+fn ros2_message(bytes: &[u8]) {
+    let _ = oneocc::ros::decode_image(oneocc::ros::IMAGE, bytes);
+    let _ = oneocc::ros::decode_image(oneocc::ros::COMPRESSED_IMAGE, bytes);
+    let _ = oneocc::ros::decode_point_cloud(bytes);
+}
+
 /// Every parser, each with its seeds.
 pub const PARSERS: &[Parser] = &[
     Parser {
@@ -135,6 +141,15 @@ pub const PARSERS: &[Parser] = &[
         name: "poses",
         parse: poses,
         seeds: &["hostile/poses.txt"],
+    },
+    Parser {
+        name: "ros2_message",
+        parse: ros2_message,
+        seeds: &[
+            "ros2/image_bgr8.cdr",
+            "ros2/compressed_png.cdr",
+            "ros2/point_cloud2.cdr",
+        ],
     },
 ];
 

@@ -36,6 +36,7 @@
 
 pub mod infer;
 mod pipeline;
+pub mod ros;
 pub mod strip;
 
 pub use infer::BackendArg as Backend;

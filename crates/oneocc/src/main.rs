@@ -8,6 +8,7 @@ mod eval_cmd;
 mod gt_cmd;
 mod io;
 mod limits;
+mod mcap_cmd;
 mod memory;
 mod ocam_cmd;
 mod picture;

@@ -31,66 +31,76 @@ use crate::unwarp_cmd::parse_list;
 
 #[derive(Args, Debug)]
 pub struct PredictArgs {
+    /// A ROS 2 bag (MCAP) to read frames from instead of --er / --raw: every
+    /// `sensor_msgs/msg/CompressedImage` (PNG, JPEG) or `sensor_msgs/msg/Image` (rgb8, bgr8)
+    /// on --topic; --out is then the output bag (a `PointCloud2` of the occupied voxel
+    /// centres with a `label` field on /oneocc/occupancy and a picture on /oneocc/picture per
+    /// frame, stamped as the input). With --calib the frames are the PAL's raw annulus.
+    #[arg(long, requires = "topic")]
+    pub mcap: Option<PathBuf>,
+    /// The image topic of --mcap.
+    #[arg(long, requires = "mcap")]
+    pub topic: Option<String>,
     /// The model: `tiny` (shipped: H3O, a full-sphere 2:1 ER panorama), `tiny-quadocc`
     /// (shipped: QuadOcc, a PAL's raw annulus + its ER strip over -50..+10 deg) or a folder
     /// with config.json and weights.safetensors. Default: `tiny-quadocc` with --raw, `tiny`
     /// with --er alone.
     #[arg(long)]
-    model: Option<String>,
+    pub model: Option<String>,
     /// Network configuration: a JSON file or a preset name (default: the default model's).
     #[arg(long)]
-    config: Option<String>,
+    pub config: Option<String>,
     /// Weights (safetensors, exported by the PyTorch reference); default: the shipped
     /// weights of the configuration.
     #[arg(long)]
-    weights: Option<PathBuf>,
+    pub weights: Option<PathBuf>,
     /// The equirectangular panorama (PNG or JPEG), or a folder of them. Its aspect ratio
     /// must be the model's within 1%: another size of that aspect is resized (triangle
     /// filter), another aspect is refused, never stretched. With a dual model it replaces the
     /// strip computed from --raw.
     #[arg(long)]
-    er: Option<PathBuf>,
+    pub er: Option<PathBuf>,
     /// The raw camera image (PNG or JPEG, the calibration's size), or a folder of them (file
     /// names as in --er): the raw view, resized to the model's raw size with the
     /// calibration, and, without --er, the source of the ER view (unwarped at the model's ER
     /// size and elevation band from the full-resolution image, as `oneocc unwarp` does).
     #[arg(long)]
-    raw: Option<PathBuf>,
+    pub raw: Option<PathBuf>,
     /// The raw camera's `calib_results.txt` (needed with --raw).
     #[arg(long)]
-    calib: Option<PathBuf>,
+    pub calib: Option<PathBuf>,
     /// Use only the annulus R_INNER,R_OUTER of the raw camera (sensor radius in the
     /// calibration's pixels), in the raw view and in the computed ER strip.
     #[arg(long, value_parser = parse_list::<2>)]
-    annulus: Option<[f64; 2]>,
+    pub annulus: Option<[f64; 2]>,
     /// Output `.npy` (u8 [X, Y, Z], 0 empty), or a folder when the input is a folder. Beside
     /// every volume `NAME.npy` a sidecar `NAME.json` gives its grid (frame id, min, max,
     /// voxel size, dims), the class names and the source image.
     #[arg(long)]
-    out: PathBuf,
+    pub out: PathBuf,
     /// Also write every voxel's class probabilities beside its volume: `NAME.probs.npy`,
     /// float32 `[X, Y, Z, L]` channels last (L labels, index = label, 0 empty), the softmax
     /// of the network's logits (with --temporal, the pose-warped average), summing to 1 per
     /// voxel; the volume is its argmax.
     #[arg(long)]
-    probs: bool,
+    pub probs: bool,
     /// The frame id the sidecars name for the grid (X forward, Y left, Z up at the camera).
     #[arg(long, default_value = oneocc::DEFAULT_FRAME_ID)]
-    frame_id: String,
+    pub frame_id: String,
     /// Picture (PNG): bird's-eye class map and voxels projected onto the ER view; a folder
     /// when the input is a folder.
     #[arg(long)]
-    png: Option<PathBuf>,
+    pub png: Option<PathBuf>,
     /// Backend.
     #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendArg,
+    pub backend: BackendArg,
     /// Print the paper's Table 10 stage breakdown (median over the frames after a warm-up).
     #[arg(long)]
-    timings: bool,
+    pub timings: bool,
     /// Calibration-noise protocol (supplementary Sec. 1.6): perturb every frame's sample positions
     /// (intrinsic = global pixel scaling, extrinsic = per-point offsets, both).
     #[arg(long, value_enum, requires = "noise_ratio")]
-    calib_noise: Option<NoiseArg>,
+    pub calib_noise: Option<NoiseArg>,
     /// The noise ratio p (0.01, 0.02, 0.05 in the paper).
     #[arg(long)]
     noise_ratio: Option<f64>,
@@ -102,18 +112,18 @@ pub struct PredictArgs {
     /// crop's columns only, voxels outside it lift to zeros). Score it inside the crop with
     /// `oneocc eval --fov DEG`. ER-only models.
     #[arg(long)]
-    fov: Option<f64>,
+    pub fov: Option<f64>,
     /// Temporal aggregation (supplementary Table 7, "temporal average by GT pose"): the class
     /// probabilities of this frame and the K - 1 frames before it in the folder, warped into
     /// this frame's grid with the frames' poses and averaged (a voxel no earlier grid holds
     /// keeps this frame's). Needs a folder; poses from --poses.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=16))]
-    temporal: u8,
+    pub temporal: u8,
     /// The frames' poses for --temporal: a `poses.txt` (T_world<-grid per frame id) or a
     /// `ground_truth/` folder (T_world<-cam per %06d.json). Default: the one beside the
     /// input folder (DIR/../poses.txt, else DIR/../ground_truth).
     #[arg(long)]
-    poses: Option<PathBuf>,
+    pub poses: Option<PathBuf>,
 }
 
 /// `--calib-noise`.
@@ -569,6 +579,9 @@ fn create_output_folders(args: &PredictArgs, staged: &Staged) -> Result<()> {
 }
 
 pub fn run(args: &PredictArgs) -> Result<()> {
+    if let (Some(bag), Some(topic)) = (&args.mcap, &args.topic) {
+        return crate::mcap_cmd::run(args, bag, topic);
+    }
     check_flags(args)?;
     let choice = model_of(args);
     let config = choice.config()?;

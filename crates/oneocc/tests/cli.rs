@@ -1696,3 +1696,167 @@ fn the_library_predictor_gives_the_volumes_and_probabilities_predict_writes() {
     let err = er.predict_raw(&image, "p", false).unwrap_err();
     assert!(err.to_string().contains("without a calibration"), "{err}");
 }
+
+const BAG: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../tests/data/mcap/h3o_frames.mcap"
+);
+
+/// The messages of `topic` in the MCAP file `path`: (schema name, log time, data).
+fn bag_messages(path: &Path, topic: &str) -> Vec<(String, u64, Vec<u8>)> {
+    let bytes = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|m| m.channel.topic == topic)
+        .map(|m| {
+            let schema = m.channel.schema.as_ref().unwrap().name.clone();
+            (schema, m.log_time, m.data.into_owned())
+        })
+        .collect()
+}
+
+#[test]
+fn a_ros2_bag_from_another_writer_runs_through_the_model() {
+    // tests/data/mcap/h3o_frames.mcap was written by Foxglove's Python mcap-ros2 writer
+    // (zstd chunks): two CompressedImage PNGs and the first frame again as a bgr8 Image.
+    let dir = temp_dir("mcap");
+    let out = dir.join("out.mcap");
+    let run = |topic: &str, out: &Path| {
+        predict_ok(&[
+            "--mcap",
+            BAG,
+            "--topic",
+            topic,
+            "--out",
+            out.to_str().unwrap(),
+            "--frame-id",
+            "base_link",
+        ])
+    };
+    run("/camera/image/compressed", &out);
+    let clouds = bag_messages(&out, "/oneocc/occupancy");
+    let pictures = bag_messages(&out, "/oneocc/picture");
+    assert_eq!((clouds.len(), pictures.len()), (2, 2));
+    let mut er = oneocc::Predictor::new("tiny", oneocc::Backend::Cpu, None, None).unwrap();
+    er.set_frame_id("base_link");
+    for (i, (schema, log_time, data)) in clouds.iter().enumerate() {
+        assert_eq!(schema, "sensor_msgs/msg/PointCloud2");
+        assert_eq!(
+            *log_time,
+            (1_700_000_000 + i as u64) * 1_000_000_000 + 250_000_000
+        );
+        let (header, points) = oneocc::ros::decode_point_cloud(data).unwrap();
+        assert_eq!(
+            (header.sec, header.nanosec),
+            (1_700_000_000 + i as i32, 250_000_000)
+        );
+        assert_eq!(header.frame_id, "base_link");
+        // The cloud is exactly the occupied voxels the library predicts for the same frame.
+        let frame = dir.join(format!("f{i}.png"));
+        std::fs::copy(
+            Path::new(BAG).with_file_name(format!("frame{i}.png")),
+            &frame,
+        )
+        .unwrap();
+        let image = image::open(&frame).unwrap().into_rgb8();
+        let labels = er.predict_er(&image, "frame", false).unwrap().labels;
+        let grid = er.grid();
+        let occupied = labels.as_slice().iter().filter(|&&l| l != 0).count();
+        assert_eq!(points.len(), occupied);
+        assert!(occupied > 1000, "a street scene fills voxels");
+        for p in &points {
+            let ijk =
+                [0, 1, 2].map(|a| ((f64::from(p.xyz[a]) - grid.min[a]) / grid.voxel_size) as usize);
+            let n = (ijk[0] * grid.dims[1] + ijk[1]) * grid.dims[2] + ijk[2];
+            assert_eq!(labels.as_slice()[n], p.label);
+        }
+        let (schema, _, picture) = &pictures[i];
+        assert_eq!(schema, "sensor_msgs/msg/CompressedImage");
+        let (_, img) = oneocc::ros::decode_image(schema, picture).unwrap();
+        assert!(img.width() > 0);
+    }
+    // The bgr8 Image of the first frame gives the first frame's cloud.
+    let raw_out = dir.join("raw.mcap");
+    run("/camera/image_raw", &raw_out);
+    let raw = bag_messages(&raw_out, "/oneocc/occupancy");
+    assert_eq!(raw.len(), 1);
+    assert_eq!(raw[0].2, clouds[0].2);
+    // A topic the bag lacks is one line naming the topics it has, and writes nothing.
+    let none = dir.join("none.mcap");
+    let out = predict(&[
+        "--mcap",
+        BAG,
+        "--topic",
+        "/nope",
+        "--out",
+        none.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("/camera/image/compressed, /camera/image_raw"),
+        "{err}"
+    );
+    assert!(!none.exists());
+}
+
+#[test]
+fn a_bag_this_crate_writes_runs_through_the_model_too() {
+    // A bag written with the mcap crate and this crate's CDR encoder: one rgb8 Image.
+    let dir = temp_dir("mcap-own");
+    let input = dir.join("in.mcap");
+    let pano = h3o_frames(&dir.join("h")).join("000000.png");
+    let image = image::open(&pano).unwrap().into_rgb8();
+    let header = oneocc::ros::Header {
+        sec: 42,
+        nanosec: 7,
+        frame_id: "cam".into(),
+    };
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(&input).unwrap(),
+    ))
+    .unwrap();
+    let schema = w.add_schema(oneocc::ros::IMAGE, "ros2msg", b"").unwrap();
+    let channel = w
+        .add_channel(schema, "/pano", "cdr", &Default::default())
+        .unwrap();
+    let data = oneocc::ros::encode_image(&header, &image).unwrap();
+    let mh = mcap::records::MessageHeader {
+        channel_id: channel,
+        sequence: 0,
+        log_time: 42_000_000_007,
+        publish_time: 42_000_000_007,
+    };
+    w.write_to_known_channel(&mh, &data).unwrap();
+    w.finish().unwrap();
+    drop(w);
+    let out = dir.join("out.mcap");
+    predict_ok(&[
+        "--mcap",
+        input.to_str().unwrap(),
+        "--topic",
+        "/pano",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let clouds = bag_messages(&out, "/oneocc/occupancy");
+    let (h, points) = oneocc::ros::decode_point_cloud(&clouds[0].2).unwrap();
+    assert_eq!(
+        (h.sec, h.nanosec, h.frame_id.as_str()),
+        (42, 7, oneocc::DEFAULT_FRAME_ID)
+    );
+    let npy = dir.join("p.npy");
+    predict_ok(&[
+        "--er",
+        pano.to_str().unwrap(),
+        "--out",
+        npy.to_str().unwrap(),
+    ]);
+    let occupied = read_npy(&npy)
+        .as_slice()
+        .iter()
+        .filter(|&&l| l != 0)
+        .count();
+    assert_eq!(points.len(), occupied);
+}
