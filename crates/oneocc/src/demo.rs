@@ -20,11 +20,10 @@ use sim::{LookChoices, Preset, SceneConfig, TimeOfDay, Weather, World};
 use voxel::metrics::{Confusion, Scores};
 use voxel::{ClassSet, LabelVolume};
 
-use crate::eval_cmd::scores_table;
 use oneocc::infer::{AnyNet, BackendArg, ModelChoice, TINY, input_of, median_times};
 
-use crate::io::fit_image;
-use crate::io::{read_rgb, write_png, write_volume};
+use crate::eval_cmd::scores_table;
+use crate::io::{fit_image, read_rgb, write_png, write_sidecar, write_volume};
 use crate::picture::prediction_picture;
 use crate::predict_cmd::{equirect_of, infer_frame};
 use crate::progress::Progress;
@@ -447,12 +446,18 @@ fn run_h3o(args: &DemoArgs) -> Result<()> {
     let (pred_dir, pic_dir) = (out.join("pred"), out.join("pictures"));
     let mut tally = Tally::new(class_set);
     let mut warned = true; // the simulator renders 1024x512 by design: no warning
+    let grid_info = oneocc::GridInfo::of(&config, oneocc::DEFAULT_FRAME_ID)?;
     for (f, gt) in &gts {
         let pano_path = seq_dir.join("panorama_rgb").join(format!("{f:06}.png"));
         let pano = read_rgb(&pano_path)?;
         let input = fit_image(pano.clone(), er_size, &pano_path, &mut warned);
         let volume = tally.frame(&mut cpu, &config, (Some(input), None), gt)?;
         write_volume(&pred_dir.join(format!("{f:06}.npy")), &volume)?;
+        write_sidecar(
+            &pred_dir.join(format!("{f:06}.json")),
+            &grid_info,
+            &pano_path,
+        )?;
         let pic = stack(
             &prediction_picture(&pano, &volume, &grid, &er_model, class_set, "PREDICTION"),
             &prediction_picture(&pano, gt, &grid, &er_model, class_set, "GROUND TRUTH"),

@@ -20,7 +20,7 @@ use crate::demo::{
     DemoArgs, SceneInfo, Tally, fresh_sequence_folder, par_frames, report, scored_frames, simulate,
     stack, vulkan_check, write_volumes,
 };
-use crate::io::{raw_camera, read_rgb, write_png, write_volume};
+use crate::io::{raw_camera, read_rgb, write_png, write_sidecar, write_volume};
 use crate::picture::{PalFrame, pal_picture};
 use crate::predict_cmd::FrameViews;
 use oneocc::infer::{AnyNet, BackendArg, TINY_QUADOCC};
@@ -129,11 +129,17 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 
     let (pred_dir, pic_dir) = (out.join("pred"), out.join("pictures"));
     let mut tally = Tally::new(config.classes.set());
+    let grid_info = oneocc::GridInfo::of(&config, oneocc::DEFAULT_FRAME_ID)?;
     for (f, gt) in &gts {
         let raw_path = seq_dir.join("images_raw").join(format!("{f:06}.png"));
         let images = views.images(None, Some(&raw_path), &mut false)?;
         let volume = tally.frame(&mut cpu, &config, images, gt)?;
         write_volume(&pred_dir.join(format!("{f:06}.npy")), &volume)?;
+        write_sidecar(
+            &pred_dir.join(format!("{f:06}.json")),
+            &grid_info,
+            &raw_path,
+        )?;
         let pic = frame_picture(&seq, *f, &config, &volume, gt)?;
         write_png(&pic_dir.join(format!("{f:06}.png")), &pic)?;
     }

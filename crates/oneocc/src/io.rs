@@ -42,6 +42,15 @@ pub fn stage_json(out: &Staged, path: &Path, value: &serde_json::Value) -> Resul
         .with_context(|| format!("{}: cannot write", path.display()))
 }
 
+/// Writes the grid sidecar of a volume (`GridInfo::sidecar`, from the image `source`)
+/// atomically.
+pub fn write_sidecar(path: &Path, grid: &oneocc::GridInfo, source: &Path) -> Result<()> {
+    let value = grid.sidecar(Some(&source.display().to_string()), None);
+    let text = serde_json::to_string_pretty(&value).context("JSON")? + "\n";
+    staging::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
 /// Stages a label volume as `.npy` in `out` (it lands when `out` is committed).
 pub fn stage_volume(out: &Staged, path: &Path, volume: &voxel::LabelVolume) -> Result<()> {
     out.write(path, &voxel::npy::write_label_volume(volume))

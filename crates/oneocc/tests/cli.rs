@@ -858,6 +858,16 @@ fn demo_simulates_predicts_and_scores_an_unseen_scene() {
         let name = format!("{:06}", f.as_u64().unwrap());
         assert!(dir.join(format!("pictures/{name}.png")).is_file());
         assert!(dir.join(format!("pred/{name}.npy")).is_file());
+        let sidecar: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join(format!("pred/{name}.json"))).unwrap())
+                .unwrap();
+        assert_eq!(sidecar["dims"], serde_json::json!([64, 64, 8]));
+        assert!(
+            sidecar["source"]
+                .as_str()
+                .unwrap()
+                .ends_with(&format!("{name}.png"))
+        );
         assert!(
             dir.join(format!("seq_0000/occupancy_gt/{name}.npy"))
                 .is_file()
