@@ -306,9 +306,10 @@ pub fn decode_point_cloud(message: &[u8]) -> Result<(Header, Vec<LabelledPoint>)
         bail!("the cloud lacks FLOAT32 x, y, z or a UINT8 label field");
     };
     let n = u64::from(height) * u64::from(width);
+    let bytes = n.checked_mul(step as u64);
     if [x, y, z].iter().any(|&o| o + 4 > step)
         || label >= step
-        || n * step as u64 > data.len() as u64
+        || bytes.is_none_or(|b| b > data.len() as u64)
     {
         bail!(
             "the cloud's fields, point step {step} and {n} points do not fit its {} bytes",
@@ -415,5 +416,13 @@ mod tests {
         huge[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
         assert!(decode_image(IMAGE, &huge).is_err());
         assert!(decode_image("std_msgs/msg/String", &image_msg).is_err());
+        // A cloud claiming 2^64 points of 16 bytes: refused, the product does not wrap.
+        let mut big = cloud.clone();
+        // Encapsulation 4, stamp 8, frame_id length 4 + "base_link\0" 10 = 26, padded to 28.
+        let (h, w) = (28, 32);
+        assert_eq!(&big[h..w], &1u32.to_le_bytes(), "height 1 sits here");
+        big[h..h + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+        big[w..w + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(decode_point_cloud(&big).is_err());
     }
 }
