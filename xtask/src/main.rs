@@ -65,16 +65,10 @@ fn run() -> Result<()> {
 
 /// The API docs of every crate, rustdoc warnings (broken or private links) as errors.
 fn docs() -> Result<()> {
-    let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-        .args(["doc", "--workspace", "--no-deps"])
-        .env("RUSTDOCFLAGS", "-D warnings")
-        .current_dir(root())
-        .status()
-        .context("cannot run cargo doc")?;
-    if !status.success() {
-        bail!("`cargo doc --workspace --no-deps` with RUSTDOCFLAGS=-D warnings failed ({status})");
-    }
-    Ok(())
+    cargo_with(
+        &["doc", "--workspace", "--no-deps"],
+        &[("RUSTDOCFLAGS", "-D warnings")],
+    )
 }
 
 /// The crates that are not published (`publish = false`), left out of `cargo package`.
@@ -89,17 +83,7 @@ fn package() -> Result<()> {
         args.extend(["--exclude", name]);
     }
     // The verification builds only need to compile: no debug info makes them faster.
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let status = Command::new(&cargo)
-        .args(&args)
-        .env("CARGO_PROFILE_DEV_DEBUG", "0")
-        .current_dir(root())
-        .status()
-        .with_context(|| format!("cannot run {cargo}"))?;
-    if !status.success() {
-        bail!("`cargo {}` failed ({status})", args.join(" "));
-    }
-    Ok(())
+    cargo_with(&args, &[("CARGO_PROFILE_DEV_DEBUG", "0")])
 }
 
 /// The workspace root (xtask lives one folder below it).
@@ -112,14 +96,21 @@ pub fn root() -> PathBuf {
 
 /// Runs `cargo ARGS` in the workspace root, failing on a non-zero exit.
 pub fn cargo(args: &[&str]) -> Result<()> {
+    cargo_with(args, &[])
+}
+
+/// [`cargo`] with the environment variables `env` set for it.
+fn cargo_with(args: &[&str], env: &[(&str, &str)]) -> Result<()> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let status = Command::new(&cargo)
         .args(args)
+        .envs(env.iter().copied())
         .current_dir(root())
         .status()
         .with_context(|| format!("cannot run {cargo}"))?;
     if !status.success() {
-        bail!("`cargo {}` failed ({status})", args.join(" "));
+        let env: String = env.iter().map(|(k, v)| format!("{k}={v:?} ")).collect();
+        bail!("`{env}cargo {}` failed ({status})", args.join(" "));
     }
     Ok(())
 }

@@ -23,7 +23,7 @@ use voxel::{ClassSet, LabelVolume};
 use oneocc::infer::{AnyNet, BackendArg, ModelChoice, TINY, input_of, median_times};
 
 use crate::eval_cmd::scores_table;
-use crate::io::{fit_image, read_rgb, write_png, write_sidecar, write_volume};
+use crate::io::{fit_image, read_rgb, write_json, write_png, write_sidecar, write_volume};
 use crate::picture::prediction_picture;
 use crate::predict_cmd::{equirect_of, infer_frame};
 use crate::progress::Progress;
@@ -308,11 +308,7 @@ pub fn report(
         "vulkan_agreement": vulkan.map(|v| v.2),
     });
     let path = out.join("metrics.json");
-    staging::write_atomic(
-        &path,
-        (serde_json::to_string_pretty(&doc)? + "\n").as_bytes(),
-    )
-    .with_context(|| format!("{}: cannot write", path.display()))?;
+    write_json(&path, &doc)?;
     Ok(path)
 }
 

@@ -196,9 +196,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             doc["fps"] = json!(fps);
             doc["aet"] = json!(metrics::aet(miou, fps));
         }
-        let text = serde_json::to_string_pretty(&doc)? + "\n";
-        staging::write_atomic(path, text.as_bytes())
-            .with_context(|| format!("{}: cannot write", path.display()))?;
+        crate::io::write_json(path, &doc)?;
     }
     Ok(())
 }

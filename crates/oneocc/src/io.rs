@@ -35,20 +35,30 @@ pub fn write_volume(path: &Path, volume: &voxel::LabelVolume) -> Result<()> {
         .with_context(|| format!("{}: cannot write", path.display()))
 }
 
+/// `value` as pretty JSON with a final newline.
+fn json_text(value: &serde_json::Value) -> Result<String> {
+    Ok(serde_json::to_string_pretty(value).context("JSON")? + "\n")
+}
+
 /// Stages `value` as pretty JSON in `out` (it lands when `out` is committed).
 pub fn stage_json(out: &Staged, path: &Path, value: &serde_json::Value) -> Result<()> {
-    let text = serde_json::to_string_pretty(value).context("JSON")? + "\n";
-    out.write(path, text.as_bytes())
+    out.write(path, json_text(value)?.as_bytes())
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// Writes `value` as pretty JSON atomically.
+pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
+    staging::write_atomic(path, json_text(value)?.as_bytes())
         .with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// Writes the grid sidecar of a volume (`GridInfo::sidecar`, from the image `source`)
 /// atomically.
 pub fn write_sidecar(path: &Path, grid: &oneocc::GridInfo, source: &Path) -> Result<()> {
-    let value = grid.sidecar(Some(&source.display().to_string()), None);
-    let text = serde_json::to_string_pretty(&value).context("JSON")? + "\n";
-    staging::write_atomic(path, text.as_bytes())
-        .with_context(|| format!("{}: cannot write", path.display()))
+    write_json(
+        path,
+        &grid.sidecar(Some(&source.display().to_string()), None),
+    )
 }
 
 /// Stages a label volume as `.npy` in `out` (it lands when `out` is committed).

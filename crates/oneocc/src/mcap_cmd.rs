@@ -11,11 +11,11 @@ use std::io::Cursor;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use oneocc::Predictor;
 use oneocc::infer::{TINY, TINY_QUADOCC};
 use oneocc::ros::{self, Header, LabelledPoint};
-use oneocc::{GridInfo, Predictor};
 use staging::Staged;
-use voxel::LabelVolume;
+use voxel::{CartesianGrid, LabelVolume};
 
 use crate::predict_cmd::PredictArgs;
 
@@ -24,23 +24,17 @@ pub const OCCUPANCY_TOPIC: &str = "/oneocc/occupancy";
 /// Topic of the pictures.
 pub const PICTURE_TOPIC: &str = "/oneocc/picture";
 
-/// The occupied voxels of `labels` as points at their centres.
-pub fn occupied_points(labels: &LabelVolume, grid: &GridInfo) -> Vec<LabelledPoint> {
-    let [nx, ny, nz] = grid.dims;
-    let centre =
-        |axis: usize, i: usize| (grid.min[axis] + grid.voxel_size * (i as f64 + 0.5)) as f32;
+/// The occupied voxels of `labels` as points at their centroids in `grid`.
+pub fn occupied_points(labels: &LabelVolume, grid: &CartesianGrid) -> Vec<LabelledPoint> {
+    let [nx, ny, nz] = grid.dims();
     let mut points = Vec::new();
-    for i in 0..nx {
-        for j in 0..ny {
-            for k in 0..nz {
-                let label = labels.as_slice()[(i * ny + j) * nz + k];
-                if label != voxel::EMPTY && label != voxel::UNKNOWN {
-                    points.push(LabelledPoint {
-                        xyz: [centre(0, i), centre(1, j), centre(2, k)],
-                        label,
-                    });
-                }
-            }
+    for ijk in (0..nx).flat_map(|i| (0..ny).flat_map(move |j| (0..nz).map(move |k| [i, j, k]))) {
+        let label = labels.as_slice()[grid.linear(ijk)];
+        if label != voxel::EMPTY && label != voxel::UNKNOWN {
+            points.push(LabelledPoint {
+                xyz: grid.centroid(ijk).as_vec3().to_array(),
+                label,
+            });
         }
     }
     points
@@ -103,7 +97,7 @@ pub fn run(args: &PredictArgs, input: &Path, topic: &str) -> Result<()> {
         out.add_channel(picture_schema, PICTURE_TOPIC, "cdr", &BTreeMap::new())?;
     let mut topics = BTreeSet::new();
     let mut frames = 0u32;
-    let grid = predictor.grid().clone();
+    let frame_id = predictor.grid().frame_id.clone();
     let cartesian = predictor.config().cartesian_grid()?;
     let palette = predictor.config().classes.set().palette;
     let stream =
@@ -134,10 +128,11 @@ pub fn run(args: &PredictArgs, input: &Path, topic: &str) -> Result<()> {
             predictor.predict_er(&image, &label, false)?
         };
         let stamped = Header {
-            frame_id: grid.frame_id.clone(),
+            frame_id: frame_id.clone(),
             ..header
         };
-        let cloud = ros::encode_point_cloud(&stamped, &occupied_points(&prediction.labels, &grid))?;
+        let cloud =
+            ros::encode_point_cloud(&stamped, &occupied_points(&prediction.labels, &cartesian))?;
         let mut png = Vec::new();
         crate::picture::bev(&prediction.labels, &cartesian, palette)
             .write_to(&mut Cursor::new(&mut png), image::ImageFormat::Png)

@@ -9,8 +9,8 @@ use model::{ModelConfig, RawCamera, StageTimes, Tables, ViewName, Weights};
 use voxel::LabelVolume;
 use voxel::temporal::softmax_in_place;
 
-use crate::infer::{AnyNet, BackendArg, ModelChoice, check_er_aspect, input_of, resized};
-use crate::strip::StripUnwarp;
+use crate::infer::{AnyNet, BackendArg, ModelChoice, input_of};
+use crate::strip::Views;
 
 /// The frame id a prediction's grid carries unless [`Predictor::set_frame_id`] says otherwise.
 pub const DEFAULT_FRAME_ID: &str = "oneocc_grid";
@@ -91,12 +91,9 @@ pub struct Prediction {
 /// annulus and compute the ER strip from its calibration ([`Predictor::predict_raw`]).
 pub struct Predictor {
     net: AnyNet,
-    config: ModelConfig,
     grid: GridInfo,
-    /// The raw frame's ER strip, for a model that lifts an ER view from a raw camera.
-    strip: Option<StripUnwarp>,
-    /// The calibration file and its image size, for raw frames.
-    calib: Option<(std::path::PathBuf, [u32; 2])>,
+    /// How its inputs are made from a frame's images (and the model's configuration).
+    views: Views,
 }
 
 impl Predictor {
@@ -128,7 +125,7 @@ impl Predictor {
         calib: Option<&Path>,
         annulus: Option<[f64; 2]>,
     ) -> Result<Self> {
-        let views = config.views();
+        let lifts_raw = config.views().contains(&ViewName::Raw);
         let camera = match calib {
             Some(path) => Some((
                 path,
@@ -139,43 +136,24 @@ impl Predictor {
             )),
             None => None,
         };
-        if views.contains(&ViewName::Raw) && camera.is_none() {
+        if lifts_raw && camera.is_none() {
             bail!(
                 "model `{}` lifts the raw view: it needs the camera's calibration file",
                 config.name
             );
         }
-        let lifted = camera
-            .as_ref()
-            .filter(|_| views.contains(&ViewName::Raw))
-            .map(|(_, c)| c);
+        let lifted = camera.as_ref().filter(|_| lifts_raw).map(|(_, c)| c);
         let tables = Tables::build(&config, lifted)
             .with_context(|| format!("projection tables of model `{}`", config.name))?;
-        let strip = match &camera {
-            Some((path, cam)) if views.contains(&ViewName::Er) => Some(StripUnwarp::new(
-                path,
-                &cam.model,
-                &config.er.equirect()?,
-                config.raw_mount.rotation(),
-                cam.annulus,
-            )?),
-            _ => None,
-        };
-        let calib = camera.map(|(p, c)| (p.to_path_buf(), [c.model.width(), c.model.height()]));
+        let views = Views::new(&config, false, camera.as_ref().map(|(p, c)| (*p, c)))?;
         let net = AnyNet::new(backend, &config, weights, &tables)?;
         let grid = GridInfo::of(&config, DEFAULT_FRAME_ID)?;
-        Ok(Self {
-            net,
-            config,
-            grid,
-            strip,
-            calib,
-        })
+        Ok(Self { net, grid, views })
     }
 
     /// The model's configuration.
     pub fn config(&self) -> &ModelConfig {
-        &self.config
+        self.views.config()
     }
 
     /// Where the predictions' voxels are.
@@ -201,21 +179,17 @@ impl Predictor {
         name: &str,
         probabilities: bool,
     ) -> Result<Prediction> {
-        let views = self.config.views();
+        let views = self.views.config().views();
         if !views.contains(&ViewName::Er) || views.contains(&ViewName::Raw) {
             bail!(
                 "model `{}` does not take an ER panorama alone: use predict_raw",
-                self.config.name
+                self.views.config().name
             );
         }
-        check_er_aspect(
-            Path::new(name),
-            [panorama.width(), panorama.height()],
-            &self.config,
-        )?;
-        let size = self.config.image_size(ViewName::Er).expect("an ER view");
-        let er = resized(panorama.clone(), size);
-        self.run(Some(&er), None, probabilities)
+        let (er, _) = self
+            .views
+            .prepare(Some((Path::new(name), panorama.clone())), None)?;
+        self.run(er.as_ref(), None, probabilities)
     }
 
     /// One raw frame of the calibrated camera (of the calibration's size): the ER strip is
@@ -226,22 +200,15 @@ impl Predictor {
         name: &str,
         probabilities: bool,
     ) -> Result<Prediction> {
-        let Some((calib, size)) = &self.calib else {
+        if self.views.calib().is_none() {
             bail!(
                 "model `{}` was opened without a calibration: it takes ER panoramas (predict_er)",
-                self.config.name
+                self.views.config().name
             );
-        };
-        let path = Path::new(name);
-        crate::strip::check_calib_size(path, [frame.width(), frame.height()], calib, *size)?;
-        let er = match &self.strip {
-            Some(strip) => Some(strip.apply(path, frame)?),
-            None => None,
-        };
-        let raw = self
-            .config
-            .image_size(ViewName::Raw)
-            .map(|size| resized(frame.clone(), size));
+        }
+        let (er, raw) = self
+            .views
+            .prepare(None, Some((Path::new(name), frame.clone())))?;
         self.run(er.as_ref(), raw.as_ref(), probabilities)
     }
 
@@ -251,8 +218,10 @@ impl Predictor {
         raw: Option<&RgbImage>,
         probabilities: bool,
     ) -> Result<Prediction> {
-        let er_in = er.map(|i| input_of(&self.config, i)).unwrap_or_default();
-        let raw_in = raw.map(|i| input_of(&self.config, i));
+        let er_in = er
+            .map(|i| input_of(self.views.config(), i))
+            .unwrap_or_default();
+        let raw_in = raw.map(|i| input_of(self.views.config(), i));
         let (labels, times) = self.net.run_timed(&er_in, raw_in.as_deref())?;
         let labels =
             LabelVolume::from_vec(self.grid.dims, labels).context("network output size")?;

@@ -1,7 +1,7 @@
 //! `oneocc predict`: an ER panorama and/or a PAL's raw annulus with its calibration ->
 //! occupancy `.npy` (+ picture), for one frame or a folder of frames, on the CPU or the
 //! Vulkan backend. With `--raw --calib` and no `--er`, the ER view is computed from the raw
-//! frame ([`StripUnwarp`], the pixels `oneocc unwarp` writes); an ER image of another aspect
+//! frame ([`oneocc::strip::StripUnwarp`], the pixels `oneocc unwarp` writes); an ER image of another aspect
 //! ratio than the model's is refused, never stretched.
 
 use std::collections::VecDeque;
@@ -18,9 +18,8 @@ use voxel::temporal::{PosedProbabilities, average_by_pose, softmax_in_place};
 
 use oneocc::infer::{
     AnyNet, BackendArg, ModelChoice, TINY, TINY_QUADOCC, check_er_aspect, input_of, median_times,
-    resized,
 };
-use oneocc::strip::{StripUnwarp, check_calib_size};
+use oneocc::strip::{Views, check_calib_size};
 
 use crate::eval_cmd::PROBS_SUFFIX;
 use crate::io::{fit_image, image_size, raw_camera, read_rgb, stage_json, stage_png, stage_volume};
@@ -246,58 +245,28 @@ fn frames(args: &PredictArgs) -> Result<Vec<Frame>> {
     Ok(list)
 }
 
-/// How the network's views of a frame are made from its input files, the same for every
-/// frame: the ER view from `--er` (resized to the model's size; refused at another aspect)
-/// or unwarped from the raw frame, the raw view resized to the model's raw size.
-pub struct FrameViews {
-    config: ModelConfig,
-    /// The ER strip of the raw frame, when the model lifts an ER view and no --er is given.
-    strip: Option<StripUnwarp>,
-    /// The calibration file and its image size `[W, H]`, when raw frames are given.
-    calib: Option<(PathBuf, [u32; 2])>,
-}
+/// The network's views of a frame from its input files ([`Views`]), with the checks a
+/// folder gets before its first output and the ER resize warning.
+pub struct FrameViews(Views);
 
 impl FrameViews {
-    /// The views of `config` from ER files (`er_given`) and/or raw frames of the camera
-    /// `raw` (its calibration file and model); the strip is computed when the model lifts an
-    /// ER view and `er_given` is false.
+    /// [`Views::new`].
     pub fn new(
         config: &ModelConfig,
         er_given: bool,
         raw: Option<(&Path, &model::RawCamera)>,
     ) -> Result<Self> {
-        let views = config.views();
-        let strip = match raw {
-            Some((calib, cam)) if views.contains(&ViewName::Er) && !er_given => {
-                let er = equirect_of(config)?;
-                let rotation = config.raw_mount.rotation();
-                Some(StripUnwarp::new(
-                    calib,
-                    &cam.model,
-                    &er,
-                    rotation,
-                    cam.annulus,
-                )?)
-            }
-            _ => None,
-        };
-        let calib =
-            raw.map(|(calib, cam)| (calib.to_path_buf(), [cam.model.width(), cam.model.height()]));
-        Ok(Self {
-            config: config.clone(),
-            strip,
-            calib,
-        })
+        Ok(Self(Views::new(config, er_given, raw)?))
     }
 
     /// Checks a frame's files from their headers only (size and aspect), so that a folder
     /// is refused before the first output is written.
     fn check(&self, frame: &Frame) -> Result<()> {
         if let Some(p) = &frame.er {
-            check_er_aspect(p, image_size(p)?, &self.config)?;
+            check_er_aspect(p, image_size(p)?, self.0.config())?;
         }
-        if let (Some(p), Some((calib, size))) = (&frame.raw, &self.calib) {
-            check_calib_size(p, image_size(p)?, calib, *size)?;
+        if let (Some(p), Some((calib, size))) = (&frame.raw, self.0.calib()) {
+            check_calib_size(p, image_size(p)?, calib, size)?;
         }
         Ok(())
     }
@@ -310,29 +279,21 @@ impl FrameViews {
         raw: Option<&Path>,
         warned: &mut bool,
     ) -> Result<(Option<RgbImage>, Option<RgbImage>)> {
-        let raw_full = match raw {
+        let raw = match raw {
             Some(p) => Some((p, read_rgb(p)?)),
             None => None,
         };
-        if let (Some((p, img)), Some((calib, size))) = (&raw_full, &self.calib) {
-            check_calib_size(p, [img.width(), img.height()], calib, *size)?;
-        }
-        let er_img = match (er, &self.strip, &raw_full) {
-            (Some(p), _, _) => {
+        let er = match er {
+            Some(p) => {
                 let img = read_rgb(p)?;
-                check_er_aspect(p, [img.width(), img.height()], &self.config)?;
-                let size = self.config.image_size(ViewName::Er).expect("an ER view");
-                Some(fit_image(img, size, p, warned))
+                let config = self.0.config();
+                check_er_aspect(p, [img.width(), img.height()], config)?;
+                let size = config.image_size(ViewName::Er).expect("an ER view");
+                Some((p, fit_image(img, size, p, warned)))
             }
-            (None, Some(strip), Some((p, img))) => Some(strip.apply(p, img)?),
-            _ => None,
+            None => None,
         };
-        let raw_size = self.config.image_size(ViewName::Raw);
-        let raw_img = match (raw_full, self.config.views().contains(&ViewName::Raw)) {
-            (Some((_, img)), true) => Some(resized(img, raw_size.expect("a raw view"))),
-            _ => None,
-        };
-        Ok((er_img, raw_img))
+        self.0.prepare(er, raw)
     }
 }
 

@@ -297,12 +297,7 @@ pub fn decode_point_cloud(message: &[u8]) -> Result<(Header, Vec<LabelledPoint>)
     let _big_endian = r.u8()?;
     let (step, _row_step) = (r.u32()? as usize, r.u32()?);
     let data = r.bytes()?;
-    let Some([x, y, z, label]) = offsets
-        .iter()
-        .copied()
-        .collect::<Option<Vec<_>>>()
-        .map(|v| [v[0], v[1], v[2], v[3]])
-    else {
+    let [Some(x), Some(y), Some(z), Some(label)] = offsets else {
         bail!("the cloud lacks FLOAT32 x, y, z or a UINT8 label field");
     };
     let n = u64::from(height) * u64::from(width);
