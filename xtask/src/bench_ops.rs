@@ -11,9 +11,9 @@ use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use cpu::suite::{self, AllOps, Case, Data, Op, Rng, Tolerance};
+use cpu::suite::{self, Case, Data, Op, Rng, Seam, Tolerance};
+use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams, GradEnergyParams};
-use lift::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use nn2d::{
     Activation, AddParams, Conv2dParams, DepthwiseConv2dParams, GroupNormParams, PointwiseParams,
     UpsampleParams,
@@ -47,12 +47,11 @@ fn input(rng: &mut Rng, dims: &[usize], scale: f32) -> (Shape, Data) {
     (s, Data::F32(rng.nonzero(s.len(), scale)))
 }
 
-fn case(op: &'static str, label: &str, inputs: Vec<(Shape, Data)>, params: Op) -> Case {
+fn case(label: &str, inputs: Vec<(Shape, Data)>, op: Op) -> Case {
     Case {
         op,
         label: label.into(),
         inputs,
-        params,
         tolerance: Tolerance::Rel(1e-5),
     }
 }
@@ -80,7 +79,7 @@ fn flosp_tables() -> Result<Tables> {
     Ok((
         pos,
         sizes,
-        lift::flosp::mask_words(lt.table.mask()),
+        decoder::flosp::mask_words(lt.table.mask()),
         view.wraps(),
     ))
 }
@@ -112,7 +111,6 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
                 "dwconv3d_s2"
             },
             case: case(
-                "depthwise_conv3d",
                 &format!("64x64x8x32 3x3x3 s{stride}"),
                 inputs,
                 Op::DepthwiseConv3d(p, true),
@@ -151,7 +149,6 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     v.push(Bench {
         id: "flosp",
         case: case(
-            "flosp",
             "64x64x8 from 3 scales x32 (ER 1024x512)",
             inputs,
             Op::Flosp(p, 3, false),
@@ -169,7 +166,6 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     v.push(Bench {
         id: "pointwise",
         case: case(
-            "pointwise",
             "64x64x8 32->64 +bias",
             inputs,
             Op::Pointwise(PointwiseParams::default(), true),
@@ -192,12 +188,7 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     ];
     v.push(Bench {
         id: "conv2d",
-        case: case(
-            "conv2d",
-            "128x256x32 3x3 -> 32",
-            inputs,
-            Op::Conv2d(p, true),
-        ),
+        case: case("128x256x32 3x3 -> 32", inputs, Op::Conv2d(p, true)),
         work: Work::Flop(2.0 * (h * w * 9 * 32 * 32) as f64),
         peer: Some(
             json!({"kind": "conv2d", "hw": [h, w], "cin": 32, "cout": 32, "k": 3, "stride": 1}),
@@ -216,12 +207,7 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     ];
     v.push(Bench {
         id: "dwconv2d",
-        case: case(
-            "depthwise_conv2d",
-            "128x256x64 3x3",
-            inputs,
-            Op::DepthwiseConv2d(p, true),
-        ),
+        case: case("128x256x64 3x3", inputs, Op::DepthwiseConv2d(p, true)),
         work: Work::Flop(2.0 * (h * w * 9 * 64) as f64),
         peer: Some(json!({"kind": "dwconv2d", "hw": [h, w], "c": 64, "k": 3, "stride": 1})),
     });
@@ -237,7 +223,7 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     ];
     v.push(Bench {
         id: "group_norm",
-        case: case("group_norm", "64x64x8x32 g8", inputs, Op::GroupNorm(p)),
+        case: case("64x64x8x32 g8", inputs, Op::GroupNorm(p)),
         work: Work::Bytes((2 * n * c * 4) as f64),
         peer: Some(json!({"kind": "groupnorm", "dims": [x, y, z], "c": c, "groups": 8})),
     });
@@ -245,7 +231,6 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     v.push(Bench {
         id: "upsample3d",
         case: case(
-            "upsample_trilinear",
             "32x32x4x32 x2",
             inputs,
             Op::UpsampleTrilinear(UpsampleParams { factor: 2 }),
@@ -266,12 +251,7 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     ];
     v.push(Bench {
         id: "conv3d_gate",
-        case: case(
-            "conv3d",
-            "64x64x8x1 3x3x3 -> 4",
-            inputs,
-            Op::Conv3d(p, true),
-        ),
+        case: case("64x64x8x1 3x3x3 -> 4", inputs, Op::Conv3d(p, true)),
         work: Work::Flop(2.0 * (n * 27 * 4) as f64),
         peer: Some(
             json!({"kind": "conv3d", "dims": [x, y, z], "cin": 1, "cout": 4, "k": 3, "stride": 1}),
@@ -285,7 +265,6 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     v.push(Bench {
         id: "cbam_spatial",
         case: case(
-            "cbam_spatial",
             "64x64x8x32 7x7x7",
             inputs,
             Op::CbamSpatial(CbamSpatialParams { kernel: 7 }),
@@ -296,19 +275,14 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     let inputs = vec![input(r, &[x, y, z, c], 1.0), input(r, &[x, y, z, c], 1.0)];
     v.push(Bench {
         id: "add",
-        case: case("add", "64x64x8x32", inputs, Op::Add(AddParams::default())),
+        case: case("64x64x8x32", inputs, Op::Add(AddParams::default())),
         work: Work::Bytes((3 * n * c * 4) as f64),
         peer: Some(json!({"kind": "add", "n": n * c})),
     });
     let inputs = vec![input(r, &[x, y, z, c], 1.0)];
     v.push(Bench {
         id: "grad_energy",
-        case: case(
-            "grad_energy",
-            "64x64x8x32",
-            inputs,
-            Op::GradEnergy(GradEnergyParams),
-        ),
+        case: case("64x64x8x32", inputs, Op::GradEnergy(GradEnergyParams)),
         work: Work::Bytes((n * c * 4 + n * 4) as f64),
         peer: None,
     });
@@ -320,7 +294,6 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     v.push(Bench {
         id: "scale_fusion",
         case: case(
-            "scale_fusion",
             "64x64x8 3x32",
             inputs,
             Op::ScaleFusion(ScaleFusionParams { scales: 3 }),
@@ -332,7 +305,7 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
 }
 
 /// Median wall time in ms of `runs` executions after one warm-up (op + flush).
-fn time_case<B: AllOps>(b: &mut B, case: &Case, runs: usize) -> tensor::Result<f64> {
+fn time_case<B: Seam>(b: &mut B, case: &Case, runs: usize) -> tensor::Result<f64> {
     let mut p = suite::prepare(b, case)?;
     suite::exec(b, case, &mut p)?;
     b.flush()?;
@@ -357,7 +330,7 @@ struct Timer<'a> {
 }
 
 impl Visit for Timer<'_> {
-    fn visit<B: AllOps>(&mut self, name: &'static str, ctor: impl FnOnce() -> tensor::Result<B>) {
+    fn visit<B: Seam>(&mut self, name: &'static str, ctor: impl FnOnce() -> tensor::Result<B>) {
         // The ISA-capped CPU variants are for conformance; bench them only when asked.
         let wanted = self.only.map_or(!name.starts_with("cpu-"), |o| o == name);
         if !wanted {
@@ -500,7 +473,10 @@ pub fn run(args: &[String]) -> Result<()> {
     let all = benches(&dir)?;
     let benches: Vec<Bench> = all
         .into_iter()
-        .filter(|b| op.as_deref().is_none_or(|o| o == b.case.op || o == b.id))
+        .filter(|b| {
+            op.as_deref()
+                .is_none_or(|o| o == b.case.op.name() || o == b.id)
+        })
         .collect();
     if benches.is_empty() {
         bail!("no benchmark for op {op:?}");
@@ -552,7 +528,7 @@ pub fn run(args: &[String]) -> Result<()> {
             bench.case.op, bench.case.label, be, ms, rate
         );
         if ps.is_empty() {
-            json_rows.push(json!({"op": bench.case.op, "shape": bench.case.label, "backend": be, "median_ms": ms, "rate": rate, "peer": null, "peer_median_ms": null}));
+            json_rows.push(json!({"op": bench.case.op.name(), "shape": bench.case.label, "backend": be, "median_ms": ms, "rate": rate, "peer": null, "peer_median_ms": null}));
         }
         for (i, (peer, pms)) in ps.iter().enumerate() {
             if i > 0 {
@@ -562,7 +538,7 @@ pub fn run(args: &[String]) -> Result<()> {
                 ));
             }
             let _ = write!(line, " {peer:<12} {pms:>9.3} {:>6.2}x", pms / ms);
-            json_rows.push(json!({"op": bench.case.op, "shape": bench.case.label, "backend": be, "median_ms": ms, "rate": rate, "peer": peer, "peer_median_ms": pms, "ratio": pms / ms}));
+            json_rows.push(json!({"op": bench.case.op.name(), "shape": bench.case.label, "backend": be, "median_ms": ms, "rate": rate, "peer": peer, "peer_median_ms": pms, "ratio": pms / ms}));
         }
         println!("{line}");
     }

@@ -6,13 +6,13 @@
 //! Vulkan device) is reported as skipped with its reason.
 
 use anyhow::{Result, bail};
-use cpu::suite::{self, AllOps, Case, Errors, Output};
+use cpu::suite::{self, Case, Errors, Output, Seam};
 use cpu::{Cpu, Isa};
 
 /// Something done with each registered backend (conformance, benchmarks).
 pub trait Visit {
     /// Called once per backend with its name and constructor.
-    fn visit<B: AllOps>(&mut self, name: &'static str, ctor: impl FnOnce() -> tensor::Result<B>);
+    fn visit<B: Seam>(&mut self, name: &'static str, ctor: impl FnOnce() -> tensor::Result<B>);
 }
 
 fn threads() -> usize {
@@ -31,7 +31,7 @@ pub fn for_each_backend(v: &mut impl Visit) {
 pub fn backend_names() -> Vec<&'static str> {
     struct Names(Vec<&'static str>);
     impl Visit for Names {
-        fn visit<B: AllOps>(&mut self, name: &'static str, _: impl FnOnce() -> tensor::Result<B>) {
+        fn visit<B: Seam>(&mut self, name: &'static str, _: impl FnOnce() -> tensor::Result<B>) {
             self.0.push(name);
         }
     }
@@ -53,7 +53,7 @@ struct Conformance<'a> {
 }
 
 impl Visit for Conformance<'_> {
-    fn visit<B: AllOps>(&mut self, name: &'static str, ctor: impl FnOnce() -> tensor::Result<B>) {
+    fn visit<B: Seam>(&mut self, name: &'static str, ctor: impl FnOnce() -> tensor::Result<B>) {
         if self.only.is_some_and(|b| b != name) {
             return;
         }
@@ -164,14 +164,14 @@ pub fn run(args: &[String]) -> Result<()> {
     }
     if let Some(o) = &op
         && o != "network"
-        && !suite::OPS.contains(&o.as_str())
+        && !suite::Op::NAMES.contains(&o.as_str())
     {
-        bail!("unknown op {o:?} (have: {})", suite::OPS.join(", "));
+        bail!("unknown op {o:?} (have: {})", suite::Op::NAMES.join(", "));
     }
     let all = suite::cases();
     let cases: Vec<&Case> = all
         .iter()
-        .filter(|c| op.as_deref().is_none_or(|o| c.op == o))
+        .filter(|c| op.as_deref().is_none_or(|o| c.op.name() == o))
         .collect();
     let want = cases
         .iter()

@@ -609,7 +609,7 @@ fn dot<S: Simd>(s: S, a: &[f32], b: &[f32]) -> f32 {
 fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) {
     let ns = b.len();
     let main = split::<S>(c);
-    let mut alpha = [0.0f32; 16];
+    let mut alpha = [0.0f32; decoder::flosp::MAX_SCALES];
     for (v, o) in stacked.chunks_exact(ns * c).zip(out.chunks_exact_mut(c)) {
         let mut max = f32::NEG_INFINITY;
         for si in 0..ns {
@@ -631,7 +631,7 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
 }
 
 simd_fn!(
-    /// Softmax scale fusion of rows of `S * C` into rows of `C` (`S <= 16`).
+    /// Softmax scale fusion of rows of `S * C` into rows of `C` (`S <= flosp::MAX_SCALES`).
     pub fn scale_fusion(stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) => fusion_rows
 );
 

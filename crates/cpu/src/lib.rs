@@ -1,34 +1,36 @@
 //! The pure-CPU backend: every op of the seam (`nn2d::Ops2d`, `decoder::Ops3d`,
-//! `lift::flosp::LiftOps`) with SIMD kernels (AVX-512F, AVX2 + FMA, or portable scalar, chosen
+//! `decoder::flosp::LiftOps`) with SIMD kernels (AVX-512F, AVX2 + FMA, or portable scalar, chosen
 //! at run time: [`Isa`]), multi-threaded over a rayon pool of the machine's cores, pointwise
 //! 1x1 / 1x1x1 convs and dense convs (blocked im2col) as GEMM through faer.
 //!
 //! # Example
 //!
 //! ```
-//! use nn2d::{Activation, Ops2d, PointwiseParams};
+//! use decoder::Op;
+//! use nn2d::{Activation, PointwiseParams};
 //! use tensor::{Backend, DType, Reference, Shape};
 //! let mut cpu = cpu::Cpu::new()?;
 //! let (xs, ws) = (Shape::new(&[8, 8, 16])?, Shape::new(&[16, 4])?);
 //! let xd: Vec<f32> = (0..xs.len()).map(|i| (i % 7) as f32 - 3.0).collect();
 //! let wd: Vec<f32> = (0..ws.len()).map(|i| (i % 5) as f32 * 0.25).collect();
-//! let p = PointwiseParams { act: Activation::Gelu };
+//! let op = Op::Pointwise(PointwiseParams { act: Activation::Gelu }, false);
+//! let (shape, dtype) = op.output(&[(xs, DType::F32), (ws, DType::F32)])?;
 //! // The same op on the CPU backend and on the reference oracle agree within 1e-5.
 //! let (x, w) = (cpu.upload_f32(xs, &xd)?, cpu.upload_f32(ws, &wd)?);
-//! let mut out = cpu.alloc(DType::F32, p.output_shape(xs, ws, None)?)?;
-//! cpu.pointwise(&x, &w, None, &mut out, &p)?;
+//! let mut out = cpu.alloc(dtype, shape)?;
+//! op.run(&mut cpu, &[&x, &w], &mut out)?;
 //! let fast = cpu.to_vec_f32(&out)?;
 //! let mut r = Reference;
 //! let (x, w) = (r.upload_f32(xs, &xd)?, r.upload_f32(ws, &wd)?);
-//! let mut out = r.alloc(DType::F32, p.output_shape(xs, ws, None)?)?;
-//! r.pointwise(&x, &w, None, &mut out, &p)?;
+//! let mut out = r.alloc(dtype, shape)?;
+//! op.run(&mut r, &[&x, &w], &mut out)?;
 //! let slow = r.to_vec_f32(&out)?;
 //! assert!(fast.iter().zip(&slow).all(|(a, b)| (a - b).abs() <= 1e-5 * b.abs().max(1.0)));
 //! # Ok::<(), tensor::BackendError>(())
 //! ```
 //!
-//! Tensors are [`tensor::HostTensor`]s. Ops run at the call; the caller allocates outputs once
-//! (`output_shape` of each params struct), and kernel scratch is per thread and grows only, so
+//! Tensors are [`tensor::HostTensor`]s. Ops run at the call, through `decoder::Op::run` (which
+//! checks the operands once); the caller allocates outputs once (`Op::output`), and kernel scratch is per thread and grows only, so
 //! steady-state calls do not allocate.
 //!
 //! [`suite`] is the shared conformance suite (cases and a runner generic over backends) used by

@@ -1,18 +1,18 @@
-//! The op traits for [`Cpu`]: shape checks through the params structs, then the kernels on the
-//! backend's thread pool.
+//! The op traits for [`Cpu`]: the kernels on the backend's thread pool. Operands arrive checked
+//! (`decoder::Op::run`, [`Checked`] params), so nothing here checks shapes again.
 
+use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
+    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Op, Ops3d, Routing,
 };
-use lift::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
     PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
 };
 use rayon::prelude::*;
-use tensor::{BackendError, HostTensor, Result, Shape, expect_shape};
+use tensor::{Checked, HostTensor, Result, Shape};
 
 use crate::Cpu;
 use crate::gemm::{self, Experts};
@@ -20,9 +20,6 @@ use crate::kernels::{self, ConvGeom, FlospScaleRef, Source};
 
 /// Dense convs with `cin * cout` up to this go through the depthwise kernel.
 const SMALL_CONV: usize = 16;
-
-/// Most scales one FLoSP call takes.
-const MAX_SCALES: usize = 8;
 
 fn dims3(s: Shape) -> [usize; 3] {
     [s.dims()[0], s.dims()[1], s.dims()[2]]
@@ -207,17 +204,9 @@ impl Cpu {
         });
     }
 
-    fn upsample(
-        &mut self,
-        x: &HostTensor,
-        out: &mut HostTensor,
-        p: &UpsampleParams,
-        op: &'static str,
-    ) -> Result<()> {
+    fn upsample(&mut self, x: &HostTensor, out: &mut HostTensor, p: &UpsampleParams) -> Result<()> {
         let spatial = x.shape().rank() - 1;
-        let want = p.output_shape(x.shape(), spatial)?;
-        expect_shape(op, "out", out.shape(), want)?;
-        let c = want.channels();
+        let c = out.shape().channels();
         let xshape = x.shape();
         let d = xshape.spatial();
         let dims = if spatial == 2 {
@@ -236,8 +225,8 @@ impl Cpu {
         let (sx, rest) = self.sources.split_at(ox);
         let (sy, sz) = rest.split_at(dims[1] * f);
         let (isa, t) = (self.isa, self.threads());
-        let xs = x.f32(op)?;
-        let o = out.f32_mut(op)?;
+        let xs = x.f32("upsample")?;
+        let o = out.f32_mut("upsample")?;
         self.pool.install(|| {
             par_rows(t, o, sz.len() * c, |r0, o| {
                 kernels::upsample(isa, xs, dims, c, sx, sy, sz, r0, o)
@@ -254,11 +243,10 @@ impl Ops2d for Cpu {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &Conv2dParams,
+        p: &Checked<Conv2dParams>,
     ) -> Result<()> {
         const OP: &str = "conv2d";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let [h, wd, cin] = dims3(x.shape());
         let g = ConvGeom {
             input: [1, h, wd],
@@ -287,11 +275,10 @@ impl Ops2d for Cpu {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &DepthwiseConv2dParams,
+        p: &Checked<DepthwiseConv2dParams>,
     ) -> Result<()> {
         const OP: &str = "depthwise_conv2d";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let [h, wd, c] = dims3(x.shape());
         let g = ConvGeom {
             input: [1, h, wd],
@@ -318,11 +305,10 @@ impl Ops2d for Cpu {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &PointwiseParams,
+        p: &Checked<PointwiseParams>,
     ) -> Result<()> {
         const OP: &str = "pointwise";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
         let o = out.f32_mut(OP)?;
         let (isa, k) = (self.isa, x.shape().channels());
@@ -337,11 +323,10 @@ impl Ops2d for Cpu {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &LinearParams,
+        p: &Checked<LinearParams>,
     ) -> Result<()> {
         const OP: &str = "linear";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
         let o = out.f32_mut(OP)?;
         let (isa, k) = (self.isa, x.shape().channels());
@@ -355,11 +340,10 @@ impl Ops2d for Cpu {
         x: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &BiasActParams,
+        p: &Checked<BiasActParams>,
     ) -> Result<()> {
         const OP: &str = "bias_act";
-        let want = p.output_shape(x.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         self.affine_direct(
             x.f32(OP)?,
             want.channels(),
@@ -377,11 +361,10 @@ impl Ops2d for Cpu {
         scale: &HostTensor,
         shift: &HostTensor,
         out: &mut HostTensor,
-        p: &BatchNormParams,
+        p: &Checked<BatchNormParams>,
     ) -> Result<()> {
         const OP: &str = "batch_norm";
-        let want = p.output_shape(x.shape(), scale.shape(), shift.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         self.affine_direct(
             x.f32(OP)?,
             want.channels(),
@@ -399,11 +382,10 @@ impl Ops2d for Cpu {
         gamma: &HostTensor,
         beta: &HostTensor,
         out: &mut HostTensor,
-        p: &GroupNormParams,
+        p: &Checked<GroupNormParams>,
     ) -> Result<()> {
         const OP: &str = "group_norm";
-        let want = p.output_shape(x.shape(), gamma.shape(), beta.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (xs, gm, bt) = (x.f32(OP)?, gamma.f32(OP)?, beta.f32(OP)?);
         let c = want.channels();
         let (groups, cg) = (p.groups, c / p.groups);
@@ -459,17 +441,10 @@ impl Ops2d for Cpu {
         x: &HostTensor,
         m: Mlp<'_, HostTensor>,
         out: &mut HostTensor,
-        p: &SqueezeExciteParams,
+        p: &Checked<SqueezeExciteParams>,
     ) -> Result<()> {
         const OP: &str = "squeeze_excite";
-        let want = p.output_shape(
-            x.shape(),
-            m.w1.shape(),
-            m.b1.shape(),
-            m.w2.shape(),
-            m.b2.shape(),
-        )?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (xs, ms) = (x.f32(OP)?, m.slices(OP)?);
         let c = want.channels();
         let n = (xs.len() / c) as f64;
@@ -486,11 +461,10 @@ impl Ops2d for Cpu {
         &mut self,
         x: &HostTensor,
         out: &mut HostTensor,
-        p: &GlobalPoolParams,
+        p: &Checked<GlobalPoolParams>,
     ) -> Result<()> {
         const OP: &str = "global_pool";
-        let want = p.output_shape(x.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let xs = x.f32(OP)?;
         let c = want.channels();
         let n = (xs.len() / c) as f64;
@@ -509,34 +483,20 @@ impl Ops2d for Cpu {
         &mut self,
         x: &HostTensor,
         out: &mut HostTensor,
-        p: &UpsampleParams,
+        p: &Checked<UpsampleParams>,
     ) -> Result<()> {
-        if x.shape().rank() != 3 {
-            return Err(BackendError::shape(
-                "upsample_bilinear",
-                format!("x {} must be [H, W, C]", x.shape()),
-            ));
-        }
-        self.upsample(x, out, p, "upsample_bilinear")
+        self.upsample(x, out, p)
     }
 
     fn concat(
         &mut self,
         inputs: &[&HostTensor],
         out: &mut HostTensor,
-        p: &ConcatParams,
+        _p: &Checked<ConcatParams>,
     ) -> Result<()> {
         const OP: &str = "concat";
-        let mut shapes = [Shape::from([1]); 8];
-        if inputs.len() > shapes.len() {
-            return Err(BackendError::unsupported(OP, "more than 8 inputs"));
-        }
-        for (s, t) in shapes.iter_mut().zip(inputs) {
-            *s = t.shape();
-        }
-        let want = p.output_shape(&shapes[..inputs.len()])?;
-        expect_shape(OP, "out", out.shape(), want)?;
-        let mut parts: [(&[f32], usize); 8] = [(&[], 0); 8];
+        let want = out.shape();
+        let mut parts: [(&[f32], usize); Op::MAX_CONCAT] = [(&[], 0); Op::MAX_CONCAT];
         for (pt, t) in parts.iter_mut().zip(inputs) {
             *pt = (t.f32(OP)?, t.shape().channels());
         }
@@ -564,11 +524,9 @@ impl Ops2d for Cpu {
         a: &HostTensor,
         b: &HostTensor,
         out: &mut HostTensor,
-        p: &AddParams,
+        p: &Checked<AddParams>,
     ) -> Result<()> {
         const OP: &str = "add";
-        let want = p.output_shape(a.shape(), b.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
         let (xa, xb) = (a.f32(OP)?, b.f32(OP)?);
         let (isa, t) = (self.isa, self.threads());
         let o = out.f32_mut(OP)?;
@@ -589,11 +547,10 @@ impl Ops3d for Cpu {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &DepthwiseConv3dParams,
+        p: &Checked<DepthwiseConv3dParams>,
     ) -> Result<()> {
         const OP: &str = "depthwise_conv3d";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let g = ConvGeom {
             input: dims3(x.shape()),
             output: dims3(want),
@@ -619,11 +576,10 @@ impl Ops3d for Cpu {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &Conv3dParams,
+        p: &Checked<Conv3dParams>,
     ) -> Result<()> {
         const OP: &str = "conv3d";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let g = ConvGeom {
             input: dims3(x.shape()),
             output: dims3(want),
@@ -648,15 +604,9 @@ impl Ops3d for Cpu {
         &mut self,
         x: &HostTensor,
         out: &mut HostTensor,
-        p: &UpsampleParams,
+        p: &Checked<UpsampleParams>,
     ) -> Result<()> {
-        if x.shape().rank() != 4 {
-            return Err(BackendError::shape(
-                "upsample_trilinear",
-                format!("x {} must be [X, Y, Z, C]", x.shape()),
-            ));
-        }
-        self.upsample(x, out, p, "upsample_trilinear")
+        self.upsample(x, out, p)
     }
 
     fn gather(
@@ -664,11 +614,10 @@ impl Ops3d for Cpu {
         src: &HostTensor,
         index: &HostTensor,
         out: &mut HostTensor,
-        p: &GatherParams,
+        _p: &Checked<GatherParams>,
     ) -> Result<()> {
         const OP: &str = "gather";
-        let want = p.output_shape(src.shape(), index.shape(), index.dtype())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (xs, idx) = (src.f32(OP)?, index.u32(OP)?);
         let c = want.channels();
         let n_src = xs.len() / c;
@@ -694,17 +643,10 @@ impl Ops3d for Cpu {
         x: &HostTensor,
         m: Mlp<'_, HostTensor>,
         out: &mut HostTensor,
-        p: &CbamChannelParams,
+        p: &Checked<CbamChannelParams>,
     ) -> Result<()> {
         const OP: &str = "cbam_channel";
-        let want = p.output_shape(
-            x.shape(),
-            m.w1.shape(),
-            m.b1.shape(),
-            m.w2.shape(),
-            m.b2.shape(),
-        )?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (xs, ms) = (x.f32(OP)?, m.slices(OP)?);
         let c = want.channels();
         let n = (xs.len() / c) as f64;
@@ -727,11 +669,10 @@ impl Ops3d for Cpu {
         w: &HostTensor,
         b: &HostTensor,
         out: &mut HostTensor,
-        p: &CbamSpatialParams,
+        p: &Checked<CbamSpatialParams>,
     ) -> Result<()> {
         const OP: &str = "cbam_spatial";
-        let want = p.output_shape(x.shape(), w.shape(), b.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (xs, ws, bs) = (x.f32(OP)?, w.f32(OP)?, b.f32(OP)?);
         let c = want.channels();
         let dims = dims3(want);
@@ -772,11 +713,10 @@ impl Ops3d for Cpu {
         &mut self,
         x: &HostTensor,
         out: &mut HostTensor,
-        p: &GradEnergyParams,
+        _p: &Checked<GradEnergyParams>,
     ) -> Result<()> {
         const OP: &str = "grad_energy";
-        let want = p.output_shape(x.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let xs = x.f32(OP)?;
         let dims = dims3(want);
         let c = x.shape().channels();
@@ -790,10 +730,14 @@ impl Ops3d for Cpu {
         Ok(())
     }
 
-    fn gate(&mut self, logits: &HostTensor, out: &mut HostTensor, p: &GateParams) -> Result<()> {
+    fn gate(
+        &mut self,
+        logits: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<GateParams>,
+    ) -> Result<()> {
         const OP: &str = "gate";
-        let want = p.output_shape(logits.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let ls = logits.f32(OP)?;
         let k = want.channels();
         let t = self.threads();
@@ -816,18 +760,10 @@ impl Ops3d for Cpu {
         gates: &HostTensor,
         e: Mlp<'_, HostTensor>,
         out: &mut HostTensor,
-        p: &ExpertMixtureParams,
+        p: &Checked<ExpertMixtureParams>,
     ) -> Result<()> {
         const OP: &str = "expert_mixture";
-        let want = p.output_shape(
-            y.shape(),
-            gates.shape(),
-            e.w1.shape(),
-            e.b1.shape(),
-            e.w2.shape(),
-            e.b2.shape(),
-        )?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let es = e.slices(OP)?;
         let experts = Experts {
             w1: es.w1,
@@ -845,10 +781,13 @@ impl Ops3d for Cpu {
         Ok(())
     }
 
-    fn argmax(&mut self, x: &HostTensor, out: &mut HostTensor, p: &ArgmaxParams) -> Result<()> {
+    fn argmax(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        _p: &Checked<ArgmaxParams>,
+    ) -> Result<()> {
         const OP: &str = "argmax";
-        let want = p.output_shape(x.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
         let xs = x.f32(OP)?;
         let c = x.shape().channels();
         let o = out.u8_mut(OP)?;
@@ -909,18 +848,11 @@ impl LiftOps for Cpu {
         scales: &[FlospScale<'_, HostTensor>],
         mask: &HostTensor,
         out: &mut HostTensor,
-        p: &FlospParams,
+        p: &Checked<FlospParams>,
     ) -> Result<()> {
         const OP: &str = "flosp";
-        let want = p.output_shape(scales, mask, HostTensor::shape)?;
-        expect_shape(OP, "out", out.shape(), want)?;
-        if scales.len() > MAX_SCALES {
-            return Err(BackendError::unsupported(
-                OP,
-                format!("more than {MAX_SCALES} scales"),
-            ));
-        }
-        let mut refs = [FlospScaleRef::default(); MAX_SCALES];
+        let want = out.shape();
+        let mut refs = [FlospScaleRef::default(); Op::MAX_SCALES];
         for (r, s) in refs.iter_mut().zip(scales) {
             let f = s.features.shape();
             let offset = match s.offset {
@@ -962,14 +894,10 @@ impl LiftOps for Cpu {
         w: &HostTensor,
         b: &HostTensor,
         out: &mut HostTensor,
-        p: &ScaleFusionParams,
+        p: &Checked<ScaleFusionParams>,
     ) -> Result<()> {
         const OP: &str = "scale_fusion";
-        let want = p.output_shape(stacked.shape(), w.shape(), b.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
-        if p.scales > 16 {
-            return Err(BackendError::unsupported(OP, "more than 16 scales"));
-        }
+        let want = out.shape();
         let (xs, ws, bs) = (stacked.f32(OP)?, w.f32(OP)?, b.f32(OP)?);
         let c = want.channels();
         let (isa, t) = (self.isa, self.threads());

@@ -3,49 +3,19 @@
 //! of any SIMD width, strides 1 and 2), run through any backend by [`run`], compared with the
 //! reference by [`compare`] under a named [`Tolerance`].
 
+use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
+    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Routing,
 };
-use lift::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, PointwiseParams,
+    PoolKind, SqueezeExciteParams, UpsampleParams,
 };
 use tensor::{DType, Result, Shape};
 
-/// Every op of the seam, as a backend implementing all three op traits.
-pub trait AllOps: Ops2d + Ops3d + LiftOps {}
-impl<T: Ops2d + Ops3d + LiftOps> AllOps for T {}
-
-/// Every op name of the seam (the method names); [`cases`] covers each.
-pub const OPS: &[&str] = &[
-    "conv2d",
-    "depthwise_conv2d",
-    "pointwise",
-    "linear",
-    "bias_act",
-    "batch_norm",
-    "group_norm",
-    "squeeze_excite",
-    "global_pool",
-    "upsample_bilinear",
-    "concat",
-    "add",
-    "depthwise_conv3d",
-    "conv3d",
-    "upsample_trilinear",
-    "gather",
-    "cbam_channel",
-    "cbam_spatial",
-    "grad_energy",
-    "gate",
-    "expert_mixture",
-    "argmax",
-    "flosp",
-    "scale_fusion",
-];
+pub use decoder::{Op, Seam};
 
 /// How close a backend must be to the reference.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -68,70 +38,15 @@ pub enum Data {
     U32(Vec<u32>),
 }
 
-/// The op of a case with its params (input order in the comments).
-#[derive(Clone, Debug)]
-pub enum Op {
-    /// `[x, w, bias?]`.
-    Conv2d(Conv2dParams, bool),
-    /// `[x, w, bias?]`.
-    DepthwiseConv2d(DepthwiseConv2dParams, bool),
-    /// `[x, w, bias?]`.
-    Pointwise(PointwiseParams, bool),
-    /// `[x, w, bias?]`.
-    Linear(LinearParams, bool),
-    /// `[x, bias?]`.
-    BiasAct(BiasActParams, bool),
-    /// `[x, scale, shift]`.
-    BatchNorm(BatchNormParams),
-    /// `[x, gamma, beta]`.
-    GroupNorm(GroupNormParams),
-    /// `[x, w1, b1, w2, b2]`.
-    SqueezeExcite(SqueezeExciteParams),
-    /// `[x]`.
-    GlobalPool(GlobalPoolParams),
-    /// `[x]`.
-    UpsampleBilinear(UpsampleParams),
-    /// All inputs.
-    Concat(ConcatParams),
-    /// `[a, b]`.
-    Add(AddParams),
-    /// `[x, w, bias?]`.
-    DepthwiseConv3d(DepthwiseConv3dParams, bool),
-    /// `[x, w, bias?]`.
-    Conv3d(Conv3dParams, bool),
-    /// `[x]`.
-    UpsampleTrilinear(UpsampleParams),
-    /// `[src, index]`.
-    Gather(GatherParams),
-    /// `[x, w1, b1, w2, b2]`.
-    CbamChannel(CbamChannelParams),
-    /// `[x, w, b]`.
-    CbamSpatial(CbamSpatialParams),
-    /// `[x]`.
-    GradEnergy(GradEnergyParams),
-    /// `[logits]`.
-    Gate(GateParams),
-    /// `[y, gates, w1, b1, w2, b2]`.
-    ExpertMixture(ExpertMixtureParams),
-    /// `[x]`.
-    Argmax(ArgmaxParams),
-    /// `[features, positions, offset?] per scale, then mask`; (scales, with offsets).
-    Flosp(FlospParams, usize, bool),
-    /// `[stacked, w, b]`.
-    ScaleFusion(ScaleFusionParams),
-}
-
 /// One conformance case.
 #[derive(Clone, Debug)]
 pub struct Case {
-    /// The op's method name (one of [`OPS`]).
-    pub op: &'static str,
+    /// The op with its params and operand layout.
+    pub op: Op,
     /// A short description of shapes and params for the table.
     pub label: String,
-    /// Inputs in the op's order.
+    /// Inputs in the op's operand order.
     pub inputs: Vec<(Shape, Data)>,
-    /// The op and params.
-    pub params: Op,
     /// The tolerance.
     pub tolerance: Tolerance,
 }
@@ -153,63 +68,26 @@ pub struct Prepared<B: tensor::Backend> {
 }
 
 /// Runs `case` on backend `b`: [`prepare`], [`exec`], [`fetch`].
-pub fn run<B: AllOps>(b: &mut B, case: &Case) -> Result<Output> {
+pub fn run<B: Seam>(b: &mut B, case: &Case) -> Result<Output> {
     let mut p = prepare(b, case)?;
     exec(b, case, &mut p)?;
     fetch(b, &p)
 }
 
-/// Uploads the inputs of `case` and allocates its output (shape from the params'
-/// `output_shape`).
-pub fn prepare<B: AllOps>(b: &mut B, case: &Case) -> Result<Prepared<B>> {
+/// Uploads the inputs of `case` and allocates its output (shape and type from
+/// [`Op::output`]).
+pub fn prepare<B: Seam>(b: &mut B, case: &Case) -> Result<Prepared<B>> {
     let mut t = Vec::with_capacity(case.inputs.len());
+    let mut operands = Vec::with_capacity(case.inputs.len());
     for (shape, data) in &case.inputs {
-        t.push(match data {
-            Data::F32(v) => b.upload_f32(*shape, v)?,
-            Data::U32(v) => b.upload_u32(*shape, v)?,
-        });
+        let (tensor, dtype) = match data {
+            Data::F32(v) => (b.upload_f32(*shape, v)?, DType::F32),
+            Data::U32(v) => (b.upload_u32(*shape, v)?, DType::U32),
+        };
+        t.push(tensor);
+        operands.push((*shape, dtype));
     }
-    let s: Vec<Shape> = case.inputs.iter().map(|(s, _)| *s).collect();
-    let opt = |has: bool, i: usize| has.then(|| s[i]);
-    let (out_shape, dtype) = match &case.params {
-        Op::Conv2d(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
-        Op::DepthwiseConv2d(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
-        Op::Pointwise(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
-        Op::Linear(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
-        Op::BiasAct(p, bi) => (p.output_shape(s[0], opt(*bi, 1))?, DType::F32),
-        Op::BatchNorm(p) => (p.output_shape(s[0], s[1], s[2])?, DType::F32),
-        Op::GroupNorm(p) => (p.output_shape(s[0], s[1], s[2])?, DType::F32),
-        Op::SqueezeExcite(p) => (p.output_shape(s[0], s[1], s[2], s[3], s[4])?, DType::F32),
-        Op::GlobalPool(p) => (p.output_shape(s[0])?, DType::F32),
-        Op::UpsampleBilinear(p) => (p.output_shape(s[0], 2)?, DType::F32),
-        Op::Concat(p) => (p.output_shape(&s)?, DType::F32),
-        Op::Add(p) => (p.output_shape(s[0], s[1])?, DType::F32),
-        Op::DepthwiseConv3d(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
-        Op::Conv3d(p, bi) => (p.output_shape(s[0], s[1], opt(*bi, 2))?, DType::F32),
-        Op::UpsampleTrilinear(p) => (p.output_shape(s[0], 3)?, DType::F32),
-        Op::Gather(p) => (p.output_shape(s[0], s[1], DType::U32)?, DType::F32),
-        Op::CbamChannel(p) => (p.output_shape(s[0], s[1], s[2], s[3], s[4])?, DType::F32),
-        Op::CbamSpatial(p) => (p.output_shape(s[0], s[1], s[2])?, DType::F32),
-        Op::GradEnergy(p) => (p.output_shape(s[0])?, DType::F32),
-        Op::Gate(p) => (p.output_shape(s[0])?, DType::F32),
-        Op::ExpertMixture(p) => (
-            p.output_shape(s[0], s[1], s[2], s[3], s[4], s[5])?,
-            DType::F32,
-        ),
-        Op::Argmax(p) => (p.output_shape(s[0])?, DType::U8),
-        Op::Flosp(p, scales, offsets) => {
-            let per = flosp_stride(&case.params);
-            let sc: Vec<FlospScale<'_, Shape>> = (0..*scales)
-                .map(|i| FlospScale {
-                    features: &s[i * per],
-                    positions: &s[i * per + 1],
-                    offset: offsets.then(|| &s[i * per + 2]),
-                })
-                .collect();
-            (p.output_shape(&sc, &s[scales * per], |x| *x)?, DType::F32)
-        }
-        Op::ScaleFusion(p) => (p.output_shape(s[0], s[1], s[2])?, DType::F32),
-    };
+    let (out_shape, dtype) = case.op.output(&operands)?;
     let out = b.alloc(dtype, out_shape)?;
     Ok(Prepared {
         inputs: t,
@@ -218,71 +96,19 @@ pub fn prepare<B: AllOps>(b: &mut B, case: &Case) -> Result<Prepared<B>> {
     })
 }
 
-/// Runs the op of `case` on prepared tensors (again and again, for benchmarks).
-pub fn exec<B: AllOps>(b: &mut B, case: &Case, p: &mut Prepared<B>) -> Result<()> {
-    let (t, out) = (&p.inputs, &mut p.out);
-    let mlp = |i: usize| Mlp {
-        w1: &t[i],
-        b1: &t[i + 1],
-        w2: &t[i + 2],
-        b2: &t[i + 3],
-    };
-    let bias = |has: bool, i: usize| has.then(|| &t[i]);
-    match &case.params {
-        Op::Conv2d(p, bi) => b.conv2d(&t[0], &t[1], bias(*bi, 2), out, p)?,
-        Op::DepthwiseConv2d(p, bi) => b.depthwise_conv2d(&t[0], &t[1], bias(*bi, 2), out, p)?,
-        Op::Pointwise(p, bi) => b.pointwise(&t[0], &t[1], bias(*bi, 2), out, p)?,
-        Op::Linear(p, bi) => b.linear(&t[0], &t[1], bias(*bi, 2), out, p)?,
-        Op::BiasAct(p, bi) => b.bias_act(&t[0], bias(*bi, 1), out, p)?,
-        Op::BatchNorm(p) => b.batch_norm(&t[0], &t[1], &t[2], out, p)?,
-        Op::GroupNorm(p) => b.group_norm(&t[0], &t[1], &t[2], out, p)?,
-        Op::SqueezeExcite(p) => b.squeeze_excite(&t[0], mlp(1), out, p)?,
-        Op::GlobalPool(p) => b.global_pool(&t[0], out, p)?,
-        Op::UpsampleBilinear(p) => b.upsample_bilinear(&t[0], out, p)?,
-        Op::Concat(p) => {
-            let refs: Vec<&B::Tensor> = t.iter().collect();
-            b.concat(&refs, out, p)?
-        }
-        Op::Add(p) => b.add(&t[0], &t[1], out, p)?,
-        Op::DepthwiseConv3d(p, bi) => b.depthwise_conv3d(&t[0], &t[1], bias(*bi, 2), out, p)?,
-        Op::Conv3d(p, bi) => b.conv3d(&t[0], &t[1], bias(*bi, 2), out, p)?,
-        Op::UpsampleTrilinear(p) => b.upsample_trilinear(&t[0], out, p)?,
-        Op::Gather(p) => b.gather(&t[0], &t[1], out, p)?,
-        Op::CbamChannel(p) => b.cbam_channel(&t[0], mlp(1), out, p)?,
-        Op::CbamSpatial(p) => b.cbam_spatial(&t[0], &t[1], &t[2], out, p)?,
-        Op::GradEnergy(p) => b.grad_energy(&t[0], out, p)?,
-        Op::Gate(p) => b.gate(&t[0], out, p)?,
-        Op::ExpertMixture(p) => b.expert_mixture(&t[0], &t[1], mlp(2), out, p)?,
-        Op::Argmax(p) => b.argmax(&t[0], out, p)?,
-        Op::Flosp(p, scales, offsets) => {
-            let per = flosp_stride(&case.params);
-            let sc: Vec<FlospScale<'_, B::Tensor>> = (0..*scales)
-                .map(|i| FlospScale {
-                    features: &t[i * per],
-                    positions: &t[i * per + 1],
-                    offset: offsets.then(|| &t[i * per + 2]),
-                })
-                .collect();
-            b.flosp(&sc, &t[scales * per], out, p)?
-        }
-        Op::ScaleFusion(p) => b.scale_fusion(&t[0], &t[1], &t[2], out, p)?,
-    }
-    Ok(())
+/// Runs the op of `case` on prepared tensors (again and again, for benchmarks) through
+/// [`Op::run`], the dispatch the network runs.
+pub fn exec<B: Seam>(b: &mut B, case: &Case, p: &mut Prepared<B>) -> Result<()> {
+    let operands: Vec<&B::Tensor> = p.inputs.iter().collect();
+    case.op.run(b, &operands, &mut p.out)
 }
 
 /// Downloads the output of a prepared case.
-pub fn fetch<B: AllOps>(b: &mut B, p: &Prepared<B>) -> Result<Output> {
+pub fn fetch<B: Seam>(b: &mut B, p: &Prepared<B>) -> Result<Output> {
     Ok(match p.dtype {
         DType::U8 => Output::U8(b.to_vec_u8(&p.out)?),
         _ => Output::F32(b.to_vec_f32(&p.out)?),
     })
-}
-
-fn flosp_stride(op: &Op) -> usize {
-    match op {
-        Op::Flosp(_, _, true) => 3,
-        _ => 2,
-    }
 }
 
 /// The errors of one comparison.
@@ -399,19 +225,11 @@ impl Builder {
     fn w(&mut self, dims: &[usize], fan_in: usize) -> (Shape, Data) {
         self.f(dims, 1.0 / (fan_in as f32).sqrt() * 1.5)
     }
-    fn push(
-        &mut self,
-        op: &'static str,
-        label: String,
-        inputs: Vec<(Shape, Data)>,
-        params: Op,
-        tolerance: Tolerance,
-    ) {
+    fn push(&mut self, label: String, inputs: Vec<(Shape, Data)>, op: Op, tolerance: Tolerance) {
         self.cases.push(Case {
             op,
             label,
             inputs,
-            params,
             tolerance,
         });
     }
@@ -436,12 +254,17 @@ pub fn cases() -> Vec<Case> {
         Activation::Sigmoid,
     ];
 
-    // conv2d: [h, w, cin] -> cout, (k, stride, pad)
+    // conv2d: [h, w, cin] -> cout, (k, stride, pad); the last four reach the Vulkan kernel's
+    // direct (cout <= 8), narrow and wide GEMM-tile paths.
     for &(h, w, cin, cout, k, s, p, act) in &[
         (17, 13, 7, 11, 3, 1, 1, Activation::Relu),
         (17, 13, 7, 11, 3, 2, 1, Activation::Silu),
         (11, 9, 5, 3, 5, 2, 2, Activation::Identity),
         (13, 7, 19, 23, 1, 1, 0, Activation::Gelu),
+        (13, 11, 7, 19, 3, 1, 1, Activation::Gelu),
+        (13, 11, 7, 5, 3, 2, 1, Activation::Silu),
+        (17, 9, 5, 12, 5, 2, 2, Activation::LeakyRelu(0.01)),
+        (9, 7, 33, 67, 3, 1, 1, Activation::Relu),
     ] {
         let p = Conv2dParams {
             kernel: k,
@@ -455,7 +278,6 @@ pub fn cases() -> Vec<Case> {
             b.f(&[cout], 0.5),
         ];
         b.push(
-            "conv2d",
             format!("{} k{k} s{s} -> {cout} {act:?}", dims_label(&[h, w, cin])),
             inputs,
             Op::Conv2d(p, true),
@@ -479,7 +301,6 @@ pub fn cases() -> Vec<Case> {
             inputs.push(b.f(&[c], 0.5));
         }
         b.push(
-            "depthwise_conv2d",
             format!("{} k{k} s{s} {act:?}", dims_label(&[h, w, c])),
             inputs,
             Op::DepthwiseConv2d(p, bias),
@@ -490,22 +311,28 @@ pub fn cases() -> Vec<Case> {
         (vec![13usize, 11, 7, 37], 29, Activation::Gelu),
         (vec![29, 31, 19], 5, Activation::Relu),
         (vec![7, 5, 3, 32], 64, Activation::Identity),
+        (vec![7, 5, 3, 33], 65, Activation::Relu),
+        (vec![131, 17], 5, Activation::Relu),
+        (vec![11, 13, 32], 64, Activation::Relu),
     ] {
         let cin = d[d.len() - 1];
         let inputs = vec![b.f(d, 1.0), b.w(&[cin, cout], cin), b.f(&[cout], 0.5)];
         b.push(
-            "pointwise",
             format!("{} -> {cout} {act:?}", dims_label(d)),
             inputs,
             Op::Pointwise(PointwiseParams { act }, true),
             F32_OP,
         );
     }
-    for &(ref d, cout) in &[(vec![37usize], 2), (vec![3, 19], 23)] {
+    for &(ref d, cout) in &[
+        (vec![37usize], 2),
+        (vec![3, 19], 23),
+        (vec![37], 11),
+        (vec![3, 37], 70),
+    ] {
         let cin = d[d.len() - 1];
         let inputs = vec![b.f(d, 1.0), b.w(&[cin, cout], cin), b.f(&[cout], 0.5)];
         b.push(
-            "linear",
             format!("{} -> {cout}", dims_label(d)),
             inputs,
             Op::Linear(LinearParams::default(), true),
@@ -516,7 +343,6 @@ pub fn cases() -> Vec<Case> {
         // Wide inputs reach the activations' tails.
         let inputs = vec![b.f(&[7, 11, 37], 6.0), b.f(&[37], 0.5)];
         b.push(
-            "bias_act",
             format!("7x11x37 {act:?}"),
             inputs,
             Op::BiasAct(BiasActParams { act }, true),
@@ -525,7 +351,6 @@ pub fn cases() -> Vec<Case> {
     }
     let inputs = vec![b.f(&[5, 3, 19], 1.0)];
     b.push(
-        "bias_act",
         "5x3x19 Gelu, no bias".into(),
         inputs,
         Op::BiasAct(
@@ -538,7 +363,6 @@ pub fn cases() -> Vec<Case> {
     );
     let inputs = vec![b.f(&[13, 11, 37], 2.0), b.f(&[37], 1.0), b.f(&[37], 1.0)];
     b.push(
-        "batch_norm",
         "13x11x37 Silu".into(),
         inputs,
         Op::BatchNorm(BatchNormParams {
@@ -558,7 +382,6 @@ pub fn cases() -> Vec<Case> {
             act,
         };
         b.push(
-            "group_norm",
             format!("{} g{groups} {act:?}", dims_label(d)),
             vec![x, g, be],
             Op::GroupNorm(p),
@@ -575,7 +398,6 @@ pub fn cases() -> Vec<Case> {
             b.f(&[c], 0.5),
         ];
         b.push(
-            "squeeze_excite",
             "13x17x37 hidden 5".into(),
             inputs,
             Op::SqueezeExcite(SqueezeExciteParams {
@@ -587,7 +409,6 @@ pub fn cases() -> Vec<Case> {
     for kind in [PoolKind::Avg, PoolKind::Max] {
         let inputs = vec![b.f(&[7, 9, 5, 37], 1.0)];
         b.push(
-            "global_pool",
             format!("7x9x5x37 {kind:?}"),
             inputs,
             Op::GlobalPool(GlobalPoolParams { kind }),
@@ -597,7 +418,6 @@ pub fn cases() -> Vec<Case> {
     for d in [[7usize, 11, 37], [1, 3, 5]] {
         let inputs = vec![b.f(&d, 1.0)];
         b.push(
-            "upsample_bilinear",
             format!("{} x2", dims_label(&d)),
             inputs,
             Op::UpsampleBilinear(UpsampleParams { factor: 2 }),
@@ -610,7 +430,6 @@ pub fn cases() -> Vec<Case> {
         b.f(&[7, 5, 3, 1], 1.0),
     ];
     b.push(
-        "concat",
         "7x5x3 x (13, 19, 1)".into(),
         inputs,
         Op::Concat(ConcatParams),
@@ -618,7 +437,6 @@ pub fn cases() -> Vec<Case> {
     );
     let inputs = vec![b.f(&[11, 7, 5, 37], 1.0), b.f(&[11, 7, 5, 37], 1.0)];
     b.push(
-        "add",
         "11x7x5x37 Relu".into(),
         inputs,
         Op::Add(AddParams {
@@ -643,7 +461,6 @@ pub fn cases() -> Vec<Case> {
         };
         let inputs = vec![b.f(d, 1.0), b.w(&[3, 3, 3, c], 27), b.f(&[c], 0.5)];
         b.push(
-            "depthwise_conv3d",
             format!("{} s{s} {act:?}", dims_label(d)),
             inputs,
             Op::DepthwiseConv3d(p, true),
@@ -668,7 +485,6 @@ pub fn cases() -> Vec<Case> {
             b.f(&[cout], 0.5),
         ];
         b.push(
-            "conv3d",
             format!("{} k{k} s{s} -> {cout} {act:?}", dims_label(d)),
             inputs,
             Op::Conv3d(p, true),
@@ -678,7 +494,6 @@ pub fn cases() -> Vec<Case> {
     for d in [[5usize, 7, 3, 19], [3, 2, 1, 5]] {
         let inputs = vec![b.f(&d, 1.0)];
         b.push(
-            "upsample_trilinear",
             format!("{} x2", dims_label(&d)),
             inputs,
             Op::UpsampleTrilinear(UpsampleParams { factor: 2 }),
@@ -697,7 +512,6 @@ pub fn cases() -> Vec<Case> {
             .collect();
         let inputs = vec![b.f(&[5, 13, 3, c], 1.0), (Shape::from([n]), Data::U32(idx))];
         b.push(
-            "gather",
             "5x13x3x37 -> 7x11x3".into(),
             inputs,
             Op::Gather(GatherParams { dims }),
@@ -714,7 +528,6 @@ pub fn cases() -> Vec<Case> {
             b.f(&[c], 0.5),
         ];
         b.push(
-            "cbam_channel",
             "7x9x5x37 hidden 5".into(),
             inputs,
             Op::CbamChannel(CbamChannelParams {
@@ -730,7 +543,6 @@ pub fn cases() -> Vec<Case> {
             b.f(&[1], 0.5),
         ];
         b.push(
-            "cbam_spatial",
             format!("{} k{k}", dims_label(d)),
             inputs,
             Op::CbamSpatial(CbamSpatialParams { kernel: k }),
@@ -740,7 +552,6 @@ pub fn cases() -> Vec<Case> {
     for d in [[9usize, 7, 5, 37], [3, 1, 2, 5]] {
         let inputs = vec![b.f(&d, 1.0)];
         b.push(
-            "grad_energy",
             dims_label(&d),
             inputs,
             Op::GradEnergy(GradEnergyParams),
@@ -754,15 +565,14 @@ pub fn cases() -> Vec<Case> {
     ] {
         let inputs = vec![b.f(&[7, 5, 3, k], 3.0)];
         b.push(
-            "gate",
             format!("7x5x3x{k} {routing:?}"),
             inputs,
             Op::Gate(GateParams { routing }),
             F32_OP,
         );
     }
-    {
-        let (c, k, h) = (37, 3, 11);
+    // One expert, and the network's width (32 channels, 4 experts of 32 hidden).
+    for &(c, k, h) in &[(37usize, 3usize, 11usize), (7, 1, 3), (32, 4, 32)] {
         let d = [7usize, 5, 3];
         let n: usize = d.iter().product();
         let gates = (
@@ -778,8 +588,7 @@ pub fn cases() -> Vec<Case> {
             b.f(&[k, c], 0.5),
         ];
         b.push(
-            "expert_mixture",
-            "7x5x3x37 K3 H11 Gelu".into(),
+            format!("7x5x3x{c} K{k} H{h} Gelu"),
             inputs,
             Op::ExpertMixture(ExpertMixtureParams {
                 act: Activation::Gelu,
@@ -796,7 +605,6 @@ pub fn cases() -> Vec<Case> {
             row[w] = 1.5;
         }
         b.push(
-            "argmax",
             "11x9x7x11".into(),
             vec![(Shape::xyzc(11, 9, 7, c), Data::F32(v))],
             Op::Argmax(ArgmaxParams),
@@ -840,7 +648,6 @@ pub fn cases() -> Vec<Case> {
             reduce,
         };
         b.push(
-            "flosp",
             format!("7x9x5 from 13x29,7x15,3x7 x37 {sampling:?} wrap={wrap} {reduce:?}"),
             inputs,
             Op::Flosp(p, 3, offsets),
@@ -851,7 +658,6 @@ pub fn cases() -> Vec<Case> {
         let (s, c) = (3, 37);
         let inputs = vec![b.f(&[7, 9, 5, s * c], 1.0), b.w(&[s, c], c), b.f(&[s], 0.5)];
         b.push(
-            "scale_fusion",
             "7x9x5 x 3x37".into(),
             inputs,
             Op::ScaleFusion(ScaleFusionParams { scales: s }),

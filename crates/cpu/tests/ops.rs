@@ -1,7 +1,7 @@
 //! The CPU backend against the reference, op by op, on every instruction-set path this CPU
 //! has (the conformance suite's cases: odd sizes, strides 1 and 2, non-zero inputs).
 
-use cpu::suite::{self, Case, Output};
+use cpu::suite::{self, Case, Op};
 use cpu::{Cpu, Isa};
 use tensor::Reference;
 
@@ -19,78 +19,47 @@ fn backends() -> Vec<Cpu> {
         .collect()
 }
 
-fn check_op(op: &str) {
-    let cases: Vec<Case> = suite::cases().into_iter().filter(|c| c.op == op).collect();
-    assert!(!cases.is_empty(), "no case for {op}");
-    for case in &cases {
-        let want = suite::run(&mut Reference, case).expect("reference runs");
-        for mut cpu in backends() {
-            let got = suite::run(&mut cpu, case).expect("cpu runs");
-            // Twice: the second call reuses the first one's scratch.
-            let again = suite::run(&mut cpu, case).expect("cpu runs again");
-            assert_eq!(got, again, "{op} {}: not deterministic", case.label);
-            let e = suite::compare(&got, &want, case.tolerance);
-            assert!(
-                e.pass,
-                "{op} {} on {:?}: {e:?} (tolerance {:?})",
-                case.label,
-                cpu.isa(),
-                case.tolerance
-            );
-        }
-    }
-}
-
-macro_rules! op_tests {
-    ($($name:ident),* $(,)?) => {
-        $(#[test] fn $name() { check_op(stringify!($name)); })*
-        /// Every op of the seam has a test here.
-        #[test]
-        fn every_op_is_tested() {
-            let tested = [$(stringify!($name)),*];
-            for op in suite::OPS {
-                assert!(tested.contains(op), "{op} has no test");
+/// Every op of the seam (`Op::NAMES`, the instruction set's list) has cases, and each case
+/// runs through `Op::run` on every kernel path, deterministically, within its tolerance.
+#[test]
+fn every_op_matches_the_reference_on_every_isa() {
+    let cases = suite::cases();
+    let mut misses = Vec::new();
+    for op in Op::NAMES {
+        let of_op: Vec<&Case> = cases.iter().filter(|c| c.op.name() == op).collect();
+        assert!(!of_op.is_empty(), "no case for {op}");
+        for case in of_op {
+            let want = suite::run(&mut Reference, case).expect("reference runs");
+            for mut cpu in backends() {
+                let got = suite::run(&mut cpu, case).expect("cpu runs");
+                // Twice: the second call reuses the first one's scratch.
+                let again = suite::run(&mut cpu, case).expect("cpu runs again");
+                assert_eq!(got, again, "{op} {}: not deterministic", case.label);
+                let e = suite::compare(&got, &want, case.tolerance);
+                if !e.pass {
+                    misses.push(format!(
+                        "{op} {} on {:?}: {e:?} (tolerance {:?})",
+                        case.label,
+                        cpu.isa(),
+                        case.tolerance
+                    ));
+                }
             }
         }
-    };
+    }
+    assert!(misses.is_empty(), "misses:\n{}", misses.join("\n"));
 }
 
-op_tests!(
-    conv2d,
-    depthwise_conv2d,
-    pointwise,
-    linear,
-    bias_act,
-    batch_norm,
-    group_norm,
-    squeeze_excite,
-    global_pool,
-    upsample_bilinear,
-    concat,
-    add,
-    depthwise_conv3d,
-    conv3d,
-    upsample_trilinear,
-    gather,
-    cbam_channel,
-    cbam_spatial,
-    grad_energy,
-    gate,
-    expert_mixture,
-    argmax,
-    flosp,
-    scale_fusion,
-);
-
 #[test]
-fn shape_errors_are_errors() {
-    use nn2d::{Ops2d, PointwiseParams};
+fn shape_errors_are_errors_before_any_kernel_runs() {
+    use nn2d::PointwiseParams;
     use tensor::{Backend, BackendError, DType, Shape};
     let mut cpu = Cpu::with_threads(1).expect("cpu");
     let x = cpu.alloc(DType::F32, Shape::hwc(3, 3, 4)).expect("alloc");
     let w = cpu.alloc(DType::F32, Shape::from([5, 2])).expect("alloc");
     let mut out = cpu.alloc(DType::F32, Shape::hwc(3, 3, 2)).expect("alloc");
-    let e = cpu.pointwise(&x, &w, None, &mut out, &PointwiseParams::default());
+    let op = Op::Pointwise(PointwiseParams::default(), false);
+    let e = op.run(&mut cpu, &[&x, &w], &mut out);
     assert!(
         matches!(
             e,
@@ -101,5 +70,16 @@ fn shape_errors_are_errors() {
         ),
         "{e:?}"
     );
-    let _ = Output::U8(vec![]);
+    // Fitting operands but a wrong output, and a wrong operand count.
+    let w = cpu.alloc(DType::F32, Shape::from([4, 3])).expect("alloc");
+    let e = op.run(&mut cpu, &[&x, &w], &mut out);
+    assert!(matches!(e, Err(BackendError::Shape { .. })), "{e:?}");
+    let e = op.run(&mut cpu, &[&x], &mut out);
+    assert!(matches!(e, Err(BackendError::Shape { .. })), "{e:?}");
+    // A u32 where f32 is due.
+    let idx = cpu
+        .upload_u32(Shape::from([4, 3]), &[0; 12])
+        .expect("upload");
+    let e = op.run(&mut cpu, &[&x, &idx], &mut out);
+    assert!(matches!(e, Err(BackendError::DType { .. })), "{e:?}");
 }

@@ -4,7 +4,7 @@
 use cpu::Cpu;
 use cpu::suite::{self, Case, Data, F32_OP, Op, Rng};
 use decoder::DepthwiseConv3dParams;
-use lift::flosp::{FlospParams, Sampling, ScaleReduce};
+use decoder::flosp::{FlospParams, Sampling, ScaleReduce};
 use nn2d::{Activation, PointwiseParams};
 use proptest::prelude::*;
 use tensor::{Reference, Shape};
@@ -32,14 +32,14 @@ proptest! {
         let mut rng = Rng::new(seed);
         let p = DepthwiseConv3dParams { kernel: 3, stride, padding: 1, act: Activation::Gelu };
         let inputs = vec![f(&mut rng, &[x, y, z, c], 1.0), f(&mut rng, &[3, 3, 3, c], 0.3), f(&mut rng, &[c], 0.5)];
-        agrees(&Case { op: "depthwise_conv3d", label: format!("{x}x{y}x{z}x{c} s{stride}"), inputs, params: Op::DepthwiseConv3d(p, true), tolerance: F32_OP })?;
+        agrees(&Case { op: Op::DepthwiseConv3d(p, true), label: format!("{x}x{y}x{z}x{c} s{stride}"), inputs, tolerance: F32_OP })?;
     }
 
     #[test]
     fn pointwise_any_shape(n in 1usize..700, cin in 1usize..70, cout in 1usize..70, seed in any::<u64>()) {
         let mut rng = Rng::new(seed);
         let inputs = vec![f(&mut rng, &[n, cin], 1.0), f(&mut rng, &[cin, cout], 0.3), f(&mut rng, &[cout], 0.5)];
-        agrees(&Case { op: "pointwise", label: format!("{n}x{cin} -> {cout}"), inputs, params: Op::Pointwise(PointwiseParams { act: Activation::Silu }, true), tolerance: F32_OP })?;
+        agrees(&Case { op: Op::Pointwise(PointwiseParams { act: Activation::Silu }, true), label: format!("{n}x{cin} -> {cout}"), inputs, tolerance: F32_OP })?;
     }
 
     #[test]
@@ -58,6 +58,6 @@ proptest! {
         ];
         let sampling = if bilinear { Sampling::Bilinear } else { Sampling::Nearest };
         let p = FlospParams { dims, sampling, wrap, reduce: ScaleReduce::Stack };
-        agrees(&Case { op: "flosp", label: format!("{h}x{w}x{c} wrap={wrap} {sampling:?}"), inputs, params: Op::Flosp(p, 1, true), tolerance: F32_OP })?;
+        agrees(&Case { op: Op::Flosp(p, 1, true), label: format!("{h}x{w}x{c} wrap={wrap} {sampling:?}"), inputs, tolerance: F32_OP })?;
     }
 }

@@ -1,10 +1,11 @@
-//! The 3D ops of the backend seam (DWLite3D, the polar-to-Cartesian gather, hierarchical
-//! AMoE-3D and the head), with their reference implementations.
+//! The seam's instruction set ([`Op`]) and its 3D and lifting ops (DWLite3D, the
+//! polar-to-Cartesian gather, hierarchical AMoE-3D, the head, FLoSP lifting), with their
+//! reference implementations.
 //!
 //! # Example
 //!
 //! ```
-//! use decoder::{DepthwiseConv3dParams, Ops3d};
+//! use decoder::{DepthwiseConv3dParams, Op};
 //! use nn2d::Activation;
 //! use tensor::{Backend, DType, Reference, Shape};
 //! let mut b = Reference;
@@ -13,24 +14,34 @@
 //! let x = b.upload_f32(xs, &[1.0; 54])?;
 //! let w = b.upload_f32(ws, &[1.0; 54])?;
 //! let p = DepthwiseConv3dParams { kernel: 3, stride: 1, padding: 1, act: Activation::Identity };
-//! let mut out = b.alloc(DType::F32, p.output_shape(xs, ws, None)?)?;
-//! b.depthwise_conv3d(&x, &w, None, &mut out, &p)?;
+//! let op = Op::DepthwiseConv3d(p, false); // operands [x, w], no bias
+//! let (shape, dtype) = op.output(&[(xs, DType::F32), (ws, DType::F32)])?;
+//! let mut out = b.alloc(dtype, shape)?;
+//! op.run(&mut b, &[&x, &w], &mut out)?;
 //! let v = b.to_vec_f32(&out)?;
 //! assert_eq!(v[2 * 13], 27.0); // the centre voxel sees all 27 neighbours
 //! assert_eq!(v[0], 8.0); // a corner sees 8
+//! // Operands that do not fit are an error before any backend code runs.
+//! assert!(op.run(&mut b, &[&w, &x, &x], &mut out).is_err());
 //! # Ok::<(), tensor::BackendError>(())
 //! ```
 //!
-//! - [`Ops3d`]: the op trait (extends [`tensor::Backend`]): depthwise conv3d (stride 1 and 2),
-//!   dense conv3d, trilinear upsampling, gather by index (`J`), CBAM channel and spatial
+//! - [`Op`]: every op of the seam (2D, 3D and lifting) with its params and operand layout;
+//!   [`Op::output`] is the only shape and dtype check, [`Op::run`] the one dispatch onto a
+//!   [`Seam`] backend (the three op traits), handing it [`tensor::Checked`] params.
+//! - [`Ops3d`]: the 3D op trait (extends [`tensor::Backend`]): depthwise conv3d (stride 1 and
+//!   2), dense conv3d, trilinear upsampling, gather by index (`J`), CBAM channel and spatial
 //!   attention, GradEnergy3D, the gate (softmax / top-k / uniform), the expert mixture, argmax
 //!   to `u8`. The rank-generic channel ops (pointwise 1x1x1, norms, add, concat) are
 //!   `nn2d::Ops2d`'s.
-//! - One params struct per op, with the `output_shape` that checks the operands.
+//! - [`flosp`]: FLoSP lifting and softmax scale fusion ([`flosp::LiftOps`]) with their params
+//!   and reference.
+//! - One params struct per op, with the `output_shape` formula [`Op::output`] applies.
 //! - [`reference`](mod@reference): each op as plain loops (`f64` accumulation), the oracle; the
 //!   [`tensor::Reference`] backend implements [`Ops3d`] with them.
 //!
-//! Layout: channels last, volumes `[X, Y, Z, C]`; see the `tensor` crate docs.
+//! Layout: channels last, volumes `[X, Y, Z, C]`, weights input axes first and output channel
+//! last (`[K, K, K, C]` depthwise, `[K, K, K, Cin, Cout]` dense); row-major.
 //!
 //! `no_std` + `alloc`.
 #![no_std]
@@ -40,8 +51,12 @@ extern crate alloc;
 #[cfg(feature = "std")]
 extern crate std;
 
+pub mod flosp;
+mod op;
 mod ops;
 pub mod reference;
+
+pub use op::{MAX_OPERANDS, Op, Seam};
 
 pub use ops::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,

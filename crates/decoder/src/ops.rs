@@ -3,7 +3,7 @@
 use alloc::format;
 
 use nn2d::{Activation, Mlp, UpsampleParams, conv_spatial, mlp_hidden};
-use tensor::{Backend, BackendError, DType, Result, Shape, expect_shape};
+use tensor::{Backend, BackendError, Checked, DType, Result, Shape, expect_shape};
 
 fn rank(op: &'static str, what: &str, s: Shape, r: usize) -> Result<()> {
     if s.rank() == r {
@@ -239,6 +239,9 @@ impl ExpertMixtureParams {
     ) -> Result<Shape> {
         const OP: &str = "expert_mixture";
         let (c, k) = (y.channels(), gates.channels());
+        if k == 0 {
+            return Err(BackendError::shape(OP, "no experts"));
+        }
         expect_shape(OP, "gates", gates, y.with_channels(k))?;
         rank(OP, "w1", w1, 3)?;
         let h = w1.channels();
@@ -267,10 +270,11 @@ impl ArgmaxParams {
     }
 }
 
-/// The 3D ops of the seam (DWLite3D, polar-to-Cartesian gather, AMoE-3D, head). Every method
-/// follows the contract of [`tensor::Backend`]: operands by reference, a caller-allocated
-/// `out` of the params struct's `output_shape`, fully overwritten; `f32` unless said
-/// otherwise. Pointwise 1x1x1 convs, norms and adds are `nn2d::Ops2d`'s (rank-generic).
+/// The 3D ops of the seam (DWLite3D, polar-to-Cartesian gather, AMoE-3D, head), called
+/// through [`crate::Op::run`]. Every method follows the contract of [`tensor::Backend`]:
+/// operands by reference (checked), a caller-allocated `out` of the params struct's
+/// `output_shape`, fully overwritten; `f32` unless said otherwise. Pointwise 1x1x1 convs,
+/// norms and adds are `nn2d::Ops2d`'s (rank-generic).
 pub trait Ops3d: Backend {
     /// Depthwise conv3d: `out[v, c] = act(bias[c] + sum_t xpad[v*s + t, c] w[t, c])`. Shapes:
     /// [`DepthwiseConv3dParams::output_shape`].
@@ -280,7 +284,7 @@ pub trait Ops3d: Backend {
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &DepthwiseConv3dParams,
+        p: &Checked<DepthwiseConv3dParams>,
     ) -> Result<()>;
 
     /// Dense conv3d: `out[v, o] = act(bias[o] + sum_{t, c} xpad[v*s + t, c] w[t, c, o])`.
@@ -291,7 +295,7 @@ pub trait Ops3d: Backend {
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &Conv3dParams,
+        p: &Checked<Conv3dParams>,
     ) -> Result<()>;
 
     /// Trilinear upsampling of `[X, Y, Z, C]` by an integer factor, `align_corners=False`
@@ -300,7 +304,7 @@ pub trait Ops3d: Backend {
         &mut self,
         x: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &UpsampleParams,
+        p: &Checked<UpsampleParams>,
     ) -> Result<()>;
 
     /// Gather by index (see [`GatherParams`]); `index` is `u32`.
@@ -309,7 +313,7 @@ pub trait Ops3d: Backend {
         src: &Self::Tensor,
         index: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &GatherParams,
+        p: &Checked<GatherParams>,
     ) -> Result<()>;
 
     /// CBAM channel attention (see [`CbamChannelParams`]).
@@ -318,7 +322,7 @@ pub trait Ops3d: Backend {
         x: &Self::Tensor,
         mlp: Mlp<'_, Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &CbamChannelParams,
+        p: &Checked<CbamChannelParams>,
     ) -> Result<()>;
 
     /// CBAM spatial attention (see [`CbamSpatialParams`]).
@@ -328,7 +332,7 @@ pub trait Ops3d: Backend {
         w: &Self::Tensor,
         b: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &CbamSpatialParams,
+        p: &Checked<CbamSpatialParams>,
     ) -> Result<()>;
 
     /// GradEnergy3D (see [`GradEnergyParams`]).
@@ -336,12 +340,16 @@ pub trait Ops3d: Backend {
         &mut self,
         x: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &GradEnergyParams,
+        p: &Checked<GradEnergyParams>,
     ) -> Result<()>;
 
     /// Gate logits to expert weights (see [`GateParams`]).
-    fn gate(&mut self, logits: &Self::Tensor, out: &mut Self::Tensor, p: &GateParams)
-    -> Result<()>;
+    fn gate(
+        &mut self,
+        logits: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &Checked<GateParams>,
+    ) -> Result<()>;
 
     /// Expert mixture (see [`ExpertMixtureParams`]); `experts` holds the stacked weights.
     fn expert_mixture(
@@ -350,9 +358,14 @@ pub trait Ops3d: Backend {
         gates: &Self::Tensor,
         experts: Mlp<'_, Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &ExpertMixtureParams,
+        p: &Checked<ExpertMixtureParams>,
     ) -> Result<()>;
 
     /// Argmax over channels into a `u8` tensor (see [`ArgmaxParams`]).
-    fn argmax(&mut self, x: &Self::Tensor, out: &mut Self::Tensor, p: &ArgmaxParams) -> Result<()>;
+    fn argmax(
+        &mut self,
+        x: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &Checked<ArgmaxParams>,
+    ) -> Result<()>;
 }

@@ -6,7 +6,7 @@ use alloc::vec::Vec;
 
 use nn2d::reference::{mlp, pool, sigmoid, upsample_linear};
 use nn2d::{Activation, Mlp, UpsampleParams};
-use tensor::{HostTensor, Reference, Result, expect_shape};
+use tensor::{Checked, HostTensor, Reference, Result};
 
 use crate::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
@@ -283,11 +283,10 @@ impl Ops3d for Reference {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &DepthwiseConv3dParams,
+        p: &Checked<DepthwiseConv3dParams>,
     ) -> Result<()> {
         const OP: &str = "depthwise_conv3d";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let g = Conv3dGeometry {
             input: dims3(x.shape()),
             output: dims3(want),
@@ -314,11 +313,10 @@ impl Ops3d for Reference {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &Conv3dParams,
+        p: &Checked<Conv3dParams>,
     ) -> Result<()> {
         const OP: &str = "conv3d";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let g = Conv3dGeometry {
             input: dims3(x.shape()),
             output: dims3(want),
@@ -346,11 +344,10 @@ impl Ops3d for Reference {
         &mut self,
         x: &HostTensor,
         out: &mut HostTensor,
-        p: &UpsampleParams,
+        p: &Checked<UpsampleParams>,
     ) -> Result<()> {
         const OP: &str = "upsample_trilinear";
-        let want = p.output_shape(x.shape(), 3)?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         upsample_linear(
             x.f32(OP)?,
             x.shape().spatial(),
@@ -366,11 +363,10 @@ impl Ops3d for Reference {
         src: &HostTensor,
         index: &HostTensor,
         out: &mut HostTensor,
-        p: &GatherParams,
+        _p: &Checked<GatherParams>,
     ) -> Result<()> {
         const OP: &str = "gather";
-        let want = p.output_shape(src.shape(), index.shape(), index.dtype())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         gather(
             src.f32(OP)?,
             want.channels(),
@@ -385,17 +381,10 @@ impl Ops3d for Reference {
         x: &HostTensor,
         m: Mlp<'_, HostTensor>,
         out: &mut HostTensor,
-        p: &CbamChannelParams,
+        p: &Checked<CbamChannelParams>,
     ) -> Result<()> {
         const OP: &str = "cbam_channel";
-        let want = p.output_shape(
-            x.shape(),
-            m.w1.shape(),
-            m.b1.shape(),
-            m.w2.shape(),
-            m.b2.shape(),
-        )?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         cbam_channel(
             x.f32(OP)?,
             want.channels(),
@@ -412,11 +401,10 @@ impl Ops3d for Reference {
         w: &HostTensor,
         b: &HostTensor,
         out: &mut HostTensor,
-        p: &CbamSpatialParams,
+        p: &Checked<CbamSpatialParams>,
     ) -> Result<()> {
         const OP: &str = "cbam_spatial";
-        let want = p.output_shape(x.shape(), w.shape(), b.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         cbam_spatial(
             x.f32(OP)?,
             dims3(want),
@@ -433,11 +421,10 @@ impl Ops3d for Reference {
         &mut self,
         x: &HostTensor,
         out: &mut HostTensor,
-        p: &GradEnergyParams,
+        _p: &Checked<GradEnergyParams>,
     ) -> Result<()> {
         const OP: &str = "grad_energy";
-        let want = p.output_shape(x.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         grad_energy(
             x.f32(OP)?,
             dims3(want),
@@ -447,10 +434,14 @@ impl Ops3d for Reference {
         Ok(())
     }
 
-    fn gate(&mut self, logits: &HostTensor, out: &mut HostTensor, p: &GateParams) -> Result<()> {
+    fn gate(
+        &mut self,
+        logits: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<GateParams>,
+    ) -> Result<()> {
         const OP: &str = "gate";
-        let want = p.output_shape(logits.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let k = want.channels();
         for (l, o) in logits
             .f32(OP)?
@@ -470,18 +461,10 @@ impl Ops3d for Reference {
         gates: &HostTensor,
         e: Mlp<'_, HostTensor>,
         out: &mut HostTensor,
-        p: &ExpertMixtureParams,
+        p: &Checked<ExpertMixtureParams>,
     ) -> Result<()> {
         const OP: &str = "expert_mixture";
-        let want = p.output_shape(
-            y.shape(),
-            gates.shape(),
-            e.w1.shape(),
-            e.b1.shape(),
-            e.w2.shape(),
-            e.b2.shape(),
-        )?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (c, k) = (want.channels(), gates.shape().channels());
         expert_mixture(
             y.f32(OP)?,
@@ -495,10 +478,13 @@ impl Ops3d for Reference {
         Ok(())
     }
 
-    fn argmax(&mut self, x: &HostTensor, out: &mut HostTensor, p: &ArgmaxParams) -> Result<()> {
+    fn argmax(
+        &mut self,
+        x: &HostTensor,
+        out: &mut HostTensor,
+        _p: &Checked<ArgmaxParams>,
+    ) -> Result<()> {
         const OP: &str = "argmax";
-        let want = p.output_shape(x.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
         argmax(x.f32(OP)?, x.shape().channels(), out.u8_mut(OP)?);
         Ok(())
     }

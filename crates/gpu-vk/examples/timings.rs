@@ -2,10 +2,10 @@
 //! `cargo run -p gpu-vk --release --example timings`. Each op is recorded `REPS` times in one
 //! submission; the median of its timestamps is printed.
 
-use decoder::{DepthwiseConv3dParams, Ops3d};
+use decoder::flosp::{FlospParams, Sampling, ScaleReduce};
+use decoder::{DepthwiseConv3dParams, Op};
 use gpu_vk::Vulkan;
-use lift::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleReduce};
-use nn2d::{Activation, Conv2dParams, GroupNormParams, Ops2d, PointwiseParams};
+use nn2d::{Activation, Conv2dParams, GroupNormParams, PointwiseParams};
 use tensor::{Backend, DType, Shape};
 
 const REPS: usize = 5;
@@ -64,7 +64,7 @@ fn main() -> tensor::Result<()> {
     };
     let mut o = b.alloc(DType::F32, Shape::xyzc(x, y, z, 32))?;
     for _ in 0..REPS {
-        b.depthwise_conv3d(&v, &w, None, &mut o, &p)?;
+        Op::DepthwiseConv3d(p, false).run(&mut b, &[&v, &w], &mut o)?;
     }
     b.flush()?;
     let gflop = (pos * 32 * 27 * 2) as f64;
@@ -83,7 +83,7 @@ fn main() -> tensor::Result<()> {
         act: Activation::Identity,
     };
     for _ in 0..REPS {
-        b.pointwise(&v, &w, None, &mut o, &p)?;
+        Op::Pointwise(p, false).run(&mut b, &[&v, &w], &mut o)?;
     }
     b.flush()?;
     let gflop = (pos * 32 * 64 * 2) as f64;
@@ -110,13 +110,9 @@ fn main() -> tensor::Result<()> {
         posv.push(b.upload_f32(Shape::from([pos, 2]), &p)?);
     }
     let mask = b.upload_u32(Shape::from([pos]), &vec![1; pos])?;
-    let scales: Vec<FlospScale<'_, _>> = (0..3)
-        .map(|i| FlospScale {
-            features: &feats[i],
-            positions: &posv[i],
-            offset: None,
-        })
-        .collect();
+    let operands = [
+        &feats[0], &posv[0], &feats[1], &posv[1], &feats[2], &posv[2], &mask,
+    ];
     let fp = FlospParams {
         dims: [x, y, z],
         sampling: Sampling::Bilinear,
@@ -125,7 +121,7 @@ fn main() -> tensor::Result<()> {
     };
     let mut o = b.alloc(DType::F32, Shape::xyzc(x, y, z, 96))?;
     for _ in 0..REPS {
-        b.flosp(&scales, &mask, &mut o, &fp)?;
+        Op::Flosp(fp, 3, false).run(&mut b, &operands, &mut o)?;
     }
     b.flush()?;
     let gbytes = (pos * 96 * 4 * 5) as f64; // 4 taps read + 1 write per output
@@ -148,7 +144,7 @@ fn main() -> tensor::Result<()> {
     };
     let mut o = b.alloc(DType::F32, Shape::hwc(128, 256, 32))?;
     for _ in 0..REPS {
-        b.conv2d(f, &w, None, &mut o, &cp)?;
+        Op::Conv2d(cp, false).run(&mut b, &[f, &w], &mut o)?;
     }
     b.flush()?;
     let gflop = (128 * 256 * 32 * 9 * 32 * 2) as f64;
@@ -169,7 +165,7 @@ fn main() -> tensor::Result<()> {
     };
     let mut o2 = b.alloc(DType::F32, Shape::hwc(128, 256, 32))?;
     for _ in 0..REPS {
-        b.group_norm(&o, &g, &be, &mut o2, &gp)?;
+        Op::GroupNorm(gp).run(&mut b, &[&o, &g, &be], &mut o2)?;
     }
     b.flush()?;
     let gbytes = (128 * 256 * 32 * 4 * 3) as f64;

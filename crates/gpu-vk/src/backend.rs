@@ -1,17 +1,17 @@
 //! [`Vulkan`]: the seam's traits (`tensor::Backend`, `nn2d::Ops2d`, `decoder::Ops3d`,
-//! `lift::flosp::LiftOps`) on the [`Gpu`] runtime. Every op checks its operands with its
-//! params struct's `output_shape` (as every backend does), then records one or a few
-//! dispatches; nothing runs until a download or [`tensor::Backend::flush`].
+//! `decoder::flosp::LiftOps`) on the [`Gpu`] runtime. Operands arrive checked
+//! (`decoder::Op::run`, [`Checked`] params); every op records one or a few dispatches, and
+//! nothing runs until a download or [`tensor::Backend::flush`].
 
 use crate::device::Options;
 use crate::error::Error;
 use crate::gpu::{Buffer, Gpu, Kernel};
 use crate::kernels as k;
+use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
     ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
 };
-use lift::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
@@ -20,7 +20,7 @@ use nn2d::{
 use std::format;
 use std::string::ToString;
 use std::vec::Vec;
-use tensor::{Backend, BackendError, DType, Result, Shape, expect_shape};
+use tensor::{Backend, BackendError, Checked, DType, Result, Shape};
 
 /// A tensor on the device: a pooled buffer, its shape and element type. `u8` tensors are
 /// stored four per 32-bit word (little-endian), the buffer rounded up to whole words.
@@ -103,10 +103,6 @@ fn want(op: &'static str, t: &VkTensor, dtype: DType) -> Result<()> {
             found: t.dtype,
         })
     }
-}
-
-fn f32s(op: &'static str, ts: &[&VkTensor]) -> Result<()> {
-    ts.iter().try_for_each(|t| want(op, t, DType::F32))
 }
 
 /// `[X, Y, Z]` of a channels-last 2D (`Z = 1`) or 3D tensor.
@@ -203,7 +199,7 @@ impl Vulkan {
 
     /// Records a dispatch of one of this crate's kernels.
     ///
-    /// Every caller has checked the operands with the op's `output_shape` and passes the
+    /// Every caller runs under `decoder::Op::run`'s checks ([`Checked`] params) and passes the
     /// element counts the kernel guards its indices with, derived from those shapes.
     fn run(&self, kernel: Kernel, bufs: &[&Buffer], push: &[u32], groups: [u32; 3]) -> Result<()> {
         // SAFETY: the crate's kernels index only below the counts in `push`, which the
@@ -603,12 +599,8 @@ impl Ops2d for Vulkan {
         w: &VkTensor,
         bias: Option<&VkTensor>,
         out: &mut VkTensor,
-        p: &Conv2dParams,
+        p: &Checked<Conv2dParams>,
     ) -> Result<()> {
-        const OP: &str = "conv2d";
-        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, w, out])?;
         self.conv(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
     }
 
@@ -618,12 +610,8 @@ impl Ops2d for Vulkan {
         w: &VkTensor,
         bias: Option<&VkTensor>,
         out: &mut VkTensor,
-        p: &DepthwiseConv2dParams,
+        p: &Checked<DepthwiseConv2dParams>,
     ) -> Result<()> {
-        const OP: &str = "depthwise_conv2d";
-        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, w, out])?;
         self.depthwise(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
     }
 
@@ -633,12 +621,8 @@ impl Ops2d for Vulkan {
         w: &VkTensor,
         bias: Option<&VkTensor>,
         out: &mut VkTensor,
-        p: &PointwiseParams,
+        p: &Checked<PointwiseParams>,
     ) -> Result<()> {
-        const OP: &str = "pointwise";
-        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, w, out])?;
         self.matmul(x, w, bias, out, p.act)
     }
 
@@ -648,12 +632,8 @@ impl Ops2d for Vulkan {
         w: &VkTensor,
         bias: Option<&VkTensor>,
         out: &mut VkTensor,
-        p: &LinearParams,
+        p: &Checked<LinearParams>,
     ) -> Result<()> {
-        const OP: &str = "linear";
-        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, w, out])?;
         self.matmul(x, w, bias, out, p.act)
     }
 
@@ -662,12 +642,8 @@ impl Ops2d for Vulkan {
         x: &VkTensor,
         bias: Option<&VkTensor>,
         out: &mut VkTensor,
-        p: &BiasActParams,
+        p: &Checked<BiasActParams>,
     ) -> Result<()> {
-        const OP: &str = "bias_act";
-        let want_s = p.output_shape(x.shape, bias.map(|b| b.shape))?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, out])?;
         self.affine(x, None, bias, out, p.act)
     }
 
@@ -677,12 +653,8 @@ impl Ops2d for Vulkan {
         scale: &VkTensor,
         shift: &VkTensor,
         out: &mut VkTensor,
-        p: &BatchNormParams,
+        p: &Checked<BatchNormParams>,
     ) -> Result<()> {
-        const OP: &str = "batch_norm";
-        let want_s = p.output_shape(x.shape, scale.shape, shift.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, scale, shift, out])?;
         self.affine(x, Some(scale), Some(shift), out, p.act)
     }
 
@@ -692,12 +664,9 @@ impl Ops2d for Vulkan {
         gamma: &VkTensor,
         beta: &VkTensor,
         out: &mut VkTensor,
-        p: &GroupNormParams,
+        p: &Checked<GroupNormParams>,
     ) -> Result<()> {
         const OP: &str = "group_norm";
-        let want_s = p.output_shape(x.shape, gamma.shape, beta.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, gamma, beta, out])?;
         let (pos, c) = (x.shape.positions(), x.shape.channels());
         let cpg = c / p.groups;
         let chunks = pos.div_ceil(256);
@@ -733,18 +702,8 @@ impl Ops2d for Vulkan {
         x: &VkTensor,
         mlp: Mlp<'_, VkTensor>,
         out: &mut VkTensor,
-        p: &SqueezeExciteParams,
+        p: &Checked<SqueezeExciteParams>,
     ) -> Result<()> {
-        const OP: &str = "squeeze_excite";
-        let want_s = p.output_shape(
-            x.shape,
-            mlp.w1.shape,
-            mlp.b1.shape,
-            mlp.w2.shape,
-            mlp.b2.shape,
-        )?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, mlp.w1, mlp.b1, mlp.w2, mlp.b2, out])?;
         let pooled = self.tmp(x.shape.channels())?;
         self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
         self.channel_mlp_apply(x, &pooled, 1, mlp, p.act, out)
@@ -754,12 +713,8 @@ impl Ops2d for Vulkan {
         &mut self,
         x: &VkTensor,
         out: &mut VkTensor,
-        p: &GlobalPoolParams,
+        p: &Checked<GlobalPoolParams>,
     ) -> Result<()> {
-        const OP: &str = "global_pool";
-        let want_s = p.output_shape(x.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, out])?;
         self.pool_into(x, p.kind, &out.buf, 0)
     }
 
@@ -767,22 +722,17 @@ impl Ops2d for Vulkan {
         &mut self,
         x: &VkTensor,
         out: &mut VkTensor,
-        p: &UpsampleParams,
+        p: &Checked<UpsampleParams>,
     ) -> Result<()> {
-        const OP: &str = "upsample_bilinear";
-        let want_s = p.output_shape(x.shape, 2)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, out])?;
         self.upsample(x, out, p.factor)
     }
 
-    fn concat(&mut self, inputs: &[&VkTensor], out: &mut VkTensor, p: &ConcatParams) -> Result<()> {
-        const OP: &str = "concat";
-        let shapes: Vec<Shape> = inputs.iter().map(|t| t.shape).collect();
-        let want_s = p.output_shape(&shapes)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, inputs)?;
-        f32s(OP, &[out])?;
+    fn concat(
+        &mut self,
+        inputs: &[&VkTensor],
+        out: &mut VkTensor,
+        _p: &Checked<ConcatParams>,
+    ) -> Result<()> {
         let co = out.shape.channels();
         let mut off = 0;
         for t in inputs {
@@ -800,11 +750,13 @@ impl Ops2d for Vulkan {
         Ok(())
     }
 
-    fn add(&mut self, a: &VkTensor, b: &VkTensor, out: &mut VkTensor, p: &AddParams) -> Result<()> {
-        const OP: &str = "add";
-        let want_s = p.output_shape(a.shape, b.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[a, b, out])?;
+    fn add(
+        &mut self,
+        a: &VkTensor,
+        b: &VkTensor,
+        out: &mut VkTensor,
+        p: &Checked<AddParams>,
+    ) -> Result<()> {
         let (ac, slope) = act_code(p.act);
         let n = a.shape.len();
         self.run(
@@ -823,12 +775,8 @@ impl Ops3d for Vulkan {
         w: &VkTensor,
         bias: Option<&VkTensor>,
         out: &mut VkTensor,
-        p: &DepthwiseConv3dParams,
+        p: &Checked<DepthwiseConv3dParams>,
     ) -> Result<()> {
-        const OP: &str = "depthwise_conv3d";
-        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, w, out])?;
         self.depthwise(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
     }
 
@@ -838,12 +786,8 @@ impl Ops3d for Vulkan {
         w: &VkTensor,
         bias: Option<&VkTensor>,
         out: &mut VkTensor,
-        p: &Conv3dParams,
+        p: &Checked<Conv3dParams>,
     ) -> Result<()> {
-        const OP: &str = "conv3d";
-        let want_s = p.output_shape(x.shape, w.shape, bias.map(|b| b.shape))?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, w, out])?;
         self.conv(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
     }
 
@@ -851,12 +795,8 @@ impl Ops3d for Vulkan {
         &mut self,
         x: &VkTensor,
         out: &mut VkTensor,
-        p: &UpsampleParams,
+        p: &Checked<UpsampleParams>,
     ) -> Result<()> {
-        const OP: &str = "upsample_trilinear";
-        let want_s = p.output_shape(x.shape, 3)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, out])?;
         self.upsample(x, out, p.factor)
     }
 
@@ -865,12 +805,8 @@ impl Ops3d for Vulkan {
         src: &VkTensor,
         index: &VkTensor,
         out: &mut VkTensor,
-        p: &GatherParams,
+        _p: &Checked<GatherParams>,
     ) -> Result<()> {
-        const OP: &str = "gather";
-        let want_s = p.output_shape(src.shape, index.shape, index.dtype)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[src, out])?;
         let n = out.shape.len();
         let push = [u(n), u(src.shape.channels()), u(src.shape.positions())];
         self.run(
@@ -886,18 +822,8 @@ impl Ops3d for Vulkan {
         x: &VkTensor,
         mlp: Mlp<'_, VkTensor>,
         out: &mut VkTensor,
-        p: &CbamChannelParams,
+        p: &Checked<CbamChannelParams>,
     ) -> Result<()> {
-        const OP: &str = "cbam_channel";
-        let want_s = p.output_shape(
-            x.shape,
-            mlp.w1.shape,
-            mlp.b1.shape,
-            mlp.w2.shape,
-            mlp.b2.shape,
-        )?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, mlp.w1, mlp.b1, mlp.w2, mlp.b2, out])?;
         let c = x.shape.channels();
         let pooled = self.tmp(2 * c)?;
         self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
@@ -911,12 +837,8 @@ impl Ops3d for Vulkan {
         w: &VkTensor,
         b: &VkTensor,
         out: &mut VkTensor,
-        p: &CbamSpatialParams,
+        p: &Checked<CbamSpatialParams>,
     ) -> Result<()> {
-        const OP: &str = "cbam_spatial";
-        let want_s = p.output_shape(x.shape, w.shape, b.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, w, b, out])?;
         let (pos, c) = (x.shape.positions(), x.shape.channels());
         let [dx, dy, dz] = dims3(x.shape);
         let m = self.tmp(2 * pos)?;
@@ -938,12 +860,8 @@ impl Ops3d for Vulkan {
         &mut self,
         x: &VkTensor,
         out: &mut VkTensor,
-        p: &GradEnergyParams,
+        _p: &Checked<GradEnergyParams>,
     ) -> Result<()> {
-        const OP: &str = "grad_energy";
-        let want_s = p.output_shape(x.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x, out])?;
         let pos = x.shape.positions();
         let [dx, dy, dz] = dims3(x.shape);
         self.run(
@@ -954,11 +872,13 @@ impl Ops3d for Vulkan {
         )
     }
 
-    fn gate(&mut self, logits: &VkTensor, out: &mut VkTensor, p: &GateParams) -> Result<()> {
+    fn gate(
+        &mut self,
+        logits: &VkTensor,
+        out: &mut VkTensor,
+        p: &Checked<GateParams>,
+    ) -> Result<()> {
         const OP: &str = "gate";
-        let want_s = p.output_shape(logits.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[logits, out])?;
         let kk = logits.shape.channels();
         if kk > 32 {
             return Err(BackendError::unsupported(
@@ -986,23 +906,15 @@ impl Ops3d for Vulkan {
         gates: &VkTensor,
         experts: Mlp<'_, VkTensor>,
         out: &mut VkTensor,
-        p: &ExpertMixtureParams,
+        p: &Checked<ExpertMixtureParams>,
     ) -> Result<()> {
-        const OP: &str = "expert_mixture";
         let Mlp { w1, b1, w2, b2 } = experts;
-        let want_s =
-            p.output_shape(y.shape, gates.shape, w1.shape, b1.shape, w2.shape, b2.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[y, gates, w1, b1, w2, b2, out])?;
         let (n, c, kk, h) = (
             u(y.shape.positions()),
             u(y.shape.channels()),
             u(gates.shape.channels()),
             u(w1.shape.channels()),
         );
-        if kk == 0 {
-            return Err(BackendError::shape(OP, "no experts"));
-        }
         let hid = self.tmp((n * h) as usize)?;
         let spare = if kk > 1 {
             Some(self.tmp((n * c) as usize)?)
@@ -1051,12 +963,12 @@ impl Ops3d for Vulkan {
         Ok(())
     }
 
-    fn argmax(&mut self, x: &VkTensor, out: &mut VkTensor, p: &ArgmaxParams) -> Result<()> {
-        const OP: &str = "argmax";
-        let want_s = p.output_shape(x.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[x])?;
-        want(OP, out, DType::U8)?;
+    fn argmax(
+        &mut self,
+        x: &VkTensor,
+        out: &mut VkTensor,
+        _p: &Checked<ArgmaxParams>,
+    ) -> Result<()> {
         let pos = x.shape.positions();
         let words = pos.div_ceil(4);
         self.run(
@@ -1074,20 +986,11 @@ impl LiftOps for Vulkan {
         scales: &[FlospScale<'_, VkTensor>],
         mask: &VkTensor,
         out: &mut VkTensor,
-        p: &FlospParams,
+        p: &Checked<FlospParams>,
     ) -> Result<()> {
-        const OP: &str = "flosp";
-        let want_s = p.output_shape(scales, mask, |t: &VkTensor| t.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        want(OP, mask, DType::U32)?;
-        f32s(OP, &[out])?;
         let n = p.dims.iter().product::<usize>();
         let oc = out.shape.channels();
         for (s, sc) in scales.iter().enumerate() {
-            f32s(OP, &[sc.features, sc.positions])?;
-            if let Some(o) = sc.offset {
-                want(OP, o, DType::F32)?;
-            }
             let f = sc.features.shape;
             let c = f.channels();
             let (coff, accumulate) = match p.reduce {
@@ -1130,18 +1033,8 @@ impl LiftOps for Vulkan {
         w: &VkTensor,
         b: &VkTensor,
         out: &mut VkTensor,
-        p: &ScaleFusionParams,
+        p: &Checked<ScaleFusionParams>,
     ) -> Result<()> {
-        const OP: &str = "scale_fusion";
-        let want_s = p.output_shape(stacked.shape, w.shape, b.shape)?;
-        expect_shape(OP, "out", out.shape, want_s)?;
-        f32s(OP, &[stacked, w, b, out])?;
-        if p.scales > 16 {
-            return Err(BackendError::unsupported(
-                OP,
-                format!("{} scales (at most 16)", p.scales),
-            ));
-        }
         let pos = stacked.shape.positions();
         self.run(
             k::SCALE_FUSION,

@@ -1,7 +1,7 @@
 //! The WGSL kernels, each [`Kernel`] = `common.wgsl` + its own file (see `kernels/`).
 //!
 //! Every kernel has a line-by-line reference in the op-owning crates (`nn2d::reference`,
-//! `decoder::reference`, `lift::flosp::reference`); the file's header comment says what it
+//! `decoder::reference`, `decoder::flosp::reference`); the file's header comment says what it
 //! computes.
 
 use crate::gpu::Kernel;

@@ -33,7 +33,8 @@
 //!   `[c, c+1) x [r, r+1)`; OCam `[row, col] = [v - 0.5, u - 0.5]`. Nothing is rounded.
 //! - A feature map of `h x w` covering an `H x W` image (scale `s = H / h`) samples point
 //!   `(u, v)` at index space `(u / s - 0.5, v / s - 0.5)` (`grid_sample`,
-//!   `align_corners=False`); the GDC offset is added by the lifting op.
+//!   `align_corners=False`); the GDC offset is added by the lifting op (`decoder::flosp`,
+//!   which reads these positions).
 //! - Voxels outside a view's FoV mask lift to zeros.
 #![no_std]
 #![warn(missing_docs)]
@@ -43,7 +44,6 @@ extern crate alloc;
 extern crate std;
 
 mod error;
-pub mod flosp;
 mod math;
 #[cfg(feature = "nalgebra")]
 #[cfg_attr(docsrs, doc(cfg(feature = "nalgebra")))]

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::{ModelConfig, NetBackend, Network, RawCamera, Tables, Weights};
+use crate::{ModelConfig, Network, RawCamera, Seam, Tables, Weights};
 
 /// The end-to-end tolerance on every stage (max relative error).
 pub const STAGE_TOLERANCE: f64 = 1e-4;
@@ -132,7 +132,7 @@ impl Golden {
     }
 
     /// Runs the golden input through the network on `b` and compares every stage.
-    pub fn check<B: NetBackend>(&self, b: &mut B) -> Result<GoldenReport> {
+    pub fn check<B: Seam>(&self, b: &mut B) -> Result<GoldenReport> {
         let mut net = Network::new(b, &self.config, &self.weights, &self.tables)?;
         let er = self.stages.get("input.er").map_or(&[][..], |s| &s.1[..]);
         let raw = self.stages.get("input.raw").map(|s| &s.1[..]);

@@ -6,24 +6,10 @@
 //! Conventions: the crate docs'; tensors channels last (`tensor` crate docs), each step one op
 //! of the seam with its `output_shape` checked when the step is recorded.
 
-use decoder::{
-    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d,
-};
-use lift::flosp::{FlospParams, FlospScale, LiftOps, ScaleFusionParams};
-use nn2d::{
-    AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams,
-    GroupNormParams, LinearParams, Mlp, Ops2d, PointwiseParams, SqueezeExciteParams,
-    UpsampleParams,
-};
+use decoder::{MAX_OPERANDS, Op, Seam};
 use tensor::{BackendError, DType, Shape};
 
 use crate::error::{Error, Result};
-
-/// A backend the network runs on: the three op traits of the seam.
-pub trait NetBackend: Ops2d + Ops3d + LiftOps {}
-
-impl<B: Ops2d + Ops3d + LiftOps> NetBackend for B {}
 
 /// A logical tensor: a constant (weights, tables) or an activation.
 pub(crate) type Id = usize;
@@ -41,112 +27,18 @@ pub(crate) enum Phase {
     Decoder3d,
 }
 
-/// The largest number of feature scales one lifting step reads.
-pub(crate) const MAX_SCALES: usize = 3;
-
-/// One FLoSP scale: features, positions, optional GDC offset.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct ScaleIds {
-    pub features: Id,
-    pub positions: Id,
-    pub offset: Option<Id>,
-}
-
-/// One seam op with its operands (logical ids) and params.
-#[derive(Clone, Debug)]
-pub(crate) enum Step {
-    Conv2d(Id, Id, Option<Id>, Conv2dParams),
-    Depthwise2d(Id, Id, Option<Id>, DepthwiseConv2dParams),
-    Pointwise(Id, Id, Option<Id>, PointwiseParams),
-    Linear(Id, Id, Option<Id>, LinearParams),
-    GroupNorm(Id, Id, Id, GroupNormParams),
-    SqueezeExcite(Id, [Id; 4], SqueezeExciteParams),
-    GlobalPool(Id, GlobalPoolParams),
-    Upsample2d(Id, UpsampleParams),
-    Concat([Id; 2]),
-    Add(Id, Id, AddParams),
-    Depthwise3d(Id, Id, Option<Id>, DepthwiseConv3dParams),
-    Conv3d(Id, Id, Option<Id>, Conv3dParams),
-    Upsample3d(Id, UpsampleParams),
-    Gather(Id, Id, GatherParams),
-    CbamChannel(Id, [Id; 4], CbamChannelParams),
-    CbamSpatial(Id, Id, Id, CbamSpatialParams),
-    GradEnergy(Id),
-    Gate(Id, GateParams),
-    Experts(Id, Id, [Id; 4], ExpertMixtureParams),
-    Argmax(Id),
-    Flosp([ScaleIds; MAX_SCALES], usize, Id, FlospParams),
-    ScaleFusion(Id, Id, Id, ScaleFusionParams),
-}
-
-impl Step {
-    /// Calls `f` on every operand the step reads.
-    fn inputs(&self, f: &mut impl FnMut(Id)) {
-        let opt = |o: &Option<Id>, f: &mut dyn FnMut(Id)| {
-            if let Some(i) = o {
-                f(*i);
-            }
-        };
-        match self {
-            Self::Conv2d(x, w, b, _)
-            | Self::Depthwise2d(x, w, b, _)
-            | Self::Pointwise(x, w, b, _)
-            | Self::Linear(x, w, b, _)
-            | Self::Depthwise3d(x, w, b, _)
-            | Self::Conv3d(x, w, b, _) => {
-                f(*x);
-                f(*w);
-                opt(b, f);
-            }
-            Self::GroupNorm(x, a, b, _)
-            | Self::CbamSpatial(x, a, b, _)
-            | Self::ScaleFusion(x, a, b, _) => {
-                f(*x);
-                f(*a);
-                f(*b);
-            }
-            Self::SqueezeExcite(x, m, _) | Self::CbamChannel(x, m, _) => {
-                f(*x);
-                m.iter().for_each(|&i| f(i));
-            }
-            Self::GlobalPool(x, _)
-            | Self::Upsample2d(x, _)
-            | Self::Upsample3d(x, _)
-            | Self::GradEnergy(x)
-            | Self::Gate(x, _)
-            | Self::Argmax(x) => f(*x),
-            Self::Concat(xs) => xs.iter().for_each(|&i| f(i)),
-            Self::Add(a, b, _) | Self::Gather(a, b, _) => {
-                f(*a);
-                f(*b);
-            }
-            Self::Experts(y, g, m, _) => {
-                f(*y);
-                f(*g);
-                m.iter().for_each(|&i| f(i));
-            }
-            Self::Flosp(scales, n, mask, _) => {
-                for s in &scales[..*n] {
-                    f(s.features);
-                    f(s.positions);
-                    opt(&s.offset, f);
-                }
-                f(*mask);
-            }
-        }
-    }
-}
-
-/// A step, the value it writes and when it runs.
+/// A step: one op of the seam, the logical tensors it reads (in the op's operand layout), the
+/// value it writes and when it runs.
 #[derive(Clone, Debug)]
 pub(crate) struct Node {
-    pub step: Step,
+    pub op: Op,
+    pub operands: Vec<Id>,
     pub out: Id,
     pub phase: Phase,
 }
 
 /// Assembles the graph: uploads constants, records steps with checked output shapes.
-pub(crate) struct Builder<'b, B: NetBackend> {
+pub(crate) struct Builder<'b, B: Seam> {
     backend: &'b mut B,
     /// Constants' tensors (slot `i` for constant `i`).
     consts: Vec<B::Tensor>,
@@ -160,7 +52,7 @@ pub(crate) struct Builder<'b, B: NetBackend> {
     phase: Phase,
 }
 
-impl<'b, B: NetBackend> Builder<'b, B> {
+impl<'b, B: Seam> Builder<'b, B> {
     pub fn new(backend: &'b mut B) -> Self {
         Self {
             backend,
@@ -216,159 +108,27 @@ impl<'b, B: NetBackend> Builder<'b, B> {
         self.pinned[id] = true;
     }
 
-    fn node(&mut self, step: Step, shape: Shape, dtype: DType) -> Id {
+    /// Records `op` on `operands` (logical ids in the op's operand layout): the output's shape
+    /// and type come from [`Op::output`], so a graph that builds runs.
+    pub fn op(&mut self, op: Op, operands: &[Id]) -> Result<Id> {
+        if operands.len() > MAX_OPERANDS {
+            return Err(
+                BackendError::shape(op.name(), format!("{} operands", operands.len())).into(),
+            );
+        }
+        let mut shapes = [(Shape::from([1]), DType::F32); MAX_OPERANDS];
+        for (s, &id) in shapes.iter_mut().zip(operands) {
+            *s = self.shapes[id];
+        }
+        let (shape, dtype) = op.output(&shapes[..operands.len()])?;
         let out = self.push_id(None, shape, dtype);
         self.nodes.push(Node {
-            step,
+            op,
+            operands: operands.to_vec(),
             out,
             phase: self.phase,
         });
-        out
-    }
-
-    fn opt_shape(&self, b: Option<Id>) -> Option<Shape> {
-        b.map(|b| self.shape(b))
-    }
-
-    pub fn conv2d(&mut self, x: Id, w: Id, b: Option<Id>, p: Conv2dParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(w), self.opt_shape(b))?;
-        Ok(self.node(Step::Conv2d(x, w, b, p), s, DType::F32))
-    }
-
-    pub fn depthwise2d(
-        &mut self,
-        x: Id,
-        w: Id,
-        b: Option<Id>,
-        p: DepthwiseConv2dParams,
-    ) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(w), self.opt_shape(b))?;
-        Ok(self.node(Step::Depthwise2d(x, w, b, p), s, DType::F32))
-    }
-
-    pub fn pointwise(&mut self, x: Id, w: Id, b: Option<Id>, p: PointwiseParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(w), self.opt_shape(b))?;
-        Ok(self.node(Step::Pointwise(x, w, b, p), s, DType::F32))
-    }
-
-    pub fn linear(&mut self, x: Id, w: Id, b: Option<Id>, p: LinearParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(w), self.opt_shape(b))?;
-        Ok(self.node(Step::Linear(x, w, b, p), s, DType::F32))
-    }
-
-    pub fn group_norm(&mut self, x: Id, g: Id, b: Id, p: GroupNormParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(g), self.shape(b))?;
-        Ok(self.node(Step::GroupNorm(x, g, b, p), s, DType::F32))
-    }
-
-    pub fn squeeze_excite(&mut self, x: Id, m: [Id; 4], p: SqueezeExciteParams) -> Result<Id> {
-        let [a, b, c, d] = m.map(|i| self.shape(i));
-        let s = p.output_shape(self.shape(x), a, b, c, d)?;
-        Ok(self.node(Step::SqueezeExcite(x, m, p), s, DType::F32))
-    }
-
-    pub fn global_pool(&mut self, x: Id, p: GlobalPoolParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(x))?;
-        Ok(self.node(Step::GlobalPool(x, p), s, DType::F32))
-    }
-
-    pub fn upsample2d(&mut self, x: Id) -> Result<Id> {
-        let p = UpsampleParams { factor: 2 };
-        let s = p.output_shape(self.shape(x), 2)?;
-        Ok(self.node(Step::Upsample2d(x, p), s, DType::F32))
-    }
-
-    pub fn concat(&mut self, a: Id, b: Id) -> Result<Id> {
-        let s = ConcatParams.output_shape(&[self.shape(a), self.shape(b)])?;
-        Ok(self.node(Step::Concat([a, b]), s, DType::F32))
-    }
-
-    pub fn add(&mut self, a: Id, b: Id) -> Result<Id> {
-        let p = AddParams::default();
-        let s = p.output_shape(self.shape(a), self.shape(b))?;
-        Ok(self.node(Step::Add(a, b, p), s, DType::F32))
-    }
-
-    pub fn depthwise3d(
-        &mut self,
-        x: Id,
-        w: Id,
-        b: Option<Id>,
-        p: DepthwiseConv3dParams,
-    ) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(w), self.opt_shape(b))?;
-        Ok(self.node(Step::Depthwise3d(x, w, b, p), s, DType::F32))
-    }
-
-    pub fn conv3d(&mut self, x: Id, w: Id, b: Option<Id>, p: Conv3dParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(w), self.opt_shape(b))?;
-        Ok(self.node(Step::Conv3d(x, w, b, p), s, DType::F32))
-    }
-
-    pub fn upsample3d(&mut self, x: Id) -> Result<Id> {
-        let p = UpsampleParams { factor: 2 };
-        let s = p.output_shape(self.shape(x), 3)?;
-        Ok(self.node(Step::Upsample3d(x, p), s, DType::F32))
-    }
-
-    pub fn gather(&mut self, src: Id, index: Id, p: GatherParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(src), self.shape(index), self.shapes[index].1)?;
-        Ok(self.node(Step::Gather(src, index, p), s, DType::F32))
-    }
-
-    pub fn cbam_channel(&mut self, x: Id, m: [Id; 4], p: CbamChannelParams) -> Result<Id> {
-        let [a, b, c, d] = m.map(|i| self.shape(i));
-        let s = p.output_shape(self.shape(x), a, b, c, d)?;
-        Ok(self.node(Step::CbamChannel(x, m, p), s, DType::F32))
-    }
-
-    pub fn cbam_spatial(&mut self, x: Id, w: Id, b: Id, p: CbamSpatialParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(w), self.shape(b))?;
-        Ok(self.node(Step::CbamSpatial(x, w, b, p), s, DType::F32))
-    }
-
-    pub fn grad_energy(&mut self, x: Id) -> Result<Id> {
-        let s = GradEnergyParams.output_shape(self.shape(x))?;
-        Ok(self.node(Step::GradEnergy(x), s, DType::F32))
-    }
-
-    pub fn gate(&mut self, logits: Id, p: GateParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(logits))?;
-        Ok(self.node(Step::Gate(logits, p), s, DType::F32))
-    }
-
-    pub fn experts(&mut self, y: Id, g: Id, m: [Id; 4], p: ExpertMixtureParams) -> Result<Id> {
-        let [a, b, c, d] = m.map(|i| self.shape(i));
-        let s = p.output_shape(self.shape(y), self.shape(g), a, b, c, d)?;
-        Ok(self.node(Step::Experts(y, g, m, p), s, DType::F32))
-    }
-
-    pub fn argmax(&mut self, x: Id) -> Result<Id> {
-        let s = ArgmaxParams.output_shape(self.shape(x))?;
-        Ok(self.node(Step::Argmax(x), s, DType::U8))
-    }
-
-    pub fn flosp(&mut self, scales: &[ScaleIds], mask: Id, p: FlospParams) -> Result<Id> {
-        let n = scales.len();
-        if n == 0 || n > MAX_SCALES {
-            return Err(BackendError::shape("flosp", format!("{n} scales")).into());
-        }
-        let fs: Vec<FlospScale<'_, Id>> = scales
-            .iter()
-            .map(|s| FlospScale {
-                features: &s.features,
-                positions: &s.positions,
-                offset: s.offset.as_ref(),
-            })
-            .collect();
-        let s = p.output_shape(&fs, &mask, |&i| self.shape(i))?;
-        let arr = core::array::from_fn(|i| scales[i.min(n - 1)]);
-        Ok(self.node(Step::Flosp(arr, n, mask, p), s, DType::F32))
-    }
-
-    pub fn scale_fusion(&mut self, x: Id, w: Id, b: Id, p: ScaleFusionParams) -> Result<Id> {
-        let s = p.output_shape(self.shape(x), self.shape(w), self.shape(b))?;
-        Ok(self.node(Step::ScaleFusion(x, w, b, p), s, DType::F32))
+        Ok(out)
     }
 
     /// Maps the activations onto buffers and allocates them: walking the steps in order, an
@@ -378,7 +138,9 @@ impl<'b, B: NetBackend> Builder<'b, B> {
         let n = self.kinds.len();
         let mut last_use: Vec<Option<usize>> = vec![None; n];
         for (i, node) in self.nodes.iter().enumerate() {
-            node.step.inputs(&mut |id| last_use[id] = Some(i));
+            for &id in &node.operands {
+                last_use[id] = Some(i);
+            }
         }
         let constants = self.consts.len();
         let mut slots: Vec<Option<B::Tensor>> = self.consts.into_iter().map(Some).collect();
@@ -411,8 +173,7 @@ impl<'b, B: NetBackend> Builder<'b, B> {
                     free.push((s, d, slot_of[id]));
                 }
             };
-            let mut read = Vec::new();
-            node.step.inputs(&mut |id| read.push(id));
+            let mut read = node.operands.clone();
             read.sort_unstable();
             read.dedup();
             read.into_iter().for_each(&mut release);
@@ -441,7 +202,7 @@ fn bytes_of((shape, dtype): (Shape, DType)) -> usize {
 }
 
 /// The assembled graph: buffers (constants first), the logical -> buffer map, the steps.
-pub(crate) struct Graph<B: NetBackend> {
+pub(crate) struct Graph<B: Seam> {
     slots: Vec<Option<B::Tensor>>,
     slot_of: Vec<usize>,
     /// Number of constant buffers (the first slots).
@@ -454,7 +215,7 @@ fn busy() -> Error {
     BackendError::unsupported("graph", "an operand aliases the output buffer").into()
 }
 
-impl<B: NetBackend> Graph<B> {
+impl<B: Seam> Graph<B> {
     /// Number of buffers (constants and activations).
     pub fn buffers(&self) -> usize {
         self.slots.len()
@@ -499,6 +260,18 @@ impl<B: NetBackend> Graph<B> {
         self.slots[self.slot_of[id]].as_mut().ok_or_else(busy)
     }
 
+    /// Runs one step through [`Op::run`] (the dispatch the conformance suite runs), its
+    /// operands gathered on the stack.
+    fn exec(&self, b: &mut B, node: &Node, out: &mut B::Tensor) -> Result<()> {
+        let get = |id: Id| self.slots[self.slot_of[id]].as_ref().ok_or_else(busy);
+        let first = get(node.operands[0])?;
+        let mut refs = [first; MAX_OPERANDS];
+        for (r, &id) in refs.iter_mut().zip(&node.operands) {
+            *r = get(id)?;
+        }
+        Ok(node.op.run(b, &refs[..node.operands.len()], out)?)
+    }
+
     /// Runs every step; `at_phase(phase)` is called before the first step of each phase
     /// (and `at_phase(None)` after the last), e.g. to flush and read a clock.
     pub fn run(
@@ -514,10 +287,7 @@ impl<B: NetBackend> Graph<B> {
             }
             let o = self.slot_of[node.out];
             let mut out = self.slots[o].take().ok_or_else(busy)?;
-            let slots = &self.slots;
-            let slot_of = &self.slot_of;
-            let get = |id: Id| slots[slot_of[id]].as_ref().ok_or_else(busy);
-            let r = exec(b, &get, &node.step, &mut out);
+            let r = self.exec(b, node, &mut out);
             self.slots[o] = Some(out);
             r?;
         }
@@ -525,75 +295,10 @@ impl<B: NetBackend> Graph<B> {
     }
 }
 
-/// Runs one step on `b`, operands through `get`.
-fn exec<'t, B: NetBackend>(
-    b: &mut B,
-    get: &impl Fn(Id) -> Result<&'t B::Tensor>,
-    step: &Step,
-    out: &mut B::Tensor,
-) -> Result<()>
-where
-    B::Tensor: 't,
-{
-    let opt = |o: &Option<Id>| o.map(get).transpose();
-    let mlp = |m: &[Id; 4]| -> Result<Mlp<'t, B::Tensor>> {
-        Ok(Mlp {
-            w1: get(m[0])?,
-            b1: get(m[1])?,
-            w2: get(m[2])?,
-            b2: get(m[3])?,
-        })
-    };
-    match step {
-        Step::Conv2d(x, w, bias, p) => b.conv2d(get(*x)?, get(*w)?, opt(bias)?, out, p)?,
-        Step::Depthwise2d(x, w, bias, p) => {
-            b.depthwise_conv2d(get(*x)?, get(*w)?, opt(bias)?, out, p)?;
-        }
-        Step::Pointwise(x, w, bias, p) => b.pointwise(get(*x)?, get(*w)?, opt(bias)?, out, p)?,
-        Step::Linear(x, w, bias, p) => b.linear(get(*x)?, get(*w)?, opt(bias)?, out, p)?,
-        Step::GroupNorm(x, g, be, p) => b.group_norm(get(*x)?, get(*g)?, get(*be)?, out, p)?,
-        Step::SqueezeExcite(x, m, p) => b.squeeze_excite(get(*x)?, mlp(m)?, out, p)?,
-        Step::GlobalPool(x, p) => b.global_pool(get(*x)?, out, p)?,
-        Step::Upsample2d(x, p) => b.upsample_bilinear(get(*x)?, out, p)?,
-        Step::Concat([x, y]) => b.concat(&[get(*x)?, get(*y)?], out, &ConcatParams)?,
-        Step::Add(x, y, p) => b.add(get(*x)?, get(*y)?, out, p)?,
-        Step::Depthwise3d(x, w, bias, p) => {
-            b.depthwise_conv3d(get(*x)?, get(*w)?, opt(bias)?, out, p)?;
-        }
-        Step::Conv3d(x, w, bias, p) => b.conv3d(get(*x)?, get(*w)?, opt(bias)?, out, p)?,
-        Step::Upsample3d(x, p) => b.upsample_trilinear(get(*x)?, out, p)?,
-        Step::Gather(x, j, p) => b.gather(get(*x)?, get(*j)?, out, p)?,
-        Step::CbamChannel(x, m, p) => b.cbam_channel(get(*x)?, mlp(m)?, out, p)?,
-        Step::CbamSpatial(x, w, bias, p) => {
-            b.cbam_spatial(get(*x)?, get(*w)?, get(*bias)?, out, p)?
-        }
-        Step::GradEnergy(x) => b.grad_energy(get(*x)?, out, &GradEnergyParams)?,
-        Step::Gate(x, p) => b.gate(get(*x)?, out, p)?,
-        Step::Experts(y, g, m, p) => b.expert_mixture(get(*y)?, get(*g)?, mlp(m)?, out, p)?,
-        Step::Argmax(x) => b.argmax(get(*x)?, out, &ArgmaxParams)?,
-        Step::Flosp(scales, n, mask, p) => {
-            // Entries past `n` repeat the last scale (valid ids) and are not passed.
-            let scale = |s: &ScaleIds| -> Result<FlospScale<'t, B::Tensor>> {
-                Ok(FlospScale {
-                    features: get(s.features)?,
-                    positions: get(s.positions)?,
-                    offset: opt(&s.offset)?,
-                })
-            };
-            let fs = [scale(&scales[0])?, scale(&scales[1])?, scale(&scales[2])?];
-            b.flosp(&fs[..*n], get(*mask)?, out, p)?;
-        }
-        Step::ScaleFusion(x, w, bias, p) => {
-            b.scale_fusion(get(*x)?, get(*w)?, get(*bias)?, out, p)?;
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nn2d::Activation;
+    use nn2d::{Activation, PointwiseParams};
     use tensor::Reference;
 
     #[test]
@@ -610,10 +315,10 @@ mod tests {
         let p = PointwiseParams {
             act: Activation::Identity,
         };
-        let y1 = b.pointwise(x, w1, Some(bias), p).unwrap();
-        let y2 = b.pointwise(y1, w, Some(bias), p).unwrap();
+        let y1 = b.op(Op::Pointwise(p, true), &[x, w1, bias]).unwrap();
+        let y2 = b.op(Op::Pointwise(p, true), &[y1, w, bias]).unwrap();
         b.set_phase(Phase::Decoder3d);
-        let y3 = b.pointwise(y2, w, Some(bias), p).unwrap();
+        let y3 = b.op(Op::Pointwise(p, true), &[y2, w, bias]).unwrap();
         b.pin(y3);
         let g = b.finish().unwrap();
         let (constants, activations, phases) = g.buffer_bytes();
@@ -633,9 +338,9 @@ mod tests {
         let p = PointwiseParams {
             act: Activation::Identity,
         };
-        let y1 = b.pointwise(x, w, None, p).unwrap();
-        let y2 = b.pointwise(y1, w, None, p).unwrap();
-        let y3 = b.pointwise(y2, w, None, p).unwrap();
+        let y1 = b.op(Op::Pointwise(p, false), &[x, w]).unwrap();
+        let y2 = b.op(Op::Pointwise(p, false), &[y1, w]).unwrap();
+        let y3 = b.op(Op::Pointwise(p, false), &[y2, w]).unwrap();
         let _ = y3;
         let g = b.finish().unwrap();
         let (_, activations, phases) = g.buffer_bytes();

@@ -1,7 +1,7 @@
 //! The OneOcc network (the OneOcc paper's network): its configuration, the projection
-//! tables of a camera set-up, safetensors weights, and the graph, written once against the
-//! backend seam (`B: nn2d::Ops2d + decoder::Ops3d + lift::flosp::LiftOps`) so it runs on the
-//! reference oracle, the CPU backend and the Vulkan backend alike.
+//! tables of a camera set-up, safetensors weights, and the graph, a list of the seam's
+//! instructions (`decoder::Op`) run on any [`Seam`] backend, so it runs on the reference
+//! oracle, the CPU backend and the Vulkan backend alike.
 //!
 //! # Example
 //!
@@ -29,7 +29,7 @@
 //!   file (`oneocc tables`).
 //! - [`Weights`]: the expected `state_dict` keys ([`expected_tensors`]), loading with one error
 //!   listing every misfit, BatchNorm folding; [`Weights::random`] for benchmarks.
-//! - [`Network`]: the graph on any backend ([`NetBackend`]), assembled once; `run`,
+//! - [`Network`]: the graph on any backend ([`Seam`]), assembled once; `run`,
 //!   `run_traced` (golden stages), `run_timed` (Table 10 breakdown, [`StageTimes`]).
 //! - [`ParamCounts`]: parameters per part (the paper's Tables 8-9).
 //! - [`golden`]: parity with the PyTorch reference's golden tensors on any backend.
@@ -52,8 +52,8 @@ pub use config::{
     GridConfig, GridName, GridType, MAX_CONFIG_BYTES, MAX_SCALE, ModelConfig, PolarConfig,
     ProjectionKind, RawConfig, RawMount, SamplingKind, StageConfig, Taps, ViewName, limits,
 };
+pub use decoder::Seam;
 pub use error::{Error, Result};
-pub use graph::NetBackend;
 pub use network::{
     AUTO_EXPOSURE_GAIN_RANGE, AUTO_EXPOSURE_TARGET, IMAGENET_MEAN, IMAGENET_STD, Network,
     StageTimes, Trace, Workspace, exposure_gain, normalise_rgb,

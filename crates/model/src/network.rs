@@ -5,14 +5,14 @@
 
 use std::time::Instant;
 
+use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce, mask_words};
 use decoder::{
-    CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams, ExpertMixtureParams,
-    GateParams, GatherParams, Routing,
+    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
+    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Op, Routing, Seam,
 };
-use lift::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce, mask_words};
 use nn2d::{
-    Activation, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, PointwiseParams, PoolKind, SqueezeExciteParams,
+    Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams,
+    GroupNormParams, LinearParams, PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
 };
 use tensor::Shape;
 use tensor::layout::{
@@ -23,7 +23,7 @@ use crate::config::{
     Exposure, Fusion, GateKind, GridName, GridType, ModelConfig, SamplingKind, ViewName,
 };
 use crate::error::{Error, Result};
-use crate::graph::{Builder, Graph, Id, NetBackend, Phase, ScaleIds};
+use crate::graph::{Builder, Graph, Id, Phase};
 use crate::tables::Tables;
 use crate::weights::Weights;
 
@@ -179,7 +179,7 @@ impl Trace {
 
 /// The OneOcc network on backend `B`: weights and tables uploaded, every activation
 /// preallocated; a frame runs the recorded steps and allocates nothing.
-pub struct Network<B: NetBackend> {
+pub struct Network<B: Seam> {
     config: ModelConfig,
     graph: Graph<B>,
     inputs: Vec<(ViewName, Id)>,
@@ -189,7 +189,7 @@ pub struct Network<B: NetBackend> {
 }
 
 /// Uploads weights in the seam's layouts: the helpers of one assembly.
-struct Loader<'a, 'b, B: NetBackend> {
+struct Loader<'a, 'b, B: Seam> {
     bld: Builder<'b, B>,
     w: &'a Weights,
 }
@@ -198,7 +198,7 @@ fn silu() -> Activation {
     Activation::Silu
 }
 
-impl<B: NetBackend> Loader<'_, '_, B> {
+impl<B: Seam> Loader<'_, '_, B> {
     fn vec(&mut self, name: &str) -> Result<Id> {
         let v = self.w.get(name)?;
         self.bld.konst(&[v.len()], v)
@@ -281,7 +281,8 @@ impl<B: NetBackend> Loader<'_, '_, B> {
         act: Activation,
     ) -> Result<Id> {
         let [w, b] = self.pointwise(p, cout, cin)?;
-        self.bld.pointwise(x, w, Some(b), PointwiseParams { act })
+        self.bld
+            .op(Op::Pointwise(PointwiseParams { act }, true), &[x, w, b])
     }
 
     /// The 2D encoder of view `v` on input `x`: `F_{v,s}` for every entry of `scales`.
@@ -305,7 +306,7 @@ impl<B: NetBackend> Loader<'_, '_, B> {
             padding: 1,
             act: silu(),
         };
-        let mut x = self.bld.conv2d(x, w, Some(b), stem)?;
+        let mut x = self.bld.op(Op::Conv2d(stem, true), &[x, w, b])?;
         let taps = cfg.taps().ok_or_else(|| {
             Error::Config(format!("config `{}`: the encoder misses a tap", cfg.name))
         })?;
@@ -320,9 +321,10 @@ impl<B: NetBackend> Loader<'_, '_, B> {
                     bl.ce,
                     bl.cin,
                 )?;
-                y = self
-                    .bld
-                    .pointwise(y, w, Some(b), PointwiseParams { act: silu() })?;
+                y = self.bld.op(
+                    Op::Pointwise(PointwiseParams { act: silu() }, true),
+                    &[y, w, b],
+                )?;
             }
             let [w, b] = self.depthwise_bn(
                 &format!("{p}.dw.conv"),
@@ -337,13 +339,12 @@ impl<B: NetBackend> Loader<'_, '_, B> {
                 padding: bl.kernel / 2,
                 act: silu(),
             };
-            y = self.bld.depthwise2d(y, w, Some(b), dw)?;
+            y = self.bld.op(Op::DepthwiseConv2d(dw, true), &[y, w, b])?;
             let [w1, b1] = self.pointwise(&format!("{p}.se.reduce"), bl.cs, bl.ce)?;
             let [w2, b2] = self.pointwise(&format!("{p}.se.expand"), bl.ce, bl.cs)?;
-            y = self.bld.squeeze_excite(
-                y,
-                [w1, b1, w2, b2],
-                SqueezeExciteParams { act: silu() },
+            y = self.bld.op(
+                Op::SqueezeExcite(SqueezeExciteParams { act: silu() }),
+                &[y, w1, b1, w2, b2],
             )?;
             let [w, b] = self.pointwise_bn(
                 &format!("{p}.project.conv"),
@@ -353,9 +354,9 @@ impl<B: NetBackend> Loader<'_, '_, B> {
             )?;
             y = self
                 .bld
-                .pointwise(y, w, Some(b), PointwiseParams::default())?;
+                .op(Op::Pointwise(PointwiseParams::default(), true), &[y, w, b])?;
             if bl.residual {
-                y = self.bld.add(y, x)?;
+                y = self.bld.op(Op::Add(AddParams::default()), &[y, x])?;
             }
             x = y;
             for (t, &tb) in taps.blocks.iter().enumerate() {
@@ -375,14 +376,18 @@ impl<B: NetBackend> Loader<'_, '_, B> {
         let dec = |ld: &mut Self, i: usize, x: Id, cout: usize, cin: usize| -> Result<Id> {
             let p = format!("{e}.decoder.{i}");
             let [w, b] = ld.conv2d_bn(&format!("{p}.conv"), &format!("{p}.bn"), cout, cin, 3)?;
-            ld.bld.conv2d(x, w, Some(b), cba)
+            ld.bld.op(Op::Conv2d(cba, true), &[x, w, b])
         };
         let d16 = dec(self, 0, e_taps[2], d[0], tc[2])?;
-        let up = self.bld.upsample2d(d16)?;
-        let cat = self.bld.concat(up, e_taps[1])?;
+        let up = self
+            .bld
+            .op(Op::UpsampleBilinear(UpsampleParams { factor: 2 }), &[d16])?;
+        let cat = self.bld.op(Op::Concat(ConcatParams), &[up, e_taps[1]])?;
         let d8 = dec(self, 1, cat, d[1], d[0] + tc[1])?;
-        let up = self.bld.upsample2d(d8)?;
-        let cat = self.bld.concat(up, e_taps[0])?;
+        let up = self
+            .bld
+            .op(Op::UpsampleBilinear(UpsampleParams { factor: 2 }), &[d8])?;
+        let cat = self.bld.op(Op::Concat(ConcatParams), &[up, e_taps[0]])?;
         let d4 = dec(self, 2, cat, d[2], d[1] + tc[0])?;
         let mut feats = Vec::new();
         for (i, &s) in cfg.scales.iter().enumerate() {
@@ -399,7 +404,7 @@ impl<B: NetBackend> Loader<'_, '_, B> {
                 eps: 1e-5,
                 act: Activation::Identity,
             };
-            let n = self.bld.group_norm(ds, gamma, beta, gn)?;
+            let n = self.bld.op(Op::GroupNorm(gn), &[ds, gamma, beta])?;
             let f = self.apply_pointwise(
                 n,
                 &format!("{p}.proj"),
@@ -422,13 +427,14 @@ impl<B: NetBackend> Loader<'_, '_, B> {
             padding: 1,
             act: Activation::Gelu,
         };
-        let h = self.bld.depthwise3d(x, w, Some(bias), dp)?;
+        let h = self.bld.op(Op::DepthwiseConv3d(dp, true), &[x, w, bias])?;
         let [w, bias] = self.pointwise_bn(&format!("{p}.pw"), &format!("{p}.bn2"), b, a)?;
-        let y = self
-            .bld
-            .pointwise(h, w, Some(bias), PointwiseParams::default())?;
+        let y = self.bld.op(
+            Op::Pointwise(PointwiseParams::default(), true),
+            &[h, w, bias],
+        )?;
         if stride == 1 {
-            self.bld.add(y, x)
+            self.bld.op(Op::Add(AddParams::default()), &[y, x])
         } else {
             Ok(y)
         }
@@ -446,18 +452,18 @@ impl<B: NetBackend> Loader<'_, '_, B> {
         let h = cfg.cbam_hidden(l);
         let [w1, b1] = self.pointwise(&format!("{p}.ca.fc1"), h, c)?;
         let [w2, b2] = self.pointwise(&format!("{p}.ca.fc2"), c, h)?;
-        let x1 = self.bld.cbam_channel(
-            x,
-            [w1, b1, w2, b2],
-            CbamChannelParams {
+        let x1 = self.bld.op(
+            Op::CbamChannel(CbamChannelParams {
                 act: Activation::Relu,
-            },
+            }),
+            &[x, w1, b1, w2, b2],
         )?;
         let k = a.spatial_kernel;
         let [sw, sb] = self.conv3d(&format!("{p}.sa.conv"), 1, 2, k)?;
-        let y = self
-            .bld
-            .cbam_spatial(x1, sw, sb, CbamSpatialParams { kernel: k })?;
+        let y = self.bld.op(
+            Op::CbamSpatial(CbamSpatialParams { kernel: k }),
+            &[x1, sw, sb],
+        )?;
         let n = a.experts;
         let gates = match a.gate {
             GateKind::Uniform => {
@@ -466,7 +472,7 @@ impl<B: NetBackend> Loader<'_, '_, B> {
                 self.bld.konst(shape.dims(), &ones)?
             }
             kind => {
-                let e = self.bld.grad_energy(y)?;
+                let e = self.bld.op(Op::GradEnergy(GradEnergyParams), &[y])?;
                 let [gw, gb] = self.conv3d(&format!("{p}.gate"), n, 1, 3)?;
                 let cp = Conv3dParams {
                     kernel: 3,
@@ -474,13 +480,13 @@ impl<B: NetBackend> Loader<'_, '_, B> {
                     padding: 1,
                     act: Activation::Identity,
                 };
-                let logits = self.bld.conv3d(e, gw, Some(gb), cp)?;
+                let logits = self.bld.op(Op::Conv3d(cp, true), &[e, gw, gb])?;
                 let routing = if kind == GateKind::Topk {
                     Routing::TopK(2)
                 } else {
                     Routing::Softmax
                 };
-                self.bld.gate(logits, GateParams { routing })?
+                self.bld.op(Op::Gate(GateParams { routing }), &[logits])?
             }
         };
         let hid = a.hidden;
@@ -506,18 +512,16 @@ impl<B: NetBackend> Loader<'_, '_, B> {
             self.bld.konst(&[n, hid, c], &w2)?,
             self.bld.konst(&[n, c], &b2)?,
         ];
-        self.bld.experts(
-            y,
-            gates,
-            mlp,
-            ExpertMixtureParams {
+        self.bld.op(
+            Op::ExpertMixture(ExpertMixtureParams {
                 act: Activation::Gelu,
-            },
+            }),
+            &[y, gates, mlp[0], mlp[1], mlp[2], mlp[3]],
         )
     }
 }
 
-impl<B: NetBackend> Network<B> {
+impl<B: Seam> Network<B> {
     /// Assembles the network of `config` on `backend`: uploads the (folded, converted) weights
     /// and the tables, records every step and preallocates every activation. `weights` must
     /// have been checked against the same configuration, `tables` built for it.
@@ -553,15 +557,17 @@ impl<B: NetBackend> Network<B> {
             for (i, &f) in fs.iter().enumerate() {
                 stages.push((format!("enc.{}.{i}", v.as_str()), f));
                 if config.gdc {
-                    let m = ld.bld.global_pool(
-                        f,
-                        GlobalPoolParams {
+                    let m = ld.bld.op(
+                        Op::GlobalPool(GlobalPoolParams {
                             kind: PoolKind::Avg,
-                        },
+                        }),
+                        &[f],
                     )?;
                     let [w, b] =
                         ld.pointwise(&format!("gdc.{}.{i}", v.as_str()), 2, config.features)?;
-                    let o = ld.bld.linear(m, w, Some(b), LinearParams::default())?;
+                    let o = ld
+                        .bld
+                        .op(Op::Linear(LinearParams::default(), true), &[m, w, b])?;
                     stages.push((format!("gdc.{}.{i}", v.as_str()), o));
                     offs.push(Some(o));
                 } else {
@@ -595,16 +601,17 @@ impl<B: NetBackend> Network<B> {
                         Error::Tables(format!("tables lack {}.{}.{l}", v.as_str(), g.as_str()))
                     })?;
                     let n = lt.table.len();
-                    let mut scales = Vec::new();
+                    // Operands [features, positions, offset?] per scale, then the mask.
+                    let mut operands = Vec::new();
                     for (i, smp) in lt.samples.iter().enumerate() {
                         let flat: Vec<f32> = smp.positions.iter().flatten().copied().collect();
-                        scales.push(ScaleIds {
-                            features: feats[vi][i],
-                            positions: ld.bld.konst(&[n, 2], &flat)?,
-                            offset: offsets[vi][i],
-                        });
+                        operands.push(feats[vi][i]);
+                        operands.push(ld.bld.konst(&[n, 2], &flat)?);
+                        operands.extend(offsets[vi][i]);
                     }
-                    let mask = ld.bld.konst_u32(&[n], &mask_words(lt.table.mask()))?;
+                    operands.push(ld.bld.konst_u32(&[n], &mask_words(lt.table.mask()))?);
+                    let scales = lt.samples.len();
+                    let with_offsets = offsets[vi][..scales].iter().all(Option::is_some);
                     let p = FlospParams {
                         dims,
                         sampling: match config.sampling {
@@ -617,17 +624,15 @@ impl<B: NetBackend> Network<B> {
                             Fusion::Sum => ScaleReduce::Sum,
                         },
                     };
-                    let mut vol = ld.bld.flosp(&scales, mask, p)?;
+                    let mut vol = ld.bld.op(Op::Flosp(p, scales, with_offsets), &operands)?;
                     if config.fusion == Fusion::Softmax {
                         let q = format!("lift.{}.{}.{l}", v.as_str(), g.as_str());
                         let w = ld.w.get(&format!("{q}.weight"))?;
                         let w = ld.bld.konst(&[s_count, c], w)?;
                         let b = ld.vec(&format!("{q}.bias"))?;
-                        vol = ld.bld.scale_fusion(
-                            vol,
-                            w,
-                            b,
-                            ScaleFusionParams { scales: s_count },
+                        vol = ld.bld.op(
+                            Op::ScaleFusion(ScaleFusionParams { scales: s_count }),
+                            &[vol, w, b],
                         )?;
                     }
                     stages.push((format!("lift.{}.{}.{l}", v.as_str(), g.as_str()), vol));
@@ -635,7 +640,7 @@ impl<B: NetBackend> Network<B> {
                 }
                 let vol = match vols[..] {
                     [a, b] => {
-                        let cat = ld.bld.concat(a, b)?;
+                        let cat = ld.bld.op(Op::Concat(ConcatParams), &[a, b])?;
                         ld.apply_pointwise(
                             cat,
                             &format!("dual.{}.{l}", g.as_str()),
@@ -670,12 +675,11 @@ impl<B: NetBackend> Network<B> {
                     let j = ld
                         .bld
                         .konst_u32(&[cross.as_slice().len()], cross.as_slice())?;
-                    let gathered = ld.bld.gather(
-                        pv[l],
-                        j,
-                        GatherParams {
+                    let gathered = ld.bld.op(
+                        Op::Gather(GatherParams {
                             dims: cross.cart_dims(),
-                        },
+                        }),
+                        &[pv[l], j],
                     )?;
                     let aligned = ld.apply_pointwise(
                         gathered,
@@ -686,7 +690,7 @@ impl<B: NetBackend> Network<B> {
                     )?;
                     match &cart {
                         Some(cv) => {
-                            let cat = ld.bld.concat(cv[l], aligned)?;
+                            let cat = ld.bld.op(Op::Concat(ConcatParams), &[cv[l], aligned])?;
                             ld.apply_pointwise(
                                 cat,
                                 &format!("p2c.{l}.reduce"),
@@ -715,21 +719,25 @@ impl<B: NetBackend> Network<B> {
         let e0 = ld.dw3d("decoder3d.enc.0", x0, wd[0], wd[0], 1)?;
         let d0 = ld.dw3d("decoder3d.down.0", e0, wd[0], wd[1], 2)?;
         let p1 = ld.apply_pointwise(level_in[1], "decoder3d.in_proj.1", wd[1], c, id)?;
-        let x1 = ld.bld.add(d0, p1)?;
+        let x1 = ld.bld.op(Op::Add(AddParams::default()), &[d0, p1])?;
         let e1 = ld.dw3d("decoder3d.enc.1", x1, wd[1], wd[1], 1)?;
         let d1 = ld.dw3d("decoder3d.down.1", e1, wd[1], wd[2], 2)?;
         let p2 = ld.apply_pointwise(level_in[2], "decoder3d.in_proj.2", wd[2], c, id)?;
-        let x2 = ld.bld.add(d1, p2)?;
+        let x2 = ld.bld.op(Op::Add(AddParams::default()), &[d1, p2])?;
         let e2 = ld.dw3d("decoder3d.enc.2", x2, wd[2], wd[2], 1)?;
         let y2 = ld.amoe(config, 2, e2)?;
         let u = ld.apply_pointwise(y2, "decoder3d.up.1", wd[1], wd[2], id)?;
-        let u = ld.bld.upsample3d(u)?;
-        let s = ld.bld.add(u, e1)?;
+        let u = ld
+            .bld
+            .op(Op::UpsampleTrilinear(UpsampleParams { factor: 2 }), &[u])?;
+        let s = ld.bld.op(Op::Add(AddParams::default()), &[u, e1])?;
         let s = ld.dw3d("decoder3d.dec.1", s, wd[1], wd[1], 1)?;
         let y1 = ld.amoe(config, 1, s)?;
         let u = ld.apply_pointwise(y1, "decoder3d.up.0", wd[0], wd[1], id)?;
-        let u = ld.bld.upsample3d(u)?;
-        let s = ld.bld.add(u, e0)?;
+        let u = ld
+            .bld
+            .op(Op::UpsampleTrilinear(UpsampleParams { factor: 2 }), &[u])?;
+        let s = ld.bld.op(Op::Add(AddParams::default()), &[u, e0])?;
         let s = ld.dw3d("decoder3d.dec.0", s, wd[0], wd[0], 1)?;
         let y0 = ld.amoe(config, 0, s)?;
         for (l, y) in [y0, y1, y2].into_iter().enumerate() {
@@ -737,7 +745,7 @@ impl<B: NetBackend> Network<B> {
         }
         let logits = ld.apply_pointwise(y0, "decoder3d.head", config.n_classes(), wd[0], id)?;
         stages.push(("logits".into(), logits));
-        let labels = ld.bld.argmax(logits)?;
+        let labels = ld.bld.op(Op::Argmax(ArgmaxParams), &[logits])?;
         ld.bld.pin(labels);
         for &(_, s) in &stages {
             ld.bld.pin(s);

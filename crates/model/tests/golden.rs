@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
-use model::NetBackend;
+use model::Seam;
 use model::golden::{Golden, MIN_AGREEMENT, STAGE_TOLERANCE};
 use tensor::{BackendError, Reference};
 
@@ -23,7 +23,7 @@ fn load(model: &str) -> Golden {
 
 /// Checks `b` against the golden of `model`: every stage within the tolerance, the labels in
 /// agreement; returns the worst stage and its error.
-fn compare<B: NetBackend>(model: &str, backend: &str, g: &Golden, b: &mut B) -> (String, f64) {
+fn compare<B: Seam>(model: &str, backend: &str, g: &Golden, b: &mut B) -> (String, f64) {
     let r = g.check(b).unwrap();
     assert!(
         r.mismatched.is_empty(),

@@ -5,10 +5,10 @@
 mod common;
 
 use common::{agreement, max_rel, random_input, small_config, small_pal};
-use model::{ModelConfig, NetBackend, Network, Tables, Trace, Weights};
+use model::{ModelConfig, Network, Seam, Tables, Trace, Weights};
 use tensor::{BackendError, Reference};
 
-fn trace<B: NetBackend>(
+fn trace<B: Seam>(
     b: &mut B,
     cfg: &ModelConfig,
     w: &Weights,

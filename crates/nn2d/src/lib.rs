@@ -4,25 +4,28 @@
 //! # Example
 //!
 //! ```
-//! use nn2d::{Activation, Ops2d, PointwiseParams};
-//! use tensor::{Backend, DType, Reference, Shape};
-//! let mut b = Reference;
+//! use nn2d::{Activation, PointwiseParams, reference};
+//! use tensor::Shape;
 //! // A 1x1 conv of a 2 x 2 map with 3 channels to 2: out[n, o] = sum_c x[n, c] w[c, o].
-//! let (xs, ws) = (Shape::new(&[2, 2, 3])?, Shape::new(&[3, 2])?);
-//! let x = b.upload_f32(xs, &[1.0; 12])?;
-//! let w = b.upload_f32(ws, &[0.5, 1.0, 0.5, 1.0, 0.5, 1.0])?;
 //! let p = PointwiseParams { act: Activation::Identity };
-//! let mut out = b.alloc(DType::F32, p.output_shape(xs, ws, None)?)?;
-//! b.pointwise(&x, &w, None, &mut out, &p)?;
-//! assert_eq!(b.to_vec_f32(&out)?[..2], [1.5, 3.0]);
+//! let out_shape = p.output_shape(Shape::new(&[2, 2, 3])?, Shape::new(&[3, 2])?, None)?;
+//! assert_eq!(out_shape.dims(), &[2, 2, 2]);
+//! let w = [0.5, 1.0, 0.5, 1.0, 0.5, 1.0];
+//! let mut out = [0.0; 8];
+//! reference::matmul_bias_act(&[1.0; 12], 3, &w, 2, None, p.act, &mut out);
+//! assert_eq!(out[..2], [1.5, 3.0]);
+//! // Too few weight rows for 3 input channels: refused by the shape rule.
+//! assert!(p.output_shape(Shape::new(&[2, 2, 3])?, Shape::new(&[2, 2])?, None).is_err());
 //! # Ok::<(), tensor::BackendError>(())
 //! ```
 //!
 //! - [`Ops2d`]: the op trait (extends [`tensor::Backend`]): conv2d (dense and depthwise),
 //!   pointwise 1x1 / 1x1x1 as GEMM, linear, bias + activation, folded BatchNorm, GroupNorm,
-//!   squeeze-excite, global average / max pooling, bilinear upsampling, concat, add.
-//! - One params struct per op; its `output_shape` checks the operands and gives the output's
-//!   shape, so a graph allocates its outputs once and every backend checks the same way.
+//!   squeeze-excite, global average / max pooling, bilinear upsampling, concat, add. A backend
+//!   implements it; callers run the ops through the seam's instruction set (`decoder::Op`,
+//!   which checks the operands once and hands the backend [`tensor::Checked`] params).
+//! - One params struct per op; its `output_shape` is the op's shape rule (the formula and
+//!   every operand check), so a graph allocates its outputs once.
 //! - [`reference`](mod@reference): each op as plain loops on slices (`f64` accumulation), the oracle; the
 //!   [`tensor::Reference`] backend implements [`Ops2d`] with them.
 //!

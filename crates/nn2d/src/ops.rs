@@ -2,7 +2,7 @@
 
 use alloc::format;
 
-use tensor::{Backend, BackendError, Result, Shape, conv_output_len, expect_shape};
+use tensor::{Backend, BackendError, Checked, Result, Shape, conv_output_len, expect_shape};
 
 use crate::Activation;
 
@@ -406,9 +406,10 @@ impl AddParams {
     }
 }
 
-/// The 2D and channel ops of the seam. Every method follows the contract of
-/// [`tensor::Backend`]: operands by reference, a caller-allocated `out` of the params struct's
-/// `output_shape`, fully overwritten; `f32` unless said otherwise.
+/// The 2D and channel ops of the seam, called through the instruction set (`decoder::Op::run`).
+/// Every method follows the contract of [`tensor::Backend`]: operands by reference (checked),
+/// a caller-allocated `out` of the params struct's `output_shape`, fully overwritten; `f32`
+/// unless said otherwise.
 pub trait Ops2d: Backend {
     /// Dense conv2d: `out[y, x, o] = act(bias[o] + sum_{i, j, c} xpad[y*s + i, x*s + j, c] *
     /// w[i, j, c, o])` with zero padding. Shapes: [`Conv2dParams::output_shape`].
@@ -418,7 +419,7 @@ pub trait Ops2d: Backend {
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &Conv2dParams,
+        p: &Checked<Conv2dParams>,
     ) -> Result<()>;
 
     /// Depthwise conv2d: `out[y, x, c] = act(bias[c] + sum_{i, j} xpad[y*s + i, x*s + j, c] *
@@ -429,7 +430,7 @@ pub trait Ops2d: Backend {
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &DepthwiseConv2dParams,
+        p: &Checked<DepthwiseConv2dParams>,
     ) -> Result<()>;
 
     /// Pointwise 1x1 / 1x1x1 conv (GEMM) over any channels-last tensor:
@@ -441,7 +442,7 @@ pub trait Ops2d: Backend {
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &PointwiseParams,
+        p: &Checked<PointwiseParams>,
     ) -> Result<()>;
 
     /// Linear layer `out = act(x W + b)` on `[In]` or `[N, In]`. Shapes:
@@ -452,7 +453,7 @@ pub trait Ops2d: Backend {
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &LinearParams,
+        p: &Checked<LinearParams>,
     ) -> Result<()>;
 
     /// `out = act(x + bias[c])` (no bias: `act(x)`). Shapes: [`BiasActParams::output_shape`].
@@ -461,7 +462,7 @@ pub trait Ops2d: Backend {
         x: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &BiasActParams,
+        p: &Checked<BiasActParams>,
     ) -> Result<()>;
 
     /// Folded BatchNorm `out = act(x * scale[c] + shift[c])`. Shapes:
@@ -472,7 +473,7 @@ pub trait Ops2d: Backend {
         scale: &Self::Tensor,
         shift: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &BatchNormParams,
+        p: &Checked<BatchNormParams>,
     ) -> Result<()>;
 
     /// GroupNorm of `[..., C]` (see [`GroupNormParams`]).
@@ -482,7 +483,7 @@ pub trait Ops2d: Backend {
         gamma: &Self::Tensor,
         beta: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &GroupNormParams,
+        p: &Checked<GroupNormParams>,
     ) -> Result<()>;
 
     /// Squeeze-excite of `[..., C]` (see [`SqueezeExciteParams`]); `mlp` is `C -> H -> C`.
@@ -491,7 +492,7 @@ pub trait Ops2d: Backend {
         x: &Self::Tensor,
         mlp: Mlp<'_, Self::Tensor>,
         out: &mut Self::Tensor,
-        p: &SqueezeExciteParams,
+        p: &Checked<SqueezeExciteParams>,
     ) -> Result<()>;
 
     /// Global average or max pooling `[..., C] -> [C]`.
@@ -499,7 +500,7 @@ pub trait Ops2d: Backend {
         &mut self,
         x: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &GlobalPoolParams,
+        p: &Checked<GlobalPoolParams>,
     ) -> Result<()>;
 
     /// Bilinear upsampling of `[H, W, C]` by an integer factor, `align_corners=False` (see
@@ -508,7 +509,7 @@ pub trait Ops2d: Backend {
         &mut self,
         x: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &UpsampleParams,
+        p: &Checked<UpsampleParams>,
     ) -> Result<()>;
 
     /// Concatenation along channels: `out[n, ..]` is `inputs[0][n, ..]`, then `inputs[1][n, ..]`,
@@ -517,7 +518,7 @@ pub trait Ops2d: Backend {
         &mut self,
         inputs: &[&Self::Tensor],
         out: &mut Self::Tensor,
-        p: &ConcatParams,
+        p: &Checked<ConcatParams>,
     ) -> Result<()>;
 
     /// `out = act(a + b)`, elementwise. Shapes: [`AddParams::output_shape`].
@@ -526,6 +527,6 @@ pub trait Ops2d: Backend {
         a: &Self::Tensor,
         b: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &AddParams,
+        p: &Checked<AddParams>,
     ) -> Result<()>;
 }

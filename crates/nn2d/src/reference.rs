@@ -4,7 +4,7 @@
 use alloc::vec;
 use alloc::vec::Vec;
 
-use tensor::{HostTensor, Reference, Result, expect_shape};
+use tensor::{Checked, HostTensor, Reference, Result};
 
 use crate::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
@@ -265,11 +265,10 @@ impl Ops2d for Reference {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &Conv2dParams,
+        p: &Checked<Conv2dParams>,
     ) -> Result<()> {
         const OP: &str = "conv2d";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let d = x.shape();
         let dims = [d.dims()[0], d.dims()[1], d.dims()[2]];
         conv2d(
@@ -290,11 +289,9 @@ impl Ops2d for Reference {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &DepthwiseConv2dParams,
+        p: &Checked<DepthwiseConv2dParams>,
     ) -> Result<()> {
         const OP: &str = "depthwise_conv2d";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
         let d = x.shape();
         let dims = [d.dims()[0], d.dims()[1], d.dims()[2]];
         depthwise_conv2d(
@@ -314,11 +311,10 @@ impl Ops2d for Reference {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &PointwiseParams,
+        p: &Checked<PointwiseParams>,
     ) -> Result<()> {
         const OP: &str = "pointwise";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         matmul_bias_act(
             x.f32(OP)?,
             x.shape().channels(),
@@ -337,11 +333,10 @@ impl Ops2d for Reference {
         w: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &LinearParams,
+        p: &Checked<LinearParams>,
     ) -> Result<()> {
         const OP: &str = "linear";
-        let want = p.output_shape(x.shape(), w.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         matmul_bias_act(
             x.f32(OP)?,
             x.shape().channels(),
@@ -359,11 +354,10 @@ impl Ops2d for Reference {
         x: &HostTensor,
         bias: Option<&HostTensor>,
         out: &mut HostTensor,
-        p: &BiasActParams,
+        p: &Checked<BiasActParams>,
     ) -> Result<()> {
         const OP: &str = "bias_act";
-        let want = p.output_shape(x.shape(), bias.map(HostTensor::shape))?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         affine_act(
             x.f32(OP)?,
             want.channels(),
@@ -381,11 +375,10 @@ impl Ops2d for Reference {
         scale: &HostTensor,
         shift: &HostTensor,
         out: &mut HostTensor,
-        p: &BatchNormParams,
+        p: &Checked<BatchNormParams>,
     ) -> Result<()> {
         const OP: &str = "batch_norm";
-        let want = p.output_shape(x.shape(), scale.shape(), shift.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         affine_act(
             x.f32(OP)?,
             want.channels(),
@@ -403,11 +396,10 @@ impl Ops2d for Reference {
         gamma: &HostTensor,
         beta: &HostTensor,
         out: &mut HostTensor,
-        p: &GroupNormParams,
+        p: &Checked<GroupNormParams>,
     ) -> Result<()> {
         const OP: &str = "group_norm";
-        let want = p.output_shape(x.shape(), gamma.shape(), beta.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         group_norm(
             x.f32(OP)?,
             want.channels(),
@@ -424,17 +416,10 @@ impl Ops2d for Reference {
         x: &HostTensor,
         m: Mlp<'_, HostTensor>,
         out: &mut HostTensor,
-        p: &SqueezeExciteParams,
+        p: &Checked<SqueezeExciteParams>,
     ) -> Result<()> {
         const OP: &str = "squeeze_excite";
-        let want = p.output_shape(
-            x.shape(),
-            m.w1.shape(),
-            m.b1.shape(),
-            m.w2.shape(),
-            m.b2.shape(),
-        )?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         squeeze_excite(
             x.f32(OP)?,
             want.channels(),
@@ -449,11 +434,10 @@ impl Ops2d for Reference {
         &mut self,
         x: &HostTensor,
         out: &mut HostTensor,
-        p: &GlobalPoolParams,
+        p: &Checked<GlobalPoolParams>,
     ) -> Result<()> {
         const OP: &str = "global_pool";
-        let want = p.output_shape(x.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         let (avg, max) = pool(x.f32(OP)?, want.channels());
         let v = match p.kind {
             PoolKind::Avg => avg,
@@ -469,11 +453,10 @@ impl Ops2d for Reference {
         &mut self,
         x: &HostTensor,
         out: &mut HostTensor,
-        p: &UpsampleParams,
+        p: &Checked<UpsampleParams>,
     ) -> Result<()> {
         const OP: &str = "upsample_bilinear";
-        let want = p.output_shape(x.shape(), 2)?;
-        expect_shape(OP, "out", out.shape(), want)?;
+        let want = out.shape();
         upsample_linear(
             x.f32(OP)?,
             x.shape().spatial(),
@@ -488,12 +471,9 @@ impl Ops2d for Reference {
         &mut self,
         inputs: &[&HostTensor],
         out: &mut HostTensor,
-        p: &ConcatParams,
+        _p: &Checked<ConcatParams>,
     ) -> Result<()> {
         const OP: &str = "concat";
-        let shapes: Vec<_> = inputs.iter().map(|t| t.shape()).collect();
-        let want = p.output_shape(&shapes)?;
-        expect_shape(OP, "out", out.shape(), want)?;
         let parts = inputs
             .iter()
             .map(|t| Ok((t.f32(OP)?, t.shape().channels())))
@@ -507,11 +487,9 @@ impl Ops2d for Reference {
         a: &HostTensor,
         b: &HostTensor,
         out: &mut HostTensor,
-        p: &AddParams,
+        p: &Checked<AddParams>,
     ) -> Result<()> {
         const OP: &str = "add";
-        let want = p.output_shape(a.shape(), b.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
         for ((o, &x), &y) in out.f32_mut(OP)?.iter_mut().zip(a.f32(OP)?).zip(b.f32(OP)?) {
             *o = p.act.apply(f64::from(x) + f64::from(y)) as f32;
         }

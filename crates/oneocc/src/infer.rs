@@ -8,8 +8,7 @@ use anyhow::{Context, Result, bail};
 use image::RgbImage;
 use image::imageops::{self, FilterType};
 use model::{
-    ModelConfig, NetBackend, Network, RawMount, StageTimes, Tables, Weights, Workspace,
-    normalise_rgb,
+    ModelConfig, Network, RawMount, Seam, StageTimes, Tables, Weights, Workspace, normalise_rgb,
 };
 
 /// Which backend runs the network.
@@ -185,7 +184,7 @@ pub enum AnyNet {
     Vulkan(Box<(gpu_vk::Vulkan, Network<gpu_vk::Vulkan>)>),
 }
 
-fn build<B: NetBackend>(
+fn build<B: Seam>(
     mut b: B,
     config: &ModelConfig,
     weights: &Weights,

@@ -13,12 +13,13 @@ use crate::shape::{DType, Shape};
 /// [`Backend::flush`] or at the first download. The CPU backends run each op at the call.
 ///
 /// Contract for every op method of the op traits (`nn2d::Ops2d`, `decoder::Ops3d`,
-/// `lift::flosp::LiftOps`):
+/// `decoder::flosp::LiftOps`), which `decoder::Op::run` calls:
 /// - inputs are `&Self::Tensor`, the output is a caller-allocated `&mut Self::Tensor` of the
-///   shape the op's params struct computes (`output_shape`), so a steady-state graph allocates
-///   nothing; the op overwrites the whole output, and never reads it;
-/// - shapes and element types are checked at the call (an error, never a panic or a wrong
-///   result); a recording backend reports device errors at the call or at the next flush;
+///   shape `decoder::Op::output` computes, so a steady-state graph allocates nothing; the op
+///   overwrites the whole output, and never reads it;
+/// - the params arrive as [`crate::Checked`]: shapes and element types were checked once,
+///   before the call, so a backend computes only; a recording backend reports device errors at
+///   the call or at the next flush;
 /// - results agree with the reference oracle within the op's named tolerance.
 ///
 /// Dropping a tensor releases it; a recording backend must keep its memory alive until the

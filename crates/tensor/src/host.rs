@@ -166,7 +166,7 @@ impl HostTensor {
 
 /// The oracle: every op as plain loops, obviously right, accumulating in `f64` where order
 /// matters. Its op implementations live beside each op trait (`nn2d::reference`,
-/// `decoder::reference`, `lift::flosp::reference`) as functions on slices.
+/// `decoder::reference`, `decoder::flosp::reference`) as functions on slices.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Reference;
 

@@ -15,9 +15,10 @@
 //!
 //! The ops themselves live in the crates that own them, each as a trait extending [`Backend`]:
 //! `nn2d::Ops2d` (2D and channel ops), `decoder::Ops3d` (3D ops, gating, head) and
-//! `lift::flosp::LiftOps` (FLoSP lifting and scale fusion). A graph written against
-//! `B: Ops2d + Ops3d + LiftOps` runs unchanged on the [`Reference`] oracle, the CPU backend and
-//! the Vulkan backend. `SEAM.md` beside this crate explains the design and how to add an op.
+//! `decoder::flosp::LiftOps` (FLoSP lifting and scale fusion). One instruction set,
+//! `decoder::Op`, checks every call's shapes once ([`Checked`]) and dispatches onto them, so a
+//! graph of `Op`s runs unchanged on the [`Reference`] oracle, the CPU backend and the Vulkan
+//! backend. `SEAM.md` beside this crate explains the design and how to add an op.
 //!
 //! # Tensor layout (the one place it is written down)
 //! - Element types: [`DType::F32`] for features and weights, [`DType::U32`] for indices and
@@ -46,12 +47,14 @@ extern crate alloc;
 extern crate std;
 
 mod backend;
+mod checked;
 mod error;
 mod host;
 pub mod layout;
 mod shape;
 
 pub use backend::Backend;
+pub use checked::Checked;
 pub use error::{BackendError, Result};
 pub use host::{HostData, HostTensor, Reference};
 pub use shape::{DType, Shape, conv_output_len, expect_shape};

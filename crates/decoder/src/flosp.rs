@@ -2,12 +2,11 @@
 //! params, and their reference implementations ([`reference`](mod@reference)).
 //!
 //! Lifting gathers, for every voxel of a level, bilinear (or nearest-pixel, MonoScene's
-//! baseline) samples of each feature scale at the voxel's table position
-//! ([`crate::ProjectionTable::sample_positions`]) plus that scale's GDC offset, with the
-//! crate's sampling convention: index space `(u / s - 0.5 + dx, v / s - 0.5 + dy)`,
-//! zeros outside the feature map (`grid_sample(align_corners=False, padding_mode='zeros')`),
-//! horizontal wrap for full-turn ER views ([`crate::View::wraps`]), zeros for voxels outside
-//! the FoV mask.
+//! baseline) samples of each feature scale at the voxel's table position (the `lift` crate's
+//! projection tables make them: pixel `(u, v)` at feature stride `s` is index space
+//! `(u / s - 0.5, v / s - 0.5)`) plus that scale's GDC offset `(dx, dy)`: zeros outside the
+//! feature map (`grid_sample(align_corners=False, padding_mode='zeros')`), horizontal wrap for
+//! full-turn ER views, zeros for voxels outside the FoV mask.
 //!
 //! Tensors (channels last; `tensor` crate docs): features `[h, w, C]`, positions `[N, 2]`
 //! (`[x, y]` index space, `f32`), offsets `[2]` (`[dx, dy]`, `f32`, on the device since GDC
@@ -17,10 +16,13 @@
 use alloc::format;
 use alloc::vec::Vec;
 
-use tensor::{Backend, BackendError, HostTensor, Reference, Result, Shape, expect_shape};
+use tensor::{Backend, BackendError, Checked, HostTensor, Reference, Result, Shape, expect_shape};
+
+/// Most feature scales of one lifting or scale-fusion call.
+pub const MAX_SCALES: usize = 8;
 
 /// One feature scale of a lifting call.
-#[derive(Clone, Copy, Debug)]
+#[derive(Debug)]
 pub struct FlospScale<'a, T> {
     /// The feature map `[h, w, C]`.
     pub features: &'a T,
@@ -29,6 +31,14 @@ pub struct FlospScale<'a, T> {
     /// GDC offset `[2]` (`[dx, dy]`, feature pixels) added to every position; `None` = 0.
     pub offset: Option<&'a T>,
 }
+
+impl<T> Clone for FlospScale<'_, T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T> Copy for FlospScale<'_, T> {}
 
 /// How a position is sampled.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -62,7 +72,7 @@ pub struct FlospParams {
     pub dims: [usize; 3],
     /// Bilinear or nearest.
     pub sampling: Sampling,
-    /// Horizontal wrap (full-turn ER: [`crate::View::wraps`]).
+    /// Horizontal wrap (a full-turn ER view, whose columns 0 and `w - 1` are neighbours).
     pub wrap: bool,
     /// Stack or sum the scales.
     pub reduce: ScaleReduce,
@@ -85,6 +95,12 @@ impl FlospParams {
         let Some(first) = scales.first() else {
             return Err(BackendError::shape(OP, "no scales"));
         };
+        if scales.len() > MAX_SCALES {
+            return Err(BackendError::shape(
+                OP,
+                format!("{} scales, at most {MAX_SCALES}", scales.len()),
+            ));
+        }
         let c = shape(first.features).channels();
         for s in scales {
             let f = shape(s.features);
@@ -121,10 +137,13 @@ impl ScaleFusionParams {
     pub fn output_shape(&self, stacked: Shape, w: Shape, b: Shape) -> Result<Shape> {
         const OP: &str = "scale_fusion";
         let s = self.scales;
-        if s == 0 || !stacked.channels().is_multiple_of(s) {
+        if s == 0 || s > MAX_SCALES || !stacked.channels().is_multiple_of(s) {
             return Err(BackendError::shape(
                 OP,
-                format!("{} channels are not {s} scales", stacked.channels()),
+                format!(
+                    "{} channels are not {s} scales (1 to {MAX_SCALES})",
+                    stacked.channels()
+                ),
             ));
         }
         let c = stacked.channels() / s;
@@ -139,9 +158,9 @@ pub fn mask_words(mask: &[bool]) -> Vec<u32> {
     mask.iter().map(|&m| u32::from(m)).collect()
 }
 
-/// The lifting ops of the seam. Every method follows the contract of [`tensor::Backend`]:
-/// operands by reference, a caller-allocated `out` of the params struct's `output_shape`,
-/// fully overwritten.
+/// The lifting ops of the seam, called through [`crate::Op::run`]. Every method follows the
+/// contract of [`tensor::Backend`]: operands by reference (checked), a caller-allocated `out`
+/// of the op's output shape, fully overwritten.
 pub trait LiftOps: Backend {
     /// FLoSP lifting of one level from `scales` (see [`FlospParams`]); `mask` is `u32`.
     fn flosp(
@@ -149,7 +168,7 @@ pub trait LiftOps: Backend {
         scales: &[FlospScale<'_, Self::Tensor>],
         mask: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &FlospParams,
+        p: &Checked<FlospParams>,
     ) -> Result<()>;
 
     /// Softmax scale fusion of a stacked lifting output (see [`ScaleFusionParams`]).
@@ -159,7 +178,7 @@ pub trait LiftOps: Backend {
         w: &Self::Tensor,
         b: &Self::Tensor,
         out: &mut Self::Tensor,
-        p: &ScaleFusionParams,
+        p: &Checked<ScaleFusionParams>,
     ) -> Result<()>;
 }
 
@@ -305,11 +324,9 @@ impl LiftOps for Reference {
         scales: &[FlospScale<'_, HostTensor>],
         mask: &HostTensor,
         out: &mut HostTensor,
-        p: &FlospParams,
+        p: &Checked<FlospParams>,
     ) -> Result<()> {
         const OP: &str = "flosp";
-        let want = p.output_shape(scales, mask, HostTensor::shape)?;
-        expect_shape(OP, "out", out.shape(), want)?;
         let c = scales[0].features.shape().channels();
         let mut data = Vec::with_capacity(scales.len());
         for s in scales {
@@ -339,11 +356,9 @@ impl LiftOps for Reference {
         w: &HostTensor,
         b: &HostTensor,
         out: &mut HostTensor,
-        p: &ScaleFusionParams,
+        p: &Checked<ScaleFusionParams>,
     ) -> Result<()> {
         const OP: &str = "scale_fusion";
-        let want = p.output_shape(stacked.shape(), w.shape(), b.shape())?;
-        expect_shape(OP, "out", out.shape(), want)?;
         reference::scale_fusion(
             stacked.f32(OP)?,
             w.f32(OP)?,

@@ -1,0 +1,380 @@
+//! [`Op`]: the seam's instruction set. One enum names every op with its params and its operand
+//! layout; [`Op::output`] is the one place operand shapes and element types are checked, and
+//! [`Op::run`] the one dispatch onto the op traits ([`Seam`]).
+
+use alloc::format;
+
+use nn2d::{
+    AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams,
+    GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d, PointwiseParams,
+    SqueezeExciteParams, UpsampleParams,
+};
+use tensor::{BackendError, Checked, DType, Result, Shape, expect_shape};
+
+use crate::flosp::{FlospParams, FlospScale, LiftOps, ScaleFusionParams};
+use crate::{
+    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
+    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d,
+};
+
+/// A backend that runs every op of the seam: the three op traits.
+pub trait Seam: Ops2d + Ops3d + LiftOps {}
+
+impl<B: Ops2d + Ops3d + LiftOps> Seam for B {}
+
+/// One op of the seam with its params and its operand layout (the operand order of
+/// [`Op::output`] and [`Op::run`] is given per variant; `?` marks an operand present when the
+/// variant's flag says so). Every operand is `f32` unless said otherwise.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Op {
+    /// `[x, w, bias?]`: dense conv2d ([`Ops2d::conv2d`]); the flag: with a bias.
+    Conv2d(Conv2dParams, bool),
+    /// `[x, w, bias?]`: depthwise conv2d.
+    DepthwiseConv2d(DepthwiseConv2dParams, bool),
+    /// `[x, w, bias?]`: pointwise 1x1 / 1x1x1 conv of any channels-last tensor.
+    Pointwise(PointwiseParams, bool),
+    /// `[x, w, bias?]`: linear layer on `[In]` or `[N, In]`.
+    Linear(LinearParams, bool),
+    /// `[x, bias?]`: per-channel bias and activation.
+    BiasAct(BiasActParams, bool),
+    /// `[x, scale, shift]`: folded BatchNorm.
+    BatchNorm(BatchNormParams),
+    /// `[x, gamma, beta]`: GroupNorm.
+    GroupNorm(GroupNormParams),
+    /// `[x, w1, b1, w2, b2]`: squeeze-excite.
+    SqueezeExcite(SqueezeExciteParams),
+    /// `[x]`: global average or max pooling.
+    GlobalPool(GlobalPoolParams),
+    /// `[x]` of `[H, W, C]`: bilinear upsampling.
+    UpsampleBilinear(UpsampleParams),
+    /// `[x_1 .. x_n]`, `1 <= n <=` [`Op::MAX_CONCAT`]: concatenation along channels.
+    Concat(ConcatParams),
+    /// `[a, b]`: elementwise sum and activation.
+    Add(AddParams),
+    /// `[x, w, bias?]`: depthwise conv3d.
+    DepthwiseConv3d(DepthwiseConv3dParams, bool),
+    /// `[x, w, bias?]`: dense conv3d.
+    Conv3d(Conv3dParams, bool),
+    /// `[x]` of `[X, Y, Z, C]`: trilinear upsampling.
+    UpsampleTrilinear(UpsampleParams),
+    /// `[src, index]`, `index` of `u32`: gather by index.
+    Gather(GatherParams),
+    /// `[x, w1, b1, w2, b2]`: CBAM channel attention.
+    CbamChannel(CbamChannelParams),
+    /// `[x, w, b]`: CBAM spatial attention.
+    CbamSpatial(CbamSpatialParams),
+    /// `[x]`: GradEnergy3D.
+    GradEnergy(GradEnergyParams),
+    /// `[logits]`: the AMoE gate.
+    Gate(GateParams),
+    /// `[y, gates, w1, b1, w2, b2]`: the expert mixture.
+    ExpertMixture(ExpertMixtureParams),
+    /// `[x]`: argmax over channels; the output is `u8`.
+    Argmax(ArgmaxParams),
+    /// `[features, positions, offset?]` per scale, then `mask` (`u32`): FLoSP lifting of
+    /// `scales` scales (`1 ..=` [`Op::MAX_SCALES`]); the flag: every scale has a GDC offset.
+    Flosp(FlospParams, usize, bool),
+    /// `[stacked, w, b]`: softmax scale fusion.
+    ScaleFusion(ScaleFusionParams),
+}
+
+/// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, and the mask).
+pub const MAX_OPERANDS: usize = 3 * Op::MAX_SCALES + 1;
+
+impl Op {
+    /// Most inputs of one [`Op::Concat`].
+    pub const MAX_CONCAT: usize = 8;
+    /// Most feature scales of one [`Op::Flosp`] or [`Op::ScaleFusion`].
+    pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
+
+    /// Every op's name (the op-trait method it dispatches to), in the enum's order.
+    pub const NAMES: [&'static str; 24] = [
+        "conv2d",
+        "depthwise_conv2d",
+        "pointwise",
+        "linear",
+        "bias_act",
+        "batch_norm",
+        "group_norm",
+        "squeeze_excite",
+        "global_pool",
+        "upsample_bilinear",
+        "concat",
+        "add",
+        "depthwise_conv3d",
+        "conv3d",
+        "upsample_trilinear",
+        "gather",
+        "cbam_channel",
+        "cbam_spatial",
+        "grad_energy",
+        "gate",
+        "expert_mixture",
+        "argmax",
+        "flosp",
+        "scale_fusion",
+    ];
+
+    /// The op's position in [`Op::NAMES`].
+    pub const fn index(&self) -> usize {
+        match self {
+            Self::Conv2d(..) => 0,
+            Self::DepthwiseConv2d(..) => 1,
+            Self::Pointwise(..) => 2,
+            Self::Linear(..) => 3,
+            Self::BiasAct(..) => 4,
+            Self::BatchNorm(_) => 5,
+            Self::GroupNorm(_) => 6,
+            Self::SqueezeExcite(_) => 7,
+            Self::GlobalPool(_) => 8,
+            Self::UpsampleBilinear(_) => 9,
+            Self::Concat(_) => 10,
+            Self::Add(_) => 11,
+            Self::DepthwiseConv3d(..) => 12,
+            Self::Conv3d(..) => 13,
+            Self::UpsampleTrilinear(_) => 14,
+            Self::Gather(_) => 15,
+            Self::CbamChannel(_) => 16,
+            Self::CbamSpatial(_) => 17,
+            Self::GradEnergy(_) => 18,
+            Self::Gate(_) => 19,
+            Self::ExpertMixture(_) => 20,
+            Self::Argmax(_) => 21,
+            Self::Flosp(..) => 22,
+            Self::ScaleFusion(_) => 23,
+        }
+    }
+
+    /// The op's name (the op-trait method it dispatches to).
+    pub const fn name(&self) -> &'static str {
+        Self::NAMES[self.index()]
+    }
+
+    /// The number of operands the layout takes, or `None` for [`Op::Concat`] (any number in
+    /// `1 ..=` [`Op::MAX_CONCAT`]).
+    pub fn arity(&self) -> Option<usize> {
+        let with = usize::from;
+        Some(match *self {
+            Self::Conv2d(_, b)
+            | Self::DepthwiseConv2d(_, b)
+            | Self::Pointwise(_, b)
+            | Self::Linear(_, b)
+            | Self::DepthwiseConv3d(_, b)
+            | Self::Conv3d(_, b) => 2 + with(b),
+            Self::BiasAct(_, b) => 1 + with(b),
+            Self::BatchNorm(_) | Self::GroupNorm(_) | Self::CbamSpatial(_) => 3,
+            Self::ScaleFusion(_) => 3,
+            Self::SqueezeExcite(_) | Self::CbamChannel(_) => 5,
+            Self::ExpertMixture(_) => 6,
+            Self::GlobalPool(_)
+            | Self::UpsampleBilinear(_)
+            | Self::UpsampleTrilinear(_)
+            | Self::GradEnergy(_)
+            | Self::Gate(_)
+            | Self::Argmax(_) => 1,
+            Self::Add(_) | Self::Gather(_) => 2,
+            Self::Concat(_) => return None,
+            Self::Flosp(_, scales, offsets) => scales * (2 + with(offsets)) + 1,
+        })
+    }
+
+    /// The element type operand `i` must have: `u32` for the gather index and the FLoSP
+    /// mask, `f32` otherwise.
+    fn operand_dtype(&self, i: usize, count: usize) -> DType {
+        match self {
+            Self::Gather(_) if i == 1 => DType::U32,
+            Self::Flosp(..) if i + 1 == count => DType::U32,
+            _ => DType::F32,
+        }
+    }
+
+    /// Checks `operands` (shape and element type of each, in the variant's layout) against
+    /// the op's rule and returns the output's shape and element type: the only shape check of
+    /// the seam (backends compute without checking again).
+    ///
+    /// # Errors
+    /// A shape or dtype error naming the op and the operand.
+    pub fn output(&self, operands: &[(Shape, DType)]) -> Result<(Shape, DType)> {
+        let op = self.name();
+        let n = operands.len();
+        match self.arity() {
+            Some(want) if want != n => {
+                return Err(BackendError::shape(
+                    op,
+                    format!("{n} operands, the layout takes {want}"),
+                ));
+            }
+            None if n == 0 || n > Self::MAX_CONCAT => {
+                return Err(BackendError::shape(
+                    op,
+                    format!("{n} inputs, need 1 to {}", Self::MAX_CONCAT),
+                ));
+            }
+            _ => {}
+        }
+        for (i, &(_, found)) in operands.iter().enumerate() {
+            let expected = self.operand_dtype(i, n);
+            if found != expected {
+                return Err(BackendError::DType {
+                    op,
+                    expected,
+                    found,
+                });
+            }
+        }
+        let s = |i: usize| operands[i].0;
+        let opt = |has: bool, i: usize| has.then(|| s(i));
+        let shape = match self {
+            Self::Conv2d(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
+            Self::DepthwiseConv2d(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
+            Self::Pointwise(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
+            Self::Linear(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
+            Self::BiasAct(p, b) => p.output_shape(s(0), opt(*b, 1))?,
+            Self::BatchNorm(p) => p.output_shape(s(0), s(1), s(2))?,
+            Self::GroupNorm(p) => p.output_shape(s(0), s(1), s(2))?,
+            Self::SqueezeExcite(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4))?,
+            Self::GlobalPool(p) => p.output_shape(s(0))?,
+            Self::UpsampleBilinear(p) => p.output_shape(s(0), 2)?,
+            Self::Concat(p) => {
+                let mut shapes = [s(0); Self::MAX_CONCAT];
+                for (d, &(sh, _)) in shapes.iter_mut().zip(operands) {
+                    *d = sh;
+                }
+                p.output_shape(&shapes[..n])?
+            }
+            Self::Add(p) => p.output_shape(s(0), s(1))?,
+            Self::DepthwiseConv3d(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
+            Self::Conv3d(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
+            Self::UpsampleTrilinear(p) => p.output_shape(s(0), 3)?,
+            Self::Gather(p) => p.output_shape(s(0), s(1), operands[1].1)?,
+            Self::CbamChannel(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4))?,
+            Self::CbamSpatial(p) => p.output_shape(s(0), s(1), s(2))?,
+            Self::GradEnergy(p) => p.output_shape(s(0))?,
+            Self::Gate(p) => p.output_shape(s(0))?,
+            Self::ExpertMixture(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5))?,
+            Self::Argmax(p) => p.output_shape(s(0))?,
+            Self::Flosp(p, scales, offsets) => {
+                if *scales == 0 || *scales > Self::MAX_SCALES {
+                    return Err(BackendError::shape(
+                        op,
+                        format!("{scales} scales, need 1 to {}", Self::MAX_SCALES),
+                    ));
+                }
+                let per = 2 + usize::from(*offsets);
+                let scale = |i: usize| FlospScale {
+                    features: &operands[i * per].0,
+                    positions: &operands[i * per + 1].0,
+                    offset: offsets.then(|| &operands[i * per + 2].0),
+                };
+                let mut list = [scale(0); Self::MAX_SCALES];
+                for (i, l) in list.iter_mut().enumerate().take(*scales) {
+                    *l = scale(i);
+                }
+                p.output_shape(&list[..*scales], &operands[n - 1].0, |x| *x)?
+            }
+            Self::ScaleFusion(p) => p.output_shape(s(0), s(1), s(2))?,
+        };
+        let dtype = match self {
+            Self::Argmax(_) => DType::U8,
+            _ => DType::F32,
+        };
+        Ok((shape, dtype))
+    }
+
+    /// Checks the operands and `out` ([`Op::output`]) and runs the op on `b`: the one dispatch
+    /// of the seam, the path the network and the conformance suite both take.
+    ///
+    /// # Errors
+    /// [`Op::output`]'s errors, a shape error where `out` does not have the output's shape
+    /// and type, and the backend's own.
+    pub fn run<B: Seam>(
+        &self,
+        b: &mut B,
+        operands: &[&B::Tensor],
+        out: &mut B::Tensor,
+    ) -> Result<()> {
+        let op = self.name();
+        let n = operands.len();
+        if n > MAX_OPERANDS {
+            return Err(BackendError::shape(op, format!("{n} operands")));
+        }
+        let mut shapes = [(Shape::from([1]), DType::F32); MAX_OPERANDS];
+        for (s, t) in shapes.iter_mut().zip(operands) {
+            *s = (b.shape(t), b.dtype(t));
+        }
+        let (shape, dtype) = self.output(&shapes[..n])?;
+        expect_shape(op, "out", b.shape(out), shape)?;
+        if b.dtype(out) != dtype {
+            return Err(BackendError::DType {
+                op,
+                expected: dtype,
+                found: b.dtype(out),
+            });
+        }
+        // SAFETY (for every `Checked::assume` below): `output` accepted exactly these operands
+        // and `out` has the shape and type it computed.
+        self.dispatch(b, operands, out)
+    }
+
+    /// The call of the op's trait method, after [`Op::run`]'s checks.
+    fn dispatch<B: Seam>(&self, b: &mut B, t: &[&B::Tensor], out: &mut B::Tensor) -> Result<()> {
+        macro_rules! ok {
+            ($p:expr) => {
+                // SAFETY: only `run` calls `dispatch`, after `output` accepted the operands.
+                &unsafe { Checked::assume($p) }
+            };
+        }
+        let opt = |has: bool, i: usize| has.then(|| t[i]);
+        let mlp = |i: usize| Mlp {
+            w1: t[i],
+            b1: t[i + 1],
+            w2: t[i + 2],
+            b2: t[i + 3],
+        };
+        match *self {
+            Self::Conv2d(p, bi) => b.conv2d(t[0], t[1], opt(bi, 2), out, ok!(p)),
+            Self::DepthwiseConv2d(p, bi) => b.depthwise_conv2d(t[0], t[1], opt(bi, 2), out, ok!(p)),
+            Self::Pointwise(p, bi) => b.pointwise(t[0], t[1], opt(bi, 2), out, ok!(p)),
+            Self::Linear(p, bi) => b.linear(t[0], t[1], opt(bi, 2), out, ok!(p)),
+            Self::BiasAct(p, bi) => b.bias_act(t[0], opt(bi, 1), out, ok!(p)),
+            Self::BatchNorm(p) => b.batch_norm(t[0], t[1], t[2], out, ok!(p)),
+            Self::GroupNorm(p) => b.group_norm(t[0], t[1], t[2], out, ok!(p)),
+            Self::SqueezeExcite(p) => b.squeeze_excite(t[0], mlp(1), out, ok!(p)),
+            Self::GlobalPool(p) => b.global_pool(t[0], out, ok!(p)),
+            Self::UpsampleBilinear(p) => b.upsample_bilinear(t[0], out, ok!(p)),
+            Self::Concat(p) => b.concat(t, out, ok!(p)),
+            Self::Add(p) => b.add(t[0], t[1], out, ok!(p)),
+            Self::DepthwiseConv3d(p, bi) => b.depthwise_conv3d(t[0], t[1], opt(bi, 2), out, ok!(p)),
+            Self::Conv3d(p, bi) => b.conv3d(t[0], t[1], opt(bi, 2), out, ok!(p)),
+            Self::UpsampleTrilinear(p) => b.upsample_trilinear(t[0], out, ok!(p)),
+            Self::Gather(p) => b.gather(t[0], t[1], out, ok!(p)),
+            Self::CbamChannel(p) => b.cbam_channel(t[0], mlp(1), out, ok!(p)),
+            Self::CbamSpatial(p) => b.cbam_spatial(t[0], t[1], t[2], out, ok!(p)),
+            Self::GradEnergy(p) => b.grad_energy(t[0], out, ok!(p)),
+            Self::Gate(p) => b.gate(t[0], out, ok!(p)),
+            Self::ExpertMixture(p) => b.expert_mixture(t[0], t[1], mlp(2), out, ok!(p)),
+            Self::Argmax(p) => b.argmax(t[0], out, ok!(p)),
+            Self::Flosp(p, scales, offsets) => {
+                let per = 2 + usize::from(offsets);
+                let scale = |i: usize| FlospScale {
+                    features: t[i * per],
+                    positions: t[i * per + 1],
+                    offset: offsets.then(|| t[i * per + 2]),
+                };
+                let mut list = [scale(0); Self::MAX_SCALES];
+                for (i, l) in list.iter_mut().enumerate().take(scales) {
+                    *l = scale(i);
+                }
+                b.flosp(&list[..scales], t[t.len() - 1], out, ok!(p))
+            }
+            Self::ScaleFusion(p) => b.scale_fusion(t[0], t[1], t[2], out, ok!(p)),
+        }
+    }
+}
+
+impl core::fmt::Display for Op {
+    /// The op's name ([`Op::name`]).
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
