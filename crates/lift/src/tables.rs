@@ -105,19 +105,18 @@ impl ProjectionTable {
         };
         #[cfg(feature = "std")]
         {
+            // On the current rayon pool (the caller's inside `ThreadPool::install`).
+            use rayon::prelude::*;
             const MIN_CHUNK: usize = 2048;
-            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-            let chunk = points.len().div_ceil(threads).max(MIN_CHUNK);
-            std::thread::scope(|s| {
-                let parts = points
-                    .chunks(chunk)
-                    .zip(positions.chunks_mut(chunk))
-                    .zip(mask.chunks_mut(chunk));
-                for ((pts, pos), msk) in parts {
-                    let fill = &fill;
-                    s.spawn(move || fill(pts, pos, msk));
-                }
-            });
+            let chunk = points
+                .len()
+                .div_ceil(rayon::current_num_threads())
+                .max(MIN_CHUNK);
+            points
+                .par_chunks(chunk)
+                .zip(positions.par_chunks_mut(chunk))
+                .zip(mask.par_chunks_mut(chunk))
+                .for_each(|((pts, pos), msk)| fill(pts, pos, msk));
         }
         #[cfg(not(feature = "std"))]
         fill(points, &mut positions, &mut mask);

@@ -614,7 +614,8 @@ impl OcamModel {
 #[cfg(feature = "std")]
 #[cfg_attr(docsrs, doc(cfg(feature = "std")))]
 impl OcamModel {
-    /// [`OcamModel::world2cam_batch`] split over the machine's cores (`std::thread::scope`).
+    /// [`OcamModel::world2cam_batch`] split over the cores of the current rayon pool (the global
+    /// one, or the caller's inside `ThreadPool::install`).
     ///
     /// # Panics
     /// If `points` and `out` have different lengths.

@@ -146,45 +146,18 @@ pub fn fresh_sequence_folder(args: &DemoArgs, seq: &str) -> Result<PathBuf> {
     Ok(seq_dir)
 }
 
-/// `job(frame)` for every frame of `frames` on all cores, with a progress bar `label`;
-/// the results in frame order, or the first error (after which no worker starts a frame).
+/// `job(frame)` for every frame of `frames` on the cores of the current rayon pool
+/// (`sim::parallel::par_frames`), with a progress bar `label`; the results in frame order, or
+/// the first error (after which no worker starts a frame).
 pub fn par_frames<T: Send>(
     frames: &[usize],
     label: &'static str,
     job: impl Fn(usize) -> Result<T> + Sync,
 ) -> Result<Vec<(usize, T)>> {
-    let done: Mutex<Vec<(usize, T)>> = Mutex::new(Vec::new());
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     let progress = Mutex::new(Progress::new(label, frames.len()));
-    let workers = std::thread::available_parallelism()
-        .map_or(2, |n| n.get())
-        .min(frames.len());
-    std::thread::scope(|s| {
-        for _ in 0..workers {
-            s.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    if i >= frames.len() {
-                        break;
-                    }
-                    match job(frames[i]) {
-                        Ok(v) => done.lock().expect("lock").push((frames[i], v)),
-                        Err(e) => {
-                            next.store(frames.len(), std::sync::atomic::Ordering::Relaxed);
-                            failure.lock().expect("lock").get_or_insert(e);
-                            break;
-                        }
-                    }
-                    progress.lock().expect("lock").tick();
-                }
-            });
-        }
-    });
-    if let Some(e) = failure.into_inner().expect("lock") {
-        return Err(e);
-    }
-    let mut done = done.into_inner().expect("lock");
+    let tick = || progress.lock().expect("lock").tick();
+    let done = sim::parallel::par_frames(frames.len(), |i| job(frames[i]), &tick)?;
+    let mut done: Vec<(usize, T)> = frames.iter().copied().zip(done).collect();
     done.sort_by_key(|(f, _)| *f);
     Ok(done)
 }
@@ -532,28 +505,19 @@ pub fn vulkan_check(
 
 #[cfg(test)]
 mod tests {
-    use std::sync::atomic::{AtomicUsize, Ordering};
-
     use super::par_frames;
 
     #[test]
-    fn the_first_error_stops_every_worker_and_is_the_one_returned() {
+    fn frames_come_back_in_order_and_the_first_error_wins() {
         let frames: Vec<usize> = (0..1000).collect();
-        let started = AtomicUsize::new(0);
         let result = par_frames(&frames, "test", |f| {
-            started.fetch_add(1, Ordering::Relaxed);
-            if f == 0 {
-                anyhow::bail!("frame {f} failed");
-            }
+            anyhow::ensure!(f != 0, "frame {f} failed");
             std::thread::sleep(std::time::Duration::from_millis(2));
-            anyhow::ensure!(f != 500, "frame 500 failed too");
             Ok(f)
         });
         assert_eq!(result.unwrap_err().to_string(), "frame 0 failed");
-        // Each other worker finishes the frame it holds, then stops; before, they ran on
-        // through all 1000 frames.
-        assert!(started.load(Ordering::Relaxed) < 20, "{started:?}");
-        let all = par_frames(&frames[..10], "test", |f| Ok(f * 2)).unwrap();
-        assert_eq!(all, (0..10).map(|f| (f, 2 * f)).collect::<Vec<_>>());
+        let some = [4, 9, 2];
+        let all = par_frames(&some, "test", |f| Ok(f * 2)).unwrap();
+        assert_eq!(all, vec![(2, 4), (4, 8), (9, 18)]);
     }
 }

@@ -36,8 +36,8 @@ use voxel::{CartesianGrid, EMPTY, LabelVolume, npy};
 
 use crate::class::Taxonomy;
 use crate::dataset::{self, DatasetError, FrameTruth, SequenceMeta, Staged, err, frame_name};
+use crate::parallel::{par_chunks, par_frames};
 use crate::pcd::{self, PcdEncoding};
-use crate::render::{par_chunks, par_frames};
 use crate::world::flip_y;
 
 /// Which resolutions to build.
@@ -482,4 +482,5 @@ pub fn run_sequence(
         },
         progress,
     )
+    .map(|done| done.len())
 }

@@ -35,8 +35,9 @@ use voxel::{CartesianGrid, EMPTY, LabelVolume, UNKNOWN, npy};
 
 use crate::class::Taxonomy;
 use crate::dataset::{self, DatasetError, SequenceMeta, Staged, err, frame_name};
+use crate::parallel::par_frames;
 use crate::pcd;
-use crate::render::{er_pixel_index, par_frames};
+use crate::render::er_pixel_index;
 
 /// Settings of the QuadOcc pipeline.
 #[derive(Clone, Debug, PartialEq)]
@@ -482,6 +483,7 @@ pub fn run_sequence(
         },
         progress,
     )
+    .map(|done| done.len())
 }
 
 #[cfg(test)]

@@ -40,6 +40,7 @@ pub mod dataset;
 pub mod geom;
 pub mod gt_h3o;
 pub mod gt_quadocc;
+pub mod parallel;
 pub mod pcd;
 pub mod render;
 pub mod rng;

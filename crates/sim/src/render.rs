@@ -9,70 +9,12 @@ use ocam::{Equirect, SyntheticPal};
 
 use crate::class::{SimClass, Taxonomy};
 use crate::geom::Ray;
+use crate::parallel::par_chunks;
 use crate::rng::hash01;
 use crate::world::{Look, Pose, Snapshot, SurfaceHit, TimeOfDay, Weather};
 
 /// Rays longer than this (metres) see the sky: a `0` range ("no return").
 pub const MAX_RANGE: f32 = 250.0;
-
-/// Worker threads: the machine's available parallelism.
-pub fn threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
-}
-
-/// Runs `f(first_item, chunk)` over `out` split into at most `threads()` pieces of whole
-/// `unit`-sized items.
-pub(crate) fn par_chunks<T: Send>(out: &mut [T], unit: usize, f: impl Fn(usize, &mut [T]) + Sync) {
-    let items = out.len() / unit.max(1);
-    let per = items.div_ceil(threads()).max(1);
-    if per >= items {
-        return f(0, out);
-    }
-    std::thread::scope(|s| {
-        for (i, chunk) in out.chunks_mut(per * unit).enumerate() {
-            let f = &f;
-            s.spawn(move || f(i * per, chunk));
-        }
-    });
-}
-
-/// Runs `job(i)` for every `i` in `0..n` on `threads()` workers that take the next index as
-/// they finish, calling `progress` after each success. The first error stops the remaining
-/// work and is returned; otherwise `Ok(n)`.
-pub(crate) fn par_frames<E: Send>(
-    n: usize,
-    job: impl Fn(usize) -> Result<(), E> + Sync,
-    progress: &(dyn Fn() + Sync),
-) -> Result<usize, E> {
-    use std::sync::atomic::{AtomicUsize, Ordering};
-    let next = AtomicUsize::new(0);
-    let failure = std::sync::Mutex::new(None::<E>);
-    std::thread::scope(|s| {
-        for _ in 0..threads().min(n) {
-            s.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= n {
-                        break;
-                    }
-                    if let Err(e) = job(i) {
-                        failure
-                            .lock()
-                            .unwrap_or_else(|p| p.into_inner())
-                            .get_or_insert(e);
-                        next.store(n, Ordering::Relaxed);
-                        break;
-                    }
-                    progress();
-                }
-            });
-        }
-    });
-    match failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
-        Some(e) => Err(e),
-        None => Ok(n),
-    }
-}
 
 /// An ER camera: the grid-frame unit direction of every pixel centre of an [`Equirect`]
 /// (computed once, f32).

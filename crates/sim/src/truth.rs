@@ -12,7 +12,7 @@ use glam::{DAffine3, DVec3, Vec3};
 use voxel::{CartesianGrid, EMPTY, LabelVolume};
 
 use crate::geom::{Aabb, Ray};
-use crate::render::par_chunks;
+use crate::parallel::par_chunks;
 use crate::world::Snapshot;
 
 /// How finely to sample the true surfaces.

@@ -33,7 +33,7 @@ fn render_and_gt_speed() {
     let fps = f64::from(frames) / start.elapsed().as_secs_f64();
     println!(
         "render 1024x512 ER (RGB + depth + semantics): {fps:.2} frames/s on {} threads",
-        sim::render::threads()
+        sim::parallel::threads()
     );
 
     let dir = common::temp_dir("bench");
