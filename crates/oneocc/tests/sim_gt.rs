@@ -56,6 +56,24 @@ fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
     out
 }
 
+/// FNV-1a (64 bit) over every file of a [`tree`]: its path, its length and its bytes, in path
+/// order.
+fn digest(tree: &BTreeMap<String, Vec<u8>>) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for (k, v) in tree {
+        let len = (v.len() as u64).to_le_bytes();
+        for &b in k.as_bytes().iter().chain(&len).chain(v) {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// The digest of the seed-9 datasets of [`the_same_seed_gives_byte_identical_files`] (both
+/// presets with their ground truth), recorded before the world generator was split into one
+/// function per kind of feature: a refactor that moves a random draw changes it.
+const SEED9_DIGEST: u64 = 0x79f8_c7c9_b755_1fe0;
+
 fn sim_h3o(dir: &Path, seed: &str) {
     ok(&[
         "sim",
@@ -272,6 +290,7 @@ fn the_same_seed_gives_byte_identical_files() {
     for (k, v) in &ta {
         assert!(tb[k] == *v, "{k} differs");
     }
+    assert_eq!(digest(&ta), SEED9_DIGEST, "digest {:#018x}", digest(&ta));
     let c = temp_dir("det-c");
     sim_h3o(&c, "10");
     assert_ne!(
