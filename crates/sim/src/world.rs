@@ -606,9 +606,79 @@ pub fn place(s: &Shape, t: Vec3, cos: f32, sin: f32) -> Shape {
 impl World {
     /// Generates the world of `seed` for `config`. Deterministic: the same seed and config
     /// give the same world.
+    ///
+    /// The random draws come in one fixed order, stage by stage: the scene style and the ego
+    /// path ([`Street::draw`]); per side of the road (right, then left) the buildings, trees,
+    /// hedges and street lights; the parked actors; the moving actors; the look.
     pub fn generate(seed: u64, config: &SceneConfig) -> World {
         let mut rng = Rng::new(seed);
         let scene_id = rng.below(u64::from(SCENE_STYLES)) as u32;
+        let (street, ego) = Street::draw(scene_id, &mut rng, config);
+        let mut statics = Vec::new();
+        let mut lights = Vec::new();
+        for side in [-1.0f64, 1.0] {
+            street.buildings(&mut rng, side, &mut statics);
+            street.trees(&mut rng, side, &mut statics);
+            street.hedges(&mut rng, side, &mut statics);
+            street.lights(&mut rng, side, &mut statics, &mut lights);
+        }
+        let mut cast = Cast::default();
+        if config.parked_actors {
+            street.parked_actors(&mut rng, &mut cast);
+        }
+        if config.moving_actors {
+            street.moving_actors(&mut rng, ego.lane_y, &mut cast);
+        }
+        let look = config.look.unwrap_or_else(|| draw_look(&mut rng, config));
+        World {
+            seed,
+            scene_id,
+            ground: street.ground,
+            statics,
+            actors: cast.actors,
+            ego,
+            look,
+            lights,
+        }
+    }
+}
+
+/// The street every feature of a scene is placed along: the scene style's dimensions (metres),
+/// the ground (roads, sidewalks) and the stretch of street `x_lo .. x_hi` the ego's walk needs.
+struct Street {
+    road_half: f64,
+    sidewalk: f64,
+    setback: f64,
+    building_gap: f64,
+    tree_spacing: f64,
+    x_lo: f64,
+    x_hi: f64,
+    ground: Ground,
+}
+
+/// The actors of a scene, numbered from 1 as they are added.
+#[derive(Default)]
+struct Cast {
+    actors: Vec<Actor>,
+}
+
+impl Cast {
+    fn add(&mut self, class: SimClass, motion: Motion, rng: &mut Rng) {
+        let (parts, half) = actor_body(class, rng);
+        self.actors.push(Actor {
+            id: self.actors.len() as u32 + 1,
+            class,
+            half_extent: half.as_dvec3(),
+            parts,
+            motion,
+        });
+    }
+}
+
+impl Street {
+    /// The scene style (its own stream, seeded by the scene id) and the ego's path (drawn from
+    /// `rng`), then the cross streets.
+    fn draw(scene_id: u32, rng: &mut Rng, config: &SceneConfig) -> (Street, Ego) {
         let mut style = Rng::new(u64::from(scene_id) * 7919 + 17);
         let road_half = style.range(5.0, 6.5);
         let sidewalk = style.range(3.0, 4.5);
@@ -621,9 +691,8 @@ impl World {
             Preset::H3o => (1.4, rng.range(0.8, 1.5)),
             Preset::QuadOcc => (0.6, rng.range(0.5, 1.1)),
         };
-        let lane_y = -(road_half + 0.5 * sidewalk);
         let ego = Ego {
-            lane_y,
+            lane_y: -(road_half + 0.5 * sidewalk),
             weave: rng.range(0.0, 0.3),
             weave_length: rng.range(15.0, 30.0),
             v_mean,
@@ -639,7 +708,6 @@ impl World {
             },
         };
         let length = ego.state(config.duration_s.max(0.0)).0.position.x;
-        let (x_lo, x_hi) = (-70.0, length + 70.0);
 
         let mut roads = vec![Road {
             along_x: true,
@@ -660,307 +728,290 @@ impl World {
                 half_width: style.range(3.5, 5.0),
             });
         }
-        let ground = Ground { roads, sidewalk };
-        let near_cross = |x: f64, margin: f64| {
-            ground.roads[1..]
-                .iter()
-                .any(|r| (x - r.centre).abs() < r.half_width + sidewalk + margin)
+        let street = Street {
+            road_half,
+            sidewalk,
+            setback,
+            building_gap,
+            tree_spacing,
+            x_lo: -70.0,
+            x_hi: length + 70.0,
+            ground: Ground { roads, sidewalk },
         };
+        (street, ego)
+    }
 
-        let mut statics = Vec::new();
-        let mut lights = Vec::new();
-        let curb = road_half + sidewalk;
-        for side in [-1.0f64, 1.0] {
-            // Buildings.
-            let mut x = x_lo + rng.range(0.0, 8.0);
-            while x < x_hi {
-                let len = rng.range(8.0, 22.0);
-                let depth = rng.range(8.0, 15.0);
-                let height = rng.range(6.0, 25.0);
-                let cx = x + 0.5 * len;
-                if !near_cross(cx, 0.5 * len + 1.0) {
-                    let near = curb + setback + rng.range(0.0, 1.5);
-                    statics.push(StaticShape {
-                        shape: axis_box(
-                            Vec3::new(
-                                cx as f32,
-                                (side * (near + 0.5 * depth)) as f32,
-                                (0.5 * height) as f32,
-                            ),
-                            Vec3::new(
-                                (0.5 * len) as f32,
-                                (0.5 * depth) as f32,
-                                (0.5 * height) as f32,
-                            ),
+    /// The outer edge of the sidewalks (distance from the road centre line).
+    fn curb(&self) -> f64 {
+        self.road_half + self.sidewalk
+    }
+
+    /// Whether `x` is within `margin` of a cross street (its road and sidewalks).
+    fn near_cross(&self, x: f64, margin: f64) -> bool {
+        self.ground.roads[1..]
+            .iter()
+            .any(|r| (x - r.centre).abs() < r.half_width + self.sidewalk + margin)
+    }
+
+    /// Buildings behind the terrain strip of one side (`side` = -1 right, +1 left).
+    fn buildings(&self, rng: &mut Rng, side: f64, statics: &mut Vec<StaticShape>) {
+        let mut x = self.x_lo + rng.range(0.0, 8.0);
+        while x < self.x_hi {
+            let len = rng.range(8.0, 22.0);
+            let depth = rng.range(8.0, 15.0);
+            let height = rng.range(6.0, 25.0);
+            let cx = x + 0.5 * len;
+            if !self.near_cross(cx, 0.5 * len + 1.0) {
+                let near = self.curb() + self.setback + rng.range(0.0, 1.5);
+                statics.push(StaticShape {
+                    shape: axis_box(
+                        Vec3::new(
+                            cx as f32,
+                            (side * (near + 0.5 * depth)) as f32,
+                            (0.5 * height) as f32,
                         ),
-                        class: SimClass::Building,
-                    });
-                }
-                x += len + building_gap * rng.range(0.5, 1.5);
-            }
-            // Trees in the terrain strip, when it is wide enough.
-            if setback >= 2.5 {
-                let y = side * (curb + 0.5 * setback);
-                let mut x = x_lo + rng.range(0.0, tree_spacing);
-                while x < x_hi {
-                    if !near_cross(x, 2.0) {
-                        let trunk_h = rng.range(1.8, 3.0) as f32;
-                        let r = rng.range(0.15, 0.25) as f32;
-                        let crown = Vec3::new(
-                            rng.range(1.2, (0.5 * setback).clamp(1.25, 2.2)) as f32,
-                            0.0,
-                            rng.range(1.2, 2.2) as f32,
-                        );
-                        let crown = Vec3::new(crown.x, crown.x, crown.z);
-                        statics.push(StaticShape {
-                            shape: Shape::Cylinder {
-                                axis: Vec2::new(x as f32, y as f32),
-                                z0: 0.0,
-                                z1: trunk_h + 0.5 * crown.z,
-                                radius: r,
-                            },
-                            class: SimClass::Vegetation,
-                        });
-                        statics.push(StaticShape {
-                            shape: ellipsoid(
-                                Vec3::new(x as f32, y as f32, trunk_h + crown.z),
-                                crown,
-                            ),
-                            class: SimClass::Vegetation,
-                        });
-                    }
-                    x += tree_spacing * rng.range(0.7, 1.3);
-                }
-            }
-            // Hedges along the building side of the terrain strip.
-            if setback >= 1.5 {
-                let mut x = x_lo + rng.range(0.0, 15.0);
-                while x < x_hi {
-                    let len = rng.range(3.0, 10.0);
-                    let cx = x + 0.5 * len;
-                    if !near_cross(cx, 0.5 * len + 1.0) && rng.chance(0.5) {
-                        let h = rng.range(0.6, 1.3);
-                        let depth = rng.range(0.6, 1.2).min(setback - 0.5);
-                        let y = side * (curb + setback - 0.5 * depth - 0.1);
-                        statics.push(StaticShape {
-                            shape: axis_box(
-                                Vec3::new(cx as f32, y as f32, (0.5 * h) as f32),
-                                Vec3::new(
-                                    (0.5 * len) as f32,
-                                    (0.5 * depth) as f32,
-                                    (0.5 * h) as f32,
-                                ),
-                            ),
-                            class: SimClass::Vegetation,
-                        });
-                    }
-                    x += len + rng.range(2.0, 12.0);
-                }
-            }
-            // Street-light poles at the road edge of the sidewalk, arm over the road.
-            let y = side * (road_half + 0.4);
-            let mut x = x_lo + rng.range(0.0, 20.0);
-            while x < x_hi {
-                if !near_cross(x, 1.0) {
-                    let h = rng.range(5.0, 7.5) as f32;
-                    statics.push(StaticShape {
-                        shape: Shape::Cylinder {
-                            axis: Vec2::new(x as f32, y as f32),
-                            z0: 0.0,
-                            z1: h,
-                            radius: rng.range(0.08, 0.13) as f32,
-                        },
-                        class: SimClass::Pole,
-                    });
-                    let arm_y = (y - side * 0.9) as f32;
-                    statics.push(StaticShape {
-                        shape: axis_box(
-                            Vec3::new(x as f32, arm_y, h - 0.1),
-                            Vec3::new(0.06, 0.9, 0.06),
+                        Vec3::new(
+                            (0.5 * len) as f32,
+                            (0.5 * depth) as f32,
+                            (0.5 * height) as f32,
                         ),
-                        class: SimClass::Pole,
-                    });
-                    lights.push(Vec3::new(x as f32, (y - side * 1.7) as f32, h - 0.3));
-                }
-                x += rng.range(18.0, 32.0);
+                    ),
+                    class: SimClass::Building,
+                });
             }
-        }
-
-        let mut actors = Vec::new();
-        let mut add_actor = |class: SimClass, motion: Motion, rng: &mut Rng| {
-            let (parts, half) = actor_body(class, rng);
-            let id = actors.len() as u32 + 1;
-            actors.push(Actor {
-                id,
-                class,
-                half_extent: half.as_dvec3(),
-                parts,
-                motion,
-            });
-        };
-        if config.parked_actors {
-            for side in [-1.0f64, 1.0] {
-                let mut x = x_lo + rng.range(0.0, 10.0);
-                while x < x_hi {
-                    if !near_cross(x, 3.0) && rng.chance(0.55) {
-                        let class = pick(
-                            &mut rng,
-                            &[
-                                (SimClass::Car, 0.8),
-                                (SimClass::Truck, 0.1),
-                                (SimClass::TwoWheeler, 0.1),
-                            ],
-                        );
-                        let yaw = if side > 0.0 {
-                            core::f64::consts::PI
-                        } else {
-                            0.0
-                        };
-                        add_actor(
-                            class,
-                            Motion::Parked {
-                                at: [x, side * (road_half - 1.2)],
-                                yaw,
-                            },
-                            &mut rng,
-                        );
-                    }
-                    x += rng.range(7.0, 12.0);
-                }
-            }
-            // People standing on the far sidewalk.
-            for _ in 0..rng.below(4) {
-                let at = [
-                    rng.range(x_lo + 20.0, x_hi - 20.0),
-                    road_half + 0.5 * sidewalk + rng.range(-0.8, 0.8),
-                ];
-                add_actor(
-                    SimClass::Person,
-                    Motion::Parked {
-                        at,
-                        yaw: rng.range(0.0, core::f64::consts::TAU),
-                    },
-                    &mut rng,
-                );
-            }
-        }
-        if config.moving_actors {
-            // Two lanes; one speed per lane so that vehicles never overlap.
-            for (dir, lane_y) in [(1.0f64, -1.7), (-1.0, 1.7)] {
-                let speed = rng.range(3.0, 9.0);
-                let yaw = if dir > 0.0 {
-                    0.0
-                } else {
-                    core::f64::consts::PI
-                };
-                let mut x = x_lo - 40.0 + rng.range(0.0, 20.0);
-                while x < x_hi + 40.0 {
-                    if rng.chance(0.6) {
-                        let class = pick(
-                            &mut rng,
-                            &[
-                                (SimClass::Car, 0.6),
-                                (SimClass::Truck, 0.12),
-                                (SimClass::Bus, 0.1),
-                                (SimClass::TwoWheeler, 0.18),
-                            ],
-                        );
-                        add_actor(
-                            class,
-                            Motion::Linear {
-                                start: [x, lane_y],
-                                yaw,
-                                speed,
-                            },
-                            &mut rng,
-                        );
-                    }
-                    x += rng.range(18.0, 35.0);
-                }
-            }
-            // Pedestrians: outer half of the ego's sidewalk and anywhere on the far one.
-            for k in 0..(4 + rng.below(5)) {
-                let far = k % 2 == 1;
-                let y = if far {
-                    road_half + 0.5 * sidewalk + rng.range(-0.8, 0.8)
-                } else {
-                    lane_y - 1.0 - rng.range(0.0, (0.5 * sidewalk - 1.35).max(0.0))
-                };
-                let yaw = if rng.chance(0.5) {
-                    0.0
-                } else {
-                    core::f64::consts::PI
-                };
-                let start = [rng.range(x_lo + 20.0, x_hi - 20.0), y];
-                add_actor(
-                    SimClass::Person,
-                    Motion::Linear {
-                        start,
-                        yaw,
-                        speed: rng.range(0.8, 1.6),
-                    },
-                    &mut rng,
-                );
-            }
-        }
-
-        let look = config.look.unwrap_or_else(|| {
-            let (times, weathers) = match config.preset {
-                Preset::H3o => (
-                    [
-                        (TimeOfDay::Day, 56.9),
-                        (TimeOfDay::Dusk, 19.4),
-                        (TimeOfDay::Night, 23.8),
-                    ],
-                    [
-                        (Weather::Clear, 60.6),
-                        (Weather::Fog, 21.9),
-                        (Weather::Rain, 17.5),
-                    ],
-                ),
-                Preset::QuadOcc => (
-                    [
-                        (TimeOfDay::Day, 78.5),
-                        (TimeOfDay::Dusk, 12.1),
-                        (TimeOfDay::Night, 9.4),
-                    ],
-                    [
-                        (Weather::Clear, 100.0),
-                        (Weather::Fog, 0.0),
-                        (Weather::Rain, 0.0),
-                    ],
-                ),
-            };
-            let choices = config.look_choices;
-            let time = pick_allowed(&mut rng, &times, |t| choices.allows_time(t));
-            let weather = pick_allowed(&mut rng, &weathers, |w| choices.allows_weather(w));
-            Look {
-                time,
-                weather,
-                fog_density: if weather == Weather::Fog {
-                    rng.range(0.02, 0.06)
-                } else {
-                    0.0
-                },
-                rain_intensity: if weather == Weather::Rain {
-                    rng.range(0.3, 1.0)
-                } else {
-                    0.0
-                },
-            }
-        });
-        World {
-            seed,
-            scene_id,
-            ground,
-            statics,
-            actors,
-            ego,
-            look,
-            lights,
+            x += len + self.building_gap * rng.range(0.5, 1.5);
         }
     }
 
+    /// Trees (trunk and crown) in the terrain strip, when it is wide enough.
+    fn trees(&self, rng: &mut Rng, side: f64, statics: &mut Vec<StaticShape>) {
+        if self.setback < 2.5 {
+            return;
+        }
+        let y = side * (self.curb() + 0.5 * self.setback);
+        let mut x = self.x_lo + rng.range(0.0, self.tree_spacing);
+        while x < self.x_hi {
+            if !self.near_cross(x, 2.0) {
+                let trunk_h = rng.range(1.8, 3.0) as f32;
+                let r = rng.range(0.15, 0.25) as f32;
+                let crown = Vec3::new(
+                    rng.range(1.2, (0.5 * self.setback).clamp(1.25, 2.2)) as f32,
+                    0.0,
+                    rng.range(1.2, 2.2) as f32,
+                );
+                let crown = Vec3::new(crown.x, crown.x, crown.z);
+                statics.push(StaticShape {
+                    shape: Shape::Cylinder {
+                        axis: Vec2::new(x as f32, y as f32),
+                        z0: 0.0,
+                        z1: trunk_h + 0.5 * crown.z,
+                        radius: r,
+                    },
+                    class: SimClass::Vegetation,
+                });
+                statics.push(StaticShape {
+                    shape: ellipsoid(Vec3::new(x as f32, y as f32, trunk_h + crown.z), crown),
+                    class: SimClass::Vegetation,
+                });
+            }
+            x += self.tree_spacing * rng.range(0.7, 1.3);
+        }
+    }
+
+    /// Hedges along the building side of the terrain strip.
+    fn hedges(&self, rng: &mut Rng, side: f64, statics: &mut Vec<StaticShape>) {
+        if self.setback < 1.5 {
+            return;
+        }
+        let mut x = self.x_lo + rng.range(0.0, 15.0);
+        while x < self.x_hi {
+            let len = rng.range(3.0, 10.0);
+            let cx = x + 0.5 * len;
+            if !self.near_cross(cx, 0.5 * len + 1.0) && rng.chance(0.5) {
+                let h = rng.range(0.6, 1.3);
+                let depth = rng.range(0.6, 1.2).min(self.setback - 0.5);
+                let y = side * (self.curb() + self.setback - 0.5 * depth - 0.1);
+                statics.push(StaticShape {
+                    shape: axis_box(
+                        Vec3::new(cx as f32, y as f32, (0.5 * h) as f32),
+                        Vec3::new((0.5 * len) as f32, (0.5 * depth) as f32, (0.5 * h) as f32),
+                    ),
+                    class: SimClass::Vegetation,
+                });
+            }
+            x += len + rng.range(2.0, 12.0);
+        }
+    }
+
+    /// Street-light poles at the road edge of the sidewalk, arm over the road; the lamps go to
+    /// `lights`.
+    fn lights(
+        &self,
+        rng: &mut Rng,
+        side: f64,
+        statics: &mut Vec<StaticShape>,
+        lights: &mut Vec<Vec3>,
+    ) {
+        let y = side * (self.road_half + 0.4);
+        let mut x = self.x_lo + rng.range(0.0, 20.0);
+        while x < self.x_hi {
+            if !self.near_cross(x, 1.0) {
+                let h = rng.range(5.0, 7.5) as f32;
+                statics.push(StaticShape {
+                    shape: Shape::Cylinder {
+                        axis: Vec2::new(x as f32, y as f32),
+                        z0: 0.0,
+                        z1: h,
+                        radius: rng.range(0.08, 0.13) as f32,
+                    },
+                    class: SimClass::Pole,
+                });
+                let arm_y = (y - side * 0.9) as f32;
+                statics.push(StaticShape {
+                    shape: axis_box(
+                        Vec3::new(x as f32, arm_y, h - 0.1),
+                        Vec3::new(0.06, 0.9, 0.06),
+                    ),
+                    class: SimClass::Pole,
+                });
+                lights.push(Vec3::new(x as f32, (y - side * 1.7) as f32, h - 0.3));
+            }
+            x += rng.range(18.0, 32.0);
+        }
+    }
+
+    /// Vehicles parked along both curbs, then people standing on the far sidewalk.
+    fn parked_actors(&self, rng: &mut Rng, cast: &mut Cast) {
+        for side in [-1.0f64, 1.0] {
+            let mut x = self.x_lo + rng.range(0.0, 10.0);
+            while x < self.x_hi {
+                if !self.near_cross(x, 3.0) && rng.chance(0.55) {
+                    let class = pick(
+                        rng,
+                        &[
+                            (SimClass::Car, 0.8),
+                            (SimClass::Truck, 0.1),
+                            (SimClass::TwoWheeler, 0.1),
+                        ],
+                    );
+                    let yaw = if side > 0.0 {
+                        core::f64::consts::PI
+                    } else {
+                        0.0
+                    };
+                    let at = [x, side * (self.road_half - 1.2)];
+                    cast.add(class, Motion::Parked { at, yaw }, rng);
+                }
+                x += rng.range(7.0, 12.0);
+            }
+        }
+        for _ in 0..rng.below(4) {
+            let at = [
+                rng.range(self.x_lo + 20.0, self.x_hi - 20.0),
+                self.road_half + 0.5 * self.sidewalk + rng.range(-0.8, 0.8),
+            ];
+            let yaw = rng.range(0.0, core::f64::consts::TAU);
+            cast.add(SimClass::Person, Motion::Parked { at, yaw }, rng);
+        }
+    }
+
+    /// Traffic in two lanes (one speed per lane, so vehicles never overlap), then pedestrians on
+    /// the outer half of the ego's sidewalk (`ego_lane_y`) and anywhere on the far one.
+    fn moving_actors(&self, rng: &mut Rng, ego_lane_y: f64, cast: &mut Cast) {
+        for (dir, lane_y) in [(1.0f64, -1.7), (-1.0, 1.7)] {
+            let speed = rng.range(3.0, 9.0);
+            let yaw = if dir > 0.0 {
+                0.0
+            } else {
+                core::f64::consts::PI
+            };
+            let mut x = self.x_lo - 40.0 + rng.range(0.0, 20.0);
+            while x < self.x_hi + 40.0 {
+                if rng.chance(0.6) {
+                    let class = pick(
+                        rng,
+                        &[
+                            (SimClass::Car, 0.6),
+                            (SimClass::Truck, 0.12),
+                            (SimClass::Bus, 0.1),
+                            (SimClass::TwoWheeler, 0.18),
+                        ],
+                    );
+                    let start = [x, lane_y];
+                    cast.add(class, Motion::Linear { start, yaw, speed }, rng);
+                }
+                x += rng.range(18.0, 35.0);
+            }
+        }
+        for k in 0..(4 + rng.below(5)) {
+            let far = k % 2 == 1;
+            let y = if far {
+                self.road_half + 0.5 * self.sidewalk + rng.range(-0.8, 0.8)
+            } else {
+                ego_lane_y - 1.0 - rng.range(0.0, (0.5 * self.sidewalk - 1.35).max(0.0))
+            };
+            let yaw = if rng.chance(0.5) {
+                0.0
+            } else {
+                core::f64::consts::PI
+            };
+            let start = [rng.range(self.x_lo + 20.0, self.x_hi - 20.0), y];
+            let speed = rng.range(0.8, 1.6);
+            cast.add(SimClass::Person, Motion::Linear { start, yaw, speed }, rng);
+        }
+    }
+}
+
+/// The time of day and weather of the preset's shares (H3O: the paper's; QuadOcc: its
+/// recordings, no fog or rain), among those `config.look_choices` allows, with fog density
+/// and rain intensity.
+fn draw_look(rng: &mut Rng, config: &SceneConfig) -> Look {
+    let (times, weathers) = match config.preset {
+        Preset::H3o => (
+            [
+                (TimeOfDay::Day, 56.9),
+                (TimeOfDay::Dusk, 19.4),
+                (TimeOfDay::Night, 23.8),
+            ],
+            [
+                (Weather::Clear, 60.6),
+                (Weather::Fog, 21.9),
+                (Weather::Rain, 17.5),
+            ],
+        ),
+        Preset::QuadOcc => (
+            [
+                (TimeOfDay::Day, 78.5),
+                (TimeOfDay::Dusk, 12.1),
+                (TimeOfDay::Night, 9.4),
+            ],
+            [
+                (Weather::Clear, 100.0),
+                (Weather::Fog, 0.0),
+                (Weather::Rain, 0.0),
+            ],
+        ),
+    };
+    let choices = config.look_choices;
+    let time = pick_allowed(rng, &times, |t| choices.allows_time(t));
+    let weather = pick_allowed(rng, &weathers, |w| choices.allows_weather(w));
+    Look {
+        time,
+        weather,
+        fog_density: if weather == Weather::Fog {
+            rng.range(0.02, 0.06)
+        } else {
+            0.0
+        },
+        rain_intensity: if weather == Weather::Rain {
+            rng.range(0.3, 1.0)
+        } else {
+            0.0
+        },
+    }
+}
+
+impl World {
     /// Everything at time `t`: the shapes in world coordinates with a BVH.
     pub fn snapshot(&self, t: f64) -> Snapshot {
         let mut shapes: Vec<Shape> = self.statics.iter().map(|s| s.shape).collect();
