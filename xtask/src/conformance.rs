@@ -94,8 +94,9 @@ impl Visit for Conformance<'_> {
         for (model, golden) in self.nets {
             self.rows += 1;
             let label = format!("golden {model}: worst stage, labels");
-            match golden.check(&mut b) {
-                Ok(r) => {
+            match golden.check(b) {
+                Ok((r, back)) => {
+                    b = back;
                     if !r.pass() {
                         self.misses += 1;
                     }
@@ -114,8 +115,10 @@ impl Visit for Conformance<'_> {
                     }
                 }
                 Err(why) => {
+                    // The backend went down with the network: the later nets are not run.
                     self.misses += 1;
                     println!("{:<18} {:<58} {:<11} error: {why}", "network", label, name);
+                    return;
                 }
             }
         }

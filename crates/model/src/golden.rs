@@ -131,12 +131,13 @@ impl Golden {
         })
     }
 
-    /// Runs the golden input through the network on `b` and compares every stage.
-    pub fn check<B: Seam>(&self, b: &mut B) -> Result<GoldenReport> {
-        let mut net = Network::new(b, &self.config, &self.weights, &self.tables)?;
+    /// Runs the golden input through the network on `backend` and compares every stage;
+    /// gives the backend back with the report.
+    pub fn check<B: Seam>(&self, backend: B) -> Result<(GoldenReport, B)> {
+        let mut net = Network::new(backend, &self.config, &self.weights, &self.tables)?;
         let er = self.stages.get("input.er").map_or(&[][..], |s| &s.1[..]);
         let raw = self.stages.get("input.raw").map(|s| &s.1[..]);
-        let trace = net.run_traced(b, er, raw)?;
+        let trace = net.run_traced(er, raw)?;
         let mut mismatched: Vec<String> = self
             .stages
             .keys()
@@ -153,10 +154,11 @@ impl Golden {
             }
         }
         stages.sort_by(|a, b| a.0.cmp(&b.0));
-        Ok(GoldenReport {
+        let report = GoldenReport {
             stages,
             agreement: agreement(&trace.labels, &self.labels),
             mismatched,
-        })
+        };
+        Ok((report, net.into_backend()))
     }
 }

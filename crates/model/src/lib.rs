@@ -12,11 +12,10 @@
 //! let config = ModelConfig::preset("tiny")?;
 //! let weights = Weights::random(&config, 7);
 //! let tables = Tables::build(&config, None)?; // an ER-only model needs no calibration
-//! let mut cpu = cpu::Cpu::new()?;
-//! let mut net = Network::new(&mut cpu, &config, &weights, &tables)?;
+//! let mut net = Network::new(cpu::Cpu::new()?, &config, &weights, &tables)?;
 //! // The input: the normalised RGB panorama, [H, W, 3] channels last.
 //! let (w, h) = (config.er.width as usize, config.er.height as usize);
-//! let labels = net.run(&mut cpu, &vec![0.1; h * w * 3], None)?;
+//! let labels = net.run(&vec![0.1; h * w * 3], None)?;
 //! assert_eq!(labels.len(), 64 * 64 * 8); // the grid [X, Y, Z], C order
 //! assert!(labels.iter().all(|&c| usize::from(c) <= config.n_classes()));
 //! assert!(ParamCounts::of(&config).head > 0);

@@ -180,6 +180,7 @@ impl Trace {
 /// The OneOcc network on backend `B`: weights and tables uploaded, every activation
 /// preallocated; a frame runs the recorded steps and allocates nothing.
 pub struct Network<B: Seam> {
+    backend: B,
     config: ModelConfig,
     graph: Graph<B>,
     inputs: Vec<(ViewName, Id)>,
@@ -522,11 +523,12 @@ impl<B: Seam> Loader<'_, '_, B> {
 }
 
 impl<B: Seam> Network<B> {
-    /// Assembles the network of `config` on `backend`: uploads the (folded, converted) weights
-    /// and the tables, records every step and preallocates every activation. `weights` must
-    /// have been checked against the same configuration, `tables` built for it.
+    /// Assembles the network of `config` on `backend`, which it keeps: uploads the (folded,
+    /// converted) weights and the tables, records every step and preallocates every
+    /// activation. `weights` must have been checked against the same configuration, `tables`
+    /// built for it.
     pub fn new(
-        backend: &mut B,
+        mut backend: B,
         config: &ModelConfig,
         weights: &Weights,
         tables: &Tables,
@@ -540,7 +542,7 @@ impl<B: Seam> Network<B> {
         }
         check_tables(config, tables)?;
         let mut ld = Loader {
-            bld: Builder::new(backend),
+            bld: Builder::new(&mut backend),
             w: weights,
         };
         let mut stages: Vec<(String, Id)> = Vec::new();
@@ -750,14 +752,31 @@ impl<B: Seam> Network<B> {
         for &(_, s) in &stages {
             ld.bld.pin(s);
         }
+        let graph = ld.bld.finish()?;
         Ok(Self {
+            backend,
             config: config.clone(),
-            graph: ld.bld.finish()?,
+            graph,
             inputs,
             stages,
             logits,
             labels,
         })
+    }
+
+    /// The backend the network runs on.
+    pub fn backend(&self) -> &B {
+        &self.backend
+    }
+
+    /// The backend, writable (its own settings; the network's buffers stay its own).
+    pub fn backend_mut(&mut self) -> &mut B {
+        &mut self.backend
+    }
+
+    /// Gives the backend back, dropping the network's buffers.
+    pub fn into_backend(self) -> B {
+        self.backend
     }
 
     /// The configuration.
@@ -789,7 +808,7 @@ impl<B: Seam> Network<B> {
         self.graph.shape(self.logits)
     }
 
-    fn write_inputs(&mut self, b: &mut B, er: &[f32], raw: Option<&[f32]>) -> Result<()> {
+    fn write_inputs(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<()> {
         let reads = |v: ViewName| self.inputs.iter().any(|(w, _)| *w == v);
         if !reads(ViewName::Er) && !er.is_empty() {
             return Err(Error::Input(format!(
@@ -821,7 +840,7 @@ impl<B: Seam> Network<B> {
                 )));
             }
             let t = self.graph.tensor_mut(id)?;
-            b.write_f32(t, data)?;
+            self.backend.write_f32(t, data)?;
         }
         Ok(())
     }
@@ -830,61 +849,62 @@ impl<B: Seam> Network<B> {
     /// `[H, W, 3]` ([`normalise_rgb`]; empty when the projection is `raw`), `raw` the
     /// normalised raw image (projections `raw` and `dual`). A recording backend may still be
     /// running it; the downloads wait.
-    pub fn forward(&mut self, b: &mut B, er: &[f32], raw: Option<&[f32]>) -> Result<()> {
-        self.write_inputs(b, er, raw)?;
-        self.graph.run(b, |_, _| Ok(()))
+    pub fn forward(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<()> {
+        self.write_inputs(er, raw)?;
+        self.graph.run(&mut self.backend, |_, _| Ok(()))
     }
 
     /// Runs one frame and returns the labels `[X, Y, Z]` (C order, `u8`, argmax of the
     /// logits).
-    pub fn run(&mut self, b: &mut B, er: &[f32], raw: Option<&[f32]>) -> Result<Vec<u8>> {
-        self.forward(b, er, raw)?;
-        self.labels(b)
+    pub fn run(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<Vec<u8>> {
+        self.forward(er, raw)?;
+        self.labels()
     }
 
     /// The labels of the last frame, `[X, Y, Z]`.
-    pub fn labels(&self, b: &mut B) -> Result<Vec<u8>> {
-        Ok(b.to_vec_u8(self.graph.tensor(self.labels)?)?)
+    pub fn labels(&mut self) -> Result<Vec<u8>> {
+        Ok(self.backend.to_vec_u8(self.graph.tensor(self.labels)?)?)
     }
 
     /// The labels of the last frame into `out` (`X * Y * Z` values; allocates nothing).
-    pub fn labels_into(&self, b: &mut B, out: &mut [u8]) -> Result<()> {
-        Ok(b.download_u8(self.graph.tensor(self.labels)?, out)?)
+    pub fn labels_into(&mut self, out: &mut [u8]) -> Result<()> {
+        Ok(self
+            .backend
+            .download_u8(self.graph.tensor(self.labels)?, out)?)
     }
 
     /// The logits of the last frame, `[X, Y, Z, n_classes]` channels last.
-    pub fn logits(&self, b: &mut B) -> Result<Vec<f32>> {
-        Ok(b.to_vec_f32(self.graph.tensor(self.logits)?)?)
+    pub fn logits(&mut self) -> Result<Vec<f32>> {
+        Ok(self.backend.to_vec_f32(self.graph.tensor(self.logits)?)?)
     }
 
     /// Runs one frame and downloads every golden stage (`docs/network.md` section 5).
-    pub fn run_traced(&mut self, b: &mut B, er: &[f32], raw: Option<&[f32]>) -> Result<Trace> {
-        self.forward(b, er, raw)?;
+    pub fn run_traced(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<Trace> {
+        self.forward(er, raw)?;
         let mut stages = Vec::new();
         for (name, id) in &self.stages {
             let t = self.graph.tensor(*id)?;
-            stages.push((name.clone(), b.shape(t), b.to_vec_f32(t)?));
+            stages.push((
+                name.clone(),
+                self.backend.shape(t),
+                self.backend.to_vec_f32(t)?,
+            ));
         }
         Ok(Trace {
             stages,
-            labels: self.labels(b)?,
+            labels: self.labels()?,
         })
     }
 
     /// Runs one frame, flushing the backend at the boundaries of the paper's Table 10 parts,
     /// and returns the labels and the time of each part.
-    pub fn run_timed(
-        &mut self,
-        b: &mut B,
-        er: &[f32],
-        raw: Option<&[f32]>,
-    ) -> Result<(Vec<u8>, StageTimes)> {
+    pub fn run_timed(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<(Vec<u8>, StageTimes)> {
         let start = Instant::now();
         let mut t = StageTimes::default();
-        self.write_inputs(b, er, raw)?;
+        self.write_inputs(er, raw)?;
         let mut mark = start;
         let mut current: Option<Phase> = None;
-        self.graph.run(b, |b, next| {
+        self.graph.run(&mut self.backend, |b, next| {
             if current.is_some() {
                 b.flush()?;
             }
@@ -901,7 +921,7 @@ impl<B: Seam> Network<B> {
             Ok(())
         })?;
         t.total = (Instant::now() - start).as_secs_f64() * 1e3;
-        Ok((self.labels(b)?, t))
+        Ok((self.labels()?, t))
     }
 }
 

@@ -23,8 +23,9 @@ fn load(model: &str) -> Golden {
 
 /// Checks `b` against the golden of `model`: every stage within the tolerance, the labels in
 /// agreement; returns the worst stage and its error.
-fn compare<B: Seam>(model: &str, backend: &str, g: &Golden, b: &mut B) -> (String, f64) {
-    let r = g.check(b).unwrap();
+/// Gives the backend back.
+fn compare<B: Seam>(model: &str, backend: &str, g: &Golden, b: B) -> B {
+    let (r, b) = g.check(b).unwrap();
     assert!(
         r.mismatched.is_empty(),
         "{model} {backend}: stages {:?}",
@@ -47,8 +48,7 @@ fn compare<B: Seam>(model: &str, backend: &str, g: &Golden, b: &mut B) -> (Strin
         r.agreement
     );
     assert!(r.pass());
-    let (n, e) = r.worst();
-    (n.to_string(), e)
+    b
 }
 
 #[test]
@@ -80,7 +80,7 @@ fn rust_tables_are_the_tables_the_reference_sampled() {
 fn golden_parity_on_the_reference_oracle() {
     for model in MODELS {
         let g = load(model);
-        compare(model, "reference", &g, &mut Reference);
+        compare(model, "reference", &g, Reference);
     }
 }
 
@@ -89,7 +89,7 @@ fn golden_parity_on_cpu() {
     let mut cpu = cpu::Cpu::new().unwrap();
     for model in MODELS {
         let g = load(model);
-        compare(model, "cpu", &g, &mut cpu);
+        cpu = compare(model, "cpu", &g, cpu);
     }
 }
 
@@ -105,6 +105,6 @@ fn golden_parity_on_vulkan() {
     };
     for model in MODELS {
         let g = load(model);
-        compare(model, "vulkan", &g, &mut vk);
+        vk = compare(model, "vulkan", &g, vk);
     }
 }

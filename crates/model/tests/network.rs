@@ -9,7 +9,7 @@ use model::{ModelConfig, Network, Seam, Tables, Trace, Weights};
 use tensor::{BackendError, Reference};
 
 fn trace<B: Seam>(
-    b: &mut B,
+    b: B,
     cfg: &ModelConfig,
     w: &Weights,
     t: &Tables,
@@ -17,7 +17,7 @@ fn trace<B: Seam>(
     raw: Option<&[f32]>,
 ) -> Trace {
     let mut net = Network::new(b, cfg, w, t).unwrap();
-    net.run_traced(b, er, raw).unwrap()
+    net.run_traced(er, raw).unwrap()
 }
 
 /// Every stage of `got` within 1e-4 of `want`, labels agreeing on >= 99.99% of the voxels.
@@ -46,16 +46,22 @@ fn check(cfg: &ModelConfig, raw_cam: Option<model::RawCamera>) {
         .image_size(model::ViewName::Raw)
         .filter(|_| cfg.views().contains(&model::ViewName::Raw))
         .map(|[w, h]| random_input((w * h * 3) as usize, 2));
-    let want = trace(&mut Reference, cfg, &w, &tables, &er, raw.as_deref());
+    let want = trace(Reference, cfg, &w, &tables, &er, raw.as_deref());
     // The stages are really there and not degenerate.
     let logits = want.stage("logits").unwrap();
     assert!(logits.iter().any(|&v| v != 0.0) && logits.iter().all(|v| v.is_finite()));
-    let mut cpu = cpu::Cpu::new().unwrap();
-    let got = trace(&mut cpu, cfg, &w, &tables, &er, raw.as_deref());
+    let got = trace(
+        cpu::Cpu::new().unwrap(),
+        cfg,
+        &w,
+        &tables,
+        &er,
+        raw.as_deref(),
+    );
     assert_close(&format!("{} cpu", cfg.name), cfg, &got, &want);
     match gpu_vk::Vulkan::new() {
-        Ok(mut vk) => {
-            let got = trace(&mut vk, cfg, &w, &tables, &er, raw.as_deref());
+        Ok(vk) => {
+            let got = trace(vk, cfg, &w, &tables, &er, raw.as_deref());
             assert_close(&format!("{} vulkan", cfg.name), cfg, &got, &want);
         }
         Err(BackendError::Unavailable(why)) => eprintln!("SKIP vulkan: {why}"),
@@ -122,27 +128,26 @@ fn a_frame_is_repeatable_and_inputs_are_checked() {
     let cfg = small_config(|_| {});
     let tables = Tables::build(&cfg, None).unwrap();
     let w = Weights::random(&cfg, 3);
-    let mut cpu = cpu::Cpu::new().unwrap();
-    let mut net = Network::new(&mut cpu, &cfg, &w, &tables).unwrap();
+    let mut net = Network::new(cpu::Cpu::new().unwrap(), &cfg, &w, &tables).unwrap();
     let er = random_input(64 * 32 * 3, 5);
-    let a = net.run(&mut cpu, &er, None).unwrap();
-    let la = net.logits(&mut cpu).unwrap();
+    let a = net.run(&er, None).unwrap();
+    let la = net.logits().unwrap();
     let other = random_input(64 * 32 * 3, 6);
-    net.run(&mut cpu, &other, None).unwrap();
-    let b = net.run(&mut cpu, &er, None).unwrap();
+    net.run(&other, None).unwrap();
+    let b = net.run(&er, None).unwrap();
     assert_eq!(a, b);
-    assert_eq!(la, net.logits(&mut cpu).unwrap());
+    assert_eq!(la, net.logits().unwrap());
     assert_eq!(a.len(), 32 * 32 * 4);
     assert_eq!(net.logits_shape().dims(), &[32, 32, 4, 11]);
-    let (c, times) = net.run_timed(&mut cpu, &er, None).unwrap();
+    let (c, times) = net.run_timed(&er, None).unwrap();
     assert_eq!(a, c);
     assert!(times.total >= times.enc2d && times.enc2d > 0.0);
-    let e = net.run(&mut cpu, &er[1..], None).unwrap_err();
+    let e = net.run(&er[1..], None).unwrap_err();
     assert_eq!(
         e.to_string(),
         "er input has 6143 values, need 6144 ([32, 64, 3])"
     );
-    let e = net.run(&mut cpu, &er, Some(&er)).unwrap_err();
+    let e = net.run(&er, Some(&er)).unwrap_err();
     assert_eq!(
         e.to_string(),
         "the projection of config `small` reads no raw image"

@@ -196,9 +196,7 @@ fn weights_of_another_config_are_refused() {
     // A network refuses weights checked against another configuration.
     let w = Weights::from_bytes(&bytes, "a.safetensors", &renamed).unwrap();
     let t = Tables::build(&a, None).unwrap();
-    let e = Network::new(&mut tensor::Reference, &a, &w, &t)
-        .err()
-        .unwrap();
+    let e = Network::new(tensor::Reference, &a, &w, &t).err().unwrap();
     assert_eq!(
         e.to_string(),
         "the weights were checked against config `renamed`, not `a`"

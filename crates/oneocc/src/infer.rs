@@ -179,19 +179,18 @@ pub fn resized(img: RgbImage, size: [u32; 2]) -> RgbImage {
 /// The network assembled on one backend.
 pub enum AnyNet {
     /// On the CPU backend.
-    Cpu(Box<(cpu::Cpu, Network<cpu::Cpu>)>),
+    Cpu(Box<Network<cpu::Cpu>>),
     /// On the Vulkan backend.
-    Vulkan(Box<(gpu_vk::Vulkan, Network<gpu_vk::Vulkan>)>),
+    Vulkan(Box<Network<gpu_vk::Vulkan>>),
 }
 
 fn build<B: Seam>(
-    mut b: B,
+    b: B,
     config: &ModelConfig,
     weights: &Weights,
     tables: &Tables,
-) -> Result<(B, Network<B>)> {
-    let net = Network::new(&mut b, config, weights, tables)?;
-    Ok((b, net))
+) -> Result<Box<Network<B>>> {
+    Ok(Box::new(Network::new(b, config, weights, tables)?))
 }
 
 impl AnyNet {
@@ -217,12 +216,12 @@ impl AnyNet {
         };
         let cpu = || -> Result<Self> {
             let b = cpu::Cpu::new().context("CPU backend")?;
-            Ok(Self::Cpu(Box::new(build(b, config, weights, tables)?)))
+            Ok(Self::Cpu(build(b, config, weights, tables)?))
         };
         match which {
             BackendArg::Cpu => cpu(),
             BackendArg::Vulkan | BackendArg::Auto => match vulkan(which == BackendArg::Vulkan)? {
-                Some(v) => Ok(Self::Vulkan(Box::new(build(v, config, weights, tables)?))),
+                Some(v) => Ok(Self::Vulkan(build(v, config, weights, tables)?)),
                 None => cpu(),
             },
         }
@@ -231,46 +230,46 @@ impl AnyNet {
     /// Whether it runs on a hardware (discrete or integrated) GPU.
     pub fn on_gpu(&self) -> bool {
         use gpu_vk::DeviceKind::{Discrete, Integrated};
-        matches!(self, Self::Vulkan(n) if matches!(n.0.gpu().info().kind, Discrete | Integrated))
+        matches!(self, Self::Vulkan(n) if matches!(n.backend().gpu().info().kind, Discrete | Integrated))
     }
 
     /// `cpu` or `vulkan (device name)`.
     pub fn describe(&self) -> String {
         match self {
-            Self::Cpu(n) => format!("cpu ({:?})", n.0.isa()),
-            Self::Vulkan(n) => format!("vulkan ({})", n.0.gpu().info().name),
+            Self::Cpu(n) => format!("cpu ({:?})", n.backend().isa()),
+            Self::Vulkan(n) => format!("vulkan ({})", n.backend().gpu().info().name),
         }
     }
 
     /// Runs one frame: normalised `er` `[H, W, 3]` (and `raw`) -> labels `[X, Y, Z]`.
     pub fn run(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<Vec<u8>> {
         Ok(match self {
-            Self::Cpu(n) => n.1.run(&mut n.0, er, raw)?,
-            Self::Vulkan(n) => n.1.run(&mut n.0, er, raw)?,
+            Self::Cpu(n) => n.run(er, raw)?,
+            Self::Vulkan(n) => n.run(er, raw)?,
         })
     }
 
     /// The logits of the last frame, `[X, Y, Z, n_classes]` channels last.
     pub fn logits(&mut self) -> Result<Vec<f32>> {
         Ok(match self {
-            Self::Cpu(n) => n.1.logits(&mut n.0)?,
-            Self::Vulkan(n) => n.1.logits(&mut n.0)?,
+            Self::Cpu(n) => n.logits()?,
+            Self::Vulkan(n) => n.logits()?,
         })
     }
 
     /// The bytes of the network's buffers.
     pub fn workspace(&self) -> Workspace {
         match self {
-            Self::Cpu(n) => n.1.workspace(),
-            Self::Vulkan(n) => n.1.workspace(),
+            Self::Cpu(n) => n.workspace(),
+            Self::Vulkan(n) => n.workspace(),
         }
     }
 
     /// [`AnyNet::run`] with the Table 10 stage breakdown.
     pub fn run_timed(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<(Vec<u8>, StageTimes)> {
         Ok(match self {
-            Self::Cpu(n) => n.1.run_timed(&mut n.0, er, raw)?,
-            Self::Vulkan(n) => n.1.run_timed(&mut n.0, er, raw)?,
+            Self::Cpu(n) => n.run_timed(er, raw)?,
+            Self::Vulkan(n) => n.run_timed(er, raw)?,
         })
     }
 }
