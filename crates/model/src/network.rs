@@ -193,6 +193,16 @@ pub struct Network<B: Seam> {
 struct Loader<'a, 'b, B: Seam> {
     bld: Builder<'b, B>,
     w: &'a Weights,
+    /// The golden stages recorded so far (name, value), pinned at the end.
+    stages: Vec<(String, Id)>,
+}
+
+/// One view's input and 2D features: the input image, `F_{v,s}` per scale and its GDC offset.
+struct ViewFeatures {
+    view: ViewName,
+    input: Id,
+    features: Vec<Id>,
+    offsets: Vec<Option<Id>>,
 }
 
 fn silu() -> Activation {
@@ -522,6 +532,219 @@ impl<B: Seam> Loader<'_, '_, B> {
     }
 }
 
+impl<B: Seam> Loader<'_, '_, B> {
+    /// Phase 1 (`Enc2d`): per view, the input, the 2D encoder's features and (with GDC) the
+    /// offset of each scale, `(dx, dy) = W GAP(F_{v,s}) + b`.
+    fn encode_views(&mut self, config: &ModelConfig) -> Result<Vec<ViewFeatures>> {
+        let mut out = Vec::new();
+        for v in config.views() {
+            let [w, h] = config.image_size(v).unwrap_or([0, 0]);
+            let x = self.bld.input(Shape::hwc(h as usize, w as usize, 3));
+            self.stages.push((format!("input.{}", v.as_str()), x));
+            let features = self.encoder(config, v, x)?;
+            let mut offsets = Vec::new();
+            for (i, &f) in features.iter().enumerate() {
+                self.stages.push((format!("enc.{}.{i}", v.as_str()), f));
+                offsets.push(if config.gdc {
+                    let avg = GlobalPoolParams {
+                        kind: PoolKind::Avg,
+                    };
+                    let m = self.bld.op(Op::GlobalPool(avg), &[f])?;
+                    let name = format!("gdc.{}.{i}", v.as_str());
+                    let [w, b] = self.pointwise(&name, 2, config.features)?;
+                    let o = self
+                        .bld
+                        .op(Op::Linear(LinearParams::default(), true), &[m, w, b])?;
+                    self.stages.push((name, o));
+                    Some(o)
+                } else {
+                    None
+                });
+            }
+            out.push(ViewFeatures {
+                view: v,
+                input: x,
+                features,
+                offsets,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Phases 2 and 3 (`Lift2Cart`, `Cart2Polar`), one grid: per level, every view lifted
+    /// ([`Loader::lift_view`]) and, with two views, the dual fusion `W [V_er; V_raw] + b`.
+    fn lift_grid(
+        &mut self,
+        config: &ModelConfig,
+        tables: &Tables,
+        g: GridName,
+        views: &[ViewFeatures],
+    ) -> Result<Vec<Id>> {
+        let c = config.features;
+        let mut per_level = Vec::new();
+        for l in 0..config.grid.levels as usize {
+            let mut vols = Vec::new();
+            for vf in views {
+                vols.push(self.lift_view(config, tables, g, l, vf)?);
+            }
+            per_level.push(match vols[..] {
+                [a, b] => {
+                    let cat = self.bld.op(Op::Concat(ConcatParams), &[a, b])?;
+                    let name = format!("dual.{}.{l}", g.as_str());
+                    self.apply_pointwise(cat, &name, c, 2 * c, Activation::Identity)?
+                }
+                _ => vols[0],
+            });
+        }
+        Ok(per_level)
+    }
+
+    /// FLoSP lifting of view `vf` into level `l` of grid `g` (the tables' positions and mask,
+    /// the view's GDC offsets), then the softmax scale fusion (or the sum over scales).
+    fn lift_view(
+        &mut self,
+        config: &ModelConfig,
+        tables: &Tables,
+        g: GridName,
+        l: usize,
+        vf: &ViewFeatures,
+    ) -> Result<Id> {
+        let v = vf.view;
+        let dims = tables.dims(g, l).ok_or_else(|| {
+            Error::Tables(format!("tables lack the {} grid's level {l}", g.as_str()))
+        })?;
+        let vt = tables
+            .view(v)
+            .ok_or_else(|| Error::Tables(format!("tables lack the {} view", v.as_str())))?;
+        let lt = tables.level(v, g, l).ok_or_else(|| {
+            Error::Tables(format!("tables lack {}.{}.{l}", v.as_str(), g.as_str()))
+        })?;
+        let n = lt.table.len();
+        // Operands [features, positions, offset?] per scale, then the mask.
+        let mut operands = Vec::new();
+        for (i, smp) in lt.samples.iter().enumerate() {
+            let flat: Vec<f32> = smp.positions.iter().flatten().copied().collect();
+            operands.push(vf.features[i]);
+            operands.push(self.bld.konst(&[n, 2], &flat)?);
+            operands.extend(vf.offsets[i]);
+        }
+        operands.push(self.bld.konst_u32(&[n], &mask_words(lt.table.mask()))?);
+        let scales = lt.samples.len();
+        let with_offsets = vf.offsets[..scales].iter().all(Option::is_some);
+        let p = FlospParams {
+            dims,
+            sampling: match config.sampling {
+                SamplingKind::Bilinear => Sampling::Bilinear,
+                SamplingKind::Nearest => Sampling::Nearest,
+            },
+            wrap: vt.wrap,
+            reduce: match config.fusion {
+                Fusion::Softmax => ScaleReduce::Stack,
+                Fusion::Sum => ScaleReduce::Sum,
+            },
+        };
+        let mut vol = self.bld.op(Op::Flosp(p, scales, with_offsets), &operands)?;
+        let name = format!("lift.{}.{}.{l}", v.as_str(), g.as_str());
+        if config.fusion == Fusion::Softmax {
+            let s_count = config.scales.len();
+            let w = self.w.get(&format!("{name}.weight"))?;
+            let w = self.bld.konst(&[s_count, config.features], w)?;
+            let b = self.vec(&format!("{name}.bias"))?;
+            let fusion = ScaleFusionParams { scales: s_count };
+            vol = self.bld.op(Op::ScaleFusion(fusion), &[vol, w, b])?;
+        }
+        self.stages.push((name, vol));
+        Ok(vol)
+    }
+
+    /// The decoder's input per level: the Cartesian volume, or the polar one gathered onto
+    /// the Cartesian grid by `J` and aligned (`W_a P + b_a`), reduced with the Cartesian one
+    /// on the bi-grid (`W_r [C; P'] + b_r`).
+    fn cross_grid(
+        &mut self,
+        config: &ModelConfig,
+        tables: &Tables,
+        volumes: &[(GridName, Vec<Id>)],
+    ) -> Result<Vec<Id>> {
+        let of = |grid: GridName| volumes.iter().find(|(g, _)| *g == grid).map(|(_, v)| v);
+        let (cart, polar) = (of(GridName::Cart), of(GridName::Polar));
+        let c = config.features;
+        let mut levels = Vec::new();
+        for l in 0..config.grid.levels as usize {
+            let lv = match (config.grid_type, cart, polar) {
+                (GridType::Cartesian, Some(cv), _) => cv[l],
+                (_, _, Some(pv)) => {
+                    let cross = tables
+                        .cross
+                        .get(l)
+                        .ok_or_else(|| Error::Tables(format!("tables lack J of level {l}")))?;
+                    let j = self
+                        .bld
+                        .konst_u32(&[cross.as_slice().len()], cross.as_slice())?;
+                    let gather = GatherParams {
+                        dims: cross.cart_dims(),
+                    };
+                    let gathered = self.bld.op(Op::Gather(gather), &[pv[l], j])?;
+                    let id = Activation::Identity;
+                    let aligned =
+                        self.apply_pointwise(gathered, &format!("p2c.{l}.align"), c, c, id)?;
+                    match cart {
+                        Some(cv) => {
+                            let cat = self.bld.op(Op::Concat(ConcatParams), &[cv[l], aligned])?;
+                            self.apply_pointwise(cat, &format!("p2c.{l}.reduce"), c, 2 * c, id)?
+                        }
+                        None => aligned,
+                    }
+                }
+                _ => {
+                    return Err(Error::Config(format!(
+                        "config `{}`: no grid to decode",
+                        config.name
+                    )));
+                }
+            };
+            self.stages.push((format!("level.{l}"), lv));
+            levels.push(lv);
+        }
+        Ok(levels)
+    }
+
+    /// Phase 4 (`Decoder3d`): DWLite3D over the three levels with AMoE-3D at each, and the
+    /// head; returns the logits of level 0.
+    fn decode(&mut self, config: &ModelConfig, levels: &[Id]) -> Result<Id> {
+        let (wd, c, id) = (config.decoder3d, config.features, Activation::Identity);
+        let add = Op::Add(AddParams::default());
+        let up = Op::UpsampleTrilinear(UpsampleParams { factor: 2 });
+        let x0 = self.apply_pointwise(levels[0], "decoder3d.in_proj.0", wd[0], c, id)?;
+        let e0 = self.dw3d("decoder3d.enc.0", x0, wd[0], wd[0], 1)?;
+        let d0 = self.dw3d("decoder3d.down.0", e0, wd[0], wd[1], 2)?;
+        let p1 = self.apply_pointwise(levels[1], "decoder3d.in_proj.1", wd[1], c, id)?;
+        let x1 = self.bld.op(add, &[d0, p1])?;
+        let e1 = self.dw3d("decoder3d.enc.1", x1, wd[1], wd[1], 1)?;
+        let d1 = self.dw3d("decoder3d.down.1", e1, wd[1], wd[2], 2)?;
+        let p2 = self.apply_pointwise(levels[2], "decoder3d.in_proj.2", wd[2], c, id)?;
+        let x2 = self.bld.op(add, &[d1, p2])?;
+        let e2 = self.dw3d("decoder3d.enc.2", x2, wd[2], wd[2], 1)?;
+        let y2 = self.amoe(config, 2, e2)?;
+        let u = self.apply_pointwise(y2, "decoder3d.up.1", wd[1], wd[2], id)?;
+        let u = self.bld.op(up, &[u])?;
+        let s = self.bld.op(add, &[u, e1])?;
+        let s = self.dw3d("decoder3d.dec.1", s, wd[1], wd[1], 1)?;
+        let y1 = self.amoe(config, 1, s)?;
+        let u = self.apply_pointwise(y1, "decoder3d.up.0", wd[0], wd[1], id)?;
+        let u = self.bld.op(up, &[u])?;
+        let s = self.bld.op(add, &[u, e0])?;
+        let s = self.dw3d("decoder3d.dec.0", s, wd[0], wd[0], 1)?;
+        let y0 = self.amoe(config, 0, s)?;
+        for (l, y) in [y0, y1, y2].into_iter().enumerate() {
+            self.stages.push((format!("dec.{l}"), y));
+        }
+        let logits = self.apply_pointwise(y0, "decoder3d.head", config.n_classes(), wd[0], id)?;
+        self.stages.push(("logits".into(), logits));
+        Ok(logits)
+    }
+}
+
 impl<B: Seam> Network<B> {
     /// Assembles the network of `config` on `backend`, which it keeps: uploads the (folded,
     /// converted) weights and the tables, records every step and preallocates every
@@ -544,211 +767,23 @@ impl<B: Seam> Network<B> {
         let mut ld = Loader {
             bld: Builder::new(&mut backend),
             w: weights,
+            stages: Vec::new(),
         };
-        let mut stages: Vec<(String, Id)> = Vec::new();
-        let mut inputs = Vec::new();
-        let mut feats = Vec::new();
-        let mut offsets = Vec::new();
-        for v in config.views() {
-            let [w, h] = config.image_size(v).unwrap_or([0, 0]);
-            let x = ld.bld.input(Shape::hwc(h as usize, w as usize, 3));
-            inputs.push((v, x));
-            stages.push((format!("input.{}", v.as_str()), x));
-            let fs = ld.encoder(config, v, x)?;
-            let mut offs = Vec::new();
-            for (i, &f) in fs.iter().enumerate() {
-                stages.push((format!("enc.{}.{i}", v.as_str()), f));
-                if config.gdc {
-                    let m = ld.bld.op(
-                        Op::GlobalPool(GlobalPoolParams {
-                            kind: PoolKind::Avg,
-                        }),
-                        &[f],
-                    )?;
-                    let [w, b] =
-                        ld.pointwise(&format!("gdc.{}.{i}", v.as_str()), 2, config.features)?;
-                    let o = ld
-                        .bld
-                        .op(Op::Linear(LinearParams::default(), true), &[m, w, b])?;
-                    stages.push((format!("gdc.{}.{i}", v.as_str()), o));
-                    offs.push(Some(o));
-                } else {
-                    offs.push(None);
-                }
-            }
-            feats.push(fs);
-            offsets.push(offs);
-        }
-        let c = config.features;
-        let levels = config.grid.levels as usize;
-        let s_count = config.scales.len();
-        // Per grid, per level: the lifted volume after scale and dual fusion.
-        let mut volumes: Vec<(GridName, Vec<Id>)> = Vec::new();
+        let views = ld.encode_views(config)?;
+        let mut volumes = Vec::new();
         for g in config.grids() {
             ld.bld.set_phase(match g {
                 GridName::Cart => Phase::Lift2Cart,
                 GridName::Polar => Phase::Cart2Polar,
             });
-            let mut per_level = Vec::new();
-            for l in 0..levels {
-                let dims = tables.dims(g, l).ok_or_else(|| {
-                    Error::Tables(format!("tables lack the {} grid's level {l}", g.as_str()))
-                })?;
-                let mut vols = Vec::new();
-                for (vi, v) in config.views().into_iter().enumerate() {
-                    let vt = tables.view(v).ok_or_else(|| {
-                        Error::Tables(format!("tables lack the {} view", v.as_str()))
-                    })?;
-                    let lt = tables.level(v, g, l).ok_or_else(|| {
-                        Error::Tables(format!("tables lack {}.{}.{l}", v.as_str(), g.as_str()))
-                    })?;
-                    let n = lt.table.len();
-                    // Operands [features, positions, offset?] per scale, then the mask.
-                    let mut operands = Vec::new();
-                    for (i, smp) in lt.samples.iter().enumerate() {
-                        let flat: Vec<f32> = smp.positions.iter().flatten().copied().collect();
-                        operands.push(feats[vi][i]);
-                        operands.push(ld.bld.konst(&[n, 2], &flat)?);
-                        operands.extend(offsets[vi][i]);
-                    }
-                    operands.push(ld.bld.konst_u32(&[n], &mask_words(lt.table.mask()))?);
-                    let scales = lt.samples.len();
-                    let with_offsets = offsets[vi][..scales].iter().all(Option::is_some);
-                    let p = FlospParams {
-                        dims,
-                        sampling: match config.sampling {
-                            SamplingKind::Bilinear => Sampling::Bilinear,
-                            SamplingKind::Nearest => Sampling::Nearest,
-                        },
-                        wrap: vt.wrap,
-                        reduce: match config.fusion {
-                            Fusion::Softmax => ScaleReduce::Stack,
-                            Fusion::Sum => ScaleReduce::Sum,
-                        },
-                    };
-                    let mut vol = ld.bld.op(Op::Flosp(p, scales, with_offsets), &operands)?;
-                    if config.fusion == Fusion::Softmax {
-                        let q = format!("lift.{}.{}.{l}", v.as_str(), g.as_str());
-                        let w = ld.w.get(&format!("{q}.weight"))?;
-                        let w = ld.bld.konst(&[s_count, c], w)?;
-                        let b = ld.vec(&format!("{q}.bias"))?;
-                        vol = ld.bld.op(
-                            Op::ScaleFusion(ScaleFusionParams { scales: s_count }),
-                            &[vol, w, b],
-                        )?;
-                    }
-                    stages.push((format!("lift.{}.{}.{l}", v.as_str(), g.as_str()), vol));
-                    vols.push(vol);
-                }
-                let vol = match vols[..] {
-                    [a, b] => {
-                        let cat = ld.bld.op(Op::Concat(ConcatParams), &[a, b])?;
-                        ld.apply_pointwise(
-                            cat,
-                            &format!("dual.{}.{l}", g.as_str()),
-                            c,
-                            2 * c,
-                            Activation::Identity,
-                        )?
-                    }
-                    _ => vols[0],
-                };
-                per_level.push(vol);
-            }
-            volumes.push((g, per_level));
+            volumes.push((g, ld.lift_grid(config, tables, g, &views)?));
         }
-        let cart = volumes
-            .iter()
-            .find(|(g, _)| *g == GridName::Cart)
-            .map(|(_, v)| v.clone());
-        let polar = volumes
-            .iter()
-            .find(|(g, _)| *g == GridName::Polar)
-            .map(|(_, v)| v.clone());
-        let mut level_in = Vec::new();
-        for l in 0..levels {
-            let lv = match (config.grid_type, &cart, &polar) {
-                (GridType::Cartesian, Some(cv), _) => cv[l],
-                (_, _, Some(pv)) => {
-                    let cross = tables
-                        .cross
-                        .get(l)
-                        .ok_or_else(|| Error::Tables(format!("tables lack J of level {l}")))?;
-                    let j = ld
-                        .bld
-                        .konst_u32(&[cross.as_slice().len()], cross.as_slice())?;
-                    let gathered = ld.bld.op(
-                        Op::Gather(GatherParams {
-                            dims: cross.cart_dims(),
-                        }),
-                        &[pv[l], j],
-                    )?;
-                    let aligned = ld.apply_pointwise(
-                        gathered,
-                        &format!("p2c.{l}.align"),
-                        c,
-                        c,
-                        Activation::Identity,
-                    )?;
-                    match &cart {
-                        Some(cv) => {
-                            let cat = ld.bld.op(Op::Concat(ConcatParams), &[cv[l], aligned])?;
-                            ld.apply_pointwise(
-                                cat,
-                                &format!("p2c.{l}.reduce"),
-                                c,
-                                2 * c,
-                                Activation::Identity,
-                            )?
-                        }
-                        None => aligned,
-                    }
-                }
-                _ => {
-                    return Err(Error::Config(format!(
-                        "config `{}`: no grid to decode",
-                        config.name
-                    )));
-                }
-            };
-            stages.push((format!("level.{l}"), lv));
-            level_in.push(lv);
-        }
+        let levels = ld.cross_grid(config, tables, &volumes)?;
         ld.bld.set_phase(Phase::Decoder3d);
-        let wd = config.decoder3d;
-        let id = Activation::Identity;
-        let x0 = ld.apply_pointwise(level_in[0], "decoder3d.in_proj.0", wd[0], c, id)?;
-        let e0 = ld.dw3d("decoder3d.enc.0", x0, wd[0], wd[0], 1)?;
-        let d0 = ld.dw3d("decoder3d.down.0", e0, wd[0], wd[1], 2)?;
-        let p1 = ld.apply_pointwise(level_in[1], "decoder3d.in_proj.1", wd[1], c, id)?;
-        let x1 = ld.bld.op(Op::Add(AddParams::default()), &[d0, p1])?;
-        let e1 = ld.dw3d("decoder3d.enc.1", x1, wd[1], wd[1], 1)?;
-        let d1 = ld.dw3d("decoder3d.down.1", e1, wd[1], wd[2], 2)?;
-        let p2 = ld.apply_pointwise(level_in[2], "decoder3d.in_proj.2", wd[2], c, id)?;
-        let x2 = ld.bld.op(Op::Add(AddParams::default()), &[d1, p2])?;
-        let e2 = ld.dw3d("decoder3d.enc.2", x2, wd[2], wd[2], 1)?;
-        let y2 = ld.amoe(config, 2, e2)?;
-        let u = ld.apply_pointwise(y2, "decoder3d.up.1", wd[1], wd[2], id)?;
-        let u = ld
-            .bld
-            .op(Op::UpsampleTrilinear(UpsampleParams { factor: 2 }), &[u])?;
-        let s = ld.bld.op(Op::Add(AddParams::default()), &[u, e1])?;
-        let s = ld.dw3d("decoder3d.dec.1", s, wd[1], wd[1], 1)?;
-        let y1 = ld.amoe(config, 1, s)?;
-        let u = ld.apply_pointwise(y1, "decoder3d.up.0", wd[0], wd[1], id)?;
-        let u = ld
-            .bld
-            .op(Op::UpsampleTrilinear(UpsampleParams { factor: 2 }), &[u])?;
-        let s = ld.bld.op(Op::Add(AddParams::default()), &[u, e0])?;
-        let s = ld.dw3d("decoder3d.dec.0", s, wd[0], wd[0], 1)?;
-        let y0 = ld.amoe(config, 0, s)?;
-        for (l, y) in [y0, y1, y2].into_iter().enumerate() {
-            stages.push((format!("dec.{l}"), y));
-        }
-        let logits = ld.apply_pointwise(y0, "decoder3d.head", config.n_classes(), wd[0], id)?;
-        stages.push(("logits".into(), logits));
+        let logits = ld.decode(config, &levels)?;
         let labels = ld.bld.op(Op::Argmax(ArgmaxParams), &[logits])?;
         ld.bld.pin(labels);
+        let stages = ld.stages;
         for &(_, s) in &stages {
             ld.bld.pin(s);
         }
@@ -757,7 +792,7 @@ impl<B: Seam> Network<B> {
             backend,
             config: config.clone(),
             graph,
-            inputs,
+            inputs: views.iter().map(|v| (v.view, v.input)).collect(),
             stages,
             logits,
             labels,
