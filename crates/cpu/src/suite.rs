@@ -245,15 +245,15 @@ pub fn cases() -> Vec<Case> {
         rng: Rng::new(5),
         cases: Vec::new(),
     };
-    let acts = [
-        Activation::Identity,
-        Activation::Relu,
-        Activation::LeakyRelu(0.1),
-        Activation::Silu,
-        Activation::Gelu,
-        Activation::Sigmoid,
-    ];
+    dense_2d_cases(&mut b);
+    channel_cases(&mut b);
+    volume_cases(&mut b);
+    lift_cases(&mut b);
+    b.cases
+}
 
+/// conv2d, depthwise conv2d, pointwise, linear.
+fn dense_2d_cases(b: &mut Builder) {
     // conv2d: [h, w, cin] -> cout, (k, stride, pad); the last four reach the Vulkan kernel's
     // direct (cout <= 8), narrow and wide GEMM-tile paths.
     for &(h, w, cin, cout, k, s, p, act) in &[
@@ -339,6 +339,19 @@ pub fn cases() -> Vec<Case> {
             F32_OP,
         );
     }
+}
+
+/// The rank-generic channel ops: bias + activation (every activation), BatchNorm, GroupNorm,
+/// squeeze-excite, pooling, bilinear upsampling, concat, add.
+fn channel_cases(b: &mut Builder) {
+    let acts = [
+        Activation::Identity,
+        Activation::Relu,
+        Activation::LeakyRelu(0.1),
+        Activation::Silu,
+        Activation::Gelu,
+        Activation::Sigmoid,
+    ];
     for act in acts {
         // Wide inputs reach the activations' tails.
         let inputs = vec![b.f(&[7, 11, 37], 6.0), b.f(&[37], 0.5)];
@@ -444,7 +457,11 @@ pub fn cases() -> Vec<Case> {
         }),
         F32_OP,
     );
+}
 
+/// The 3D ops: depthwise and dense conv3d, trilinear upsampling, gather, CBAM, GradEnergy,
+/// the gates, the expert mixture, argmax.
+fn volume_cases(b: &mut Builder) {
     for &(ref d, s, act) in &[
         (vec![13usize, 11, 7, 37], 1, Activation::Identity),
         (vec![13, 11, 7, 37], 2, Activation::Gelu),
@@ -611,6 +628,11 @@ pub fn cases() -> Vec<Case> {
             Tolerance::Exact,
         );
     }
+}
+
+/// FLoSP lifting (both samplings, wrap, stack and sum, with and without offsets) and scale
+/// fusion.
+fn lift_cases(b: &mut Builder) {
     for &(sampling, wrap, reduce, offsets) in &[
         (Sampling::Bilinear, true, ScaleReduce::Stack, true),
         (Sampling::Bilinear, false, ScaleReduce::Stack, true),
@@ -664,5 +686,4 @@ pub fn cases() -> Vec<Case> {
             F32_OP,
         );
     }
-    b.cases
 }
