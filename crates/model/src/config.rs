@@ -171,7 +171,7 @@ impl ErConfig {
         let [a0, a1] = self.azimuth_deg.map(f64::to_radians);
         let [e0, e1] = self.elevation_deg.map(f64::to_radians);
         ocam::Equirect::new(self.width, self.height, [a0, a1], [e0, e1])
-            .map_err(|e| Error::Config(format!("er view: {e}")))
+            .map_err(|e| Error::config("er view", e.to_string()))
     }
 }
 
@@ -407,9 +407,9 @@ impl ModelConfig {
     /// errors (a file name, `preset tiny`).
     pub fn from_json(text: &str, origin: &str) -> Result<Self> {
         let cfg: Self = serde_json::from_str(text)
-            .map_err(|e| Error::Config(format!("{origin}: invalid config: {e}")))?;
+            .map_err(|e| Error::config(origin, format!("invalid config: {e}")))?;
         cfg.validate()
-            .map_err(|problem| Error::Config(format!("{origin}: {problem}")))?;
+            .map_err(|problem| Error::config(origin, problem))?;
         Ok(cfg)
     }
 
@@ -418,15 +418,15 @@ impl ModelConfig {
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         use std::io::Read;
         let path = path.as_ref();
-        let fail = |m: String| Error::Config(format!("{}: {m}", path.display()));
         let mut text = String::new();
         std::fs::File::open(path)
             .and_then(|f| f.take(MAX_CONFIG_BYTES + 1).read_to_string(&mut text))
-            .map_err(|e| fail(format!("cannot read: {e}")))?;
+            .map_err(|e| Error::read(path, e))?;
         if text.len() as u64 > MAX_CONFIG_BYTES {
-            return Err(fail(format!(
-                "larger than the limit of {MAX_CONFIG_BYTES} bytes for a config"
-            )));
+            return Err(Error::config(
+                path.display(),
+                format!("larger than the limit of {MAX_CONFIG_BYTES} bytes for a config"),
+            ));
         }
         Self::from_json(&text, &path.display().to_string())
     }
@@ -435,10 +435,10 @@ impl ModelConfig {
     pub fn preset(name: &str) -> Result<Self> {
         let (_, text) = PRESETS.iter().find(|(n, _)| *n == name).ok_or_else(|| {
             let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
-            Error::Config(format!(
-                "no preset `{name}` (presets: {})",
-                names.join(", ")
-            ))
+            Error::Config {
+                origin: None,
+                problem: format!("no preset `{name}` (presets: {})", names.join(", ")),
+            }
         })?;
         Self::from_json(text, &format!("preset `{name}`"))
     }
@@ -451,10 +451,13 @@ impl ModelConfig {
         }
         let path = Path::new(arg);
         if !path.exists() && path.extension().is_none() && path.components().count() == 1 {
-            return Err(Error::Config(format!(
-                "`{arg}` is neither a preset ({}) nor a file",
-                Self::preset_names().join(", ")
-            )));
+            return Err(Error::Config {
+                origin: None,
+                problem: format!(
+                    "`{arg}` is neither a preset ({}) nor a file",
+                    Self::preset_names().join(", ")
+                ),
+            });
         }
         Self::load(path)
     }
@@ -508,7 +511,7 @@ impl ModelConfig {
     /// must be a whole number of columns, centred on forward, whose width is a multiple of
     /// [`MAX_SCALE`].
     pub fn crop_fov(&self, fov_deg: f64) -> Result<(Self, u32)> {
-        let fail = |m: String| Error::Config(format!("--fov {fov_deg}: {m}"));
+        let fail = |m: String| Error::config(format!("--fov {fov_deg}"), m);
         let (crop, first) = self
             .er
             .equirect()?
@@ -535,7 +538,7 @@ impl ModelConfig {
     pub fn cartesian_grid(&self) -> Result<voxel::CartesianGrid> {
         let g = &self.grid;
         voxel::CartesianGrid::new(g.min.into(), g.max.into(), g.voxel)
-            .map_err(|e| Error::Config(format!("grid: {e}")))
+            .map_err(|e| Error::config("grid", e.to_string()))
     }
 
     /// The polar grid of level 0: `CylindricalGrid::new(rho_max, [zmin, zmin + Nz d],
@@ -554,7 +557,7 @@ impl ModelConfig {
             [z0, z0 + nz as f64 * g.voxel],
             [self.polar.rho_bins, self.polar.phi_bins, nz],
         )
-        .map_err(|e| Error::Config(format!("polar grid: {e}")))
+        .map_err(|e| Error::config("polar grid", e.to_string()))
     }
 
     /// The MBConv blocks of the encoder, in order (`b` of `blocks.{b}`).

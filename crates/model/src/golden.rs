@@ -95,8 +95,9 @@ impl Golden {
         let calib = dir.join("calib_results.txt");
         let raw = match calib.exists() {
             true => Some(RawCamera {
-                model: ocam::OcamModel::load(&calib)
-                    .map_err(|e| Error::Input(format!("{}: {e}", calib.display())))?,
+                model: ocam::OcamModel::load(&calib).map_err(|e| Error::Input {
+                    problem: format!("{}: {e}", calib.display()),
+                })?,
                 annulus: None,
             }),
             false => None,
@@ -104,7 +105,9 @@ impl Golden {
         let tables = Tables::build(&config, raw.as_ref())?;
         let weights = Weights::load(dir.join("weights.safetensors"), &config)?;
         let path = dir.join("golden.safetensors");
-        let bad = |m: String| Error::Input(format!("{}: {m}", path.display()));
+        let bad = |m: String| Error::Input {
+            problem: format!("{}: {m}", path.display()),
+        };
         let bytes = std::fs::read(&path).map_err(|e| bad(e.to_string()))?;
         let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
         let (mut stages, mut labels) = (BTreeMap::new(), Vec::new());

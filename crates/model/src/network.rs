@@ -319,7 +319,7 @@ impl<B: Seam> Loader<'_, '_, B> {
         };
         let mut x = self.bld.op(Op::Conv2d(stem, true), &[x, w, b])?;
         let taps = cfg.taps().ok_or_else(|| {
-            Error::Config(format!("config `{}`: the encoder misses a tap", cfg.name))
+            Error::config(format!("config `{}`", cfg.name), "the encoder misses a tap")
         })?;
         let mut e_taps = [x; 3];
         for (i, bl) in cfg.blocks().iter().enumerate() {
@@ -610,14 +610,14 @@ impl<B: Seam> Loader<'_, '_, B> {
         vf: &ViewFeatures,
     ) -> Result<Id> {
         let v = vf.view;
-        let dims = tables.dims(g, l).ok_or_else(|| {
-            Error::Tables(format!("tables lack the {} grid's level {l}", g.as_str()))
+        let dims = tables.dims(g, l).ok_or_else(|| Error::TablesLack {
+            what: format!("the {} grid's level {l}", g.as_str()),
         })?;
-        let vt = tables
-            .view(v)
-            .ok_or_else(|| Error::Tables(format!("tables lack the {} view", v.as_str())))?;
-        let lt = tables.level(v, g, l).ok_or_else(|| {
-            Error::Tables(format!("tables lack {}.{}.{l}", v.as_str(), g.as_str()))
+        let vt = tables.view(v).ok_or_else(|| Error::TablesLack {
+            what: format!("the {} view", v.as_str()),
+        })?;
+        let lt = tables.level(v, g, l).ok_or_else(|| Error::TablesLack {
+            what: format!("{}.{}.{l}", v.as_str(), g.as_str()),
         })?;
         let n = lt.table.len();
         // Operands [features, positions, offset?] per scale, then the mask.
@@ -674,10 +674,9 @@ impl<B: Seam> Loader<'_, '_, B> {
             let lv = match (config.grid_type, cart, polar) {
                 (GridType::Cartesian, Some(cv), _) => cv[l],
                 (_, _, Some(pv)) => {
-                    let cross = tables
-                        .cross
-                        .get(l)
-                        .ok_or_else(|| Error::Tables(format!("tables lack J of level {l}")))?;
+                    let cross = tables.cross.get(l).ok_or_else(|| Error::TablesLack {
+                        what: format!("J of level {l}"),
+                    })?;
                     let j = self
                         .bld
                         .konst_u32(&[cross.as_slice().len()], cross.as_slice())?;
@@ -697,10 +696,10 @@ impl<B: Seam> Loader<'_, '_, B> {
                     }
                 }
                 _ => {
-                    return Err(Error::Config(format!(
-                        "config `{}`: no grid to decode",
-                        config.name
-                    )));
+                    return Err(Error::config(
+                        format!("config `{}`", config.name),
+                        "no grid to decode",
+                    ));
                 }
             };
             self.stages.push((format!("level.{l}"), lv));
@@ -757,11 +756,14 @@ impl<B: Seam> Network<B> {
         tables: &Tables,
     ) -> Result<Self> {
         if weights.config() != config {
-            return Err(Error::Weights(format!(
-                "the weights were checked against config `{}`, not `{}`",
-                weights.config().name,
-                config.name
-            )));
+            return Err(Error::Weights {
+                origin: None,
+                problem: format!(
+                    "the weights were checked against config `{}`, not `{}`",
+                    weights.config().name,
+                    config.name
+                ),
+            });
         }
         check_tables(config, tables)?;
         let mut ld = Loader {
@@ -846,33 +848,36 @@ impl<B: Seam> Network<B> {
     fn write_inputs(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<()> {
         let reads = |v: ViewName| self.inputs.iter().any(|(w, _)| *w == v);
         if !reads(ViewName::Er) && !er.is_empty() {
-            return Err(Error::Input(format!(
-                "the projection of config `{}` reads no ER image; pass an empty one",
-                self.config.name
-            )));
+            return Err(Error::Input {
+                problem: format!(
+                    "the projection of config `{}` reads no ER image; pass an empty one",
+                    self.config.name
+                ),
+            });
         }
         if !reads(ViewName::Raw) && raw.is_some() {
-            return Err(Error::Input(format!(
-                "the projection of config `{}` reads no raw image",
-                self.config.name
-            )));
+            return Err(Error::Input {
+                problem: format!(
+                    "the projection of config `{}` reads no raw image",
+                    self.config.name
+                ),
+            });
         }
         for k in 0..self.inputs.len() {
             let (v, id) = self.inputs[k];
             let data = match v {
                 ViewName::Er => er,
-                ViewName::Raw => raw.ok_or_else(|| {
-                    Error::Input(format!("config `{}` needs the raw image", self.config.name))
+                ViewName::Raw => raw.ok_or_else(|| Error::Input {
+                    problem: format!("config `{}` needs the raw image", self.config.name),
                 })?,
             };
             let want = self.graph.shape(id);
             if data.len() != want.len() {
-                return Err(Error::Input(format!(
-                    "{} input has {} values, need {} ({want})",
-                    v.as_str(),
-                    data.len(),
-                    want.len()
-                )));
+                return Err(Error::InputLength {
+                    view: v,
+                    found: data.len(),
+                    shape: want,
+                });
             }
             let t = self.graph.tensor_mut(id)?;
             self.backend.write_f32(t, data)?;
@@ -963,10 +968,9 @@ impl<B: Seam> Network<B> {
 /// Checks that `tables` were built for `config`'s views, grids, levels and scales.
 fn check_tables(config: &ModelConfig, tables: &Tables) -> Result<()> {
     let fail = |m: String| {
-        Err(Error::Tables(format!(
-            "tables do not fit config `{}`: {m}",
-            config.name
-        )))
+        Err(Error::Tables {
+            problem: format!("tables do not fit config `{}`: {m}", config.name),
+        })
     };
     let cart = config.cartesian_grid()?;
     for l in 0..config.grid.levels as usize {

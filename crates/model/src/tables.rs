@@ -42,7 +42,9 @@ impl RawCamera {
             model: self
                 .model
                 .resized(width, height)
-                .map_err(|e| Error::Tables(format!("cannot resize the calibration: {e}")))?,
+                .map_err(|e| Error::Tables {
+                    problem: format!("cannot resize the calibration: {e}"),
+                })?,
             annulus: self.annulus.map(|a| a.map(|r| r * sc)),
         })
     }
@@ -81,7 +83,7 @@ impl Tables {
     /// size is resized to the config's raw size, as the image is); for each lifted grid the tables of levels `0..3` at the config's scales; and
     /// `J` per level when a polar grid is lifted.
     pub fn build(config: &ModelConfig, raw: Option<&RawCamera>) -> Result<Self> {
-        let fail = |m: String| Error::Tables(m);
+        let fail = |problem: String| Error::Tables { problem };
         let cart = config.cartesian_grid()?;
         let levels = config.grid.levels;
         let polar = match config.grids().contains(&GridName::Polar) {
@@ -244,8 +246,9 @@ impl Tables {
                 Owned::new(safetensors::Dtype::I32, vec![j.as_slice().len()], bytes),
             ));
         }
-        safetensors::serialize(tensors, Some(meta))
-            .map_err(|e| Error::Tables(format!("cannot serialise the tables: {e}")))
+        safetensors::serialize(tensors, Some(meta)).map_err(|e| Error::Tables {
+            problem: format!("cannot serialise the tables: {e}"),
+        })
     }
 
     /// Writes [`Tables::to_safetensors`] to `path` atomically (a temporary file in the same
@@ -253,8 +256,11 @@ impl Tables {
     pub fn write(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
         let bytes = self.to_safetensors()?;
-        staging::write_atomic(path, &bytes)
-            .map_err(|e| Error::Tables(format!("{}: cannot write: {e}", path.display())))
+        staging::write_atomic(path, &bytes).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            action: "write",
+            source,
+        })
     }
 }
 

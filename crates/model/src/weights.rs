@@ -266,8 +266,8 @@ impl Weights {
     pub fn load(path: impl AsRef<Path>, config: &ModelConfig) -> Result<Self> {
         use std::io::Read;
         let path = path.as_ref();
-        let fail = |m: String| Error::Weights(format!("{}: {m}", path.display()));
-        let io = |e: std::io::Error| fail(format!("cannot read: {e}"));
+        let fail = |m: String| Error::weights(path.display(), m);
+        let io = |e: std::io::Error| Error::read(path, e);
         let mut file = std::fs::File::open(path).map_err(io)?;
         let mut bytes = Vec::new();
         (&mut file).take(8).read_to_end(&mut bytes).map_err(io)?;
@@ -322,7 +322,7 @@ impl Weights {
     /// BatchNorm `running_var` non-negative; BatchNorm's `num_batches_tracked` is ignored. All
     /// misfits are reported in one error.
     pub fn from_bytes(bytes: &[u8], origin: &str, config: &ModelConfig) -> Result<Self> {
-        let fail = |m: String| Error::Weights(format!("{origin}: {m}"));
+        let fail = |m: String| Error::weights(origin, m);
         let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
             .map_err(|e| fail(format!("not a safetensors file: {e}")))?;
         if let Some(text) = meta.metadata().as_ref().and_then(|m| m.get("config")) {
@@ -463,10 +463,13 @@ impl Weights {
         uncropped.er.width = self.config.er.width;
         uncropped.er.azimuth_deg = self.config.er.azimuth_deg;
         if uncropped != self.config {
-            return Err(Error::Weights(format!(
-                "config `{}` is not a FoV crop of `{}`, the weights' config",
-                crop.name, self.config.name
-            )));
+            return Err(Error::Weights {
+                origin: None,
+                problem: format!(
+                    "config `{}` is not a FoV crop of `{}`, the weights' config",
+                    crop.name, self.config.name
+                ),
+            });
         }
         Ok(Self {
             config: crop.clone(),
@@ -489,8 +492,10 @@ impl Weights {
             })
             .collect();
         let meta = HashMap::from([("config".to_string(), self.config.to_json())]);
-        safetensors::serialize(tensors, Some(meta))
-            .map_err(|e| Error::Weights(format!("cannot serialise the weights: {e}")))
+        safetensors::serialize(tensors, Some(meta)).map_err(|e| Error::Weights {
+            origin: None,
+            problem: format!("cannot serialise the weights: {e}"),
+        })
     }
 
     /// The tensor `name` in PyTorch layout.
@@ -498,7 +503,9 @@ impl Weights {
         self.tensors
             .get(name)
             .map(Vec::as_slice)
-            .ok_or_else(|| Error::Weights(format!("no tensor `{name}` in the weights")))
+            .ok_or_else(|| Error::MissingTensor {
+                name: name.to_string(),
+            })
     }
 
     /// Conv `{conv}.weight` (`cout` output channels, PyTorch layout) with BatchNorm `{bn}`
