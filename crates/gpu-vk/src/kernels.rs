@@ -16,6 +16,21 @@ macro_rules! kernel {
     };
 }
 
+/// A one-thread-per-item kernel: its file defines `each(i)`, `kernels/entry_1d.wgsl` the entry.
+macro_rules! kernel_1d {
+    ($(#[$doc:meta])* $name:ident, $file:literal) => {
+        $(#[$doc])*
+        pub const $name: Kernel = Kernel {
+            name: $file,
+            source: concat!(
+                include_str!("kernels/common.wgsl"),
+                include_str!(concat!("kernels/", $file, ".wgsl")),
+                include_str!("kernels/entry_1d.wgsl"),
+            ),
+        };
+    };
+}
+
 macro_rules! gemm {
     ($(#[$doc:meta])* $name:ident, $label:literal, $loader:literal, $tm:literal, $tn:literal) => {
         $(#[$doc])*
@@ -48,62 +63,62 @@ gemm!(
     CONV_NARROW, "conv_gemm_64x16", "gemm_conv", 4, 1
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/add.wgsl`.
     ADD, "add"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/affine.wgsl`.
     AFFINE, "affine"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/argmax.wgsl`.
     ARGMAX, "argmax"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/cbam_spatial.wgsl`.
     CBAM_SPATIAL, "cbam_spatial"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/channel_stats.wgsl`.
     CHANNEL_STATS, "channel_stats"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/concat.wgsl`.
     CONCAT, "concat"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/conv_direct.wgsl`.
     CONV_DIRECT, "conv_direct"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/depthwise.wgsl`.
     DEPTHWISE, "depthwise"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/flosp.wgsl`.
     FLOSP, "flosp"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/gate.wgsl`.
     GATE, "gate"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/gather.wgsl`.
     GATHER, "gather"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/gn_apply.wgsl`.
     GN_APPLY, "gn_apply"
 );
@@ -118,17 +133,17 @@ kernel!(
     GN_MOMENTS, "gn_moments"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/grad_energy.wgsl`.
     GRAD_ENERGY, "grad_energy"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/mlp_hidden.wgsl`.
     MLP_HIDDEN, "mlp_hidden"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/mlp_out.wgsl`.
     MLP_OUT, "mlp_out"
 );
@@ -138,22 +153,22 @@ kernel!(
     POOL_FINAL, "pool_final"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/pool_partial.wgsl`.
     POOL_PARTIAL, "pool_partial"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/scale_channels.wgsl`.
     SCALE_CHANNELS, "scale_channels"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/scale_fusion.wgsl`.
     SCALE_FUSION, "scale_fusion"
 );
 
-kernel!(
+kernel_1d!(
     /// `kernels/upsample.wgsl`.
     UPSAMPLE, "upsample"
 );

@@ -6,13 +6,7 @@ var<immediate> p: P;
 @group(0) @binding(0) var<storage, read> x: array<f32>;
 @group(0) @binding(1) var<storage, read_write> out: array<u32>;
 
-@compute @workgroup_size(256)
-fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-) {
-    let w = linear_id(wid, nwg, li);
+fn each(w: u32) {
     if w >= p.words { return; }
     var word = 0u;
     for (var b = 0u; b < 4u; b++) {

@@ -24,13 +24,7 @@ fn tap(x: i32, y: i32, c: u32) -> f32 {
     return feat[(u32(y) * p.w + u32(xx)) * p.c + c];
 }
 
-@compute @workgroup_size(256)
-fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-) {
-    let i = linear_id(wid, nwg, li);
+fn each(i: u32) {
     if i >= p.n * p.c { return; }
     let c = i % p.c;
     let n = i / p.c;

@@ -8,13 +8,7 @@ var<immediate> p: P;
 @group(0) @binding(3) var<storage, read> beta: array<f32>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 
-@compute @workgroup_size(256)
-fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-) {
-    let i = linear_id(wid, nwg, li);
+fn each(i: u32) {
     if i >= p.n { return; }
     let c = i % p.c;
     let g = c / p.cpg;

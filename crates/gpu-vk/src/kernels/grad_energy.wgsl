@@ -10,13 +10,7 @@ fn at(i: u32, j: u32, k: u32) -> u32 {
     return ((i * p.dy + j) * p.dz + k) * p.c;
 }
 
-@compute @workgroup_size(256)
-fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-) {
-    let v = linear_id(wid, nwg, li);
+fn each(v: u32) {
     if v >= p.positions { return; }
     let k = v % p.dz;
     let j = (v / p.dz) % p.dy;

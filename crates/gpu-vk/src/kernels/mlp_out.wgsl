@@ -8,13 +8,7 @@ var<immediate> p: P;
 @group(0) @binding(2) var<storage, read> b2: array<f32>;
 @group(0) @binding(3) var<storage, read_write> s: array<f32>;
 
-@compute @workgroup_size(256)
-fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-) {
-    let c = linear_id(wid, nwg, li);
+fn each(c: u32) {
     if c >= p.c { return; }
     var acc = 0.0;
     for (var r = 0u; r < p.rows; r++) {

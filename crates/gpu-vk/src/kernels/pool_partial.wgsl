@@ -6,13 +6,7 @@ var<immediate> p: P;
 @group(0) @binding(0) var<storage, read> x: array<f32>;
 @group(0) @binding(1) var<storage, read_write> part: array<f32>;
 
-@compute @workgroup_size(256)
-fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-) {
-    let i = linear_id(wid, nwg, li);
+fn each(i: u32) {
     if i >= p.chunks * p.c { return; }
     let c = i % p.c;
     let k = i / p.c;

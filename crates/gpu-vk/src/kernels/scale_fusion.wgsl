@@ -8,13 +8,7 @@ var<immediate> p: P;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 
-@compute @workgroup_size(256)
-fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-) {
-    let v = linear_id(wid, nwg, li);
+fn each(v: u32) {
     if v >= p.positions { return; }
     let base = v * p.s * p.c;
     var e: array<f32, 16>;

@@ -15,13 +15,7 @@ fn axis(o: u32, f: u32, len: u32) -> Axis {
     return Axis(i0, min(i0 + 1u, len - 1u), s - floor(s));
 }
 
-@compute @workgroup_size(256)
-fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-) {
-    let i = linear_id(wid, nwg, li);
+fn each(i: u32) {
     if i >= p.n { return; }
     let c = i % p.c;
     let v = i / p.c;
