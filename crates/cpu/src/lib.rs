@@ -44,7 +44,7 @@ pub mod suite;
 
 pub use gemm::matmul_faer_par;
 pub use simd::Isa;
-use tensor::{Backend, BackendError, DType, HostTensor, Result, Shape};
+use tensor::{BackendError, HostBackend, Result};
 
 /// The CPU backend.
 pub struct Cpu {
@@ -127,40 +127,8 @@ impl Cpu {
     }
 }
 
-impl Backend for Cpu {
-    type Tensor = HostTensor;
-
-    fn name(&self) -> &str {
+impl HostBackend for Cpu {
+    fn host_name(&self) -> &str {
         "cpu"
-    }
-    fn alloc(&mut self, dtype: DType, shape: Shape) -> Result<HostTensor> {
-        Ok(HostTensor::zeros(dtype, shape))
-    }
-    fn upload_f32(&mut self, shape: Shape, data: &[f32]) -> Result<HostTensor> {
-        HostTensor::from_f32(shape, data)
-    }
-    fn upload_u32(&mut self, shape: Shape, data: &[u32]) -> Result<HostTensor> {
-        HostTensor::from_u32(shape, data)
-    }
-    fn write_f32(&mut self, t: &mut HostTensor, data: &[f32]) -> Result<()> {
-        t.write_f32(data)
-    }
-    fn download_f32(&mut self, t: &HostTensor, out: &mut [f32]) -> Result<()> {
-        t.read_f32(out)
-    }
-    fn download_u32(&mut self, t: &HostTensor, out: &mut [u32]) -> Result<()> {
-        t.read_u32(out)
-    }
-    fn download_u8(&mut self, t: &HostTensor, out: &mut [u8]) -> Result<()> {
-        t.read_u8(out)
-    }
-    fn shape(&self, t: &HostTensor) -> Shape {
-        t.shape()
-    }
-    fn dtype(&self, t: &HostTensor) -> DType {
-        t.dtype()
-    }
-    fn flush(&mut self) -> Result<()> {
-        Ok(())
     }
 }

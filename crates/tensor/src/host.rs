@@ -170,11 +170,19 @@ impl HostTensor {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Reference;
 
-impl Backend for Reference {
+/// A backend whose tensors live in host memory as [`HostTensor`]s and whose ops run at the
+/// call: the whole [`Backend`] (allocation, upload, download, a no-op flush) follows from its
+/// name.
+pub trait HostBackend {
+    /// A short name for tables and logs.
+    fn host_name(&self) -> &str;
+}
+
+impl<H: HostBackend> Backend for H {
     type Tensor = HostTensor;
 
     fn name(&self) -> &str {
-        "reference"
+        self.host_name()
     }
     fn alloc(&mut self, dtype: DType, shape: Shape) -> Result<HostTensor> {
         Ok(HostTensor::zeros(dtype, shape))
@@ -205,5 +213,11 @@ impl Backend for Reference {
     }
     fn flush(&mut self) -> Result<()> {
         Ok(())
+    }
+}
+
+impl HostBackend for Reference {
+    fn host_name(&self) -> &str {
+        "reference"
     }
 }

@@ -56,5 +56,5 @@ mod shape;
 pub use backend::Backend;
 pub use checked::Checked;
 pub use error::{BackendError, Result};
-pub use host::{HostData, HostTensor, Reference};
+pub use host::{HostBackend, HostData, HostTensor, Reference};
 pub use shape::{DType, Shape, conv_output_len, expect_shape};
