@@ -4,10 +4,10 @@ side, and compared against the Rust outputs.
 
 usage: ocam_numpy.py BENCH_DIR FISHEYE_CALIB PAL_CALIB EL_MIN EL_MAX R_INNER R_OUTER"""
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import median_ms
 
 
 def load_calib(path):
@@ -30,16 +30,6 @@ def world2cam(m, p):
     u = x / norm * rho
     v = y / norm * rho
     return np.stack([u * m["c"] + v * m["d"] + m["xc"], u * m["e"] + v + m["yc"]], axis=1)
-
-
-def best_ms(f, runs):
-    f()
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        f()
-        times.append((time.perf_counter() - t) * 1e3)
-    return float(np.median(times))
 
 
 def unwarp_table(m, width, height, el_min, el_max, r_in, r_out):
@@ -74,7 +64,7 @@ def main():
     m = load_calib(fisheye)
     pts = np.load(bench_dir / "points.npy")
     out = world2cam(m, pts)
-    print("world2cam_ms", best_ms(lambda: world2cam(m, pts), 5))
+    print("world2cam_ms", median_ms(lambda: world2cam(m, pts), 5))
     rust = np.load(bench_dir / "w2c_rust.npy")
     print("world2cam_max_diff_px", float(np.max(np.abs(out - rust))))
 
@@ -92,7 +82,7 @@ def main():
         return np.floor(acc + 0.5).astype(np.uint8).reshape(height, width, 3)
 
     er = remap()
-    print("remap_ms", best_ms(remap, 21))
+    print("remap_ms", median_ms(remap, 21))
     diff = np.abs(er.astype(np.int16) - er_rust.astype(np.int16))
     print("remap_max_diff", int(diff.max()))
     print("remap_equal_fraction", float(np.mean(diff == 0)))

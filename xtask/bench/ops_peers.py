@@ -7,24 +7,13 @@ peers want; the work (elements, taps) is the same as the Rust op's channels-last
 """
 
 import json
-import statistics
 import sys
-import time
 
 import numpy as np
 import onnx
 import onnxruntime as ort
 from onnx import TensorProto, helper, numpy_helper
-
-
-def median_ms(fn, runs):
-    fn()
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t) * 1e3)
-    return statistics.median(times)
+from timing import median_ms
 
 
 def rand(rng, *shape):

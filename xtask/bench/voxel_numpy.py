@@ -5,23 +5,13 @@ ndimage.label, bincount), timed on the Rust side's data and compared with its ou
 
 usage: voxel_numpy.py BENCH_DIR"""
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
+from timing import median_ms
 
 U = 255
-
-
-def median_ms(f, runs):
-    f()
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        f()
-        times.append((time.perf_counter() - t) * 1e3)
-    return float(np.median(times))
 
 
 def mode_filter(v, k=5, r_max=5):
