@@ -608,7 +608,7 @@ impl World {
     /// give the same world.
     ///
     /// The random draws come in one fixed order, stage by stage: the scene style and the ego
-    /// path ([`Street::draw`]); per side of the road (right, then left) the buildings, trees,
+    /// path; per side of the road (right, then left) the buildings, trees,
     /// hedges and street lights; the parked actors; the moving actors; the look.
     pub fn generate(seed: u64, config: &SceneConfig) -> World {
         let mut rng = Rng::new(seed);
