@@ -7,7 +7,7 @@
 //! of the seam with its `output_shape` checked when the step is recorded.
 
 use decoder::{MAX_OPERANDS, Op, Seam};
-use tensor::{BackendError, DType, Shape};
+use tensor::{Backend, BackendError, DType, Result as TensorResult, Shape};
 
 use crate::error::{Error, Result};
 
@@ -38,7 +38,7 @@ pub(crate) struct Node {
 }
 
 /// Assembles the graph: uploads constants, records steps with checked output shapes.
-pub(crate) struct Builder<'b, B: Seam> {
+pub(crate) struct Builder<'b, B: Backend> {
     backend: &'b mut B,
     /// Constants' tensors (slot `i` for constant `i`).
     consts: Vec<B::Tensor>,
@@ -52,7 +52,7 @@ pub(crate) struct Builder<'b, B: Seam> {
     phase: Phase,
 }
 
-impl<'b, B: Seam> Builder<'b, B> {
+impl<'b, B: Backend> Builder<'b, B> {
     pub fn new(backend: &'b mut B) -> Self {
         Self {
             backend,
@@ -202,7 +202,7 @@ fn bytes_of((shape, dtype): (Shape, DType)) -> usize {
 }
 
 /// The assembled graph: buffers (constants first), the logical -> buffer map, the steps.
-pub(crate) struct Graph<B: Seam> {
+pub(crate) struct Graph<B: Backend> {
     slots: Vec<Option<B::Tensor>>,
     slot_of: Vec<usize>,
     /// Number of constant buffers (the first slots).
@@ -215,7 +215,7 @@ fn busy() -> Error {
     BackendError::unsupported("graph", "an operand aliases the output buffer").into()
 }
 
-impl<B: Seam> Graph<B> {
+impl<B: Backend> Graph<B> {
     /// Number of buffers (constants and activations).
     pub fn buffers(&self) -> usize {
         self.slots.len()
@@ -259,7 +259,9 @@ impl<B: Seam> Graph<B> {
     pub fn tensor_mut(&mut self, id: Id) -> Result<&mut B::Tensor> {
         self.slots[self.slot_of[id]].as_mut().ok_or_else(busy)
     }
+}
 
+impl<B: Seam> Graph<B> {
     /// Runs one step through [`Op::run`] (the dispatch the conformance suite runs), its
     /// operands gathered on the stack.
     fn exec(&self, b: &mut B, node: &Node, out: &mut B::Tensor) -> Result<()> {
@@ -292,6 +294,63 @@ impl<B: Seam> Graph<B> {
             r?;
         }
         at_phase(b, None)
+    }
+}
+
+/// A backend that only records shapes: an upload keeps no data and an allocation takes no
+/// memory, so the builder run on it gives a network's exact buffer plan without allocating it.
+/// It cannot run ops or download.
+pub(crate) struct Plan;
+
+fn planned() -> BackendError {
+    BackendError::unsupported("plan", "a shape-only plan holds no data")
+}
+
+impl Backend for Plan {
+    type Tensor = (Shape, DType);
+
+    fn name(&self) -> &str {
+        "plan"
+    }
+    fn alloc(&mut self, dtype: DType, shape: Shape) -> TensorResult<Self::Tensor> {
+        Ok((shape, dtype))
+    }
+    fn upload_f32(&mut self, shape: Shape, data: &[f32]) -> TensorResult<Self::Tensor> {
+        expect_len(shape, data.len())?;
+        Ok((shape, DType::F32))
+    }
+    fn upload_u32(&mut self, shape: Shape, data: &[u32]) -> TensorResult<Self::Tensor> {
+        expect_len(shape, data.len())?;
+        Ok((shape, DType::U32))
+    }
+    fn write_f32(&mut self, _: &mut Self::Tensor, _: &[f32]) -> TensorResult<()> {
+        Err(planned())
+    }
+    fn download_f32(&mut self, _: &Self::Tensor, _: &mut [f32]) -> TensorResult<()> {
+        Err(planned())
+    }
+    fn download_u32(&mut self, _: &Self::Tensor, _: &mut [u32]) -> TensorResult<()> {
+        Err(planned())
+    }
+    fn download_u8(&mut self, _: &Self::Tensor, _: &mut [u8]) -> TensorResult<()> {
+        Err(planned())
+    }
+    fn shape(&self, t: &Self::Tensor) -> Shape {
+        t.0
+    }
+    fn dtype(&self, t: &Self::Tensor) -> DType {
+        t.1
+    }
+    fn flush(&mut self) -> TensorResult<()> {
+        Ok(())
+    }
+}
+
+fn expect_len(shape: Shape, found: usize) -> TensorResult<()> {
+    if found == shape.len() {
+        Ok(())
+    } else {
+        Err(BackendError::Length { shape, len: found })
     }
 }
 

@@ -14,16 +14,16 @@ use nn2d::{
     Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams,
     GroupNormParams, LinearParams, PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
 };
-use tensor::Shape;
 use tensor::layout::{
     conv_weight_from_torch, depthwise_weight_from_torch, linear_weight_from_torch,
 };
+use tensor::{Backend, Shape};
 
 use crate::config::{
     Exposure, Fusion, GateKind, GridName, GridType, ModelConfig, SamplingKind, ViewName,
 };
 use crate::error::{Error, Result};
-use crate::graph::{Builder, Graph, Id, Phase};
+use crate::graph::{Builder, Graph, Id, Phase, Plan};
 use crate::tables::Tables;
 use crate::weights::Weights;
 
@@ -190,7 +190,7 @@ pub struct Network<B: Seam> {
 }
 
 /// Uploads weights in the seam's layouts: the helpers of one assembly.
-struct Loader<'a, 'b, B: Seam> {
+struct Loader<'a, 'b, B: Backend> {
     bld: Builder<'b, B>,
     w: &'a Weights,
     /// The golden stages recorded so far (name, value), pinned at the end.
@@ -209,7 +209,7 @@ fn silu() -> Activation {
     Activation::Silu
 }
 
-impl<B: Seam> Loader<'_, '_, B> {
+impl<B: Backend> Loader<'_, '_, B> {
     fn vec(&mut self, name: &str) -> Result<Id> {
         let v = self.w.get(name)?;
         self.bld.konst(&[v.len()], v)
@@ -532,7 +532,7 @@ impl<B: Seam> Loader<'_, '_, B> {
     }
 }
 
-impl<B: Seam> Loader<'_, '_, B> {
+impl<B: Backend> Loader<'_, '_, B> {
     /// Phase 1 (`Enc2d`): per view, the input, the 2D encoder's features and (with GDC) the
     /// offset of each scale, `(dx, dy) = W GAP(F_{v,s}) + b`.
     fn encode_views(&mut self, config: &ModelConfig) -> Result<Vec<ViewFeatures>> {
@@ -755,49 +755,15 @@ impl<B: Seam> Network<B> {
         weights: &Weights,
         tables: &Tables,
     ) -> Result<Self> {
-        if weights.config() != config {
-            return Err(Error::Weights {
-                origin: None,
-                problem: format!(
-                    "the weights were checked against config `{}`, not `{}`",
-                    weights.config().name,
-                    config.name
-                ),
-            });
-        }
-        check_tables(config, tables)?;
-        let mut ld = Loader {
-            bld: Builder::new(&mut backend),
-            w: weights,
-            stages: Vec::new(),
-        };
-        let views = ld.encode_views(config)?;
-        let mut volumes = Vec::new();
-        for g in config.grids() {
-            ld.bld.set_phase(match g {
-                GridName::Cart => Phase::Lift2Cart,
-                GridName::Polar => Phase::Cart2Polar,
-            });
-            volumes.push((g, ld.lift_grid(config, tables, g, &views)?));
-        }
-        let levels = ld.cross_grid(config, tables, &volumes)?;
-        ld.bld.set_phase(Phase::Decoder3d);
-        let logits = ld.decode(config, &levels)?;
-        let labels = ld.bld.op(Op::Argmax(ArgmaxParams), &[logits])?;
-        ld.bld.pin(labels);
-        let stages = ld.stages;
-        for &(_, s) in &stages {
-            ld.bld.pin(s);
-        }
-        let graph = ld.bld.finish()?;
+        let a = assemble(&mut backend, config, weights, tables)?;
         Ok(Self {
             backend,
             config: config.clone(),
-            graph,
-            inputs: views.iter().map(|v| (v.view, v.input)).collect(),
-            stages,
-            logits,
-            labels,
+            graph: a.graph,
+            inputs: a.inputs,
+            stages: a.stages,
+            logits: a.logits,
+            labels: a.labels,
         })
     }
 
@@ -828,16 +794,7 @@ impl<B: Seam> Network<B> {
 
     /// The bytes of its buffers ([`Workspace`]).
     pub fn workspace(&self) -> Workspace {
-        let (constants, activations, [enc2d, lift2cart, cart2polar, decoder3d]) =
-            self.graph.buffer_bytes();
-        Workspace {
-            constants,
-            activations,
-            enc2d,
-            lift2cart,
-            cart2polar,
-            decoder3d,
-        }
+        workspace_of(&self.graph)
     }
 
     /// Shape of the logits, `[X, Y, Z, n_classes]`.
@@ -962,6 +919,95 @@ impl<B: Seam> Network<B> {
         })?;
         t.total = (Instant::now() - start).as_secs_f64() * 1e3;
         Ok((self.labels()?, t))
+    }
+}
+
+/// A recorded network: its graph and the ids of its inputs, golden stages, logits and labels.
+struct Assembly<B: Backend> {
+    graph: Graph<B>,
+    inputs: Vec<(ViewName, Id)>,
+    stages: Vec<(String, Id)>,
+    logits: Id,
+    labels: Id,
+}
+
+/// Records the network of `config` on `backend` (see [`Network::new`]): on a shape-only
+/// backend, the buffer plan without the memory.
+fn assemble<B: Backend>(
+    backend: &mut B,
+    config: &ModelConfig,
+    weights: &Weights,
+    tables: &Tables,
+) -> Result<Assembly<B>> {
+    if weights.config() != config {
+        return Err(Error::Weights {
+            origin: None,
+            problem: format!(
+                "the weights were checked against config `{}`, not `{}`",
+                weights.config().name,
+                config.name
+            ),
+        });
+    }
+    check_tables(config, tables)?;
+    let mut ld = Loader {
+        bld: Builder::new(backend),
+        w: weights,
+        stages: Vec::new(),
+    };
+    let views = ld.encode_views(config)?;
+    let mut volumes = Vec::new();
+    for g in config.grids() {
+        ld.bld.set_phase(match g {
+            GridName::Cart => Phase::Lift2Cart,
+            GridName::Polar => Phase::Cart2Polar,
+        });
+        volumes.push((g, ld.lift_grid(config, tables, g, &views)?));
+    }
+    let levels = ld.cross_grid(config, tables, &volumes)?;
+    ld.bld.set_phase(Phase::Decoder3d);
+    let logits = ld.decode(config, &levels)?;
+    let labels = ld.bld.op(Op::Argmax(ArgmaxParams), &[logits])?;
+    ld.bld.pin(labels);
+    let stages = ld.stages;
+    for &(_, s) in &stages {
+        ld.bld.pin(s);
+    }
+    Ok(Assembly {
+        graph: ld.bld.finish()?,
+        inputs: views.iter().map(|v| (v.view, v.input)).collect(),
+        stages,
+        logits,
+        labels,
+    })
+}
+
+/// The [`Workspace`] of a graph.
+fn workspace_of<B: Backend>(graph: &Graph<B>) -> Workspace {
+    let (constants, activations, [enc2d, lift2cart, cart2polar, decoder3d]) = graph.buffer_bytes();
+    Workspace {
+        constants,
+        activations,
+        enc2d,
+        lift2cart,
+        cart2polar,
+        decoder3d,
+    }
+}
+
+impl Workspace {
+    /// The network's buffers planned from the configuration, the weights and the tables
+    /// without allocating them: the graph recorded on a shape-only backend. Equal to
+    /// [`Network::workspace`] of the network built from the same three.
+    pub fn plan(config: &ModelConfig, weights: &Weights, tables: &Tables) -> Result<Self> {
+        Ok(workspace_of(
+            &assemble(&mut Plan, config, weights, tables)?.graph,
+        ))
+    }
+
+    /// Bytes of every buffer, constants and activations.
+    pub fn total(&self) -> usize {
+        self.constants + self.activations
     }
 }
 

@@ -192,3 +192,25 @@ fn auto_exposure_scales_the_mean_luma_to_the_target() {
     let w = model::normalise_rgb(&[255; 3], model::Exposure::Auto);
     assert!((w[0] - (0.5 - 0.485) / 0.229).abs() < 1e-6);
 }
+
+#[test]
+fn the_shape_only_plan_is_the_built_networks_workspace() {
+    let pal = small_pal();
+    for (cfg, raw) in [
+        (ModelConfig::preset("tiny").unwrap(), None),
+        (
+            small_config(|v| {
+                v["projection"] = serde_json::json!("dual");
+                v["raw"] = serde_json::json!({"width": 64, "height": 64});
+            }),
+            Some(pal),
+        ),
+    ] {
+        let tables = Tables::build(&cfg, raw.as_ref()).unwrap();
+        let w = Weights::random(&cfg, 1);
+        let plan = model::Workspace::plan(&cfg, &w, &tables).unwrap();
+        let net = Network::new(cpu::Cpu::new().unwrap(), &cfg, &w, &tables).unwrap();
+        assert_eq!(plan, net.workspace(), "{}", cfg.name);
+        assert!(plan.activations > 0 && plan.total() > plan.activations);
+    }
+}

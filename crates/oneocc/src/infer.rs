@@ -193,16 +193,96 @@ fn build<B: Seam>(
     Ok(Box::new(Network::new(b, config, weights, tables)?))
 }
 
+/// The `--max-memory` limit of this process, once set ([`set_max_memory`]).
+static MAX_MEMORY: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+
+/// Sets the most bytes a network's buffers may take in this process (`--max-memory`); the
+/// first call wins. Without it the limit is the machine's physical memory.
+pub fn set_max_memory(bytes: u64) {
+    let _ = MAX_MEMORY.set(bytes);
+}
+
+/// The memory limit a network is checked against before it is built: `--max-memory`, else the
+/// machine's physical memory (`MemTotal` of `/proc/meminfo`), else none.
+pub fn max_memory() -> Option<u64> {
+    MAX_MEMORY.get().copied().or_else(|| {
+        let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+        let line = info.lines().find(|l| l.starts_with("MemTotal:"))?;
+        let kib: u64 = line["MemTotal:".len()..]
+            .trim()
+            .strip_suffix("kB")?
+            .trim()
+            .parse()
+            .ok()?;
+        kib.checked_mul(1024)
+    })
+}
+
+/// `SIZE` of `--max-memory`: bytes, or a number with a binary suffix `K`, `M`, `G` or `T`
+/// (`512M`, `1.5G`; `KiB`, `MB`-style spellings are read the same way).
+pub fn parse_bytes(text: &str) -> Result<u64> {
+    let t = text.trim();
+    let digits = t.trim_end_matches(|c: char| c.is_ascii_alphabetic());
+    let unit = t[digits.len()..].to_ascii_uppercase();
+    let scale: u64 = match unit.trim_end_matches('B').trim_end_matches('I') {
+        "" => 1,
+        "K" => 1 << 10,
+        "M" => 1 << 20,
+        "G" => 1 << 30,
+        "T" => 1 << 40,
+        _ => bail!(
+            "{:?} is not a size (bytes, or a number with K, M, G or T)",
+            text
+        ),
+    };
+    let v: f64 = digits
+        .parse()
+        .ok()
+        .filter(|v: &f64| v.is_finite() && *v > 0.0)
+        .with_context(|| {
+            format!("{text:?} is not a size (bytes, or a number with K, M, G or T)")
+        })?;
+    let bytes = v * scale as f64;
+    if bytes >= u64::MAX as f64 {
+        bail!("{text:?} is too large a size");
+    }
+    Ok(bytes as u64)
+}
+
+/// Refuses a network whose planned buffers ([`Workspace::plan`]: the weights and tables as
+/// uploaded, and every activation) exceed [`max_memory`], before anything is allocated.
+fn check_memory(config: &ModelConfig, weights: &Weights, tables: &Tables) -> Result<()> {
+    let Some(limit) = max_memory() else {
+        return Ok(());
+    };
+    let plan = Workspace::plan(config, weights, tables)?;
+    let mib = |b: u64| b as f64 / f64::from(1 << 20);
+    if plan.total() as u64 > limit {
+        bail!(
+            "config `{}` needs {:.1} MiB of network buffers ({:.1} weights and tables, {:.1} \
+             activations), more than the memory limit of {:.1} MiB (--max-memory)",
+            config.name,
+            mib(plan.total() as u64),
+            mib(plan.constants as u64),
+            mib(plan.activations as u64),
+            mib(limit)
+        );
+    }
+    Ok(())
+}
+
 impl AnyNet {
     /// The network on the backend `which` asks for. `auto` takes Vulkan only on a discrete or
     /// integrated GPU (a software rasteriser is slower than the CPU backend) and otherwise the
-    /// CPU backend; an explicit `vulkan` without a device is an error naming the reason.
+    /// CPU backend; an explicit `vulkan` without a device is an error naming the reason. A
+    /// network whose buffers exceed [`max_memory`] is refused before it is built.
     pub fn new(
         which: BackendArg,
         config: &ModelConfig,
         weights: &Weights,
         tables: &Tables,
     ) -> Result<Self> {
+        check_memory(config, weights, tables)?;
         let vulkan = |strict: bool| -> Result<Option<gpu_vk::Vulkan>> {
             match gpu_vk::Vulkan::new() {
                 Ok(v) => {
@@ -353,4 +433,29 @@ pub fn check_er_aspect(path: &Path, size: [u32; 2], config: &ModelConfig) -> Res
         config.name,
         er_fit_hint(config)
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_read_with_binary_suffixes_and_refuse_the_rest() {
+        assert_eq!(parse_bytes("4096").unwrap(), 4096);
+        assert_eq!(parse_bytes("512M").unwrap(), 512 << 20);
+        assert_eq!(parse_bytes("1.5G").unwrap(), 3 << 29);
+        assert_eq!(parse_bytes("2GiB").unwrap(), 2 << 30);
+        assert_eq!(parse_bytes("8k").unwrap(), 8 << 10);
+        for bad in ["", "G", "-1G", "0", "1X", "nanM", "1e30T", "12 apples"] {
+            assert!(parse_bytes(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn the_machine_limit_is_its_physical_memory() {
+        // On Linux the default is MemTotal: more than a MiB, less than an exabyte.
+        if let Some(b) = max_memory() {
+            assert!(b > 1 << 20 && b < 1 << 60, "{b}");
+        }
+    }
 }

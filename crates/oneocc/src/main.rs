@@ -27,6 +27,10 @@ use clap::{Parser, Subcommand};
 #[derive(Parser)]
 #[command(name = "oneocc", version, about)]
 struct Cli {
+    /// The most memory a network's buffers may take (bytes, or with K, M, G, T: `2G`); a model
+    /// needing more is refused before anything is allocated. Default: the machine's memory.
+    #[arg(long, global = true, value_name = "SIZE", value_parser = oneocc::infer::parse_bytes)]
+    max_memory: Option<u64>,
     #[command(subcommand)]
     command: Command,
 }
@@ -78,6 +82,9 @@ fn main() -> ExitCode {
     #[cfg(unix)]
     default_sigpipe();
     let cli = Cli::parse();
+    if let Some(bytes) = cli.max_memory {
+        oneocc::infer::set_max_memory(bytes);
+    }
     let result = match cli.command {
         Command::Ocam { command } => ocam_cmd::run(command),
         Command::Unwarp(args) => unwarp_cmd::run(&args),

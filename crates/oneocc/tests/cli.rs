@@ -527,6 +527,62 @@ fn quadocc_frame(dir: &Path, raw: &str) -> (PathBuf, PathBuf) {
 }
 
 /// `oneocc predict ARGS --backend cpu`, which must succeed.
+/// A model whose planned buffers exceed `--max-memory` is refused before anything is built or
+/// written; the same frame under a fitting limit runs.
+#[test]
+fn predict_refuses_a_model_above_the_memory_limit_and_writes_nothing() {
+    let dir = temp_dir("max-memory");
+    let frames = h3o_frames(&dir);
+    let frame = frames.join("000000.png");
+    let out = dir.join("out.npy");
+    let o = oneocc(
+        &[
+            "predict",
+            "--backend",
+            "cpu",
+            "--er",
+            frame.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--max-memory",
+            "1M",
+        ],
+        "",
+    );
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert_eq!(e.lines().count(), 1, "{e}");
+    assert!(
+        e.contains("config `tiny` needs") && e.contains("more than the memory limit of 1.0 MiB"),
+        "{e}"
+    );
+    assert!(!out.exists(), "{}", out.display());
+    let o = oneocc(
+        &[
+            "predict",
+            "--max-memory",
+            "many",
+            "--er",
+            "x.png",
+            "--out",
+            "y",
+        ],
+        "",
+    );
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("is not a size"), "{}", stderr(&o));
+    predict_ok(&[
+        "--er",
+        frame.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--max-memory",
+        "4G",
+    ]);
+    assert!(out.is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 fn predict_ok(args: &[&str]) -> Output {
     let out = predict(args);
     assert!(out.status.success(), "{args:?}: {}", stderr(&out));
