@@ -23,29 +23,24 @@ pub trait VoxelGrid: Sized {
     fn grid_centroids(&self) -> Vec<DVec3>;
 }
 
-impl VoxelGrid for CartesianGrid {
-    fn grid_level(&self, level: u32) -> Result<Self, GridError> {
-        self.level(level)
-    }
-    fn grid_dims(&self) -> [usize; 3] {
-        self.dims()
-    }
-    fn grid_centroids(&self) -> Vec<DVec3> {
-        self.centroids()
-    }
+/// Both grids of `voxel` have the three inherent methods [`VoxelGrid`] names.
+macro_rules! voxel_grid {
+    ($($grid:ty),*) => {$(
+        impl VoxelGrid for $grid {
+            fn grid_level(&self, level: u32) -> Result<Self, GridError> {
+                self.level(level)
+            }
+            fn grid_dims(&self) -> [usize; 3] {
+                self.dims()
+            }
+            fn grid_centroids(&self) -> Vec<DVec3> {
+                self.centroids()
+            }
+        }
+    )*};
 }
 
-impl VoxelGrid for CylindricalGrid {
-    fn grid_level(&self, level: u32) -> Result<Self, GridError> {
-        self.level(level)
-    }
-    fn grid_dims(&self) -> [usize; 3] {
-        self.dims()
-    }
-    fn grid_centroids(&self) -> Vec<DVec3> {
-        self.centroids()
-    }
-}
+voxel_grid!(CartesianGrid, CylindricalGrid);
 
 /// Index-space sample position of continuous image point `uv` in a feature map of scale `s`
 /// (`h x w` covering the `H x W` image, `s = H / h`): `(u / s - 0.5, v / s - 0.5)`, exactly

@@ -104,13 +104,7 @@ pub fn write_png_rgb(
 ) -> Result<(), DatasetError> {
     let img = image::RgbImage::from_raw(width, height, rgb.to_vec())
         .ok_or_else(|| err(path, "RGB buffer does not match the image size"))?;
-    let mut bytes = Vec::new();
-    img.write_to(
-        &mut std::io::Cursor::new(&mut bytes),
-        image::ImageFormat::Png,
-    )
-    .map_err(|e| err(path, format!("cannot encode PNG: {e}")))?;
-    write_file(out, path, &bytes)
+    write_png(out, path, img.into())
 }
 
 /// Encodes and writes an 8-bit grayscale PNG (class ids).
@@ -123,6 +117,11 @@ pub fn write_png_gray(
 ) -> Result<(), DatasetError> {
     let img = image::GrayImage::from_raw(width, height, ids.to_vec())
         .ok_or_else(|| err(path, "label buffer does not match the image size"))?;
+    write_png(out, path, img.into())
+}
+
+/// Encodes `img` as PNG and writes it.
+fn write_png(out: &Staged, path: &Path, img: image::DynamicImage) -> Result<(), DatasetError> {
     let mut bytes = Vec::new();
     img.write_to(
         &mut std::io::Cursor::new(&mut bytes),
