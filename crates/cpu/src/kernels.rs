@@ -2,6 +2,7 @@
 //! Each works on one slice of rows (the caller splits the work over threads); channels are
 //! the vector axis, the channel tail goes through the same code with [`Scalar`].
 
+use decoder::flosp::reference::ScaleData;
 use nn2d::Activation;
 
 use crate::simd::{self, Scalar, Simd, simd_fn};
@@ -442,19 +443,6 @@ simd_fn!(
     pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32]) => dw_rows
 );
 
-/// One FLoSP scale as the kernel reads it.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct FlospScaleRef<'a> {
-    /// Features `[h, w, C]`.
-    pub features: &'a [f32],
-    /// `[h, w]`.
-    pub size: [usize; 2],
-    /// Positions `[N, 2]`.
-    pub positions: &'a [f32],
-    /// GDC offset.
-    pub offset: [f32; 2],
-}
-
 /// Channel-block accumulate `acc[c0..c1] += wt * f[c0..c1]`.
 #[inline(always)]
 fn axpy<S: Simd>(s: S, wt: f32, f: &[f32], acc: &mut [f32], c0: usize, c1: usize) {
@@ -529,7 +517,7 @@ fn blend<S: Simd, const T: usize>(
 #[allow(clippy::too_many_arguments)]
 fn flosp_rows<S: Simd>(
     s: S,
-    scales: &[FlospScaleRef<'_>],
+    scales: &[ScaleData<'_>],
     c: usize,
     mask: &[u32],
     bilinear: bool,
@@ -584,7 +572,7 @@ fn flosp_rows<S: Simd>(
 
 simd_fn!(
     /// FLoSP lifting of voxels `n0..` into `out` (rows of `S * C` or `C`).
-    pub fn flosp(scales: &[FlospScaleRef<'_>], c: usize, mask: &[u32], bilinear: bool, wrap: bool, stack: bool, n0: usize, out: &mut [f32]) => flosp_rows
+    pub fn flosp(scales: &[ScaleData<'_>], c: usize, mask: &[u32], bilinear: bool, wrap: bool, stack: bool, n0: usize, out: &mut [f32]) => flosp_rows
 );
 
 #[inline(always)]

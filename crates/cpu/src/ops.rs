@@ -1,6 +1,7 @@
 //! The op traits for [`Cpu`]: the kernels on the backend's thread pool. Operands arrive checked
 //! (`decoder::Op::run`, [`Checked`] params), so nothing here checks shapes again.
 
+use decoder::flosp::reference::ScaleData;
 use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
@@ -16,7 +17,7 @@ use tensor::{Checked, HostTensor, Result, Shape};
 
 use crate::Cpu;
 use crate::gemm::{self, Experts};
-use crate::kernels::{self, ConvGeom, FlospScaleRef, Source};
+use crate::kernels::{self, ConvGeom, Source};
 
 /// Dense convs with `cin * cout` up to this go through the depthwise kernel.
 const SMALL_CONV: usize = 16;
@@ -852,22 +853,9 @@ impl LiftOps for Cpu {
     ) -> Result<()> {
         const OP: &str = "flosp";
         let want = out.shape();
-        let mut refs = [FlospScaleRef::default(); Op::MAX_SCALES];
+        let mut refs = [ScaleData::default(); Op::MAX_SCALES];
         for (r, s) in refs.iter_mut().zip(scales) {
-            let f = s.features.shape();
-            let offset = match s.offset {
-                Some(o) => {
-                    let o = o.f32(OP)?;
-                    [o[0], o[1]]
-                }
-                None => [0.0; 2],
-            };
-            *r = FlospScaleRef {
-                features: s.features.f32(OP)?,
-                size: [f.dims()[0], f.dims()[1]],
-                positions: s.positions.f32(OP)?,
-                offset,
-            };
+            *r = ScaleData::of(s, OP)?;
         }
         let refs = &refs[..scales.len()];
         let c = scales[0].features.shape().channels();

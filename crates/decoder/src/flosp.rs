@@ -188,9 +188,9 @@ pub mod reference {
     use alloc::vec;
     use alloc::vec::Vec;
 
-    /// One scale's data for [`flosp`]: features `[h, w, C]` row-major, positions `[N, 2]`,
-    /// offset `[dx, dy]`.
-    #[derive(Clone, Copy, Debug)]
+    /// One scale's data for [`flosp`] (and the CPU kernels): features `[h, w, C]` row-major,
+    /// positions `[N, 2]`, offset `[dx, dy]`.
+    #[derive(Clone, Copy, Debug, Default)]
     pub struct ScaleData<'a> {
         /// Feature elements.
         pub features: &'a [f32],
@@ -318,6 +318,29 @@ pub mod reference {
     }
 }
 
+impl<'a> reference::ScaleData<'a> {
+    /// The slices of one scale of host tensors (`op` names the caller in an error).
+    ///
+    /// # Errors
+    /// A dtype error where a tensor is not `f32`.
+    pub fn of(s: &FlospScale<'a, HostTensor>, op: &'static str) -> Result<Self> {
+        let f = s.features.shape();
+        let offset = match s.offset {
+            Some(o) => {
+                let o = o.f32(op)?;
+                [o[0], o[1]]
+            }
+            None => [0.0; 2],
+        };
+        Ok(Self {
+            features: s.features.f32(op)?,
+            size: [f.dims()[0], f.dims()[1]],
+            positions: s.positions.f32(op)?,
+            offset,
+        })
+    }
+}
+
 impl LiftOps for Reference {
     fn flosp(
         &mut self,
@@ -328,23 +351,10 @@ impl LiftOps for Reference {
     ) -> Result<()> {
         const OP: &str = "flosp";
         let c = scales[0].features.shape().channels();
-        let mut data = Vec::with_capacity(scales.len());
-        for s in scales {
-            let f = s.features.shape();
-            let offset = match s.offset {
-                Some(o) => {
-                    let o = o.f32(OP)?;
-                    [o[0], o[1]]
-                }
-                None => [0.0; 2],
-            };
-            data.push(reference::ScaleData {
-                features: s.features.f32(OP)?,
-                size: [f.dims()[0], f.dims()[1]],
-                positions: s.positions.f32(OP)?,
-                offset,
-            });
-        }
+        let data = scales
+            .iter()
+            .map(|s| reference::ScaleData::of(s, OP))
+            .collect::<Result<Vec<_>>>()?;
         let mask = mask.u32(OP)?;
         reference::flosp(&data, c, mask, out.f32_mut(OP)?, p);
         Ok(())
