@@ -178,6 +178,32 @@ class ZFoldConv3d(nn.Conv3d):
         return y.view(B, O, Z, X, Y).permute(0, 1, 3, 4, 2)
 
 
+class ZFoldDepthwise3d(nn.Conv3d):
+    """The depthwise `3^3` Conv3d of DWLite3D (padding 1, stride 1 or 2, no bias) computed in
+    training as one grouped Conv2d over `(X, Y)` with `Z` folded into each channel's group:
+    `W2[c Zo + z_o, z_i, :, :] = W[c, 0, :, :, z_i - s z_o + 1]` (0 outside the kernel), the
+    strided zero-padded Z convolution as a banded matrix per channel. The same parameters and
+    state_dict keys as `nn.Conv3d(c, c, 3, stride, 1, groups=c)`; mkldnn's depthwise 3D backward
+    is 2-4x slower on the CPU (`tiny`'s level 0, 1 thread). Eval (ONNX export, golden stages)
+    runs the plain Conv3d."""
+
+    def __init__(self, c: int, stride: int):
+        super().__init__(c, c, 3, stride=stride, padding=1, groups=c, bias=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return super().forward(x)
+        B, C, X, Y, Z = x.shape
+        s = self.stride[0]
+        Zo = (Z - 1) // s + 1
+        t = torch.arange(Z, device=x.device).view(1, Z) - (torch.arange(Zo, device=x.device) * s).view(Zo, 1) + 1
+        tap = torch.where((t >= 0) & (t < 3), t, torch.full_like(t, 3))  # [z_o, z_i]; 3: the zero tap
+        w = torch.cat([self.weight, self.weight.new_zeros(C, 1, 3, 3, 1)], dim=4)[..., tap]
+        w = w[:, 0].permute(0, 3, 4, 1, 2).reshape(C * Zo, Z, 3, 3)  # [C, z_o, z_i, kx, ky]
+        y = F.conv2d(x.permute(0, 1, 4, 2, 3).reshape(B, C * Z, X, Y), w, stride=s, padding=1, groups=C)
+        return y.view(B, C, Zo, *y.shape[-2:]).permute(0, 1, 3, 4, 2)
+
+
 class ConvBn(nn.Module):
     """`.conv` Conv2d (no bias) + `.bn` BatchNorm2d (+ SiLU when `act`)."""
 
@@ -310,7 +336,7 @@ class DW3D(nn.Module):
 
     def __init__(self, c: int):
         super().__init__()
-        self.dw = nn.Conv3d(c, c, 3, padding=1, groups=c, bias=False)
+        self.dw = ZFoldDepthwise3d(c, 1)
         self.bn1 = nn.BatchNorm3d(c, eps=BN_EPS)
         self.pw = Pointwise3d(c, c, bias=False)
         self.bn2 = nn.BatchNorm3d(c, eps=BN_EPS)
@@ -324,7 +350,7 @@ class Down3D(nn.Module):
 
     def __init__(self, a: int, b: int):
         super().__init__()
-        self.dw = nn.Conv3d(a, a, 3, stride=2, padding=1, groups=a, bias=False)
+        self.dw = ZFoldDepthwise3d(a, 2)
         self.bn1 = nn.BatchNorm3d(a, eps=BN_EPS)
         self.pw = Pointwise3d(a, b, bias=False)
         self.bn2 = nn.BatchNorm3d(b, eps=BN_EPS)

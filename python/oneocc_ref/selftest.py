@@ -20,7 +20,7 @@ from .export import (LiftDecoder, WholeNetwork, check_onnx, example_inputs, expe
                      export_onnx, lift_decoder_inputs, load_checkpoint, weights_dict, export_weights)
 from .golden import golden_configs, randomise
 from .losses import (class_weights_from_counts, downsample_labels, frustum_ids, total_loss)
-from .model import (AMoE3D, OneOcc, ZFoldConv3d, _ExpertMixture, expert_mixture_chunked, flosp_sample,
+from .model import (AMoE3D, OneOcc, ZFoldConv3d, ZFoldDepthwise3d, _ExpertMixture, expert_mixture_chunked, flosp_sample,
                     flosp_sample_grid, grad_energy3d, top2_softmax)
 from .tables import Tables
 
@@ -215,6 +215,26 @@ def test_training_flosp_is_the_definition():
         gf, go = torch.autograd.grad((got * got).sum(), (feat, off))
         assert (gf - wf).abs().max() < 1e-11 and (go - wo).abs().max() < 1e-9, (wrap, (go - wo).abs().max())
         assert torch.all(got[:, mask == 0] == 0)
+
+
+def test_zfold_depthwise_is_the_depthwise_conv3d():
+    """`ZFoldDepthwise3d` in training (the Z-folded grouped Conv2d) against `F.conv3d` with
+    `groups = C`: values and gradients in f64, strides 1 and 2, odd and even depths, a depth of
+    one."""
+    g = torch.Generator().manual_seed(4)
+    for c, stride, (X, Y, Z) in [(3, 1, (7, 6, 8)), (4, 2, (9, 8, 8)), (2, 2, (5, 7, 5)), (5, 1, (4, 3, 1)), (3, 2, (4, 4, 1))]:
+        conv = ZFoldDepthwise3d(c, stride).double().train()
+        with torch.no_grad():
+            conv.weight.copy_(torch.randn(conv.weight.shape, generator=g, dtype=torch.float64))
+        x = torch.randn(2, c, X, Y, Z, generator=g, dtype=torch.float64, requires_grad=True)
+        got = conv(x)
+        want = F.conv3d(x, conv.weight, stride=stride, padding=1, groups=c)
+        assert got.shape == want.shape and (got - want).abs().max() < 1e-12, (c, stride, Z)
+        ga = torch.autograd.grad((got * got).sum(), (x, conv.weight))
+        gb = torch.autograd.grad((want * want).sum(), (x, conv.weight))
+        for a, b in zip(ga, gb):
+            assert (a - b).abs().max() < 1e-9 * (1 + b.abs().max()), (c, stride, Z)
+        assert torch.equal(conv.eval()(x), want)  # eval runs the plain Conv3d
 
 
 def test_zfold_conv3d_is_conv3d():
