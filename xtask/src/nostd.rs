@@ -92,16 +92,14 @@ fn ocam_free_point(x: f64) -> glam::DVec3 {
         path: "crates/nn2d",
         probe_deps: &["tensor"],
         usage: r##"
-    use nn2d::Ops2d;
-    use tensor::Backend;
-    let mut b = tensor::Reference;
+    // The op's shape rule and its reference (running ops on a backend is decoder::Op's).
     let (Ok(xs), Ok(ws)) = (tensor::Shape::new(&[2, 2, 3]), tensor::Shape::new(&[3, 2])) else { return -1.0 };
-    let (Ok(xt), Ok(wt)) = (b.upload_f32(xs, &[x as f32; 12]), b.upload_f32(ws, &[0.5; 6])) else { return -2.0 };
     let p = nn2d::PointwiseParams { act: nn2d::Activation::Gelu };
     let Ok(os) = p.output_shape(xs, ws, None) else { return -3.0 };
-    let Ok(mut out) = b.alloc(tensor::DType::F32, os) else { return -4.0 };
-    if b.pointwise(&xt, &wt, None, &mut out, &p).is_err() { return -5.0 }
-    b.to_vec_f32(&out).map(|v| f64::from(v[0])).unwrap_or(-6.0)
+    let mut out = [0.0f32; 8];
+    if os.len() != out.len() { return -4.0 }
+    nn2d::reference::matmul_bias_act(&[x as f32; 12], 3, &[0.5; 6], 2, None, p.act, &mut out);
+    f64::from(out[0])
 "##,
     },
     NoStdCrate {
@@ -109,15 +107,15 @@ fn ocam_free_point(x: f64) -> glam::DVec3 {
         path: "crates/decoder",
         probe_deps: &["tensor", "nn2d"],
         usage: r##"
-    use decoder::Ops3d;
     use tensor::Backend;
     let mut b = tensor::Reference;
     let (Ok(xs), Ok(ws)) = (tensor::Shape::new(&[3, 3, 3, 2]), tensor::Shape::new(&[3, 3, 3, 2])) else { return -1.0 };
     let (Ok(xt), Ok(wt)) = (b.upload_f32(xs, &[x as f32; 54]), b.upload_f32(ws, &[0.1; 54])) else { return -2.0 };
     let p = decoder::DepthwiseConv3dParams { kernel: 3, stride: 1, padding: 1, act: nn2d::Activation::Identity };
-    let Ok(os) = p.output_shape(xs, ws, None) else { return -3.0 };
-    let Ok(mut out) = b.alloc(tensor::DType::F32, os) else { return -4.0 };
-    if b.depthwise_conv3d(&xt, &wt, None, &mut out, &p).is_err() { return -5.0 }
+    let op = decoder::Op::DepthwiseConv3d(p, false);
+    let Ok((os, dt)) = op.output(&[(xs, tensor::DType::F32), (ws, tensor::DType::F32)]) else { return -3.0 };
+    let Ok(mut out) = b.alloc(dt, os) else { return -4.0 };
+    if op.run(&mut b, &[&xt, &wt], &mut out).is_err() { return -5.0 }
     b.to_vec_f32(&out).map(|v| f64::from(v[13])).unwrap_or(-6.0)
 "##,
     },
