@@ -8,8 +8,9 @@ use core::ops::Deref;
 /// Backends compute from the operands without checking them again: an op method taking a
 /// `Checked` may rely on every operand having the shape and element type the rule names (the
 /// CPU kernels read with unchecked SIMD loads). The only safe way to make one is to run the op
-/// through `decoder::Op::run`; it derefs to `P`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// through `decoder::Op::run`; it derefs to `P`. It is neither `Clone` nor `Copy`, so a backend
+/// cannot keep one for other operands.
+#[derive(Debug)]
 pub struct Checked<P>(P);
 
 impl<P> Checked<P> {
