@@ -274,6 +274,29 @@ impl<B: Seam> Graph<B> {
         Ok(node.op.run(b, &refs[..node.operands.len()], out)?)
     }
 
+    /// Runs every step, flushing after each, and adds each step's wall time in ms to
+    /// `times[(phase, op name)]` (with its call count): where a frame's time goes, op by op.
+    pub fn run_profiled(
+        &mut self,
+        b: &mut B,
+        times: &mut std::collections::BTreeMap<(usize, &'static str), (usize, f64)>,
+    ) -> Result<()> {
+        for node in &self.nodes {
+            let o = self.slot_of[node.out];
+            let mut out = self.slots[o].take().ok_or_else(busy)?;
+            let start = std::time::Instant::now();
+            let r = self.exec(b, node, &mut out).and_then(|()| Ok(b.flush()?));
+            let ms = start.elapsed().as_secs_f64() * 1e3;
+            self.slots[o] = Some(out);
+            r?;
+            let t = times
+                .entry((node.phase as usize, node.op.name()))
+                .or_default();
+            *t = (t.0 + 1, t.1 + ms);
+        }
+        Ok(())
+    }
+
     /// Runs every step; `at_phase(phase)` is called before the first step of each phase
     /// (and `at_phase(None)` after the last), e.g. to flush and read a clock.
     pub fn run(

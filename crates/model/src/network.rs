@@ -893,6 +893,29 @@ impl<B: Seam> Network<B> {
         })
     }
 
+    /// Runs `frames` frames, flushing after every step, and returns the mean time of each op
+    /// per Table 10 stage, largest first: `(stage, op, calls per frame, ms per frame)`.
+    pub fn op_profile(
+        &mut self,
+        er: &[f32],
+        raw: Option<&[f32]>,
+        frames: usize,
+    ) -> Result<Vec<(&'static str, &'static str, usize, f64)>> {
+        let mut times = std::collections::BTreeMap::new();
+        for _ in 0..frames.max(1) {
+            self.write_inputs(er, raw)?;
+            self.graph.run_profiled(&mut self.backend, &mut times)?;
+        }
+        let n = frames.max(1);
+        let stage = ["2D enc+dec", "Lift2Cart", "Cart2Polar", "3D decoder"];
+        let mut rows: Vec<_> = times
+            .into_iter()
+            .map(|((p, op), (calls, ms))| (stage[p], op, calls / n, ms / n as f64))
+            .collect();
+        rows.sort_by(|a, b| b.3.total_cmp(&a.3));
+        Ok(rows)
+    }
+
     /// Runs one frame, flushing the backend at the boundaries of the paper's Table 10 parts,
     /// and returns the labels and the time of each part.
     pub fn run_timed(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<(Vec<u8>, StageTimes)> {

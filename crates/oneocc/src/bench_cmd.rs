@@ -31,6 +31,10 @@ pub struct BenchArgs {
     /// Threads for the peers (onnxruntime intra-op, torch).
     #[arg(long, default_value_t = 2)]
     peer_threads: usize,
+    /// Also print where each backend's frame goes, op by op per stage (the mean over the
+    /// timed frames, each step flushed and timed alone).
+    #[arg(long)]
+    ops: bool,
     /// Also write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -113,6 +117,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         for _ in 0..args.runs {
             times.push(net.run_timed(&er_in, raw_in.as_deref())?.1);
         }
+        if args.ops {
+            print_op_profile(
+                &name,
+                &net.op_profile(&er_in, raw_in.as_deref(), args.runs)?,
+            );
+        }
         rows.push((name, median_times(&times), net.workspace()));
     }
     let peers = run_peers(args, &config, &weights, &tables)?;
@@ -132,6 +142,23 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
     Ok(())
+}
+
+/// The op profile of one backend: stage, op, calls and ms per frame, share of the frame.
+fn print_op_profile(name: &str, rows: &[(&str, &str, usize, f64)]) {
+    let total: f64 = rows.iter().map(|r| r.3).sum();
+    println!("\n{name}: ops, each step flushed and timed alone (mean ms per frame)");
+    println!(
+        "{:<12} {:<20} {:>6} {:>9} {:>7}",
+        "stage", "op", "calls", "ms", "share"
+    );
+    for (stage, op, calls, ms) in rows {
+        println!(
+            "{stage:<12} {op:<20} {calls:>6} {ms:>9.3} {:>6.1}%",
+            100.0 * ms / total.max(f64::MIN_POSITIVE)
+        );
+    }
+    println!("{:<12} {:<20} {:>6} {total:>9.3}", "total", "", "");
 }
 
 /// Runs `python -m oneocc_ref.bench_peer` on the same weights and tables; `None` when the

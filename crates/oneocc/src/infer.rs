@@ -345,6 +345,19 @@ impl AnyNet {
         }
     }
 
+    /// [`Network::op_profile`]: the mean time of each op per stage over `frames` frames.
+    pub fn op_profile(
+        &mut self,
+        er: &[f32],
+        raw: Option<&[f32]>,
+        frames: usize,
+    ) -> Result<Vec<(&'static str, &'static str, usize, f64)>> {
+        Ok(match self {
+            Self::Cpu(n) => n.op_profile(er, raw, frames)?,
+            Self::Vulkan(n) => n.op_profile(er, raw, frames)?,
+        })
+    }
+
     /// [`AnyNet::run`] with the Table 10 stage breakdown.
     pub fn run_timed(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<(Vec<u8>, StageTimes)> {
         Ok(match self {
