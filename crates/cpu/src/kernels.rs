@@ -443,6 +443,24 @@ simd_fn!(
     pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32]) => dw_rows
 );
 
+/// `acc[i] += w_t * p[at_t + i]` for every tap `(at_t, w_t)` in order, `i < acc.len()`.
+#[inline(always)]
+fn tap_runs<S: Simd>(s: S, p: &[f32], taps: &[(usize, f32)], acc: &mut [f32]) {
+    let n = acc.len();
+    let main = split::<S>(n);
+    for &(at, wt) in taps {
+        let src = &p[at..at + n];
+        axpy(s, wt, src, acc, 0, main);
+        axpy(Scalar, wt, src, acc, main, n);
+    }
+}
+
+simd_fn!(
+    /// `acc[i] += w_t * p[at_t + i]` over the taps, in order: the contiguous runs of the
+    /// small-channel stride-1 conv (`Cpu::conv_small`).
+    pub fn tap_run_sum(p: &[f32], taps: &[(usize, f32)], acc: &mut [f32]) => tap_runs
+);
+
 /// Channel-block accumulate `acc[c0..c1] += wt * f[c0..c1]`.
 #[inline(always)]
 fn axpy<S: Simd>(s: S, wt: f32, f: &[f32], acc: &mut [f32], c0: usize, c1: usize) {

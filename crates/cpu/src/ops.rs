@@ -36,6 +36,70 @@ fn par_rows(threads: usize, out: &mut [f32], row_len: usize, f: impl Fn(usize, &
         .for_each(|(i, o)| f(i * per, o));
 }
 
+/// [`Cpu::conv_small`] for stride 1 and "same" padding, one output x-plane per task: for each
+/// tap `(ci, dx, dy, dz)` the whole plane accumulates `acc[oy * SZ + oz] += w * plane_ci[ox + dx,
+/// oy + dy, oz + dz]`, one contiguous run of `(Y - 1) * SZ + Z` values over the padded Z length
+/// `SZ = Z + 2p` (the columns `oz >= Z` are computed and dropped), so the loop is long and
+/// vectorises (`kernels::tap_run_sum`, FMA where the CPU has it) even when `Z` is 2 to 8. The
+/// taps are summed in the row path's order.
+#[allow(clippy::too_many_arguments)]
+fn conv_small_planes(
+    pool: &rayon::ThreadPool,
+    isa: crate::Isa,
+    g: &ConvGeom,
+    planes: &[f32],
+    w: &[f32],
+    cout: usize,
+    bias: Option<&[f32]>,
+    a: Activation,
+    out: &mut [f32],
+) {
+    let cin = g.c;
+    let [nx, ny, nz] = g.input;
+    let [px, py, pz] = g.padding;
+    let (sx, sy, sz) = (nx + 2 * px, ny + 2 * py, nz + 2 * pz);
+    let [kx, ky, kz] = g.kernel;
+    let [_, yo, zo] = g.output;
+    let plane = sx * sy * sz;
+    let run = (yo - 1) * sz + zo;
+    pool.install(|| {
+        out.par_chunks_mut(yo * zo * cout)
+            .enumerate()
+            .for_each_init(
+                || (Vec::new(), Vec::new()),
+                |(acc, taps): &mut (Vec<f32>, Vec<(usize, f32)>), (ox, o)| {
+                    acc.resize(run, 0.0);
+                    for co in 0..cout {
+                        acc.fill(bias.map_or(0.0, |b| b[co]));
+                        for ci in 0..cin {
+                            taps.clear();
+                            for dx in 0..kx {
+                                for dy in 0..ky {
+                                    for dz in 0..kz {
+                                        let wv =
+                                            w[(((dx * ky + dy) * kz + dz) * cin + ci) * cout + co];
+                                        taps.push((((ox + dx) * sy + dy) * sz + dz, wv));
+                                    }
+                                }
+                            }
+                            kernels::tap_run_sum(
+                                isa,
+                                &planes[ci * plane..(ci + 1) * plane],
+                                taps,
+                                acc,
+                            );
+                        }
+                        for oy in 0..yo {
+                            for oz in 0..zo {
+                                o[(oy * zo + oz) * cout + co] = kernels::act1(a, acc[oy * sz + oz]);
+                            }
+                        }
+                    }
+                },
+            );
+    });
+}
+
 /// The two-layer MLP on one pooled vector, in `f64` (small: host code).
 fn mlp64(v: &[f64], m: &Mlp<'_, [f32]>, a: Activation) -> impl Iterator<Item = f64> {
     nn2d::reference::mlp(v, *m, a).into_iter()
@@ -149,7 +213,7 @@ impl Cpu {
         let [tx, ty, tz] = g.stride;
         let [_, yo, zo] = g.output;
         let t = self.threads();
-        let Self { pool, rep, .. } = self;
+        let Self { pool, rep, isa, .. } = self;
         rep.clear();
         rep.resize(cin * sx * sy * sz, 0.0);
         for (n, v) in x.chunks_exact(cin).enumerate() {
@@ -161,6 +225,10 @@ impl Cpu {
         }
         let planes = &rep[..];
         let row_len = zo * cout;
+        let same = g.output[0] + kx - 1 == sx && yo + ky - 1 == sy && zo + kz - 1 == sz;
+        if g.stride == [1; 3] && same {
+            return conv_small_planes(pool, *isa, g, planes, w, cout, bias, a, out);
+        }
         pool.install(|| {
             par_rows(t, out, row_len, |r0, o| {
                 let (mut stack, mut heap) = ([0.0f32; 64], Vec::new());
