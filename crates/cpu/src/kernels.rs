@@ -246,6 +246,18 @@ impl ConvGeom {
     pub fn taps(&self) -> usize {
         self.kernel.iter().product()
     }
+
+    /// Spatial dims of the zero-padded input: `input + 2 padding` per axis.
+    pub fn padded(&self) -> [usize; 3] {
+        core::array::from_fn(|a| self.input[a] + 2 * self.padding[a])
+    }
+
+    /// Stride 1 and every output axis as long as the padded input allows a full kernel
+    /// (`output + kernel - 1 = padded`): "same" convolutions.
+    pub fn is_same_stride1(&self) -> bool {
+        let padded = self.padded();
+        self.stride == [1; 3] && (0..3).all(|a| self.output[a] + self.kernel[a] - 1 == padded[a])
+    }
 }
 
 /// The largest input span of one strip: `(ZB - 1) * SZ + KZ` for ZB <= 8, SZ <= 2, KZ <= 7.

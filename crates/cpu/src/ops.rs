@@ -55,9 +55,7 @@ fn conv_small_planes(
     out: &mut [f32],
 ) {
     let cin = g.c;
-    let [nx, ny, nz] = g.input;
-    let [px, py, pz] = g.padding;
-    let (sx, sy, sz) = (nx + 2 * px, ny + 2 * py, nz + 2 * pz);
+    let [sx, sy, sz] = g.padded();
     let [kx, ky, kz] = g.kernel;
     let [_, yo, zo] = g.output;
     let plane = sx * sy * sz;
@@ -206,9 +204,9 @@ impl Cpu {
         out: &mut [f32],
     ) {
         let cin = g.c;
-        let [nx, ny, nz] = g.input;
+        let [_, ny, nz] = g.input;
         let [px, py, pz] = g.padding;
-        let (sx, sy, sz) = (nx + 2 * px, ny + 2 * py, nz + 2 * pz);
+        let [sx, sy, sz] = g.padded();
         let [kx, ky, kz] = g.kernel;
         let [tx, ty, tz] = g.stride;
         let [_, yo, zo] = g.output;
@@ -225,8 +223,7 @@ impl Cpu {
         }
         let planes = &rep[..];
         let row_len = zo * cout;
-        let same = g.output[0] + kx - 1 == sx && yo + ky - 1 == sy && zo + kz - 1 == sz;
-        if g.stride == [1; 3] && same {
+        if g.is_same_stride1() {
             return conv_small_planes(pool, *isa, g, planes, w, cout, bias, a, out);
         }
         pool.install(|| {

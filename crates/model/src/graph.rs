@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 pub(crate) type Id = usize;
 
 /// Where the time goes (the paper's Table 10 columns).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub(crate) enum Phase {
     /// 2D encoders + decoders + GDC.
     Enc2d,
@@ -25,6 +25,18 @@ pub(crate) enum Phase {
     Cart2Polar,
     /// DWLite3D, AMoE-3D, head, argmax.
     Decoder3d,
+}
+
+impl Phase {
+    /// The column's name in the stage tables (`2D enc+dec`, `Lift2Cart`, ...).
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Self::Enc2d => "2D enc+dec",
+            Self::Lift2Cart => "Lift2Cart",
+            Self::Cart2Polar => "Cart2Polar",
+            Self::Decoder3d => "3D decoder",
+        }
+    }
 }
 
 /// A step: one op of the seam, the logical tensors it reads (in the op's operand layout), the
@@ -274,24 +286,30 @@ impl<B: Seam> Graph<B> {
         Ok(node.op.run(b, &refs[..node.operands.len()], out)?)
     }
 
+    /// Runs step `i` through [`Graph::exec`], its output buffer taken out while it runs.
+    fn step(&mut self, b: &mut B, i: usize) -> Result<()> {
+        let node = &self.nodes[i];
+        let o = self.slot_of[node.out];
+        let mut out = self.slots[o].take().ok_or_else(busy)?;
+        let r = self.exec(b, node, &mut out);
+        self.slots[o] = Some(out);
+        r
+    }
+
     /// Runs every step, flushing after each, and adds each step's wall time in ms to
     /// `times[(phase, op name)]` (with its call count): where a frame's time goes, op by op.
     pub fn run_profiled(
         &mut self,
         b: &mut B,
-        times: &mut std::collections::BTreeMap<(usize, &'static str), (usize, f64)>,
+        times: &mut std::collections::BTreeMap<(Phase, &'static str), (usize, f64)>,
     ) -> Result<()> {
-        for node in &self.nodes {
-            let o = self.slot_of[node.out];
-            let mut out = self.slots[o].take().ok_or_else(busy)?;
+        for i in 0..self.nodes.len() {
             let start = std::time::Instant::now();
-            let r = self.exec(b, node, &mut out).and_then(|()| Ok(b.flush()?));
+            self.step(b, i)?;
+            b.flush()?;
             let ms = start.elapsed().as_secs_f64() * 1e3;
-            self.slots[o] = Some(out);
-            r?;
-            let t = times
-                .entry((node.phase as usize, node.op.name()))
-                .or_default();
+            let node = &self.nodes[i];
+            let t = times.entry((node.phase, node.op.name())).or_default();
             *t = (t.0 + 1, t.1 + ms);
         }
         Ok(())
@@ -305,16 +323,12 @@ impl<B: Seam> Graph<B> {
         mut at_phase: impl FnMut(&mut B, Option<Phase>) -> Result<()>,
     ) -> Result<()> {
         let mut phase = None;
-        for node in &self.nodes {
-            if phase != Some(node.phase) {
-                phase = Some(node.phase);
+        for i in 0..self.nodes.len() {
+            if phase != Some(self.nodes[i].phase) {
+                phase = Some(self.nodes[i].phase);
                 at_phase(b, phase)?;
             }
-            let o = self.slot_of[node.out];
-            let mut out = self.slots[o].take().ok_or_else(busy)?;
-            let r = self.exec(b, node, &mut out);
-            self.slots[o] = Some(out);
-            r?;
+            self.step(b, i)?;
         }
         at_phase(b, None)
     }

@@ -140,10 +140,10 @@ impl core::fmt::Display for StageTimes {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         writeln!(f, "{:<14} {:>9}", "stage", "ms")?;
         for (name, v) in [
-            ("2D enc+dec", self.enc2d),
-            ("Lift2Cart", self.lift2cart),
-            ("Cart2Polar", self.cart2polar),
-            ("3D decoder", self.decoder3d),
+            (Phase::Enc2d.name(), self.enc2d),
+            (Phase::Lift2Cart.name(), self.lift2cart),
+            (Phase::Cart2Polar.name(), self.cart2polar),
+            (Phase::Decoder3d.name(), self.decoder3d),
             ("total", self.total),
         ] {
             writeln!(f, "{name:<14} {v:>9.2}")?;
@@ -155,6 +155,19 @@ impl core::fmt::Display for StageTimes {
         };
         write!(f, "{:<14} {fps:>9.1}", "frames/s")
     }
+}
+
+/// One op's share of a frame ([`Network::op_profile`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OpTime {
+    /// The Table 10 stage (`2D enc+dec`, `Lift2Cart`, `Cart2Polar`, `3D decoder`).
+    pub stage: &'static str,
+    /// The op (`decoder::Op::name`).
+    pub op: &'static str,
+    /// Its steps in one frame.
+    pub calls: usize,
+    /// Their wall time in one frame, ms (each step flushed and timed alone).
+    pub ms: f64,
 }
 
 /// Every golden stage of one frame (`docs/network.md` section 5), downloaded.
@@ -894,25 +907,29 @@ impl<B: Seam> Network<B> {
     }
 
     /// Runs `frames` frames, flushing after every step, and returns the mean time of each op
-    /// per Table 10 stage, largest first: `(stage, op, calls per frame, ms per frame)`.
+    /// per Table 10 stage, largest first.
     pub fn op_profile(
         &mut self,
         er: &[f32],
         raw: Option<&[f32]>,
         frames: usize,
-    ) -> Result<Vec<(&'static str, &'static str, usize, f64)>> {
+    ) -> Result<Vec<OpTime>> {
+        let n = frames.max(1);
         let mut times = std::collections::BTreeMap::new();
-        for _ in 0..frames.max(1) {
+        for _ in 0..n {
             self.write_inputs(er, raw)?;
             self.graph.run_profiled(&mut self.backend, &mut times)?;
         }
-        let n = frames.max(1);
-        let stage = ["2D enc+dec", "Lift2Cart", "Cart2Polar", "3D decoder"];
-        let mut rows: Vec<_> = times
+        let mut rows: Vec<OpTime> = times
             .into_iter()
-            .map(|((p, op), (calls, ms))| (stage[p], op, calls / n, ms / n as f64))
+            .map(|((phase, op), (calls, ms))| OpTime {
+                stage: phase.name(),
+                op,
+                calls: calls / n,
+                ms: ms / n as f64,
+            })
             .collect();
-        rows.sort_by(|a, b| b.3.total_cmp(&a.3));
+        rows.sort_by(|a, b| b.ms.total_cmp(&a.ms));
         Ok(rows)
     }
 

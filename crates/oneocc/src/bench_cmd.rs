@@ -145,17 +145,21 @@ pub fn run(args: &BenchArgs) -> Result<()> {
 }
 
 /// The op profile of one backend: stage, op, calls and ms per frame, share of the frame.
-fn print_op_profile(name: &str, rows: &[(&str, &str, usize, f64)]) {
-    let total: f64 = rows.iter().map(|r| r.3).sum();
+fn print_op_profile(name: &str, rows: &[model::OpTime]) {
+    let total: f64 = rows.iter().map(|r| r.ms).sum();
     println!("\n{name}: ops, each step flushed and timed alone (mean ms per frame)");
     println!(
         "{:<12} {:<20} {:>6} {:>9} {:>7}",
         "stage", "op", "calls", "ms", "share"
     );
-    for (stage, op, calls, ms) in rows {
+    for r in rows {
         println!(
-            "{stage:<12} {op:<20} {calls:>6} {ms:>9.3} {:>6.1}%",
-            100.0 * ms / total.max(f64::MIN_POSITIVE)
+            "{:<12} {:<20} {:>6} {:>9.3} {:>6.1}%",
+            r.stage,
+            r.op,
+            r.calls,
+            r.ms,
+            100.0 * r.ms / total.max(f64::MIN_POSITIVE)
         );
     }
     println!("{:<12} {:<20} {:>6} {total:>9.3}", "total", "", "");

@@ -8,7 +8,8 @@ use anyhow::{Context, Result, bail};
 use image::RgbImage;
 use image::imageops::{self, FilterType};
 use model::{
-    ModelConfig, Network, RawMount, Seam, StageTimes, Tables, Weights, Workspace, normalise_rgb,
+    ModelConfig, Network, OpTime, RawMount, Seam, StageTimes, Tables, Weights, Workspace,
+    normalise_rgb,
 };
 
 /// Which backend runs the network.
@@ -184,6 +185,16 @@ pub enum AnyNet {
     Vulkan(Box<Network<gpu_vk::Vulkan>>),
 }
 
+/// `$body` with `$n` bound to the network of whichever backend `$net` holds.
+macro_rules! on_net {
+    ($net:expr, $n:ident => $body:expr) => {
+        match $net {
+            AnyNet::Cpu($n) => $body,
+            AnyNet::Vulkan($n) => $body,
+        }
+    };
+}
+
 fn build<B: Seam>(
     b: B,
     config: &ModelConfig,
@@ -221,6 +232,8 @@ pub fn max_memory() -> Option<u64> {
 /// `SIZE` of `--max-memory`: bytes, or a number with a binary suffix `K`, `M`, `G` or `T`
 /// (`512M`, `1.5G`; `KiB`, `MB`-style spellings are read the same way).
 pub fn parse_bytes(text: &str) -> Result<u64> {
+    let not_a_size =
+        || anyhow::anyhow!("{text:?} is not a size (bytes, or a number with K, M, G or T)");
     let t = text.trim();
     let digits = t.trim_end_matches(|c: char| c.is_ascii_alphabetic());
     let unit = t[digits.len()..].to_ascii_uppercase();
@@ -230,18 +243,13 @@ pub fn parse_bytes(text: &str) -> Result<u64> {
         "M" => 1 << 20,
         "G" => 1 << 30,
         "T" => 1 << 40,
-        _ => bail!(
-            "{:?} is not a size (bytes, or a number with K, M, G or T)",
-            text
-        ),
+        _ => return Err(not_a_size()),
     };
     let v: f64 = digits
         .parse()
         .ok()
         .filter(|v: &f64| v.is_finite() && *v > 0.0)
-        .with_context(|| {
-            format!("{text:?} is not a size (bytes, or a number with K, M, G or T)")
-        })?;
+        .ok_or_else(not_a_size)?;
     let bytes = v * scale as f64;
     if bytes >= u64::MAX as f64 {
         bail!("{text:?} is too large a size");
@@ -321,28 +329,34 @@ impl AnyNet {
         }
     }
 
+    /// The same network rebuilt on its own backend with other `tables` of the same
+    /// configuration (per-frame calibration noise): the backend is kept, and the memory plan,
+    /// which depends only on the shapes, is not made again.
+    pub fn with_tables(
+        self,
+        config: &ModelConfig,
+        weights: &Weights,
+        tables: &Tables,
+    ) -> Result<Self> {
+        Ok(match self {
+            Self::Cpu(n) => Self::Cpu(build(n.into_backend(), config, weights, tables)?),
+            Self::Vulkan(n) => Self::Vulkan(build(n.into_backend(), config, weights, tables)?),
+        })
+    }
+
     /// Runs one frame: normalised `er` `[H, W, 3]` (and `raw`) -> labels `[X, Y, Z]`.
     pub fn run(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<Vec<u8>> {
-        Ok(match self {
-            Self::Cpu(n) => n.run(er, raw)?,
-            Self::Vulkan(n) => n.run(er, raw)?,
-        })
+        Ok(on_net!(self, n => n.run(er, raw)?))
     }
 
     /// The logits of the last frame, `[X, Y, Z, n_classes]` channels last.
     pub fn logits(&mut self) -> Result<Vec<f32>> {
-        Ok(match self {
-            Self::Cpu(n) => n.logits()?,
-            Self::Vulkan(n) => n.logits()?,
-        })
+        Ok(on_net!(self, n => n.logits()?))
     }
 
     /// The bytes of the network's buffers.
     pub fn workspace(&self) -> Workspace {
-        match self {
-            Self::Cpu(n) => n.workspace(),
-            Self::Vulkan(n) => n.workspace(),
-        }
+        on_net!(self, n => n.workspace())
     }
 
     /// [`Network::op_profile`]: the mean time of each op per stage over `frames` frames.
@@ -351,19 +365,13 @@ impl AnyNet {
         er: &[f32],
         raw: Option<&[f32]>,
         frames: usize,
-    ) -> Result<Vec<(&'static str, &'static str, usize, f64)>> {
-        Ok(match self {
-            Self::Cpu(n) => n.op_profile(er, raw, frames)?,
-            Self::Vulkan(n) => n.op_profile(er, raw, frames)?,
-        })
+    ) -> Result<Vec<OpTime>> {
+        Ok(on_net!(self, n => n.op_profile(er, raw, frames)?))
     }
 
     /// [`AnyNet::run`] with the Table 10 stage breakdown.
     pub fn run_timed(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<(Vec<u8>, StageTimes)> {
-        Ok(match self {
-            Self::Cpu(n) => n.run_timed(er, raw)?,
-            Self::Vulkan(n) => n.run_timed(er, raw)?,
-        })
+        Ok(on_net!(self, n => n.run_timed(er, raw)?))
     }
 }
 
@@ -465,10 +473,10 @@ mod tests {
     }
 
     #[test]
+    #[cfg(target_os = "linux")]
     fn the_machine_limit_is_its_physical_memory() {
         // On Linux the default is MemTotal: more than a MiB, less than an exabyte.
-        if let Some(b) = max_memory() {
-            assert!(b > 1 << 20 && b < 1 << 60, "{b}");
-        }
+        let b = max_memory().expect("MemTotal of /proc/meminfo");
+        assert!(b > 1 << 20 && b < 1 << 60, "{b}");
     }
 }

@@ -593,7 +593,7 @@ pub fn run(args: &PredictArgs) -> Result<()> {
         let id = frame_id(input, n);
         if let Some(noise) = &noise {
             let t = noisy_tables(&tables, noise, id, &config.scales)?;
-            net = AnyNet::new(args.backend, &net_config, &weights, &t)?;
+            net = net.with_tables(&net_config, &weights, &t)?;
         }
         let timed = args.timings.then_some(&mut times);
         let mut volume = infer_frame(
