@@ -78,12 +78,44 @@ const UNPUBLISHED: [&str; 2] = ["xtask", "oneocc-integration"];
 /// packaged sources (a crate that reads a file outside itself, or a dependency without a
 /// version, fails here). `--allow-dirty` so that it checks the working tree as it is.
 fn package() -> Result<()> {
+    forget_packaged_sources()?;
     let mut args = vec!["package", "--workspace", "--allow-dirty"];
     for name in UNPUBLISHED {
         args.extend(["--exclude", name]);
     }
     // The verification builds only need to compile: no debug info makes them faster.
     cargo_with(&args, &[("CARGO_PROFILE_DEV_DEBUG", "0")])
+}
+
+/// Removes the sources that an earlier `cargo package` unpacked from its overlay registry
+/// (`$CARGO_HOME/registry/src/-HASH/oneocc-*`, the hash named by the workspace path). Cargo
+/// reuses such a folder when it exists, so without this a verification build of one crate
+/// compiles its workspace dependencies as an earlier run packaged them: every version here
+/// stays 0.1.0 while the code changes.
+fn forget_packaged_sources() -> Result<()> {
+    let home = match std::env::var_os("CARGO_HOME") {
+        Some(home) => PathBuf::from(home),
+        None => match std::env::var_os("HOME") {
+            Some(home) => Path::new(&home).join(".cargo"),
+            None => return Ok(()),
+        },
+    };
+    let Ok(registries) = std::fs::read_dir(home.join("registry/src")) else {
+        return Ok(());
+    };
+    for registry in registries.flatten() {
+        // Overlay registries are unnamed (`-HASH`); crates.io's folder is `index.crates.io-HASH`.
+        if !registry.file_name().to_string_lossy().starts_with('-') {
+            continue;
+        }
+        for unpacked in std::fs::read_dir(registry.path())?.flatten() {
+            if unpacked.file_name().to_string_lossy().starts_with("oneocc-") {
+                std::fs::remove_dir_all(unpacked.path())
+                    .with_context(|| format!("cannot remove {}", unpacked.path().display()))?;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The workspace root (xtask lives one folder below it).
