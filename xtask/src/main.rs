@@ -109,7 +109,11 @@ fn forget_packaged_sources() -> Result<()> {
             continue;
         }
         for unpacked in std::fs::read_dir(registry.path())?.flatten() {
-            if unpacked.file_name().to_string_lossy().starts_with("oneocc-") {
+            if unpacked
+                .file_name()
+                .to_string_lossy()
+                .starts_with("oneocc-")
+            {
                 std::fs::remove_dir_all(unpacked.path())
                     .with_context(|| format!("cannot remove {}", unpacked.path().display()))?;
             }

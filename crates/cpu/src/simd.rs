@@ -399,12 +399,59 @@ pub fn exp<S: Simd>(s: S, x: S::V) -> S::V {
     s.mul(p, s.pow2i(n))
 }
 
-/// The standard normal CDF `Phi(x) = erfc(-x / sqrt 2) / 2` with Numerical Recipes' `erfcc`
-/// (fractional error below 1.2e-7 for every argument, so tails stay accurate).
+/// `erf(x)` as the odd rational `x P(x^2) / Q(x^2)` of degrees 13 / 8 on `x` clamped to
+/// `[-4, 4]` (outside it `erf` is `+-1` in `f32`); the coefficients of Eigen's and XLA's
+/// `f32` erf. Absolute error below 2.5e-7, no `exp`: 12 FMAs and one division.
+#[inline(always)]
+pub fn erf<S: Simd>(s: S, x: S::V) -> S::V {
+    let x = s.min(s.max(x, s.splat(-4.0)), s.splat(4.0));
+    let x2 = s.mul(x, x);
+    let mut p = s.splat(-2.726_142_3e-10);
+    for c in [
+        2.770_681_4e-8,
+        -2.101_024e-6,
+        -5.692_506_4e-5,
+        -7.349_906_3e-4,
+        -2.954_6e-3,
+        -1.609_603_3e-2,
+    ] {
+        p = s.fma(p, x2, s.splat(c));
+    }
+    let mut q = s.splat(-1.456_607_2e-5);
+    for c in [
+        -2.133_740_6e-4,
+        -1.682_827e-3,
+        -7.373_329e-3,
+        -1.426_473_9e-2,
+    ] {
+        q = s.fma(q, x2, s.splat(c));
+    }
+    s.div(s.mul(x, p), q)
+}
+
+/// The standard normal CDF `Phi(x) = (1 + erf(x / sqrt 2)) / 2` through [`erf`] (absolute
+/// error below 1.5e-7). Below `x = -2.5` the sum `1 + erf` cancels, so a vector with a lane
+/// there takes [`phi_lower_tail`] for those lanes, keeping `x Phi(x)` (GELU) within 4e-7 of
+/// its value in every range; such vectors are rare in activations.
 #[inline(always)]
 pub fn phi<S: Simd>(s: S, x: S::V) -> S::V {
-    let z = s.mul(x, s.splat(core::f32::consts::FRAC_1_SQRT_2));
-    let a = s.max(z, s.sub(s.splat(0.0), z));
+    let e = erf(s, s.mul(x, s.splat(core::f32::consts::FRAC_1_SQRT_2)));
+    let central = s.fma(e, s.splat(0.5), s.splat(0.5));
+    if s.reduce_max(s.sub(s.splat(0.0), x)) > 2.5 {
+        s.select_nonneg(s.add(x, s.splat(2.5)), central, phi_lower_tail(s, x))
+    } else {
+        central
+    }
+}
+
+/// `Phi(x)` for `x <= 0` as `erfc(-x / sqrt 2) / 2` with Numerical Recipes' `erfcc`
+/// (fractional error below 1.2e-7, so the tail keeps its relative accuracy).
+#[inline(always)]
+fn phi_lower_tail<S: Simd>(s: S, x: S::V) -> S::V {
+    let a = s.mul(
+        s.sub(s.splat(0.0), x),
+        s.splat(core::f32::consts::FRAC_1_SQRT_2),
+    );
     let t = s.div(s.splat(1.0), s.fma(s.splat(0.5), a, s.splat(1.0)));
     let mut p = s.splat(0.170_872_77);
     for c in [
@@ -420,10 +467,7 @@ pub fn phi<S: Simd>(s: S, x: S::V) -> S::V {
     ] {
         p = s.fma(p, t, s.splat(c));
     }
-    let e = s.mul(t, exp(s, s.sub(p, s.mul(a, a))));
-    // erfc(a) = e for a = |z|; Phi = e / 2 for x < 0 and 1 - e / 2 otherwise.
-    let half = s.mul(e, s.splat(0.5));
-    s.select_nonneg(x, s.sub(s.splat(1.0), half), half)
+    s.mul(s.mul(t, exp(s, s.sub(p, s.mul(a, a)))), s.splat(0.5))
 }
 
 /// `1 / (1 + exp(-x))`.

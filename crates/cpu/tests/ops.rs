@@ -83,3 +83,48 @@ fn shape_errors_are_errors_before_any_kernel_runs() {
     let e = op.run(&mut cpu, &[&x, &idx], &mut out);
     assert!(matches!(e, Err(BackendError::DType { .. })), "{e:?}");
 }
+
+/// Every activation's SIMD formula (GELU through the rational `erf`, SiLU and sigmoid through
+/// `exp`) against its `f64` definition in `nn2d` on a dense sweep of `x` in `[-12, 12]`, on
+/// every kernel path, through a 1x1 pointwise op with weight 1 and bias 0 (exact, so only the
+/// activation rounds): `|got - want| <= 4e-7 max(1, |want|)`.
+#[test]
+fn activations_match_their_definition_on_a_dense_sweep() {
+    use nn2d::{Activation, PointwiseParams};
+    use suite::{Data, Output};
+    use tensor::Shape;
+    let n = 480_001;
+    let x: Vec<f32> = (0..n)
+        .map(|i| -12.0 + 24.0 * i as f32 / (n - 1) as f32)
+        .collect();
+    for act in [Activation::Gelu, Activation::Silu, Activation::Sigmoid] {
+        let case = Case {
+            op: Op::Pointwise(PointwiseParams { act }, true),
+            label: format!("{act:?} sweep"),
+            inputs: vec![
+                (Shape::from([n, 1]), Data::F32(x.clone())),
+                (Shape::from([1, 1]), Data::F32(vec![1.0])),
+                (Shape::from([1]), Data::F32(vec![0.0])),
+            ],
+            tolerance: suite::F32_OP,
+        };
+        for mut cpu in backends() {
+            let Output::F32(got) = suite::run(&mut cpu, &case).expect("cpu runs") else {
+                panic!("{act:?}: not f32");
+            };
+            let (mut worst, mut at) = (0.0f64, 0.0f32);
+            for (&xi, &g) in x.iter().zip(&got) {
+                let want = act.apply(f64::from(xi));
+                let e = (f64::from(g) - want).abs() / want.abs().max(1.0);
+                if e > worst {
+                    (worst, at) = (e, xi);
+                }
+            }
+            assert!(
+                worst <= 4e-7,
+                "{act:?} on {:?}: error {worst:e} at x = {at}",
+                cpu.isa()
+            );
+        }
+    }
+}
