@@ -56,6 +56,8 @@ pub struct Cpu {
     maxes: Vec<f32>,
     /// Small per-call vectors (per-channel scale and shift, pooled vectors), reused.
     vecs: Vec<f32>,
+    /// Small per-call host values in `f64` (group means, the channel-attention MLP), reused.
+    host: Vec<f64>,
     /// A per-position map (CBAM's attention), reused.
     att: Vec<f32>,
     /// Upsampling source tables, reused.
@@ -105,6 +107,7 @@ impl Cpu {
             sums: Vec::new(),
             maxes: Vec::new(),
             vecs: Vec::new(),
+            host: Vec::new(),
             att: Vec::new(),
             sources: Vec::new(),
             rep: Vec::new(),

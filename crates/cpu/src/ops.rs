@@ -63,9 +63,9 @@ fn conv_small_planes(
     pool.install(|| {
         out.par_chunks_mut(yo * zo * cout)
             .enumerate()
-            .for_each_init(
-                || (Vec::new(), Vec::new()),
-                |(acc, taps): &mut (Vec<f32>, Vec<(usize, f32)>), (ox, o)| {
+            .for_each(|(ox, o)| {
+                PLANE_SCRATCH.with(|scratch| {
+                    let (acc, taps) = &mut *scratch.borrow_mut();
                     acc.resize(run, 0.0);
                     for co in 0..cout {
                         acc.fill(bias.map_or(0.0, |b| b[co]));
@@ -93,17 +93,55 @@ fn conv_small_planes(
                             }
                         }
                     }
-                },
-            );
+                });
+            });
     });
 }
 
-/// The two-layer MLP on one pooled vector, in `f64` (small: host code).
-fn mlp64(v: &[f64], m: &Mlp<'_, [f32]>, a: Activation) -> impl Iterator<Item = f64> {
-    nn2d::reference::mlp(v, *m, a).into_iter()
+/// An accumulator plane and its `(offset, weight)` tap list.
+type PlaneScratch = (Vec<f32>, Vec<(usize, f32)>);
+
+thread_local! {
+    /// [`conv_small_planes`]'s per-thread scratch, reused.
+    static PLANE_SCRATCH: core::cell::RefCell<PlaneScratch> =
+        const { core::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
 impl Cpu {
+    /// `self.vecs[..c] = sigmoid(mlp(avg) [+ mlp(max)])` as `f32`: the channel attention of
+    /// squeeze-excite (average only) and CBAM (both), from the pooled `self.sums` over `n`
+    /// positions and `self.maxes`, through the `f64` MLP (small: host code) in `self.host`.
+    fn pooled_attention(
+        &mut self,
+        c: usize,
+        n: f64,
+        with_max: bool,
+        m: &Mlp<'_, [f32]>,
+        a: Activation,
+    ) {
+        let h = m.b1.len();
+        self.host.resize(self.host.len().max(4 * c + h), 0.0);
+        let (avg, rest) = self.host.split_at_mut(c);
+        let (max, rest) = rest.split_at_mut(c);
+        let (hidden, rest) = rest.split_at_mut(h);
+        let (from_avg, from_max) = rest[..2 * c].split_at_mut(c);
+        for (v, s) in avg.iter_mut().zip(&self.sums[..c]) {
+            *v = s / n;
+        }
+        nn2d::reference::mlp_into(avg, *m, a, hidden, from_avg);
+        if with_max {
+            for (v, &mx) in max.iter_mut().zip(&self.maxes[..c]) {
+                *v = f64::from(mx);
+            }
+            nn2d::reference::mlp_into(max, *m, a, hidden, from_max);
+        }
+        self.vecs.clear();
+        self.vecs
+            .extend(from_avg.iter().zip(from_max.iter()).map(|(&fa, &fm)| {
+                nn2d::reference::sigmoid(if with_max { fa + fm } else { fa }) as f32
+            }));
+    }
+
     /// Channel sums (`f64`) and maxima of `x [.., c]` in `self.sums[..c]`, `self.maxes[..c]`.
     fn reduce_channels(&mut self, x: &[f32], c: usize) {
         let n = x.len() / c;
@@ -458,11 +496,12 @@ impl Ops2d for Cpu {
         let count = (xs.len() / c * cg) as f64;
         self.reduce_channels(xs, c);
         // Group means (f64), broadcast per channel as f32 for the deviation pass.
-        let means: Vec<f64> = (0..groups)
-            .map(|g| self.sums[g * cg..(g + 1) * cg].iter().sum::<f64>() / count)
-            .collect();
+        self.host.resize(self.host.len().max(groups), 0.0);
+        for (g, mean) in self.host[..groups].iter_mut().enumerate() {
+            *mean = self.sums[g * cg..(g + 1) * cg].iter().sum::<f64>() / count;
+        }
         self.vecs.clear();
-        self.vecs.extend((0..c).map(|ch| means[ch / cg] as f32));
+        self.vecs.extend((0..c).map(|ch| self.host[ch / cg] as f32));
         let n = xs.len() / c;
         let per = n.div_ceil(self.threads()).max(1);
         let chunks = n.div_ceil(per).max(1);
@@ -485,7 +524,8 @@ impl Ops2d for Cpu {
                 }
             }
         }
-        for (g, &mean) in means.iter().enumerate() {
+        for g in 0..groups {
+            let mean = self.host[g];
             // Deviations were taken from the f32-rounded mean: correct the variance for it.
             let m32 = f64::from(self.vecs[g * cg]);
             let dm = m32 - mean;
@@ -515,10 +555,7 @@ impl Ops2d for Cpu {
         let c = want.channels();
         let n = (xs.len() / c) as f64;
         self.reduce_channels(xs, c);
-        let avg: Vec<f64> = self.sums[..c].iter().map(|s| s / n).collect();
-        self.vecs.clear();
-        self.vecs
-            .extend(mlp64(&avg, &ms, p.act).map(|v| nn2d::reference::sigmoid(v) as f32));
+        self.pooled_attention(c, n, false, &ms, p.act);
         self.affine_from_vecs(xs, c, false, Activation::Identity, out.f32_mut(OP)?);
         Ok(())
     }
@@ -717,14 +754,7 @@ impl Ops3d for Cpu {
         let c = want.channels();
         let n = (xs.len() / c) as f64;
         self.reduce_channels(xs, c);
-        let avg: Vec<f64> = self.sums[..c].iter().map(|s| s / n).collect();
-        let max: Vec<f64> = self.maxes[..c].iter().map(|&m| f64::from(m)).collect();
-        self.vecs.clear();
-        self.vecs.extend(
-            mlp64(&avg, &ms, p.act)
-                .zip(mlp64(&max, &ms, p.act))
-                .map(|(a, b)| nn2d::reference::sigmoid(a + b) as f32),
-        );
+        self.pooled_attention(c, n, true, &ms, p.act);
         self.affine_from_vecs(xs, c, false, Activation::Identity, out.f32_mut(OP)?);
         Ok(())
     }

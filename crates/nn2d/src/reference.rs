@@ -166,23 +166,31 @@ pub fn pool(x: &[f32], c: usize) -> (Vec<f64>, Vec<f64>) {
 /// The two-layer MLP `w2 act(w1 v + b1) + b2` on one vector, in `f64` (`w1 [c, h]`,
 /// `w2 [h, c]`).
 pub fn mlp(v: &[f64], m: Mlp<'_, [f32]>, act: Activation) -> Vec<f64> {
+    let (mut hidden, mut out) = (vec![0.0; m.b1.len()], vec![0.0; v.len()]);
+    mlp_into(v, m, act, &mut hidden, &mut out);
+    out
+}
+
+/// [`mlp`] into caller storage, allocating nothing: `hidden` holds `h` values, `out` `c`.
+pub fn mlp_into(
+    v: &[f64],
+    m: Mlp<'_, [f32]>,
+    act: Activation,
+    hidden: &mut [f64],
+    out: &mut [f64],
+) {
     let Mlp { w1, b1, w2, b2 } = m;
     let (c, h) = (v.len(), b1.len());
-    let hidden: Vec<f64> = (0..h)
-        .map(|j| {
-            act.apply(
-                f64::from(b1[j]) + (0..c).map(|i| v[i] * f64::from(w1[i * h + j])).sum::<f64>(),
-            )
-        })
-        .collect();
-    (0..c)
-        .map(|o| {
-            f64::from(b2[o])
-                + (0..h)
-                    .map(|j| hidden[j] * f64::from(w2[j * c + o]))
-                    .sum::<f64>()
-        })
-        .collect()
+    for (j, hj) in hidden[..h].iter_mut().enumerate() {
+        *hj = act
+            .apply(f64::from(b1[j]) + (0..c).map(|i| v[i] * f64::from(w1[i * h + j])).sum::<f64>());
+    }
+    for (o, oo) in out[..c].iter_mut().enumerate() {
+        *oo = f64::from(b2[o])
+            + (0..h)
+                .map(|j| hidden[j] * f64::from(w2[j * c + o]))
+                .sum::<f64>();
+    }
 }
 
 /// `1 / (1 + exp(-x))` in `f64`.
