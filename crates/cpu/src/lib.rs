@@ -39,6 +39,7 @@
 mod gemm;
 mod kernels;
 mod ops;
+pub mod peak;
 mod simd;
 pub mod suite;
 

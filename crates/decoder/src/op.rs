@@ -281,6 +281,43 @@ impl Op {
         Ok((shape, dtype))
     }
 
+    /// The op's arithmetic as PyTorch's FLOP counter (`torch.utils.flop_counter`) counts it on
+    /// the reference network: two FLOPs per multiply-accumulate of a convolution, matrix
+    /// product or linear layer, that is `2 P |w|` for `P` output positions and a weight of
+    /// `|w|` elements (dense, depthwise and pointwise alike; the experts of a mixture each
+    /// over every position, the channel-attention MLPs once per pooled vector); elementwise
+    /// work, norms, pooling, sampling and reductions count zero. `operands` are the shapes in
+    /// the variant's layout, `out` the output's ([`Op::output`]).
+    pub fn flops(&self, operands: &[Shape], out: Shape) -> u64 {
+        let len = |i: usize| operands.get(i).map_or(0, |s| s.len() as u64);
+        let positions = out.positions() as u64;
+        let macs = match self {
+            Self::Conv2d(..)
+            | Self::DepthwiseConv2d(..)
+            | Self::Pointwise(..)
+            | Self::Linear(..)
+            | Self::DepthwiseConv3d(..)
+            | Self::Conv3d(..)
+            | Self::CbamSpatial(_) => positions * len(1),
+            Self::SqueezeExcite(_) => len(1) + len(3),
+            Self::CbamChannel(_) => 2 * (len(1) + len(3)),
+            Self::ExpertMixture(_) => positions * (len(2) + len(4)),
+            _ => 0,
+        };
+        2 * macs
+    }
+
+    /// The bytes the op must move at least: every operand read once and the output written
+    /// once (the roofline's compulsory traffic; a gather or a sampling may read less of its
+    /// source, a kernel that re-reads more).
+    pub fn traffic_bytes(operands: &[(Shape, DType)], out: (Shape, DType)) -> u64 {
+        operands
+            .iter()
+            .chain([&out])
+            .map(|(s, d)| (s.len() * d.size()) as u64)
+            .sum()
+    }
+
     /// Checks the operands and `out` ([`Op::output`]) and runs the op on `b`: the one dispatch
     /// of the seam, the path the network and the conformance suite both take.
     ///
@@ -376,5 +413,80 @@ impl core::fmt::Display for Op {
     /// The op's name ([`Op::name`]).
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nn2d::Activation;
+
+    use super::*;
+
+    /// Shapes of `op`'s operands and its output, through [`Op::output`].
+    fn flops_of(op: Op, operands: &[&[usize]]) -> u64 {
+        let shapes: alloc::vec::Vec<Shape> = operands
+            .iter()
+            .map(|d| Shape::new(d).expect("shape"))
+            .collect();
+        let typed: alloc::vec::Vec<(Shape, DType)> =
+            shapes.iter().map(|&s| (s, DType::F32)).collect();
+        let (out, _) = op.output(&typed).expect("fitting operands");
+        op.flops(&shapes, out)
+    }
+
+    /// Hand-counted multiply-adds, two FLOPs each, as PyTorch's counter takes them.
+    #[test]
+    fn flops_are_two_per_multiply_add() {
+        let act = Activation::Relu;
+        // 3x3 conv, stride 2, 4 -> 6 channels on 8x8: 4x4 outputs x 6 x (3 x 3 x 4) taps.
+        let conv = Op::Conv2d(
+            Conv2dParams {
+                kernel: 3,
+                stride: 2,
+                padding: 1,
+                act,
+            },
+            true,
+        );
+        let f = flops_of(conv, &[&[8, 8, 4], &[3, 3, 4, 6], &[6]]);
+        assert_eq!(f, 2 * 16 * 6 * 36);
+        // Depthwise 3x3 on 8x8x4, stride 1: every output takes 9 taps of its own channel.
+        let dw = Op::DepthwiseConv2d(
+            DepthwiseConv2dParams {
+                kernel: 3,
+                stride: 1,
+                padding: 1,
+                act,
+            },
+            false,
+        );
+        assert_eq!(flops_of(dw, &[&[8, 8, 4], &[3, 3, 4]]), 2 * 64 * 4 * 9);
+        // Four experts 16 -> 32 -> 16 over 10 positions, each expert over every position.
+        let moe = Op::ExpertMixture(ExpertMixtureParams {
+            act: Activation::Gelu,
+        });
+        let f = flops_of(
+            moe,
+            &[
+                &[10, 16],
+                &[10, 4],
+                &[4, 16, 32],
+                &[4, 32],
+                &[4, 32, 16],
+                &[4, 16],
+            ],
+        );
+        assert_eq!(f, 2 * 10 * 4 * (16 * 32 + 32 * 16));
+        // Elementwise work counts zero.
+        let add = Op::Add(AddParams { act });
+        assert_eq!(flops_of(add, &[&[5, 3], &[5, 3]]), 0);
+    }
+
+    #[test]
+    fn traffic_is_every_operand_and_the_output_once() {
+        let a = (Shape::from([5, 3]), DType::F32);
+        let idx = (Shape::from([7]), DType::U32);
+        let out = (Shape::from([7, 3]), DType::U8);
+        assert_eq!(Op::traffic_bytes(&[a, idx], out), 60 + 28 + 21);
     }
 }

@@ -29,7 +29,7 @@ pub(crate) enum Phase {
 
 impl Phase {
     /// The column's name in the stage tables (`2D enc+dec`, `Lift2Cart`, ...).
-    pub(crate) fn name(self) -> &'static str {
+    pub(crate) const fn name(self) -> &'static str {
         match self {
             Self::Enc2d => "2D enc+dec",
             Self::Lift2Cart => "Lift2Cart",
@@ -206,11 +206,7 @@ impl<'b, B: Backend> Builder<'b, B> {
 
 /// Bytes of a buffer of `shape` and element type `dtype`.
 fn bytes_of((shape, dtype): (Shape, DType)) -> usize {
-    let size = match dtype {
-        DType::F32 | DType::U32 => 4,
-        DType::U8 => 1,
-    };
-    shape.len() * size
+    shape.len() * dtype.size()
 }
 
 /// The assembled graph: buffers (constants first), the logical -> buffer map, the steps.
@@ -260,6 +256,26 @@ impl<B: Backend> Graph<B> {
             }
         }
         (constants, activations, phases)
+    }
+
+    /// The FLOPs ([`Op::flops`]) and the compulsory bytes ([`Op::traffic_bytes`]) of the
+    /// steps of each phase, in [`Phase`] order.
+    pub fn work(&self) -> [(u64, u64); 4] {
+        let mut work = [(0, 0); 4];
+        for node in &self.nodes {
+            let mut operands = [(Shape::from([1]), DType::F32); MAX_OPERANDS];
+            let mut shapes = [Shape::from([1]); MAX_OPERANDS];
+            for ((o, s), &id) in operands.iter_mut().zip(&mut shapes).zip(&node.operands) {
+                *o = self.shapes[id];
+                *s = o.0;
+            }
+            let n = node.operands.len();
+            let out = self.shapes[node.out];
+            let w = &mut work[node.phase as usize];
+            w.0 += node.op.flops(&shapes[..n], out.0);
+            w.1 += Op::traffic_bytes(&operands[..n], out);
+        }
+        work
     }
 
     /// The tensor of logical id `id`.

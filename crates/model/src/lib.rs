@@ -55,7 +55,7 @@ pub use decoder::Seam;
 pub use error::{Error, Result};
 pub use network::{
     AUTO_EXPOSURE_GAIN_RANGE, AUTO_EXPOSURE_TARGET, IMAGENET_MEAN, IMAGENET_STD, Network, OpTime,
-    StageTimes, Trace, Workspace, exposure_gain, normalise_rgb,
+    StageTimes, Trace, Work, Workspace, exposure_gain, normalise_rgb,
 };
 pub use params::ParamCounts;
 pub use tables::{RawCamera, Tables, ViewTables};

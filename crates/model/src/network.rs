@@ -810,6 +810,11 @@ impl<B: Seam> Network<B> {
         workspace_of(&self.graph)
     }
 
+    /// The FLOPs and compulsory bytes of one frame per stage ([`Work`]).
+    pub fn work(&self) -> Work {
+        work_of(&self.graph)
+    }
+
     /// Shape of the logits, `[X, Y, Z, n_classes]`.
     pub fn logits_shape(&self) -> Shape {
         self.graph.shape(self.logits)
@@ -1048,6 +1053,45 @@ impl Workspace {
     /// Bytes of every buffer, constants and activations.
     pub fn total(&self) -> usize {
         self.constants + self.activations
+    }
+}
+
+/// The arithmetic and the compulsory memory traffic of one frame per paper Table 10 stage, in
+/// [`Work::STAGES`] order: FLOPs as PyTorch's FLOP counter counts them on the reference
+/// ([`decoder::Op::flops`]) and bytes with every operand of every step read once and its
+/// output written once ([`decoder::Op::traffic_bytes`]), the two axes of a roofline.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Work {
+    /// FLOPs per stage.
+    pub flops: [u64; 4],
+    /// Bytes per stage.
+    pub bytes: [u64; 4],
+}
+
+impl Work {
+    /// The stages' names: `2D enc+dec`, `Lift2Cart`, `Cart2Polar`, `3D decoder`.
+    pub const STAGES: [&'static str; 4] = [
+        Phase::Enc2d.name(),
+        Phase::Lift2Cart.name(),
+        Phase::Cart2Polar.name(),
+        Phase::Decoder3d.name(),
+    ];
+
+    /// The work of a network planned from the configuration, the weights and the tables
+    /// without allocating it (as [`Workspace::plan`]); equal to [`Network::work`].
+    pub fn plan(config: &ModelConfig, weights: &Weights, tables: &Tables) -> Result<Self> {
+        Ok(work_of(
+            &assemble(&mut Plan, config, weights, tables)?.graph,
+        ))
+    }
+}
+
+/// The [`Work`] of a graph.
+fn work_of<B: Backend>(graph: &Graph<B>) -> Work {
+    let w = graph.work();
+    Work {
+        flops: w.map(|(f, _)| f),
+        bytes: w.map(|(_, b)| b),
     }
 }
 

@@ -7,7 +7,7 @@ use std::process::Command;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use model::{ModelConfig, RawCamera, StageTimes, Tables, ViewName, Weights, Workspace};
+use model::{ModelConfig, RawCamera, StageTimes, Tables, ViewName, Weights, Work, Workspace};
 
 use oneocc::infer::{AnyNet, BackendArg, median_times};
 
@@ -94,6 +94,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         .image_size(ViewName::Raw)
         .map(|[w, h]| test_input(w as usize * h as usize * 3, 2));
     let mut rows: Vec<(String, StageTimes, Workspace)> = Vec::new();
+    let mut cpu_work = None;
     for &which in &args.backend {
         let mut net = match AnyNet::new(which, &config, &weights, &tables) {
             Ok(n) => n,
@@ -123,11 +124,18 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 &net.op_profile(&er_in, raw_in.as_deref(), args.runs)?,
             );
         }
+        if !net.on_gpu() && which == BackendArg::Cpu {
+            cpu_work = Some((name.clone(), median_times(&times), net.work()));
+        }
         rows.push((name, median_times(&times), net.workspace()));
     }
+    let roofline = cpu_work.map(|(name, times, work)| Roofline::measure(name, times, work));
     let peers = run_peers(args, &config, &weights, &tables)?;
     println!("{}\n", model::ParamCounts::of(&config));
     print_table(&config, &rows, peers.as_ref());
+    if let Some(r) = &roofline {
+        r.print();
+    }
     for (name, _, workspace) in &rows {
         println!("\n{name}:\n{}", crate::memory::report(workspace));
     }
@@ -137,6 +145,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "runs": args.runs,
             "backends": rows.iter().map(|(n, t, w)| serde_json::json!({"backend": n, "median": times_json(t), "memory": crate::memory::json(w)})).collect::<Vec<_>>(),
             "peers": peers,
+            "roofline": roofline.as_ref().map(Roofline::json),
         });
         staging::write_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())
             .with_context(|| format!("{}: cannot write", path.display()))?;
@@ -285,5 +294,97 @@ fn print_table(
                 println!("  {:.2}x faster than {who} ({what})", p / ours);
             }
         }
+    }
+}
+
+/// The CPU backend's stages against this machine's roofline, measured in the same run: the
+/// f32 GEMM peak and the copy bandwidth on the backend's threads ([`cpu::peak`]).
+struct Roofline {
+    backend: String,
+    times: StageTimes,
+    work: Work,
+    gemm_gflops: f64,
+    copy_gbs: f64,
+}
+
+/// A roofline row: label, FLOPs, bytes, ms.
+type RooflineRow = (&'static str, u64, u64, f64);
+
+impl Roofline {
+    fn measure(backend: String, times: StageTimes, work: Work) -> Self {
+        let cpu = cpu::Cpu::new().expect("the CPU backend ran");
+        Self {
+            backend,
+            times,
+            work,
+            gemm_gflops: cpu::peak::gemm_gflops(&cpu),
+            copy_gbs: cpu::peak::copy_gbs(&cpu),
+        }
+    }
+
+    /// The four stages, then lifting + 3D decoder and the whole frame.
+    fn rows(&self) -> Vec<RooflineRow> {
+        let (f, b, t) = (self.work.flops, self.work.bytes, &self.times);
+        let ms = [t.enc2d, t.lift2cart, t.cart2polar, t.decoder3d];
+        let mut rows: Vec<RooflineRow> = (0..4)
+            .map(|i| (Work::STAGES[i], f[i], b[i], ms[i]))
+            .collect();
+        let sum = |v: &[u64]| v.iter().sum::<u64>();
+        rows.push(("lift+3D", sum(&f[1..]), sum(&b[1..]), ms[1..].iter().sum()));
+        rows.push(("total", sum(&f), sum(&b), t.total));
+        rows
+    }
+
+    /// The time the roofline allows a row: its FLOPs at the GEMM peak or its bytes at the copy
+    /// bandwidth, whichever takes longer, in ms.
+    fn bound_ms(&self, flops: u64, bytes: u64) -> f64 {
+        (flops as f64 / (self.gemm_gflops * 1e6)).max(bytes as f64 / (self.copy_gbs * 1e6))
+    }
+
+    fn print(&self) {
+        println!(
+            "\n{}: roofline (this machine, measured now: f32 GEMM peak {:.1} GFLOP/s, copy bandwidth {:.1} GB/s)",
+            self.backend, self.gemm_gflops, self.copy_gbs
+        );
+        println!(
+            "{:<12} {:>8} {:>9} {:>8} {:>8} {:>8} {:>7} {:>9} {:>9}",
+            "stage",
+            "GFLOP",
+            "MB moved",
+            "ms",
+            "GFLOP/s",
+            "of peak",
+            "GB/s",
+            "bound ms",
+            "of bound"
+        );
+        for (label, flops, bytes, ms) in self.rows() {
+            let gflops = flops as f64 / (ms * 1e6);
+            let bound = self.bound_ms(flops, bytes);
+            println!(
+                "{label:<12} {:>8.3} {:>9.1} {ms:>8.2} {gflops:>8.1} {:>7.1}% {:>7.1} {bound:>9.2} {:>8.1}%",
+                flops as f64 / 1e9,
+                bytes as f64 / 1e6,
+                100.0 * gflops / self.gemm_gflops,
+                bytes as f64 / (ms * 1e6),
+                100.0 * bound / ms,
+            );
+        }
+        println!(
+            "  FLOPs as PyTorch's FLOP counter counts them; bytes: every operand read once, every output written once"
+        );
+    }
+
+    fn json(&self) -> serde_json::Value {
+        let stages: Vec<_> = self
+            .rows()
+            .into_iter()
+            .map(|(label, flops, bytes, ms)| {
+                serde_json::json!({"stage": label, "flops": flops, "bytes": bytes, "ms": ms,
+                    "bound_ms": self.bound_ms(flops, bytes)})
+            })
+            .collect();
+        serde_json::json!({"backend": self.backend, "gemm_gflops": self.gemm_gflops,
+            "copy_gbs": self.copy_gbs, "stages": stages})
     }
 }

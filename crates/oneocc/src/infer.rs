@@ -359,6 +359,11 @@ impl AnyNet {
         on_net!(self, n => n.workspace())
     }
 
+    /// The FLOPs and compulsory bytes of one frame per stage ([`model::Work`]).
+    pub fn work(&self) -> model::Work {
+        on_net!(self, n => n.work())
+    }
+
     /// [`Network::op_profile`]: the mean time of each op per stage over `frames` frames.
     pub fn op_profile(
         &mut self,
