@@ -263,19 +263,28 @@ impl<B: Backend> Graph<B> {
     pub fn work(&self) -> [(u64, u64); 4] {
         let mut work = [(0, 0); 4];
         for node in &self.nodes {
-            let mut operands = [(Shape::from([1]), DType::F32); MAX_OPERANDS];
-            let mut shapes = [Shape::from([1]); MAX_OPERANDS];
-            for ((o, s), &id) in operands.iter_mut().zip(&mut shapes).zip(&node.operands) {
-                *o = self.shapes[id];
-                *s = o.0;
-            }
-            let n = node.operands.len();
-            let out = self.shapes[node.out];
+            let (flops, bytes) = self.node_work(node);
             let w = &mut work[node.phase as usize];
-            w.0 += node.op.flops(&shapes[..n], out.0);
-            w.1 += Op::traffic_bytes(&operands[..n], out);
+            w.0 += flops;
+            w.1 += bytes;
         }
         work
+    }
+
+    /// The FLOPs and the compulsory bytes of one step.
+    fn node_work(&self, node: &Node) -> (u64, u64) {
+        let mut operands = [(Shape::from([1]), DType::F32); MAX_OPERANDS];
+        let mut shapes = [Shape::from([1]); MAX_OPERANDS];
+        for ((o, s), &id) in operands.iter_mut().zip(&mut shapes).zip(&node.operands) {
+            *o = self.shapes[id];
+            *s = o.0;
+        }
+        let n = node.operands.len();
+        let out = self.shapes[node.out];
+        (
+            node.op.flops(&shapes[..n], out.0),
+            Op::traffic_bytes(&operands[..n], out),
+        )
     }
 
     /// The tensor of logical id `id`.
@@ -313,11 +322,12 @@ impl<B: Seam> Graph<B> {
     }
 
     /// Runs every step, flushing after each, and adds each step's wall time in ms to
-    /// `times[(phase, op name)]` (with its call count): where a frame's time goes, op by op.
+    /// `times[(phase, op name)]` with its call count and FLOPs: where a frame's time goes, op
+    /// by op.
     pub fn run_profiled(
         &mut self,
         b: &mut B,
-        times: &mut std::collections::BTreeMap<(Phase, &'static str), (usize, f64)>,
+        times: &mut std::collections::BTreeMap<(Phase, &'static str), (usize, f64, u64)>,
     ) -> Result<()> {
         for i in 0..self.nodes.len() {
             let start = std::time::Instant::now();
@@ -325,8 +335,9 @@ impl<B: Seam> Graph<B> {
             b.flush()?;
             let ms = start.elapsed().as_secs_f64() * 1e3;
             let node = &self.nodes[i];
+            let (flops, _) = self.node_work(node);
             let t = times.entry((node.phase, node.op.name())).or_default();
-            *t = (t.0 + 1, t.1 + ms);
+            *t = (t.0 + 1, t.1 + ms, t.2 + flops);
         }
         Ok(())
     }

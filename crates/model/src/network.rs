@@ -168,6 +168,8 @@ pub struct OpTime {
     pub calls: usize,
     /// Their wall time in one frame, ms (each step flushed and timed alone).
     pub ms: f64,
+    /// Their FLOPs in one frame ([`decoder::Op::flops`]).
+    pub flops: u64,
 }
 
 /// Every golden stage of one frame (`docs/network.md` section 5), downloaded.
@@ -927,11 +929,12 @@ impl<B: Seam> Network<B> {
         }
         let mut rows: Vec<OpTime> = times
             .into_iter()
-            .map(|((phase, op), (calls, ms))| OpTime {
+            .map(|((phase, op), (calls, ms, flops))| OpTime {
                 stage: phase.name(),
                 op,
                 calls: calls / n,
                 ms: ms / n as f64,
+                flops: flops / n as u64,
             })
             .collect();
         rows.sort_by(|a, b| b.ms.total_cmp(&a.ms));

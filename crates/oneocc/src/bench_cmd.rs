@@ -158,12 +158,17 @@ fn print_op_profile(name: &str, rows: &[model::OpTime]) {
     let total: f64 = rows.iter().map(|r| r.ms).sum();
     println!("\n{name}: ops, each step flushed and timed alone (mean ms per frame)");
     println!(
-        "{:<12} {:<20} {:>6} {:>9} {:>7}",
-        "stage", "op", "calls", "ms", "share"
+        "{:<12} {:<20} {:>6} {:>9} {:>7} {:>8}",
+        "stage", "op", "calls", "ms", "share", "GFLOP/s"
     );
     for r in rows {
+        let gflops = if r.flops == 0 {
+            "-".to_string()
+        } else {
+            format!("{:.1}", r.flops as f64 / (r.ms * 1e6))
+        };
         println!(
-            "{:<12} {:<20} {:>6} {:>9.3} {:>6.1}%",
+            "{:<12} {:<20} {:>6} {:>9.3} {:>6.1}% {gflops:>8}",
             r.stage,
             r.op,
             r.calls,
