@@ -456,14 +456,58 @@ simd_fn!(
 );
 
 /// `acc[i] += w_t * p[at_t + i]` for every tap `(at_t, w_t)` in order, `i < acc.len()`.
+/// The accumulators stay in registers: tiles of [`TAP_TILE`] vectors of `acc` take every tap
+/// before they are stored, so each FMA costs one load (not a load and a store of `acc`);
+/// every element still sums its taps in order, with the same FMAs.
 #[inline(always)]
 fn tap_runs<S: Simd>(s: S, p: &[f32], taps: &[(usize, f32)], acc: &mut [f32]) {
     let n = acc.len();
     let main = split::<S>(n);
-    for &(at, wt) in taps {
-        let src = &p[at..at + n];
-        axpy(s, wt, src, acc, 0, main);
-        axpy(Scalar, wt, src, acc, main, n);
+    let reach = taps.iter().map(|&(at, _)| at + n).max().unwrap_or(0);
+    assert!(reach <= p.len(), "a tap reads past its plane");
+    let mut i = 0;
+    while i + TAP_TILE * S::LANES <= main {
+        tap_tile::<S, TAP_TILE>(s, p, taps, acc, i);
+        i += TAP_TILE * S::LANES;
+    }
+    while i < main {
+        tap_tile::<S, 1>(s, p, taps, acc, i);
+        i += S::LANES;
+    }
+    for (k, a) in acc.iter_mut().enumerate().skip(main) {
+        for &(at, wt) in taps {
+            *a = Scalar.fma(p[at + k], wt, *a);
+        }
+    }
+}
+
+/// Vectors of `acc` that [`tap_runs`] keeps in registers at once.
+const TAP_TILE: usize = 8;
+
+/// `T` vectors of `acc` from element `i` through every tap (callers check the reach).
+#[inline(always)]
+fn tap_tile<S: Simd, const T: usize>(
+    s: S,
+    p: &[f32],
+    taps: &[(usize, f32)],
+    acc: &mut [f32],
+    i: usize,
+) {
+    // SAFETY: `i + T * LANES <= acc.len()`, and every tap's `at + acc.len() <= p.len()`.
+    unsafe {
+        let mut a = [s.splat(0.0); T];
+        for (j, v) in a.iter_mut().enumerate() {
+            *v = s.load(acc.as_ptr().add(i + j * S::LANES));
+        }
+        for &(at, wt) in taps {
+            let (wv, src) = (s.splat(wt), p.as_ptr().add(at + i));
+            for (j, v) in a.iter_mut().enumerate() {
+                *v = s.fma(s.load(src.add(j * S::LANES)), wv, *v);
+            }
+        }
+        for (j, v) in a.iter().enumerate() {
+            s.store(acc.as_mut_ptr().add(i + j * S::LANES), *v);
+        }
     }
 }
 

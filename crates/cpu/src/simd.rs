@@ -107,6 +107,8 @@ pub unsafe trait Simd: Copy {
     fn reduce_add(self, a: Self::V) -> f32;
     /// Maximum of the lanes.
     fn reduce_max(self, a: Self::V) -> f32;
+    /// Whether any lane has `a < b` (a compare and a mask test: cheap enough per vector).
+    fn any_lt(self, a: Self::V, b: Self::V) -> bool;
 }
 
 /// One lane, plain Rust: the portable fallback and the channel tail.
@@ -180,6 +182,10 @@ unsafe impl Simd for Scalar {
     #[inline(always)]
     fn reduce_max(self, a: f32) -> f32 {
         a
+    }
+    #[inline(always)]
+    fn any_lt(self, a: f32, b: f32) -> bool {
+        a < b
     }
 }
 
@@ -264,6 +270,10 @@ unsafe impl Simd for Avx2 {
             _mm_cvtss_f32(_mm_max_ss(s, _mm_movehdup_ps(s)))
         }
     }
+    #[inline(always)]
+    fn any_lt(self, a: __m256, b: __m256) -> bool {
+        unsafe { _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(a, b)) != 0 }
+    }
 }
 
 /// AVX-512F, 16 lanes.
@@ -341,6 +351,10 @@ unsafe impl Simd for Avx512 {
     #[inline(always)]
     fn reduce_max(self, a: __m512) -> f32 {
         unsafe { _mm512_reduce_max_ps(a) }
+    }
+    #[inline(always)]
+    fn any_lt(self, a: __m512, b: __m512) -> bool {
+        unsafe { _mm512_cmp_ps_mask::<_CMP_LT_OQ>(a, b) != 0 }
     }
 }
 
@@ -437,7 +451,7 @@ pub fn erf<S: Simd>(s: S, x: S::V) -> S::V {
 pub fn phi<S: Simd>(s: S, x: S::V) -> S::V {
     let e = erf(s, s.mul(x, s.splat(core::f32::consts::FRAC_1_SQRT_2)));
     let central = s.fma(e, s.splat(0.5), s.splat(0.5));
-    if s.reduce_max(s.sub(s.splat(0.0), x)) > 2.5 {
+    if s.any_lt(x, s.splat(-2.5)) {
         s.select_nonneg(s.add(x, s.splat(2.5)), central, phi_lower_tail(s, x))
     } else {
         central
