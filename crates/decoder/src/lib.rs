@@ -53,12 +53,10 @@ extern crate std;
 
 pub mod flosp;
 mod op;
-mod ops;
 pub mod reference;
 
-pub use op::{MAX_OPERANDS, Op, Seam};
-
-pub use ops::{
+pub use op::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
+    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, MAX_OPERANDS, Op, Ops3d,
+    Routing, Seam,
 };

@@ -298,7 +298,7 @@ impl Vulkan {
             ];
             let b = bias.map_or(&self.dummy, |b| &b.buf);
             return self.run(
-                k::CONV_DIRECT,
+                k::wgsl!("conv_direct"),
                 &[&x.buf, &w.buf, b, &out.buf],
                 &push,
                 self.groups_1d(out.shape.len()),
@@ -357,7 +357,7 @@ impl Vulkan {
         ];
         let b = bias.map_or(&self.dummy, |b| &b.buf);
         self.run(
-            k::DEPTHWISE,
+            k::wgsl!("depthwise"),
             &[&x.buf, &w.buf, b, &out.buf],
             &push,
             self.groups_1d(out.shape.len()),
@@ -402,7 +402,7 @@ impl Vulkan {
         let sc = scale.map_or(&self.dummy, |t| &t.buf);
         let sh = shift.map_or(&self.dummy, |t| &t.buf);
         self.run(
-            k::AFFINE,
+            k::wgsl!("affine"),
             &[&x.buf, sc, sh, &out.buf],
             &push,
             self.groups_1d(n),
@@ -417,13 +417,13 @@ impl Vulkan {
         let mode = u32::from(kind == PoolKind::Max);
         let part = self.tmp(chunks * c)?;
         self.run(
-            k::POOL_PARTIAL,
+            k::wgsl!("pool_partial"),
             &[&x.buf, &part],
             &[u(pos), u(c), u(CHUNK), u(chunks), mode],
             self.groups_1d(chunks * c),
         )?;
         self.run(
-            k::POOL_FINAL,
+            k::wgsl!("pool_final"),
             &[&part, dst],
             &[u(pos), u(c), u(chunks), mode, u(off)],
             [u(c), 1, 1],
@@ -446,21 +446,21 @@ impl Vulkan {
         let (a, slope) = act_code(act);
         let hid = self.tmp(rows * h)?;
         self.run(
-            k::MLP_HIDDEN,
+            k::wgsl!("mlp_hidden"),
             &[pooled, &mlp.w1.buf, &mlp.b1.buf, &hid],
             &[u(rows), u(c), u(h), a, slope.to_bits()],
             self.groups_1d(rows * h),
         )?;
         let s = self.tmp(c)?;
         self.run(
-            k::MLP_OUT,
+            k::wgsl!("mlp_out"),
             &[&hid, &mlp.w2.buf, &mlp.b2.buf, &s],
             &[u(rows), u(c), u(h)],
             self.groups_1d(c),
         )?;
         let n = x.shape.len();
         self.run(
-            k::SCALE_CHANNELS,
+            k::wgsl!("scale_channels"),
             &[&x.buf, &s, &out.buf],
             &[u(n), u(c)],
             self.groups_1d(n),
@@ -481,7 +481,12 @@ impl Vulkan {
             u(factor),
             fz,
         ];
-        self.run(k::UPSAMPLE, &[&x.buf, &out.buf], &push, self.groups_1d(n))
+        self.run(
+            k::wgsl!("upsample"),
+            &[&x.buf, &out.buf],
+            &push,
+            self.groups_1d(n),
+        )
     }
 }
 
@@ -675,14 +680,14 @@ impl Ops2d for Vulkan {
         }
         let part = self.tmp(p.groups * chunks * 3)?;
         self.run(
-            k::GN_MOMENTS,
+            k::wgsl!("gn_moments"),
             &[&x.buf, &part],
             &[u(pos), u(c), u(cpg), u(chunks)],
             [u(chunks), u(p.groups), 1],
         )?;
         let stats = self.tmp(2 * p.groups)?;
         self.run(
-            k::GN_COMBINE,
+            k::wgsl!("gn_combine"),
             &[&part, &stats],
             &[u(p.groups), u(chunks), p.eps.to_bits()],
             [u(p.groups).div_ceil(64), 1, 1],
@@ -690,7 +695,7 @@ impl Ops2d for Vulkan {
         let (a, slope) = act_code(p.act);
         let n = x.shape.len();
         self.run(
-            k::GN_APPLY,
+            k::wgsl!("gn_apply"),
             &[&x.buf, &stats, &gamma.buf, &beta.buf, &out.buf],
             &[u(n), u(c), u(cpg), a, slope.to_bits()],
             self.groups_1d(n),
@@ -739,7 +744,7 @@ impl Ops2d for Vulkan {
             let (n, cx) = (t.shape.len(), t.shape.channels());
             if n > 0 {
                 self.run(
-                    k::CONCAT,
+                    k::wgsl!("concat"),
                     &[&t.buf, &out.buf],
                     &[u(n), u(cx), u(co), u(off)],
                     self.groups_1d(n),
@@ -760,7 +765,7 @@ impl Ops2d for Vulkan {
         let (ac, slope) = act_code(p.act);
         let n = a.shape.len();
         self.run(
-            k::ADD,
+            k::wgsl!("add"),
             &[&a.buf, &b.buf, &out.buf],
             &[u(n), ac, slope.to_bits()],
             self.groups_1d(n),
@@ -810,7 +815,7 @@ impl Ops3d for Vulkan {
         let n = out.shape.len();
         let push = [u(n), u(src.shape.channels()), u(src.shape.positions())];
         self.run(
-            k::GATHER,
+            k::wgsl!("gather"),
             &[&src.buf, &index.buf, &out.buf],
             &push,
             self.groups_1d(n),
@@ -843,13 +848,13 @@ impl Ops3d for Vulkan {
         let [dx, dy, dz] = dims3(x.shape);
         let m = self.tmp(2 * pos)?;
         self.run(
-            k::CHANNEL_STATS,
+            k::wgsl!("channel_stats"),
             &[&x.buf, &m],
             &[u(pos), u(c)],
             self.groups_1d(pos),
         )?;
         self.run(
-            k::CBAM_SPATIAL,
+            k::wgsl!("cbam_spatial"),
             &[&x.buf, &m, &w.buf, &b.buf, &out.buf],
             &[u(pos), u(c), dx, dy, dz, u(p.kernel)],
             self.groups_1d(pos),
@@ -865,7 +870,7 @@ impl Ops3d for Vulkan {
         let pos = x.shape.positions();
         let [dx, dy, dz] = dims3(x.shape);
         self.run(
-            k::GRAD_ENERGY,
+            k::wgsl!("grad_energy"),
             &[&x.buf, &out.buf],
             &[u(pos), u(x.shape.channels()), dx, dy, dz],
             self.groups_1d(pos),
@@ -893,7 +898,7 @@ impl Ops3d for Vulkan {
         };
         let pos = logits.shape.positions();
         self.run(
-            k::GATE,
+            k::wgsl!("gate"),
             &[&logits.buf, &out.buf],
             &[u(pos), u(kk), mode, top],
             self.groups_1d(pos),
@@ -972,7 +977,7 @@ impl Ops3d for Vulkan {
         let pos = x.shape.positions();
         let words = pos.div_ceil(4);
         self.run(
-            k::ARGMAX,
+            k::wgsl!("argmax"),
             &[&x.buf, &out.buf],
             &[u(pos), u(x.shape.channels()), u(words)],
             self.groups_1d(words),
@@ -1012,7 +1017,7 @@ impl LiftOps for Vulkan {
                 flags,
             ];
             self.run(
-                k::FLOSP,
+                k::wgsl!("flosp"),
                 &[
                     &sc.features.buf,
                     &sc.positions.buf,
@@ -1037,7 +1042,7 @@ impl LiftOps for Vulkan {
     ) -> Result<()> {
         let pos = stacked.shape.positions();
         self.run(
-            k::SCALE_FUSION,
+            k::wgsl!("scale_fusion"),
             &[&stacked.buf, &w.buf, &b.buf, &out.buf],
             &[u(pos), u(p.scales), u(out.shape.channels())],
             self.groups_1d(pos),

@@ -25,12 +25,15 @@ const MAX_QUERIES: u32 = 4096;
 /// Smallest staging chunk, in bytes.
 const STAGING_CHUNK: u64 = 4 << 20;
 
-/// A WGSL compute kernel: a unique name (the cache key) and its source.
+/// A WGSL compute kernel: a unique name (the cache key) and its own source, which
+/// [`kernels::compose`](crate::kernels::compose) completes with the shared parts (the
+/// activations and workgroup index, and the one-thread-per-item entry point for a kernel that
+/// defines `fn each(i)` instead of its own `@compute` entry).
 #[derive(Debug, Clone, Copy)]
 pub struct Kernel {
     /// Unique name; also the label of its timings.
     pub name: &'static str,
-    /// WGSL source with one `@compute` entry point.
+    /// The kernel's own WGSL.
     pub source: &'static str,
 }
 
@@ -691,7 +694,7 @@ impl Shared {
         if st.pipelines.contains_key(kernel.name) {
             return Ok(());
         }
-        let info = compile_wgsl(kernel.name, kernel.source)?;
+        let info = compile_wgsl(kernel.name, &crate::kernels::compose(kernel.source))?;
         let d = &self.ctx.device;
         let bindings: Vec<vk::DescriptorSetLayoutBinding<'_>> = info
             .bindings

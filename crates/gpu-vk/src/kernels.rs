@@ -1,4 +1,7 @@
-//! The WGSL kernels, each [`Kernel`] = `common.wgsl` + its own file (see `kernels/`).
+//! The WGSL kernels: each file directly in `kernels/` is one kernel, named by its file, used
+//! at its dispatch as `wgsl!("name")` with no list to keep; `kernels/parts/` holds what
+//! they share ([`compose`] puts it around a kernel's own text). The four GEMM tilings are
+//! the constants below (the GEMM body with an operand loader).
 //!
 //! Every kernel has a line-by-line reference in the op-owning crates (`nn2d::reference`,
 //! `decoder::reference`, `decoder::flosp::reference`); the file's header comment says what it
@@ -6,30 +9,32 @@
 
 use crate::gpu::Kernel;
 
-macro_rules! kernel {
-    ($(#[$doc:meta])* $name:ident, $file:literal) => {
-        $(#[$doc])*
-        pub const $name: Kernel = Kernel {
-            name: $file,
-            source: concat!(include_str!("kernels/common.wgsl"), include_str!(concat!("kernels/", $file, ".wgsl"))),
-        };
+/// `kernels/parts/common.wgsl`: activations, the linear workgroup index.
+const COMMON: &str = include_str!("kernels/parts/common.wgsl");
+/// `kernels/parts/entry_1d.wgsl`: the entry point of a kernel that defines `fn each(i)`.
+const ENTRY_1D: &str = include_str!("kernels/parts/entry_1d.wgsl");
+
+/// The full WGSL of a kernel's own text: `common.wgsl` first, and `entry_1d.wgsl` after it
+/// when it defines `fn each(` (one thread per item, 256-thread workgroups).
+pub fn compose(source: &str) -> String {
+    let entry = if source.contains("fn each(") {
+        ENTRY_1D
+    } else {
+        ""
     };
+    [COMMON, source, entry].concat()
 }
 
-/// A one-thread-per-item kernel: its file defines `each(i)`, `kernels/entry_1d.wgsl` the entry.
-macro_rules! kernel_1d {
-    ($(#[$doc:meta])* $name:ident, $file:literal) => {
-        $(#[$doc])*
-        pub const $name: Kernel = Kernel {
+/// The kernel of `kernels/NAME.wgsl`, `wgsl!("NAME")`.
+macro_rules! wgsl {
+    ($file:literal) => {
+        $crate::gpu::Kernel {
             name: $file,
-            source: concat!(
-                include_str!("kernels/common.wgsl"),
-                include_str!(concat!("kernels/", $file, ".wgsl")),
-                include_str!("kernels/entry_1d.wgsl"),
-            ),
-        };
+            source: include_str!(concat!("kernels/", $file, ".wgsl")),
+        }
     };
 }
+pub(crate) use wgsl;
 
 macro_rules! gemm {
     ($(#[$doc:meta])* $name:ident, $label:literal, $loader:literal, $tm:literal, $tn:literal) => {
@@ -37,10 +42,9 @@ macro_rules! gemm {
         pub const $name: Kernel = Kernel {
             name: $label,
             source: concat!(
-                include_str!("kernels/common.wgsl"),
                 "const TM: u32 = ", $tm, "u;\nconst TN: u32 = ", $tn, "u;\n",
-                include_str!(concat!("kernels/", $loader, ".wgsl")),
-                include_str!("kernels/gemm.wgsl"),
+                include_str!(concat!("kernels/parts/", $loader, ".wgsl")),
+                include_str!("kernels/parts/gemm.wgsl"),
             ),
         };
     };
@@ -63,157 +67,37 @@ gemm!(
     CONV_NARROW, "conv_gemm_64x16", "gemm_conv", 4, 1
 );
 
-kernel_1d!(
-    /// `kernels/add.wgsl`.
-    ADD, "add"
-);
-
-kernel_1d!(
-    /// `kernels/affine.wgsl`.
-    AFFINE, "affine"
-);
-
-kernel_1d!(
-    /// `kernels/argmax.wgsl`.
-    ARGMAX, "argmax"
-);
-
-kernel_1d!(
-    /// `kernels/cbam_spatial.wgsl`.
-    CBAM_SPATIAL, "cbam_spatial"
-);
-
-kernel_1d!(
-    /// `kernels/channel_stats.wgsl`.
-    CHANNEL_STATS, "channel_stats"
-);
-
-kernel_1d!(
-    /// `kernels/concat.wgsl`.
-    CONCAT, "concat"
-);
-
-kernel_1d!(
-    /// `kernels/conv_direct.wgsl`.
-    CONV_DIRECT, "conv_direct"
-);
-
-kernel_1d!(
-    /// `kernels/depthwise.wgsl`.
-    DEPTHWISE, "depthwise"
-);
-
-kernel_1d!(
-    /// `kernels/flosp.wgsl`.
-    FLOSP, "flosp"
-);
-
-kernel_1d!(
-    /// `kernels/gate.wgsl`.
-    GATE, "gate"
-);
-
-kernel_1d!(
-    /// `kernels/gather.wgsl`.
-    GATHER, "gather"
-);
-
-kernel_1d!(
-    /// `kernels/gn_apply.wgsl`.
-    GN_APPLY, "gn_apply"
-);
-
-kernel!(
-    /// `kernels/gn_combine.wgsl`.
-    GN_COMBINE, "gn_combine"
-);
-
-kernel!(
-    /// `kernels/gn_moments.wgsl`.
-    GN_MOMENTS, "gn_moments"
-);
-
-kernel_1d!(
-    /// `kernels/grad_energy.wgsl`.
-    GRAD_ENERGY, "grad_energy"
-);
-
-kernel_1d!(
-    /// `kernels/mlp_hidden.wgsl`.
-    MLP_HIDDEN, "mlp_hidden"
-);
-
-kernel_1d!(
-    /// `kernels/mlp_out.wgsl`.
-    MLP_OUT, "mlp_out"
-);
-
-kernel!(
-    /// `kernels/pool_final.wgsl`.
-    POOL_FINAL, "pool_final"
-);
-
-kernel_1d!(
-    /// `kernels/pool_partial.wgsl`.
-    POOL_PARTIAL, "pool_partial"
-);
-
-kernel_1d!(
-    /// `kernels/scale_channels.wgsl`.
-    SCALE_CHANNELS, "scale_channels"
-);
-
-kernel_1d!(
-    /// `kernels/scale_fusion.wgsl`.
-    SCALE_FUSION, "scale_fusion"
-);
-
-kernel_1d!(
-    /// `kernels/upsample.wgsl`.
-    UPSAMPLE, "upsample"
-);
-
-/// Every kernel (the compile-everything test walks this).
-pub const ALL: &[Kernel] = &[
-    GEMM_WIDE,
-    GEMM_NARROW,
-    CONV_WIDE,
-    CONV_NARROW,
-    ADD,
-    AFFINE,
-    ARGMAX,
-    CBAM_SPATIAL,
-    CHANNEL_STATS,
-    CONCAT,
-    CONV_DIRECT,
-    DEPTHWISE,
-    FLOSP,
-    GATE,
-    GATHER,
-    GN_APPLY,
-    GN_COMBINE,
-    GN_MOMENTS,
-    GRAD_ENERGY,
-    MLP_HIDDEN,
-    MLP_OUT,
-    POOL_FINAL,
-    POOL_PARTIAL,
-    SCALE_CHANNELS,
-    SCALE_FUSION,
-    UPSAMPLE,
-];
-
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    /// Every kernel file and the GEMM tilings compile and validate, within 128 push bytes.
     #[test]
     fn every_kernel_compiles_and_validates() {
-        for k in super::ALL {
-            let info =
-                crate::shader::compile_wgsl(k.name, k.source).unwrap_or_else(|e| panic!("{e}"));
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/src/kernels");
+        let mut kernels: Vec<(String, String)> = [GEMM_WIDE, GEMM_NARROW, CONV_WIDE, CONV_NARROW]
+            .iter()
+            .map(|k| (k.name.to_string(), k.source.to_string()))
+            .collect();
+        for entry in std::fs::read_dir(dir).expect("the kernels folder") {
+            let path = entry.expect("an entry").path();
+            if path.extension().is_some_and(|e| e == "wgsl") {
+                let name = path
+                    .file_stem()
+                    .expect("a name")
+                    .to_string_lossy()
+                    .into_owned();
+                kernels.push((name, std::fs::read_to_string(&path).expect("readable")));
+            }
+        }
+        assert!(kernels.len() >= 26, "{} kernels", kernels.len());
+        for (name, source) in kernels {
+            let name: &'static str = Box::leak(name.into_boxed_str());
+            let info = crate::shader::compile_wgsl(name, &compose(&source))
+                .unwrap_or_else(|e| panic!("{e}"));
             assert!(
                 info.push_size <= 128,
-                "{}: {} push bytes",
-                k.name,
+                "{name}: {} push bytes",
                 info.push_size
             );
         }

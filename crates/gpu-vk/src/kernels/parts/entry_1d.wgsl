@@ -1,5 +1,5 @@
 
-// The entry point of a one-thread-per-item kernel (appended by `kernels.rs`): 256-thread
+// The entry point of a one-thread-per-item kernel (appended by `kernels::compose` to a kernel that defines `fn each`): 256-thread
 // workgroups over a 2D grid (`groups_1d` on the host); the kernel's `each(i)` does item `i`
 // and returns at once past its item count.
 @compute @workgroup_size(256)

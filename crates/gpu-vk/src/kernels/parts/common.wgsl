@@ -1,4 +1,4 @@
-// Shared by every kernel (prepended by `kernels.rs`): activations, linear workgroup index.
+// Shared by every kernel (prepended by `kernels::compose`): activations, linear workgroup index.
 
 const ACT_IDENTITY: u32 = 0u;
 const ACT_RELU: u32 = 1u;
