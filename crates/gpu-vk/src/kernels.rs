@@ -14,15 +14,45 @@ const COMMON: &str = include_str!("kernels/parts/common.wgsl");
 /// `kernels/parts/entry_1d.wgsl`: the entry point of a kernel that defines `fn each(i)`.
 const ENTRY_1D: &str = include_str!("kernels/parts/entry_1d.wgsl");
 
-/// The full WGSL of a kernel's own text: `common.wgsl` first, and `entry_1d.wgsl` after it
-/// when it defines `fn each(` (one thread per item, 256-thread workgroups).
+/// The full WGSL of a kernel's own text: `common.wgsl` first; its `// @bindings` line
+/// expanded ([`interface`]); and `entry_1d.wgsl` after it when it defines `fn each(` (one
+/// thread per item, 256-thread workgroups).
 pub fn compose(source: &str) -> String {
-    let entry = if source.contains("fn each(") {
-        ENTRY_1D
-    } else {
-        ""
-    };
-    [COMMON, source, entry].concat()
+    let mut out = String::from(COMMON);
+    for line in source.lines() {
+        match line.strip_prefix("// @bindings ") {
+            Some(spec) => interface(spec, &mut out),
+            None => {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+    }
+    if source.contains("fn each(") {
+        out.push_str(ENTRY_1D);
+    }
+    out
+}
+
+/// A kernel's interface from its line `// @bindings r1 r2 .. -> w1 ..`: the storage arrays of
+/// `@group(0)` numbered from 0 in that order, the names before `->` read-only and the others
+/// read-write, `name:u32` an array of `u32` (else `f32`); then the immediate block
+/// `var<immediate> p: P` of the kernel's `struct P`.
+fn interface(spec: &str, out: &mut String) {
+    use core::fmt::Write;
+    let (reads, writes) = spec.split_once("->").unwrap_or((spec, ""));
+    let mut binding = 0;
+    for (names, access) in [(reads, "read"), (writes, "read_write")] {
+        for name in names.split_whitespace() {
+            let (name, element) = name.split_once(':').unwrap_or((name, "f32"));
+            let _ = writeln!(
+                out,
+                "@group(0) @binding({binding}) var<storage, {access}> {name}: array<{element}>;"
+            );
+            binding += 1;
+        }
+    }
+    out.push_str("var<immediate> p: P;\n");
 }
 
 /// The kernel of `kernels/NAME.wgsl`, `wgsl!("NAME")`.
@@ -70,6 +100,19 @@ gemm!(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A `// @bindings` line becomes the numbered declarations and the immediate block.
+    #[test]
+    fn the_bindings_line_declares_the_interface() {
+        let wgsl =
+            compose("struct P { n: u32 }\n// @bindings x idx:u32 -> out\nfn each(i: u32) {}\n");
+        let want = "struct P { n: u32 }\n\
+            @group(0) @binding(0) var<storage, read> x: array<f32>;\n\
+            @group(0) @binding(1) var<storage, read> idx: array<u32>;\n\
+            @group(0) @binding(2) var<storage, read_write> out: array<f32>;\n\
+            var<immediate> p: P;\nfn each(i: u32) {}\n";
+        assert_eq!(wgsl, [COMMON, want, ENTRY_1D].concat());
+    }
 
     /// Every kernel file and the GEMM tilings compile and validate, within 128 push bytes.
     #[test]

@@ -1,12 +1,7 @@
 // Per-channel affine map + activation: `out = act(x * scale[c] + shift[c])` (bias_act: no
 // scale; batch_norm: both). flags bit 0: scale present, bit 1: shift present.
 struct P { n: u32, c: u32, act: u32, slope: f32, flags: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read> scale: array<f32>;
-@group(0) @binding(2) var<storage, read> shift: array<f32>;
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+// @bindings x scale shift -> out
 
 fn each(i: u32) {
     if i >= p.n { return; }

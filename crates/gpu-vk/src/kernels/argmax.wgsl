@@ -1,10 +1,7 @@
 // Argmax over channels (ties: the lower channel) to u8 labels, four per u32 word
 // (little-endian: voxel 4w + b in byte b of word w).
 struct P { positions: u32, c: u32, words: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> out: array<u32>;
+// @bindings x -> out:u32
 
 fn each(w: u32) {
     if w >= p.words { return; }

@@ -1,13 +1,7 @@
 // CBAM spatial, stage 2: per voxel `a = sigmoid(b + sum_{t, i} m[v + t - K/2, i] w[t, i])`
 // (K^3 taps, zero padding), then `out[v, c] = x[v, c] * a`.
 struct P { positions: u32, c: u32, dx: u32, dy: u32, dz: u32, k: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read> m: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<f32>;
-@group(0) @binding(3) var<storage, read> b: array<f32>;
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+// @bindings x m w b -> out
 
 fn each(v: u32) {
     if v >= p.positions { return; }

@@ -1,9 +1,6 @@
 // CBAM spatial, stage 1: `m[v] = (mean_c x[v, c], max_c x[v, c])`.
 struct P { positions: u32, c: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> m: array<f32>;
+// @bindings x -> m
 
 fn each(v: u32) {
     if v >= p.positions { return; }

@@ -1,10 +1,7 @@
 // One input of a channel concat: `out[v, off + c] = x[v, c]` for `c < cx`, `out` has `co`
 // channels.
 struct P { n: u32, cx: u32, co: u32, off: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> out: array<f32>;
+// @bindings x -> out
 
 fn each(i: u32) {
     if i >= p.n { return; }

@@ -6,12 +6,8 @@ struct P {
     kx: u32, ky: u32, kz: u32,
     sx: u32, sy: u32, sz: u32, px: u32, py: u32, pz: u32,
 }
-var<immediate> p: P;
 
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read> w: array<f32>;
-@group(0) @binding(2) var<storage, read> bias: array<f32>;
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+// @bindings x w bias -> out
 
 fn each(i: u32) {
     if i >= p.n { return; }

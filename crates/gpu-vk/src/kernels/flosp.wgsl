@@ -5,13 +5,7 @@
 // (bit 2, summed scales). Bit 3: an offset buffer is bound. Adjacent threads read adjacent
 // channels of one feature pixel.
 struct P { n: u32, c: u32, h: u32, w: u32, oc: u32, coff: u32, flags: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> feat: array<f32>;
-@group(0) @binding(1) var<storage, read> pos: array<f32>;
-@group(0) @binding(2) var<storage, read> offset: array<f32>;
-@group(0) @binding(3) var<storage, read> mask: array<u32>;
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+// @bindings feat pos offset mask:u32 -> out
 
 fn tap(x: i32, y: i32, c: u32) -> f32 {
     if y < 0 || y >= i32(p.h) { return 0.0; }

@@ -1,10 +1,7 @@
 // AMoE gate per voxel over K <= 32 logits: mode 0 softmax, 1 softmax over the top `topk`
 // (ties: lower expert), zero elsewhere, 2 uniform 1 / K.
 struct P { positions: u32, k: u32, mode: u32, topk: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> logits: array<f32>;
-@group(0) @binding(1) var<storage, read_write> out: array<f32>;
+// @bindings logits -> out
 
 fn each(v: u32) {
     if v >= p.positions { return; }

@@ -1,10 +1,7 @@
 // GroupNorm, stage 2: one thread per group merges its chunks' (count, mean, M2) with Chan's
 // formula and writes `stats[g] = (mean, 1 / sqrt(var + eps))`, biased variance.
 struct P { groups: u32, chunks: u32, eps: f32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> part: array<f32>;
-@group(0) @binding(1) var<storage, read_write> stats: array<f32>;
+// @bindings part -> stats
 
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

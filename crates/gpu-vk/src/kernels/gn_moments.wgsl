@@ -2,10 +2,7 @@
 // squared deviations, two passes over its 256 positions x cpg channels) of its slice:
 // `part[(g * chunks + k) * 3 ..]`.
 struct P { positions: u32, c: u32, cpg: u32, chunks: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> part: array<f32>;
+// @bindings x -> part
 
 var<workgroup> red: array<f32, 256>;
 

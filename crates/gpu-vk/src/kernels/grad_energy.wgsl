@@ -1,10 +1,7 @@
 // GradEnergy3D: `out[v] = (1 / C) sum_c sum_axis ((x[v + e] - x[v - e]) / 2)^2`, neighbours
 // clamped into the volume (replicate border).
 struct P { positions: u32, c: u32, dx: u32, dy: u32, dz: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> out: array<f32>;
+// @bindings x -> out
 
 fn at(i: u32, j: u32, k: u32) -> u32 {
     return ((i * p.dy + j) * p.dz + k) * p.c;

@@ -1,11 +1,6 @@
 // Channel MLP, layer 1, on `rows` pooled vectors: `h[r, j] = act(b1[j] + sum_c v[r, c] w1[c, j])`.
 struct P { rows: u32, c: u32, h: u32, act: u32, slope: f32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> v: array<f32>;
-@group(0) @binding(1) var<storage, read> w1: array<f32>;
-@group(0) @binding(2) var<storage, read> b1: array<f32>;
-@group(0) @binding(3) var<storage, read_write> hid: array<f32>;
+// @bindings v w1 b1 -> hid
 
 fn each(i: u32) {
     if i >= p.rows * p.h { return; }

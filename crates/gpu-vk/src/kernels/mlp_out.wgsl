@@ -1,12 +1,7 @@
 // Channel MLP, layer 2, summed over the rows, then sigmoid:
 // `s[c] = sigmoid(sum_r (b2[c] + sum_j h[r, j] w2[j, c]))`.
 struct P { rows: u32, c: u32, h: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> hid: array<f32>;
-@group(0) @binding(1) var<storage, read> w2: array<f32>;
-@group(0) @binding(2) var<storage, read> b2: array<f32>;
-@group(0) @binding(3) var<storage, read_write> s: array<f32>;
+// @bindings hid w2 b2 -> s
 
 fn each(c: u32) {
     if c >= p.c { return; }

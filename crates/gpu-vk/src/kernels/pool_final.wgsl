@@ -1,10 +1,7 @@
 // Global pooling, stage 2: one workgroup per channel reduces the `chunks` partials (a tree in
 // workgroup memory); mode 0 divides the sum by `positions`. Writes `out[off + c]`.
 struct P { positions: u32, c: u32, chunks: u32, mode: u32, off: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> part: array<f32>;
-@group(0) @binding(1) var<storage, read_write> out: array<f32>;
+// @bindings part -> out
 
 var<workgroup> red: array<f32, 256>;
 

@@ -1,10 +1,7 @@
 // Global pooling, stage 1: `part[k, c]` = sum (mode 0) or max (mode 1) of `x[v, c]` over the
 // positions `v` of chunk `k` (`chunk` positions each).
 struct P { positions: u32, c: u32, chunk: u32, chunks: u32, mode: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> part: array<f32>;
+// @bindings x -> part
 
 fn each(i: u32) {
     if i >= p.chunks * p.c { return; }

@@ -1,12 +1,7 @@
 // Softmax scale fusion per voxel (S <= 16 scales): `logit_s = b[s] + sum_c V_s[c] w[s, c]`,
 // `alpha = softmax(logit)`, `out[c] = sum_s alpha_s V_s[c]`; `stacked [N, S * C]`.
 struct P { positions: u32, s: u32, c: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> stacked: array<f32>;
-@group(0) @binding(1) var<storage, read> w: array<f32>;
-@group(0) @binding(2) var<storage, read> b: array<f32>;
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+// @bindings stacked w b -> out
 
 fn each(v: u32) {
     if v >= p.positions { return; }

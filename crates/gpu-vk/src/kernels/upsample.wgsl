@@ -2,10 +2,7 @@
 // output index o reads input coordinate max((o + 0.5) / f - 0.5, 0), the upper neighbour
 // clamped to the last.
 struct P { n: u32, c: u32, ix: u32, iy: u32, iz: u32, fx: u32, fy: u32, fz: u32 }
-var<immediate> p: P;
-
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> out: array<f32>;
+// @bindings x -> out
 
 struct Axis { i0: u32, i1: u32, t: f32 }
 

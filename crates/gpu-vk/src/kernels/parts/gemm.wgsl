@@ -15,14 +15,8 @@ struct P {
     oy: u32, oz: u32, kx: u32, ky: u32, kz: u32,
     sx: u32, sy: u32, sz: u32, px: u32, py: u32, pz: u32,
 }
-var<immediate> p: P;
 
-@group(0) @binding(0) var<storage, read> a: array<f32>;
-@group(0) @binding(1) var<storage, read> b: array<f32>;
-@group(0) @binding(2) var<storage, read> bias: array<f32>;
-@group(0) @binding(3) var<storage, read> resid: array<f32>;
-@group(0) @binding(4) var<storage, read> gate: array<f32>;
-@group(0) @binding(5) var<storage, read_write> out: array<f32>;
+// @bindings a b bias resid gate -> out
 
 const BK: u32 = 16u;
 const BM: u32 = 16u * TM;
