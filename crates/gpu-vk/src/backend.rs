@@ -273,36 +273,7 @@ impl Vulkan {
         let (cin, cout) = (u(x.shape.channels()), u(out.shape.channels()));
         let g = ConvGeom::new(x.shape, out.shape, kernel, stride, pad);
         if cout <= 8 {
-            let (a, slope) = act_code(act);
-            let push = [
-                u(out.shape.len()),
-                cout,
-                cin,
-                a,
-                slope.to_bits(),
-                u32::from(bias.is_some()),
-                g.input[0],
-                g.input[1],
-                g.input[2],
-                g.output[1],
-                g.output[2],
-                g.kernel[0],
-                g.kernel[1],
-                g.kernel[2],
-                g.stride[0],
-                g.stride[1],
-                g.stride[2],
-                g.pad[0],
-                g.pad[1],
-                g.pad[2],
-            ];
-            let b = bias.map_or(&self.dummy, |b| &b.buf);
-            return self.run(
-                k::wgsl!("conv_direct"),
-                &[&x.buf, &w.buf, b, &out.buf],
-                &push,
-                self.groups_1d(out.shape.len()),
-            );
+            return self.conv_direct(x, w, bias, out, &g, [cin, cout], act);
         }
         let kred = g.kernel.iter().product::<u32>() * cin;
         let gemm = Gemm {
@@ -333,10 +304,30 @@ impl Vulkan {
         act: Activation,
     ) -> Result<()> {
         let g = ConvGeom::new(x.shape, out.shape, kernel, stride, pad);
+        self.conv_direct(x, w, bias, out, &g, [1, 1], act)
+    }
+
+    /// `kernels/conv_direct.wgsl`: one thread per output element, each output channel over
+    /// the `cin_g` input channels of its group (`[cin_g, cout_g]`: `[CIN, COUT]` dense,
+    /// `[1, 1]` depthwise).
+    #[allow(clippy::too_many_arguments)]
+    fn conv_direct(
+        &self,
+        x: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &VkTensor,
+        g: &ConvGeom,
+        [cin_g, cout_g]: [u32; 2],
+        act: Activation,
+    ) -> Result<()> {
         let (a, slope) = act_code(act);
         let push = [
             u(out.shape.len()),
             u(out.shape.channels()),
+            u(x.shape.channels()),
+            cin_g,
+            cout_g,
             a,
             slope.to_bits(),
             u32::from(bias.is_some()),
@@ -357,7 +348,7 @@ impl Vulkan {
         ];
         let b = bias.map_or(&self.dummy, |b| &b.buf);
         self.run(
-            k::wgsl!("depthwise"),
+            k::wgsl!("conv_direct"),
             &[&x.buf, &w.buf, b, &out.buf],
             &push,
             self.groups_1d(out.shape.len()),

@@ -133,7 +133,7 @@ mod tests {
                 kernels.push((name, std::fs::read_to_string(&path).expect("readable")));
             }
         }
-        assert!(kernels.len() >= 26, "{} kernels", kernels.len());
+        assert!(kernels.len() >= 25, "{} kernels", kernels.len());
         for (name, source) in kernels {
             let name: &'static str = Box::leak(name.into_boxed_str());
             let info = crate::shader::compile_wgsl(name, &compose(&source))
