@@ -84,37 +84,20 @@ fn epilogue(isa: Isa, o: &mut [f32], m: usize, bias: Option<&[f32]>, a: Activati
 /// `p0 .. p0 + patch.len() / (taps * c)` (zeros in the padding).
 fn im2col(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
     let c = g.c;
-    let [nx, ny, nz] = g.input;
     let [kx, ky, kz] = g.kernel;
     let [_, oy, oz] = g.output;
     let row_len = g.taps() * c;
     for (r, row) in patch.chunks_exact_mut(row_len).enumerate() {
         let p = p0 + r;
         let o = [p / (oy * oz), p / oz % oy, p % oz];
-        let base = [
-            (o[0] * g.stride[0]) as isize - g.padding[0] as isize,
-            (o[1] * g.stride[1]) as isize - g.padding[1] as isize,
-            (o[2] * g.stride[2]) as isize - g.padding[2] as isize,
-        ];
         let mut t = 0;
         for dx in 0..kx {
-            let ix = base[0] + dx as isize;
             for dy in 0..ky {
-                let iy = base[1] + dy as isize;
                 for dz in 0..kz {
-                    let iz = base[2] + dz as isize;
                     let dst = &mut row[t * c..(t + 1) * c];
-                    if ix < 0
-                        || iy < 0
-                        || iz < 0
-                        || ix >= nx as isize
-                        || iy >= ny as isize
-                        || iz >= nz as isize
-                    {
-                        dst.fill(0.0);
-                    } else {
-                        let at = ((ix as usize * ny + iy as usize) * nz + iz as usize) * c;
-                        dst.copy_from_slice(&x[at..at + c]);
+                    match g.input_at(o, [dx, dy, dz]) {
+                        Some(at) => dst.copy_from_slice(&x[at * c..(at + 1) * c]),
+                        None => dst.fill(0.0),
                     }
                     t += 1;
                 }

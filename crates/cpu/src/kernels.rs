@@ -247,6 +247,20 @@ impl ConvGeom {
         self.kernel.iter().product()
     }
 
+    /// The input position (`(x ny + y) nz + z`) that tap `d` of output `o` reads, `None` in
+    /// the zero padding: `i = o stride + d - padding` per axis, inside `[0, input)`.
+    #[inline(always)]
+    pub fn input_at(&self, o: [usize; 3], d: [usize; 3]) -> Option<usize> {
+        let mut i = [0; 3];
+        for a in 0..3 {
+            i[a] = (o[a] * self.stride[a] + d[a]).checked_sub(self.padding[a])?;
+            if i[a] >= self.input[a] {
+                return None;
+            }
+        }
+        Some((i[0] * self.input[1] + i[1]) * self.input[2] + i[2])
+    }
+
     /// Spatial dims of the zero-padded input: `input + 2 padding` per axis.
     pub fn padded(&self) -> [usize; 3] {
         core::array::from_fn(|a| self.input[a] + 2 * self.padding[a])
@@ -392,28 +406,16 @@ fn dw_row_any(
     out_row: &mut [f32],
 ) {
     let c = g.c;
-    let [nx, ny, nz] = g.input;
     let [kx, ky, kz] = g.kernel;
     for (oz, o) in out_row.chunks_exact_mut(c).enumerate() {
         for (ch, ov) in o.iter_mut().enumerate() {
             let mut acc = bias.map_or(0.0, |b| b[ch]);
             for dx in 0..kx {
-                let ix = (ox * g.stride[0] + dx) as isize - g.padding[0] as isize;
                 for dy in 0..ky {
-                    let iy = (oy * g.stride[1] + dy) as isize - g.padding[1] as isize;
                     for dz in 0..kz {
-                        let iz = (oz * g.stride[2] + dz) as isize - g.padding[2] as isize;
-                        if ix < 0
-                            || iy < 0
-                            || iz < 0
-                            || ix >= nx as isize
-                            || iy >= ny as isize
-                            || iz >= nz as isize
-                        {
-                            continue;
+                        if let Some(at) = g.input_at([ox, oy, oz], [dx, dy, dz]) {
+                            acc += x[at * c + ch] * w[((dx * ky + dy) * kz + dz) * c + ch];
                         }
-                        let at = ((ix as usize * ny + iy as usize) * nz + iz as usize) * c + ch;
-                        acc += x[at] * w[((dx * ky + dy) * kz + dz) * c + ch];
                     }
                 }
             }
