@@ -56,57 +56,47 @@ fn random_weights_round_trip_and_cover_every_key() {
     }
     // Spot checks of the key names and PyTorch shapes of docs/network.md section 3.
     let shape = |n: &str| specs.iter().find(|s| s.name == n).map(|s| s.shape.clone());
-    assert_eq!(
-        shape("encoders.er.stem.conv.weight"),
-        Some(vec![8, 3, 3, 3])
-    );
-    assert_eq!(shape("encoders.er.blocks.0.expand.conv.weight"), None);
-    assert_eq!(
-        shape("encoders.er.blocks.1.expand.conv.weight"),
-        Some(vec![32, 8, 1, 1])
-    );
-    assert_eq!(
-        shape("encoders.er.blocks.1.dw.conv.weight"),
-        Some(vec![32, 1, 3, 3])
-    );
-    assert_eq!(
-        shape("encoders.er.blocks.1.se.reduce.weight"),
-        Some(vec![2, 32, 1, 1])
-    );
-    assert_eq!(
-        shape("encoders.er.decoder.1.conv.weight"),
-        Some(vec![16, 24 + 16, 3, 3])
-    );
-    assert_eq!(
-        shape("encoders.er.heads.2.proj.weight"),
-        Some(vec![8, 24, 1, 1])
-    );
-    assert_eq!(shape("gdc.er.0.weight"), Some(vec![2, 8]));
-    assert_eq!(shape("lift.er.polar.2.weight"), Some(vec![3, 8]));
-    assert_eq!(shape("p2c.1.reduce.weight"), Some(vec![8, 16, 1, 1, 1]));
-    assert_eq!(
-        shape("decoder3d.down.1.pw.weight"),
-        Some(vec![16, 12, 1, 1, 1])
-    );
-    assert_eq!(
-        shape("decoder3d.amoe.0.ca.fc1.weight"),
-        Some(vec![2, 8, 1, 1, 1])
-    );
-    assert_eq!(
-        shape("decoder3d.amoe.0.sa.conv.weight"),
-        Some(vec![1, 2, 7, 7, 7])
-    );
-    assert_eq!(
-        shape("decoder3d.amoe.2.gate.weight"),
-        Some(vec![4, 1, 3, 3, 3])
-    );
-    assert_eq!(
-        shape("decoder3d.amoe.1.experts.3.fc2.weight"),
-        Some(vec![12, 16, 1, 1, 1])
-    );
-    assert_eq!(shape("decoder3d.head.weight"), Some(vec![11, 8, 1, 1, 1]));
-    assert_eq!(shape("decoder3d.aux.2.weight"), Some(vec![11, 16, 1, 1, 1]));
-    assert_eq!(shape("decoder3d.dec.2.dw.weight"), None);
+    let expected: [(&str, Option<&[usize]>); 18] = [
+        ("encoders.er.stem.conv.weight", Some(&[8, 3, 3, 3][..])),
+        ("encoders.er.blocks.0.expand.conv.weight", None),
+        (
+            "encoders.er.blocks.1.expand.conv.weight",
+            Some(&[32, 8, 1, 1][..]),
+        ),
+        (
+            "encoders.er.blocks.1.dw.conv.weight",
+            Some(&[32, 1, 3, 3][..]),
+        ),
+        (
+            "encoders.er.blocks.1.se.reduce.weight",
+            Some(&[2, 32, 1, 1][..]),
+        ),
+        (
+            "encoders.er.decoder.1.conv.weight",
+            Some(&[16, 24 + 16, 3, 3][..]),
+        ),
+        ("encoders.er.heads.2.proj.weight", Some(&[8, 24, 1, 1][..])),
+        ("gdc.er.0.weight", Some(&[2, 8][..])),
+        ("lift.er.polar.2.weight", Some(&[3, 8][..])),
+        ("p2c.1.reduce.weight", Some(&[8, 16, 1, 1, 1][..])),
+        ("decoder3d.down.1.pw.weight", Some(&[16, 12, 1, 1, 1][..])),
+        ("decoder3d.amoe.0.ca.fc1.weight", Some(&[2, 8, 1, 1, 1][..])),
+        (
+            "decoder3d.amoe.0.sa.conv.weight",
+            Some(&[1, 2, 7, 7, 7][..]),
+        ),
+        ("decoder3d.amoe.2.gate.weight", Some(&[4, 1, 3, 3, 3][..])),
+        (
+            "decoder3d.amoe.1.experts.3.fc2.weight",
+            Some(&[12, 16, 1, 1, 1][..]),
+        ),
+        ("decoder3d.head.weight", Some(&[11, 8, 1, 1, 1][..])),
+        ("decoder3d.aux.2.weight", Some(&[11, 16, 1, 1, 1][..])),
+        ("decoder3d.dec.2.dw.weight", None),
+    ];
+    for (name, dims) in expected {
+        assert_eq!(shape(name).as_deref(), dims, "{name}");
+    }
 }
 
 #[test]

@@ -229,10 +229,36 @@ pub struct SceneInfo {
     pub frames: Vec<usize>,
 }
 
+impl SceneInfo {
+    /// The scene of seed `seed` with its look, scored on the frames of `gts`.
+    pub fn new<T>(seed: u64, look: &sim::world::Look, gts: &[(usize, T)]) -> Self {
+        Self {
+            seed,
+            look: [look.time.name(), look.weather.name()],
+            frames: gts.iter().map(|(f, _)| *f).collect(),
+        }
+    }
+}
+
+/// The end of a demo: the Vulkan comparison when `which` asks for it ([`vulkan_check`]),
+/// then [`report`]; returns the path of `metrics.json`.
+pub fn conclude(
+    out: &Path,
+    title: &str,
+    which: BackendArg,
+    (config, weights, tables): (&ModelConfig, &Weights, &Tables),
+    scene: &SceneInfo,
+    tally: &Tally,
+    cpu: &AnyNet,
+) -> Result<PathBuf> {
+    let vulkan = vulkan_check(which, config, weights, tables, tally)?;
+    report(out, title, config, scene, tally, cpu, vulkan.as_ref())
+}
+
 /// Prints the metrics table, the stage timings (and the Vulkan comparison) under `title`,
 /// and writes `out/metrics.json`: seed, look, frames, P, R, IoU, mIoU, per-class IoU, the
 /// CPU stage medians and the Vulkan agreement.
-pub fn report(
+fn report(
     out: &Path,
     title: &str,
     config: &ModelConfig,
@@ -433,14 +459,10 @@ fn run_h3o(args: &DemoArgs) -> Result<()> {
         );
         write_png(&pic_dir.join(format!("{f:06}.png")), &pic)?;
     }
-    let vulkan = vulkan_check(args.backend, &config, &weights, &tables, &tally)?;
-    let scene = SceneInfo {
-        seed: args.seed,
-        look: [world.look.time.name(), world.look.weather.name()],
-        frames: gts.iter().map(|(f, _)| *f).collect(),
-    };
+    let scene = SceneInfo::new(args.seed, &world.look, &gts);
+    let model = (&config, &weights, &tables);
     let title = "OneOcc demo: shipped model";
-    let path = report(&out, title, &config, &scene, &tally, &cpu, vulkan.as_ref())?;
+    let path = conclude(&out, title, args.backend, model, &scene, &tally, &cpu)?;
     println!(
         "\nwrote {} (pictures: prediction above ground truth), {}, {} in {:.0} s",
         pic_dir.display(),
@@ -453,7 +475,7 @@ fn run_h3o(args: &DemoArgs) -> Result<()> {
 
 /// Runs the tallied frames on Vulkan when `which` asks for it (or `auto` finds a hardware
 /// GPU) and compares the labels with the CPU backend's: `(device, timings, agreement)`.
-pub fn vulkan_check(
+fn vulkan_check(
     which: BackendArg,
     config: &ModelConfig,
     weights: &Weights,

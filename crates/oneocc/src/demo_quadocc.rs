@@ -17,8 +17,8 @@ use sim::{Preset, TimeOfDay, Weather, World};
 use voxel::LabelVolume;
 
 use crate::demo::{
-    DemoArgs, SceneInfo, Tally, fresh_sequence_folder, par_frames, report, scored_frames, simulate,
-    stack, vulkan_check, write_volumes,
+    DemoArgs, SceneInfo, Tally, conclude, fresh_sequence_folder, par_frames, scored_frames,
+    simulate, stack, write_volumes,
 };
 use crate::io::{raw_camera, read_rgb, write_png, write_sidecar, write_volume};
 use crate::picture::{PalFrame, pal_picture};
@@ -143,14 +143,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         let pic = frame_picture(&seq, *f, &config, &volume, gt)?;
         write_png(&pic_dir.join(format!("{f:06}.png")), &pic)?;
     }
-    let vulkan = vulkan_check(args.backend, &config, &weights, &tables, &tally)?;
-    let scene = SceneInfo {
-        seed: args.seed,
-        look: [world.look.time.name(), world.look.weather.name()],
-        frames: gts.iter().map(|(f, _)| *f).collect(),
-    };
+    let scene = SceneInfo::new(args.seed, &world.look, &gts);
+    let model = (&config, &weights, &tables);
     let title = "OneOcc QuadOcc demo: the PAL model";
-    let path = report(&out, title, &config, &scene, &tally, &cpu, vulkan.as_ref())?;
+    let path = conclude(&out, title, args.backend, model, &scene, &tally, &cpu)?;
     println!(
         "\nwrote {} (prediction above ground truth, on the raw annulus and the unwarped strip), {}, {}, {} in {:.0} s",
         pic_dir.display(),
