@@ -3,7 +3,8 @@
 //!
 //! - `cargo xtask test`: the whole test suite in release (doctests included), the no_std
 //!   check, the cross-backend conformance (reference vs CPU vs Vulkan; Vulkan on lavapipe in
-//!   CI), the docs with warnings as errors, and the packaging of every library crate.
+//!   CI), the GPU report of `tiny` for one frame, the docs with warnings as errors, and the
+//!   packaging of every library crate.
 //! - `cargo xtask docs`: `cargo doc --workspace --no-deps` with `RUSTDOCFLAGS=-D warnings`.
 //! - `cargo xtask package`: `cargo package` of every published crate, each verified by
 //!   building it from its packaged sources against the others' packages.
@@ -11,6 +12,9 @@
 //!   `#[panic_handler]`; std sneaking in fails with a duplicate `panic_impl`.
 //! - `cargo xtask conformance [--backend NAME] [--op NAME]`: every op of the backend seam
 //!   against the reference, per backend.
+//! - `cargo xtask gpu-report [--config LIST] [--runs N]`: the network per Table 10 stage on
+//!   the Vulkan device (timestamp queries) beside the paper's figures, labels checked against
+//!   the CPU backend.
 //! - `cargo xtask bench [ocam | voxel | ops | sim | all]`: throughput beside NumPy/SciPy (ops:
 //!   onnxruntime / PyTorch) peers run in the same command, with ratios.
 //! - `cargo xtask fuzz [--seconds N] [--target NAME]`: the cargo-fuzz target of every file
@@ -22,6 +26,7 @@ mod bench_ops;
 mod bench_voxel;
 mod conformance;
 mod fuzz;
+mod gpu_report;
 mod msrv;
 mod nostd;
 
@@ -37,7 +42,7 @@ fn main() {
     }
 }
 
-const USAGE: &str = "usage: cargo xtask <test | no-std | docs | package | conformance [--backend NAME] [--op NAME] | bench [ocam | voxel | ops | sim | all] | fuzz [--seconds N] [--target NAME] | msrv>";
+const USAGE: &str = "usage: cargo xtask <test | no-std | docs | package | conformance [--backend NAME] [--op NAME] | gpu-report [--config LIST] [--runs N] | bench [ocam | voxel | ops | sim | all] | fuzz [--seconds N] [--target NAME] | msrv>";
 
 fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -46,6 +51,7 @@ fn run() -> Result<()> {
             cargo(&["test", "--workspace", "--release"])?;
             nostd::check_all()?;
             conformance::run(&[])?;
+            gpu_report::in_tests()?;
             docs()?;
             package()
         }
@@ -53,6 +59,7 @@ fn run() -> Result<()> {
         Some("docs") => docs(),
         Some("package") => package(),
         Some("conformance") => conformance::run(&args[1..]),
+        Some("gpu-report") => gpu_report::run(&args[1..]),
         Some("fuzz") => fuzz::run(&args[1..]),
         Some("msrv") => msrv::run(),
         Some("bench") => bench::run(

@@ -945,28 +945,44 @@ impl<B: Seam> Network<B> {
     /// and returns the labels and the time of each part.
     pub fn run_timed(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<(Vec<u8>, StageTimes)> {
         let start = Instant::now();
-        let mut t = StageTimes::default();
-        self.write_inputs(er, raw)?;
-        let mut mark = start;
-        let mut current: Option<Phase> = None;
-        self.graph.run(&mut self.backend, |b, next| {
-            if current.is_some() {
-                b.flush()?;
-            }
+        let (mut mark, mut ms) = (start, [0.0; 4]);
+        self.run_stages(er, raw, |b, stage| {
+            b.flush()?;
             let now = Instant::now();
-            let ms = (now - mark).as_secs_f64() * 1e3;
-            match current {
-                Some(Phase::Enc2d) | None => t.enc2d += ms,
-                Some(Phase::Lift2Cart) => t.lift2cart += ms,
-                Some(Phase::Cart2Polar) => t.cart2polar += ms,
-                Some(Phase::Decoder3d) => t.decoder3d += ms,
-            }
+            ms[stage] += (now - mark).as_secs_f64() * 1e3;
             mark = now;
-            current = next;
             Ok(())
         })?;
-        t.total = (Instant::now() - start).as_secs_f64() * 1e3;
+        let [enc2d, lift2cart, cart2polar, decoder3d] = ms;
+        let total = (Instant::now() - start).as_secs_f64() * 1e3;
+        let t = StageTimes {
+            enc2d,
+            lift2cart,
+            cart2polar,
+            decoder3d,
+            total,
+        };
         Ok((self.labels()?, t))
+    }
+
+    /// Runs one frame, calling `stage_done(backend, stage)` after the last step of each run of
+    /// steps of one paper Table 10 stage (`stage` indexes [`Work::STAGES`]; the input upload
+    /// belongs to the first), for example to flush and read a clock or the GPU's timestamps.
+    pub fn run_stages(
+        &mut self,
+        er: &[f32],
+        raw: Option<&[f32]>,
+        mut stage_done: impl FnMut(&mut B, usize) -> Result<()>,
+    ) -> Result<()> {
+        self.write_inputs(er, raw)?;
+        let mut current: Option<Phase> = None;
+        self.graph.run(&mut self.backend, |b, next| {
+            if let Some(stage) = current {
+                stage_done(b, stage as usize)?;
+            }
+            current = next;
+            Ok(())
+        })
     }
 }
 
