@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
@@ -26,15 +24,12 @@ from .model import OneOcc
 from .tables import Tables
 
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "xtask" / "bench"))
+from timing import median_ms  # noqa: E402  (the repository's one timing helper)
+
+
 def _median_ms(fn, runs: int) -> float:
-    for _ in range(3):
-        fn()
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t) * 1e3)
-    return statistics.median(times)
+    return median_ms(fn, runs, warmup=3)
 
 
 def main(argv: list[str] | None = None) -> int:
