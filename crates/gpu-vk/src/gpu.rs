@@ -343,13 +343,8 @@ impl Gpu {
             );
         }
         let src = st.staging[chunk].raw.buffer;
-        self.shared.begin(&mut st)?;
-        self.shared.hazard(
-            &mut st,
-            &[],
-            &[dst.raw.buffer],
-            vk::PipelineStageFlags::TRANSFER,
-        );
+        self.shared
+            .begin_transfer(&mut st, &[], &[dst.raw.buffer])?;
         let region = vk::BufferCopy {
             src_offset: soff,
             dst_offset: offset,
@@ -369,13 +364,8 @@ impl Gpu {
     /// Records a fill of `dst`'s first `bytes` (rounded up to 4) with the 32-bit `word`.
     pub fn fill(&self, dst: &Buffer, bytes: u64, word: u32) -> Result<()> {
         let mut st = self.lock()?;
-        self.shared.begin(&mut st)?;
-        self.shared.hazard(
-            &mut st,
-            &[],
-            &[dst.raw.buffer],
-            vk::PipelineStageFlags::TRANSFER,
-        );
+        self.shared
+            .begin_transfer(&mut st, &[], &[dst.raw.buffer])?;
         let size = bytes.div_ceil(4) * 4;
         // SAFETY: recording state; size within the allocation (multiple of 4, <= size class).
         unsafe {
@@ -420,13 +410,8 @@ impl Gpu {
                 }
                 let (chunk, soff) = self.shared.staging(&mut st, *bytes)?;
                 let dst = st.staging[chunk].raw.buffer;
-                self.shared.begin(&mut st)?;
-                self.shared.hazard(
-                    &mut st,
-                    &[src.raw.buffer],
-                    &[dst],
-                    vk::PipelineStageFlags::TRANSFER,
-                );
+                self.shared
+                    .begin_transfer(&mut st, &[src.raw.buffer], &[dst])?;
                 let region = vk::BufferCopy {
                     src_offset: 0,
                     dst_offset: soff,
@@ -849,6 +834,19 @@ impl Shared {
         })?[0];
         p.used += 1;
         Ok(set)
+    }
+
+    /// [`Shared::begin`], then the barrier a transfer command reading `reads` and writing
+    /// `writes` needs ([`Shared::hazard`] at the transfer stage).
+    fn begin_transfer(
+        &self,
+        st: &mut State,
+        reads: &[vk::Buffer],
+        writes: &[vk::Buffer],
+    ) -> Result<()> {
+        self.begin(st)?;
+        self.hazard(st, reads, writes, vk::PipelineStageFlags::TRANSFER);
+        Ok(())
     }
 
     fn begin(&self, st: &mut State) -> Result<()> {
