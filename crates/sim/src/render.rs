@@ -63,6 +63,31 @@ struct Shader<'a> {
     frame: i64,
 }
 
+impl<'a> Shader<'a> {
+    /// The shader of a frame seen from body pose `pose` (the street lights near it), the
+    /// camera origin, and the yaw's `[cos, sin]` that turn body rays into world rays.
+    fn at(
+        pose: &Pose,
+        look: &'a Look,
+        lights: &[Vec3],
+        seed: u64,
+        frame: u32,
+    ) -> (Self, Vec3, [f32; 2]) {
+        let origin = pose.position.as_vec3();
+        let shader = Self {
+            look,
+            lights: nearby_lights(lights, origin),
+            seed,
+            frame: i64::from(frame),
+        };
+        (
+            shader,
+            origin,
+            [pose.yaw.cos() as f32, pose.yaw.sin() as f32],
+        )
+    }
+}
+
 fn lerp3(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
     [
         a[0] + (b[0] - a[0]) * t,
@@ -309,14 +334,7 @@ impl ErCamera {
         frame: u32,
     ) -> ErImage {
         let (w, h) = (self.er.width() as usize, self.er.height() as usize);
-        let origin = pose.position.as_vec3();
-        let shader = Shader {
-            look,
-            lights: nearby_lights(lights, origin),
-            seed,
-            frame: i64::from(frame),
-        };
-        let (c, s) = (pose.yaw.cos() as f32, pose.yaw.sin() as f32);
+        let (shader, origin, [c, s]) = Shader::at(pose, look, lights, seed, frame);
         let mut px = vec![Pixel::default(); w * h];
         par_chunks(&mut px, w, |first_row, chunk| {
             let first = first_row * w;
@@ -359,14 +377,7 @@ pub fn render_pal(
     seed: u64,
     frame: u32,
 ) -> Vec<u8> {
-    let origin = pose.position.as_vec3();
-    let shader = Shader {
-        look,
-        lights: nearby_lights(lights, origin),
-        seed,
-        frame: i64::from(frame),
-    };
-    let (c, s) = (pose.yaw.cos() as f32, pose.yaw.sin() as f32);
+    let (shader, origin, [c, s]) = Shader::at(pose, look, lights, seed, frame);
     pal.render_rgb8(|dir| {
         let ray = world_ray(origin, c, s, dir.as_vec3().normalize());
         let hit = snap.trace(&ray, MAX_RANGE);
