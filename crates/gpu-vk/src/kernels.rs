@@ -15,8 +15,8 @@ const COMMON: &str = include_str!("kernels/parts/common.wgsl");
 const ENTRY_1D: &str = include_str!("kernels/parts/entry_1d.wgsl");
 
 /// The full WGSL of a kernel's own text: `common.wgsl` first; its `// @bindings` line
-/// expanded ([`interface`]); and `entry_1d.wgsl` after it when it defines `fn each(` (one
-/// thread per item, 256-thread workgroups).
+/// expanded (the storage declarations and the immediate block); and `entry_1d.wgsl` after
+/// it when it defines `fn each(` (one thread per item, 256-thread workgroups).
 pub fn compose(source: &str) -> String {
     let mut out = String::from(COMMON);
     for line in source.lines() {

@@ -124,12 +124,15 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 &net.op_profile(&er_in, raw_in.as_deref(), args.runs)?,
             );
         }
-        if !net.on_gpu() && which == BackendArg::Cpu {
+        if which == BackendArg::Cpu {
             cpu_work = Some((name.clone(), median_times(&times), net.work()));
         }
         rows.push((name, median_times(&times), net.workspace()));
     }
-    let roofline = cpu_work.map(|(name, times, work)| Roofline::measure(name, times, work));
+    let roofline = match cpu_work {
+        Some((name, times, work)) => Some(Roofline::measure(name, times, work)?),
+        None => None,
+    };
     let peers = run_peers(args, &config, &weights, &tables)?;
     println!("{}\n", model::ParamCounts::of(&config));
     print_table(&config, &rows, peers.as_ref());
@@ -316,15 +319,15 @@ struct Roofline {
 type RooflineRow = (&'static str, u64, u64, f64);
 
 impl Roofline {
-    fn measure(backend: String, times: StageTimes, work: Work) -> Self {
-        let cpu = cpu::Cpu::new().expect("the CPU backend ran");
-        Self {
+    fn measure(backend: String, times: StageTimes, work: Work) -> Result<Self> {
+        let cpu = cpu::Cpu::new().context("CPU backend for the roofline")?;
+        Ok(Self {
             backend,
             times,
             work,
             gemm_gflops: cpu::peak::gemm_gflops(&cpu),
             copy_gbs: cpu::peak::copy_gbs(&cpu),
-        }
+        })
     }
 
     /// The four stages, then lifting + 3D decoder and the whole frame.
