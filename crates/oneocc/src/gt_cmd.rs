@@ -1,13 +1,13 @@
 //! `oneocc gt h3o` / `oneocc gt quadocc`: the two ground-truth pipelines over dataset folders
 //! (supplementary Sec. 5.2-5.5 and 4.3-4.6; README, "Synthetic datasets").
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use sim::dataset::{SequenceMeta, Staged, sequence_dirs_of};
+use sim::dataset::{DatasetError, SequenceMeta, Staged, sequence_dirs_of};
 use sim::gt_h3o::{H3oGtConfig, Resolution};
 use sim::gt_quadocc::QuadOccGtConfig;
 use sim::pcd::PcdEncoding;
@@ -136,22 +136,44 @@ fn run_h3o(args: &H3oArgs) -> Result<()> {
         tag: args.tag.clone(),
         ..H3oGtConfig::default()
     };
-    let dirs = sequence_dirs_of(&args.data, "h3o")?;
-    let progress = Mutex::new(Progress::new("gt h3o", total_frames(&dirs)?));
+    let window = format!("window T = {}", args.window);
+    every_sequence(
+        &args.data,
+        "h3o",
+        "gt h3o",
+        &window,
+        &|dir, tick, staged| sim::gt_h3o::run_sequence(dir, &cfg, tick, staged),
+    )
+}
+
+/// One sequence's ground truth: `(folder, progress tick, staging) -> frames`.
+type SequenceRun<'a> =
+    dyn Fn(&Path, &(dyn Fn() + Sync), &Staged) -> Result<usize, DatasetError> + 'a;
+
+/// Runs `run` over every sequence of the `layout` dataset at `data` with one progress bar
+/// called `label`, commits what they staged (until then a failed run has written nothing)
+/// and prints the summary line (`label: N sequence(s), F frames, {window}, in S s`).
+fn every_sequence(
+    data: &Path,
+    layout: &str,
+    label: &'static str,
+    window: &str,
+    run: &SequenceRun<'_>,
+) -> Result<()> {
+    let dirs = sequence_dirs_of(data, layout)?;
+    let progress = Mutex::new(Progress::new(label, total_frames(&dirs)?));
     let tick = || progress.lock().unwrap_or_else(|p| p.into_inner()).tick();
     let start = Instant::now();
-    let mut frames = 0;
     let staged = Staged::new();
+    let mut frames = 0;
     for dir in &dirs {
-        frames += sim::gt_h3o::run_sequence(dir, &cfg, &tick, &staged)?;
+        frames += run(dir, &tick, &staged)?;
     }
-    // Until here a failed run has written nothing.
     crate::io::commit(staged)?;
     let secs = start.elapsed().as_secs_f64();
     println!(
-        "gt h3o: {} sequence(s), {frames} frames, window T = {}, in {secs:.1} s ({:.3} s per frame)",
+        "{label}: {} sequence(s), {frames} frames, {window}, in {secs:.1} s ({:.3} s per frame)",
         dirs.len(),
-        args.window,
         secs / frames.max(1) as f64
     );
     Ok(())
@@ -179,23 +201,13 @@ fn run_quadocc(args: &QuadoccArgs) -> Result<()> {
         tag: args.tag.clone(),
         ..QuadOccGtConfig::default()
     };
-    let dirs = sequence_dirs_of(&args.data, "quadocc")?;
-    let progress = Mutex::new(Progress::new("gt quadocc", total_frames(&dirs)?));
-    let tick = || progress.lock().unwrap_or_else(|p| p.into_inner()).tick();
-    let start = Instant::now();
-    let mut frames = 0;
-    let staged = Staged::new();
-    for dir in &dirs {
-        frames += sim::gt_quadocc::run_sequence(dir, &cfg, &tick, &staged)?;
-    }
-    // Until here a failed run has written nothing.
-    crate::io::commit(staged)?;
-    let secs = start.elapsed().as_secs_f64();
-    println!(
-        "gt quadocc: {} sequence(s), {frames} frames, window [t-{n}, t+{n}], in {secs:.1} s ({:.3} s per frame)",
-        dirs.len(),
-        secs / frames.max(1) as f64,
-        n = args.half_window
-    );
-    Ok(())
+    let n = args.half_window;
+    let window = format!("window [t-{n}, t+{n}]");
+    every_sequence(
+        &args.data,
+        "quadocc",
+        "gt quadocc",
+        &window,
+        &|dir, tick, staged| sim::gt_quadocc::run_sequence(dir, &cfg, tick, staged),
+    )
 }
