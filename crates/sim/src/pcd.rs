@@ -104,6 +104,14 @@ struct Field {
     count: usize,
 }
 
+/// A header line's numbers (`SIZE`, `COUNT`); a word that is not one reads 0 (refused later).
+fn counts_of(words: &[&str]) -> Vec<usize> {
+    words
+        .iter()
+        .map(|s| s.parse::<usize>().unwrap_or(0))
+        .collect()
+}
+
 fn read_value(bytes: &[u8], kind: u8) -> Option<f64> {
     Some(match (kind, bytes.len()) {
         (b'F', 4) => f64::from(f32::from_le_bytes(bytes.try_into().ok()?)),
@@ -152,24 +160,14 @@ pub fn read_xyzi(bytes: &[u8]) -> Result<Vec<[f32; 4]>, String> {
                     })
                     .collect()
             }
-            "SIZE" => {
-                sizes = rest
-                    .iter()
-                    .map(|s| s.parse::<usize>().unwrap_or(0))
-                    .collect()
-            }
+            "SIZE" => sizes = counts_of(&rest),
             "TYPE" => {
                 types = rest
                     .iter()
                     .map(|s| s.as_bytes().first().copied().unwrap_or(0))
                     .collect()
             }
-            "COUNT" => {
-                counts = rest
-                    .iter()
-                    .map(|s| s.parse::<usize>().unwrap_or(0))
-                    .collect()
-            }
+            "COUNT" => counts = counts_of(&rest),
             "POINTS" => points = rest.first().and_then(|s| s.parse().ok()),
             "DATA" => {
                 data = rest.first().map(|s| s.to_ascii_lowercase());
