@@ -100,14 +100,10 @@ impl HostTensor {
 
     /// The `f32` elements, mutable.
     pub fn f32_mut(&mut self, op: &'static str) -> Result<&mut [f32]> {
-        let found = self.dtype();
+        let wrong = self.wrong(op, DType::F32);
         match &mut self.data {
             HostData::F32(v) => Ok(v),
-            _ => Err(BackendError::DType {
-                op,
-                expected: DType::F32,
-                found,
-            }),
+            _ => Err(wrong),
         }
     }
 
@@ -121,14 +117,10 @@ impl HostTensor {
 
     /// The `u8` elements, mutable.
     pub fn u8_mut(&mut self, op: &'static str) -> Result<&mut [u8]> {
-        let found = self.dtype();
+        let wrong = self.wrong(op, DType::U8);
         match &mut self.data {
             HostData::U8(v) => Ok(v),
-            _ => Err(BackendError::DType {
-                op,
-                expected: DType::U8,
-                found,
-            }),
+            _ => Err(wrong),
         }
     }
 
