@@ -101,26 +101,22 @@ fn polar_only_with_uniform_and_topk_gates_matches_the_reference() {
     }
 }
 
+/// The PAL projections: dual (a 60-degree ER strip and the raw annulus, QuadOcc classes) and
+/// raw only.
 #[test]
-fn dual_projection_with_a_pal_matches_the_reference() {
-    let cfg = small_config(|v| {
-        v["name"] = "dual".into();
-        v["projection"] = "dual".into();
-        v["raw"] = serde_json::json!({"width": 64, "height": 64});
-        v["er"]["elevation_deg"] = serde_json::json!([-50.0, 10.0]);
-        v["classes"] = "quadocc".into();
-    });
-    check(&cfg, Some(small_pal()));
-}
-
-#[test]
-fn raw_only_projection_matches_the_reference() {
-    let cfg = small_config(|v| {
-        v["name"] = "raw".into();
-        v["projection"] = "raw".into();
-        v["raw"] = serde_json::json!({"width": 64, "height": 64});
-    });
-    check(&cfg, Some(small_pal()));
+fn dual_and_raw_only_projections_with_a_pal_match_the_reference() {
+    for projection in ["dual", "raw"] {
+        let cfg = small_config(|v| {
+            v["name"] = projection.into();
+            v["projection"] = projection.into();
+            v["raw"] = serde_json::json!({"width": 64, "height": 64});
+            if projection == "dual" {
+                v["er"]["elevation_deg"] = serde_json::json!([-50.0, 10.0]);
+                v["classes"] = "quadocc".into();
+            }
+        });
+        check(&cfg, Some(small_pal()));
+    }
 }
 
 #[test]
