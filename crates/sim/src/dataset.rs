@@ -94,30 +94,31 @@ pub fn read_text_file(path: &Path) -> Result<Vec<u8>, DatasetError> {
     read_capped(path, MAX_TEXT_BYTES)
 }
 
-/// Encodes and writes an RGB8 PNG (`width x height x 3`).
-pub fn write_png_rgb(
+/// Encodes and writes an 8-bit PNG of `width x height x channels` bytes: 3 channels RGB,
+/// 1 channel grayscale (class ids).
+pub fn write_png_u8(
     out: &Staged,
     path: &Path,
-    width: u32,
-    height: u32,
-    rgb: &[u8],
+    [width, height]: [u32; 2],
+    channels: u8,
+    data: &[u8],
 ) -> Result<(), DatasetError> {
-    let img = image::RgbImage::from_raw(width, height, rgb.to_vec())
-        .ok_or_else(|| err(path, "RGB buffer does not match the image size"))?;
-    write_png(out, path, img.into())
-}
-
-/// Encodes and writes an 8-bit grayscale PNG (class ids).
-pub fn write_png_gray(
-    out: &Staged,
-    path: &Path,
-    width: u32,
-    height: u32,
-    ids: &[u8],
-) -> Result<(), DatasetError> {
-    let img = image::GrayImage::from_raw(width, height, ids.to_vec())
-        .ok_or_else(|| err(path, "label buffer does not match the image size"))?;
-    write_png(out, path, img.into())
+    let mismatch = || err(path, "pixel buffer does not match the image size");
+    let img: image::DynamicImage = match channels {
+        3 => image::RgbImage::from_raw(width, height, data.to_vec())
+            .ok_or_else(mismatch)?
+            .into(),
+        1 => image::GrayImage::from_raw(width, height, data.to_vec())
+            .ok_or_else(mismatch)?
+            .into(),
+        _ => {
+            return Err(err(
+                path,
+                format!("{channels} channels: PNGs here are RGB or gray"),
+            ));
+        }
+    };
+    write_png(out, path, img)
 }
 
 /// Encodes `img` as PNG and writes it.

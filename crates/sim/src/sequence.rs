@@ -131,11 +131,11 @@ pub fn write_h3o_sequence(
             world.seed,
             i as u32,
         );
-        dataset::write_png_rgb(
+        dataset::write_png_u8(
             out,
             &dir.join("panorama_rgb").join(frame_name(i, "png")),
-            w,
-            h,
+            [w, h],
+            3,
             &img.rgb,
         )?;
         dataset::write_f32_map(
@@ -145,11 +145,11 @@ pub fn write_h3o_sequence(
             h,
             &img.depth,
         )?;
-        dataset::write_png_gray(
+        dataset::write_png_u8(
             out,
             &dir.join("semantic").join(frame_name(i, "png")),
-            w,
-            h,
+            [w, h],
+            1,
             &img.labels(Taxonomy::H3o),
         )?;
         let truth = FrameTruth {
@@ -246,22 +246,22 @@ pub fn write_quadocc_sequence(
             world.seed,
             i as u32,
         );
-        dataset::write_png_rgb(
+        dataset::write_png_u8(
             out,
             &dir.join("images_raw").join(frame_name(i, "png")),
-            raw,
-            raw,
+            [raw, raw],
+            3,
             &annulus,
         )?;
         let mut unfold = vec![0u8; w as usize * h as usize * 3];
         unwarp
             .remap_rgb8(&annulus, &mut unfold)
             .map_err(|e| err(dir, e.to_string()))?;
-        dataset::write_png_rgb(
+        dataset::write_png_u8(
             out,
             &dir.join("images_unfold").join(frame_name(i, "png")),
-            w,
-            h,
+            [w, h],
+            3,
             &unfold,
         )?;
         let seg = camera.render(
@@ -272,11 +272,11 @@ pub fn write_quadocc_sequence(
             world.seed,
             i as u32,
         );
-        dataset::write_png_gray(
+        dataset::write_png_u8(
             out,
             &dir.join("semantic").join(frame_name(i, "png")),
-            w,
-            h,
+            [w, h],
+            1,
             &seg.labels(Taxonomy::QuadOcc),
         )?;
         let q = render::confidence_map(

@@ -163,11 +163,11 @@ fn two_planes_give_exactly_the_expected_voxels() {
     };
     let img = camera.render(&snap, &pose, &look, &[], 0, 0);
     let staged = dataset::Staged::new();
-    dataset::write_png_gray(
+    dataset::write_png_u8(
         &staged,
         &dir.join("semantic").join(frame_name(0, "png")),
-        w,
-        h,
+        [w, h],
+        1,
         &img.labels(Taxonomy::H3o),
     )
     .unwrap();
