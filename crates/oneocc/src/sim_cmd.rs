@@ -107,31 +107,26 @@ pub struct SimArgs {
 
 /// The looks `--time` and `--weather` allow (an empty list allows every value).
 fn look_choices(args: &SimArgs) -> LookChoices {
-    let times: Vec<TimeOfDay> = if args.time.is_empty() {
-        TimeOfDay::ALL.to_vec()
-    } else {
-        args.time
-            .iter()
-            .map(|t| match t {
-                TimeArg::Day => TimeOfDay::Day,
-                TimeArg::Dusk => TimeOfDay::Dusk,
-                TimeArg::Night => TimeOfDay::Night,
-            })
-            .collect()
-    };
-    let weathers: Vec<Weather> = if args.weather.is_empty() {
-        Weather::ALL.to_vec()
-    } else {
-        args.weather
-            .iter()
-            .map(|w| match w {
-                WeatherArg::Clear => Weather::Clear,
-                WeatherArg::Fog => Weather::Fog,
-                WeatherArg::Rain => Weather::Rain,
-            })
-            .collect()
-    };
+    let times = chosen(&args.time, &TimeOfDay::ALL, |t| match t {
+        TimeArg::Day => TimeOfDay::Day,
+        TimeArg::Dusk => TimeOfDay::Dusk,
+        TimeArg::Night => TimeOfDay::Night,
+    });
+    let weathers = chosen(&args.weather, &Weather::ALL, |w| match w {
+        WeatherArg::Clear => Weather::Clear,
+        WeatherArg::Fog => Weather::Fog,
+        WeatherArg::Rain => Weather::Rain,
+    });
     LookChoices::new(&times, &weathers).expect("both lists are non-empty")
+}
+
+/// The values a flag's list names, through `of`; every value in `all` when it names none.
+fn chosen<A, T: Clone>(named: &[A], all: &[T], of: impl Fn(&A) -> T) -> Vec<T> {
+    if named.is_empty() {
+        all.to_vec()
+    } else {
+        named.iter().map(of).collect()
+    }
 }
 
 fn parse_shard(text: &str) -> Result<[usize; 2], String> {
