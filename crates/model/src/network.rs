@@ -230,6 +230,20 @@ impl<B: Backend> Loader<'_, '_, B> {
         self.bld.konst(&[v.len()], v)
     }
 
+    /// Conv `{conv}` with BatchNorm `{bn}` folded: its weight from PyTorch's layout through
+    /// `convert`, as `shape`, and its bias `[cout]`.
+    fn folded(
+        &mut self,
+        [conv, bn]: [&str; 2],
+        cout: usize,
+        shape: &[usize],
+        convert: impl FnOnce(&[f32]) -> tensor::Result<Vec<f32>>,
+    ) -> Result<[Id; 2]> {
+        let (w, b) = self.w.conv_bn(conv, bn, cout)?;
+        let w = convert(&w)?;
+        Ok([self.bld.konst(shape, &w)?, self.bld.konst(&[cout], &b)?])
+    }
+
     /// Dense conv2d `{conv}` (`[cout, cin, k, k]`) with BatchNorm `{bn}` folded:
     /// `[k, k, cin, cout]` and bias `[cout]`.
     fn conv2d_bn(
@@ -240,12 +254,9 @@ impl<B: Backend> Loader<'_, '_, B> {
         cin: usize,
         k: usize,
     ) -> Result<[Id; 2]> {
-        let (w, b) = self.w.conv_bn(conv, bn, cout)?;
-        let w = conv_weight_from_torch(&w, cout, cin, &[k, k])?;
-        Ok([
-            self.bld.konst(&[k, k, cin, cout], &w)?,
-            self.bld.konst(&[cout], &b)?,
-        ])
+        self.folded([conv, bn], cout, &[k, k, cin, cout], |w| {
+            conv_weight_from_torch(w, cout, cin, &[k, k])
+        })
     }
 
     /// Depthwise conv `{conv}` (`[c, 1, k...]`, `dims` kernel axes) with BatchNorm folded:
@@ -258,23 +269,19 @@ impl<B: Backend> Loader<'_, '_, B> {
         k: usize,
         dims: usize,
     ) -> Result<[Id; 2]> {
-        let (w, b) = self.w.conv_bn(conv, bn, c)?;
-        let kernel = vec![k; dims];
-        let w = depthwise_weight_from_torch(&w, c, &kernel)?;
-        let mut shape = kernel;
+        let mut shape = vec![k; dims];
         shape.push(c);
-        Ok([self.bld.konst(&shape, &w)?, self.bld.konst(&[c], &b)?])
+        self.folded([conv, bn], c, &shape, |w| {
+            depthwise_weight_from_torch(w, c, &shape[..dims])
+        })
     }
 
     /// 1x1 (x1) conv `{conv}` (`[cout, cin, 1...]`) with BatchNorm folded: `[cin, cout]`,
     /// bias `[cout]`.
     fn pointwise_bn(&mut self, conv: &str, bn: &str, cout: usize, cin: usize) -> Result<[Id; 2]> {
-        let (w, b) = self.w.conv_bn(conv, bn, cout)?;
-        let w = linear_weight_from_torch(&w, cout, cin)?;
-        Ok([
-            self.bld.konst(&[cin, cout], &w)?,
-            self.bld.konst(&[cout], &b)?,
-        ])
+        self.folded([conv, bn], cout, &[cin, cout], |w| {
+            linear_weight_from_torch(w, cout, cin)
+        })
     }
 
     /// 1x1 (x1) conv or linear `{p}.weight` (`[cout, cin, 1...]`) + `{p}.bias`: `[cin, cout]`,
