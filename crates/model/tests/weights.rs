@@ -36,6 +36,16 @@ fn rewrite(
     safetensors::serialize(views, Some(meta)).unwrap()
 }
 
+/// `bytes` refused as weights of `cfg`, from a file named as `start` begins; the message.
+fn refused_with(bytes: &[u8], cfg: &ModelConfig, start: &str) -> String {
+    let file = start.split(':').next().unwrap_or_default();
+    let e = Weights::from_bytes(bytes, file, cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with(start), "{e}");
+    e
+}
+
 #[test]
 fn random_weights_round_trip_and_cover_every_key() {
     let cfg = small_config(|_| {});
@@ -173,12 +183,10 @@ fn weights_of_another_config_are_refused() {
     let junk = rewrite(&bytes, |_, meta| {
         meta.insert("config".into(), "{\"name\": 1}".into());
     });
-    let e = Weights::from_bytes(&junk, "j.safetensors", &a)
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.starts_with("j.safetensors: the `config` metadata is not a valid config: invalid type"),
-        "{e}"
+    refused_with(
+        &junk,
+        &a,
+        "j.safetensors: the `config` metadata is not a valid config: invalid type",
     );
     // Without metadata the tensors decide.
     let bare = rewrite(&bytes, |_, meta| meta.clear());
@@ -330,12 +338,10 @@ fn non_finite_weights_and_negative_variances_are_refused() {
             }
         }
     });
-    let e = Weights::from_bytes(&edited, "bad.safetensors", &small)
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.starts_with("bad.safetensors: weights do not fit config `"),
-        "{e}"
+    let e = refused_with(
+        &edited,
+        &small,
+        "bad.safetensors: weights do not fit config `",
     );
     for part in [
         "2 with bad values (".to_string(),
