@@ -41,6 +41,27 @@ fn report(b: &mut Vulkan, label: &str, kernels: &[&str], work: f64, unit: &str) 
     );
 }
 
+/// Records `op` `REPS` times in one submission and prints the median of its kernels' time
+/// with `work / time` in `unit`.
+#[allow(clippy::too_many_arguments)]
+fn time(
+    b: &mut Vulkan,
+    op: Op,
+    operands: &[&gpu_vk::VkTensor],
+    out: &mut gpu_vk::VkTensor,
+    label: &str,
+    kernels: &[&str],
+    work: f64,
+    unit: &str,
+) -> tensor::Result<()> {
+    for _ in 0..REPS {
+        op.run(b, operands, out)?;
+    }
+    b.flush()?;
+    report(b, label, kernels, work, unit);
+    Ok(())
+}
+
 fn main() -> tensor::Result<()> {
     let mut b = match Vulkan::new() {
         Ok(b) => b,
@@ -63,18 +84,17 @@ fn main() -> tensor::Result<()> {
         act: Activation::Identity,
     };
     let mut o = b.alloc(DType::F32, Shape::xyzc(x, y, z, 32))?;
-    for _ in 0..REPS {
-        Op::DepthwiseConv3d(p, false).run(&mut b, &[&v, &w], &mut o)?;
-    }
-    b.flush()?;
     let gflop = (pos * 32 * 27 * 2) as f64;
-    report(
+    time(
         &mut b,
+        Op::DepthwiseConv3d(p, false),
+        &[&v, &w],
+        &mut o,
         "depthwise_conv3d 3x3x3 64x64x8x32",
-        &["depthwise"],
+        &["conv_direct"],
         gflop,
         "GFLOP/s",
-    );
+    )?;
 
     // Pointwise 32 -> 64 over 64x64x8.
     let w = random(&mut b, &[32, 64], 3)?;
@@ -82,18 +102,17 @@ fn main() -> tensor::Result<()> {
     let p = PointwiseParams {
         act: Activation::Identity,
     };
-    for _ in 0..REPS {
-        Op::Pointwise(p, false).run(&mut b, &[&v, &w], &mut o)?;
-    }
-    b.flush()?;
     let gflop = (pos * 32 * 64 * 2) as f64;
-    report(
+    time(
         &mut b,
+        Op::Pointwise(p, false),
+        &[&v, &w],
+        &mut o,
         "pointwise 1x1x1 32->64 64x64x8",
         &["gemm_64x64"],
         gflop,
         "GFLOP/s",
-    );
+    )?;
 
     // FLoSP of 64x64x8 from 3 scales of 32 channels (a 512x1024 ER image at 4, 8, 16).
     let sizes = [(128, 256), (64, 128), (32, 64)];
@@ -120,18 +139,17 @@ fn main() -> tensor::Result<()> {
         reduce: ScaleReduce::Stack,
     };
     let mut o = b.alloc(DType::F32, Shape::xyzc(x, y, z, 96))?;
-    for _ in 0..REPS {
-        Op::Flosp(fp, 3, false).run(&mut b, &operands, &mut o)?;
-    }
-    b.flush()?;
     let gbytes = (pos * 96 * 4 * 5) as f64; // 4 taps read + 1 write per output
-    report(
+    time(
         &mut b,
+        Op::Flosp(fp, 3, false),
+        &operands,
+        &mut o,
         "flosp 64x64x8 <- 3 scales x 32 ch (per scale)",
         &["flosp"],
         gbytes / 3.0,
         "GB/s",
-    );
+    )?;
 
     // Conv2d 3x3 32 -> 32 on 128x256 and GroupNorm 8 groups on it.
     let f = &feats[0];
@@ -143,18 +161,17 @@ fn main() -> tensor::Result<()> {
         act: Activation::Silu,
     };
     let mut o = b.alloc(DType::F32, Shape::hwc(128, 256, 32))?;
-    for _ in 0..REPS {
-        Op::Conv2d(cp, false).run(&mut b, &[f, &w], &mut o)?;
-    }
-    b.flush()?;
     let gflop = (128 * 256 * 32 * 9 * 32 * 2) as f64;
-    report(
+    time(
         &mut b,
+        Op::Conv2d(cp, false),
+        &[f, &w],
+        &mut o,
         "conv2d 3x3 32->32 128x256",
         &["conv_gemm_64x64"],
         gflop,
         "GFLOP/s",
-    );
+    )?;
 
     let g = random(&mut b, &[32], 5)?;
     let be = random(&mut b, &[32], 6)?;
@@ -164,17 +181,16 @@ fn main() -> tensor::Result<()> {
         act: Activation::Gelu,
     };
     let mut o2 = b.alloc(DType::F32, Shape::hwc(128, 256, 32))?;
-    for _ in 0..REPS {
-        Op::GroupNorm(gp).run(&mut b, &[&o, &g, &be], &mut o2)?;
-    }
-    b.flush()?;
     let gbytes = (128 * 256 * 32 * 4 * 3) as f64;
-    report(
+    time(
         &mut b,
+        Op::GroupNorm(gp),
+        &[&o, &g, &be],
+        &mut o2,
         "group_norm g8 128x256x32 (3 kernels)",
         &["gn_moments", "gn_combine", "gn_apply"],
         gbytes,
         "GB/s",
-    );
+    )?;
     Ok(())
 }
