@@ -78,6 +78,16 @@ fn malformed_values_name_their_line_and_problem() {
     let case = |line: usize, replacement: &str| {
         OcamModel::parse(&with_line(text, line, replacement)).unwrap_err()
     };
+    // A file whose line `line` is `replacement` refused at that line as an invalid model.
+    let invalid = |line: usize, replacement: &str| {
+        let e = case(line, replacement);
+        assert_eq!(e.line, line, "{e}");
+        let message = e.to_string();
+        match e.kind {
+            CalibErrorKind::Invalid(m) => (m, message),
+            _ => panic!("not an invalid model: {message}"),
+        }
+    };
     let e = case(
         3,
         "5 -3.258881e+02 0.000000e+00 8.612196e-04 -3.553896e-08 ",
@@ -118,16 +128,9 @@ fn malformed_values_name_their_line_and_problem() {
     assert!(matches!(e.kind, CalibErrorKind::BadLength { .. }), "{e}");
     let e = case(3, "1000000000000 1.0");
     assert!(matches!(e.kind, CalibErrorKind::BadLength { .. }), "{e}");
-    let e = case(15, "1.0 2.0 0.5");
-    assert_eq!(e.line, 15);
-    assert!(
-        matches!(
-            e.kind,
-            CalibErrorKind::Invalid(ocam::ModelError::SingularAffine(_))
-        ),
-        "{e}"
-    );
-    assert!(e.to_string().contains("c - d*e"), "{e}");
+    let (m, e) = invalid(15, "1.0 2.0 0.5");
+    assert!(matches!(m, ocam::ModelError::SingularAffine(_)), "{e}");
+    assert!(e.contains("c - d*e"), "{e}");
     // Not singular but ill-conditioned (1 / det is finite): sigma = 1 and 1e-300.
     let e = case(15, "1e-300 0 0");
     assert_eq!(e.line, 15);
@@ -144,23 +147,12 @@ fn malformed_values_name_their_line_and_problem() {
     // A real lens's affine is near the identity (condition number of [[1.02, 0.01],
     // [-0.02, 1]]: 1.0224 by NumPy) and loads.
     assert!(OcamModel::parse(&with_line(text, 15, "1.02 0.01 -0.02")).is_ok());
-    let e = case(19, "0 640");
-    assert_eq!(e.line, 19);
-    assert!(
-        matches!(e.kind, CalibErrorKind::Invalid(ocam::ModelError::ZeroSize)),
-        "{e}"
-    );
+    let (m, e) = invalid(19, "0 640");
+    assert!(matches!(m, ocam::ModelError::ZeroSize), "{e}");
     let e = case(19, "480 -640");
     assert!(matches!(e.kind, CalibErrorKind::NotANumber { .. }), "{e}");
-    let e = case(3, "2 3.0 1.0");
-    assert_eq!(e.line, 3);
-    assert!(
-        matches!(
-            e.kind,
-            CalibErrorKind::Invalid(ocam::ModelError::NonNegativeA0(_))
-        ),
-        "{e}"
-    );
+    let (m, e) = invalid(3, "2 3.0 1.0");
+    assert!(matches!(m, ocam::ModelError::NonNegativeA0(_)), "{e}");
     let e = case(21, "1 2");
     assert_eq!((e.line, &e.kind), (21, &CalibErrorKind::TrailingContent));
     let e = OcamModel::parse("").unwrap_err();
