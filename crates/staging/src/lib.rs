@@ -196,6 +196,15 @@ mod tests {
         dir
     }
 
+    /// `files` (path under `dir`, bytes) staged in order.
+    fn staged_files(dir: &Path, files: &[(&str, &[u8])]) -> Staged {
+        let staged = Staged::new();
+        for (path, bytes) in files {
+            staged.write(&dir.join(path), bytes).unwrap();
+        }
+        staged
+    }
+
     /// Every path under `dir`, relative, sorted.
     fn listing(dir: &Path) -> Vec<String> {
         fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
@@ -217,10 +226,14 @@ mod tests {
     fn nothing_appears_before_the_commit_and_everything_after() {
         let dir = scratch("commit");
         std::fs::write(dir.join("old.txt"), b"old").unwrap();
-        let staged = Staged::new();
-        staged.write(&dir.join("a/b/one.npy"), b"1").unwrap();
-        staged.write(&dir.join("old.txt"), b"new").unwrap();
-        staged.write(&dir.join("a/two.png"), b"2").unwrap();
+        let staged = staged_files(
+            &dir,
+            &[
+                ("a/b/one.npy", b"1"),
+                ("old.txt", b"new"),
+                ("a/two.png", b"2"),
+            ],
+        );
         assert!(!dir.join("a/b/one.npy").exists());
         assert_eq!(std::fs::read(dir.join("old.txt")).unwrap(), b"old");
         assert_eq!(staged.len(), 3);
@@ -264,9 +277,7 @@ mod tests {
     #[test]
     fn staging_a_path_twice_commits_the_later_bytes_once() {
         let dir = scratch("twice");
-        let staged = Staged::new();
-        staged.write(&dir.join("f"), b"first").unwrap();
-        staged.write(&dir.join("f"), b"second").unwrap();
+        let staged = staged_files(&dir, &[("f", b"first"), ("f", b"second")]);
         assert_eq!(staged.len(), 1);
         staged.commit().unwrap();
         assert_eq!(std::fs::read(dir.join("f")).unwrap(), b"second");
@@ -290,10 +301,7 @@ mod tests {
     #[test]
     fn a_commit_that_cannot_rename_removes_what_is_left_and_names_the_path() {
         let dir = scratch("commit-fail");
-        let staged = Staged::new();
-        staged.write(&dir.join("a.npy"), b"a").unwrap();
-        staged.write(&dir.join("x.png"), b"p").unwrap();
-        staged.write(&dir.join("z.npy"), b"z").unwrap();
+        let staged = staged_files(&dir, &[("a.npy", b"a"), ("x.png", b"p"), ("z.npy", b"z")]);
         // The file system changes between staging and commit: a folder takes the name.
         std::fs::create_dir_all(dir.join("x.png/inside")).unwrap();
         let (path, _) = staged.commit().unwrap_err();
