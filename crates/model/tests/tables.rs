@@ -125,4 +125,5 @@ fn writing_is_atomic() {
         e.starts_with(&format!("{}: cannot write: ", missing.display())),
         "{e}"
     );
+    std::fs::remove_dir_all(&dir).unwrap();
 }
