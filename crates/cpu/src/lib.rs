@@ -65,6 +65,8 @@ pub struct Cpu {
     sources: Vec<kernels::Source>,
     /// Small dense convs: the zero-padded input planes `[cin, X + 2p, Y + 2p, Z + 2p]`, reused.
     rep: Vec<f32>,
+    /// Small stride-1 convs: every `(co, ci)`'s `(offset, weight)` tap list, reused.
+    taps: Vec<(usize, f32)>,
 }
 
 impl core::fmt::Debug for Cpu {
@@ -112,6 +114,7 @@ impl Cpu {
             att: Vec::new(),
             sources: Vec::new(),
             rep: Vec::new(),
+            taps: Vec::new(),
         })
     }
 

@@ -41,7 +41,8 @@ fn par_rows(threads: usize, out: &mut [f32], row_len: usize, f: impl Fn(usize, &
 /// oy + dy, oz + dz]`, one contiguous run of `(Y - 1) * SZ + Z` values over the padded Z length
 /// `SZ = Z + 2p` (the columns `oz >= Z` are computed and dropped), so the loop is long and
 /// vectorises (`kernels::tap_run_sum`, FMA where the CPU has it) even when `Z` is 2 to 8. The
-/// taps are summed in the row path's order.
+/// taps are summed in the row path's order. `taps` (reused storage) gets every `(co, ci)`'s
+/// tap list once, offsets relative to the task's x-plane.
 #[allow(clippy::too_many_arguments)]
 fn conv_small_planes(
     pool: &rayon::ThreadPool,
@@ -52,40 +53,40 @@ fn conv_small_planes(
     cout: usize,
     bias: Option<&[f32]>,
     a: Activation,
+    taps: &mut Vec<(usize, f32)>,
     out: &mut [f32],
 ) {
     let cin = g.c;
     let [sx, sy, sz] = g.padded();
     let [kx, ky, kz] = g.kernel;
     let [_, yo, zo] = g.output;
-    let plane = sx * sy * sz;
+    let (plane, per) = (sx * sy * sz, g.taps());
     let run = (yo - 1) * sz + zo;
+    taps.clear();
+    for co in 0..cout {
+        for ci in 0..cin {
+            for dx in 0..kx {
+                for dy in 0..ky {
+                    for dz in 0..kz {
+                        let wv = w[(((dx * ky + dy) * kz + dz) * cin + ci) * cout + co];
+                        taps.push(((dx * sy + dy) * sz + dz, wv));
+                    }
+                }
+            }
+        }
+    }
+    let taps = &taps[..];
     pool.install(|| {
         out.par_chunks_mut(yo * zo * cout)
             .enumerate()
             .for_each(|(ox, o)| {
-                PLANE_SCRATCH.with(|scratch| {
-                    let (acc, taps) = &mut *scratch.borrow_mut();
-                    acc.resize(run, 0.0);
+                gemm::with_scratch(run, |acc| {
                     for co in 0..cout {
                         acc.fill(bias.map_or(0.0, |b| b[co]));
                         for ci in 0..cin {
-                            taps.clear();
-                            for dx in 0..kx {
-                                for dy in 0..ky {
-                                    for dz in 0..kz {
-                                        let wv =
-                                            w[(((dx * ky + dy) * kz + dz) * cin + ci) * cout + co];
-                                        taps.push((((ox + dx) * sy + dy) * sz + dz, wv));
-                                    }
-                                }
-                            }
-                            kernels::tap_run_sum(
-                                isa,
-                                &planes[ci * plane..(ci + 1) * plane],
-                                taps,
-                                acc,
-                            );
+                            let from = ci * plane + ox * sy * sz;
+                            let list = &taps[(co * cin + ci) * per..][..per];
+                            kernels::tap_run_sum(isa, &planes[from..(ci + 1) * plane], list, acc);
                         }
                         for oy in 0..yo {
                             for oz in 0..zo {
@@ -96,15 +97,6 @@ fn conv_small_planes(
                 });
             });
     });
-}
-
-/// An accumulator plane and its `(offset, weight)` tap list.
-type PlaneScratch = (Vec<f32>, Vec<(usize, f32)>);
-
-thread_local! {
-    /// [`conv_small_planes`]'s per-thread scratch, reused.
-    static PLANE_SCRATCH: core::cell::RefCell<PlaneScratch> =
-        const { core::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
 impl Cpu {
@@ -249,7 +241,13 @@ impl Cpu {
         let [tx, ty, tz] = g.stride;
         let [_, yo, zo] = g.output;
         let t = self.threads();
-        let Self { pool, rep, isa, .. } = self;
+        let Self {
+            pool,
+            rep,
+            isa,
+            taps,
+            ..
+        } = self;
         rep.clear();
         rep.resize(cin * sx * sy * sz, 0.0);
         for (n, v) in x.chunks_exact(cin).enumerate() {
@@ -262,48 +260,44 @@ impl Cpu {
         let planes = &rep[..];
         let row_len = zo * cout;
         if g.is_same_stride1() {
-            return conv_small_planes(pool, *isa, g, planes, w, cout, bias, a, out);
+            return conv_small_planes(pool, *isa, g, planes, w, cout, bias, a, taps, out);
         }
         pool.install(|| {
             par_rows(t, out, row_len, |r0, o| {
-                let (mut stack, mut heap) = ([0.0f32; 64], Vec::new());
-                let acc: &mut [f32] = if zo <= stack.len() {
-                    &mut stack[..zo]
-                } else {
-                    heap.resize(zo, 0.0);
-                    &mut heap
-                };
-                for (r, orow) in o.chunks_exact_mut(row_len).enumerate() {
-                    let (ox, oy) = ((r0 + r) / yo, (r0 + r) % yo);
-                    for co in 0..cout {
-                        acc.fill(bias.map_or(0.0, |b| b[co]));
-                        for ci in 0..cin {
-                            let plane = &planes[ci * sx * sy * sz..(ci + 1) * sx * sy * sz];
-                            for dx in 0..kx {
-                                for dy in 0..ky {
-                                    let line = ((ox * tx + dx) * sy + oy * ty + dy) * sz;
-                                    for dz in 0..kz {
-                                        let wv =
-                                            w[(((dx * ky + dy) * kz + dz) * cin + ci) * cout + co];
-                                        if tz == 1 {
-                                            let src = &plane[line + dz..line + dz + zo];
-                                            for (av, &xv) in acc.iter_mut().zip(src) {
-                                                *av += wv * xv;
-                                            }
-                                        } else {
-                                            for (oz, av) in acc.iter_mut().enumerate() {
-                                                *av += wv * plane[line + oz * tz + dz];
+                gemm::with_scratch(zo, |acc| {
+                    for (r, orow) in o.chunks_exact_mut(row_len).enumerate() {
+                        let (ox, oy) = ((r0 + r) / yo, (r0 + r) % yo);
+                        for co in 0..cout {
+                            acc.fill(bias.map_or(0.0, |b| b[co]));
+                            for ci in 0..cin {
+                                let plane = &planes[ci * sx * sy * sz..(ci + 1) * sx * sy * sz];
+                                for dx in 0..kx {
+                                    for dy in 0..ky {
+                                        let line = ((ox * tx + dx) * sy + oy * ty + dy) * sz;
+                                        for dz in 0..kz {
+                                            let wv = w[(((dx * ky + dy) * kz + dz) * cin + ci)
+                                                * cout
+                                                + co];
+                                            if tz == 1 {
+                                                let src = &plane[line + dz..line + dz + zo];
+                                                for (av, &xv) in acc.iter_mut().zip(src) {
+                                                    *av += wv * xv;
+                                                }
+                                            } else {
+                                                for (oz, av) in acc.iter_mut().enumerate() {
+                                                    *av += wv * plane[line + oz * tz + dz];
+                                                }
                                             }
                                         }
                                     }
                                 }
                             }
-                        }
-                        for (oz, &v) in acc.iter().enumerate() {
-                            orow[oz * cout + co] = kernels::act1(a, v);
+                            for (oz, &v) in acc.iter().enumerate() {
+                                orow[oz * cout + co] = kernels::act1(a, v);
+                            }
                         }
                     }
-                }
+                });
             });
         });
     }

@@ -415,7 +415,8 @@ pub fn exp<S: Simd>(s: S, x: S::V) -> S::V {
 
 /// `erf(x)` as the odd rational `x P(x^2) / Q(x^2)` of degrees 13 / 8 on `x` clamped to
 /// `[-4, 4]` (outside it `erf` is `+-1` in `f32`); the coefficients of Eigen's and XLA's
-/// `f32` erf. Absolute error below 2.5e-7, no `exp`: 12 FMAs and one division.
+/// `f32` erf. Absolute error below 5e-7 (4.2e-7 at most over `[-8, 8]` in an `f32` emulation
+/// against `math.erf`), no `exp`: 10 FMAs, two multiplies and one division.
 #[inline(always)]
 pub fn erf<S: Simd>(s: S, x: S::V) -> S::V {
     let x = s.min(s.max(x, s.splat(-4.0)), s.splat(4.0));
@@ -444,7 +445,7 @@ pub fn erf<S: Simd>(s: S, x: S::V) -> S::V {
 }
 
 /// The standard normal CDF `Phi(x) = (1 + erf(x / sqrt 2)) / 2` through [`erf`] (absolute
-/// error below 1.5e-7). Below `x = -2.5` the sum `1 + erf` cancels, so a vector with a lane
+/// error below 2.5e-7 from `x = -2.5` up). Below `x = -2.5` the sum `1 + erf` cancels, so a vector with a lane
 /// there takes [`phi_lower_tail`] for those lanes, keeping `x Phi(x)` (GELU) within 4e-7 of
 /// its value in every range; such vectors are rare in activations.
 #[inline(always)]
