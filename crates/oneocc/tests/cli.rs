@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
 mod common;
-use common::entries;
+use common::{entries, temp_dir};
 
 const FISHEYE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -27,41 +27,6 @@ fn oneocc(args: &[&str], stdin: &str) -> Output {
         _ => {}
     }
     child.wait_with_output().unwrap()
-}
-
-/// A fresh folder for one test (unique per process, test and call), removed when the test
-/// is done with it; kept when the test fails, to look into.
-fn temp_dir(name: &str) -> TempDir {
-    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!("oneocc-cli-{name}-{}-{n}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-    TempDir(dir)
-}
-
-/// A test's folder ([`temp_dir`]): a path, removed on drop unless the test is panicking.
-struct TempDir(PathBuf);
-
-impl std::ops::Deref for TempDir {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl AsRef<Path> for TempDir {
-    fn as_ref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
 }
 
 fn stderr(o: &Output) -> String {

@@ -2,11 +2,11 @@
 //! (one-line errors naming the file, nothing half-written) and determinism.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 mod common;
-use common::entries;
+use common::{entries, temp_dir};
 
 fn oneocc(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_oneocc"))
@@ -23,13 +23,6 @@ fn ok(args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("oneocc-simgt-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
 }
 
 fn s(p: &Path) -> &str {

@@ -1,6 +1,6 @@
 //! Helpers the CLI test binaries share.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Every entry under `dir` (folders too), relative, sorted.
 pub fn entries(dir: &Path) -> Vec<String> {
@@ -17,4 +17,39 @@ pub fn entries(dir: &Path) -> Vec<String> {
     }
     out.sort();
     out
+}
+
+/// A fresh folder for one test (unique per process, test and call), removed when the test
+/// is done with it; kept when the test fails, to look into.
+pub fn temp_dir(name: &str) -> TempDir {
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("oneocc-test-{name}-{}-{n}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    TempDir(dir)
+}
+
+/// A test's folder ([`temp_dir`]): a path, removed on drop unless the test is panicking.
+pub struct TempDir(PathBuf);
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
