@@ -623,6 +623,8 @@ class OneOcc(nn.Module):
         else:
             self.p2c = None
         self.decoder3d = DWLite3D(cfg)
+        #: the dual fusion's view dropout in training (`view_keep`; `train --view-dropout`)
+        self.view_dropout = 0.0
         self.has_tables = False
         if tables is not None:
             self.set_tables(tables)
@@ -707,6 +709,20 @@ class OneOcc(nn.Module):
             return aligned
         return self.p2c[l].reduce(torch.cat([cart, aligned], dim=1))
 
+    def view_keep(self, batch: int) -> torch.Tensor | None:
+        """View dropout of the dual fusion (training only): `[B, 2]` 0/1 factors on the lifted
+        volumes of the views in `cfg.views` order. Each sample drops the first view with
+        probability `view_dropout`, else the second with the same probability, never both
+        (`u ~ U(0, 1)`: `u < p` drops view 0, `p <= u < 2 p` view 1), so that the fusion cannot
+        lean on one view's look: a dropped view's volume is zeros, as a view outside its FoV.
+        `None` (both kept) in eval mode or with `view_dropout` 0; draws from torch's global
+        generator, which the checkpoints carry."""
+        p = self.view_dropout
+        if not self.training or p <= 0:
+            return None
+        u = torch.rand(batch)
+        return torch.stack([(u >= p), (u < p) | (u >= 2 * p)], dim=1).to(torch.float32)
+
     def lift_decode(self, feats: dict[str, list[torch.Tensor]], stages: dict | None = None):
         """Everything after the 2D encoders: GDC, lifting, dual, polar-to-Cartesian, DWLite3D.
         Returns (logits, aux, ys); fills `stages` (golden names) when given."""
@@ -716,6 +732,7 @@ class OneOcc(nn.Module):
             for v in cfg.views:
                 for i, o in enumerate(offsets[v]):
                     stages[f"gdc.{v}.{i}"] = o[0].detach().to(torch.float32).clone()
+        keep = self.view_keep(next(iter(feats.values()))[0].shape[0]) if self.dual is not None else None
         levels = []
         for l in range(cfg.levels):
             per_grid = {}
@@ -726,7 +743,12 @@ class OneOcc(nn.Module):
                     if stages is not None:
                         stages[f"lift.{v}.{g}.{l}"] = _cl(V)
                     vols.append(V)
-                per_grid[g] = self.dual[g][l](torch.cat(vols, dim=1)) if self.dual is not None else vols[0]
+                if self.dual is not None:
+                    if keep is not None:
+                        vols = [V * keep[:, i].view(-1, 1, 1, 1, 1) for i, V in enumerate(vols)]
+                    per_grid[g] = self.dual[g][l](torch.cat(vols, dim=1))
+                else:
+                    per_grid[g] = vols[0]
             if cfg.grid_type == "cartesian":
                 L = per_grid["cart"]
             else:

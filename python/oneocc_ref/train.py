@@ -572,6 +572,9 @@ def parse_args(argv=None):
     ap.add_argument("--night", type=float, default=0.0,
                     help="probability that a low-light sample is lit by street lamps instead of daylight, "
                          "a third of them with rain streaks (0: off)")
+    ap.add_argument("--view-dropout", type=float, default=0.0, metavar="P",
+                    help="dual projection: each sample drops the ER view's lifted volumes with "
+                         "probability P, else the raw view's with P (never both; 0: off)")
     ap.add_argument("--average", type=float, default=0.0,
                     help="average the weights with this time constant, as a fraction of the run (0: off)")
     ap.add_argument("--calib-noise-aug", type=float, default=0.0, metavar="P",
@@ -661,6 +664,13 @@ def run(args, dist) -> int:
         if not dist.main:
             return 0
         return final(args, task, cfg, out, exported_checkpoint(out))
+    if args.view_dropout:
+        if not 0 < args.view_dropout <= 0.5:
+            raise SystemExit(f"error: --view-dropout {args.view_dropout}: a probability in (0, 0.5]")
+        if cfg.projection != "dual":
+            raise SystemExit(f"error: --view-dropout needs a dual-projection config; "
+                             f"{args.config} has projection {cfg.projection!r}")
+        task.model.view_dropout = args.view_dropout
     task.model.to(dist.device)
     if args.channels_last:
         task.model.encoders.to(memory_format=torch.channels_last)

@@ -694,3 +694,45 @@ def test_recipe_shards_together_are_the_unsharded_dataset():
             assert rec["splits"]["train"]["shard"] == [1, 2]
     finally:
         R.PRESETS["h3o"], R.SIZES["h3o"] = saved
+
+
+def test_view_dropout_removes_one_view_per_dropped_sample():
+    """`--view-dropout p` on the dual model: each sample drops the ER view with probability p,
+    else the raw view with p, never both (frequencies over 4000 draws); a sample whose ER view
+    is dropped gives the same logits whatever its ER image, one that keeps it does not (the
+    BatchNorms in eval mode, so samples do not see each other); eval mode drops nothing."""
+    from oneocc_ref.config import load_config
+    from oneocc_ref.model import OneOcc
+    from oneocc_ref.tables import Tables
+    root = Path(__file__).resolve().parents[2]
+    cfg = load_config(root / "configs" / "tiny-quadocc.json")
+    net = OneOcc(cfg, Tables.synthetic(cfg, seed=0))
+    net.view_dropout = 0.25
+    net.train()
+    torch.manual_seed(0)
+    keep = net.view_keep(4000)
+    assert keep.shape == (4000, 2) and bool((keep.sum(dim=1) >= 1).all())
+    dropped = 1 - keep.mean(dim=0)
+    assert torch.allclose(dropped, torch.tensor([0.25, 0.25]), atol=0.03), dropped
+    for m in net.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.eval()
+    g = torch.Generator().manual_seed(1)
+    B = 6
+    (we, he), (wr, hr) = cfg.view_size("er"), cfg.view_size("raw")
+    raw = torch.rand(B, 3, hr, wr, generator=g)
+    er_a, er_b = torch.rand(B, 3, he, we, generator=g), torch.rand(B, 3, he, we, generator=g)
+    torch.manual_seed(5)
+    keep = net.view_keep(B)
+    assert 0 < int(keep[:, 0].sum()) < B, keep  # this seed drops the ER view of some samples only
+    with torch.no_grad():
+        torch.manual_seed(5)
+        a = net(er=er_a, raw=raw)["logits"]
+        torch.manual_seed(5)
+        b = net(er=er_b, raw=raw)["logits"]
+        for i in range(B):
+            same = torch.equal(a[i], b[i])
+            assert same == (keep[i, 0] == 0), (i, keep[i], same)
+        net.eval()
+        assert net.view_keep(B) is None
+        assert not torch.equal(net(er=er_a, raw=raw)["logits"], net(er=er_b, raw=raw)["logits"])
