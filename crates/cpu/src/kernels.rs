@@ -315,11 +315,20 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
             }
             let col = (ix as usize * ny + iy as usize) * nz;
             let mut inp = [s.splat(0.0); SPAN];
-            for (t, v) in inp.iter_mut().enumerate().take(span) {
-                let iz = z_start + t as isize;
-                if iz >= 0 && iz < nz as isize {
-                    // SAFETY: the voxel `(ix, iy, iz)` is inside `x`, `ch + LANES <= c`.
-                    *v = unsafe { s.load(x.as_ptr().add((col + iz as usize) * c + ch)) };
+            if z_start >= 0 && z_start as usize + span <= nz {
+                // the strip's span lies inside the column: no test per load
+                let first = (col + z_start as usize) * c + ch;
+                for (t, v) in inp.iter_mut().enumerate().take(span) {
+                    // SAFETY: voxels `(ix, iy, z_start + t)`, `t < span`, are inside `x`.
+                    *v = unsafe { s.load(x.as_ptr().add(first + t * c)) };
+                }
+            } else {
+                for (t, v) in inp.iter_mut().enumerate().take(span) {
+                    let iz = z_start + t as isize;
+                    if iz >= 0 && iz < nz as isize {
+                        // SAFETY: the voxel `(ix, iy, iz)` is inside `x`, `ch + LANES <= c`.
+                        *v = unsafe { s.load(x.as_ptr().add((col + iz as usize) * c + ch)) };
+                    }
                 }
             }
             let wbase = (dx * ky + dy) * KZ;
@@ -338,7 +347,8 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
     }
 }
 
-/// A whole output row `(ox, oy)`: every channel block, strips of 8 / 4 / 1 along z.
+/// A whole output row `(ox, oy)`: strips of 8 / 4 / 1 along z, every channel block of a strip
+/// before the next strip (the strip's input columns are contiguous over the channels).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
@@ -369,23 +379,20 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
     ) {
         let zo = g.output[2];
         let wide = S::LANES >= 16;
-        let mut ch = c0;
-        while ch < c1 {
-            let mut oz = 0;
-            while oz < zo {
-                let rem = zo - oz;
-                if wide && rem >= 8 {
-                    dw_strip::<S, 8, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row);
-                    oz += 8;
-                } else if rem >= 4 {
-                    dw_strip::<S, 4, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row);
-                    oz += 4;
-                } else {
-                    dw_strip::<S, 1, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row);
-                    oz += 1;
+        let mut oz = 0;
+        while oz < zo {
+            let rem = zo - oz;
+            let zb = if wide && rem >= 8 { 8 } else if rem >= 4 { 4 } else { 1 };
+            let mut ch = c0;
+            while ch < c1 {
+                match zb {
+                    8 => dw_strip::<S, 8, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row),
+                    4 => dw_strip::<S, 4, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row),
+                    _ => dw_strip::<S, 1, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row),
                 }
+                ch += S::LANES;
             }
-            ch += S::LANES;
+            oz += zb;
         }
     }
     let main = split::<S>(g.c);
