@@ -28,6 +28,7 @@ struct Measured {
 }
 
 /// Runs `oneocc ARGS` with `stdin`, waits with `wait4` and returns its own peak RSS.
+#[allow(clippy::zombie_processes)] // reaped by `wait4`, which std's `wait` cannot replace
 fn measured(args: &[&str], stdin: &str) -> Measured {
     let mut child = Command::new(env!("CARGO_BIN_EXE_oneocc"))
         .args(args)
