@@ -382,7 +382,13 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
         let mut oz = 0;
         while oz < zo {
             let rem = zo - oz;
-            let zb = if wide && rem >= 8 { 8 } else if rem >= 4 { 4 } else { 1 };
+            let zb = if wide && rem >= 8 {
+                8
+            } else if rem >= 4 {
+                4
+            } else {
+                1
+            };
             let mut ch = c0;
             while ch < c1 {
                 match zb {
