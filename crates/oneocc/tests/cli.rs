@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
 mod common;
-use common::{entries, temp_dir};
+use common::{entries, spawn_oneocc, temp_dir};
 
 const FISHEYE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -14,19 +14,9 @@ const FISHEYE: &str = concat!(
 const HAND_VALUES: &str = include_str!("../../../tests/data/ocam/hand_values.txt");
 
 fn oneocc(args: &[&str], stdin: &str) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_oneocc"))
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn oneocc");
-    // A command that fails before reading stdin (e.g. on a bad calibration) closes the pipe.
-    match child.stdin.take().unwrap().write_all(stdin.as_bytes()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => panic!("stdin: {e}"),
-        _ => {}
-    }
-    child.wait_with_output().unwrap()
+    spawn_oneocc(args, stdin, Stdio::piped())
+        .wait_with_output()
+        .unwrap()
 }
 
 fn stderr(o: &Output) -> String {

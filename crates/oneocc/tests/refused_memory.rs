@@ -9,10 +9,10 @@
 
 use std::io::{Read, Write};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 
 mod common;
-use common::{entries, temp_dir};
+use common::{entries, spawn_oneocc, temp_dir};
 
 const FISHEYE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -30,17 +30,7 @@ struct Measured {
 /// Runs `oneocc ARGS` with `stdin`, waits with `wait4` and returns its own peak RSS.
 #[allow(clippy::zombie_processes)] // reaped by `wait4`, which std's `wait` cannot replace
 fn measured(args: &[&str], stdin: &str) -> Measured {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_oneocc"))
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn oneocc");
-    match child.stdin.take().unwrap().write_all(stdin.as_bytes()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => panic!("stdin: {e}"),
-        _ => {}
-    }
+    let mut child = spawn_oneocc(args, stdin, Stdio::null());
     let mut stderr = String::new();
     child
         .stderr
@@ -151,7 +141,15 @@ fn a_refused_input_costs_at_most_twice_a_legitimate_one() {
     for (name, voxel) in [("seq", None), ("badseq", Some(1e-6))] {
         let r = measured(
             &[
-                "sim", "--out", &p(name), "--preset", "h3o", "--frames", "2", "--size", "64x32",
+                "sim",
+                "--out",
+                &p(name),
+                "--preset",
+                "h3o",
+                "--frames",
+                "2",
+                "--size",
+                "64x32",
             ],
             "",
         );
@@ -255,7 +253,14 @@ fn a_refused_input_costs_at_most_twice_a_legitimate_one() {
             command: "sim",
             legit: (
                 strings(&[
-                    "sim", "--out", &p("sim1"), "--preset", "h3o", "--frames", "1", "--size",
+                    "sim",
+                    "--out",
+                    &p("sim1"),
+                    "--preset",
+                    "h3o",
+                    "--frames",
+                    "1",
+                    "--size",
                     "64x32",
                 ]),
                 String::new(),
@@ -289,7 +294,11 @@ fn a_refused_input_costs_at_most_twice_a_legitimate_one() {
             let r = measured(&args, "");
             assert_eq!(r.code, Some(1), "{args:?}: {}", r.stderr);
             assert_eq!(r.stderr.lines().count(), 1, "{args:?}: {}", r.stderr);
-            assert!(r.stderr.contains(phrase), "{args:?}: {phrase:?} not in {}", r.stderr);
+            assert!(
+                r.stderr.contains(phrase),
+                "{args:?}: {phrase:?} not in {}",
+                r.stderr
+            );
             assert_eq!(entries(&dir), before, "{args:?} left files behind");
             let ratio = r.peak_kib as f64 / legit.peak_kib as f64;
             worst = worst.max(ratio);

@@ -1,6 +1,8 @@
 //! Helpers the CLI test binaries share.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 
 /// Every entry under `dir` (folders too), relative, sorted.
 pub fn entries(dir: &Path) -> Vec<String> {
@@ -52,4 +54,22 @@ impl Drop for TempDir {
             let _ = std::fs::remove_dir_all(&self.0);
         }
     }
+}
+
+/// Spawns `oneocc ARGS` (stdin and stderr piped, stdout as given) and writes `stdin` to it; a
+/// command that fails before reading stdin (e.g. on a bad calibration) closes the pipe.
+#[allow(dead_code)] // sim_gt.rs runs its commands without stdin
+pub fn spawn_oneocc(args: &[&str], stdin: &str, stdout: Stdio) -> Child {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_oneocc"))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(stdout)
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn oneocc");
+    match child.stdin.take().unwrap().write_all(stdin.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => panic!("stdin: {e}"),
+        _ => {}
+    }
+    child
 }
