@@ -709,19 +709,19 @@ class OneOcc(nn.Module):
             return aligned
         return self.p2c[l].reduce(torch.cat([cart, aligned], dim=1))
 
-    def view_keep(self, batch: int) -> torch.Tensor | None:
+    def view_keep(self, batch: int, device: torch.device | str = "cpu") -> torch.Tensor | None:
         """View dropout of the dual fusion (training only): `[B, 2]` 0/1 factors on the lifted
         volumes of the views in `cfg.views` order. Each sample drops the first view with
         probability `view_dropout`, else the second with the same probability, never both
         (`u ~ U(0, 1)`: `u < p` drops view 0, `p <= u < 2 p` view 1), so that the fusion cannot
         lean on one view's look: a dropped view's volume is zeros, as a view outside its FoV.
-        `None` (both kept) in eval mode or with `view_dropout` 0; draws from torch's global
-        generator, which the checkpoints carry."""
+        `None` (both kept) in eval mode or with `view_dropout` 0; draws from torch's global CPU
+        generator, which the checkpoints carry, whatever `device` the factors go to."""
         p = self.view_dropout
         if not self.training or p <= 0:
             return None
         u = torch.rand(batch)
-        return torch.stack([(u >= p), (u < p) | (u >= 2 * p)], dim=1).to(torch.float32)
+        return torch.stack([(u >= p), (u < p) | (u >= 2 * p)], dim=1).to(device, torch.float32)
 
     def lift_decode(self, feats: dict[str, list[torch.Tensor]], stages: dict | None = None):
         """Everything after the 2D encoders: GDC, lifting, dual, polar-to-Cartesian, DWLite3D.
@@ -732,7 +732,8 @@ class OneOcc(nn.Module):
             for v in cfg.views:
                 for i, o in enumerate(offsets[v]):
                     stages[f"gdc.{v}.{i}"] = o[0].detach().to(torch.float32).clone()
-        keep = self.view_keep(next(iter(feats.values()))[0].shape[0]) if self.dual is not None else None
+        f0 = next(iter(feats.values()))[0]
+        keep = self.view_keep(f0.shape[0], f0.device) if self.dual is not None else None
         levels = []
         for l in range(cfg.levels):
             per_grid = {}
