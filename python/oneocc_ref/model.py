@@ -732,8 +732,10 @@ class OneOcc(nn.Module):
             for v in cfg.views:
                 for i, o in enumerate(offsets[v]):
                     stages[f"gdc.{v}.{i}"] = o[0].detach().to(torch.float32).clone()
-        f0 = next(iter(feats.values()))[0]
-        keep = self.view_keep(f0.shape[0], f0.device) if self.dual is not None else None
+        keep = None
+        if self.dual is not None:
+            f0 = next(iter(feats.values()))[0]
+            keep = self.view_keep(f0.shape[0], f0.device)
         levels = []
         for l in range(cfg.levels):
             per_grid = {}

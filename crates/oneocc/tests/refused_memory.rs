@@ -60,16 +60,10 @@ fn sparse_file(path: &Path, head: &[u8], len: u64) {
     f.set_len(len).unwrap();
 }
 
-/// The bytes of a u8 `[64, 64, 8]` label volume in NumPy's `.npy` v1.0 format.
+/// The `.npy` bytes of a u8 `[64, 64, 8]` label volume holding `fill` everywhere.
 fn npy_64x64x8(fill: u8) -> Vec<u8> {
-    let dict = "{'descr': '|u1', 'fortran_order': False, 'shape': (64, 64, 8), }";
-    let pad = 64 - (10 + dict.len() + 1) % 64;
-    let header = format!("{dict}{}\n", " ".repeat(pad));
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend(std::iter::repeat_n(fill, 64 * 64 * 8));
-    out
+    let volume = voxel::LabelVolume::from_vec([64, 64, 8], vec![fill; 64 * 64 * 8]).unwrap();
+    voxel::npy::write_label_volume(&volume)
 }
 
 const GIB3: u64 = 3 << 30;
