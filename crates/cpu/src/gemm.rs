@@ -74,6 +74,42 @@ pub fn gemm_bias_act(
         });
 }
 
+/// `out = (x diag(scale)) w + bias (+ resid)` for row-major `x [rows, k]`, `scale [k]`,
+/// `w [k, m]`, `resid [rows, m]`: squeeze-excite's scaling and the projection after it. Each
+/// row block of `x` is scaled into the thread's scratch and multiplied while in cache, so the
+/// scaled tensor never reaches memory; the results equal the scaling pass, then
+/// [`gemm_bias_act`], then the residual sum, bit for bit.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_scaled_rows(
+    isa: Isa,
+    x: &[f32],
+    k: usize,
+    scale: &[f32],
+    w: &[f32],
+    m: usize,
+    bias: &[f32],
+    resid: Option<&[f32]>,
+    out: &mut [f32],
+) {
+    out.par_chunks_mut(BLOCK_ROWS * m)
+        .enumerate()
+        .for_each(|(b, o)| {
+            let r0 = b * BLOCK_ROWS;
+            let rows = o.len() / m;
+            with_scratch(rows * k, |scaled| {
+                let xb = &x[r0 * k..(r0 + rows) * k];
+                kernels::affine(isa, xb, k, Some(scale), None, Activation::Identity, scaled);
+                matmul_seq(scaled, k, w, m, o, Accum::Replace);
+            });
+            epilogue(isa, o, m, Some(bias), Activation::Identity);
+            if let Some(r) = resid {
+                for (v, &rv) in o.iter_mut().zip(&r[r0 * m..(r0 + rows) * m]) {
+                    *v += rv;
+                }
+            }
+        });
+}
+
 fn epilogue(isa: Isa, o: &mut [f32], m: usize, bias: Option<&[f32]>, a: Activation) {
     if bias.is_some() || a != Activation::Identity {
         kernels::bias_act_in_place(isa, o, m, bias, a);

@@ -10,7 +10,7 @@ use decoder::{
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+    PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
 };
 use rayon::prelude::*;
 use tensor::{Checked, HostTensor, Result, Shape};
@@ -551,6 +551,29 @@ impl Ops2d for Cpu {
         self.reduce_channels(xs, c);
         self.pooled_attention(c, n, false, &ms, p.act);
         self.affine_from_vecs(xs, c, false, Activation::Identity, out.f32_mut(OP)?);
+        Ok(())
+    }
+
+    fn squeeze_excite_project(
+        &mut self,
+        x: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        wp: &HostTensor,
+        bias: &HostTensor,
+        resid: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Checked<SqueezeExciteProjectParams>,
+    ) -> Result<()> {
+        const OP: &str = "squeeze_excite_project";
+        let (xs, ms) = (x.f32(OP)?, m.slices(OP)?);
+        let (ws, bs, rs) = (wp.f32(OP)?, bias.f32(OP)?, HostTensor::opt_f32(resid, OP)?);
+        let (c, cout) = (x.shape().channels(), out.shape().channels());
+        let n = (xs.len() / c) as f64;
+        self.reduce_channels(xs, c);
+        self.pooled_attention(c, n, false, &ms, p.act);
+        let (isa, scale, o) = (self.isa, &self.vecs[..c], out.f32_mut(OP)?);
+        self.pool
+            .install(|| gemm::gemm_scaled_rows(isa, xs, c, scale, ws, cout, bs, rs, o));
         Ok(())
     }
 

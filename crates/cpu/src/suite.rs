@@ -11,7 +11,7 @@ use decoder::{
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, PointwiseParams,
-    PoolKind, SqueezeExciteParams, UpsampleParams,
+    PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
 };
 use tensor::{DType, Result, Shape};
 
@@ -416,6 +416,35 @@ fn channel_cases(b: &mut Builder) {
             Op::SqueezeExcite(SqueezeExciteParams {
                 act: Activation::Silu,
             }),
+            F32_OP,
+        );
+    }
+    // The fused MBConv tail: rows over several GEMM row blocks, K off every tile width, wide
+    // and narrow outputs, with and without the residual.
+    for (dims, cout, residual) in [([23, 29], 20, true), ([13, 17], 11, false)] {
+        let (c, h) = (37, 5);
+        let [hh, ww] = dims;
+        let mut inputs = vec![
+            b.f(&[hh, ww, c], 1.0),
+            b.w(&[c, h], c),
+            b.f(&[h], 0.5),
+            b.w(&[h, c], h),
+            b.f(&[c], 0.5),
+            b.w(&[c, cout], c),
+            b.f(&[cout], 0.5),
+        ];
+        if residual {
+            inputs.push(b.f(&[hh, ww, cout], 1.0));
+        }
+        b.push(
+            format!("{hh}x{ww}x{c} hidden {h} -> {cout} residual {residual}"),
+            inputs,
+            Op::SqueezeExciteProject(
+                SqueezeExciteProjectParams {
+                    act: Activation::Silu,
+                },
+                residual,
+            ),
             F32_OP,
         );
     }

@@ -128,3 +128,56 @@ fn activations_match_their_definition_on_a_dense_sweep() {
         }
     }
 }
+
+/// The fused MBConv tail equals its three ops run one after the other (squeeze-excite, the
+/// projection, the residual sum) bit for bit on every kernel path: the network's outputs do
+/// not move when its graph fuses them.
+#[test]
+fn squeeze_excite_project_is_its_unfused_ops_bit_for_bit() {
+    use nn2d::{AddParams, PointwiseParams, SqueezeExciteParams};
+    use suite::{Data, Output};
+    let cases = suite::cases();
+    let fused: Vec<&Case> = cases
+        .iter()
+        .filter(|c| c.op.name() == "squeeze_excite_project")
+        .collect();
+    assert!(!fused.is_empty());
+    let case = |op, inputs: Vec<(tensor::Shape, Data)>| Case {
+        op,
+        label: String::new(),
+        inputs,
+        tolerance: suite::F32_OP,
+    };
+    let f32s = |o: Output, shape| match o {
+        Output::F32(v) => (shape, Data::F32(v)),
+        Output::U8(_) => panic!("f32 output"),
+    };
+    for c in fused {
+        let Op::SqueezeExciteProject(p, residual) = c.op else {
+            unreachable!()
+        };
+        for mut cpu in backends() {
+            let got = suite::run(&mut cpu, c).expect("fused");
+            let x = c.inputs[0].clone();
+            let se = case(
+                Op::SqueezeExcite(SqueezeExciteParams { act: p.act }),
+                c.inputs[..5].to_vec(),
+            );
+            let scaled = f32s(suite::run(&mut cpu, &se).expect("se"), x.0);
+            let out_shape = x.0.with_channels(c.inputs[5].0.channels());
+            let proj = case(
+                Op::Pointwise(PointwiseParams::default(), true),
+                vec![scaled, c.inputs[5].clone(), c.inputs[6].clone()],
+            );
+            let mut want = suite::run(&mut cpu, &proj).expect("project");
+            if residual {
+                let add = case(
+                    Op::Add(AddParams::default()),
+                    vec![f32s(want, out_shape), c.inputs[7].clone()],
+                );
+                want = suite::run(&mut cpu, &add).expect("add");
+            }
+            assert_eq!(got, want, "{} on {:?}", c.label, cpu.isa());
+        }
+    }
+}

@@ -9,7 +9,8 @@ use alloc::format;
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, SqueezeExciteParams, UpsampleParams, conv_spatial, mlp_hidden,
+    PointwiseParams, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams, conv_spatial,
+    mlp_hidden,
 };
 use tensor::{Backend, BackendError, Checked, DType, Result, Shape, expect_shape};
 
@@ -439,6 +440,9 @@ pub enum Op {
     Flosp(FlospParams, usize, bool),
     /// `[stacked, w, b]`: softmax scale fusion.
     ScaleFusion(ScaleFusionParams),
+    /// `[x, w1, b1, w2, b2, wp, bias, resid?]`: squeeze-excite then the projection; the flag:
+    /// with a residual.
+    SqueezeExciteProject(SqueezeExciteProjectParams, bool),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, and the mask).
@@ -451,7 +455,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 24] = [
+    pub const NAMES: [&'static str; 25] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -476,6 +480,7 @@ impl Op {
         "argmax",
         "flosp",
         "scale_fusion",
+        "squeeze_excite_project",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -505,6 +510,7 @@ impl Op {
             Self::Argmax(_) => 21,
             Self::Flosp(..) => 22,
             Self::ScaleFusion(_) => 23,
+            Self::SqueezeExciteProject(..) => 24,
         }
     }
 
@@ -529,6 +535,7 @@ impl Op {
             Self::ScaleFusion(_) => 3,
             Self::SqueezeExcite(_) | Self::CbamChannel(_) => 5,
             Self::ExpertMixture(_) => 6,
+            Self::SqueezeExciteProject(_, r) => 7 + with(r),
             Self::GlobalPool(_)
             | Self::UpsampleBilinear(_)
             | Self::UpsampleTrilinear(_)
@@ -636,6 +643,9 @@ impl Op {
                 p.output_shape(&list[..*scales], &operands[n - 1].0, |x| *x)?
             }
             Self::ScaleFusion(p) => p.output_shape(s(0), s(1), s(2))?,
+            Self::SqueezeExciteProject(p, r) => {
+                p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5), s(6), opt(*r, 7))?
+            }
         };
         let dtype = match self {
             Self::Argmax(_) => DType::U8,
@@ -663,6 +673,7 @@ impl Op {
             | Self::Conv3d(..)
             | Self::CbamSpatial(_) => positions * len(1),
             Self::SqueezeExcite(_) => len(1) + len(3),
+            Self::SqueezeExciteProject(..) => len(1) + len(3) + positions * len(5),
             Self::CbamChannel(_) => 2 * (len(1) + len(3)),
             Self::ExpertMixture(_) => positions * (len(2) + len(4)),
             _ => 0,
@@ -768,6 +779,9 @@ impl Op {
                 b.flosp(&list[..scales], t[t.len() - 1], out, ok!(p))
             }
             Self::ScaleFusion(p) => b.scale_fusion(t[0], t[1], t[2], out, ok!(p)),
+            Self::SqueezeExciteProject(p, r) => {
+                b.squeeze_excite_project(t[0], mlp(1), t[5], t[6], opt(r, 7), out, ok!(p))
+            }
         }
     }
 }
@@ -840,6 +854,23 @@ mod tests {
             ],
         );
         assert_eq!(f, 2 * 10 * 4 * (16 * 32 + 32 * 16));
+        // Squeeze-excite 8 -> 2 -> 8 once (the pooled vector), then 8 -> 3 over 6x5 positions:
+        // the FLOPs of the two ops it fuses.
+        let sep = Op::SqueezeExciteProject(SqueezeExciteProjectParams { act }, true);
+        let f = flops_of(
+            sep,
+            &[
+                &[6, 5, 8],
+                &[8, 2],
+                &[2],
+                &[2, 8],
+                &[8],
+                &[8, 3],
+                &[3],
+                &[6, 5, 3],
+            ],
+        );
+        assert_eq!(f, 2 * (8 * 2 + 2 * 8) + 2 * 30 * 8 * 3);
         // Elementwise work counts zero.
         let add = Op::Add(AddParams { act });
         assert_eq!(flops_of(add, &[&[5, 3], &[5, 3]]), 0);

@@ -15,7 +15,7 @@ use decoder::{
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+    PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
 };
 use std::format;
 use std::string::ToString;
@@ -148,6 +148,9 @@ struct Gemm<'a> {
     bias: Option<(&'a Buffer, u32)>,
     /// `(resid, gates, gate index, gate stride)`: the expert-mixture epilogue.
     mix: Option<(&'a Buffer, &'a Buffer, u32, u32)>,
+    /// `(scale, resid?)`: `A`'s columns scaled by `scale [K]` as they load, and `resid [M, N]`
+    /// added after the activation (squeeze-excite and projection; never with `mix`).
+    scaled: Option<(&'a Buffer, Option<&'a Buffer>)>,
     m: u32,
     n: u32,
     k: u32,
@@ -210,9 +213,16 @@ impl Vulkan {
 
     fn gemm(&self, g: Gemm<'_>, out: &Buffer) -> Result<()> {
         let (act, slope) = act_code(g.act);
-        let flags = u32::from(g.bias.is_some()) | (u32::from(g.mix.is_some()) << 1);
+        let with_resid = matches!(g.scaled, Some((_, Some(_))));
+        let flags = u32::from(g.bias.is_some())
+            | (u32::from(g.mix.is_some()) << 1)
+            | (u32::from(with_resid) << 2);
         let (bias, bias_off) = g.bias.unwrap_or((&self.dummy, 0));
-        let (resid, gates, gate_k, gate_stride) = g.mix.unwrap_or((&self.dummy, &self.dummy, 0, 0));
+        let (resid, gates, gate_k, gate_stride) = match (g.mix, g.scaled) {
+            (Some(mix), _) => mix,
+            (None, Some((scale, r))) => (r.unwrap_or(&self.dummy), scale, 0, 0),
+            (None, None) => (&self.dummy, &self.dummy, 0, 0),
+        };
         let mut push = std::vec![
             g.m,
             g.n,
@@ -226,11 +236,13 @@ impl Vulkan {
             bias_off
         ];
         let narrow = g.n <= 16;
-        let kernel = match (&g.conv, narrow) {
-            (None, false) => k::GEMM_WIDE,
-            (None, true) => k::GEMM_NARROW,
-            (Some(_), false) => k::CONV_WIDE,
-            (Some(_), true) => k::CONV_NARROW,
+        let kernel = match (&g.conv, g.scaled.is_some(), narrow) {
+            (None, false, false) => k::GEMM_WIDE,
+            (None, false, true) => k::GEMM_NARROW,
+            (None, true, false) => k::GEMM_SCALED_WIDE,
+            (None, true, true) => k::GEMM_SCALED_NARROW,
+            (Some(_), _, false) => k::CONV_WIDE,
+            (Some(_), _, true) => k::CONV_NARROW,
         };
         match &g.conv {
             Some((c, cin)) => push.extend([
@@ -282,6 +294,7 @@ impl Vulkan {
             b_off: 0,
             bias: bias.map(|b| (&b.buf, 0)),
             mix: None,
+            scaled: None,
             m: u(out.shape.positions()),
             n: cout,
             k: kred,
@@ -369,6 +382,7 @@ impl Vulkan {
             b_off: 0,
             bias: bias.map(|b| (&b.buf, 0)),
             mix: None,
+            scaled: None,
             m: u(x.shape.len() / x.shape.channels().max(1)),
             n: u(w.shape.channels()),
             k: u(x.shape.channels()),
@@ -421,18 +435,16 @@ impl Vulkan {
         )
     }
 
-    /// The channel attention vector `sigmoid(sum_r MLP(v_r))` of the `rows` pooled vectors
-    /// in `pooled [rows, C]`, then `out = x * s[c]`.
-    fn channel_mlp_apply(
+    /// The channel attention vector `s = sigmoid(sum_r MLP(v_r))` of the `rows` pooled
+    /// vectors in `pooled [rows, C]`.
+    fn channel_attention(
         &self,
-        x: &VkTensor,
+        c: usize,
         pooled: &Buffer,
         rows: usize,
         mlp: Mlp<'_, VkTensor>,
         act: Activation,
-        out: &VkTensor,
-    ) -> Result<()> {
-        let c = x.shape.channels();
+    ) -> Result<Buffer> {
         let h = mlp.w1.shape.channels();
         let (a, slope) = act_code(act);
         let hid = self.tmp(rows * h)?;
@@ -449,6 +461,21 @@ impl Vulkan {
             &[u(rows), u(c), u(h)],
             self.groups_1d(c),
         )?;
+        Ok(s)
+    }
+
+    /// [`Self::channel_attention`], then `out = x * s[c]`.
+    fn channel_mlp_apply(
+        &self,
+        x: &VkTensor,
+        pooled: &Buffer,
+        rows: usize,
+        mlp: Mlp<'_, VkTensor>,
+        act: Activation,
+        out: &VkTensor,
+    ) -> Result<()> {
+        let c = x.shape.channels();
+        let s = self.channel_attention(c, pooled, rows, mlp, act)?;
         let n = x.shape.len();
         self.run(
             k::wgsl!("scale_channels"),
@@ -705,6 +732,36 @@ impl Ops2d for Vulkan {
         self.channel_mlp_apply(x, &pooled, 1, mlp, p.act, out)
     }
 
+    fn squeeze_excite_project(
+        &mut self,
+        x: &VkTensor,
+        mlp: Mlp<'_, VkTensor>,
+        wp: &VkTensor,
+        bias: &VkTensor,
+        resid: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &Checked<SqueezeExciteProjectParams>,
+    ) -> Result<()> {
+        let c = x.shape.channels();
+        let pooled = self.tmp(c)?;
+        self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
+        let s = self.channel_attention(c, &pooled, 1, mlp, p.act)?;
+        let gemm = Gemm {
+            a: &x.buf,
+            b: &wp.buf,
+            b_off: 0,
+            bias: Some((&bias.buf, 0)),
+            mix: None,
+            scaled: Some((&s, resid.map(|r| &r.buf))),
+            m: u(x.shape.positions()),
+            n: u(wp.shape.channels()),
+            k: u(c),
+            act: Activation::Identity,
+            conv: None,
+        };
+        self.gemm(gemm, &out.buf)
+    }
+
     fn global_pool(
         &mut self,
         x: &VkTensor,
@@ -927,6 +984,7 @@ impl Ops3d for Vulkan {
                     b_off: e * c * h,
                     bias: Some((&b1.buf, e * h)),
                     mix: None,
+                    scaled: None,
                     m: n,
                     n: h,
                     k: c,
@@ -946,6 +1004,7 @@ impl Ops3d for Vulkan {
                     b_off: e * h * c,
                     bias: Some((&b2.buf, e * c)),
                     mix: Some((src, &gates.buf, e, kk)),
+                    scaled: None,
                     m: n,
                     n: c,
                     k: h,

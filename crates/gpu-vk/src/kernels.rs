@@ -89,6 +89,14 @@ gemm!(
     GEMM_NARROW, "gemm_64x16", "gemm_direct", 4, 1
 );
 gemm!(
+    /// GEMM of a column-scaled `A` (the scale in the `gate` binding), 64 x 64 tiles.
+    GEMM_SCALED_WIDE, "gemm_scaled_64x64", "gemm_scaled", 4, 4
+);
+gemm!(
+    /// GEMM of a column-scaled `A`, 64 x 16 tiles.
+    GEMM_SCALED_NARROW, "gemm_scaled_64x16", "gemm_scaled", 4, 1
+);
+gemm!(
     /// Implicit-GEMM convolution (2D or 3D), 64 x 64 tiles.
     CONV_WIDE, "conv_gemm_64x64", "gemm_conv", 4, 4
 );

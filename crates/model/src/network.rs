@@ -12,7 +12,8 @@ use decoder::{
 };
 use nn2d::{
     Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams,
-    GroupNormParams, LinearParams, PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+    GroupNormParams, LinearParams, PointwiseParams, PoolKind, SqueezeExciteProjectParams,
+    UpsampleParams,
 };
 use tensor::layout::{
     conv_weight_from_torch, depthwise_weight_from_torch, linear_weight_from_torch,
@@ -375,23 +376,20 @@ impl<B: Backend> Loader<'_, '_, B> {
             y = self.bld.op(Op::DepthwiseConv2d(dw, true), &[y, w, b])?;
             let [w1, b1] = self.pointwise(&format!("{p}.se.reduce"), bl.cs, bl.ce)?;
             let [w2, b2] = self.pointwise(&format!("{p}.se.expand"), bl.ce, bl.cs)?;
-            y = self.bld.op(
-                Op::SqueezeExcite(SqueezeExciteParams { act: silu() }),
-                &[y, w1, b1, w2, b2],
-            )?;
             let [w, b] = self.pointwise_bn(
                 &format!("{p}.project.conv"),
                 &format!("{p}.project.bn"),
                 bl.cout,
                 bl.ce,
             )?;
-            y = self
+            // Squeeze-excite, the projection and the residual sum in one op: the scaled
+            // expanded tensor never reaches memory.
+            let tail =
+                Op::SqueezeExciteProject(SqueezeExciteProjectParams { act: silu() }, bl.residual);
+            let operands = [y, w1, b1, w2, b2, w, b, x];
+            x = self
                 .bld
-                .op(Op::Pointwise(PointwiseParams::default(), true), &[y, w, b])?;
-            if bl.residual {
-                y = self.bld.op(Op::Add(AddParams::default()), &[y, x])?;
-            }
-            x = y;
+                .op(tail, &operands[..7 + usize::from(bl.residual)])?;
             for (t, &tb) in taps.blocks.iter().enumerate() {
                 if tb == i {
                     e_taps[t] = x;

@@ -21,7 +21,8 @@
 //!
 //! - [`Ops2d`]: the op trait (extends [`tensor::Backend`]): conv2d (dense and depthwise),
 //!   pointwise 1x1 / 1x1x1 as GEMM, linear, bias + activation, folded BatchNorm, GroupNorm,
-//!   squeeze-excite, global average / max pooling, bilinear upsampling, concat, add. A backend
+//!   squeeze-excite (alone, or fused with the projection and residual sum after it), global
+//!   average / max pooling, bilinear upsampling, concat, add. A backend
 //!   implements it; callers run the ops through the seam's instruction set (`decoder::Op`,
 //!   which checks the operands once and hands the backend [`tensor::Checked`] params).
 //! - One params struct per op; its `output_shape` is the op's shape rule (the formula and
@@ -48,5 +49,6 @@ pub use activation::Activation;
 pub use ops::{
     AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams,
     GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d, PointwiseParams, PoolKind,
-    SqueezeExciteParams, UpsampleParams, conv_spatial, fold_batch_norm, mlp_hidden,
+    SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams, conv_spatial, fold_batch_norm,
+    mlp_hidden,
 };

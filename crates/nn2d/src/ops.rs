@@ -310,6 +310,43 @@ impl SqueezeExciteParams {
     }
 }
 
+/// Squeeze-excite and the projection that follows it (the tail of an MBConv block) as one op:
+/// `s = sigmoid(W2 act(W1 GAP(x) + b1) + b2)`, `out[n, o] = bias[o] + sum_c x[n, c] s[c]
+/// wp[c, o]`, plus `resid[n, o]` when the op's flag says so. Equal to
+/// [`SqueezeExciteParams`] then a [`PointwiseParams`] without activation (then an
+/// [`AddParams`] without activation), without the scaled tensor in memory.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SqueezeExciteProjectParams {
+    /// Activation between the two squeeze-excite layers (SiLU in EfficientNet).
+    pub act: Activation,
+}
+
+impl SqueezeExciteProjectParams {
+    /// Checks `x [..., C]`, the MLP `C -> H -> C`, `wp [C, Cout]`, `bias [Cout]` and the
+    /// residual `[..., Cout]`; the output `[..., Cout]`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn output_shape(
+        &self,
+        x: Shape,
+        w1: Shape,
+        b1: Shape,
+        w2: Shape,
+        b2: Shape,
+        wp: Shape,
+        bias: Shape,
+        resid: Option<Shape>,
+    ) -> Result<Shape> {
+        const OP: &str = "squeeze_excite_project";
+        mlp_hidden(OP, x.channels(), w1, b1, w2, b2)?;
+        rank(OP, "wp", wp, 2)?;
+        expect_shape(OP, "wp", wp, Shape::from([x.channels(), wp.channels()]))?;
+        vector(OP, "bias", Some(bias), wp.channels())?;
+        let out = x.with_channels(wp.channels());
+        resid.map_or(Ok(()), |r| expect_shape(OP, "resid", r, out))?;
+        Ok(out)
+    }
+}
+
 /// Which global pooling.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PoolKind {
@@ -493,6 +530,20 @@ pub trait Ops2d: Backend {
         mlp: Mlp<'_, Self::Tensor>,
         out: &mut Self::Tensor,
         p: &Checked<SqueezeExciteParams>,
+    ) -> Result<()>;
+
+    /// Squeeze-excite, then the projection `wp` with its bias, then `+ resid` when given (see
+    /// [`SqueezeExciteProjectParams`]); `mlp` is `C -> H -> C`.
+    #[allow(clippy::too_many_arguments)]
+    fn squeeze_excite_project(
+        &mut self,
+        x: &Self::Tensor,
+        mlp: Mlp<'_, Self::Tensor>,
+        wp: &Self::Tensor,
+        bias: &Self::Tensor,
+        resid: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &Checked<SqueezeExciteProjectParams>,
     ) -> Result<()>;
 
     /// Global average or max pooling `[..., C] -> [C]`.

@@ -9,7 +9,7 @@ use tensor::{Checked, HostTensor, Reference, Result};
 use crate::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, PoolKind, SqueezeExciteParams, UpsampleParams,
+    PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
 };
 
 fn bias_at(bias: Option<&[f32]>, o: usize) -> f64 {
@@ -210,6 +210,35 @@ pub fn squeeze_excite(
     let s: Vec<f64> = mlp(&avg, m, p.act).into_iter().map(sigmoid).collect();
     for (i, (o, &v)) in out.iter_mut().zip(x).enumerate() {
         *o = (f64::from(v) * s[i % c]) as f32;
+    }
+}
+
+/// Squeeze-excite of `x [..., c]`, then the projection `wp [c, cout]` with `bias` and the
+/// residual `resid [..., cout]` when given, all in `f64`:
+/// `out[n, o] = bias[o] + sum_c x[n, c] s[c] wp[c, o] (+ resid[n, o])`.
+#[allow(clippy::too_many_arguments)]
+pub fn squeeze_excite_project(
+    x: &[f32],
+    c: usize,
+    m: Mlp<'_, [f32]>,
+    wp: &[f32],
+    bias: &[f32],
+    resid: Option<&[f32]>,
+    out: &mut [f32],
+    p: &SqueezeExciteProjectParams,
+) {
+    let cout = bias.len();
+    let (avg, _) = pool(x, c);
+    let s: Vec<f64> = mlp(&avg, m, p.act).into_iter().map(sigmoid).collect();
+    for (n, (xr, or)) in x.chunks(c).zip(out.chunks_mut(cout)).enumerate() {
+        for (o, ov) in or.iter_mut().enumerate() {
+            let acc = f64::from(bias[o])
+                + (0..c)
+                    .map(|ch| f64::from(xr[ch]) * s[ch] * f64::from(wp[ch * cout + o]))
+                    .sum::<f64>()
+                + resid.map_or(0.0, |r| f64::from(r[n * cout + o]));
+            *ov = acc as f32;
+        }
     }
 }
 
@@ -432,6 +461,30 @@ impl Ops2d for Reference {
             x.f32(OP)?,
             want.channels(),
             m.slices(OP)?,
+            out.f32_mut(OP)?,
+            p,
+        );
+        Ok(())
+    }
+
+    fn squeeze_excite_project(
+        &mut self,
+        x: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        wp: &HostTensor,
+        bias: &HostTensor,
+        resid: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Checked<SqueezeExciteProjectParams>,
+    ) -> Result<()> {
+        const OP: &str = "squeeze_excite_project";
+        squeeze_excite_project(
+            x.f32(OP)?,
+            x.shape().channels(),
+            m.slices(OP)?,
+            wp.f32(OP)?,
+            bias.f32(OP)?,
+            HostTensor::opt_f32(resid, OP)?,
             out.f32_mut(OP)?,
             p,
         );

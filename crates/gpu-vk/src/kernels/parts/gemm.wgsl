@@ -4,6 +4,7 @@
 // K step BK; thread (tx, ty) owns rows ty + 16 i and columns tx + 16 j of the tile.
 // Epilogue (flags bit 1 clear): act(acc + bias[n]); (bit 1 set, expert mixture):
 // resid[m, n] + gate[m * gate_stride + gate_k] * (acc + bias[n]). Bit 0: bias present.
+// Bit 2 (bit 1 clear): act(acc + bias[n]) + resid[m, n].
 
 struct P {
     m: u32, n: u32, k: u32, act: u32,
@@ -77,6 +78,9 @@ fn main(
                     v = resid[r * p.n + c] + gate[r * p.gate_stride + p.gate_k] * v;
                 } else {
                     v = act(v, p.act, p.slope);
+                    if (p.flags & 4u) != 0u {
+                        v += resid[r * p.n + c];
+                    }
                 }
                 out[r * p.n + c] = v;
             }
