@@ -713,6 +713,39 @@ simd_fn!(
 );
 
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn flosp_softmax_rows<S: Simd>(
+    s: S,
+    scales: &[ScaleData<'_>],
+    c: usize,
+    mask: &[u32],
+    bilinear: bool,
+    wrap: bool,
+    w: &[f32],
+    b: &[f32],
+    n0: usize,
+    stacked: &mut [f32],
+    out: &mut [f32],
+) {
+    for (i, o) in out.chunks_exact_mut(c).enumerate() {
+        let n = n0 + i;
+        if mask[n] == 0 {
+            o.fill(0.0);
+            continue;
+        }
+        flosp_rows(s, scales, c, mask, bilinear, wrap, true, n, stacked);
+        fusion_rows(s, stacked, w, b, c, o);
+    }
+}
+
+simd_fn!(
+    /// FLoSP lifting of voxels `n0..` with the scales stacked into `stacked` (one voxel's
+    /// `S * C`, in cache) and fused by softmax into `out` (rows of `C`): the stacked volume
+    /// never reaches memory, and each row equals [`flosp`] then [`scale_fusion`] bit for bit.
+    pub fn flosp_softmax(scales: &[ScaleData<'_>], c: usize, mask: &[u32], bilinear: bool, wrap: bool, w: &[f32], b: &[f32], n0: usize, stacked: &mut [f32], out: &mut [f32]) => flosp_softmax_rows
+);
+
+#[inline(always)]
 fn grad_rows<S: Simd>(s: S, x: &[f32], dims: [usize; 3], c: usize, row0: usize, out: &mut [f32]) {
     let [nx, ny, nz] = dims;
     let main = split::<S>(c);

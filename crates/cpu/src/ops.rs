@@ -988,6 +988,37 @@ impl LiftOps for Cpu {
         Ok(())
     }
 
+    fn flosp_softmax(
+        &mut self,
+        scales: &[FlospScale<'_, HostTensor>],
+        mask: &HostTensor,
+        w: &HostTensor,
+        b: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<FlospParams>,
+    ) -> Result<()> {
+        const OP: &str = "flosp_softmax";
+        let mut refs = [ScaleData::default(); Op::MAX_SCALES];
+        for (r, s) in refs.iter_mut().zip(scales) {
+            *r = ScaleData::of(s, OP)?;
+        }
+        let refs = &refs[..scales.len()];
+        let c = scales[0].features.shape().channels();
+        let (m, ws, bs) = (mask.u32(OP)?, w.f32(OP)?, b.f32(OP)?);
+        let bilinear = p.sampling == Sampling::Bilinear;
+        let (isa, t, wrap) = (self.isa, self.threads(), p.wrap);
+        let stacked_len = refs.len() * c;
+        let o = out.f32_mut(OP)?;
+        self.pool.install(|| {
+            par_rows(t, o, c, |n0, o| {
+                gemm::with_scratch(stacked_len, |stacked| {
+                    kernels::flosp_softmax(isa, refs, c, m, bilinear, wrap, ws, bs, n0, stacked, o)
+                })
+            })
+        });
+        Ok(())
+    }
+
     fn scale_fusion(
         &mut self,
         stacked: &HostTensor,

@@ -698,6 +698,18 @@ fn lift_cases(b: &mut Builder) {
             wrap,
             reduce,
         };
+        if reduce == ScaleReduce::Stack {
+            // The same lifting with its softmax fusion in the op.
+            let mut fused = inputs.clone();
+            fused.push(b.w(&[3, c], c));
+            fused.push(b.f(&[3], 0.5));
+            b.push(
+                format!("7x9x5 from 13x29,7x15,3x7 x37 {sampling:?} wrap={wrap} softmax"),
+                fused,
+                Op::FlospSoftmax(p, 3, offsets),
+                F32_OP,
+            );
+        }
         b.push(
             format!("7x9x5 from 13x29,7x15,3x7 x37 {sampling:?} wrap={wrap} {reduce:?}"),
             inputs,

@@ -181,3 +181,49 @@ fn squeeze_excite_project_is_its_unfused_ops_bit_for_bit() {
         }
     }
 }
+
+/// The fused lifting equals FLoSP with stacked scales, then the softmax scale fusion, bit for
+/// bit on every kernel path.
+#[test]
+fn flosp_softmax_is_flosp_then_scale_fusion_bit_for_bit() {
+    use decoder::flosp::ScaleFusionParams;
+    use suite::{Data, Output};
+    let cases = suite::cases();
+    let fused: Vec<&Case> = cases
+        .iter()
+        .filter(|c| c.op.name() == "flosp_softmax")
+        .collect();
+    assert!(!fused.is_empty());
+    for c in fused {
+        let Op::FlospSoftmax(p, scales, offsets) = c.op else {
+            unreachable!()
+        };
+        let n = c.inputs.len();
+        for mut cpu in backends() {
+            let got = suite::run(&mut cpu, c).expect("fused");
+            let lift = Case {
+                op: Op::Flosp(p, scales, offsets),
+                label: String::new(),
+                inputs: c.inputs[..n - 2].to_vec(),
+                tolerance: suite::F32_OP,
+            };
+            let Output::F32(stacked) = suite::run(&mut cpu, &lift).expect("flosp") else {
+                panic!("f32 output")
+            };
+            let [x, y, z] = p.dims;
+            let stacked_shape = tensor::Shape::xyzc(x, y, z, stacked.len() / (x * y * z));
+            let fuse = Case {
+                op: Op::ScaleFusion(ScaleFusionParams { scales }),
+                label: String::new(),
+                inputs: vec![
+                    (stacked_shape, Data::F32(stacked)),
+                    c.inputs[n - 2].clone(),
+                    c.inputs[n - 1].clone(),
+                ],
+                tolerance: suite::F32_OP,
+            };
+            let want = suite::run(&mut cpu, &fuse).expect("scale fusion");
+            assert_eq!(got, want, "{} on {:?}", c.label, cpu.isa());
+        }
+    }
+}

@@ -180,6 +180,19 @@ pub trait LiftOps: Backend {
         out: &mut Self::Tensor,
         p: &Checked<ScaleFusionParams>,
     ) -> Result<()>;
+
+    /// FLoSP lifting with the scales stacked (`p.reduce` is [`ScaleReduce::Stack`]), then
+    /// their softmax fusion with `w [S, C]`, `b [S]` ([`ScaleFusionParams`]), per voxel,
+    /// without the stacked volume in memory: the output `[X, Y, Z, C]`.
+    fn flosp_softmax(
+        &mut self,
+        scales: &[FlospScale<'_, Self::Tensor>],
+        mask: &Self::Tensor,
+        w: &Self::Tensor,
+        b: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &Checked<FlospParams>,
+    ) -> Result<()>;
 }
 
 /// The oracle: plain loops on slices, `f64` arithmetic after the `f32` sample point.
@@ -262,26 +275,78 @@ pub mod reference {
             ScaleReduce::Sum => c,
         };
         for (n, &m) in mask.iter().enumerate() {
-            let mut acc = vec![0.0f64; oc];
-            if m != 0 {
-                for (s, sd) in scales.iter().enumerate() {
-                    let px = sd.positions[2 * n] + sd.offset[0];
-                    let py = sd.positions[2 * n + 1] + sd.offset[1];
-                    let base = match p.reduce {
-                        ScaleReduce::Stack => s * c,
-                        ScaleReduce::Sum => 0,
-                    };
-                    for (x, y, wt) in taps(px, py, sd.size, p.sampling, p.wrap) {
-                        let at = (y * sd.size[1] + x) * c;
-                        for ch in 0..c {
-                            acc[base + ch] += wt * f64::from(sd.features[at + ch]);
-                        }
-                    }
-                }
-            }
+            let acc = voxel(scales, c, n, m, oc, p);
             for (o, a) in out[n * oc..(n + 1) * oc].iter_mut().zip(acc) {
                 *o = a as f32;
             }
+        }
+    }
+
+    /// Voxel `n`'s lifted features in `f64` (`oc` of them, zeros where `m` is 0).
+    fn voxel(
+        scales: &[ScaleData<'_>],
+        c: usize,
+        n: usize,
+        m: u32,
+        oc: usize,
+        p: &FlospParams,
+    ) -> Vec<f64> {
+        let mut acc = vec![0.0f64; oc];
+        if m != 0 {
+            for (s, sd) in scales.iter().enumerate() {
+                let px = sd.positions[2 * n] + sd.offset[0];
+                let py = sd.positions[2 * n + 1] + sd.offset[1];
+                let base = match p.reduce {
+                    ScaleReduce::Stack => s * c,
+                    ScaleReduce::Sum => 0,
+                };
+                for (x, y, wt) in taps(px, py, sd.size, p.sampling, p.wrap) {
+                    let at = (y * sd.size[1] + x) * c;
+                    for ch in 0..c {
+                        acc[base + ch] += wt * f64::from(sd.features[at + ch]);
+                    }
+                }
+            }
+        }
+        acc
+    }
+
+    /// `alpha = softmax_s(b[s] + sum_c v[s, c] w[s, c])`, `out[c] = sum_s alpha_s v[s, c]`
+    /// of one voxel's stacked `v` (`S * C`).
+    fn fuse(v: &[f64], w: &[f32], b: &[f32], out: &mut [f32]) {
+        let s_count = b.len();
+        let c = w.len() / s_count;
+        let logits: Vec<f64> = (0..s_count)
+            .map(|s| {
+                f64::from(b[s])
+                    + (0..c)
+                        .map(|ch| v[s * c + ch] * f64::from(w[s * c + ch]))
+                        .sum::<f64>()
+            })
+            .collect();
+        let max = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let e: Vec<f64> = logits.iter().map(|&l| libm::exp(l - max)).collect();
+        let z: f64 = e.iter().sum();
+        for (ch, oc) in out.iter_mut().enumerate() {
+            *oc = ((0..s_count).map(|s| e[s] * v[s * c + ch]).sum::<f64>() / z) as f32;
+        }
+    }
+
+    /// FLoSP with stacked scales, then the softmax fusion with `w [S, C]`, `b [S]`, in `f64`
+    /// throughout (the stacked features are not rounded to `f32`), into `out` (`N * C`).
+    pub fn flosp_softmax(
+        scales: &[ScaleData<'_>],
+        c: usize,
+        mask: &[u32],
+        w: &[f32],
+        b: &[f32],
+        out: &mut [f32],
+        p: &FlospParams,
+    ) {
+        let oc = scales.len() * c;
+        for (n, &m) in mask.iter().enumerate() {
+            let v = voxel(scales, c, n, m, oc, p);
+            fuse(&v, w, b, &mut out[n * c..(n + 1) * c]);
         }
     }
 
@@ -294,26 +359,10 @@ pub mod reference {
         out: &mut [f32],
         p: &ScaleFusionParams,
     ) {
-        let s_count = p.scales;
-        let c = w.len() / s_count;
-        for (v, o) in stacked.chunks(s_count * c).zip(out.chunks_mut(c)) {
-            let logits: Vec<f64> = (0..s_count)
-                .map(|s| {
-                    f64::from(b[s])
-                        + (0..c)
-                            .map(|ch| f64::from(v[s * c + ch]) * f64::from(w[s * c + ch]))
-                            .sum::<f64>()
-                })
-                .collect();
-            let max = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let e: Vec<f64> = logits.iter().map(|&l| libm::exp(l - max)).collect();
-            let z: f64 = e.iter().sum();
-            for (ch, oc) in o.iter_mut().enumerate() {
-                *oc = ((0..s_count)
-                    .map(|s| e[s] * f64::from(v[s * c + ch]))
-                    .sum::<f64>()
-                    / z) as f32;
-            }
+        let c = w.len() / p.scales;
+        for (v, o) in stacked.chunks(p.scales * c).zip(out.chunks_mut(c)) {
+            let v: Vec<f64> = v.iter().map(|&x| f64::from(x)).collect();
+            fuse(&v, w, b, o);
         }
     }
 }
@@ -376,6 +425,26 @@ impl LiftOps for Reference {
             out.f32_mut(OP)?,
             p,
         );
+        Ok(())
+    }
+
+    fn flosp_softmax(
+        &mut self,
+        scales: &[FlospScale<'_, HostTensor>],
+        mask: &HostTensor,
+        w: &HostTensor,
+        b: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<FlospParams>,
+    ) -> Result<()> {
+        const OP: &str = "flosp_softmax";
+        let c = scales[0].features.shape().channels();
+        let data = scales
+            .iter()
+            .map(|s| reference::ScaleData::of(s, OP))
+            .collect::<Result<Vec<_>>>()?;
+        let (mask, w, b) = (mask.u32(OP)?, w.f32(OP)?, b.f32(OP)?);
+        reference::flosp_softmax(&data, c, mask, w, b, out.f32_mut(OP)?, p);
         Ok(())
     }
 }

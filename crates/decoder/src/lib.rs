@@ -34,8 +34,8 @@
 //!   attention, GradEnergy3D, the gate (softmax / top-k / uniform), the expert mixture, argmax
 //!   to `u8`. The rank-generic channel ops (pointwise 1x1x1, norms, add, concat) are
 //!   `nn2d::Ops2d`'s.
-//! - [`flosp`]: FLoSP lifting and softmax scale fusion ([`flosp::LiftOps`]) with their params
-//!   and reference.
+//! - [`flosp`]: FLoSP lifting and softmax scale fusion ([`flosp::LiftOps`]), alone or in one
+//!   op, with their params and reference.
 //! - One params struct per op, with the `output_shape` formula [`Op::output`] applies.
 //! - [`reference`](mod@reference): each op as plain loops (`f64` accumulation), the oracle; the
 //!   [`tensor::Reference`] backend implements [`Ops3d`] with them.

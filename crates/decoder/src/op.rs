@@ -14,7 +14,7 @@ use nn2d::{
 };
 use tensor::{Backend, BackendError, Checked, DType, Result, Shape, expect_shape};
 
-use crate::flosp::{FlospParams, FlospScale, LiftOps, ScaleFusionParams};
+use crate::flosp::{FlospParams, FlospScale, LiftOps, ScaleFusionParams, ScaleReduce};
 
 fn rank(op: &'static str, what: &str, s: Shape, r: usize) -> Result<()> {
     if s.rank() == r {
@@ -443,10 +443,15 @@ pub enum Op {
     /// `[x, w1, b1, w2, b2, wp, bias, resid?]`: squeeze-excite then the projection; the flag:
     /// with a residual.
     SqueezeExciteProject(SqueezeExciteProjectParams, bool),
+    /// `[features, positions, offset?]` per scale, then `mask` (`u32`), `w`, `b`: FLoSP with
+    /// the scales stacked (`reduce` must be [`ScaleReduce::Stack`]) and their softmax fusion
+    /// in one op (the output `[X, Y, Z, C]`); the flag as [`Op::Flosp`]'s.
+    FlospSoftmax(FlospParams, usize, bool),
 }
 
-/// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, and the mask).
-pub const MAX_OPERANDS: usize = 3 * Op::MAX_SCALES + 1;
+/// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
+/// softmax fusion's two weights).
+pub const MAX_OPERANDS: usize = 3 * Op::MAX_SCALES + 3;
 
 impl Op {
     /// Most inputs of one [`Op::Concat`].
@@ -455,7 +460,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 25] = [
+    pub const NAMES: [&'static str; 26] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -481,6 +486,7 @@ impl Op {
         "flosp",
         "scale_fusion",
         "squeeze_excite_project",
+        "flosp_softmax",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -511,6 +517,7 @@ impl Op {
             Self::Flosp(..) => 22,
             Self::ScaleFusion(_) => 23,
             Self::SqueezeExciteProject(..) => 24,
+            Self::FlospSoftmax(..) => 25,
         }
     }
 
@@ -545,6 +552,7 @@ impl Op {
             Self::Add(_) | Self::Gather(_) => 2,
             Self::Concat(_) => return None,
             Self::Flosp(_, scales, offsets) => scales * (2 + with(offsets)) + 1,
+            Self::FlospSoftmax(_, scales, offsets) => scales * (2 + with(offsets)) + 3,
         })
     }
 
@@ -554,6 +562,7 @@ impl Op {
         match self {
             Self::Gather(_) if i == 1 => DType::U32,
             Self::Flosp(..) if i + 1 == count => DType::U32,
+            Self::FlospSoftmax(..) if i + 3 == count => DType::U32,
             _ => DType::F32,
         }
     }
@@ -623,24 +632,16 @@ impl Op {
             Self::Gate(p) => p.output_shape(s(0))?,
             Self::ExpertMixture(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5))?,
             Self::Argmax(p) => p.output_shape(s(0))?,
-            Self::Flosp(p, scales, offsets) => {
-                if *scales == 0 || *scales > Self::MAX_SCALES {
+            Self::Flosp(p, scales, offsets) => lifted(op, p, *scales, *offsets, &operands[..n])?,
+            Self::FlospSoftmax(p, scales, offsets) => {
+                if p.reduce != ScaleReduce::Stack {
                     return Err(BackendError::shape(
                         op,
-                        format!("{scales} scales, need 1 to {}", Self::MAX_SCALES),
+                        "the scales it fuses must be stacked (reduce Stack)",
                     ));
                 }
-                let per = 2 + usize::from(*offsets);
-                let scale = |i: usize| FlospScale {
-                    features: &operands[i * per].0,
-                    positions: &operands[i * per + 1].0,
-                    offset: offsets.then(|| &operands[i * per + 2].0),
-                };
-                let mut list = [scale(0); Self::MAX_SCALES];
-                for (i, l) in list.iter_mut().enumerate().take(*scales) {
-                    *l = scale(i);
-                }
-                p.output_shape(&list[..*scales], &operands[n - 1].0, |x| *x)?
+                let stacked = lifted(op, p, *scales, *offsets, &operands[..n - 2])?;
+                ScaleFusionParams { scales: *scales }.output_shape(stacked, s(n - 2), s(n - 1))?
             }
             Self::ScaleFusion(p) => p.output_shape(s(0), s(1), s(2))?,
             Self::SqueezeExciteProject(p, r) => {
@@ -766,17 +767,13 @@ impl Op {
             Self::ExpertMixture(p) => b.expert_mixture(t[0], t[1], mlp(2), out, ok!(p)),
             Self::Argmax(p) => b.argmax(t[0], out, ok!(p)),
             Self::Flosp(p, scales, offsets) => {
-                let per = 2 + usize::from(offsets);
-                let scale = |i: usize| FlospScale {
-                    features: t[i * per],
-                    positions: t[i * per + 1],
-                    offset: offsets.then(|| t[i * per + 2]),
-                };
-                let mut list = [scale(0); Self::MAX_SCALES];
-                for (i, l) in list.iter_mut().enumerate().take(scales) {
-                    *l = scale(i);
-                }
+                let list = scale_list(t, scales, offsets);
                 b.flosp(&list[..scales], t[t.len() - 1], out, ok!(p))
+            }
+            Self::FlospSoftmax(p, scales, offsets) => {
+                let list = scale_list(t, scales, offsets);
+                let n = t.len();
+                b.flosp_softmax(&list[..scales], t[n - 3], t[n - 2], t[n - 1], out, ok!(p))
             }
             Self::ScaleFusion(p) => b.scale_fusion(t[0], t[1], t[2], out, ok!(p)),
             Self::SqueezeExciteProject(p, r) => {
@@ -784,6 +781,53 @@ impl Op {
             }
         }
     }
+}
+
+/// The FLoSP output shape of `operands` (`[features, positions, offset?]` per scale, then the
+/// mask).
+fn lifted(
+    op: &'static str,
+    p: &FlospParams,
+    scales: usize,
+    offsets: bool,
+    operands: &[(Shape, DType)],
+) -> Result<Shape> {
+    if scales == 0 || scales > Op::MAX_SCALES {
+        return Err(BackendError::shape(
+            op,
+            format!("{scales} scales, need 1 to {}", Op::MAX_SCALES),
+        ));
+    }
+    let per = 2 + usize::from(offsets);
+    let scale = |i: usize| FlospScale {
+        features: &operands[i * per].0,
+        positions: &operands[i * per + 1].0,
+        offset: offsets.then(|| &operands[i * per + 2].0),
+    };
+    let mut list = [scale(0); Op::MAX_SCALES];
+    for (i, l) in list.iter_mut().enumerate().take(scales) {
+        *l = scale(i);
+    }
+    p.output_shape(&list[..scales], &operands[operands.len() - 1].0, |x| *x)
+}
+
+/// The per-scale operands of a FLoSP layout as [`FlospScale`]s (the first `scales` entries).
+fn scale_list<'a, T>(
+    t: &[&'a T],
+    scales: usize,
+    offsets: bool,
+) -> [FlospScale<'a, T>; Op::MAX_SCALES] {
+    let per = 2 + usize::from(offsets);
+    let scale = |i: usize| FlospScale {
+        features: t[i * per],
+        positions: t[i * per + 1],
+        offset: offsets.then(|| t[i * per + 2]),
+    };
+    let mut list = [scale(0); Op::MAX_SCALES];
+    for (i, l) in list.iter_mut().enumerate().take(scales) {
+        *l = scale(i);
+    }
+    list
 }
 
 impl core::fmt::Display for Op {
@@ -874,6 +918,38 @@ mod tests {
         // Elementwise work counts zero.
         let add = Op::Add(AddParams { act });
         assert_eq!(flops_of(add, &[&[5, 3], &[5, 3]]), 0);
+    }
+
+    /// The fused lifting's output is the fused volume, `[X, Y, Z, C]`; summed scales have
+    /// nothing to fuse and are refused, as are fusion weights of another width.
+    #[test]
+    fn flosp_softmax_fuses_stacked_scales_only() {
+        use crate::flosp::Sampling;
+        let f = |d: &[usize]| (Shape::new(d).expect("shape"), DType::F32);
+        let mut p = FlospParams {
+            dims: [2, 3, 4],
+            sampling: Sampling::Bilinear,
+            wrap: true,
+            reduce: ScaleReduce::Stack,
+        };
+        let mask = (Shape::from([24]), DType::U32);
+        let ops = |w: &[usize]| {
+            [
+                f(&[5, 7, 6]),
+                f(&[24, 2]),
+                f(&[3, 4, 6]),
+                f(&[24, 2]),
+                mask,
+                f(w),
+                f(&[2]),
+            ]
+        };
+        let op = Op::FlospSoftmax(p, 2, false);
+        let (out, _) = op.output(&ops(&[2, 6])).expect("fits");
+        assert_eq!(out, Shape::xyzc(2, 3, 4, 6));
+        assert!(op.output(&ops(&[2, 5])).is_err());
+        p.reduce = ScaleReduce::Sum;
+        assert!(Op::FlospSoftmax(p, 2, false).output(&ops(&[2, 6])).is_err());
     }
 
     #[test]

@@ -485,6 +485,47 @@ impl Vulkan {
         )
     }
 
+    /// FLoSP of `scales` into `out` (`oc` channels a voxel: stacked or summed by `p.reduce`).
+    fn flosp_into(
+        &self,
+        scales: &[FlospScale<'_, VkTensor>],
+        mask: &VkTensor,
+        out: &Buffer,
+        oc: usize,
+        p: &FlospParams,
+    ) -> Result<()> {
+        let n = p.dims.iter().product::<usize>();
+        for (s, sc) in scales.iter().enumerate() {
+            let f = sc.features.shape;
+            let c = f.channels();
+            let (coff, accumulate) = match p.reduce {
+                ScaleReduce::Stack => (s * c, false),
+                ScaleReduce::Sum => (0, s > 0),
+            };
+            let flags = u32::from(p.sampling == Sampling::Nearest)
+                | (u32::from(p.wrap) << 1)
+                | (u32::from(accumulate) << 2)
+                | (u32::from(sc.offset.is_some()) << 3);
+            let offset = sc.offset.map_or(&self.dummy, |o| &o.buf);
+            let push = [
+                u(n),
+                u(c),
+                u(f.dims()[0]),
+                u(f.dims()[1]),
+                u(oc),
+                u(coff),
+                flags,
+            ];
+            self.run(
+                k::wgsl!("flosp"),
+                &[&sc.features.buf, &sc.positions.buf, offset, &mask.buf, out],
+                &push,
+                self.groups_1d(n * c),
+            )?;
+        }
+        Ok(())
+    }
+
     fn upsample(&self, x: &VkTensor, out: &VkTensor, factor: usize) -> Result<()> {
         let [ix, iy, iz] = dims3(x.shape);
         let fz = if x.shape.rank() == 3 { 1 } else { u(factor) };
@@ -1043,43 +1084,28 @@ impl LiftOps for Vulkan {
         out: &mut VkTensor,
         p: &Checked<FlospParams>,
     ) -> Result<()> {
-        let n = p.dims.iter().product::<usize>();
-        let oc = out.shape.channels();
-        for (s, sc) in scales.iter().enumerate() {
-            let f = sc.features.shape;
-            let c = f.channels();
-            let (coff, accumulate) = match p.reduce {
-                ScaleReduce::Stack => (s * c, false),
-                ScaleReduce::Sum => (0, s > 0),
-            };
-            let flags = u32::from(p.sampling == Sampling::Nearest)
-                | (u32::from(p.wrap) << 1)
-                | (u32::from(accumulate) << 2)
-                | (u32::from(sc.offset.is_some()) << 3);
-            let offset = sc.offset.map_or(&self.dummy, |o| &o.buf);
-            let push = [
-                u(n),
-                u(c),
-                u(f.dims()[0]),
-                u(f.dims()[1]),
-                u(oc),
-                u(coff),
-                flags,
-            ];
-            self.run(
-                k::wgsl!("flosp"),
-                &[
-                    &sc.features.buf,
-                    &sc.positions.buf,
-                    offset,
-                    &mask.buf,
-                    &out.buf,
-                ],
-                &push,
-                self.groups_1d(n * c),
-            )?;
-        }
-        Ok(())
+        self.flosp_into(scales, mask, &out.buf, out.shape.channels(), p)
+    }
+
+    fn flosp_softmax(
+        &mut self,
+        scales: &[FlospScale<'_, VkTensor>],
+        mask: &VkTensor,
+        w: &VkTensor,
+        b: &VkTensor,
+        out: &mut VkTensor,
+        p: &Checked<FlospParams>,
+    ) -> Result<()> {
+        let (pos, c) = (out.shape.positions(), out.shape.channels());
+        let oc = scales.len() * c;
+        let stacked = self.tmp(pos * oc)?;
+        self.flosp_into(scales, mask, &stacked, oc, p)?;
+        self.run(
+            k::wgsl!("scale_fusion"),
+            &[&stacked, &w.buf, &b.buf, &out.buf],
+            &[u(pos), u(scales.len()), u(c)],
+            self.groups_1d(pos),
+        )
     }
 
     fn scale_fusion(

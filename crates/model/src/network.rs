@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce, mask_words};
+use decoder::flosp::{FlospParams, Sampling, ScaleReduce, mask_words};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
     ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Op, Routing, Seam,
@@ -663,16 +663,19 @@ impl<B: Backend> Loader<'_, '_, B> {
                 Fusion::Sum => ScaleReduce::Sum,
             },
         };
-        let mut vol = self.bld.op(Op::Flosp(p, scales, with_offsets), &operands)?;
         let name = format!("lift.{}.{}.{l}", v.as_str(), g.as_str());
-        if config.fusion == Fusion::Softmax {
-            let s_count = config.scales.len();
-            let w = self.w.get(&format!("{name}.weight"))?;
-            let w = self.bld.konst(&[s_count, config.features], w)?;
-            let b = self.vec(&format!("{name}.bias"))?;
-            let fusion = ScaleFusionParams { scales: s_count };
-            vol = self.bld.op(Op::ScaleFusion(fusion), &[vol, w, b])?;
-        }
+        let vol = match config.fusion {
+            Fusion::Sum => self.bld.op(Op::Flosp(p, scales, with_offsets), &operands)?,
+            // Lifting and the softmax scale fusion in one op: the stacked volume stays in
+            // cache.
+            Fusion::Softmax => {
+                let w = self.w.get(&format!("{name}.weight"))?;
+                operands.push(self.bld.konst(&[scales, config.features], w)?);
+                operands.push(self.vec(&format!("{name}.bias"))?);
+                self.bld
+                    .op(Op::FlospSoftmax(p, scales, with_offsets), &operands)?
+            }
+        };
         self.stages.push((name, vol));
         Ok(vol)
     }
