@@ -110,6 +110,47 @@ pub fn gemm_scaled_rows(
         });
 }
 
+/// `out = act(dw(x) + b_dw) w_pw + b_pw (+ resid)`: a depthwise conv (`g`, weights `w_dw`)
+/// and the pointwise conv `w_pw [C, m]` after it. Each block of output rows (`(ox, oy)`
+/// lines of `Zo` positions, about [`BLOCK_ROWS`] positions) is convolved into the thread's
+/// scratch and multiplied while in cache, so the depthwise output never reaches memory; the
+/// results equal the depthwise conv, then [`gemm_bias_act`], then the residual sum, bit for
+/// bit (a row of faer's product does not depend on the block's height).
+#[allow(clippy::too_many_arguments)]
+pub fn depthwise_gemm(
+    isa: Isa,
+    g: &ConvGeom,
+    x: &[f32],
+    w_dw: &[f32],
+    b_dw: &[f32],
+    act: Activation,
+    w_pw: &[f32],
+    m: usize,
+    b_pw: &[f32],
+    resid: Option<&[f32]>,
+    out: &mut [f32],
+) {
+    let (oz, c) = (g.output[2], g.c);
+    let rows_per_block = (BLOCK_ROWS / oz).max(1);
+    out.par_chunks_mut(rows_per_block * oz * m)
+        .enumerate()
+        .for_each(|(b, o)| {
+            let positions = o.len() / m;
+            let row0 = b * rows_per_block;
+            with_scratch(positions * c, |h| {
+                kernels::depthwise(isa, g, x, w_dw, Some(b_dw), act, row0, h);
+                matmul_seq(h, c, w_pw, m, o, Accum::Replace);
+            });
+            epilogue(isa, o, m, Some(b_pw), Activation::Identity);
+            if let Some(r) = resid {
+                let p0 = row0 * oz;
+                for (v, &rv) in o.iter_mut().zip(&r[p0 * m..(p0 + positions) * m]) {
+                    *v += rv;
+                }
+            }
+        });
+}
+
 fn epilogue(isa: Isa, o: &mut [f32], m: usize, bias: Option<&[f32]>, a: Activation) {
     if bias.is_some() || a != Activation::Identity {
         kernels::bias_act_in_place(isa, o, m, bias, a);

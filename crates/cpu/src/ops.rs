@@ -5,7 +5,8 @@ use decoder::flosp::reference::ScaleData;
 use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Op, Ops3d, Routing,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
+    Op, Ops3d, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
@@ -687,6 +688,36 @@ impl Ops3d for Cpu {
             p.act,
             out.f32_mut(OP)?,
         );
+        Ok(())
+    }
+
+    fn depthwise_pointwise3d(
+        &mut self,
+        x: &HostTensor,
+        w_dw: &HostTensor,
+        b_dw: &HostTensor,
+        w_pw: &HostTensor,
+        b_pw: &HostTensor,
+        residual: bool,
+        out: &mut HostTensor,
+        p: &Checked<DepthwisePointwise3dParams>,
+    ) -> Result<()> {
+        const OP: &str = "depthwise_pointwise3d";
+        let want = out.shape();
+        let g = ConvGeom {
+            input: dims3(x.shape()),
+            output: dims3(want),
+            kernel: [p.dw.kernel; 3],
+            stride: [p.dw.stride; 3],
+            padding: [p.dw.padding; 3],
+            c: x.shape().channels(),
+        };
+        let xs = x.f32(OP)?;
+        let (wd, bd, wp, bp) = (w_dw.f32(OP)?, b_dw.f32(OP)?, w_pw.f32(OP)?, b_pw.f32(OP)?);
+        let (isa, m, resid) = (self.isa, want.channels(), residual.then_some(xs));
+        let o = out.f32_mut(OP)?;
+        self.pool
+            .install(|| gemm::depthwise_gemm(isa, &g, xs, wd, bd, p.dw.act, wp, m, bp, resid, o));
         Ok(())
     }
 

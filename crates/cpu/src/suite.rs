@@ -6,7 +6,8 @@
 use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Routing,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
+    Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
@@ -491,6 +492,36 @@ fn channel_cases(b: &mut Builder) {
 /// The 3D ops: depthwise and dense conv3d, trilinear upsampling, gather, CBAM, GradEnergy,
 /// the gates, the expert mixture, argmax.
 fn volume_cases(b: &mut Builder) {
+    // DWLite3D fused: several GEMM row blocks, Z off and on the block width, with the
+    // residual (stride 1) and without (stride 2, another width out).
+    for &(ref d, s, cout, residual) in &[
+        (vec![9usize, 11, 8, 20], 1, 20, true),
+        (vec![7, 9, 5, 37], 2, 13, false),
+        (vec![13, 11, 7, 24], 1, 24, true),
+    ] {
+        let c = d[3];
+        let p = DepthwisePointwise3dParams {
+            dw: DepthwiseConv3dParams {
+                kernel: 3,
+                stride: s,
+                padding: 1,
+                act: Activation::Gelu,
+            },
+        };
+        let inputs = vec![
+            b.f(d, 1.0),
+            b.w(&[3, 3, 3, c], 27),
+            b.f(&[c], 0.5),
+            b.w(&[c, cout], c),
+            b.f(&[cout], 0.5),
+        ];
+        b.push(
+            format!("{} s{s} -> {cout} residual {residual}", dims_label(d)),
+            inputs,
+            Op::DepthwisePointwise3d(p, residual),
+            F32_OP,
+        );
+    }
     for &(ref d, s, act) in &[
         (vec![13usize, 11, 7, 37], 1, Activation::Identity),
         (vec![13, 11, 7, 37], 2, Activation::Gelu),

@@ -227,3 +227,64 @@ fn flosp_softmax_is_flosp_then_scale_fusion_bit_for_bit() {
         }
     }
 }
+
+/// The fused DWLite3D block equals the depthwise conv3d, the pointwise conv and the residual
+/// sum run one after the other, bit for bit on every kernel path.
+#[test]
+fn depthwise_pointwise3d_is_its_unfused_ops_bit_for_bit() {
+    use nn2d::{AddParams, PointwiseParams};
+    use suite::{Data, Output};
+    let cases = suite::cases();
+    let fused: Vec<&Case> = cases
+        .iter()
+        .filter(|c| c.op.name() == "depthwise_pointwise3d")
+        .collect();
+    assert!(!fused.is_empty());
+    let case = |op, inputs: Vec<(tensor::Shape, Data)>| Case {
+        op,
+        label: String::new(),
+        inputs,
+        tolerance: suite::F32_OP,
+    };
+    for c in fused {
+        let Op::DepthwisePointwise3d(p, residual) = c.op else {
+            unreachable!()
+        };
+        for mut cpu in backends() {
+            let got = suite::run(&mut cpu, c).expect("fused");
+            let dw = case(Op::DepthwiseConv3d(p.dw, true), c.inputs[..3].to_vec());
+            let Output::F32(h) = suite::run(&mut cpu, &dw).expect("depthwise") else {
+                panic!("f32 output")
+            };
+            let (out_shape, _) =
+                c.op.output(
+                    &c.inputs
+                        .iter()
+                        .map(|(s, _)| (*s, tensor::DType::F32))
+                        .collect::<Vec<_>>(),
+                )
+                .expect("fits");
+            let h_shape = out_shape.with_channels(c.inputs[0].0.channels());
+            let pw = case(
+                Op::Pointwise(PointwiseParams::default(), true),
+                vec![
+                    (h_shape, Data::F32(h)),
+                    c.inputs[3].clone(),
+                    c.inputs[4].clone(),
+                ],
+            );
+            let mut want = suite::run(&mut cpu, &pw).expect("pointwise");
+            if residual {
+                let Output::F32(y) = want else {
+                    panic!("f32 output")
+                };
+                let add = case(
+                    Op::Add(AddParams::default()),
+                    vec![(out_shape, Data::F32(y)), c.inputs[0].clone()],
+                );
+                want = suite::run(&mut cpu, &add).expect("add");
+            }
+            assert_eq!(got, want, "{} on {:?}", c.label, cpu.isa());
+        }
+    }
+}

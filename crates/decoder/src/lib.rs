@@ -30,7 +30,7 @@
 //!   [`Op::output`] is the only shape and dtype check, [`Op::run`] the one dispatch onto a
 //!   [`Seam`] backend (the three op traits), handing it [`tensor::Checked`] params.
 //! - [`Ops3d`]: the 3D op trait (extends [`tensor::Backend`]): depthwise conv3d (stride 1 and
-//!   2), dense conv3d, trilinear upsampling, gather by index (`J`), CBAM channel and spatial
+//!   2; alone, or fused with the pointwise conv and residual sum after it), dense conv3d, trilinear upsampling, gather by index (`J`), CBAM channel and spatial
 //!   attention, GradEnergy3D, the gate (softmax / top-k / uniform), the expert mixture, argmax
 //!   to `u8`. The rank-generic channel ops (pointwise 1x1x1, norms, add, concat) are
 //!   `nn2d::Ops2d`'s.
@@ -57,6 +57,6 @@ pub mod reference;
 
 pub use op::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, MAX_OPERANDS, Op, Ops3d,
-    Routing, Seam,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
+    MAX_OPERANDS, Op, Ops3d, Routing, Seam,
 };

@@ -59,6 +59,47 @@ impl DepthwiseConv3dParams {
     }
 }
 
+/// A depthwise conv3d (its bias and activation) and the pointwise conv after it (bias, no
+/// activation) as one op, plus the input when the op's flag says so: DWLite3D's
+/// `x + W_pw act(dw(x) + b1) + b2`. Equal to [`DepthwiseConv3dParams`] then a pointwise conv
+/// (then an add), without the depthwise output in memory.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthwisePointwise3dParams {
+    /// The depthwise conv.
+    pub dw: DepthwiseConv3dParams,
+}
+
+impl DepthwisePointwise3dParams {
+    /// Checks `x [X, Y, Z, C]`, `w_dw [K, K, K, C]`, `b_dw [C]`, `w_pw [C, Cout]`,
+    /// `b_pw [Cout]`; the output `[Xo, Yo, Zo, Cout]`, which must be `x`'s shape with the
+    /// residual.
+    pub fn output_shape(
+        &self,
+        x: Shape,
+        w_dw: Shape,
+        b_dw: Shape,
+        w_pw: Shape,
+        b_pw: Shape,
+        residual: bool,
+    ) -> Result<Shape> {
+        const OP: &str = "depthwise_pointwise3d";
+        let h = self.dw.output_shape(x, w_dw, Some(b_dw))?;
+        rank(OP, "w_pw", w_pw, 2)?;
+        expect_shape(
+            OP,
+            "w_pw",
+            w_pw,
+            Shape::from([h.channels(), w_pw.channels()]),
+        )?;
+        bias(OP, Some(b_pw), w_pw.channels())?;
+        let out = h.with_channels(w_pw.channels());
+        if residual {
+            expect_shape(OP, "output (the residual is x)", out, x)?;
+        }
+        Ok(out)
+    }
+}
+
 /// Dense 3D convolution (the 7x7x7 CBAM spatial conv, the 3x3x3 gate conv): `kernel^3`,
 /// `stride`, zero `padding`, dilation 1.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -298,6 +339,21 @@ pub trait Ops3d: Backend {
         p: &Checked<DepthwiseConv3dParams>,
     ) -> Result<()>;
 
+    /// Depthwise conv3d, then the pointwise conv, then `+ x` when `residual` (see
+    /// [`DepthwisePointwise3dParams`]).
+    #[allow(clippy::too_many_arguments)]
+    fn depthwise_pointwise3d(
+        &mut self,
+        x: &Self::Tensor,
+        w_dw: &Self::Tensor,
+        b_dw: &Self::Tensor,
+        w_pw: &Self::Tensor,
+        b_pw: &Self::Tensor,
+        residual: bool,
+        out: &mut Self::Tensor,
+        p: &Checked<DepthwisePointwise3dParams>,
+    ) -> Result<()>;
+
     /// Dense conv3d: `out[v, o] = act(bias[o] + sum_{t, c} xpad[v*s + t, c] w[t, c, o])`.
     /// Shapes: [`Conv3dParams::output_shape`].
     fn conv3d(
@@ -447,6 +503,8 @@ pub enum Op {
     /// the scales stacked (`reduce` must be [`ScaleReduce::Stack`]) and their softmax fusion
     /// in one op (the output `[X, Y, Z, C]`); the flag as [`Op::Flosp`]'s.
     FlospSoftmax(FlospParams, usize, bool),
+    /// `[x, w_dw, b_dw, w_pw, b_pw]`: depthwise conv3d then pointwise; the flag: `+ x`.
+    DepthwisePointwise3d(DepthwisePointwise3dParams, bool),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
@@ -460,7 +518,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 26] = [
+    pub const NAMES: [&'static str; 27] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -487,6 +545,7 @@ impl Op {
         "scale_fusion",
         "squeeze_excite_project",
         "flosp_softmax",
+        "depthwise_pointwise3d",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -518,6 +577,7 @@ impl Op {
             Self::ScaleFusion(_) => 23,
             Self::SqueezeExciteProject(..) => 24,
             Self::FlospSoftmax(..) => 25,
+            Self::DepthwisePointwise3d(..) => 26,
         }
     }
 
@@ -540,7 +600,7 @@ impl Op {
             Self::BiasAct(_, b) => 1 + with(b),
             Self::BatchNorm(_) | Self::GroupNorm(_) | Self::CbamSpatial(_) => 3,
             Self::ScaleFusion(_) => 3,
-            Self::SqueezeExcite(_) | Self::CbamChannel(_) => 5,
+            Self::SqueezeExcite(_) | Self::CbamChannel(_) | Self::DepthwisePointwise3d(..) => 5,
             Self::ExpertMixture(_) => 6,
             Self::SqueezeExciteProject(_, r) => 7 + with(r),
             Self::GlobalPool(_)
@@ -633,6 +693,7 @@ impl Op {
             Self::ExpertMixture(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5))?,
             Self::Argmax(p) => p.output_shape(s(0))?,
             Self::Flosp(p, scales, offsets) => lifted(op, p, *scales, *offsets, &operands[..n])?,
+            Self::DepthwisePointwise3d(p, r) => p.output_shape(s(0), s(1), s(2), s(3), s(4), *r)?,
             Self::FlospSoftmax(p, scales, offsets) => {
                 if p.reduce != ScaleReduce::Stack {
                     return Err(BackendError::shape(
@@ -675,6 +736,7 @@ impl Op {
             | Self::CbamSpatial(_) => positions * len(1),
             Self::SqueezeExcite(_) => len(1) + len(3),
             Self::SqueezeExciteProject(..) => len(1) + len(3) + positions * len(5),
+            Self::DepthwisePointwise3d(..) => positions * (len(1) + len(3)),
             Self::CbamChannel(_) => 2 * (len(1) + len(3)),
             Self::ExpertMixture(_) => positions * (len(2) + len(4)),
             _ => 0,
@@ -769,6 +831,9 @@ impl Op {
             Self::Flosp(p, scales, offsets) => {
                 let list = scale_list(t, scales, offsets);
                 b.flosp(&list[..scales], t[t.len() - 1], out, ok!(p))
+            }
+            Self::DepthwisePointwise3d(p, r) => {
+                b.depthwise_pointwise3d(t[0], t[1], t[2], t[3], t[4], r, out, ok!(p))
             }
             Self::FlospSoftmax(p, scales, offsets) => {
                 let list = scale_list(t, scales, offsets);

@@ -10,7 +10,8 @@ use tensor::{Checked, HostTensor, Reference, Result};
 
 use crate::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
+    Ops3d, Routing,
 };
 
 /// Geometry of a cubic convolution over `[X, Y, Z, .]`.
@@ -73,6 +74,47 @@ pub fn depthwise_conv3d(
                 }
             }
             out[v * c + ch] = act.apply(acc) as f32;
+        }
+    }
+}
+
+/// Depthwise conv3d, then the pointwise conv, then `+ x` when `residual`, in `f64`
+/// throughout: `h[v, c] = act(b_dw[c] + sum_t x[src(v, t), c] w_dw[t, c])`,
+/// `out[v, o] = b_pw[o] + sum_c h[v, c] w_pw[c, o] (+ x[v, o])`.
+#[allow(clippy::too_many_arguments)]
+pub fn depthwise_pointwise3d(
+    x: &[f32],
+    c: usize,
+    w_dw: &[f32],
+    b_dw: &[f32],
+    w_pw: &[f32],
+    b_pw: &[f32],
+    residual: bool,
+    g: &Conv3dGeometry,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let (taps, cout) = (g.kernel.pow(3), b_pw.len());
+    let mut h = vec![0.0f64; c];
+    for v in 0..g.out_voxels() {
+        for (ch, hc) in h.iter_mut().enumerate() {
+            let mut acc = f64::from(b_dw[ch]);
+            for t in 0..taps {
+                if let Some(s) = g.source(v, t) {
+                    acc += f64::from(x[s * c + ch]) * f64::from(w_dw[t * c + ch]);
+                }
+            }
+            *hc = act.apply(acc);
+        }
+        for o in 0..cout {
+            let mut acc = f64::from(b_pw[o]);
+            for (ch, &hc) in h.iter().enumerate() {
+                acc += hc * f64::from(w_pw[ch * cout + o]);
+            }
+            if residual {
+                acc += f64::from(x[v * c + o]);
+            }
+            out[v * cout + o] = acc as f32;
         }
     }
 }
@@ -277,6 +319,40 @@ fn dims3(s: tensor::Shape) -> [usize; 3] {
 }
 
 impl Ops3d for Reference {
+    fn depthwise_pointwise3d(
+        &mut self,
+        x: &HostTensor,
+        w_dw: &HostTensor,
+        b_dw: &HostTensor,
+        w_pw: &HostTensor,
+        b_pw: &HostTensor,
+        residual: bool,
+        out: &mut HostTensor,
+        p: &Checked<DepthwisePointwise3dParams>,
+    ) -> Result<()> {
+        const OP: &str = "depthwise_pointwise3d";
+        let g = Conv3dGeometry {
+            input: dims3(x.shape()),
+            output: dims3(out.shape()),
+            kernel: p.dw.kernel,
+            stride: p.dw.stride,
+            padding: p.dw.padding,
+        };
+        depthwise_pointwise3d(
+            x.f32(OP)?,
+            x.shape().channels(),
+            w_dw.f32(OP)?,
+            b_dw.f32(OP)?,
+            w_pw.f32(OP)?,
+            b_pw.f32(OP)?,
+            residual,
+            &g,
+            p.dw.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
     fn depthwise_conv3d(
         &mut self,
         x: &HostTensor,

@@ -10,7 +10,8 @@ use crate::kernels as k;
 use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Ops3d, Routing,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
+    Ops3d, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
@@ -148,9 +149,10 @@ struct Gemm<'a> {
     bias: Option<(&'a Buffer, u32)>,
     /// `(resid, gates, gate index, gate stride)`: the expert-mixture epilogue.
     mix: Option<(&'a Buffer, &'a Buffer, u32, u32)>,
-    /// `(scale, resid?)`: `A`'s columns scaled by `scale [K]` as they load, and `resid [M, N]`
-    /// added after the activation (squeeze-excite and projection; never with `mix`).
-    scaled: Option<(&'a Buffer, Option<&'a Buffer>)>,
+    /// `A`'s columns scaled by `scale [K]` as they load (squeeze-excite; never with `mix`).
+    scale: Option<&'a Buffer>,
+    /// `resid [M, N]` added after the activation (never with `mix`).
+    resid: Option<&'a Buffer>,
     m: u32,
     n: u32,
     k: u32,
@@ -213,16 +215,16 @@ impl Vulkan {
 
     fn gemm(&self, g: Gemm<'_>, out: &Buffer) -> Result<()> {
         let (act, slope) = act_code(g.act);
-        let with_resid = matches!(g.scaled, Some((_, Some(_))));
         let flags = u32::from(g.bias.is_some())
             | (u32::from(g.mix.is_some()) << 1)
-            | (u32::from(with_resid) << 2);
+            | (u32::from(g.resid.is_some()) << 2);
         let (bias, bias_off) = g.bias.unwrap_or((&self.dummy, 0));
-        let (resid, gates, gate_k, gate_stride) = match (g.mix, g.scaled) {
-            (Some(mix), _) => mix,
-            (None, Some((scale, r))) => (r.unwrap_or(&self.dummy), scale, 0, 0),
-            (None, None) => (&self.dummy, &self.dummy, 0, 0),
-        };
+        let (resid, gates, gate_k, gate_stride) = g.mix.unwrap_or((
+            g.resid.unwrap_or(&self.dummy),
+            g.scale.unwrap_or(&self.dummy),
+            0,
+            0,
+        ));
         let mut push = std::vec![
             g.m,
             g.n,
@@ -236,7 +238,7 @@ impl Vulkan {
             bias_off
         ];
         let narrow = g.n <= 16;
-        let kernel = match (&g.conv, g.scaled.is_some(), narrow) {
+        let kernel = match (&g.conv, g.scale.is_some(), narrow) {
             (None, false, false) => k::GEMM_WIDE,
             (None, false, true) => k::GEMM_NARROW,
             (None, true, false) => k::GEMM_SCALED_WIDE,
@@ -294,7 +296,8 @@ impl Vulkan {
             b_off: 0,
             bias: bias.map(|b| (&b.buf, 0)),
             mix: None,
-            scaled: None,
+            scale: None,
+            resid: None,
             m: u(out.shape.positions()),
             n: cout,
             k: kred,
@@ -382,7 +385,8 @@ impl Vulkan {
             b_off: 0,
             bias: bias.map(|b| (&b.buf, 0)),
             mix: None,
-            scaled: None,
+            scale: None,
+            resid: None,
             m: u(x.shape.len() / x.shape.channels().max(1)),
             n: u(w.shape.channels()),
             k: u(x.shape.channels()),
@@ -793,7 +797,8 @@ impl Ops2d for Vulkan {
             b_off: 0,
             bias: Some((&bias.buf, 0)),
             mix: None,
-            scaled: Some((&s, resid.map(|r| &r.buf))),
+            scale: Some(&s),
+            resid: resid.map(|r| &r.buf),
             m: u(x.shape.positions()),
             n: u(wp.shape.channels()),
             k: u(c),
@@ -872,6 +877,50 @@ impl Ops3d for Vulkan {
         p: &Checked<DepthwiseConv3dParams>,
     ) -> Result<()> {
         self.depthwise(x, w, bias, out, p.kernel, p.stride, p.padding, p.act)
+    }
+
+    fn depthwise_pointwise3d(
+        &mut self,
+        x: &VkTensor,
+        w_dw: &VkTensor,
+        b_dw: &VkTensor,
+        w_pw: &VkTensor,
+        b_pw: &VkTensor,
+        residual: bool,
+        out: &mut VkTensor,
+        p: &Checked<DepthwisePointwise3dParams>,
+    ) -> Result<()> {
+        let d = p.dw;
+        let h = VkTensor {
+            buf: self.tmp(out.shape.positions() * x.shape.channels())?,
+            shape: out.shape.with_channels(x.shape.channels()),
+            dtype: DType::F32,
+        };
+        self.depthwise(
+            x,
+            w_dw,
+            Some(b_dw),
+            &h,
+            d.kernel,
+            d.stride,
+            d.padding,
+            d.act,
+        )?;
+        let gemm = Gemm {
+            a: &h.buf,
+            b: &w_pw.buf,
+            b_off: 0,
+            bias: Some((&b_pw.buf, 0)),
+            mix: None,
+            scale: None,
+            resid: residual.then_some(&x.buf),
+            m: u(out.shape.positions()),
+            n: u(out.shape.channels()),
+            k: u(x.shape.channels()),
+            act: Activation::Identity,
+            conv: None,
+        };
+        self.gemm(gemm, &out.buf)
     }
 
     fn conv3d(
@@ -1025,7 +1074,8 @@ impl Ops3d for Vulkan {
                     b_off: e * c * h,
                     bias: Some((&b1.buf, e * h)),
                     mix: None,
-                    scaled: None,
+                    scale: None,
+                    resid: None,
                     m: n,
                     n: h,
                     k: c,
@@ -1045,7 +1095,8 @@ impl Ops3d for Vulkan {
                     b_off: e * h * c,
                     bias: Some((&b2.buf, e * c)),
                     mix: Some((src, &gates.buf, e, kk)),
-                    scaled: None,
+                    scale: None,
+                    resid: None,
                     m: n,
                     n: c,
                     k: h,

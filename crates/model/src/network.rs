@@ -8,7 +8,8 @@ use std::time::Instant;
 use decoder::flosp::{FlospParams, Sampling, ScaleReduce, mask_words};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams, Op, Routing, Seam,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
+    Op, Routing, Seam,
 };
 use nn2d::{
     Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams,
@@ -458,17 +459,11 @@ impl<B: Backend> Loader<'_, '_, B> {
             padding: 1,
             act: Activation::Gelu,
         };
-        let h = self.bld.op(Op::DepthwiseConv3d(dp, true), &[x, w, bias])?;
-        let [w, bias] = self.pointwise_bn(&format!("{p}.pw"), &format!("{p}.bn2"), b, a)?;
-        let y = self.bld.op(
-            Op::Pointwise(PointwiseParams::default(), true),
-            &[h, w, bias],
-        )?;
-        if stride == 1 {
-            self.bld.op(Op::Add(AddParams::default()), &[y, x])
-        } else {
-            Ok(y)
-        }
+        let [wp, bp] = self.pointwise_bn(&format!("{p}.pw"), &format!("{p}.bn2"), b, a)?;
+        // The depthwise conv, the pointwise conv and the residual sum in one op: the
+        // depthwise output stays in cache.
+        let block = Op::DepthwisePointwise3d(DepthwisePointwise3dParams { dw: dp }, stride == 1);
+        self.bld.op(block, &[x, w, bias, wp, bp])
     }
 
     /// AMoE-3D at level `l` of width `c`: `X1 = X sigmoid(mlp(GAP) + mlp(GMP))`,
