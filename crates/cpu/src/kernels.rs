@@ -727,21 +727,33 @@ fn flosp_softmax_rows<S: Simd>(
     stacked: &mut [f32],
     out: &mut [f32],
 ) {
-    for (i, o) in out.chunks_exact_mut(c).enumerate() {
-        let n = n0 + i;
-        if mask[n] == 0 {
-            o.fill(0.0);
-            continue;
-        }
-        flosp_rows(s, scales, c, mask, bilinear, wrap, true, n, stacked);
-        fusion_rows(s, stacked, w, b, c, o);
+    let row = scales.len() * c;
+    for (i, o) in out.chunks_mut(FUSE_VOXELS * c).enumerate() {
+        let st = &mut stacked[..o.len() / c * row];
+        flosp_rows(
+            s,
+            scales,
+            c,
+            mask,
+            bilinear,
+            wrap,
+            true,
+            n0 + i * FUSE_VOXELS,
+            st,
+        );
+        fusion_rows(s, st, w, b, c, o);
     }
 }
 
+/// Voxels lifted into the stacked scratch before they are fused (`FUSE_VOXELS * S * C`
+/// floats: 24 KiB for 3 scales of 64 channels, in L1 or L2).
+pub const FUSE_VOXELS: usize = 32;
+
 simd_fn!(
-    /// FLoSP lifting of voxels `n0..` with the scales stacked into `stacked` (one voxel's
-    /// `S * C`, in cache) and fused by softmax into `out` (rows of `C`): the stacked volume
-    /// never reaches memory, and each row equals [`flosp`] then [`scale_fusion`] bit for bit.
+    /// FLoSP lifting of voxels `n0..` with the scales stacked into `stacked` ([`FUSE_VOXELS`]
+    /// voxels of `S * C`, in cache) and fused by softmax into `out` (rows of `C`): the stacked
+    /// volume never reaches memory, and each row equals [`flosp`] then [`scale_fusion`] bit
+    /// for bit.
     pub fn flosp_softmax(scales: &[ScaleData<'_>], c: usize, mask: &[u32], bilinear: bool, wrap: bool, w: &[f32], b: &[f32], n0: usize, stacked: &mut [f32], out: &mut [f32]) => flosp_softmax_rows
 );
 

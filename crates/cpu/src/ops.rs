@@ -1038,7 +1038,7 @@ impl LiftOps for Cpu {
         let (m, ws, bs) = (mask.u32(OP)?, w.f32(OP)?, b.f32(OP)?);
         let bilinear = p.sampling == Sampling::Bilinear;
         let (isa, t, wrap) = (self.isa, self.threads(), p.wrap);
-        let stacked_len = refs.len() * c;
+        let stacked_len = kernels::FUSE_VOXELS * refs.len() * c;
         let o = out.f32_mut(OP)?;
         self.pool.install(|| {
             par_rows(t, o, c, |n0, o| {
