@@ -129,162 +129,122 @@ fn activations_match_their_definition_on_a_dense_sweep() {
     }
 }
 
-/// The fused MBConv tail equals its three ops run one after the other (squeeze-excite, the
-/// projection, the residual sum) bit for bit on every kernel path: the network's outputs do
-/// not move when its graph fuses them.
-#[test]
-fn squeeze_excite_project_is_its_unfused_ops_bit_for_bit() {
-    use nn2d::{AddParams, PointwiseParams, SqueezeExciteParams};
-    use suite::{Data, Output};
-    let cases = suite::cases();
-    let fused: Vec<&Case> = cases
-        .iter()
-        .filter(|c| c.op.name() == "squeeze_excite_project")
-        .collect();
-    assert!(!fused.is_empty());
-    let case = |op, inputs: Vec<(tensor::Shape, Data)>| Case {
+/// One op of the seam on `inputs`, through the suite's path.
+fn step(cpu: &mut Cpu, op: Op, inputs: Vec<(tensor::Shape, suite::Data)>) -> suite::Output {
+    let case = Case {
         op,
         label: String::new(),
         inputs,
         tolerance: suite::F32_OP,
     };
-    let f32s = |o: Output, shape| match o {
-        Output::F32(v) => (shape, Data::F32(v)),
-        Output::U8(_) => panic!("f32 output"),
-    };
+    suite::run(cpu, &case).unwrap_or_else(|e| panic!("{op}: {e}"))
+}
+
+/// An `f32` output as an input of the next op, of `shape`.
+fn input(out: suite::Output, shape: tensor::Shape) -> (tensor::Shape, suite::Data) {
+    match out {
+        suite::Output::F32(v) => (shape, suite::Data::F32(v)),
+        suite::Output::U8(_) => panic!("an f32 output"),
+    }
+}
+
+/// Every suite case of the fused op `name`, on every kernel path, gives the bits that
+/// `unfused` gives by running the ops it replaces one after the other.
+fn fused_is_unfused_bit_for_bit(name: &str, unfused: impl Fn(&mut Cpu, &Case) -> suite::Output) {
+    let cases = suite::cases();
+    let fused: Vec<&Case> = cases.iter().filter(|c| c.op.name() == name).collect();
+    assert!(!fused.is_empty(), "no case for {name}");
     for c in fused {
-        let Op::SqueezeExciteProject(p, residual) = c.op else {
-            unreachable!()
-        };
         for mut cpu in backends() {
-            let got = suite::run(&mut cpu, c).expect("fused");
-            let x = c.inputs[0].clone();
-            let se = case(
-                Op::SqueezeExcite(SqueezeExciteParams { act: p.act }),
-                c.inputs[..5].to_vec(),
-            );
-            let scaled = f32s(suite::run(&mut cpu, &se).expect("se"), x.0);
-            let out_shape = x.0.with_channels(c.inputs[5].0.channels());
-            let proj = case(
-                Op::Pointwise(PointwiseParams::default(), true),
-                vec![scaled, c.inputs[5].clone(), c.inputs[6].clone()],
-            );
-            let mut want = suite::run(&mut cpu, &proj).expect("project");
-            if residual {
-                let add = case(
-                    Op::Add(AddParams::default()),
-                    vec![f32s(want, out_shape), c.inputs[7].clone()],
-                );
-                want = suite::run(&mut cpu, &add).expect("add");
-            }
-            assert_eq!(got, want, "{} on {:?}", c.label, cpu.isa());
+            let got = suite::run(&mut cpu, c).expect("fused op runs");
+            let want = unfused(&mut cpu, c);
+            assert_eq!(got, want, "{name} {} on {:?}", c.label, cpu.isa());
         }
     }
 }
 
-/// The fused lifting equals FLoSP with stacked scales, then the softmax scale fusion, bit for
-/// bit on every kernel path.
+/// The fused MBConv tail equals squeeze-excite, the projection and the residual sum run one
+/// after the other: the network's outputs do not move when its graph fuses them.
+#[test]
+fn squeeze_excite_project_is_its_unfused_ops_bit_for_bit() {
+    use nn2d::{AddParams, PointwiseParams, SqueezeExciteParams};
+    fused_is_unfused_bit_for_bit("squeeze_excite_project", |cpu, c| {
+        let Op::SqueezeExciteProject(p, residual) = c.op else {
+            unreachable!()
+        };
+        let x = c.inputs[0].0;
+        let se = Op::SqueezeExcite(SqueezeExciteParams { act: p.act });
+        let scaled = input(step(cpu, se, c.inputs[..5].to_vec()), x);
+        let pw = Op::Pointwise(PointwiseParams::default(), true);
+        let y = step(
+            cpu,
+            pw,
+            vec![scaled, c.inputs[5].clone(), c.inputs[6].clone()],
+        );
+        if !residual {
+            return y;
+        }
+        let y = input(y, x.with_channels(c.inputs[5].0.channels()));
+        step(
+            cpu,
+            Op::Add(AddParams::default()),
+            vec![y, c.inputs[7].clone()],
+        )
+    });
+}
+
+/// The fused lifting equals FLoSP with stacked scales, then the softmax scale fusion.
 #[test]
 fn flosp_softmax_is_flosp_then_scale_fusion_bit_for_bit() {
     use decoder::flosp::ScaleFusionParams;
-    use suite::{Data, Output};
-    let cases = suite::cases();
-    let fused: Vec<&Case> = cases
-        .iter()
-        .filter(|c| c.op.name() == "flosp_softmax")
-        .collect();
-    assert!(!fused.is_empty());
-    for c in fused {
+    fused_is_unfused_bit_for_bit("flosp_softmax", |cpu, c| {
         let Op::FlospSoftmax(p, scales, offsets) = c.op else {
             unreachable!()
         };
         let n = c.inputs.len();
-        for mut cpu in backends() {
-            let got = suite::run(&mut cpu, c).expect("fused");
-            let lift = Case {
-                op: Op::Flosp(p, scales, offsets),
-                label: String::new(),
-                inputs: c.inputs[..n - 2].to_vec(),
-                tolerance: suite::F32_OP,
-            };
-            let Output::F32(stacked) = suite::run(&mut cpu, &lift).expect("flosp") else {
-                panic!("f32 output")
-            };
-            let [x, y, z] = p.dims;
-            let stacked_shape = tensor::Shape::xyzc(x, y, z, stacked.len() / (x * y * z));
-            let fuse = Case {
-                op: Op::ScaleFusion(ScaleFusionParams { scales }),
-                label: String::new(),
-                inputs: vec![
-                    (stacked_shape, Data::F32(stacked)),
-                    c.inputs[n - 2].clone(),
-                    c.inputs[n - 1].clone(),
-                ],
-                tolerance: suite::F32_OP,
-            };
-            let want = suite::run(&mut cpu, &fuse).expect("scale fusion");
-            assert_eq!(got, want, "{} on {:?}", c.label, cpu.isa());
-        }
-    }
+        let stacked = step(
+            cpu,
+            Op::Flosp(p, scales, offsets),
+            c.inputs[..n - 2].to_vec(),
+        );
+        let [x, y, z] = p.dims;
+        let c_stacked = scales * c.inputs[0].0.channels();
+        let stacked = input(stacked, tensor::Shape::xyzc(x, y, z, c_stacked));
+        let fuse = Op::ScaleFusion(ScaleFusionParams { scales });
+        step(
+            cpu,
+            fuse,
+            vec![stacked, c.inputs[n - 2].clone(), c.inputs[n - 1].clone()],
+        )
+    });
 }
 
 /// The fused DWLite3D block equals the depthwise conv3d, the pointwise conv and the residual
-/// sum run one after the other, bit for bit on every kernel path.
+/// sum run one after the other (row blocks whose height does and does not divide the GEMM's).
 #[test]
 fn depthwise_pointwise3d_is_its_unfused_ops_bit_for_bit() {
     use nn2d::{AddParams, PointwiseParams};
-    use suite::{Data, Output};
-    let cases = suite::cases();
-    let fused: Vec<&Case> = cases
-        .iter()
-        .filter(|c| c.op.name() == "depthwise_pointwise3d")
-        .collect();
-    assert!(!fused.is_empty());
-    let case = |op, inputs: Vec<(tensor::Shape, Data)>| Case {
-        op,
-        label: String::new(),
-        inputs,
-        tolerance: suite::F32_OP,
-    };
-    for c in fused {
+    fused_is_unfused_bit_for_bit("depthwise_pointwise3d", |cpu, c| {
         let Op::DepthwisePointwise3d(p, residual) = c.op else {
             unreachable!()
         };
-        for mut cpu in backends() {
-            let got = suite::run(&mut cpu, c).expect("fused");
-            let dw = case(Op::DepthwiseConv3d(p.dw, true), c.inputs[..3].to_vec());
-            let Output::F32(h) = suite::run(&mut cpu, &dw).expect("depthwise") else {
-                panic!("f32 output")
-            };
-            let (out_shape, _) =
-                c.op.output(
-                    &c.inputs
-                        .iter()
-                        .map(|(s, _)| (*s, tensor::DType::F32))
-                        .collect::<Vec<_>>(),
-                )
-                .expect("fits");
-            let h_shape = out_shape.with_channels(c.inputs[0].0.channels());
-            let pw = case(
-                Op::Pointwise(PointwiseParams::default(), true),
-                vec![
-                    (h_shape, Data::F32(h)),
-                    c.inputs[3].clone(),
-                    c.inputs[4].clone(),
-                ],
-            );
-            let mut want = suite::run(&mut cpu, &pw).expect("pointwise");
-            if residual {
-                let Output::F32(y) = want else {
-                    panic!("f32 output")
-                };
-                let add = case(
-                    Op::Add(AddParams::default()),
-                    vec![(out_shape, Data::F32(y)), c.inputs[0].clone()],
-                );
-                want = suite::run(&mut cpu, &add).expect("add");
-            }
-            assert_eq!(got, want, "{} on {:?}", c.label, cpu.isa());
+        let shapes: Vec<_> = c
+            .inputs
+            .iter()
+            .map(|(s, _)| (*s, tensor::DType::F32))
+            .collect();
+        let (out, _) = c.op.output(&shapes).expect("the case fits");
+        let h = step(cpu, Op::DepthwiseConv3d(p.dw, true), c.inputs[..3].to_vec());
+        let h = input(h, out.with_channels(c.inputs[0].0.channels()));
+        let pw = Op::Pointwise(PointwiseParams::default(), true);
+        let y = step(cpu, pw, vec![h, c.inputs[3].clone(), c.inputs[4].clone()]);
+        if !residual {
+            return y;
         }
-    }
+        step(
+            cpu,
+            Op::Add(AddParams::default()),
+            vec![input(y, out), c.inputs[0].clone()],
+        )
+    });
 }
