@@ -74,6 +74,40 @@ pub fn gemm_bias_act(
         });
 }
 
+/// `out = act(A w + bias) (+ resid)` for an `A [positions, k]` that is never stored: each
+/// block of `block` output positions (the last one shorter) has its rows of `A` made by
+/// `pack(p0, a)` (first position `p0`) into the thread's scratch and multiplied while in
+/// cache, then the epilogue and the residual run on the block's output.
+#[allow(clippy::too_many_arguments)]
+fn packed_gemm(
+    isa: Isa,
+    block: usize,
+    k: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    a: Activation,
+    resid: Option<&[f32]>,
+    out: &mut [f32],
+    pack: impl Fn(usize, &mut [f32]) + Sync,
+) {
+    out.par_chunks_mut(block * m)
+        .enumerate()
+        .for_each(|(b, o)| {
+            let (p0, rows) = (b * block, o.len() / m);
+            with_scratch(rows * k, |packed| {
+                pack(p0, packed);
+                matmul_seq(packed, k, w, m, o, Accum::Replace);
+            });
+            epilogue(isa, o, m, bias, a);
+            if let Some(r) = resid {
+                for (v, &rv) in o.iter_mut().zip(&r[p0 * m..(p0 + rows) * m]) {
+                    *v += rv;
+                }
+            }
+        });
+}
+
 /// `out = (x diag(scale)) w + bias (+ resid)` for row-major `x [rows, k]`, `scale [k]`,
 /// `w [k, m]`, `resid [rows, m]`: squeeze-excite's scaling and the projection after it. Each
 /// row block of `x` is scaled into the thread's scratch and multiplied while in cache, so the
@@ -91,23 +125,22 @@ pub fn gemm_scaled_rows(
     resid: Option<&[f32]>,
     out: &mut [f32],
 ) {
-    out.par_chunks_mut(BLOCK_ROWS * m)
-        .enumerate()
-        .for_each(|(b, o)| {
-            let r0 = b * BLOCK_ROWS;
-            let rows = o.len() / m;
-            with_scratch(rows * k, |scaled| {
-                let xb = &x[r0 * k..(r0 + rows) * k];
-                kernels::affine(isa, xb, k, Some(scale), None, Activation::Identity, scaled);
-                matmul_seq(scaled, k, w, m, o, Accum::Replace);
-            });
-            epilogue(isa, o, m, Some(bias), Activation::Identity);
-            if let Some(r) = resid {
-                for (v, &rv) in o.iter_mut().zip(&r[r0 * m..(r0 + rows) * m]) {
-                    *v += rv;
-                }
-            }
-        });
+    let id = Activation::Identity;
+    packed_gemm(
+        isa,
+        BLOCK_ROWS,
+        k,
+        w,
+        m,
+        Some(bias),
+        id,
+        resid,
+        out,
+        |r0, scaled| {
+            let xb = &x[r0 * k..r0 * k + scaled.len()];
+            kernels::affine(isa, xb, k, Some(scale), None, id, scaled);
+        },
+    );
 }
 
 /// `out = act(dw(x) + b_dw) w_pw + b_pw (+ resid)`: a depthwise conv (`g`, weights `w_dw`)
@@ -130,25 +163,23 @@ pub fn depthwise_gemm(
     resid: Option<&[f32]>,
     out: &mut [f32],
 ) {
-    let (oz, c) = (g.output[2], g.c);
-    let rows_per_block = (BLOCK_ROWS / oz).max(1);
-    out.par_chunks_mut(rows_per_block * oz * m)
-        .enumerate()
-        .for_each(|(b, o)| {
-            let positions = o.len() / m;
-            let row0 = b * rows_per_block;
-            with_scratch(positions * c, |h| {
-                kernels::depthwise(isa, g, x, w_dw, Some(b_dw), act, row0, h);
-                matmul_seq(h, c, w_pw, m, o, Accum::Replace);
-            });
-            epilogue(isa, o, m, Some(b_pw), Activation::Identity);
-            if let Some(r) = resid {
-                let p0 = row0 * oz;
-                for (v, &rv) in o.iter_mut().zip(&r[p0 * m..(p0 + positions) * m]) {
-                    *v += rv;
-                }
-            }
-        });
+    let oz = g.output[2];
+    let block = (BLOCK_ROWS / oz).max(1) * oz;
+    let id = Activation::Identity;
+    packed_gemm(
+        isa,
+        block,
+        g.c,
+        w_pw,
+        m,
+        Some(b_pw),
+        id,
+        resid,
+        out,
+        |p0, h| {
+            kernels::depthwise(isa, g, x, w_dw, Some(b_dw), act, p0 / oz, h);
+        },
+    );
 }
 
 fn epilogue(isa: Isa, o: &mut [f32], m: usize, bias: Option<&[f32]>, a: Activation) {
@@ -196,16 +227,9 @@ pub fn conv_dense(
     out: &mut [f32],
 ) {
     let k = g.taps() * g.c;
-    out.par_chunks_mut(BLOCK_ROWS * m)
-        .enumerate()
-        .for_each(|(b, o)| {
-            let rows = o.len() / m;
-            with_scratch(rows * k, |patch| {
-                im2col(g, x, b * BLOCK_ROWS, patch);
-                matmul_seq(patch, k, w, m, o, Accum::Replace);
-            });
-            epilogue(isa, o, m, bias, a);
-        });
+    packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, a, None, out, |p0, patch| {
+        im2col(g, x, p0, patch)
+    });
 }
 
 /// The stacked expert weights of a mixture, as slices.

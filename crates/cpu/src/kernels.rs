@@ -4,6 +4,7 @@
 
 use decoder::flosp::reference::ScaleData;
 use nn2d::Activation;
+use tensor::Shape;
 
 use crate::simd::{self, Scalar, Simd, simd_fn};
 
@@ -242,6 +243,20 @@ pub struct ConvGeom {
 }
 
 impl ConvGeom {
+    /// A cubic 3D convolution of `x [X, Y, Z, C]` into `out [Xo, Yo, Zo, .]`: `kernel`,
+    /// `stride` and zero `padding` on every axis.
+    pub fn cubic(x: Shape, out: Shape, kernel: usize, stride: usize, padding: usize) -> Self {
+        let dims = |s: Shape| [s.dims()[0], s.dims()[1], s.dims()[2]];
+        Self {
+            input: dims(x),
+            output: dims(out),
+            kernel: [kernel; 3],
+            stride: [stride; 3],
+            padding: [padding; 3],
+            c: x.channels(),
+        }
+    }
+
     /// Number of taps.
     pub fn taps(&self) -> usize {
         self.kernel.iter().product()

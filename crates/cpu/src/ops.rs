@@ -672,14 +672,7 @@ impl Ops3d for Cpu {
     ) -> Result<()> {
         const OP: &str = "depthwise_conv3d";
         let want = out.shape();
-        let g = ConvGeom {
-            input: dims3(x.shape()),
-            output: dims3(want),
-            kernel: [p.kernel; 3],
-            stride: [p.stride; 3],
-            padding: [p.padding; 3],
-            c: want.channels(),
-        };
+        let g = ConvGeom::cubic(x.shape(), want, p.kernel, p.stride, p.padding);
         self.depthwise(
             &g,
             x.f32(OP)?,
@@ -704,20 +697,14 @@ impl Ops3d for Cpu {
     ) -> Result<()> {
         const OP: &str = "depthwise_pointwise3d";
         let want = out.shape();
-        let g = ConvGeom {
-            input: dims3(x.shape()),
-            output: dims3(want),
-            kernel: [p.dw.kernel; 3],
-            stride: [p.dw.stride; 3],
-            padding: [p.dw.padding; 3],
-            c: x.shape().channels(),
-        };
+        let d = p.dw;
+        let g = ConvGeom::cubic(x.shape(), want, d.kernel, d.stride, d.padding);
         let xs = x.f32(OP)?;
         let (wd, bd, wp, bp) = (w_dw.f32(OP)?, b_dw.f32(OP)?, w_pw.f32(OP)?, b_pw.f32(OP)?);
         let (isa, m, resid) = (self.isa, want.channels(), residual.then_some(xs));
         let o = out.f32_mut(OP)?;
         self.pool
-            .install(|| gemm::depthwise_gemm(isa, &g, xs, wd, bd, p.dw.act, wp, m, bp, resid, o));
+            .install(|| gemm::depthwise_gemm(isa, &g, xs, wd, bd, d.act, wp, m, bp, resid, o));
         Ok(())
     }
 
@@ -731,14 +718,7 @@ impl Ops3d for Cpu {
     ) -> Result<()> {
         const OP: &str = "conv3d";
         let want = out.shape();
-        let g = ConvGeom {
-            input: dims3(x.shape()),
-            output: dims3(want),
-            kernel: [p.kernel; 3],
-            stride: [p.stride; 3],
-            padding: [p.padding; 3],
-            c: x.shape().channels(),
-        };
+        let g = ConvGeom::cubic(x.shape(), want, p.kernel, p.stride, p.padding);
         let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
         let o = out.f32_mut(OP)?;
         let (isa, cout) = (self.isa, want.channels());
@@ -996,10 +976,7 @@ impl LiftOps for Cpu {
     ) -> Result<()> {
         const OP: &str = "flosp";
         let want = out.shape();
-        let mut refs = [ScaleData::default(); Op::MAX_SCALES];
-        for (r, s) in refs.iter_mut().zip(scales) {
-            *r = ScaleData::of(s, OP)?;
-        }
+        let refs = ScaleData::of_each(scales, OP)?;
         let refs = &refs[..scales.len()];
         let c = scales[0].features.shape().channels();
         let m = mask.u32(OP)?;
@@ -1029,10 +1006,7 @@ impl LiftOps for Cpu {
         p: &Checked<FlospParams>,
     ) -> Result<()> {
         const OP: &str = "flosp_softmax";
-        let mut refs = [ScaleData::default(); Op::MAX_SCALES];
-        for (r, s) in refs.iter_mut().zip(scales) {
-            *r = ScaleData::of(s, OP)?;
-        }
+        let refs = ScaleData::of_each(scales, OP)?;
         let refs = &refs[..scales.len()];
         let c = scales[0].features.shape().channels();
         let (m, ws, bs) = (mask.u32(OP)?, w.f32(OP)?, b.f32(OP)?);

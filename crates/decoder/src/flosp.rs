@@ -388,6 +388,21 @@ impl<'a> reference::ScaleData<'a> {
             offset,
         })
     }
+
+    /// [`Self::of`] for each of `scales` (at most [`MAX_SCALES`]), in the first entries.
+    ///
+    /// # Errors
+    /// A dtype error where a tensor is not `f32`.
+    pub fn of_each(
+        scales: &[FlospScale<'a, HostTensor>],
+        op: &'static str,
+    ) -> Result<[Self; MAX_SCALES]> {
+        let mut each = [Self::default(); MAX_SCALES];
+        for (d, s) in each.iter_mut().zip(scales) {
+            *d = Self::of(s, op)?;
+        }
+        Ok(each)
+    }
 }
 
 impl LiftOps for Reference {
@@ -400,12 +415,9 @@ impl LiftOps for Reference {
     ) -> Result<()> {
         const OP: &str = "flosp";
         let c = scales[0].features.shape().channels();
-        let data = scales
-            .iter()
-            .map(|s| reference::ScaleData::of(s, OP))
-            .collect::<Result<Vec<_>>>()?;
+        let data = reference::ScaleData::of_each(scales, OP)?;
         let mask = mask.u32(OP)?;
-        reference::flosp(&data, c, mask, out.f32_mut(OP)?, p);
+        reference::flosp(&data[..scales.len()], c, mask, out.f32_mut(OP)?, p);
         Ok(())
     }
 
@@ -439,12 +451,9 @@ impl LiftOps for Reference {
     ) -> Result<()> {
         const OP: &str = "flosp_softmax";
         let c = scales[0].features.shape().channels();
-        let data = scales
-            .iter()
-            .map(|s| reference::ScaleData::of(s, OP))
-            .collect::<Result<Vec<_>>>()?;
+        let data = reference::ScaleData::of_each(scales, OP)?;
         let (mask, w, b) = (mask.u32(OP)?, w.f32(OP)?, b.f32(OP)?);
-        reference::flosp_softmax(&data, c, mask, w, b, out.f32_mut(OP)?, p);
+        reference::flosp_softmax(&data[..scales.len()], c, mask, w, b, out.f32_mut(OP)?, p);
         Ok(())
     }
 }

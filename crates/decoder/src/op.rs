@@ -829,14 +829,14 @@ impl Op {
             Self::ExpertMixture(p) => b.expert_mixture(t[0], t[1], mlp(2), out, ok!(p)),
             Self::Argmax(p) => b.argmax(t[0], out, ok!(p)),
             Self::Flosp(p, scales, offsets) => {
-                let list = scale_list(t, scales, offsets);
+                let list = scale_list(scales, offsets, |i| t[i]);
                 b.flosp(&list[..scales], t[t.len() - 1], out, ok!(p))
             }
             Self::DepthwisePointwise3d(p, r) => {
                 b.depthwise_pointwise3d(t[0], t[1], t[2], t[3], t[4], r, out, ok!(p))
             }
             Self::FlospSoftmax(p, scales, offsets) => {
-                let list = scale_list(t, scales, offsets);
+                let list = scale_list(scales, offsets, |i| t[i]);
                 let n = t.len();
                 b.flosp_softmax(&list[..scales], t[n - 3], t[n - 2], t[n - 1], out, ok!(p))
             }
@@ -863,30 +863,22 @@ fn lifted(
             format!("{scales} scales, need 1 to {}", Op::MAX_SCALES),
         ));
     }
-    let per = 2 + usize::from(offsets);
-    let scale = |i: usize| FlospScale {
-        features: &operands[i * per].0,
-        positions: &operands[i * per + 1].0,
-        offset: offsets.then(|| &operands[i * per + 2].0),
-    };
-    let mut list = [scale(0); Op::MAX_SCALES];
-    for (i, l) in list.iter_mut().enumerate().take(scales) {
-        *l = scale(i);
-    }
+    let list = scale_list(scales, offsets, |i| &operands[i].0);
     p.output_shape(&list[..scales], &operands[operands.len() - 1].0, |x| *x)
 }
 
-/// The per-scale operands of a FLoSP layout as [`FlospScale`]s (the first `scales` entries).
+/// The first `scales` scales of a FLoSP layout as [`FlospScale`]s, operand `i` being `at(i)`
+/// (`[features, positions, offset?]` per scale).
 fn scale_list<'a, T>(
-    t: &[&'a T],
     scales: usize,
     offsets: bool,
+    at: impl Fn(usize) -> &'a T,
 ) -> [FlospScale<'a, T>; Op::MAX_SCALES] {
     let per = 2 + usize::from(offsets);
     let scale = |i: usize| FlospScale {
-        features: t[i * per],
-        positions: t[i * per + 1],
-        offset: offsets.then(|| t[i * per + 2]),
+        features: at(i * per),
+        positions: at(i * per + 1),
+        offset: offsets.then(|| at(i * per + 2)),
     };
     let mut list = [scale(0); Op::MAX_SCALES];
     for (i, l) in list.iter_mut().enumerate().take(scales) {

@@ -30,6 +30,23 @@ pub struct Conv3dGeometry {
 }
 
 impl Conv3dGeometry {
+    /// The geometry of a convolution of `x [X, Y, Z, .]` into `out [Xo, Yo, Zo, .]`.
+    pub fn of(
+        x: tensor::Shape,
+        out: tensor::Shape,
+        kernel: usize,
+        stride: usize,
+        padding: usize,
+    ) -> Self {
+        Self {
+            input: dims3(x),
+            output: dims3(out),
+            kernel,
+            stride,
+            padding,
+        }
+    }
+
     /// For each output voxel (C order) and each tap `t` (C order over `[K, K, K]`), the
     /// linear input voxel, or `None` in the padding.
     pub fn source(&self, out_voxel: usize, tap: usize) -> Option<usize> {
@@ -331,13 +348,8 @@ impl Ops3d for Reference {
         p: &Checked<DepthwisePointwise3dParams>,
     ) -> Result<()> {
         const OP: &str = "depthwise_pointwise3d";
-        let g = Conv3dGeometry {
-            input: dims3(x.shape()),
-            output: dims3(out.shape()),
-            kernel: p.dw.kernel,
-            stride: p.dw.stride,
-            padding: p.dw.padding,
-        };
+        let d = p.dw;
+        let g = Conv3dGeometry::of(x.shape(), out.shape(), d.kernel, d.stride, d.padding);
         depthwise_pointwise3d(
             x.f32(OP)?,
             x.shape().channels(),
@@ -347,7 +359,7 @@ impl Ops3d for Reference {
             b_pw.f32(OP)?,
             residual,
             &g,
-            p.dw.act,
+            d.act,
             out.f32_mut(OP)?,
         );
         Ok(())
@@ -363,13 +375,7 @@ impl Ops3d for Reference {
     ) -> Result<()> {
         const OP: &str = "depthwise_conv3d";
         let want = out.shape();
-        let g = Conv3dGeometry {
-            input: dims3(x.shape()),
-            output: dims3(want),
-            kernel: p.kernel,
-            stride: p.stride,
-            padding: p.padding,
-        };
+        let g = Conv3dGeometry::of(x.shape(), want, p.kernel, p.stride, p.padding);
         let bias = HostTensor::opt_f32(bias, OP)?;
         depthwise_conv3d(
             x.f32(OP)?,
@@ -393,13 +399,7 @@ impl Ops3d for Reference {
     ) -> Result<()> {
         const OP: &str = "conv3d";
         let want = out.shape();
-        let g = Conv3dGeometry {
-            input: dims3(x.shape()),
-            output: dims3(want),
-            kernel: p.kernel,
-            stride: p.stride,
-            padding: p.padding,
-        };
+        let g = Conv3dGeometry::of(x.shape(), want, p.kernel, p.stride, p.padding);
         let bias = HostTensor::opt_f32(bias, OP)?;
         let r = conv3d_f64(
             x.f32(OP)?,

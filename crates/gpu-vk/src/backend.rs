@@ -489,6 +489,24 @@ impl Vulkan {
         )
     }
 
+    /// The softmax fusion of `stacked [positions of out, scales * C]` into `out [.., C]`.
+    fn fuse_scales(
+        &self,
+        stacked: &Buffer,
+        scales: usize,
+        w: &VkTensor,
+        b: &VkTensor,
+        out: &VkTensor,
+    ) -> Result<()> {
+        let pos = out.shape.positions();
+        self.run(
+            k::wgsl!("scale_fusion"),
+            &[stacked, &w.buf, &b.buf, &out.buf],
+            &[u(pos), u(scales), u(out.shape.channels())],
+            self.groups_1d(pos),
+        )
+    }
+
     /// FLoSP of `scales` into `out` (`oc` channels a voxel: stacked or summed by `p.reduce`).
     fn flosp_into(
         &self,
@@ -1147,16 +1165,10 @@ impl LiftOps for Vulkan {
         out: &mut VkTensor,
         p: &Checked<FlospParams>,
     ) -> Result<()> {
-        let (pos, c) = (out.shape.positions(), out.shape.channels());
-        let oc = scales.len() * c;
-        let stacked = self.tmp(pos * oc)?;
+        let oc = scales.len() * out.shape.channels();
+        let stacked = self.tmp(out.shape.positions() * oc)?;
         self.flosp_into(scales, mask, &stacked, oc, p)?;
-        self.run(
-            k::wgsl!("scale_fusion"),
-            &[&stacked, &w.buf, &b.buf, &out.buf],
-            &[u(pos), u(scales.len()), u(c)],
-            self.groups_1d(pos),
-        )
+        self.fuse_scales(&stacked, scales.len(), w, b, out)
     }
 
     fn scale_fusion(
@@ -1167,12 +1179,6 @@ impl LiftOps for Vulkan {
         out: &mut VkTensor,
         p: &Checked<ScaleFusionParams>,
     ) -> Result<()> {
-        let pos = stacked.shape.positions();
-        self.run(
-            k::wgsl!("scale_fusion"),
-            &[&stacked.buf, &w.buf, &b.buf, &out.buf],
-            &[u(pos), u(p.scales), u(out.shape.channels())],
-            self.groups_1d(pos),
-        )
+        self.fuse_scales(&stacked.buf, p.scales, w, b, out)
     }
 }
