@@ -25,6 +25,7 @@ pub fn for_each_backend(v: &mut impl Visit) {
     v.visit("cpu-avx2", || Cpu::with_isa(threads(), Isa::Avx2));
     v.visit("cpu-scalar", || Cpu::with_isa(threads(), Isa::Scalar));
     v.visit("vulkan", gpu_vk::Vulkan::new);
+    v.visit("vulkan-f16", gpu_vk::Vulkan::f16);
 }
 
 /// The registered backend names.
@@ -68,7 +69,8 @@ impl Visit for Conformance<'_> {
             self.rows += 1;
             match suite::run(&mut b, case) {
                 Ok(got) => {
-                    let e: Errors = suite::compare(&got, want, case.tolerance);
+                    let tol = case.tolerance.with_storage_roundoff(b.storage_roundoff());
+                    let e: Errors = suite::compare(&got, want, tol);
                     if !e.pass {
                         self.misses += 1;
                     }

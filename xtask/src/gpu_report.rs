@@ -1,8 +1,10 @@
 //! `cargo xtask gpu-report [--config tiny,paper-h3o] [--runs N]`: the network on the Vulkan
 //! device per paper Table 10 stage, GPU time from timestamp queries (the sum of the stage's
 //! commands, each stage flushed on its own) and wall time, median of `--runs` frames after a
-//! warm-up (which compiles the pipelines), beside the paper's figures; then the labels
-//! against the CPU backend's on the same input (at least 99.9% must agree, else an error).
+//! warm-up (which compiles the pipelines), beside the paper's figures, with f32 storage and,
+//! where the device supports it, f16 storage of the activations; then the labels against the
+//! CPU backend's on the same input (at least 99.9% must agree with f32 storage, 99.5% with
+//! f16, else an error).
 //! Random weights, a deterministic input. On lavapipe (CI) it checks correctness; its times
 //! mean something only on a GPU.
 
@@ -17,6 +19,9 @@ const PAPER_ORIN: [f64; 5] = [53.86, 2.48, 2.40, 14.57, 73.32];
 const PAPER_RTX4090_TOTAL: f64 = 69.93;
 /// Labels that must agree with the CPU backend.
 const MIN_AGREEMENT: f64 = 0.999;
+/// Labels that must agree with the CPU backend with f16 activations (the golden check's
+/// `model::golden::F16_MIN_AGREEMENT`).
+const MIN_AGREEMENT_F16: f64 = model::golden::F16_MIN_AGREEMENT;
 
 /// Runs the report.
 pub fn run(args: &[String]) -> Result<()> {
@@ -64,7 +69,55 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// One configuration's report.
+/// Per-stage medians (GPU, wall; the last entry the total) and the labels of `runs` frames on
+/// the Vulkan device with activations stored as `storage`.
+struct Measured {
+    gpu: [f64; 5],
+    wall: [f64; 5],
+    labels: Vec<u8>,
+}
+
+fn measure(
+    config: &ModelConfig,
+    weights: &Weights,
+    tables: &Tables,
+    er: &[f32],
+    runs: usize,
+    storage: gpu_vk::Storage,
+) -> Result<Measured> {
+    let vk = gpu_vk::Vulkan::with_options(gpu_vk::Options {
+        storage,
+        ..gpu_vk::Options::from_env()
+    })
+    .context("gpu-report needs a Vulkan device")?;
+    let mut net = Network::new(vk, config, weights, tables)?;
+    net.run(er, None)?;
+    let (mut gpu, mut wall) = (vec![[0.0; 5]; runs], vec![[0.0; 5]; runs]);
+    for (g, t) in gpu.iter_mut().zip(&mut wall) {
+        let start = std::time::Instant::now();
+        let mut mark = start;
+        net.run_stages(er, None, |b, stage| {
+            b.flush()?;
+            let now = std::time::Instant::now();
+            g[stage] += b.gpu().last_timings().iter().map(|t| t.gpu_ns).sum::<f64>() / 1e6;
+            t[stage] += (now - mark).as_secs_f64() * 1e3;
+            mark = now;
+            Ok(())
+        })?;
+        g[4] = g[..4].iter().sum();
+        t[4] = start.elapsed().as_secs_f64() * 1e3;
+    }
+    let per_stage = |rows: &[[f64; 5]]| {
+        std::array::from_fn(|i| median(&mut rows.iter().map(|r| r[i]).collect::<Vec<_>>()))
+    };
+    Ok(Measured {
+        gpu: per_stage(&gpu),
+        wall: per_stage(&wall),
+        labels: net.labels()?,
+    })
+}
+
+/// One configuration's report: f32 storage, then f16 where the device supports it.
 fn report(config: &ModelConfig, runs: usize) -> Result<()> {
     if config.image_size(ViewName::Raw).is_some() {
         bail!(
@@ -76,30 +129,21 @@ fn report(config: &ModelConfig, runs: usize) -> Result<()> {
     let er = input(w as usize * h as usize * 3);
     let weights = Weights::random(config, 7);
     let tables = Tables::build(config, None)?;
-    let vk = gpu_vk::Vulkan::new().context("gpu-report needs a Vulkan device")?;
-    let device = vk.gpu().info().clone();
-    let mut net = Network::new(vk, config, &weights, &tables)?;
-    net.run(&er, None)?;
-    let (mut gpu, mut wall) = (vec![[0.0; 5]; runs], vec![[0.0; 5]; runs]);
-    for (g, t) in gpu.iter_mut().zip(&mut wall) {
-        let start = std::time::Instant::now();
-        let mut mark = start;
-        net.run_stages(&er, None, |b, stage| {
-            b.flush()?;
-            let now = std::time::Instant::now();
-            g[stage] += b.gpu().last_timings().iter().map(|t| t.gpu_ns).sum::<f64>() / 1e6;
-            t[stage] += (now - mark).as_secs_f64() * 1e3;
-            mark = now;
-            Ok(())
-        })?;
-        g[4] = g[..4].iter().sum();
-        t[4] = start.elapsed().as_secs_f64() * 1e3;
+    let device = gpu_vk::Vulkan::new()
+        .context("gpu-report needs a Vulkan device")?
+        .gpu()
+        .info()
+        .clone();
+    let mut storages = vec![gpu_vk::Storage::F32];
+    if device.f16_storage {
+        storages.push(gpu_vk::Storage::F16);
     }
-    let labels = net.labels()?;
+    let measured = storages
+        .iter()
+        .map(|&s| measure(config, &weights, &tables, &er, runs, s))
+        .collect::<Result<Vec<_>>>()?;
     let mut cpu = Network::new(cpu::Cpu::new()?, config, &weights, &tables)?;
     let want = cpu.run(&er, None)?;
-    let same = labels.iter().zip(&want).filter(|(a, b)| a == b).count();
-    let agreement = same as f64 / want.len().max(1) as f64;
     let mut present = want.clone();
     present.sort_unstable();
     present.dedup();
@@ -109,44 +153,62 @@ fn report(config: &ModelConfig, runs: usize) -> Result<()> {
         "\ngpu-report: config {} on {} ({:?}, Vulkan {}), median of {runs} frames, ms",
         config.name, device.name, device.kind, device.api_version
     );
-    println!(
-        "{:<12} {:>10} {:>10} {:>22}",
-        "stage", "GPU", "wall", "paper: Jetson AGX Orin"
-    );
+    let mut head = format!("{:<12}", "stage");
+    for s in &storages {
+        let s = format!("{s:?}").to_lowercase();
+        head += &format!(" {:>10} {:>10}", format!("GPU {s}"), format!("wall {s}"));
+    }
+    println!("{head} {:>22}", "paper: Jetson AGX Orin");
     let labels_of = Work::STAGES.iter().copied().chain(["total"]);
     for (i, label) in labels_of.enumerate() {
-        let g = median(&mut gpu.iter().map(|r| r[i]).collect::<Vec<_>>());
-        let t = median(&mut wall.iter().map(|r| r[i]).collect::<Vec<_>>());
-        let g = if timestamps {
-            format!("{g:.2}")
-        } else {
-            "-".into()
-        };
-        println!("{label:<12} {g:>10} {t:>10.2} {:>22.2}", PAPER_ORIN[i]);
+        let mut row = format!("{label:<12}");
+        for m in &measured {
+            let g = if timestamps {
+                format!("{:.2}", m.gpu[i])
+            } else {
+                "-".into()
+            };
+            row += &format!(" {g:>10} {:>10.2}", m.wall[i]);
+        }
+        println!("{row} {:>22.2}", PAPER_ORIN[i]);
     }
     println!(
         "  paper: Jetson AGX Orin = Table 10 (2D INT8 TensorRT, rest FP16, 370x1220 QuadOcc input); \
          RTX 4090 FP32 H3O end to end {PAPER_RTX4090_TOTAL} ms; no H100 figure in the paper"
     );
-    println!(
-        "  labels against the CPU backend: {:.3}% agree ({same} of {}, {} labels present)",
-        100.0 * agreement,
-        want.len(),
-        present.len()
-    );
+    if !device.f16_storage {
+        println!(
+            "  f16 storage: not supported by this device (shaderFloat16, storageBuffer16BitAccess)"
+        );
+    }
     if present.len() < 2 {
         bail!(
             "config `{}`: the CPU labels are one class, so agreement says nothing",
             config.name
         );
     }
-    if agreement < MIN_AGREEMENT {
-        bail!(
-            "config `{}`: Vulkan labels agree with the CPU backend's on {:.3}% of voxels, below {:.1}%",
-            config.name,
+    for (storage, m) in storages.iter().zip(&measured) {
+        let same = m.labels.iter().zip(&want).filter(|(a, b)| a == b).count();
+        let agreement = same as f64 / want.len().max(1) as f64;
+        let least = match storage {
+            gpu_vk::Storage::F32 => MIN_AGREEMENT,
+            gpu_vk::Storage::F16 => MIN_AGREEMENT_F16,
+        };
+        println!(
+            "  labels, {storage:?} storage, against the CPU backend: {:.3}% agree ({same} of {}, {} labels present; at least {:.1}% required)",
             100.0 * agreement,
-            100.0 * MIN_AGREEMENT
+            want.len(),
+            present.len(),
+            100.0 * least
         );
+        if agreement < least {
+            bail!(
+                "config `{}`: Vulkan labels ({storage:?} storage) agree with the CPU backend's on {:.3}% of voxels, below {:.1}%",
+                config.name,
+                100.0 * agreement,
+                100.0 * least
+            );
+        }
     }
     Ok(())
 }

@@ -30,6 +30,26 @@ pub enum Tolerance {
 /// The seam's per-op `f32` tolerance: max relative error 1e-5 against the reference.
 pub const F32_OP: Tolerance = Tolerance::Rel(1e-5);
 
+/// How many storage roundings an op's tolerance allows for on a backend that stores tensors
+/// rounded ([`Tolerance::with_storage_roundoff`]): the output's own, the activation-sized
+/// scratch of a fused op, and their propagation through its sums and softmax (measured with
+/// f16 storage on lavapipe: at most 3.6, in `flosp_softmax`).
+pub const STORAGE_ROUNDINGS: f64 = 8.0;
+
+impl Tolerance {
+    /// This tolerance on a backend whose stored tensors carry the unit roundoff `u`
+    /// (`tensor::Backend::storage_roundoff`; `2^-11` for f16 storage): `Rel(r)` becomes
+    /// `Rel(r + STORAGE_ROUNDINGS u)` and `Exact` `Rel(STORAGE_ROUNDINGS u)`; unchanged for
+    /// `u = 0`. Labels stay exact (they are compared as labels).
+    pub fn with_storage_roundoff(self, u: f64) -> Tolerance {
+        match self {
+            _ if u == 0.0 => self,
+            Tolerance::Exact => Tolerance::Rel(STORAGE_ROUNDINGS * u),
+            Tolerance::Rel(r) => Tolerance::Rel(r + STORAGE_ROUNDINGS * u),
+        }
+    }
+}
+
 /// The host data of one input.
 #[derive(Clone, Debug)]
 pub enum Data {

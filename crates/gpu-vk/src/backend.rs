@@ -3,7 +3,7 @@
 //! (`decoder::Op::run`, [`Checked`] params); every op records one or a few dispatches, and
 //! nothing runs until a download or [`tensor::Backend::flush`].
 
-use crate::device::Options;
+use crate::device::{Options, Storage};
 use crate::error::Error;
 use crate::gpu::{Buffer, Gpu, Kernel};
 use crate::kernels as k;
@@ -24,7 +24,8 @@ use std::vec::Vec;
 use tensor::{Backend, BackendError, Checked, DType, Result, Shape};
 
 /// A tensor on the device: a pooled buffer, its shape and element type. `u8` tensors are
-/// stored four per 32-bit word (little-endian), the buffer rounded up to whole words.
+/// stored four per 32-bit word (little-endian), the buffer rounded up to whole words; `f32`
+/// tensors as the buffer's [`Storage`] says (f32, or f16 converted on the way in and out).
 pub struct VkTensor {
     buf: Buffer,
     shape: Shape,
@@ -45,10 +46,22 @@ impl VkTensor {
 }
 
 /// The Vulkan backend of the seam.
+///
+/// With [`Storage::F16`] ([`Options::storage`]) the tensors that ops write, and the
+/// activation-sized scratch between the dispatches of a fused op, are stored as IEEE half;
+/// uploaded tensors (weights, lifting tables, the input image) stay `f32`, and so do the
+/// reductions' partial sums. Every kernel computes in `f32`.
 pub struct Vulkan {
     gpu: Gpu,
-    /// Bound where a kernel's optional operand is absent (never read then).
+    /// How the tensors that ops write are stored.
+    storage: Storage,
+    /// Bound where a kernel's optional weight-like operand (bias, scale, shift) is absent
+    /// (never read then): stored as f32, like the uploaded weights.
     dummy: Buffer,
+    /// Bound where an optional activation operand (residual, gates, offset) is absent:
+    /// stored like the activations, so that the kernel variant is the one of the present
+    /// operand (one pipeline, not two, per storage layout).
+    dummy_act: Buffer,
 }
 
 impl std::fmt::Debug for Vulkan {
@@ -169,10 +182,31 @@ impl Vulkan {
 
     /// Opens the device chosen by `options`.
     pub fn with_options(options: Options) -> Result<Self> {
+        let storage = options.storage;
         let gpu = Gpu::new(options).vk()?;
         let dummy = gpu.alloc(256).vk()?;
         gpu.fill(&dummy, 256, 0).vk()?;
-        Ok(Vulkan { gpu, dummy })
+        let dummy_act = gpu.alloc_reals(128, storage).vk()?;
+        gpu.fill(&dummy_act, 256, 0).vk()?;
+        Ok(Vulkan {
+            gpu,
+            storage,
+            dummy,
+            dummy_act,
+        })
+    }
+
+    /// Opens the device of [`Options::from_env`] with [`Storage::F16`] activations.
+    pub fn f16() -> Result<Self> {
+        Self::with_options(Options {
+            storage: Storage::F16,
+            ..Options::from_env()
+        })
+    }
+
+    /// How the tensors that ops write are stored.
+    pub fn storage(&self) -> Storage {
+        self.storage
     }
 
     /// The runtime (device info, timings, validation messages).
@@ -180,14 +214,37 @@ impl Vulkan {
         &self.gpu
     }
 
-    fn tensor(&self, dtype: DType, shape: Shape) -> Result<VkTensor> {
-        let bytes = (shape.len() * dtype.size()).div_ceil(4) * 4;
-        let buf = self.gpu.alloc(bytes as u64).vk()?;
+    /// A tensor whose real elements (if `dtype` is `f32`) are stored as `storage`.
+    fn tensor(&self, dtype: DType, shape: Shape, storage: Storage) -> Result<VkTensor> {
+        let buf = match dtype {
+            DType::F32 => self.gpu.alloc_reals(shape.len() as u64, storage),
+            _ => self
+                .gpu
+                .alloc(((shape.len() * dtype.size()).div_ceil(4) * 4) as u64),
+        }
+        .vk()?;
         Ok(VkTensor { buf, shape, dtype })
     }
 
+    /// `f32` scratch: the partial sums and small vectors of reductions.
     fn tmp(&self, floats: usize) -> Result<Buffer> {
         self.gpu.alloc(4 * floats as u64).vk()
+    }
+
+    /// Activation-sized scratch between the dispatches of one op, in the backend's storage.
+    fn tmp_activations(&self, floats: usize) -> Result<Buffer> {
+        self.gpu.alloc_reals(floats as u64, self.storage).vk()
+    }
+
+    /// `data` in the byte layout of `storage`.
+    fn encode(data: &[f32], storage: Storage) -> Vec<u8> {
+        match storage {
+            Storage::F32 => data.iter().flat_map(|v| v.to_ne_bytes()).collect(),
+            Storage::F16 => data
+                .iter()
+                .flat_map(|&v| half::f16::from_f32(v).to_ne_bytes())
+                .collect(),
+        }
     }
 
     /// A 1D launch of `threads` threads in 256-wide workgroups, spread over a second grid
@@ -220,8 +277,8 @@ impl Vulkan {
             | (u32::from(g.resid.is_some()) << 2);
         let (bias, bias_off) = g.bias.unwrap_or((&self.dummy, 0));
         let (resid, gates, gate_k, gate_stride) = g.mix.unwrap_or((
-            g.resid.unwrap_or(&self.dummy),
-            g.scale.unwrap_or(&self.dummy),
+            g.resid.unwrap_or(&self.dummy_act),
+            g.scale.unwrap_or(&self.dummy_act),
             0,
             0,
         ));
@@ -528,7 +585,7 @@ impl Vulkan {
                 | (u32::from(p.wrap) << 1)
                 | (u32::from(accumulate) << 2)
                 | (u32::from(sc.offset.is_some()) << 3);
-            let offset = sc.offset.map_or(&self.dummy, |o| &o.buf);
+            let offset = sc.offset.map_or(&self.dummy_act, |o| &o.buf);
             let push = [
                 u(n),
                 u(c),
@@ -579,7 +636,7 @@ impl Backend for Vulkan {
     }
 
     fn alloc(&mut self, dtype: DType, shape: Shape) -> Result<VkTensor> {
-        let t = self.tensor(dtype, shape)?;
+        let t = self.tensor(dtype, shape, self.storage)?;
         self.gpu.fill(&t.buf, t.buf.len(), 0).vk()?;
         Ok(t)
     }
@@ -591,9 +648,10 @@ impl Backend for Vulkan {
                 len: data.len(),
             });
         }
-        let t = self.tensor(DType::F32, shape)?;
-        let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_ne_bytes()).collect();
-        self.gpu.upload(&t.buf, 0, &bytes).vk()?;
+        let t = self.tensor(DType::F32, shape, Storage::F32)?;
+        self.gpu
+            .upload(&t.buf, 0, &Self::encode(data, Storage::F32))
+            .vk()?;
         Ok(t)
     }
 
@@ -604,7 +662,7 @@ impl Backend for Vulkan {
                 len: data.len(),
             });
         }
-        let t = self.tensor(DType::U32, shape)?;
+        let t = self.tensor(DType::U32, shape, Storage::F32)?;
         let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_ne_bytes()).collect();
         self.gpu.upload(&t.buf, 0, &bytes).vk()?;
         Ok(t)
@@ -618,7 +676,7 @@ impl Backend for Vulkan {
                 len: data.len(),
             });
         }
-        let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_ne_bytes()).collect();
+        let bytes = Self::encode(data, t.buf.storage());
         self.gpu.upload(&t.buf, 0, &bytes).vk()
     }
 
@@ -630,9 +688,22 @@ impl Backend for Vulkan {
                 len: out.len(),
             });
         }
-        let bytes = self.gpu.download(&t.buf, 4 * out.len() as u64).vk()?;
-        for (o, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
-            *o = f32::from_ne_bytes([b[0], b[1], b[2], b[3]]);
+        let storage = t.buf.storage();
+        let bytes = self
+            .gpu
+            .download(&t.buf, (storage.bytes() * out.len()) as u64)
+            .vk()?;
+        match storage {
+            Storage::F32 => {
+                for (o, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
+                    *o = f32::from_ne_bytes([b[0], b[1], b[2], b[3]]);
+                }
+            }
+            Storage::F16 => {
+                for (o, b) in out.iter_mut().zip(bytes.chunks_exact(2)) {
+                    *o = half::f16::from_ne_bytes([b[0], b[1]]).to_f32();
+                }
+            }
         }
         Ok(())
     }
@@ -675,6 +746,10 @@ impl Backend for Vulkan {
 
     fn flush(&mut self) -> Result<()> {
         self.gpu.flush().vk()
+    }
+
+    fn storage_roundoff(&self) -> f64 {
+        self.storage.unit_roundoff()
     }
 }
 
@@ -910,7 +985,7 @@ impl Ops3d for Vulkan {
     ) -> Result<()> {
         let d = p.dw;
         let h = VkTensor {
-            buf: self.tmp(out.shape.positions() * x.shape.channels())?,
+            buf: self.tmp_activations(out.shape.positions() * x.shape.channels())?,
             shape: out.shape.with_channels(x.shape.channels()),
             dtype: DType::F32,
         };
@@ -1076,9 +1151,9 @@ impl Ops3d for Vulkan {
             u(gates.shape.channels()),
             u(w1.shape.channels()),
         );
-        let hid = self.tmp((n * h) as usize)?;
+        let hid = self.tmp_activations((n * h) as usize)?;
         let spare = if kk > 1 {
-            Some(self.tmp((n * c) as usize)?)
+            Some(self.tmp_activations((n * c) as usize)?)
         } else {
             None
         };
@@ -1166,7 +1241,7 @@ impl LiftOps for Vulkan {
         p: &Checked<FlospParams>,
     ) -> Result<()> {
         let oc = scales.len() * out.shape.channels();
-        let stacked = self.tmp(out.shape.positions() * oc)?;
+        let stacked = self.tmp_activations(out.shape.positions() * oc)?;
         self.flosp_into(scales, mask, &stacked, oc, p)?;
         self.fuse_scales(&stacked, scales.len(), w, b, out)
     }

@@ -17,6 +17,15 @@ pub const DEVICE_ENV: &str = "ONEOCC_VK_DEVICE";
 pub const VALIDATION_ENV: &str = "ONEOCC_VK_VALIDATION";
 /// The environment variable that sets the fence timeout in milliseconds.
 pub const TIMEOUT_ENV: &str = "ONEOCC_VK_TIMEOUT_MS";
+/// The fence timeout of a GPU, in milliseconds.
+pub const DEFAULT_TIMEOUT_MS: u64 = 120_000;
+/// The fence timeout of a CPU implementation (lavapipe), in milliseconds: it compiles a
+/// kernel on its first dispatch, inside the submission (30-75 s for a GEMM variant on two
+/// cores with a cold shader cache), so a graph's first run can take minutes.
+pub const CPU_DEVICE_TIMEOUT_MS: u64 = 900_000;
+/// The environment variable that picks how activations are stored: `f32` (the default) or
+/// `f16` ([`Storage::F16`]).
+pub const STORAGE_ENV: &str = "ONEOCC_VK_STORAGE";
 
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 
@@ -31,8 +40,42 @@ pub struct Options {
     pub validation: bool,
     /// Record a timestamp after every command (when the queue supports timestamps).
     pub timestamps: bool,
-    /// How long to wait for one submission before calling the device hung.
-    pub timeout_ms: u64,
+    /// How long to wait for one submission before calling the device hung; `None`:
+    /// [`DEFAULT_TIMEOUT_MS`], or [`CPU_DEVICE_TIMEOUT_MS`] on a CPU implementation.
+    pub timeout_ms: Option<u64>,
+    /// How the backend stores the tensors its ops write ([`Storage::F16`] needs a device
+    /// with `shaderFloat16` and `storageBuffer16BitAccess`).
+    pub storage: Storage,
+}
+
+/// How a buffer stores real numbers. Kernels compute in `f32` either way: an `f16` buffer
+/// is converted as it is read, and each value written is rounded to the nearest `f16`
+/// (relative error at most 2^-11 for normal values, magnitudes up to 65504).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Storage {
+    /// IEEE binary32, 4 bytes.
+    #[default]
+    F32,
+    /// IEEE binary16, 2 bytes: half the memory traffic of the activations.
+    F16,
+}
+
+impl Storage {
+    /// Bytes per element.
+    pub fn bytes(self) -> usize {
+        match self {
+            Storage::F32 => 4,
+            Storage::F16 => 2,
+        }
+    }
+
+    /// The unit roundoff of one stored value: 0 for `f32` (stored exactly), 2^-11 for `f16`.
+    pub fn unit_roundoff(self) -> f64 {
+        match self {
+            Storage::F32 => 0.0,
+            Storage::F16 => 1.0 / 2048.0,
+        }
+    }
 }
 
 impl Default for Options {
@@ -41,13 +84,23 @@ impl Default for Options {
             device: None,
             validation: false,
             timestamps: true,
-            timeout_ms: 120_000,
+            timeout_ms: None,
+            storage: Storage::F32,
         }
     }
 }
 
 impl Options {
-    /// Defaults overridden by [`DEVICE_ENV`], [`VALIDATION_ENV`] and [`TIMEOUT_ENV`].
+    /// The fence timeout on a device of `kind`, in milliseconds.
+    pub fn timeout_ms_on(&self, kind: DeviceKind) -> u64 {
+        self.timeout_ms.unwrap_or(match kind {
+            DeviceKind::Cpu => CPU_DEVICE_TIMEOUT_MS,
+            _ => DEFAULT_TIMEOUT_MS,
+        })
+    }
+
+    /// Defaults overridden by [`DEVICE_ENV`], [`VALIDATION_ENV`], [`TIMEOUT_ENV`] and
+    /// [`STORAGE_ENV`] (an unknown storage name keeps `f32`).
     pub fn from_env() -> Self {
         let mut o = Options::default();
         if let Ok(d) = std::env::var(DEVICE_ENV)
@@ -62,7 +115,12 @@ impl Options {
             .ok()
             .and_then(|v| v.trim().parse().ok())
         {
-            o.timeout_ms = ms;
+            o.timeout_ms = Some(ms);
+        }
+        if let Ok(v) = std::env::var(STORAGE_ENV)
+            && v.trim().eq_ignore_ascii_case("f16")
+        {
+            o.storage = Storage::F16;
         }
         o
     }
@@ -82,6 +140,8 @@ pub struct DeviceInfo {
     /// Nanoseconds per timestamp tick (`timestampPeriod`), `None` when the compute queue
     /// cannot write timestamps.
     pub timestamp_period_ns: Option<f32>,
+    /// `shaderFloat16` and `storageBuffer16BitAccess` both supported: [`Storage::F16`] works.
+    pub f16_storage: bool,
 }
 
 /// `VkPhysicalDeviceType`, in selection order.
@@ -211,6 +271,33 @@ struct Candidate {
     info: DeviceInfo,
     family: u32,
     ts_bits: u32,
+    /// `VK_KHR_shader_float16_int8` must be enabled (a Vulkan 1.1 device with f16 storage).
+    f16_extension: bool,
+}
+
+/// Whether `pd` can store f16 (`shaderFloat16` and `storageBuffer16BitAccess`), and whether
+/// that needs `VK_KHR_shader_float16_int8` enabled (core from Vulkan 1.2).
+fn f16_support(instance: &ash::Instance, pd: vk::PhysicalDevice, api: u32) -> (bool, bool) {
+    let name = ash::khr::shader_float16_int8::NAME;
+    // SAFETY: enumeration on a physical device of this instance.
+    let has_extension = unsafe { instance.enumerate_device_extension_properties(pd) }
+        .unwrap_or_default()
+        .iter()
+        .any(|e| e.extension_name_as_c_str().ok() == Some(name));
+    let needs_extension = api < vk::API_VERSION_1_2;
+    if needs_extension && !has_extension {
+        return (false, false);
+    }
+    let mut f16 = vk::PhysicalDeviceShaderFloat16Int8Features::default();
+    let mut storage16 = vk::PhysicalDevice16BitStorageFeatures::default();
+    let mut features = vk::PhysicalDeviceFeatures2::default()
+        .push_next(&mut f16)
+        .push_next(&mut storage16);
+    // SAFETY: the chain points at locals; both structs are known to a 1.1 instance with the
+    // extension present (or core).
+    unsafe { instance.get_physical_device_features2(pd, &mut features) };
+    let ok = f16.shader_float16 == vk::TRUE && storage16.storage_buffer16_bit_access == vk::TRUE;
+    (ok, ok && needs_extension)
 }
 
 fn candidates(instance: &ash::Instance) -> Result<Vec<Candidate>> {
@@ -231,6 +318,7 @@ fn candidates(instance: &ash::Instance) -> Result<Vec<Candidate>> {
             .device_name_as_c_str()
             .map(|c| c.to_string_lossy().into_owned());
         let period = props.limits.timestamp_period;
+        let (f16_storage, f16_extension) = f16_support(instance, pd, props.api_version);
         out.push(Candidate {
             pd,
             info: DeviceInfo {
@@ -239,9 +327,11 @@ fn candidates(instance: &ash::Instance) -> Result<Vec<Candidate>> {
                 kind: DeviceKind::from_vk(props.device_type),
                 api_version: version(props.api_version),
                 timestamp_period_ns: (ts_bits > 0 && period > 0.0).then_some(period),
+                f16_storage,
             },
             family,
             ts_bits,
+            f16_extension,
         });
     }
     Ok(out)
@@ -415,6 +505,13 @@ impl Context {
                 return Err(e);
             }
         };
+        if options.storage == Storage::F16 && !picked.info.f16_storage {
+            destroy_instance(&debug);
+            return Err(Error::Unsupported(format!(
+                "{} lacks shaderFloat16 or storageBuffer16BitAccess, which f16 storage needs",
+                picked.info.name
+            )));
+        }
         // SAFETY: `picked.pd` is from this instance.
         let (memory, props, feats) = unsafe {
             (
@@ -431,9 +528,20 @@ impl Context {
         // taking the device down.
         let enabled = vk::PhysicalDeviceFeatures::default()
             .robust_buffer_access(feats.robust_buffer_access == vk::TRUE);
-        let ci = vk::DeviceCreateInfo::default()
+        let half = options.storage == Storage::F16;
+        let mut f16 = vk::PhysicalDeviceShaderFloat16Int8Features::default().shader_float16(true);
+        let mut storage16 =
+            vk::PhysicalDevice16BitStorageFeatures::default().storage_buffer16_bit_access(true);
+        let extensions = [ash::khr::shader_float16_int8::NAME.as_ptr()];
+        let mut ci = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)
             .enabled_features(&enabled);
+        if half {
+            ci = ci.push_next(&mut f16).push_next(&mut storage16);
+            if picked.f16_extension {
+                ci = ci.enabled_extension_names(&extensions);
+            }
+        }
         // SAFETY: `ci` points at locals that outlive the call; the family index is valid.
         let device = match unsafe { instance.create_device(picked.pd, &ci, None) } {
             Ok(d) => d,
@@ -507,9 +615,11 @@ mod tests {
                 kind,
                 api_version: "1.3.0".to_string(),
                 timestamp_period_ns: None,
+                f16_storage: false,
             },
             family: 0,
             ts_bits: 0,
+            f16_extension: false,
         }
     }
 

@@ -6,7 +6,7 @@ use std::string::String;
 
 /// Everything that can go wrong in the Vulkan backend.
 ///
-/// The first four variants mean "no usable Vulkan here": a caller turns them into the CPU
+/// The first four variants and [`Error::Unsupported`] mean "no usable Vulkan here": a caller turns them into the CPU
 /// path ([`Error::is_unavailable`]). The others are real failures of a working device.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Error {
@@ -21,6 +21,8 @@ pub enum Error {
     DeviceNotFound(String),
     /// The validation layer was asked for but is not installed.
     NoValidationLayer,
+    /// The device lacks a feature the options ask for (f16 storage); the text says which.
+    Unsupported(String),
     /// A Vulkan call failed: which call, and its result code.
     Vk(&'static str, vk::Result),
     /// No memory type fits a buffer's needs.
@@ -43,7 +45,11 @@ impl Error {
     pub fn is_unavailable(&self) -> bool {
         matches!(
             self,
-            Error::NoLoader(_) | Error::NoInstance(_) | Error::NoDevice | Error::DeviceNotFound(_)
+            Error::NoLoader(_)
+                | Error::NoInstance(_)
+                | Error::NoDevice
+                | Error::DeviceNotFound(_)
+                | Error::Unsupported(_)
         )
     }
 
@@ -75,6 +81,7 @@ impl fmt::Display for Error {
                 f,
                 "VK_LAYER_KHRONOS_validation is not installed (Debian: vulkan-validationlayers)"
             ),
+            Error::Unsupported(s) => write!(f, "{s}"),
             Error::Vk(call, r) => write!(f, "{call} failed: {r}"),
             Error::NoMemoryType => write!(f, "no Vulkan memory type fits the buffer"),
             Error::DeviceLost => write!(f, "the Vulkan device was lost"),

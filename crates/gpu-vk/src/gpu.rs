@@ -6,7 +6,7 @@
 //! a command touches a buffer that an earlier, not yet synchronised command wrote (read after
 //! write, write after write) or read (write after read).
 
-use crate::device::{Context, DeviceInfo, Options};
+use crate::device::{Context, DeviceInfo, Options, Storage};
 use crate::error::{Error, Result};
 use crate::shader::{BindingKind, ShaderInfo, compile_wgsl};
 use ash::vk;
@@ -104,7 +104,8 @@ struct State {
     pool: HashMap<u64, Vec<RawBuffer>>,
     live_bytes: u64,
     staging: Vec<StagingChunk>,
-    pipelines: HashMap<&'static str, Pipeline>,
+    /// By kernel name and the bit set of its bindings stored as f16.
+    pipelines: HashMap<(&'static str, u32), Pipeline>,
     command_pool: vk::CommandPool,
     cmd: vk::CommandBuffer,
     fence: vk::Fence,
@@ -138,6 +139,7 @@ pub struct Gpu {
 pub struct Buffer {
     raw: RawBuffer,
     len: u64,
+    storage: Storage,
     shared: Arc<Shared>,
 }
 
@@ -145,6 +147,7 @@ impl std::fmt::Debug for Buffer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Buffer")
             .field("len", &self.len)
+            .field("storage", &self.storage)
             .finish_non_exhaustive()
     }
 }
@@ -158,6 +161,12 @@ impl Buffer {
     /// `true` for a zero-byte request.
     pub fn is_empty(&self) -> bool {
         self.len == 0
+    }
+
+    /// How the kernels see its real-valued elements (`f32` unless made by
+    /// [`Gpu::alloc_reals`] with [`Storage::F16`]).
+    pub fn storage(&self) -> Storage {
+        self.storage
     }
 }
 
@@ -294,8 +303,26 @@ impl Gpu {
         }
     }
 
-    /// A buffer of at least `bytes` bytes (contents undefined) from the pool.
+    /// A buffer of at least `bytes` bytes (contents undefined) from the pool; kernels see
+    /// its real-valued elements as `f32`.
     pub fn alloc(&self, bytes: u64) -> Result<Buffer> {
+        self.alloc_as(bytes, Storage::F32)
+    }
+
+    /// A buffer for `count` real numbers stored as `storage` (the bytes rounded up to whole
+    /// 32-bit words). [`Storage::F16`] needs a device opened with it
+    /// ([`Options::storage`]), else [`Error::Unsupported`].
+    pub fn alloc_reals(&self, count: u64, storage: Storage) -> Result<Buffer> {
+        if storage == Storage::F16 && self.shared.ctx.options.storage != Storage::F16 {
+            return Err(Error::Unsupported(
+                "an f16 buffer on a device opened without f16 storage (Options::storage)".into(),
+            ));
+        }
+        let bytes = (count * storage.bytes() as u64).div_ceil(4) * 4;
+        self.alloc_as(bytes, storage)
+    }
+
+    fn alloc_as(&self, bytes: u64, storage: Storage) -> Result<Buffer> {
         let mut st = self.lock()?;
         let size = size_class(bytes);
         let raw = match st.pool.get_mut(&size).and_then(|v| v.pop()) {
@@ -315,6 +342,7 @@ impl Gpu {
         Ok(Buffer {
             raw,
             len: bytes,
+            storage,
             shared: self.shared.clone(),
         })
     }
@@ -454,10 +482,17 @@ impl Gpu {
         push: &[u32],
         groups: [u32; 3],
     ) -> Result<()> {
+        let half = buffers
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.storage == Storage::F16)
+            .fold(0u32, |m, (i, _)| {
+                m | 1u32.checked_shl(i as u32).unwrap_or(0)
+            });
         let mut st = self.lock()?;
-        self.shared.pipeline(&mut st, kernel)?;
+        self.shared.pipeline(&mut st, kernel, half)?;
         let (set_layout, pipe, layout, kinds, push_size) = {
-            let p = &st.pipelines[kernel.name];
+            let p = &st.pipelines[&(kernel.name, half)];
             (
                 p.set_layout,
                 p.pipeline,
@@ -488,7 +523,7 @@ impl Gpu {
         }
         let set = self
             .shared
-            .descriptor_set(&mut st, kernel.name, set_layout)?;
+            .descriptor_set(&mut st, (kernel.name, half), set_layout)?;
         let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
             .iter()
             .map(|b| {
@@ -571,11 +606,11 @@ impl Gpu {
         }
     }
 
-    /// Compiles (once) and creates the pipeline of `kernel` now, so that the first use
-    /// does not pay for it.
+    /// Compiles (once) and creates the pipeline of `kernel` with every binding stored as
+    /// `f32` now, so that the first use does not pay for it.
     pub fn prepare(&self, kernel: Kernel) -> Result<()> {
         let mut st = self.lock()?;
-        self.shared.pipeline(&mut st, kernel)
+        self.shared.pipeline(&mut st, kernel, 0)
     }
 }
 
@@ -675,11 +710,14 @@ impl Shared {
         Ok((st.staging.len() - 1, 0))
     }
 
-    fn pipeline(&self, st: &mut State, kernel: Kernel) -> Result<()> {
-        if st.pipelines.contains_key(kernel.name) {
+    /// The pipeline of `kernel` with the bindings of the bit set `half` stored as f16.
+    fn pipeline(&self, st: &mut State, kernel: Kernel, half: u32) -> Result<()> {
+        if st.pipelines.contains_key(&(kernel.name, half)) {
             return Ok(());
         }
-        let info = compile_wgsl(kernel.name, &crate::kernels::compose(kernel.source))?;
+        let source = crate::kernels::compose_with(kernel.source, half)
+            .map_err(|e| Error::Shape(format!("{}: {e}", kernel.name)))?;
+        let info = compile_wgsl(kernel.name, &source)?;
         let d = &self.ctx.device;
         let bindings: Vec<vk::DescriptorSetLayoutBinding<'_>> = info
             .bindings
@@ -759,7 +797,7 @@ impl Shared {
                 }
             };
             st.pipelines.insert(
-                kernel.name,
+                (kernel.name, half),
                 Pipeline {
                     info,
                     set_layout,
@@ -777,12 +815,12 @@ impl Shared {
     fn descriptor_set(
         &self,
         st: &mut State,
-        name: &'static str,
+        key: (&'static str, u32),
         set_layout: vk::DescriptorSetLayout,
     ) -> Result<vk::DescriptorSet> {
         let d = &self.ctx.device;
-        let Some(p) = st.pipelines.get_mut(name) else {
-            return Err(Error::Shader(format!("{name}: no pipeline")));
+        let Some(p) = st.pipelines.get_mut(&key) else {
+            return Err(Error::Shader(format!("{}: no pipeline", key.0)));
         };
         if p.used == SETS_PER_POOL {
             p.cur += 1;
@@ -967,11 +1005,12 @@ impl Shared {
                 "vkQueueSubmit",
                 d.queue_submit(self.ctx.queue, &si, st.fence),
             )?;
-            let timeout_ns = self.ctx.options.timeout_ms.saturating_mul(1_000_000);
+            let timeout_ms = self.ctx.options.timeout_ms_on(self.ctx.info.kind);
+            let timeout_ns = timeout_ms.saturating_mul(1_000_000);
             match d.wait_for_fences(&[st.fence], true, timeout_ns) {
                 Ok(()) => {}
                 Err(vk::Result::TIMEOUT) => {
-                    return Err(Error::Timeout(self.ctx.options.timeout_ms));
+                    return Err(Error::Timeout(timeout_ms));
                 }
                 Err(r) => return Err(Error::vk("vkWaitForFences", r)),
             }

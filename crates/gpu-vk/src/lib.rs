@@ -10,8 +10,8 @@ pub mod shader;
 
 pub use backend::{VkTensor, Vulkan, backend_error};
 pub use device::{
-    DEVICE_ENV, DeviceInfo, DeviceKind, Options, TIMEOUT_ENV, VALIDATION_ENV, list_devices,
-    validation_layer_available,
+    CPU_DEVICE_TIMEOUT_MS, DEFAULT_TIMEOUT_MS, DEVICE_ENV, DeviceInfo, DeviceKind, Options,
+    STORAGE_ENV, Storage, TIMEOUT_ENV, VALIDATION_ENV, list_devices, validation_layer_available,
 };
 pub use error::{Error, Result};
 pub use gpu::{Buffer, Gpu, Kernel, OpTiming};

@@ -53,9 +53,12 @@ pub fn compile_wgsl(name: &'static str, source: &str) -> Result<ShaderInfo> {
 
     let module = naga::front::wgsl::parse_str(source)
         .map_err(|e| Error::Shader(format!("{name}: {}", e.emit_to_string(source))))?;
-    let info = Validator::new(ValidationFlags::all(), Capabilities::IMMEDIATES)
-        .validate(&module)
-        .map_err(|e| Error::Shader(format!("{name}: {}", e.emit_to_string(source))))?;
+    let info = Validator::new(
+        ValidationFlags::all(),
+        Capabilities::IMMEDIATES | Capabilities::SHADER_FLOAT16,
+    )
+    .validate(&module)
+    .map_err(|e| Error::Shader(format!("{name}: {}", e.emit_to_string(source))))?;
 
     let entries: Vec<_> = module
         .entry_points

@@ -159,7 +159,7 @@ fn a_submission_past_the_timeout_is_an_error_not_a_hang() {
     }
     drop(probe);
     let gpu = Gpu::new(Options {
-        timeout_ms: 20,
+        timeout_ms: Some(20),
         ..Options::default()
     })
     .unwrap();

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use model::Seam;
-use model::golden::{Golden, MIN_AGREEMENT, STAGE_TOLERANCE};
+use model::golden::Golden;
 use tensor::{BackendError, Reference};
 
 const MODELS: [&str; 3] = ["tiny", "q0", "dual"];
@@ -32,10 +32,17 @@ fn compare<B: Seam>(model: &str, backend: &str, g: &Golden, b: B) -> B {
         r.mismatched
     );
     for (name, e) in &r.stages {
-        eprintln!("{model:>5} {backend:>9} {name:<18} max rel err {e:.2e}");
+        eprintln!(
+            "{model:>5} {backend:>9} {name:<18} {:?} {e:.2e}",
+            r.tolerance.metric
+        );
+    }
+    for (name, e) in &r.stages {
         assert!(
-            *e <= STAGE_TOLERANCE,
-            "{model} {backend}: {name}: max rel err {e:.3e} > 1e-4"
+            *e <= r.tolerance.stage_tolerance,
+            "{model} {backend}: {name}: {:?} {e:.3e} > {:.0e}",
+            r.tolerance.metric,
+            r.tolerance.stage_tolerance
         );
     }
     eprintln!(
@@ -43,9 +50,10 @@ fn compare<B: Seam>(model: &str, backend: &str, g: &Golden, b: B) -> B {
         100.0 * r.agreement
     );
     assert!(
-        r.agreement >= MIN_AGREEMENT,
-        "{model} {backend}: argmax agreement {}",
-        r.agreement
+        r.agreement >= r.tolerance.min_agreement,
+        "{model} {backend}: argmax agreement {} < {}",
+        r.agreement,
+        r.tolerance.min_agreement
     );
     assert!(r.pass());
     b
@@ -95,7 +103,17 @@ fn golden_parity_on_cpu() {
 
 #[test]
 fn golden_parity_on_vulkan() {
-    let mut vk = match gpu_vk::Vulkan::new() {
+    parity_on_vulkan("vulkan", gpu_vk::Vulkan::new());
+}
+
+/// With f16 storage, within the f16 tolerances (`model::golden::tolerances`).
+#[test]
+fn golden_parity_on_vulkan_with_f16_storage() {
+    parity_on_vulkan("vulkan-f16", gpu_vk::Vulkan::f16());
+}
+
+fn parity_on_vulkan(name: &str, vk: tensor::Result<gpu_vk::Vulkan>) {
+    let mut vk = match vk {
         Ok(v) => v,
         Err(BackendError::Unavailable(why)) => {
             eprintln!("SKIP: no Vulkan device ({why})");
@@ -105,6 +123,6 @@ fn golden_parity_on_vulkan() {
     };
     for model in MODELS {
         let g = load(model);
-        vk = compare(model, "vulkan", &g, vk);
+        vk = compare(model, name, &g, vk);
     }
 }

@@ -321,11 +321,19 @@ impl AnyNet {
         matches!(self, Self::Vulkan(n) if matches!(n.backend().gpu().info().kind, Discrete | Integrated))
     }
 
-    /// `cpu` or `vulkan (device name)`.
+    /// `cpu (ISA)` or `vulkan (device name)`, `vulkan (device name, f16 storage)`.
     pub fn describe(&self) -> String {
         match self {
             Self::Cpu(n) => format!("cpu ({:?})", n.backend().isa()),
-            Self::Vulkan(n) => format!("vulkan ({})", n.backend().gpu().info().name),
+            Self::Vulkan(n) => {
+                let b = n.backend();
+                match b.storage() {
+                    gpu_vk::Storage::F32 => format!("vulkan ({})", b.gpu().info().name),
+                    gpu_vk::Storage::F16 => {
+                        format!("vulkan ({}, f16 storage)", b.gpu().info().name)
+                    }
+                }
+            }
         }
     }
 

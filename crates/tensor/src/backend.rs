@@ -20,7 +20,8 @@ use crate::shape::{DType, Shape};
 /// - the params arrive as [`crate::Checked`]: shapes and element types were checked once,
 ///   before the call, so a backend computes only; a recording backend reports device errors at
 ///   the call or at the next flush;
-/// - results agree with the reference oracle within the op's named tolerance.
+/// - results agree with the reference oracle within the op's named tolerance, widened by a
+///   few units of [`Backend::storage_roundoff`] for a backend that stores tensors rounded.
 ///
 /// Dropping a tensor releases it; a recording backend must keep its memory alive until the
 /// work that uses it has finished.
@@ -61,6 +62,12 @@ pub trait Backend {
 
     /// Submits all recorded work and waits for it (a no-op for backends that run at the call).
     fn flush(&mut self) -> Result<()>;
+
+    /// The unit roundoff with which the tensors that ops write are stored: 0 when they hold
+    /// exact `f32` values (the default), `2^-11` for a backend that stores them as IEEE half.
+    fn storage_roundoff(&self) -> f64 {
+        0.0
+    }
 
     /// [`Backend::download_f32`] into a new vector.
     fn to_vec_f32(&mut self, t: &Self::Tensor) -> Result<Vec<f32>> {

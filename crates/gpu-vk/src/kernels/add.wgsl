@@ -4,5 +4,5 @@ struct P { n: u32, act: u32, slope: f32 }
 
 fn each(i: u32) {
     if i >= p.n { return; }
-    out[i] = act(a[i] + b[i], p.act, p.slope);
+    out[i] = out_t(act(f32(a[i]) + f32(b[i]), p.act, p.slope));
 }

@@ -6,8 +6,8 @@ struct P { n: u32, c: u32, act: u32, slope: f32, flags: u32 }
 fn each(i: u32) {
     if i >= p.n { return; }
     let c = i % p.c;
-    var v = x[i];
-    if (p.flags & 1u) != 0u { v *= scale[c]; }
-    if (p.flags & 2u) != 0u { v += shift[c]; }
-    out[i] = act(v, p.act, p.slope);
+    var v = f32(x[i]);
+    if (p.flags & 1u) != 0u { v *= f32(scale[c]); }
+    if (p.flags & 2u) != 0u { v += f32(shift[c]); }
+    out[i] = out_t(act(v, p.act, p.slope));
 }

@@ -10,9 +10,9 @@ fn each(w: u32) {
         let v = 4u * w + b;
         if v >= p.positions { break; }
         var best = 0u;
-        var bv = x[v * p.c];
+        var bv = f32(x[v * p.c]);
         for (var c = 1u; c < p.c; c++) {
-            let e = x[v * p.c + c];
+            let e = f32(x[v * p.c + c]);
             if e > bv {
                 bv = e;
                 best = c;

@@ -9,7 +9,7 @@ fn each(v: u32) {
     let vy = (v / p.dz) % p.dy;
     let vx = v / (p.dz * p.dy);
     let r = i32(p.k / 2u);
-    var acc = b[0];
+    var acc = f32(b[0]);
     for (var tx = 0u; tx < p.k; tx++) {
         let xx = i32(vx + tx) - r;
         if xx < 0 || xx >= i32(p.dx) { continue; }
@@ -21,13 +21,13 @@ fn each(v: u32) {
                 if zz < 0 || zz >= i32(p.dz) { continue; }
                 let mi = 2u * ((u32(xx) * p.dy + u32(yy)) * p.dz + u32(zz));
                 let wi = 2u * ((tx * p.k + ty) * p.k + tz);
-                acc = fma(m[mi], w[wi], acc);
-                acc = fma(m[mi + 1u], w[wi + 1u], acc);
+                acc = fma(f32(m[mi]), f32(w[wi]), acc);
+                acc = fma(f32(m[mi + 1u]), f32(w[wi + 1u]), acc);
             }
         }
     }
     let a = sigmoid(acc);
     for (var c = 0u; c < p.c; c++) {
-        out[v * p.c + c] = x[v * p.c + c] * a;
+        out[v * p.c + c] = out_t(f32(x[v * p.c + c]) * a);
     }
 }

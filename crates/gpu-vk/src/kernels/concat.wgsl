@@ -7,5 +7,5 @@ fn each(i: u32) {
     if i >= p.n { return; }
     let c = i % p.cx;
     let v = i / p.cx;
-    out[v * p.co + p.off + c] = x[i];
+    out[v * p.co + p.off + c] = out_t(x[i]);
 }

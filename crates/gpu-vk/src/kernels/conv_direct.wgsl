@@ -33,11 +33,11 @@ fn each(i: u32) {
                 let xb = ((u32(xx) * p.iy + u32(yy)) * p.iz + u32(zz)) * p.cin + c0;
                 let wb = ((tx * p.ky + ty) * p.kz + tz) * p.cin_g;
                 for (var c = 0u; c < p.cin_g; c++) {
-                    acc = fma(x[xb + c], w[(wb + c) * p.cout + o], acc);
+                    acc = fma(f32(x[xb + c]), f32(w[(wb + c) * p.cout + o]), acc);
                 }
             }
         }
     }
-    if p.has_bias != 0u { acc += bias[o]; }
-    out[i] = act(acc, p.act, p.slope);
+    if p.has_bias != 0u { acc += f32(bias[o]); }
+    out[i] = out_t(act(acc, p.act, p.slope));
 }

@@ -15,7 +15,7 @@ fn tap(x: i32, y: i32, c: u32) -> f32 {
     } else if x < 0 || x >= i32(p.w) {
         return 0.0;
     }
-    return feat[(u32(y) * p.w + u32(xx)) * p.c + c];
+    return f32(feat[(u32(y) * p.w + u32(xx)) * p.c + c]);
 }
 
 fn each(i: u32) {
@@ -24,11 +24,11 @@ fn each(i: u32) {
     let n = i / p.c;
     var v = 0.0;
     if mask[n] != 0u {
-        var px = pos[2u * n];
-        var py = pos[2u * n + 1u];
+        var px = f32(pos[2u * n]);
+        var py = f32(pos[2u * n + 1u]);
         if (p.flags & 8u) != 0u {
-            px = px + offset[0];
-            py = py + offset[1];
+            px = px + f32(offset[0]);
+            py = py + f32(offset[1]);
         }
         if (p.flags & 1u) != 0u {
             v = tap(i32(floor(px + 0.5)), i32(floor(py + 0.5)), c);
@@ -47,8 +47,8 @@ fn each(i: u32) {
     }
     let o = n * p.oc + p.coff + c;
     if (p.flags & 4u) != 0u {
-        out[o] += v;
+        out[o] = out_t(f32(out[o]) + v);
     } else {
-        out[o] = v;
+        out[o] = out_t(v);
     }
 }

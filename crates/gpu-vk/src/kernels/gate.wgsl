@@ -7,7 +7,7 @@ fn each(v: u32) {
     if v >= p.positions { return; }
     let base = v * p.k;
     if p.mode == 2u {
-        for (var e = 0u; e < p.k; e++) { out[base + e] = 1.0 / f32(p.k); }
+        for (var e = 0u; e < p.k; e++) { out[base + e] = out_t(1.0 / f32(p.k)); }
         return;
     }
     // Chosen experts as a bit set (all for softmax).
@@ -20,7 +20,7 @@ fn each(v: u32) {
             var found = false;
             for (var e = 0u; e < p.k; e++) {
                 if (chosen & (1u << e)) != 0u { continue; }
-                if !found || logits[base + e] > logits[base + best] {
+                if !found || f32(logits[base + e]) > f32(logits[base + best]) {
                     best = e;
                     found = true;
                 }
@@ -30,15 +30,15 @@ fn each(v: u32) {
     }
     var mx = -3.4028235e38;
     for (var e = 0u; e < p.k; e++) {
-        if (chosen & (1u << e)) != 0u { mx = max(mx, logits[base + e]); }
+        if (chosen & (1u << e)) != 0u { mx = max(mx, f32(logits[base + e])); }
     }
     var z = 0.0;
     for (var e = 0u; e < p.k; e++) {
-        if (chosen & (1u << e)) != 0u { z += exp(logits[base + e] - mx); }
+        if (chosen & (1u << e)) != 0u { z += exp(f32(logits[base + e]) - mx); }
     }
     for (var e = 0u; e < p.k; e++) {
         var g = 0.0;
-        if (chosen & (1u << e)) != 0u { g = exp(logits[base + e] - mx) / z; }
-        out[base + e] = g;
+        if (chosen & (1u << e)) != 0u { g = exp(f32(logits[base + e]) - mx) / z; }
+        out[base + e] = out_t(g);
     }
 }

@@ -7,6 +7,6 @@ fn each(i: u32) {
     let c = i % p.c;
     let j = index[i / p.c];
     var v = 0.0;
-    if j < p.src_positions { v = src[j * p.c + c]; }
-    out[i] = v;
+    if j < p.src_positions { v = f32(src[j * p.c + c]); }
+    out[i] = out_t(v);
 }

@@ -6,6 +6,6 @@ fn each(i: u32) {
     if i >= p.n { return; }
     let c = i % p.c;
     let g = c / p.cpg;
-    let xhat = (x[i] - stats[2u * g]) * stats[2u * g + 1u];
-    out[i] = act(fma(xhat, gamma[c], beta[c]), p.act, p.slope);
+    let xhat = (f32(x[i]) - f32(stats[2u * g])) * f32(stats[2u * g + 1u]);
+    out[i] = out_t(act(fma(xhat, f32(gamma[c]), f32(beta[c])), p.act, p.slope));
 }

@@ -12,13 +12,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var m2 = 0.0;
     for (var k = 0u; k < p.chunks; k++) {
         let o = (g * p.chunks + k) * 3u;
-        let nb = part[o];
-        let d = part[o + 1u] - mean;
+        let nb = f32(part[o]);
+        let d = f32(part[o + 1u]) - mean;
         let tot = n + nb;
         mean += d * (nb / tot);
-        m2 += part[o + 2u] + d * d * (n * nb / tot);
+        m2 += f32(part[o + 2u]) + d * d * (n * nb / tot);
         n = tot;
     }
-    stats[2u * g] = mean;
-    stats[2u * g + 1u] = 1.0 / sqrt(m2 / n + p.eps);
+    stats[2u * g] = stats_t(mean);
+    stats[2u * g + 1u] = stats_t(1.0 / sqrt(m2 / n + p.eps));
 }

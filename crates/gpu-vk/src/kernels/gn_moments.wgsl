@@ -29,21 +29,21 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let base = v * p.c + g * p.cpg;
     var s = 0.0;
     if in_range {
-        for (var j = 0u; j < p.cpg; j++) { s += x[base + j]; }
+        for (var j = 0u; j < p.cpg; j++) { s += f32(x[base + j]); }
     }
     let mean = reduce_sum(li, s) / f32(count);
     var q = 0.0;
     if in_range {
         for (var j = 0u; j < p.cpg; j++) {
-            let d = x[base + j] - mean;
+            let d = f32(x[base + j]) - mean;
             q = fma(d, d, q);
         }
     }
     let m2 = reduce_sum(li, q);
     if li == 0u {
         let o = (g * p.chunks + k) * 3u;
-        part[o] = f32(count);
-        part[o + 1u] = mean;
-        part[o + 2u] = m2;
+        part[o] = part_t(f32(count));
+        part[o + 1u] = part_t(mean);
+        part[o + 2u] = part_t(m2);
     }
 }

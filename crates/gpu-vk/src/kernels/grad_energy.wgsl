@@ -20,10 +20,10 @@ fn each(v: u32) {
     let zm = at(i, j, max(k, 1u) - 1u);
     var acc = 0.0;
     for (var c = 0u; c < p.c; c++) {
-        let gx = (x[xp + c] - x[xm + c]) * 0.5;
-        let gy = (x[yp + c] - x[ym + c]) * 0.5;
-        let gz = (x[zp + c] - x[zm + c]) * 0.5;
+        let gx = (f32(x[xp + c]) - f32(x[xm + c])) * 0.5;
+        let gy = (f32(x[yp + c]) - f32(x[ym + c])) * 0.5;
+        let gz = (f32(x[zp + c]) - f32(x[zm + c])) * 0.5;
         acc += gx * gx + gy * gy + gz * gz;
     }
-    out[v] = acc / f32(p.c);
+    out[v] = out_t(acc / f32(p.c));
 }

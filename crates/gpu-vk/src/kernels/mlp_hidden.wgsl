@@ -6,9 +6,9 @@ fn each(i: u32) {
     if i >= p.rows * p.h { return; }
     let j = i % p.h;
     let r = i / p.h;
-    var acc = b1[j];
+    var acc = f32(b1[j]);
     for (var c = 0u; c < p.c; c++) {
-        acc = fma(v[r * p.c + c], w1[c * p.h + j], acc);
+        acc = fma(f32(v[r * p.c + c]), f32(w1[c * p.h + j]), acc);
     }
-    hid[i] = act(acc, p.act, p.slope);
+    hid[i] = hid_t(act(acc, p.act, p.slope));
 }

@@ -7,11 +7,11 @@ fn each(c: u32) {
     if c >= p.c { return; }
     var acc = 0.0;
     for (var r = 0u; r < p.rows; r++) {
-        var row = b2[c];
+        var row = f32(b2[c]);
         for (var j = 0u; j < p.h; j++) {
-            row = fma(hid[r * p.h + j], w2[j * p.c + c], row);
+            row = fma(f32(hid[r * p.h + j]), f32(w2[j * p.c + c]), row);
         }
         acc += row;
     }
-    s[c] = sigmoid(acc);
+    s[c] = s_t(sigmoid(acc));
 }

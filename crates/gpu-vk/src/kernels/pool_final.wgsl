@@ -9,9 +9,9 @@ var<workgroup> red: array<f32, 256>;
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let c = wid.x;
     let is_max = p.mode == 1u;
-    var acc = select(0.0, part[c], is_max);
+    var acc = select(0.0, f32(part[c]), is_max);
     for (var k = li; k < p.chunks; k += 256u) {
-        let e = part[k * p.c + c];
+        let e = f32(part[k * p.c + c]);
         acc = select(acc + e, max(acc, e), is_max);
     }
     red[li] = acc;
@@ -23,6 +23,6 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         workgroupBarrier();
     }
     if li == 0u {
-        out[p.off + c] = select(red[0] / f32(p.positions), red[0], is_max);
+        out[p.off + c] = out_t(select(red[0] / f32(p.positions), red[0], is_max));
     }
 }

@@ -9,10 +9,10 @@ fn each(i: u32) {
     let k = i / p.c;
     let v0 = k * p.chunk;
     let v1 = min(v0 + p.chunk, p.positions);
-    var acc = select(0.0, x[v0 * p.c + c], p.mode == 1u);
+    var acc = select(0.0, f32(x[v0 * p.c + c]), p.mode == 1u);
     for (var v = v0; v < v1; v++) {
-        let e = x[v * p.c + c];
+        let e = f32(x[v * p.c + c]);
         acc = select(acc + e, max(acc, e), p.mode == 1u);
     }
-    part[i] = acc;
+    part[i] = part_t(acc);
 }

@@ -4,5 +4,5 @@ struct P { n: u32, c: u32 }
 
 fn each(i: u32) {
     if i >= p.n { return; }
-    out[i] = x[i] * s[i % p.c];
+    out[i] = out_t(f32(x[i]) * f32(s[i % p.c]));
 }

@@ -9,9 +9,9 @@ fn each(v: u32) {
     var e: array<f32, 16>;
     var mx = -3.4028235e38;
     for (var s = 0u; s < p.s; s++) {
-        var l = b[s];
+        var l = f32(b[s]);
         for (var c = 0u; c < p.c; c++) {
-            l = fma(stacked[base + s * p.c + c], w[s * p.c + c], l);
+            l = fma(f32(stacked[base + s * p.c + c]), f32(w[s * p.c + c]), l);
         }
         e[s] = l;
         mx = max(mx, l);
@@ -24,8 +24,8 @@ fn each(v: u32) {
     for (var c = 0u; c < p.c; c++) {
         var acc = 0.0;
         for (var s = 0u; s < p.s; s++) {
-            acc = fma(e[s], stacked[base + s * p.c + c], acc);
+            acc = fma(e[s], f32(stacked[base + s * p.c + c]), acc);
         }
-        out[v * p.c + c] = acc / z;
+        out[v * p.c + c] = out_t(acc / z);
     }
 }

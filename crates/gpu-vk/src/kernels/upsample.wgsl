@@ -31,9 +31,9 @@ fn each(i: u32) {
             for (var dz = 0u; dz < 2u; dz++) {
                 let wz = select(az.t, 1.0 - az.t, dz == 0u);
                 let zi = select(az.i1, az.i0, dz == 0u);
-                acc = fma(wx * wy * wz, x[((xi * p.iy + yi) * p.iz + zi) * p.c + c], acc);
+                acc = fma(wx * wy * wz, f32(x[((xi * p.iy + yi) * p.iz + zi) * p.c + c]), acc);
             }
         }
     }
-    out[i] = acc;
+    out[i] = out_t(acc);
 }

@@ -50,7 +50,7 @@ fn main(
             let c = i % BN;
             var v = 0.0;
             if k0 + kk < p.k && col0 + c < p.n {
-                v = b[p.b_off + (k0 + kk) * p.n + col0 + c];
+                v = f32(b[p.b_off + (k0 + kk) * p.n + col0 + c]);
             }
             b_tile[kk * BN + c] = v;
         }
@@ -72,17 +72,17 @@ fn main(
             if r < p.m && c < p.n {
                 var v = acc[i * TN + j];
                 if (p.flags & 1u) != 0u {
-                    v += bias[p.bias_off + c];
+                    v += f32(bias[p.bias_off + c]);
                 }
                 if (p.flags & 2u) != 0u {
-                    v = resid[r * p.n + c] + gate[r * p.gate_stride + p.gate_k] * v;
+                    v = f32(resid[r * p.n + c]) + f32(gate[r * p.gate_stride + p.gate_k]) * v;
                 } else {
                     v = act(v, p.act, p.slope);
                     if (p.flags & 4u) != 0u {
-                        v += resid[r * p.n + c];
+                        v += f32(resid[r * p.n + c]);
                     }
                 }
-                out[r * p.n + c] = v;
+                out[r * p.n + c] = out_t(v);
             }
         }
     }

@@ -16,5 +16,5 @@ fn load_a(r: u32, k: u32) -> f32 {
     if x < 0 || y < 0 || z < 0 || x >= i32(p.ix) || y >= i32(p.iy) || z >= i32(p.iz) {
         return 0.0;
     }
-    return a[((u32(x) * p.iy + u32(y)) * p.iz + u32(z)) * p.cin + ci];
+    return f32(a[((u32(x) * p.iy + u32(y)) * p.iz + u32(z)) * p.cin + ci]);
 }
