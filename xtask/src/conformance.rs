@@ -205,11 +205,15 @@ pub fn run(args: &[String]) -> Result<()> {
     for s in &skipped {
         println!("{s}");
     }
+    let f16 = model::golden::EndToEnd::for_roundoff(gpu_vk::Storage::F16.unit_roundoff());
     println!(
-        "conformance: {} passed, {misses} failed ({} op cases, tolerance: f32 max rel err 1e-5 vs the f64 reference, copies and labels exact; {} golden networks, every stage max rel err 1e-4 vs PyTorch, labels >= 99.99%)",
+        "conformance: {} passed, {misses} failed ({} op cases, tolerance: f32 max rel err 1e-5 vs the f64 reference, copies and labels exact; {} golden networks, every stage max rel err 1e-4 vs PyTorch, labels >= 99.99%; f16 storage: {} more roundings of 2^-11 per op, networks on relative RMS error {:.0e}, labels >= {:.1}%)",
         rows - misses,
         cases.len(),
-        nets.len()
+        nets.len(),
+        suite::STORAGE_ROUNDINGS,
+        f16.stage_tolerance,
+        100.0 * f16.min_agreement
     );
     if misses > 0 {
         bail!("{misses} conformance misses");
