@@ -3,9 +3,10 @@ command) in PyTorch on the CPU and exported to ONNX and run in onnxruntime, time
 
     python -m oneocc_ref.bench_peer --config C --weights W --tables T --runs 20 --threads 2 --json OUT
 
-Parts: `enc2d_ms` (the 2D encoders + decoders), `lift3d_ms` (GDC + lifting + polar-to-Cartesian
-+ DWLite3D + AMoE-3D + head: the `LiftDecoder` module, whose ONNX export takes the 2D feature
-maps) and `total_ms` (the whole network). Medians of `--runs` after 3 warm-up runs.
+Parts: `enc2d_ms` (the 2D encoders + decoders: the `Encoders` module, whose ONNX export gives the
+2D feature maps), `lift3d_ms` (GDC + lifting + polar-to-Cartesian + DWLite3D + AMoE-3D + head:
+the `LiftDecoder` module, whose ONNX export takes the 2D feature maps) and `total_ms` (the whole
+network), each timed on its own in both peers. Medians of `--runs` after 3 warm-up runs.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from pathlib import Path
 import torch
 
 from .config import load_config
-from .export import LiftDecoder, WholeNetwork, _onnx_export, example_inputs, lift_decoder_inputs, load_checkpoint
+from .export import (Encoders, LiftDecoder, WholeNetwork, _onnx_export, example_inputs, lift_decoder_inputs,
+                     load_checkpoint)
 from .model import OneOcc
 from .tables import Tables
 
@@ -68,16 +70,19 @@ def main(argv: list[str] | None = None) -> int:
         so.intra_op_num_threads = args.threads
         so.inter_op_num_threads = 1
         with tempfile.TemporaryDirectory() as tmp:
-            whole_path, lift_path = Path(tmp) / "whole.onnx", Path(tmp) / "lift.onnx"
-            _onnx_export(whole, images, list(cfg.views), whole_path)
-            _onnx_export(lift, maps, names, lift_path)
-            sw = ort.InferenceSession(str(whole_path), so, providers=["CPUExecutionProvider"])
-            sl = ort.InferenceSession(str(lift_path), so, providers=["CPUExecutionProvider"])
+            paths = {k: Path(tmp) / f"{k}.onnx" for k in ("whole", "enc", "lift")}
+            _onnx_export(whole, images, list(cfg.views), paths["whole"])
+            _onnx_export(Encoders(net), images, list(cfg.views), paths["enc"], outputs=names)
+            _onnx_export(lift, maps, names, paths["lift"])
+            sw, se, sl = (ort.InferenceSession(str(paths[k]), so, providers=["CPUExecutionProvider"])
+                          for k in ("whole", "enc", "lift"))
             feed_w = {n: x.numpy() for n, x in zip(cfg.views, images)}
             feed_l = {n: x.numpy() for n, x in zip(names, maps)}
             total = _median_ms(lambda: sw.run(["logits"], feed_w), args.runs)
+            enc2d = _median_ms(lambda: se.run(None, feed_w), args.runs)
             lift3d = _median_ms(lambda: sl.run(["logits"], feed_l), args.runs)
-        out["onnxruntime"] = {"lift3d_ms": lift3d, "total_ms": total, "version": ort.__version__}
+        out["onnxruntime"] = {"enc2d_ms": enc2d, "lift3d_ms": lift3d, "total_ms": total,
+                              "version": ort.__version__}
         print(f"bench_peer: onnxruntime {out['onnxruntime']}", file=sys.stderr)
     args.json.write_text(json.dumps(out, indent=2) + "\n")
     return 0

@@ -171,6 +171,21 @@ class WholeNetwork(nn.Module):
         return self.net(d.get("er"), d.get("raw"))["logits"]
 
 
+class Encoders(nn.Module):
+    """The 2D encoders + decoders of `net` as a module of the images (views in config order)
+    -> the feature maps (`enc.{v}.{i}` NCHW, views then scales in config order), the inputs of
+    `LiftDecoder` (ONNX export: the 2D stage timed on its own)."""
+
+    def __init__(self, net: OneOcc):
+        super().__init__()
+        self.net = net
+
+    def forward(self, *images):
+        d = dict(zip(self.net.cfg.views, images))
+        feats = self.net.encode(d)
+        return tuple(f for v in self.net.cfg.views for f in feats[v])
+
+
 class LiftDecoder(nn.Module):
     """GDC + lifting + dual + polar-to-Cartesian + DWLite3D of `net` as a module of the 2D
     feature maps (`enc.{v}.{i}` NCHW, views then scales in config order) -> logits."""
@@ -186,10 +201,12 @@ class LiftDecoder(nn.Module):
         return self.net.lift_decode(feats)[0]
 
 
-def _onnx_export(module: nn.Module, args: tuple, names: list[str], path: str | Path) -> None:
+def _onnx_export(module: nn.Module, args: tuple, names: list[str], path: str | Path,
+                 outputs: list[str] | None = None) -> None:
     module.eval()
     with torch.no_grad():
-        kw = dict(input_names=names, output_names=["logits"], opset_version=ONNX_OPSET, do_constant_folding=True)
+        kw = dict(input_names=names, output_names=outputs or ["logits"], opset_version=ONNX_OPSET,
+                  do_constant_folding=True)
         try:
             torch.onnx.export(module, args, str(path), dynamo=False, **kw)
         except TypeError:  # older torch: no `dynamo` argument

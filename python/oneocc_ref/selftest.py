@@ -16,8 +16,9 @@ import torch
 import torch.nn.functional as F
 
 from .config import Config, ConfigError, preset, preset_names
-from .export import (LiftDecoder, WholeNetwork, check_onnx, example_inputs, expected_keys, export_lift_decoder_onnx,
-                     export_onnx, lift_decoder_inputs, load_checkpoint, weights_dict, export_weights)
+from .export import (Encoders, LiftDecoder, WholeNetwork, _onnx_export, check_onnx, example_inputs, expected_keys,
+                     export_lift_decoder_onnx, export_onnx, export_weights, lift_decoder_inputs, load_checkpoint,
+                     weights_dict)
 from .golden import golden_configs, randomise
 from .losses import (class_weights_from_counts, downsample_labels, frustum_ids, total_loss)
 from .model import (AMoE3D, OneOcc, ZFoldConv3d, ZFoldDepthwise3d, _ExpertMixture, expert_mixture_chunked, flosp_sample,
@@ -387,6 +388,29 @@ def test_onnx_matches_torch():
         diff2 = check_onnx(LiftDecoder(net), p, maps, names)
         assert diff2 < 1e-4, diff2
     print(f"  onnx max abs diff: whole {diff:.2e}, lift+decoder {diff2:.2e}")
+
+
+def test_encoders_then_lift_decoder_is_the_whole_network():
+    """The two parts `bench_peer` times on their own compose to the whole network: the 2D
+    stage (`Encoders`, exported with one output per feature map) feeds `LiftDecoder`."""
+    cfg = _small()
+    net = OneOcc(cfg, Tables.synthetic(cfg, seed=8))
+    randomise(net, {"er": torch.randn(2, 3, 64, 128)}, seed=9)
+    net.eval()
+    images = example_inputs(net, seed=1)
+    with torch.no_grad():
+        maps = Encoders(net)(*images)
+        names, shapes = lift_decoder_inputs(net)
+        assert [m.shape for m in maps] == [m.shape for m in shapes], names
+        assert torch.equal(LiftDecoder(net)(*maps), WholeNetwork(net)(*images))
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / "enc.onnx"
+            _onnx_export(Encoders(net), images, list(cfg.views), p, outputs=names)
+            import onnxruntime as ort
+            got = ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]).run(
+                None, {v: x.numpy() for v, x in zip(cfg.views, images)})
+    diff = max(float((torch.from_numpy(g) - m).abs().max()) for g, m in zip(got, maps))
+    assert diff < 1e-4, diff
 
 
 def test_weights_round_trip():

@@ -289,17 +289,23 @@ fn print_table(
         println!("{name}: {:.1} frames/s", 1e3 / t.total);
         for (who, key, ours) in [
             ("onnxruntime", "total_ms", t.total),
+            ("onnxruntime", "enc2d_ms", t.enc2d),
             ("onnxruntime", "lift3d_ms", lift3d(t)),
             ("torch", "total_ms", t.total),
+            ("torch", "enc2d_ms", t.enc2d),
             ("torch", "lift3d_ms", lift3d(t)),
         ] {
             if let Some(p) = peer_ms(peers, who, key) {
-                let what = if key == "total_ms" {
-                    "end to end"
-                } else {
-                    "lifting + 3D decoder"
+                let what = match key {
+                    "total_ms" => "end to end",
+                    "enc2d_ms" => "2D encoder + decoder",
+                    _ => "lifting + 3D decoder",
                 };
-                println!("  {:.2}x faster than {who} ({what})", p / ours);
+                if p >= ours {
+                    println!("  {:.2}x faster than {who} ({what})", p / ours);
+                } else {
+                    println!("  {:.2}x slower than {who} ({what})", ours / p);
+                }
             }
         }
     }
