@@ -140,7 +140,8 @@ pub struct DeviceInfo {
     /// Nanoseconds per timestamp tick (`timestampPeriod`), `None` when the compute queue
     /// cannot write timestamps.
     pub timestamp_period_ns: Option<f32>,
-    /// `shaderFloat16` and `storageBuffer16BitAccess` both supported: [`Storage::F16`] works.
+    /// `shaderFloat16`, `storageBuffer16BitAccess` and `uniformAndStorageBuffer16BitAccess`
+    /// supported: [`Storage::F16`] works.
     pub f16_storage: bool,
 }
 
@@ -275,8 +276,9 @@ struct Candidate {
     f16_extension: bool,
 }
 
-/// Whether `pd` can store f16 (`shaderFloat16` and `storageBuffer16BitAccess`), and whether
-/// that needs `VK_KHR_shader_float16_int8` enabled (core from Vulkan 1.2).
+/// Whether `pd` can store f16 (`shaderFloat16`, `storageBuffer16BitAccess` and
+/// `uniformAndStorageBuffer16BitAccess`), and whether that needs `VK_KHR_shader_float16_int8`
+/// enabled (core from Vulkan 1.2).
 fn f16_support(instance: &ash::Instance, pd: vk::PhysicalDevice, api: u32) -> (bool, bool) {
     let name = ash::khr::shader_float16_int8::NAME;
     // SAFETY: enumeration on a physical device of this instance.
@@ -296,7 +298,11 @@ fn f16_support(instance: &ash::Instance, pd: vk::PhysicalDevice, api: u32) -> (b
     // SAFETY: the chain points at locals; both structs are known to a 1.1 instance with the
     // extension present (or core).
     unsafe { instance.get_physical_device_features2(pd, &mut features) };
-    let ok = f16.shader_float16 == vk::TRUE && storage16.storage_buffer16_bit_access == vk::TRUE;
+    // naga declares `UniformAndStorageBuffer16BitAccess` with every f16 type, so it is
+    // required (and enabled) too.
+    let ok = f16.shader_float16 == vk::TRUE
+        && storage16.storage_buffer16_bit_access == vk::TRUE
+        && storage16.uniform_and_storage_buffer16_bit_access == vk::TRUE;
     (ok, ok && needs_extension)
 }
 
@@ -508,7 +514,7 @@ impl Context {
         if options.storage == Storage::F16 && !picked.info.f16_storage {
             destroy_instance(&debug);
             return Err(Error::Unsupported(format!(
-                "{} lacks shaderFloat16 or storageBuffer16BitAccess, which f16 storage needs",
+                "{} lacks shaderFloat16 or 16-bit storage-buffer access, which f16 storage needs",
                 picked.info.name
             )));
         }
@@ -530,8 +536,9 @@ impl Context {
             .robust_buffer_access(feats.robust_buffer_access == vk::TRUE);
         let half = options.storage == Storage::F16;
         let mut f16 = vk::PhysicalDeviceShaderFloat16Int8Features::default().shader_float16(true);
-        let mut storage16 =
-            vk::PhysicalDevice16BitStorageFeatures::default().storage_buffer16_bit_access(true);
+        let mut storage16 = vk::PhysicalDevice16BitStorageFeatures::default()
+            .storage_buffer16_bit_access(true)
+            .uniform_and_storage_buffer16_bit_access(true);
         let extensions = [ash::khr::shader_float16_int8::NAME.as_ptr()];
         let mut ci = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)

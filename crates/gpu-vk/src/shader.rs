@@ -122,6 +122,9 @@ pub fn compile_wgsl(name: &'static str, source: &str) -> Result<ShaderInfo> {
         // Every loop of these kernels is bounded by an immediate; naga's injected loop
         // counters cost 2-3x on lavapipe.
         force_loop_bounding: false,
+        // Compute kernels have no f16 inputs or outputs: without this, naga declares
+        // `StorageInputOutput16` in every f16 module, a feature many GPUs lack.
+        use_storage_input_output_16: false,
         ..Default::default()
     };
     let pipeline = naga::back::spv::PipelineOptions {

@@ -9,7 +9,7 @@ use decoder::{
     ArgmaxParams, Conv3dParams, DepthwiseConv3dParams, ExpertMixtureParams, GateParams,
     GradEnergyParams, Op, Routing, Seam,
 };
-use gpu_vk::{Options, Vulkan};
+use gpu_vk::{Options, Storage, Vulkan};
 use nn2d::{
     Activation, ConcatParams, Conv2dParams, GroupNormParams, PointwiseParams, SqueezeExciteParams,
     UpsampleParams,
@@ -146,12 +146,25 @@ fn graph_inputs(rng: &mut Rng) -> Vec<Input> {
 
 #[test]
 fn whole_graph_in_one_submission_is_validation_clean() {
+    validation_clean(Storage::F32);
+}
+
+/// The same with f16 activations: the f16 kernels' SPIR-V capabilities are the features the
+/// device was opened with (the layer checks them), and the scores stay within the tolerance
+/// widened by f16's roundings.
+#[test]
+fn whole_graph_with_f16_storage_is_validation_clean() {
+    validation_clean(Storage::F16);
+}
+
+fn validation_clean(storage: Storage) {
     if !gpu_vk::validation_layer_available() {
         eprintln!("SKIP: VK_LAYER_KHRONOS_validation is not installed (vulkan-validationlayers)");
         return;
     }
     let options = Options {
         validation: true,
+        storage,
         ..Options::from_env()
     };
     let mut vk = match Vulkan::with_options(options) {
@@ -177,7 +190,8 @@ fn whole_graph_in_one_submission_is_validation_clean() {
         .filter(|t| !matches!(t.name, "upload" | "download" | "fill"));
     assert!(kernels.count() >= 20, "{timings:?}");
     assert_eq!(timings.iter().filter(|t| t.name == "download").count(), 1);
-    let e = suite::compare(&got, &want, suite::F32_OP);
+    let tol = suite::F32_OP.with_storage_roundoff(vk.storage_roundoff());
+    let e = suite::compare(&got, &want, tol);
     assert!(e.pass, "graph 12x14x6 -> 6x5x4x5: {e:?}");
     let msgs = vk.gpu().validation_messages();
     assert!(msgs.is_empty(), "validation messages:\n{}", msgs.join("\n"));
