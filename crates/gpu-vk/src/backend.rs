@@ -187,7 +187,7 @@ impl Vulkan {
         let dummy = gpu.alloc(256).vk()?;
         gpu.fill(&dummy, 256, 0).vk()?;
         let dummy_act = gpu.alloc_reals(128, storage).vk()?;
-        gpu.fill(&dummy_act, 256, 0).vk()?;
+        gpu.fill(&dummy_act, dummy_act.len(), 0).vk()?;
         Ok(Vulkan {
             gpu,
             storage,
