@@ -75,6 +75,8 @@ struct Measured {
     gpu: [f64; 5],
     wall: [f64; 5],
     labels: Vec<u8>,
+    /// The device it ran on.
+    device: gpu_vk::DeviceInfo,
 }
 
 fn measure(
@@ -90,6 +92,7 @@ fn measure(
         ..gpu_vk::Options::from_env()
     })
     .context("gpu-report needs a Vulkan device")?;
+    let device = vk.gpu().info().clone();
     let mut net = Network::new(vk, config, weights, tables)?;
     net.run(er, None)?;
     let (mut gpu, mut wall) = (vec![[0.0; 5]; runs], vec![[0.0; 5]; runs]);
@@ -114,6 +117,7 @@ fn measure(
         gpu: per_stage(&gpu),
         wall: per_stage(&wall),
         labels: net.labels()?,
+        device,
     })
 }
 
@@ -129,19 +133,27 @@ fn report(config: &ModelConfig, runs: usize) -> Result<()> {
     let er = input(w as usize * h as usize * 3);
     let weights = Weights::random(config, 7);
     let tables = Tables::build(config, None)?;
-    let device = gpu_vk::Vulkan::new()
-        .context("gpu-report needs a Vulkan device")?
-        .gpu()
-        .info()
-        .clone();
+    let mut measured = vec![measure(
+        config,
+        &weights,
+        &tables,
+        &er,
+        runs,
+        gpu_vk::Storage::F32,
+    )?];
+    let device = measured[0].device.clone();
     let mut storages = vec![gpu_vk::Storage::F32];
     if device.f16_storage {
         storages.push(gpu_vk::Storage::F16);
+        measured.push(measure(
+            config,
+            &weights,
+            &tables,
+            &er,
+            runs,
+            gpu_vk::Storage::F16,
+        )?);
     }
-    let measured = storages
-        .iter()
-        .map(|&s| measure(config, &weights, &tables, &er, runs, s))
-        .collect::<Result<Vec<_>>>()?;
     let mut cpu = Network::new(cpu::Cpu::new()?, config, &weights, &tables)?;
     let want = cpu.run(&er, None)?;
     let mut present = want.clone();

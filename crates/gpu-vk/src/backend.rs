@@ -53,8 +53,6 @@ impl VkTensor {
 /// reductions' partial sums. Every kernel computes in `f32`.
 pub struct Vulkan {
     gpu: Gpu,
-    /// How the tensors that ops write are stored.
-    storage: Storage,
     /// Bound where a kernel's optional weight-like operand (bias, scale, shift) is absent
     /// (never read then): stored as f32, like the uploaded weights.
     dummy: Buffer,
@@ -182,15 +180,13 @@ impl Vulkan {
 
     /// Opens the device chosen by `options`.
     pub fn with_options(options: Options) -> Result<Self> {
-        let storage = options.storage;
         let gpu = Gpu::new(options).vk()?;
         let dummy = gpu.alloc(256).vk()?;
         gpu.fill(&dummy, 256, 0).vk()?;
-        let dummy_act = gpu.alloc_reals(128, storage).vk()?;
+        let dummy_act = gpu.alloc_reals(128, gpu.options().storage).vk()?;
         gpu.fill(&dummy_act, dummy_act.len(), 0).vk()?;
         Ok(Vulkan {
             gpu,
-            storage,
             dummy,
             dummy_act,
         })
@@ -204,9 +200,9 @@ impl Vulkan {
         })
     }
 
-    /// How the tensors that ops write are stored.
+    /// How the tensors that ops write are stored ([`Options::storage`]).
     pub fn storage(&self) -> Storage {
-        self.storage
+        self.gpu.options().storage
     }
 
     /// The runtime (device info, timings, validation messages).
@@ -233,7 +229,7 @@ impl Vulkan {
 
     /// Activation-sized scratch between the dispatches of one op, in the backend's storage.
     fn tmp_activations(&self, floats: usize) -> Result<Buffer> {
-        self.gpu.alloc_reals(floats as u64, self.storage).vk()
+        self.gpu.alloc_reals(floats as u64, self.storage()).vk()
     }
 
     /// `data` in the byte layout of `storage`.
@@ -636,7 +632,7 @@ impl Backend for Vulkan {
     }
 
     fn alloc(&mut self, dtype: DType, shape: Shape) -> Result<VkTensor> {
-        let t = self.tensor(dtype, shape, self.storage)?;
+        let t = self.tensor(dtype, shape, self.storage())?;
         self.gpu.fill(&t.buf, t.buf.len(), 0).vk()?;
         Ok(t)
     }
@@ -749,7 +745,7 @@ impl Backend for Vulkan {
     }
 
     fn storage_roundoff(&self) -> f64 {
-        self.storage.unit_roundoff()
+        self.storage().unit_roundoff()
     }
 }
 

@@ -20,7 +20,7 @@ pub const TIMEOUT_ENV: &str = "ONEOCC_VK_TIMEOUT_MS";
 /// The fence timeout of a GPU, in milliseconds.
 pub const DEFAULT_TIMEOUT_MS: u64 = 120_000;
 /// The fence timeout of a CPU implementation (lavapipe), in milliseconds: it compiles a
-/// kernel on its first dispatch, inside the submission (30-75 s for a GEMM variant on two
+/// kernel on its first dispatch, inside the submission (25-75 s for a GEMM variant on two
 /// cores with a cold shader cache), so a graph's first run can take minutes.
 pub const CPU_DEVICE_TIMEOUT_MS: u64 = 900_000;
 /// The environment variable that picks how activations are stored: `f32` (the default) or

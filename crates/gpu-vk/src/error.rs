@@ -6,8 +6,9 @@ use std::string::String;
 
 /// Everything that can go wrong in the Vulkan backend.
 ///
-/// The first four variants and [`Error::Unsupported`] mean "no usable Vulkan here": a caller turns them into the CPU
-/// path ([`Error::is_unavailable`]). The others are real failures of a working device.
+/// The first four variants and [`Error::Unsupported`] mean "no usable Vulkan here": a caller
+/// turns them into the CPU path ([`Error::is_unavailable`]). The others are real failures of
+/// a working device.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Error {
     /// No Vulkan loader (`libvulkan.so.1`, `vulkan-1.dll`, ...) could be opened.

@@ -327,12 +327,12 @@ impl AnyNet {
             Self::Cpu(n) => format!("cpu ({:?})", n.backend().isa()),
             Self::Vulkan(n) => {
                 let b = n.backend();
-                match b.storage() {
-                    gpu_vk::Storage::F32 => format!("vulkan ({})", b.gpu().info().name),
-                    gpu_vk::Storage::F16 => {
-                        format!("vulkan ({}, f16 storage)", b.gpu().info().name)
-                    }
-                }
+                let f16 = if b.storage() == gpu_vk::Storage::F16 {
+                    ", f16 storage"
+                } else {
+                    ""
+                };
+                format!("vulkan ({}{f16})", b.gpu().info().name)
             }
         }
     }
