@@ -126,6 +126,15 @@ def caching_progress(root: Path, n: int, total: int, verbose: bool) -> None:
         print(f"\rcaching {Path(root).name}: {n + 1}/{total}", end="\n" if n == total - 1 else "", flush=True)
 
 
+def write_index(path: Path, index: dict) -> None:
+    """Writes a cache's `index.json` through a per-process temporary and `os.replace`, so that
+    a run reading it while another run rebuilds the same cache sees a whole file, never a
+    truncated one."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(index) + "\n")
+    os.replace(tmp, path)
+
+
 def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Path:
     """Write (or reuse) SPLIT/.cache_{W}x{H}/ and return its folder."""
     root = Path(root)
@@ -165,7 +174,7 @@ def build_cache(root: Path, width: int, height: int, verbose: bool = True) -> Pa
         os.replace(tmp_r, cache / "range.npy")
     os.replace(tmp_i, cache / "images.npy")
     os.replace(tmp_l, cache / "labels.npy")
-    idx_file.write_text(json.dumps({"width": width, "height": height, "frames": index}) + "\n")
+    write_index(idx_file, {"width": width, "height": height, "frames": index})
     return cache
 
 
@@ -533,7 +542,7 @@ def build_quadocc_cache(root: Path, cfg, oneocc: Path, verbose: bool = True) -> 
     labels.flush()
     del arrays, labels
     os.replace(cache / f"labels.{pid}.tmp", cache / "labels.npy")
-    idx_file.write_text(json.dumps({"views": {v: list(wh) for v, wh in sizes.items()}, "frames": index}) + "\n")
+    write_index(idx_file, {"views": {v: list(wh) for v, wh in sizes.items()}, "frames": index})
     return cache
 
 

@@ -641,13 +641,6 @@ def test_init_loads_the_matching_tensors_of_a_shipped_model():
             raise AssertionError("an unrelated file was accepted")
 
 
-if __name__ == "__main__":
-    for name, fn in list(globals().items()):
-        if name.startswith("test_") and callable(fn):
-            fn()
-            print(f"ok {name}")
-
-
 def test_recipe_commands_per_preset():
     """The recipes run what docs/dataset.md lists: H3O unchanged, QuadOcc with its layout's GT."""
     from oneocc_ref import recipe as R
@@ -736,3 +729,38 @@ def test_view_dropout_removes_one_view_per_dropped_sample():
         net.eval()
         assert net.view_keep(B) is None
         assert not torch.equal(net(er=er_a, raw=raw)["logits"], net(er=er_b, raw=raw)["logits"])
+
+
+def test_cache_index_is_never_seen_half_written(tmp_path=None):
+    """Runs started side by side build the same eval cache; one reading `index.json` while
+    another rewrites it must see a whole file (a truncated one stopped a training run's final
+    evaluation with a JSONDecodeError)."""
+    import threading
+    path = Path(tmp_path or tempfile.mkdtemp()) / "index.json"
+    index = {"frames": [f"{s:02d}/{f:06d}" for s in range(20) for f in range(2000)]}
+    D.write_index(path, index)
+    done, bad = threading.Event(), []
+
+    def rewrite():
+        for _ in range(100):
+            D.write_index(path, index)
+        done.set()
+
+    writer = threading.Thread(target=rewrite)
+    writer.start()
+    while not done.is_set():
+        try:
+            json.loads(path.read_text())
+        except ValueError as e:
+            bad.append(e)
+    writer.join()
+    assert not bad, f"{len(bad)} reads saw a partial index: {bad[0]}"
+    assert json.loads(path.read_text()) == index
+    assert [p.name for p in path.parent.iterdir()] == ["index.json"]  # no temporaries left
+
+
+if __name__ == "__main__":
+    for name, fn in list(globals().items()):
+        if name.startswith("test_") and callable(fn):
+            fn()
+            print(f"ok {name}")
