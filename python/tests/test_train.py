@@ -748,13 +748,16 @@ def test_cache_index_is_never_seen_half_written(tmp_path=None):
 
     writer = threading.Thread(target=rewrite)
     writer.start()
+    reads = 0
     while not done.is_set():
+        reads += 1
         try:
             json.loads(path.read_text())
         except ValueError as e:
             bad.append(e)
     writer.join()
-    assert not bad, f"{len(bad)} reads saw a partial index: {bad[0]}"
+    assert reads >= 10, f"only {reads} reads overlapped the rewrites: the race was not exercised"
+    assert not bad, f"{len(bad)} of {reads} reads saw a partial index: {bad[0]}"
     assert json.loads(path.read_text()) == index
     assert [p.name for p in path.parent.iterdir()] == ["index.json"]  # no temporaries left
 
