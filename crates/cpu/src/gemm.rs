@@ -182,6 +182,85 @@ pub fn depthwise_gemm(
     );
 }
 
+/// Bytes of expanded rows one thread of [`expand_depthwise`] keeps at once: a quarter of a
+/// small L3.
+const WINDOW_BYTES: usize = 2 << 20;
+
+/// `out = act_d(dw(act_e(x w_e + b_e)) + b_d)`: the expand conv `w_e [cin, C]` of an MBConv
+/// block, then the depthwise conv `g` on its output (a 2D conv as `[1, H, W]`: kernel, stride
+/// and padding on the last two axes). Each thread takes one band of output rows and goes down
+/// it in steps of a few rows, keeping in its scratch the window of expanded rows a step reads:
+/// rows shared with the previous step move to the window's front, the new ones come from
+/// faer's GEMM and the epilogue in blocks of [`BLOCK_ROWS`] positions, then the step's output
+/// rows are convolved from the window. The expanded tensor never reaches memory, the threads
+/// meet once a call (only the `k - stride` input rows at a band's top are expanded twice), and
+/// the results equal [`gemm_bias_act`] then the depthwise conv, bit for bit.
+#[allow(clippy::too_many_arguments)]
+pub fn expand_depthwise(
+    isa: Isa,
+    g: &ConvGeom,
+    x: &[f32],
+    cin: usize,
+    w_e: &[f32],
+    b_e: &[f32],
+    act_e: Activation,
+    w_d: &[f32],
+    b_d: &[f32],
+    act_d: Activation,
+    out: &mut [f32],
+) {
+    let c = g.c;
+    let [_, h, w] = g.input;
+    let [_, ho, wo] = g.output;
+    let (k, s, pad) = (g.kernel[1], g.stride[1], g.padding[1]);
+    let (row, out_row) = (w * c, wo * c);
+    // Output rows `oy .. oy + n` read input rows `first(oy) .. end(oy, n)` (clipped to the map).
+    let first = |oy: usize| (oy * s).saturating_sub(pad);
+    let end = |oy: usize, n: usize| ((oy + n - 1) * s + k).saturating_sub(pad).min(h);
+    let band = ho.div_ceil(rayon::current_num_threads());
+    let mut step = 1;
+    while step < band && (step * s + k) * row * 4 <= WINDOW_BYTES {
+        step += 1;
+    }
+    let window = ((step - 1) * s + k).min(h) * row;
+    out.par_chunks_mut(band * out_row)
+        .enumerate()
+        .for_each(|(b, o)| {
+            with_scratch(window, |win| {
+                let (mut lo, mut hi) = (0, 0);
+                for (i, o_step) in o.chunks_mut(step * out_row).enumerate() {
+                    let (oy, n) = (b * band + i * step, o_step.len() / out_row);
+                    let (new_lo, new_hi) = (first(oy), end(oy, n));
+                    let kept = if (lo..hi).contains(&new_lo) {
+                        win.copy_within((new_lo - lo) * row..(hi - lo) * row, 0);
+                        hi
+                    } else {
+                        new_lo
+                    };
+                    (lo, hi) = (new_lo, new_hi);
+                    let made = &mut win[(kept - lo) * row..(hi - lo) * row];
+                    let src = &x[kept * w * cin..hi * w * cin];
+                    for (eb, xb) in made
+                        .chunks_mut(BLOCK_ROWS * c)
+                        .zip(src.chunks(BLOCK_ROWS * cin))
+                    {
+                        matmul_seq(xb, cin, w_e, c, eb, Accum::Replace);
+                        epilogue(isa, eb, c, Some(b_e), act_e);
+                    }
+                    // The window as a map of its own: its row 0 is input row `lo`.
+                    let local = ConvGeom {
+                        input: [1, hi - lo, w],
+                        output: [1, n, wo],
+                        padding: [0, pad + lo - oy * s, g.padding[2]],
+                        ..*g
+                    };
+                    let e = &win[..(hi - lo) * row];
+                    kernels::depthwise(isa, &local, e, w_d, Some(b_d), act_d, 0, o_step);
+                }
+            });
+        });
+}
+
 fn epilogue(isa: Isa, o: &mut [f32], m: usize, bias: Option<&[f32]>, a: Activation) {
     if bias.is_some() || a != Activation::Identity {
         kernels::bias_act_in_place(isa, o, m, bias, a);

@@ -10,8 +10,9 @@ use decoder::{
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
+    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
+    LinearParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
+    SqueezeExciteProjectParams, UpsampleParams,
 };
 use rayon::prelude::*;
 use tensor::{Checked, HostTensor, Result, Shape};
@@ -395,6 +396,37 @@ impl Ops2d for Cpu {
             p.act,
             out.f32_mut(OP)?,
         );
+        Ok(())
+    }
+
+    fn expand_depthwise2d(
+        &mut self,
+        x: &HostTensor,
+        w_e: &HostTensor,
+        b_e: &HostTensor,
+        w_d: &HostTensor,
+        b_d: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<ExpandDepthwise2dParams>,
+    ) -> Result<()> {
+        const OP: &str = "expand_depthwise2d";
+        let want = out.shape();
+        let [h, wd, cin] = dims3(x.shape());
+        let d = p.dw;
+        let g = ConvGeom {
+            input: [1, h, wd],
+            output: [1, want.dims()[0], want.dims()[1]],
+            kernel: [1, d.kernel, d.kernel],
+            stride: [1, d.stride, d.stride],
+            padding: [0, d.padding, d.padding],
+            c: want.channels(),
+        };
+        let (xs, we, be) = (x.f32(OP)?, w_e.f32(OP)?, b_e.f32(OP)?);
+        let (wdw, bdw, o) = (w_d.f32(OP)?, b_d.f32(OP)?, out.f32_mut(OP)?);
+        let (isa, ea) = (self.isa, p.expand.act);
+        self.pool.install(|| {
+            gemm::expand_depthwise(isa, &g, xs, cin, we, be, ea, wdw, bdw, d.act, o);
+        });
         Ok(())
     }
 

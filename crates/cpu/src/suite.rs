@@ -11,8 +11,9 @@ use decoder::{
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, PointwiseParams,
-    PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
+    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
+    LinearParams, PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams,
+    UpsampleParams,
 };
 use tensor::{DType, Result, Shape};
 
@@ -437,6 +438,41 @@ fn channel_cases(b: &mut Builder) {
             Op::SqueezeExcite(SqueezeExciteParams {
                 act: Activation::Silu,
             }),
+            F32_OP,
+        );
+    }
+    // The fused MBConv head: small maps (one step of the CPU backend's 2 MiB window a thread)
+    // and maps of 2 and 5 steps a band on 2 threads (rows carried over between steps; GEMM
+    // blocks across row ends), strides 1 and 2, kernels 3 and 5, channel counts off every
+    // SIMD width.
+    for &(h, w, cin, c, k, s) in &[
+        (19usize, 23usize, 7usize, 37usize, 3usize, 1usize),
+        (13, 11, 5, 21, 5, 2),
+        (24, 97, 6, 540, 3, 1),
+        (40, 89, 5, 600, 5, 2),
+    ] {
+        let p = ExpandDepthwise2dParams {
+            expand: PointwiseParams {
+                act: Activation::Silu,
+            },
+            dw: DepthwiseConv2dParams {
+                kernel: k,
+                stride: s,
+                padding: k / 2,
+                act: Activation::Silu,
+            },
+        };
+        let inputs = vec![
+            b.f(&[h, w, cin], 1.0),
+            b.w(&[cin, c], cin),
+            b.f(&[c], 0.5),
+            b.w(&[k, k, c], k * k),
+            b.f(&[c], 0.5),
+        ];
+        b.push(
+            format!("{} -> {c} k{k} s{s}", dims_label(&[h, w, cin])),
+            inputs,
+            Op::ExpandDepthwise2d(p),
             F32_OP,
         );
     }

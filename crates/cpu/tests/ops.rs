@@ -248,3 +248,19 @@ fn depthwise_pointwise3d_is_its_unfused_ops_bit_for_bit() {
         )
     });
 }
+
+/// The fused MBConv head equals the expand conv, then the depthwise conv (maps of one window
+/// step and of several, strides 1 and 2).
+#[test]
+fn expand_depthwise2d_is_its_unfused_ops_bit_for_bit() {
+    fused_is_unfused_bit_for_bit("expand_depthwise2d", |cpu, c| {
+        let Op::ExpandDepthwise2d(p) = c.op else {
+            unreachable!()
+        };
+        let ce = c.inputs[2].0.channels();
+        let e = step(cpu, Op::Pointwise(p.expand, true), c.inputs[..3].to_vec());
+        let e = input(e, c.inputs[0].0.with_channels(ce));
+        let dw = Op::DepthwiseConv2d(p.dw, true);
+        step(cpu, dw, vec![e, c.inputs[3].clone(), c.inputs[4].clone()])
+    });
+}

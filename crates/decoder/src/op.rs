@@ -8,9 +8,9 @@ use alloc::format;
 
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams, conv_spatial,
-    mlp_hidden,
+    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
+    LinearParams, Mlp, Ops2d, PointwiseParams, SqueezeExciteParams, SqueezeExciteProjectParams,
+    UpsampleParams, conv_spatial, mlp_hidden,
 };
 use tensor::{Backend, BackendError, Checked, DType, Result, Shape, expect_shape};
 
@@ -505,6 +505,8 @@ pub enum Op {
     FlospSoftmax(FlospParams, usize, bool),
     /// `[x, w_dw, b_dw, w_pw, b_pw]`: depthwise conv3d then pointwise; the flag: `+ x`.
     DepthwisePointwise3d(DepthwisePointwise3dParams, bool),
+    /// `[x, w_e, b_e, w_d, b_d]`: the expand conv, then the depthwise conv2d on its output.
+    ExpandDepthwise2d(ExpandDepthwise2dParams),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
@@ -518,7 +520,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 27] = [
+    pub const NAMES: [&'static str; 28] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -546,6 +548,7 @@ impl Op {
         "squeeze_excite_project",
         "flosp_softmax",
         "depthwise_pointwise3d",
+        "expand_depthwise2d",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -578,6 +581,7 @@ impl Op {
             Self::SqueezeExciteProject(..) => 24,
             Self::FlospSoftmax(..) => 25,
             Self::DepthwisePointwise3d(..) => 26,
+            Self::ExpandDepthwise2d(_) => 27,
         }
     }
 
@@ -600,7 +604,10 @@ impl Op {
             Self::BiasAct(_, b) => 1 + with(b),
             Self::BatchNorm(_) | Self::GroupNorm(_) | Self::CbamSpatial(_) => 3,
             Self::ScaleFusion(_) => 3,
-            Self::SqueezeExcite(_) | Self::CbamChannel(_) | Self::DepthwisePointwise3d(..) => 5,
+            Self::SqueezeExcite(_)
+            | Self::CbamChannel(_)
+            | Self::DepthwisePointwise3d(..)
+            | Self::ExpandDepthwise2d(_) => 5,
             Self::ExpertMixture(_) => 6,
             Self::SqueezeExciteProject(_, r) => 7 + with(r),
             Self::GlobalPool(_)
@@ -694,6 +701,7 @@ impl Op {
             Self::Argmax(p) => p.output_shape(s(0))?,
             Self::Flosp(p, scales, offsets) => lifted(op, p, *scales, *offsets, &operands[..n])?,
             Self::DepthwisePointwise3d(p, r) => p.output_shape(s(0), s(1), s(2), s(3), s(4), *r)?,
+            Self::ExpandDepthwise2d(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4))?,
             Self::FlospSoftmax(p, scales, offsets) => {
                 if p.reduce != ScaleReduce::Stack {
                     return Err(BackendError::shape(
@@ -737,6 +745,10 @@ impl Op {
             Self::SqueezeExcite(_) => len(1) + len(3),
             Self::SqueezeExciteProject(..) => len(1) + len(3) + positions * len(5),
             Self::DepthwisePointwise3d(..) => positions * (len(1) + len(3)),
+            Self::ExpandDepthwise2d(_) => {
+                let inputs = operands.first().map_or(0, |s| s.positions() as u64);
+                inputs * len(1) + positions * len(3)
+            }
             Self::CbamChannel(_) => 2 * (len(1) + len(3)),
             Self::ExpertMixture(_) => positions * (len(2) + len(4)),
             _ => 0,
@@ -834,6 +846,9 @@ impl Op {
             }
             Self::DepthwisePointwise3d(p, r) => {
                 b.depthwise_pointwise3d(t[0], t[1], t[2], t[3], t[4], r, out, ok!(p))
+            }
+            Self::ExpandDepthwise2d(p) => {
+                b.expand_depthwise2d(t[0], t[1], t[2], t[3], t[4], out, ok!(p))
             }
             Self::FlospSoftmax(p, scales, offsets) => {
                 let list = scale_list(scales, offsets, |i| t[i]);
@@ -972,6 +987,20 @@ mod tests {
             ],
         );
         assert_eq!(f, 2 * (8 * 2 + 2 * 8) + 2 * 30 * 8 * 3);
+        // Expand 3 -> 8 over 6x4 input positions, then a stride-2 depthwise 3x3 over the 3x2
+        // outputs: the FLOPs of the two ops it fuses, each over its own positions.
+        let dw = DepthwiseConv2dParams {
+            kernel: 3,
+            stride: 2,
+            padding: 1,
+            act,
+        };
+        let ed = Op::ExpandDepthwise2d(ExpandDepthwise2dParams {
+            expand: PointwiseParams { act },
+            dw,
+        });
+        let f = flops_of(ed, &[&[6, 4, 3], &[3, 8], &[8], &[3, 3, 8], &[8]]);
+        assert_eq!(f, 2 * 24 * 3 * 8 + 2 * 6 * 8 * 9);
         // Elementwise work counts zero.
         let add = Op::Add(AddParams { act });
         assert_eq!(flops_of(add, &[&[5, 3], &[5, 3]]), 0);

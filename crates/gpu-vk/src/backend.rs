@@ -15,8 +15,9 @@ use decoder::{
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
+    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
+    LinearParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
+    SqueezeExciteProjectParams, UpsampleParams,
 };
 use std::format;
 use std::string::ToString;
@@ -781,6 +782,35 @@ impl Ops2d for Vulkan {
         p: &Checked<PointwiseParams>,
     ) -> Result<()> {
         self.matmul(x, w, bias, out, p.act)
+    }
+
+    fn expand_depthwise2d(
+        &mut self,
+        x: &VkTensor,
+        w_e: &VkTensor,
+        b_e: &VkTensor,
+        w_d: &VkTensor,
+        b_d: &VkTensor,
+        out: &mut VkTensor,
+        p: &Checked<ExpandDepthwise2dParams>,
+    ) -> Result<()> {
+        let e = VkTensor {
+            buf: self.tmp_activations(x.shape.positions() * out.shape.channels())?,
+            shape: x.shape.with_channels(out.shape.channels()),
+            dtype: DType::F32,
+        };
+        self.matmul(x, w_e, Some(b_e), &e, p.expand.act)?;
+        let d = p.dw;
+        self.depthwise(
+            &e,
+            w_d,
+            Some(b_d),
+            out,
+            d.kernel,
+            d.stride,
+            d.padding,
+            d.act,
+        )
     }
 
     fn linear(

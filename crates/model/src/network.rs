@@ -12,9 +12,9 @@ use decoder::{
     Op, Routing, Seam,
 };
 use nn2d::{
-    Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams,
-    GroupNormParams, LinearParams, PointwiseParams, PoolKind, SqueezeExciteProjectParams,
-    UpsampleParams,
+    Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams,
+    ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams, LinearParams, PointwiseParams,
+    PoolKind, SqueezeExciteProjectParams, UpsampleParams,
 };
 use tensor::layout::{
     conv_weight_from_torch, depthwise_weight_from_torch, linear_weight_from_torch,
@@ -348,19 +348,16 @@ impl<B: Backend> Loader<'_, '_, B> {
         let mut e_taps = [x; 3];
         for (i, bl) in cfg.blocks().iter().enumerate() {
             let p = format!("{e}.blocks.{i}");
-            let mut y = x;
-            if bl.expand {
-                let [w, b] = self.pointwise_bn(
+            let expand = if bl.expand {
+                Some(self.pointwise_bn(
                     &format!("{p}.expand.conv"),
                     &format!("{p}.expand.bn"),
                     bl.ce,
                     bl.cin,
-                )?;
-                y = self.bld.op(
-                    Op::Pointwise(PointwiseParams { act: silu() }, true),
-                    &[y, w, b],
-                )?;
-            }
+                )?)
+            } else {
+                None
+            };
             let [w, b] = self.depthwise_bn(
                 &format!("{p}.dw.conv"),
                 &format!("{p}.dw.bn"),
@@ -374,7 +371,18 @@ impl<B: Backend> Loader<'_, '_, B> {
                 padding: bl.kernel / 2,
                 act: silu(),
             };
-            y = self.bld.op(Op::DepthwiseConv2d(dw, true), &[y, w, b])?;
+            // The expand conv and the depthwise conv in one op: the expanded tensor never
+            // reaches memory.
+            let y = match expand {
+                Some([we, be]) => {
+                    let p = ExpandDepthwise2dParams {
+                        expand: PointwiseParams { act: silu() },
+                        dw,
+                    };
+                    self.bld.op(Op::ExpandDepthwise2d(p), &[x, we, be, w, b])?
+                }
+                None => self.bld.op(Op::DepthwiseConv2d(dw, true), &[x, w, b])?,
+            };
             let [w1, b1] = self.pointwise(&format!("{p}.se.reduce"), bl.cs, bl.ce)?;
             let [w2, b2] = self.pointwise(&format!("{p}.se.expand"), bl.ce, bl.cs)?;
             let [w, b] = self.pointwise_bn(

@@ -102,6 +102,35 @@ impl DepthwiseConv2dParams {
     }
 }
 
+/// The expand conv of an MBConv block and the depthwise conv after it as one op:
+/// `e[n, c] = act_e(b_e[c] + sum_i x[n, i] w_e[i, c])`, then `out[y, x, c] = act_d(b_d[c] +
+/// sum_{i, j} epad[y*s + i, x*s + j, c] w_d[i, j, c])`. Equal to a [`PointwiseParams`] then a
+/// [`DepthwiseConv2dParams`], without the expanded tensor `e` in memory.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExpandDepthwise2dParams {
+    /// The expand conv (its activation; the bias is an operand).
+    pub expand: PointwiseParams,
+    /// The depthwise conv on the expanded tensor.
+    pub dw: DepthwiseConv2dParams,
+}
+
+impl ExpandDepthwise2dParams {
+    /// Checks `x [H, W, Cin]`, `w_e [Cin, C]`, `b_e [C]`, `w_d [K, K, C]`, `b_d [C]`; the
+    /// output `[Ho, Wo, C]`.
+    pub fn output_shape(
+        &self,
+        x: Shape,
+        w_e: Shape,
+        b_e: Shape,
+        w_d: Shape,
+        b_d: Shape,
+    ) -> Result<Shape> {
+        rank("expand_depthwise2d", "x", x, 3)?;
+        let e = self.expand.output_shape(x, w_e, Some(b_e))?;
+        self.dw.output_shape(e, w_d, Some(b_d))
+    }
+}
+
 /// Pointwise (1x1 / 1x1x1) convolution of any channels-last tensor: the GEMM
 /// `out[N, Cout] = x[N, Cin] w[Cin, Cout] + bias`, `N` = number of positions.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -468,6 +497,20 @@ pub trait Ops2d: Backend {
         bias: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
         p: &Checked<DepthwiseConv2dParams>,
+    ) -> Result<()>;
+
+    /// The expand conv, then the depthwise conv on its output (see
+    /// [`ExpandDepthwise2dParams`]).
+    #[allow(clippy::too_many_arguments)]
+    fn expand_depthwise2d(
+        &mut self,
+        x: &Self::Tensor,
+        w_e: &Self::Tensor,
+        b_e: &Self::Tensor,
+        w_d: &Self::Tensor,
+        b_d: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &Checked<ExpandDepthwise2dParams>,
     ) -> Result<()>;
 
     /// Pointwise 1x1 / 1x1x1 conv (GEMM) over any channels-last tensor:

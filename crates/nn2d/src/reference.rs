@@ -8,8 +8,9 @@ use tensor::{Checked, HostTensor, Reference, Result};
 
 use crate::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
+    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
+    LinearParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
+    SqueezeExciteProjectParams, UpsampleParams,
 };
 
 fn bias_at(bias: Option<&[f32]>, o: usize) -> f64 {
@@ -54,6 +55,18 @@ pub fn conv2d(
 /// Depthwise conv2d of `x [h, w, c]` with `w [k, k, c]` into `out [ho, wo, c]`.
 pub fn depthwise_conv2d(
     x: &[f32],
+    dims: [usize; 3],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+    p: &DepthwiseConv2dParams,
+) {
+    depthwise_of(|i| f64::from(x[i]), dims, w, bias, out, p);
+}
+
+/// [`depthwise_conv2d`] of the map whose element `i` is `x(i)`.
+fn depthwise_of(
+    x: impl Fn(usize) -> f64,
     [h, wd, c]: [usize; 3],
     w: &[f32],
     bias: Option<&[f32]>,
@@ -73,13 +86,43 @@ pub fn depthwise_conv2d(
                     if y < 0 || xx < 0 || y >= h as isize || xx >= wd as isize {
                         continue;
                     }
-                    acc += f64::from(x[(y as usize * wd + xx as usize) * c + ch])
+                    acc += x((y as usize * wd + xx as usize) * c + ch)
                         * f64::from(w[(i * k + j) * c + ch]);
                 }
             }
             *ov = p.act.apply(acc) as f32;
         }
     }
+}
+
+/// The expand conv `e = act_e(x w_e + b_e)` of `x [h, w, cin]` (`w_e [cin, c]`), then the
+/// depthwise conv of `e` with `w_d [k, k, c]` and `b_d` into `out [ho, wo, c]`, all in `f64`
+/// (`e` is not rounded to `f32`).
+#[allow(clippy::too_many_arguments)]
+pub fn expand_depthwise2d(
+    x: &[f32],
+    [h, wd, cin]: [usize; 3],
+    w_e: &[f32],
+    b_e: &[f32],
+    w_d: &[f32],
+    b_d: &[f32],
+    out: &mut [f32],
+    p: &ExpandDepthwise2dParams,
+) {
+    let c = b_e.len();
+    let e: Vec<f64> = x
+        .chunks(cin)
+        .flat_map(|xr| {
+            (0..c).map(move |o| {
+                let acc = f64::from(b_e[o])
+                    + (0..cin)
+                        .map(|i| f64::from(xr[i]) * f64::from(w_e[i * c + o]))
+                        .sum::<f64>();
+                p.expand.act.apply(acc)
+            })
+        })
+        .collect();
+    depthwise_of(|i| e[i], [h, wd, c], w_d, Some(b_d), out, &p.dw);
 }
 
 /// `out[n, o] = act(bias[o] + sum_c x[n, c] w[c, o])` (pointwise and linear).
@@ -336,6 +379,31 @@ impl Ops2d for Reference {
             dims,
             w.f32(OP)?,
             HostTensor::opt_f32(bias, OP)?,
+            out.f32_mut(OP)?,
+            p,
+        );
+        Ok(())
+    }
+
+    fn expand_depthwise2d(
+        &mut self,
+        x: &HostTensor,
+        w_e: &HostTensor,
+        b_e: &HostTensor,
+        w_d: &HostTensor,
+        b_d: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<ExpandDepthwise2dParams>,
+    ) -> Result<()> {
+        const OP: &str = "expand_depthwise2d";
+        let d = x.shape();
+        expand_depthwise2d(
+            x.f32(OP)?,
+            [d.dims()[0], d.dims()[1], d.dims()[2]],
+            w_e.f32(OP)?,
+            b_e.f32(OP)?,
+            w_d.f32(OP)?,
+            b_d.f32(OP)?,
             out.f32_mut(OP)?,
             p,
         );
