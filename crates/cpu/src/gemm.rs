@@ -218,10 +218,8 @@ pub fn expand_depthwise(
     let first = |oy: usize| (oy * s).saturating_sub(pad);
     let end = |oy: usize, n: usize| ((oy + n - 1) * s + k).saturating_sub(pad).min(h);
     let band = ho.div_ceil(rayon::current_num_threads());
-    let mut step = 1;
-    while step < band && (step * s + k) * row * 4 <= WINDOW_BYTES {
-        step += 1;
-    }
+    // The most output rows a step whose `(step - 1) s + k` input rows fit the window, >= 1.
+    let step = ((WINDOW_BYTES / (4 * row)).saturating_sub(k) / s + 1).clamp(1, band);
     let window = ((step - 1) * s + k).min(h) * row;
     out.par_chunks_mut(band * out_row)
         .enumerate()

@@ -257,6 +257,27 @@ impl ConvGeom {
         }
     }
 
+    /// A square 2D convolution of `x [H, W, .]` into `out [Ho, Wo, .]` over `c` channels, as
+    /// the 3D geometry `[1, H, W]`: `kernel`, `stride` and zero `padding` on both axes.
+    pub fn planar(
+        x: Shape,
+        out: Shape,
+        kernel: usize,
+        stride: usize,
+        padding: usize,
+        c: usize,
+    ) -> Self {
+        let (x, out) = (x.dims(), out.dims());
+        Self {
+            input: [1, x[0], x[1]],
+            output: [1, out[0], out[1]],
+            kernel: [1, kernel, kernel],
+            stride: [1, stride, stride],
+            padding: [0, padding, padding],
+            c,
+        }
+    }
+
     /// Number of taps.
     pub fn taps(&self) -> usize {
         self.kernel.iter().product()

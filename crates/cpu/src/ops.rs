@@ -347,15 +347,8 @@ impl Ops2d for Cpu {
     ) -> Result<()> {
         const OP: &str = "conv2d";
         let want = out.shape();
-        let [h, wd, cin] = dims3(x.shape());
-        let g = ConvGeom {
-            input: [1, h, wd],
-            output: [1, want.dims()[0], want.dims()[1]],
-            kernel: [1, p.kernel, p.kernel],
-            stride: [1, p.stride, p.stride],
-            padding: [0, p.padding, p.padding],
-            c: cin,
-        };
+        let cin = x.shape().channels();
+        let g = ConvGeom::planar(x.shape(), want, p.kernel, p.stride, p.padding, cin);
         let (xs, ws, b) = (x.f32(OP)?, w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
         let o = out.f32_mut(OP)?;
         let isa = self.isa;
@@ -379,15 +372,8 @@ impl Ops2d for Cpu {
     ) -> Result<()> {
         const OP: &str = "depthwise_conv2d";
         let want = out.shape();
-        let [h, wd, c] = dims3(x.shape());
-        let g = ConvGeom {
-            input: [1, h, wd],
-            output: [1, want.dims()[0], want.dims()[1]],
-            kernel: [1, p.kernel, p.kernel],
-            stride: [1, p.stride, p.stride],
-            padding: [0, p.padding, p.padding],
-            c,
-        };
+        let c = x.shape().channels();
+        let g = ConvGeom::planar(x.shape(), want, p.kernel, p.stride, p.padding, c);
         self.depthwise(
             &g,
             x.f32(OP)?,
@@ -411,16 +397,8 @@ impl Ops2d for Cpu {
     ) -> Result<()> {
         const OP: &str = "expand_depthwise2d";
         let want = out.shape();
-        let [h, wd, cin] = dims3(x.shape());
-        let d = p.dw;
-        let g = ConvGeom {
-            input: [1, h, wd],
-            output: [1, want.dims()[0], want.dims()[1]],
-            kernel: [1, d.kernel, d.kernel],
-            stride: [1, d.stride, d.stride],
-            padding: [0, d.padding, d.padding],
-            c: want.channels(),
-        };
+        let (d, cin, c) = (p.dw, x.shape().channels(), want.channels());
+        let g = ConvGeom::planar(x.shape(), want, d.kernel, d.stride, d.padding, c);
         let (xs, we, be) = (x.f32(OP)?, w_e.f32(OP)?, b_e.f32(OP)?);
         let (wdw, bdw, o) = (w_d.f32(OP)?, b_d.f32(OP)?, out.f32_mut(OP)?);
         let (isa, ea) = (self.isa, p.expand.act);

@@ -17,6 +17,15 @@ fn bias_at(bias: Option<&[f32]>, o: usize) -> f64 {
     bias.map_or(0.0, |b| f64::from(b[o]))
 }
 
+/// `bias[o] + sum_c x[c] w[c, o]` in `f64`, for one row `x` and `w [x.len(), cout]`.
+fn affine_at(x: &[f32], w: &[f32], cout: usize, bias: Option<&[f32]>, o: usize) -> f64 {
+    bias_at(bias, o)
+        + x.iter()
+            .enumerate()
+            .map(|(c, &v)| f64::from(v) * f64::from(w[c * cout + o]))
+            .sum::<f64>()
+}
+
 /// Dense conv2d of `x [h, w, cin]` with `w [k, k, cin, cout]` into `out [ho, wo, cout]`.
 pub fn conv2d(
     x: &[f32],
@@ -112,15 +121,8 @@ pub fn expand_depthwise2d(
     let c = b_e.len();
     let e: Vec<f64> = x
         .chunks(cin)
-        .flat_map(|xr| {
-            (0..c).map(move |o| {
-                let acc = f64::from(b_e[o])
-                    + (0..cin)
-                        .map(|i| f64::from(xr[i]) * f64::from(w_e[i * c + o]))
-                        .sum::<f64>();
-                p.expand.act.apply(acc)
-            })
-        })
+        .flat_map(|xr| (0..c).map(move |o| affine_at(xr, w_e, c, Some(b_e), o)))
+        .map(|v| p.expand.act.apply(v))
         .collect();
     depthwise_of(|i| e[i], [h, wd, c], w_d, Some(b_d), out, &p.dw);
 }
@@ -137,11 +139,7 @@ pub fn matmul_bias_act(
 ) {
     for (xr, or) in x.chunks(cin).zip(out.chunks_mut(cout)) {
         for (o, ov) in or.iter_mut().enumerate() {
-            let acc = bias_at(bias, o)
-                + (0..cin)
-                    .map(|c| f64::from(xr[c]) * f64::from(w[c * cout + o]))
-                    .sum::<f64>();
-            *ov = act.apply(acc) as f32;
+            *ov = act.apply(affine_at(xr, w, cout, bias, o)) as f32;
         }
     }
 }
