@@ -6,7 +6,7 @@ use decoder::flosp::reference::ScaleData;
 use nn2d::Activation;
 use tensor::Shape;
 
-use crate::simd::{self, Scalar, Simd, simd_fn};
+use crate::simd::{self, Interleaved, Scalar, Simd, simd_fn};
 
 /// `act(x)` on a vector.
 #[inline(always)]
@@ -31,6 +31,33 @@ pub fn act1(a: Activation, x: f32) -> f32 {
 #[inline(always)]
 fn split<S: Simd>(c: usize) -> usize {
     c - c % S::LANES
+}
+
+/// Vectors whose activation is computed side by side ([`Interleaved`]): the activations are
+/// long dependent chains (a polynomial, a division), and four of them at once keep the FP
+/// units busy. GELU over rows of 32 channels on AVX2: 4.55 ms a million values on one
+/// vector, 3.85 on two, 3.21 on four, 5.0 on eight (registers spill).
+const ACT_CHAINS: usize = 4;
+
+/// Channels `[0, main_wide)` go [`ACT_CHAINS`] vectors at a time.
+#[inline(always)]
+fn split_wide<S: Simd>(c: usize) -> usize {
+    split::<Interleaved<S, ACT_CHAINS>>(c)
+}
+
+/// `act` on every vector of `v`, [`ACT_CHAINS`] at a time side by side.
+#[inline(always)]
+fn act_all<S: Simd, const N: usize>(s: S, a: Activation, v: &mut [S::V; N]) {
+    let wide = Interleaved::<S, ACT_CHAINS>(s);
+    let mut groups = v.chunks_exact_mut(ACT_CHAINS);
+    for g in &mut groups {
+        let mut group = [g[0]; ACT_CHAINS];
+        group.copy_from_slice(g);
+        g.copy_from_slice(&act(wide, a, group));
+    }
+    for v in groups.into_remainder() {
+        *v = act(s, a, *v);
+    }
 }
 
 /// `out = act(x * scale[c] + shift[c])` over rows of `c` channels (`None`: 1 and 0).
@@ -72,9 +99,11 @@ fn affine_rows<S: Simd>(
             ch += S::LANES;
         }
     }
-    let main = split::<S>(c);
+    let wide = Interleaved::<S, ACT_CHAINS>(s);
+    let (main_wide, main) = (split_wide::<S>(c), split::<S>(c));
     for (xr, or) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
-        block(s, xr, or, 0, main, scale, shift, a);
+        block(wide, xr, or, 0, main_wide, scale, shift, a);
+        block(s, xr, or, main_wide, main, scale, shift, a);
         block(Scalar, xr, or, main, c, scale, shift, a);
     }
 }
@@ -87,11 +116,18 @@ fn affine_rows_in_place<S: Simd>(
     shift: Option<&[f32]>,
     a: Activation,
 ) {
-    let main = split::<S>(c);
-    for r in buf.chunks_exact_mut(c) {
-        let mut ch = 0;
-        while ch < main {
-            // SAFETY: `ch + LANES <= c`; the shift vector has `c`.
+    #[inline(always)]
+    fn block<S: Simd>(
+        s: S,
+        r: &mut [f32],
+        c0: usize,
+        c1: usize,
+        shift: Option<&[f32]>,
+        a: Activation,
+    ) {
+        let mut ch = c0;
+        while ch < c1 {
+            // SAFETY: `ch + LANES <= c1 <= c`; the shift vector has `c`.
             unsafe {
                 let mut v = s.load(r.as_ptr().add(ch));
                 if let Some(sh) = shift {
@@ -101,9 +137,13 @@ fn affine_rows_in_place<S: Simd>(
             }
             ch += S::LANES;
         }
-        for ch in main..c {
-            r[ch] = act1(a, r[ch] + shift.map_or(0.0, |sh| sh[ch]));
-        }
+    }
+    let wide = Interleaved::<S, ACT_CHAINS>(s);
+    let (main_wide, main) = (split_wide::<S>(c), split::<S>(c));
+    for r in buf.chunks_exact_mut(c) {
+        block(wide, r, 0, main_wide, shift, a);
+        block(s, r, main_wide, main, shift, a);
+        block(Scalar, r, main, c, shift, a);
     }
 }
 
@@ -377,9 +417,10 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
             }
         }
     }
+    act_all(s, a, &mut acc);
     for (j, v) in acc.into_iter().enumerate() {
         // SAFETY: output `oz0 + j < Zo` of this row, channel block inside `c`.
-        unsafe { s.store(out_row.as_mut_ptr().add((oz0 + j) * c + ch), act(s, a, v)) };
+        unsafe { s.store(out_row.as_mut_ptr().add((oz0 + j) * c + ch), v) };
     }
 }
 
@@ -718,27 +759,48 @@ fn dot<S: Simd>(s: S, a: &[f32], b: &[f32]) -> f32 {
     r
 }
 
+/// Voxels whose scale softmax is computed side by side: its chain (dots, max, `exp`, sum,
+/// divide) is long, and eight voxels at once keep the FP units busy where one at a time
+/// waits on it.
+const FUSION_CHAINS: usize = 8;
+
 #[inline(always)]
 fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) {
+    const G: usize = FUSION_CHAINS;
     let ns = b.len();
     let main = split::<S>(c);
-    let mut alpha = [0.0f32; decoder::flosp::MAX_SCALES];
-    for (v, o) in stacked.chunks_exact(ns * c).zip(out.chunks_exact_mut(c)) {
-        let mut max = f32::NEG_INFINITY;
-        for si in 0..ns {
-            alpha[si] = b[si] + dot(s, &v[si * c..(si + 1) * c], &w[si * c..(si + 1) * c]);
-            max = max.max(alpha[si]);
+    // scalar lanes side by side: each voxel's softmax is the one-value code, bit for bit
+    let wide = Interleaved::<Scalar, G>(Scalar);
+    for (v, o) in stacked.chunks(G * ns * c).zip(out.chunks_mut(G * c)) {
+        let g = o.len() / c;
+        let mut alpha = [[0.0f32; G]; decoder::flosp::MAX_SCALES];
+        for (l, vl) in v.chunks_exact(ns * c).enumerate() {
+            for si in 0..ns {
+                let f = &vl[si * c..(si + 1) * c];
+                alpha[si][l] = b[si] + dot(s, f, &w[si * c..(si + 1) * c]);
+            }
         }
-        let mut z = 0.0;
+        let mut max = [f32::NEG_INFINITY; G];
+        for a in &alpha[..ns] {
+            max = core::array::from_fn(|l| max[l].max(a[l]));
+        }
+        let mut z = [0.0; G];
         for a in &mut alpha[..ns] {
-            *a = simd::exp(Scalar, *a - max);
-            z += *a;
+            *a = simd::exp(wide, wide.sub(*a, max));
+            z = wide.add(z, *a);
         }
-        o.fill(0.0);
-        for si in 0..ns {
-            let f = &v[si * c..(si + 1) * c];
-            axpy(s, alpha[si] / z, f, o, 0, main);
-            axpy(Scalar, alpha[si] / z, f, o, main, c);
+        for (l, (vl, ol)) in v
+            .chunks_exact(ns * c)
+            .zip(o.chunks_exact_mut(c))
+            .enumerate()
+            .take(g)
+        {
+            ol.fill(0.0);
+            for si in 0..ns {
+                let f = &vl[si * c..(si + 1) * c];
+                axpy(s, alpha[si][l] / z[l], f, ol, 0, main);
+                axpy(Scalar, alpha[si][l] / z[l], f, ol, main, c);
+            }
         }
     }
 }
@@ -975,3 +1037,147 @@ simd_fn!(
     /// `out[n] = [mean_c x[n, c], max_c x[n, c]]` (CBAM's pooled map).
     pub fn mean_max(x: &[f32], c: usize, out: &mut [f32]) => mean_max_rows
 );
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Isa;
+
+    /// `act(x + shift)` one vector at a time: what the kernels computed before [`Interleaved`].
+    #[inline(always)]
+    fn shift_act_per_vector<S: Simd>(
+        s: S,
+        buf: &mut [f32],
+        c: usize,
+        shift: &[f32],
+        a: Activation,
+    ) {
+        let main = split::<S>(c);
+        for r in buf.chunks_exact_mut(c) {
+            for ch in (0..main).step_by(S::LANES) {
+                // SAFETY: `ch + LANES <= c`; `shift` has `c`.
+                unsafe {
+                    let v = s.add(s.load(r.as_ptr().add(ch)), s.load(shift.as_ptr().add(ch)));
+                    s.store(r.as_mut_ptr().add(ch), act(s, a, v));
+                }
+            }
+            for ch in main..c {
+                r[ch] = act1(a, r[ch] + shift[ch]);
+            }
+        }
+    }
+
+    simd_fn!(fn bias_act_per_vector(buf: &mut [f32], c: usize, shift: &[f32], a: Activation) => shift_act_per_vector);
+
+    /// The side-by-side chains change the schedule, not the arithmetic: every activation,
+    /// over widths that reach the interleaved, the single-vector and the scalar parts of a row
+    /// and values across GELU's lower tail and the exp clamps, equals one vector at a time.
+    #[test]
+    fn interleaved_activations_equal_one_vector_at_a_time_bit_for_bit() {
+        let mut isas = vec![Isa::detect(), Isa::Scalar];
+        if isas[0] == Isa::Avx512 {
+            isas.push(Isa::Avx2);
+        }
+        let acts = [
+            Activation::Identity,
+            Activation::Relu,
+            Activation::LeakyRelu(0.1),
+            Activation::Silu,
+            Activation::Gelu,
+            Activation::Sigmoid,
+        ];
+        for isa in isas {
+            for a in acts {
+                for c in [1, 5, 8, 24, 32, 37, 64, 100] {
+                    let rows = 7;
+                    let x: Vec<f32> = (0..rows * c)
+                        .map(|i| ((i * 7919 % 4001) as f32 / 4000.0 - 0.5) * 24.0)
+                        .collect();
+                    let shift: Vec<f32> = (0..c).map(|i| i as f32 * 0.03 - 0.4).collect();
+                    let (mut fast, mut slow) = (x.clone(), x.clone());
+                    bias_act_in_place(isa, &mut fast, c, Some(&shift), a);
+                    bias_act_per_vector(isa, &mut slow, c, &shift, a);
+                    let mut mapped = vec![0.0; x.len()];
+                    affine(isa, &x, c, None, Some(&shift), a, &mut mapped);
+                    for (i, ((f, s), m)) in fast.iter().zip(&slow).zip(&mapped).enumerate() {
+                        assert_eq!(
+                            f.to_bits(),
+                            s.to_bits(),
+                            "{isa:?} {a:?} c {c} at {i}: {f} vs {s}"
+                        );
+                        assert_eq!(
+                            m.to_bits(),
+                            s.to_bits(),
+                            "affine {isa:?} {a:?} c {c} at {i}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The scale softmax of one voxel at a time, as it was before the side-by-side chains.
+    #[inline(always)]
+    fn fusion_one_at_a_time<S: Simd>(
+        s: S,
+        stacked: &[f32],
+        w: &[f32],
+        b: &[f32],
+        c: usize,
+        out: &mut [f32],
+    ) {
+        let ns = b.len();
+        let main = split::<S>(c);
+        let mut alpha = [0.0f32; decoder::flosp::MAX_SCALES];
+        for (v, o) in stacked.chunks_exact(ns * c).zip(out.chunks_exact_mut(c)) {
+            let mut max = f32::NEG_INFINITY;
+            for si in 0..ns {
+                alpha[si] = b[si] + dot(s, &v[si * c..(si + 1) * c], &w[si * c..(si + 1) * c]);
+                max = max.max(alpha[si]);
+            }
+            let mut z = 0.0;
+            for a in &mut alpha[..ns] {
+                *a = simd::exp(Scalar, *a - max);
+                z += *a;
+            }
+            o.fill(0.0);
+            for si in 0..ns {
+                let f = &v[si * c..(si + 1) * c];
+                axpy(s, alpha[si] / z, f, o, 0, main);
+                axpy(Scalar, alpha[si] / z, f, o, main, c);
+            }
+        }
+    }
+
+    simd_fn!(fn fusion_reference(stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) => fusion_one_at_a_time);
+
+    /// Eight voxels' softmax side by side is each voxel's softmax: equal bits for row counts
+    /// that fill, half fill and overrun a group, over one to three scales and logits wide
+    /// enough to reach the `exp` clamps.
+    #[test]
+    fn scale_softmax_side_by_side_equals_one_voxel_at_a_time() {
+        let mut isas = vec![Isa::detect(), Isa::Scalar];
+        if isas[0] == Isa::Avx512 {
+            isas.push(Isa::Avx2);
+        }
+        for isa in isas {
+            for ns in 1..=3 {
+                for (rows, c) in [(1, 3), (8, 16), (13, 16), (21, 19)] {
+                    let stacked: Vec<f32> = (0..rows * ns * c)
+                        .map(|i| ((i * 7919 % 1001) as f32 / 1000.0 - 0.5) * 8.0)
+                        .collect();
+                    let w: Vec<f32> = (0..ns * c).map(|i| (i % 5) as f32 - 2.0).collect();
+                    let b: Vec<f32> = (0..ns).map(|i| i as f32 * 30.0 - 20.0).collect();
+                    let (mut got, mut want) = (vec![0.0; rows * c], vec![0.0; rows * c]);
+                    scale_fusion(isa, &stacked, &w, &b, c, &mut got);
+                    fusion_reference(isa, &stacked, &w, &b, c, &mut want);
+                    let same = got
+                        .iter()
+                        .zip(&want)
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "{isa:?} {ns} scales, {rows} rows of {c}");
+                }
+            }
+        }
+    }
+}

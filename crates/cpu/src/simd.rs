@@ -276,6 +276,88 @@ unsafe impl Simd for Avx2 {
     }
 }
 
+/// `U` vectors of `S` side by side, one operation on all `U` before the next: a long
+/// dependent chain (a polynomial, a division) runs `U` chains at once, so the FP scheduler
+/// holds independent work instead of waiting on one chain. Every lane computes exactly what
+/// `S` computes, so results are bit-identical to `S` (reductions go vector by vector).
+#[derive(Clone, Copy, Debug)]
+pub struct Interleaved<S, const U: usize>(pub S);
+
+// SAFETY: every operation is `S`'s, on `U` vectors `S::LANES` apart.
+unsafe impl<S: Simd, const U: usize> Simd for Interleaved<S, U> {
+    const LANES: usize = S::LANES * U;
+    type V = [S::V; U];
+    #[inline(always)]
+    fn splat(self, x: f32) -> Self::V {
+        [self.0.splat(x); U]
+    }
+    #[inline(always)]
+    unsafe fn load(self, p: *const f32) -> Self::V {
+        // SAFETY: `p` is valid for `U * S::LANES` reads.
+        core::array::from_fn(|u| unsafe { self.0.load(p.add(u * S::LANES)) })
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32, v: Self::V) {
+        for (u, v) in v.into_iter().enumerate() {
+            // SAFETY: `p` is valid for `U * S::LANES` writes.
+            unsafe { self.0.store(p.add(u * S::LANES), v) }
+        }
+    }
+    #[inline(always)]
+    fn fma(self, a: Self::V, b: Self::V, c: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.fma(a[u], b[u], c[u]))
+    }
+    #[inline(always)]
+    fn add(self, a: Self::V, b: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.add(a[u], b[u]))
+    }
+    #[inline(always)]
+    fn sub(self, a: Self::V, b: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.sub(a[u], b[u]))
+    }
+    #[inline(always)]
+    fn mul(self, a: Self::V, b: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.mul(a[u], b[u]))
+    }
+    #[inline(always)]
+    fn div(self, a: Self::V, b: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.div(a[u], b[u]))
+    }
+    #[inline(always)]
+    fn max(self, a: Self::V, b: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.max(a[u], b[u]))
+    }
+    #[inline(always)]
+    fn min(self, a: Self::V, b: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.min(a[u], b[u]))
+    }
+    #[inline(always)]
+    fn round(self, a: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.round(a[u]))
+    }
+    #[inline(always)]
+    fn pow2i(self, n: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.pow2i(n[u]))
+    }
+    #[inline(always)]
+    fn select_nonneg(self, m: Self::V, a: Self::V, b: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.select_nonneg(m[u], a[u], b[u]))
+    }
+    #[inline(always)]
+    fn reduce_add(self, a: Self::V) -> f32 {
+        a.into_iter().fold(0.0, |acc, v| acc + self.0.reduce_add(v))
+    }
+    #[inline(always)]
+    fn reduce_max(self, a: Self::V) -> f32 {
+        a.into_iter()
+            .fold(f32::NEG_INFINITY, |acc, v| acc.max(self.0.reduce_max(v)))
+    }
+    #[inline(always)]
+    fn any_lt(self, a: Self::V, b: Self::V) -> bool {
+        (0..U).any(|u| self.0.any_lt(a[u], b[u]))
+    }
+}
+
 /// AVX-512F, 16 lanes.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy, Debug)]
