@@ -679,6 +679,151 @@ fn blend<S: Simd, const T: usize>(
     }
 }
 
+/// The taps of one sample point, as [`tap`] gives them: bilinear fills all four, nearest the
+/// first (the others stay `(0, 0.0)`).
+type Taps = [(usize, f32); 4];
+
+/// The taps of sample point `(px, py)` one at a time through [`tap`]: the path for points
+/// [`taps_lanes`] does not take.
+#[inline(always)]
+fn taps_one(px: f32, py: f32, size: [usize; 2], c: usize, bilinear: bool, wrap: bool) -> Taps {
+    if bilinear {
+        let (x0, y0) = (px.floor(), py.floor());
+        let (fx, fy) = (px - x0, py - y0);
+        [
+            tap(x0, y0, (1.0 - fx) * (1.0 - fy), size, c, wrap),
+            tap(x0 + 1.0, y0, fx * (1.0 - fy), size, c, wrap),
+            tap(x0, y0 + 1.0, (1.0 - fx) * fy, size, c, wrap),
+            tap(x0 + 1.0, y0 + 1.0, fx * fy, size, c, wrap),
+        ]
+    } else {
+        let mut t = [(0, 0.0); 4];
+        t[0] = tap((px + 0.5).floor(), (py + 0.5).floor(), 1.0, size, c, wrap);
+        t
+    }
+}
+
+/// Sample points of one vector of voxels, more than this far out of the map (or not
+/// finite), go through [`taps_one`]: within it every coordinate is an exact integer in `f32`
+/// and one add or subtract of `w` wraps `x`.
+const TAP_REACH: f32 = 1_048_576.0;
+
+/// `floor(x)` for `|x| < 2^23`: the nearest integer, less one where it rounds up.
+#[inline(always)]
+fn floor_v<S: Simd>(s: S, x: S::V) -> S::V {
+    let r = s.round(x);
+    s.select_nonneg(s.sub(x, r), r, s.sub(r, s.splat(1.0)))
+}
+
+/// One tap at integral `(tx, ty)` of an `h x w` map in vectors: its pixel `ty w + tx` (`tx`
+/// wrapped once) and weight `wt`, both 0 outside the map.
+#[inline(always)]
+fn tap_lanes<S: Simd>(
+    s: S,
+    tx: S::V,
+    ty: S::V,
+    wt: S::V,
+    [h, w]: [S::V; 2],
+    wrap: bool,
+) -> (S::V, S::V) {
+    let (zero, one) = (s.splat(0.0), s.splat(1.0));
+    let below_top = s.sub(s.sub(h, one), ty);
+    let (tx, left_of_right) = if wrap {
+        let tx = s.select_nonneg(tx, tx, s.add(tx, w));
+        let over = s.sub(tx, w);
+        (s.select_nonneg(over, over, tx), zero)
+    } else {
+        (tx, s.sub(s.sub(w, one), tx))
+    };
+    let (mut at, mut wt) = (s.fma(ty, w, tx), wt);
+    // kept where every margin is `>= 0`, else 0
+    for margin in [left_of_right, tx, below_top, ty] {
+        at = s.select_nonneg(margin, at, zero);
+        wt = s.select_nonneg(margin, wt, zero);
+    }
+    (at, wt)
+}
+
+/// The taps of the sample points of voxels `n .. n + LANES` of one scale, computed across the
+/// voxels in vectors: equal to [`taps_one`] on each (the same `f32` operations on the same
+/// values; integer tests done as exact `f32` comparisons), which takes any vector with a
+/// point beyond [`TAP_REACH`] (or, when wrapping, more than one map width out).
+#[inline(always)]
+fn taps_lanes<S: Simd>(
+    s: S,
+    sc: &ScaleData<'_>,
+    c: usize,
+    bilinear: bool,
+    wrap: bool,
+    n: usize,
+    taps: &mut [Taps],
+) {
+    let lanes = S::LANES;
+    let [h, w] = sc.size;
+    let (hf, wf) = (h as f32, w as f32);
+    let (mut xs, mut ys) = ([0.0f32; 16], [0.0f32; 16]);
+    let mut near = h * w < 1 << 24;
+    for l in 0..lanes {
+        let (px, py) = (
+            sc.positions[2 * (n + l)] + sc.offset[0],
+            sc.positions[2 * (n + l) + 1] + sc.offset[1],
+        );
+        near &= py.abs() < TAP_REACH
+            && if wrap {
+                px >= -wf && px < 2.0 * wf - 2.0
+            } else {
+                px.abs() < TAP_REACH
+            };
+        (xs[l], ys[l]) = (px, py);
+    }
+    if !near {
+        for l in 0..lanes {
+            taps[l] = taps_one(xs[l], ys[l], sc.size, c, bilinear, wrap);
+        }
+        return;
+    }
+    // SAFETY: `xs` and `ys` hold 16 >= LANES values.
+    let (x, y) = unsafe { (s.load(xs.as_ptr()), s.load(ys.as_ptr())) };
+    let (zero, one) = (s.splat(0.0), s.splat(1.0));
+    let map = [s.splat(hf), s.splat(wf)];
+    let mut out = [(zero, zero); 4];
+    if bilinear {
+        let (x0, y0) = (floor_v(s, x), floor_v(s, y));
+        let (fx, fy) = (s.sub(x, x0), s.sub(y, y0));
+        let (gx, gy) = (s.sub(one, fx), s.sub(one, fy));
+        let (x1, y1) = (s.add(x0, one), s.add(y0, one));
+        out = [
+            tap_lanes(s, x0, y0, s.mul(gx, gy), map, wrap),
+            tap_lanes(s, x1, y0, s.mul(fx, gy), map, wrap),
+            tap_lanes(s, x0, y1, s.mul(gx, fy), map, wrap),
+            tap_lanes(s, x1, y1, s.mul(fx, fy), map, wrap),
+        ];
+    } else {
+        let half = s.splat(0.5);
+        out[0] = tap_lanes(
+            s,
+            floor_v(s, s.add(x, half)),
+            floor_v(s, s.add(y, half)),
+            one,
+            map,
+            wrap,
+        );
+    }
+    let (mut at, mut wt) = ([[0.0f32; 16]; 4], [[0.0f32; 16]; 4]);
+    for (t, (a, b)) in out.into_iter().enumerate() {
+        // SAFETY: each row holds 16 >= LANES values.
+        unsafe {
+            s.store(at[t].as_mut_ptr(), a);
+            s.store(wt[t].as_mut_ptr(), b);
+        }
+    }
+    for (l, tl) in taps.iter_mut().enumerate().take(lanes) {
+        for t in 0..4 {
+            tl[t] = (at[t][l] as usize * c, wt[t][l]);
+        }
+    }
+}
+
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn flosp_rows<S: Simd>(
@@ -693,46 +838,47 @@ fn flosp_rows<S: Simd>(
     out: &mut [f32],
 ) {
     let oc = if stack { scales.len() * c } else { c };
+    let rows = out.len() / oc;
     let main = split::<S>(c);
-    for (i, o) in out.chunks_exact_mut(oc).enumerate() {
-        let n = n0 + i;
-        if mask[n] == 0 {
-            o.fill(0.0);
-            continue;
-        }
+    let mut taps = [[(0, 0.0); 4]; 16];
+    let mut v0 = 0;
+    while v0 < rows {
+        // a vector of voxels, the last ones one at a time
+        let lanes = if v0 + S::LANES <= rows { S::LANES } else { 1 };
         for (si, sc) in scales.iter().enumerate() {
-            let (acc, add) = if stack {
-                (&mut o[si * c..(si + 1) * c], false)
+            if lanes == S::LANES {
+                taps_lanes(s, sc, c, bilinear, wrap, n0 + v0, &mut taps);
             } else {
-                (&mut o[..], si > 0)
-            };
-            let px = sc.positions[2 * n] + sc.offset[0];
-            let py = sc.positions[2 * n + 1] + sc.offset[1];
-            let f = sc.features;
-            if bilinear {
-                let (x0, y0) = (px.floor(), py.floor());
-                let (fx, fy) = (px - x0, py - y0);
-                let taps = [
-                    tap(x0, y0, (1.0 - fx) * (1.0 - fy), sc.size, c, wrap),
-                    tap(x0 + 1.0, y0, fx * (1.0 - fy), sc.size, c, wrap),
-                    tap(x0, y0 + 1.0, (1.0 - fx) * fy, sc.size, c, wrap),
-                    tap(x0 + 1.0, y0 + 1.0, fx * fy, sc.size, c, wrap),
-                ];
-                blend(s, f, &taps, add, acc, 0, main);
-                blend(Scalar, f, &taps, add, acc, main, c);
-            } else {
-                let taps = [tap(
-                    (px + 0.5).floor(),
-                    (py + 0.5).floor(),
-                    1.0,
-                    sc.size,
-                    c,
-                    wrap,
-                )];
-                blend(s, f, &taps, add, acc, 0, main);
-                blend(Scalar, f, &taps, add, acc, main, c);
+                taps_lanes(Scalar, sc, c, bilinear, wrap, n0 + v0, &mut taps);
+            }
+            for (l, tl) in taps.iter().enumerate().take(lanes) {
+                let (i, n) = (v0 + l, n0 + v0 + l);
+                if mask[n] == 0 {
+                    continue;
+                }
+                let o = &mut out[i * oc..(i + 1) * oc];
+                let (acc, add) = if stack {
+                    (&mut o[si * c..(si + 1) * c], false)
+                } else {
+                    (&mut o[..], si > 0)
+                };
+                let f = sc.features;
+                if bilinear {
+                    blend(s, f, tl, add, acc, 0, main);
+                    blend(Scalar, f, tl, add, acc, main, c);
+                } else {
+                    let t1 = [tl[0]];
+                    blend(s, f, &t1, add, acc, 0, main);
+                    blend(Scalar, f, &t1, add, acc, main, c);
+                }
             }
         }
+        for l in 0..lanes {
+            if mask[n0 + v0 + l] == 0 {
+                out[(v0 + l) * oc..(v0 + l + 1) * oc].fill(0.0);
+            }
+        }
+        v0 += lanes;
     }
 }
 
@@ -1110,6 +1256,77 @@ mod tests {
                             s.to_bits(),
                             "affine {isa:?} {a:?} c {c} at {i}"
                         );
+                    }
+                }
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn taps_by_lanes<S: Simd>(
+        s: S,
+        sc: &ScaleData<'_>,
+        c: usize,
+        bilinear: bool,
+        wrap: bool,
+        out: &mut [Taps],
+    ) {
+        for n in (0..out.len()).step_by(S::LANES) {
+            taps_lanes(s, sc, c, bilinear, wrap, n, &mut out[n..]);
+        }
+    }
+
+    simd_fn!(fn taps_all(sc: &ScaleData<'_>, c: usize, bilinear: bool, wrap: bool, out: &mut [Taps]) => taps_by_lanes);
+
+    /// The vector taps are [`taps_one`]'s, bit for bit, on the points that test each branch:
+    /// both map edges and one width beyond (the wrap limits), integers and halves (floor and
+    /// nearest rounding), signed zeros, points past [`TAP_REACH`], infinities and NaN.
+    #[test]
+    fn taps_across_voxels_equal_taps_one_at_a_time() {
+        let mut isas = vec![Isa::detect(), Isa::Scalar];
+        if isas[0] == Isa::Avx512 {
+            isas.push(Isa::Avx2);
+        }
+        for size in [[1, 1], [3, 5], [6, 7]] {
+            let [h, w] = size.map(|v| v as f32);
+            let mut special = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 1e7, -1e7, 2.5e6];
+            special.extend([f32::INFINITY, f32::NEG_INFINITY, f32::NAN]);
+            for edge in [w, h] {
+                for k in -9..=9 {
+                    special.push(edge * (k as f32) * 0.5);
+                    special.push(edge * (k as f32) * 0.5 - 0.25);
+                    special.push((edge * (k as f32) * 0.5 - 1.0).next_down());
+                }
+            }
+            let mut points: Vec<f32> = special
+                .iter()
+                .flat_map(|&x| special.iter().flat_map(move |&y| [x, y]))
+                .collect();
+            points.resize(points.len().next_multiple_of(32), 0.0);
+            let features = vec![0.0; size[0] * size[1] * 3];
+            let sc = ScaleData {
+                features: &features,
+                size,
+                positions: &points,
+                offset: [0.0, 0.0],
+            };
+            for isa in &isas {
+                for bilinear in [true, false] {
+                    for wrap in [true, false] {
+                        let mut got = vec![[(0, 0.0); 4]; points.len() / 2];
+                        taps_all(*isa, &sc, 3, bilinear, wrap, &mut got);
+                        for (i, g) in got.iter().enumerate() {
+                            let (px, py) = (points[2 * i], points[2 * i + 1]);
+                            let want = taps_one(px, py, size, 3, bilinear, wrap);
+                            let same = g
+                                .iter()
+                                .zip(&want)
+                                .all(|(a, b)| a.0 == b.0 && a.1.to_bits() == b.1.to_bits());
+                            assert!(
+                                same,
+                                "{isa:?} {size:?} bilinear {bilinear} wrap {wrap} at ({px}, {py}): {g:?} vs {want:?}"
+                            );
+                        }
                     }
                 }
             }
