@@ -3,7 +3,7 @@
 //! over every thread (the backend's workers included) while the shipped `tiny` runs frames
 //! on the CPU backend, as `predict` runs them. What is left is rayon's: its job queue takes
 //! one block (about 1.5 KB, freed when consumed) per 63 ops handed to the pool, so at most
-//! 3 a frame of `tiny`'s 125 steps (2.4 measured).
+//! 2 a frame of `tiny`'s 90 ops (1.8 measured); the test allows 3.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
