@@ -51,8 +51,7 @@ fn act_all<S: Simd, const N: usize>(s: S, a: Activation, v: &mut [S::V; N]) {
     let wide = Interleaved::<S, ACT_CHAINS>(s);
     let mut groups = v.chunks_exact_mut(ACT_CHAINS);
     for g in &mut groups {
-        let mut group = [g[0]; ACT_CHAINS];
-        group.copy_from_slice(g);
+        let group = core::array::from_fn(|u| g[u]);
         g.copy_from_slice(&act(wide, a, group));
     }
     for v in groups.into_remainder() {
@@ -918,7 +917,6 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
     // scalar lanes side by side: each voxel's softmax is the one-value code, bit for bit
     let wide = Interleaved::<Scalar, G>(Scalar);
     for (v, o) in stacked.chunks(G * ns * c).zip(out.chunks_mut(G * c)) {
-        let g = o.len() / c;
         let mut alpha = [[0.0f32; G]; decoder::flosp::MAX_SCALES];
         for (l, vl) in v.chunks_exact(ns * c).enumerate() {
             for si in 0..ns {
@@ -939,7 +937,6 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
             .chunks_exact(ns * c)
             .zip(o.chunks_exact_mut(c))
             .enumerate()
-            .take(g)
         {
             ol.fill(0.0);
             for si in 0..ns {
@@ -1220,20 +1217,8 @@ mod tests {
     /// and values across GELU's lower tail and the exp clamps, equals one vector at a time.
     #[test]
     fn interleaved_activations_equal_one_vector_at_a_time_bit_for_bit() {
-        let mut isas = vec![Isa::detect(), Isa::Scalar];
-        if isas[0] == Isa::Avx512 {
-            isas.push(Isa::Avx2);
-        }
-        let acts = [
-            Activation::Identity,
-            Activation::Relu,
-            Activation::LeakyRelu(0.1),
-            Activation::Silu,
-            Activation::Gelu,
-            Activation::Sigmoid,
-        ];
-        for isa in isas {
-            for a in acts {
+        for isa in Isa::available() {
+            for a in crate::suite::ACTIVATIONS {
                 for c in [1, 5, 8, 24, 32, 37, 64, 100] {
                     let rows = 7;
                     let x: Vec<f32> = (0..rows * c)
@@ -1283,10 +1268,6 @@ mod tests {
     /// nearest rounding), signed zeros, points past [`TAP_REACH`], infinities and NaN.
     #[test]
     fn taps_across_voxels_equal_taps_one_at_a_time() {
-        let mut isas = vec![Isa::detect(), Isa::Scalar];
-        if isas[0] == Isa::Avx512 {
-            isas.push(Isa::Avx2);
-        }
         for size in [[1, 1], [3, 5], [6, 7]] {
             let [h, w] = size.map(|v| v as f32);
             let mut special = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 1e7, -1e7, 2.5e6];
@@ -1310,7 +1291,7 @@ mod tests {
                 positions: &points,
                 offset: [0.0, 0.0],
             };
-            for isa in &isas {
+            for isa in &Isa::available() {
                 for bilinear in [true, false] {
                     for wrap in [true, false] {
                         let mut got = vec![[(0, 0.0); 4]; points.len() / 2];
@@ -1373,11 +1354,7 @@ mod tests {
     /// enough to reach the `exp` clamps.
     #[test]
     fn scale_softmax_side_by_side_equals_one_voxel_at_a_time() {
-        let mut isas = vec![Isa::detect(), Isa::Scalar];
-        if isas[0] == Isa::Avx512 {
-            isas.push(Isa::Avx2);
-        }
-        for isa in isas {
+        for isa in Isa::available() {
             for ns in 1..=3 {
                 for (rows, c) in [(1, 3), (8, 16), (13, 16), (21, 19)] {
                     let stacked: Vec<f32> = (0..rows * ns * c)

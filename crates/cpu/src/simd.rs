@@ -28,6 +28,20 @@ impl Isa {
         }
     }
 
+    /// Every kernel path this CPU runs, best first: [`Isa::detect`]'s, AVX2 where that is
+    /// AVX-512, and the portable one.
+    pub fn available() -> Vec<Self> {
+        let best = Self::detect();
+        let mut isas = vec![best];
+        if best == Self::Avx512 {
+            isas.push(Self::Avx2);
+        }
+        if best != Self::Scalar {
+            isas.push(Self::Scalar);
+        }
+        isas
+    }
+
     fn best() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
@@ -276,6 +290,16 @@ unsafe impl Simd for Avx2 {
     }
 }
 
+/// `fn op(self, a, b)` of [`Interleaved`] as `S::op` on each of its `U` vectors.
+macro_rules! lanewise_binary {
+    ($($op:ident),*) => {$(
+        #[inline(always)]
+        fn $op(self, a: Self::V, b: Self::V) -> Self::V {
+            core::array::from_fn(|u| self.0.$op(a[u], b[u]))
+        }
+    )*};
+}
+
 /// `U` vectors of `S` side by side, one operation on all `U` before the next: a long
 /// dependent chain (a polynomial, a division) runs `U` chains at once, so the FP scheduler
 /// holds independent work instead of waiting on one chain. Every lane computes exactly what
@@ -307,30 +331,7 @@ unsafe impl<S: Simd, const U: usize> Simd for Interleaved<S, U> {
     fn fma(self, a: Self::V, b: Self::V, c: Self::V) -> Self::V {
         core::array::from_fn(|u| self.0.fma(a[u], b[u], c[u]))
     }
-    #[inline(always)]
-    fn add(self, a: Self::V, b: Self::V) -> Self::V {
-        core::array::from_fn(|u| self.0.add(a[u], b[u]))
-    }
-    #[inline(always)]
-    fn sub(self, a: Self::V, b: Self::V) -> Self::V {
-        core::array::from_fn(|u| self.0.sub(a[u], b[u]))
-    }
-    #[inline(always)]
-    fn mul(self, a: Self::V, b: Self::V) -> Self::V {
-        core::array::from_fn(|u| self.0.mul(a[u], b[u]))
-    }
-    #[inline(always)]
-    fn div(self, a: Self::V, b: Self::V) -> Self::V {
-        core::array::from_fn(|u| self.0.div(a[u], b[u]))
-    }
-    #[inline(always)]
-    fn max(self, a: Self::V, b: Self::V) -> Self::V {
-        core::array::from_fn(|u| self.0.max(a[u], b[u]))
-    }
-    #[inline(always)]
-    fn min(self, a: Self::V, b: Self::V) -> Self::V {
-        core::array::from_fn(|u| self.0.min(a[u], b[u]))
-    }
+    lanewise_binary!(add, sub, mul, div, max, min);
     #[inline(always)]
     fn round(self, a: Self::V) -> Self::V {
         core::array::from_fn(|u| self.0.round(a[u]))

@@ -363,18 +363,20 @@ fn dense_2d_cases(b: &mut Builder) {
     }
 }
 
+/// Every activation (leaky ReLU with slope 0.1), as the cases exercise them.
+pub const ACTIVATIONS: [Activation; 6] = [
+    Activation::Identity,
+    Activation::Relu,
+    Activation::LeakyRelu(0.1),
+    Activation::Silu,
+    Activation::Gelu,
+    Activation::Sigmoid,
+];
+
 /// The rank-generic channel ops: bias + activation (every activation), BatchNorm, GroupNorm,
 /// squeeze-excite, pooling, bilinear upsampling, concat, add.
 fn channel_cases(b: &mut Builder) {
-    let acts = [
-        Activation::Identity,
-        Activation::Relu,
-        Activation::LeakyRelu(0.1),
-        Activation::Silu,
-        Activation::Gelu,
-        Activation::Sigmoid,
-    ];
-    for act in acts {
+    for act in ACTIVATIONS {
         // Wide inputs reach the activations' tails.
         let inputs = vec![b.f(&[7, 11, 37], 6.0), b.f(&[37], 0.5)];
         b.push(

@@ -7,14 +7,8 @@ use tensor::Reference;
 
 /// Every available kernel path: the best one, AVX2 where the best is AVX-512, and scalar.
 fn backends() -> Vec<Cpu> {
-    let mut isas = vec![Isa::detect()];
-    if Isa::detect() == Isa::Avx512 {
-        isas.push(Isa::Avx2);
-    }
-    if Isa::detect() != Isa::Scalar {
-        isas.push(Isa::Scalar);
-    }
-    isas.into_iter()
+    Isa::available()
+        .into_iter()
         .map(|isa| Cpu::with_isa(2, isa).expect("detected ISA"))
         .collect()
 }

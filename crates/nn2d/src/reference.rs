@@ -13,6 +13,12 @@ use crate::{
     SqueezeExciteProjectParams, UpsampleParams,
 };
 
+/// `[H, W, C]` of a rank-3 map (the op checked the rank).
+fn dims3(s: tensor::Shape) -> [usize; 3] {
+    let d = s.dims();
+    [d[0], d[1], d[2]]
+}
+
 fn bias_at(bias: Option<&[f32]>, o: usize) -> f64 {
     bias.map_or(0.0, |b| f64::from(b[o]))
 }
@@ -347,11 +353,9 @@ impl Ops2d for Reference {
     ) -> Result<()> {
         const OP: &str = "conv2d";
         let want = out.shape();
-        let d = x.shape();
-        let dims = [d.dims()[0], d.dims()[1], d.dims()[2]];
         conv2d(
             x.f32(OP)?,
-            dims,
+            dims3(x.shape()),
             w.f32(OP)?,
             want.channels(),
             HostTensor::opt_f32(bias, OP)?,
@@ -370,11 +374,9 @@ impl Ops2d for Reference {
         p: &Checked<DepthwiseConv2dParams>,
     ) -> Result<()> {
         const OP: &str = "depthwise_conv2d";
-        let d = x.shape();
-        let dims = [d.dims()[0], d.dims()[1], d.dims()[2]];
         depthwise_conv2d(
             x.f32(OP)?,
-            dims,
+            dims3(x.shape()),
             w.f32(OP)?,
             HostTensor::opt_f32(bias, OP)?,
             out.f32_mut(OP)?,
@@ -394,10 +396,9 @@ impl Ops2d for Reference {
         p: &Checked<ExpandDepthwise2dParams>,
     ) -> Result<()> {
         const OP: &str = "expand_depthwise2d";
-        let d = x.shape();
         expand_depthwise2d(
             x.f32(OP)?,
-            [d.dims()[0], d.dims()[1], d.dims()[2]],
+            dims3(x.shape()),
             w_e.f32(OP)?,
             b_e.f32(OP)?,
             w_d.f32(OP)?,
