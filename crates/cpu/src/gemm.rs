@@ -1,6 +1,7 @@
 //! GEMM through faer with a fused, cache-hot epilogue (bias + activation), and dense
 //! convolutions as blocked im2col + GEMM. Work is split over threads in row blocks; each block
-//! runs faer's sequential kernel and its epilogue while the block is still in cache.
+//! runs one sequential kernel ([`matmul_seq`]: faer's, or register tiles for narrow outputs)
+//! and its epilogue while the block is still in cache.
 
 use core::cell::RefCell;
 
@@ -33,13 +34,33 @@ pub fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     })
 }
 
-/// `out[r, :] = x[r, :] w` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`), one thread.
-pub fn matmul_seq(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32], accum: Accum) {
+/// Widest `w` that [`matmul_seq`] multiplies in [`kernels::gemm_tile`]. On 256-row blocks
+/// (AVX2, one thread, best of 5) the tiles took 0.60-0.74 of faer's time at `m` = 16 to 32
+/// (any `k` up to 256), 0.93 at `m` = 64, `k` = 64, and 0.97-1.04 from `m` = 48 with long `k`
+/// and from `m` = 96 on: faer's packing costs only where the output is narrow.
+const TILE_MAX_M: usize = 64;
+/// Longest `k` of [`kernels::gemm_tile`]: faer's kernel, whose bits the tiles reproduce,
+/// sums `k` in one run up to here (tested; 480 too, 672 is split).
+const TILE_MAX_K: usize = 256;
+
+/// `out[r, :] = x[r, :] w` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`), one thread:
+/// in register tiles without packing ([`kernels::gemm_tile`]) for a narrow `w` whose width is
+/// a multiple of the tile's, else faer's kernel; bit for bit the same either way.
+pub fn matmul_seq(isa: Isa, x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
+    let panel = kernels::TILE_VECTORS * isa.lanes();
+    if isa != Isa::Scalar && m.is_multiple_of(panel) && m <= TILE_MAX_M && k <= TILE_MAX_K {
+        return kernels::gemm_tile(isa, x, k, w, m, out);
+    }
+    matmul_faer_seq(x, k, w, m, out);
+}
+
+/// `out = x w` by faer's sequential kernel (the yardstick of [`kernels::gemm_tile`]).
+pub fn matmul_faer_seq(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
     let rows = out.len() / m;
     let lhs = MatRef::from_row_major_slice(&x[..rows * k], rows, k);
     let rhs = MatRef::from_row_major_slice(w, k, m);
     let dst = MatMut::from_row_major_slice_mut(out, rows, m);
-    matmul(dst, accum, lhs, rhs, 1.0, Par::Seq);
+    matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
 }
 
 /// faer's own multi-threaded GEMM `out = x w` on the current rayon pool (the benchmark's
@@ -69,7 +90,7 @@ pub fn gemm_bias_act(
         .for_each(|(b, o)| {
             let r0 = b * BLOCK_ROWS;
             let rows = o.len() / m;
-            matmul_seq(&x[r0 * k..(r0 + rows) * k], k, w, m, o, Accum::Replace);
+            matmul_seq(isa, &x[r0 * k..(r0 + rows) * k], k, w, m, o);
             epilogue(isa, o, m, bias, a);
         });
 }
@@ -97,7 +118,7 @@ fn packed_gemm(
             let (p0, rows) = (b * block, o.len() / m);
             with_scratch(rows * k, |packed| {
                 pack(p0, packed);
-                matmul_seq(packed, k, w, m, o, Accum::Replace);
+                matmul_seq(isa, packed, k, w, m, o);
             });
             epilogue(isa, o, m, bias, a);
             if let Some(r) = resid {
@@ -242,7 +263,7 @@ pub fn expand_depthwise(
                         .chunks_mut(BLOCK_ROWS * c)
                         .zip(src.chunks(BLOCK_ROWS * cin))
                     {
-                        matmul_seq(xb, cin, w_e, c, eb, Accum::Replace);
+                        matmul_seq(isa, xb, cin, w_e, c, eb);
                         epilogue(isa, eb, c, Some(b_e), act_e);
                     }
                     // The window as a map of its own: its row 0 is input row `lo`.
@@ -348,23 +369,9 @@ pub fn expert_mixture(
             with_scratch(rows * (h + c), |buf| {
                 let (hid, ex) = buf.split_at_mut(rows * h);
                 for j in 0..k {
-                    matmul_seq(
-                        yb,
-                        c,
-                        &e.w1[j * c * h..(j + 1) * c * h],
-                        h,
-                        hid,
-                        Accum::Replace,
-                    );
+                    matmul_seq(isa, yb, c, &e.w1[j * c * h..(j + 1) * c * h], h, hid);
                     epilogue(isa, hid, h, Some(&e.b1[j * h..(j + 1) * h]), a);
-                    matmul_seq(
-                        hid,
-                        h,
-                        &e.w2[j * h * c..(j + 1) * h * c],
-                        c,
-                        ex,
-                        Accum::Replace,
-                    );
+                    matmul_seq(isa, hid, h, &e.w2[j * h * c..(j + 1) * h * c], c, ex);
                     let b2 = &e.b2[j * c..(j + 1) * c];
                     for (r, (orow, erow)) in
                         o.chunks_exact_mut(c).zip(ex.chunks_exact(c)).enumerate()

@@ -1181,6 +1181,77 @@ simd_fn!(
     pub fn mean_max(x: &[f32], c: usize, out: &mut [f32]) => mean_max_rows
 );
 
+/// Rows of one register tile of [`gemm_tile`].
+pub const TILE_ROWS: usize = 6;
+
+/// Vectors of columns of one register tile of [`gemm_tile`]: its `TILE_ROWS x 2` accumulators,
+/// the two weight vectors and the broadcast fit AVX2's 16 registers.
+pub const TILE_VECTORS: usize = 2;
+
+/// `out[r, c0 .. c0 + NR L] = x[r .. r + MR, :] w[:, c0 ..]` for one tile of `MR` rows by
+/// `NR` vectors of `L` columns, accumulated in registers over `k` in order from zero.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
+    s: S,
+    x: &[f32],
+    k: usize,
+    w: &[f32],
+    m: usize,
+    out: &mut [f32],
+    r: usize,
+    c0: usize,
+) {
+    debug_assert!((r + MR) * k <= x.len() && (r + MR) * m <= out.len());
+    debug_assert!(c0 + NR * S::LANES <= m && k * m <= w.len());
+    let mut acc = [[s.splat(0.0); NR]; MR];
+    for kk in 0..k {
+        // SAFETY: `kk < k`, `c0 + NR LANES <= m`: inside `w [k, m]`.
+        let wv: [S::V; NR] =
+            core::array::from_fn(|j| unsafe { s.load(w.as_ptr().add(kk * m + c0 + j * S::LANES)) });
+        for (i, acc_row) in acc.iter_mut().enumerate() {
+            // SAFETY: `r + i < r + MR`, `kk < k`: inside `x [rows, k]`.
+            let a = s.splat(unsafe { *x.get_unchecked((r + i) * k + kk) });
+            for (av, &wj) in acc_row.iter_mut().zip(&wv) {
+                *av = s.fma(a, wj, *av);
+            }
+        }
+    }
+    for (i, acc_row) in acc.iter().enumerate() {
+        for (j, &v) in acc_row.iter().enumerate() {
+            // SAFETY: row `r + i < rows`, columns `c0 + j LANES .. + LANES <= m`.
+            unsafe { s.store(out.as_mut_ptr().add((r + i) * m + c0 + j * S::LANES), v) };
+        }
+    }
+}
+
+#[inline(always)]
+fn gemm_tile_rows<S: Simd>(s: S, x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
+    const MR: usize = TILE_ROWS;
+    const NR: usize = TILE_VECTORS;
+    let panel = NR * S::LANES;
+    assert!(m.is_multiple_of(panel) && k * m <= w.len() && out.len() / m * k <= x.len());
+    let rows = out.len() / m;
+    let full = rows - rows % MR;
+    for c0 in (0..m).step_by(panel) {
+        for r in (0..full).step_by(MR) {
+            gemm_tile_at::<S, NR, MR>(s, x, k, w, m, out, r, c0);
+        }
+        for r in full..rows {
+            gemm_tile_at::<S, NR, 1>(s, x, k, w, m, out, r, c0);
+        }
+    }
+}
+
+simd_fn!(
+    /// `out = x w` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]` with `m` a
+    /// multiple of [`TILE_VECTORS`] vectors, in register tiles of [`TILE_ROWS`] rows by
+    /// [`TILE_VECTORS`] vectors of columns, the weights read from cache, nothing packed. Each
+    /// output is `fma(x[r, k-1], w[k-1, c], ... fma(x[r, 0], w[0, c], 0))`, the order of
+    /// faer's kernel while it does not split `k`; small `m` is where it beats faer's packing.
+    pub fn gemm_tile(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) => gemm_tile_rows
+);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1308,6 +1379,44 @@ mod tests {
                                 "{isa:?} {size:?} bilinear {bilinear} wrap {wrap} at ({px}, {py}): {g:?} vs {want:?}"
                             );
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The register tiles equal faer's sequential kernel bit for bit on every vector ISA (the
+    /// ones `gemm::matmul_seq` gives them; `Scalar`'s `fma` rounds twice): full and partial
+    /// row tiles, one to four column panels, `k` from 1 to 256, values of both signs and
+    /// magnitudes apart (so any change of summation order shows).
+    #[test]
+    fn register_tiles_equal_faer_bit_for_bit() {
+        let mut state = 0x2545_f491_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            let u = (state >> 8) as f32 / (1 << 24) as f32 - 0.5;
+            u * [1.0, 1e-3, 1e3][(state % 3) as usize]
+        };
+        for isa in Isa::available().into_iter().filter(|&i| i != Isa::Scalar) {
+            let panel = TILE_VECTORS * isa.lanes();
+            for rows in [1, 5, 6, 7, 13, 256] {
+                for k in [1, 2, 16, 31, 64, 256] {
+                    for m in [panel, 2 * panel, 4 * panel] {
+                        let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
+                        let w: Vec<f32> = (0..k * m).map(|_| next()).collect();
+                        let (mut got, mut want) = (vec![0.0; rows * m], vec![0.0; rows * m]);
+                        gemm_tile(isa, &x, k, &w, m, &mut got);
+                        crate::gemm::matmul_faer_seq(&x, k, &w, m, &mut want);
+                        let first = got
+                            .iter()
+                            .zip(&want)
+                            .position(|(a, b)| a.to_bits() != b.to_bits());
+                        assert!(
+                            first.is_none(),
+                            "{isa:?} rows {rows} k {k} m {m}: output {first:?} differs"
+                        );
                     }
                 }
             }

@@ -1,7 +1,8 @@
 //! The pure-CPU backend: every op of the seam (`nn2d::Ops2d`, `decoder::Ops3d`,
 //! `decoder::flosp::LiftOps`) with SIMD kernels (AVX-512F, AVX2 + FMA, or portable scalar, chosen
 //! at run time: [`Isa`]), multi-threaded over a rayon pool of the machine's cores, pointwise
-//! 1x1 / 1x1x1 convs and dense convs (blocked im2col) as GEMM through faer.
+//! 1x1 / 1x1x1 convs and dense convs (blocked im2col) as GEMM through faer (narrow outputs in
+//! register tiles of this crate's, equal to faer's bit for bit).
 //!
 //! # Example
 //!
