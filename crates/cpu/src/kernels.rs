@@ -608,6 +608,73 @@ simd_fn!(
     pub fn tap_run_sum(p: &[f32], taps: &[(usize, f32)], acc: &mut [f32]) => tap_runs
 );
 
+/// `acc[r n + i] += w_t * p[at_t + r stride + i]` for every tap `(at_t, w_t)` in order, rows
+/// `r < acc.len() / n`, `i < n`, `n` a multiple of `LANES`: the runs of [`tap_runs`] cut into
+/// rows of `n` so that the `stride - n` padding columns between them are not computed. Tiles
+/// of [`TAP_TILE`] vectors stay in registers through every tap, as in [`tap_runs`].
+#[inline(always)]
+fn tap_rows<S: Simd>(
+    s: S,
+    p: &[f32],
+    taps: &[(usize, f32)],
+    stride: usize,
+    n: usize,
+    acc: &mut [f32],
+) {
+    let per_row = n / S::LANES;
+    assert!(n.is_multiple_of(S::LANES) && n > 0 && acc.len().is_multiple_of(n));
+    let rows = acc.len() / n;
+    let vectors = rows * per_row;
+    let reach = taps.iter().map(|&(at, _)| at).max().unwrap_or(0) + (rows - 1) * stride + n;
+    assert!(
+        taps.is_empty() || reach <= p.len(),
+        "a tap reads past its plane"
+    );
+    // vector `v`: row `v / per_row`, lanes from `v % per_row * LANES`
+    let at = |v: usize| (v / per_row * stride + v % per_row * S::LANES, v * S::LANES);
+    let mut v = 0;
+    while v + TAP_TILE <= vectors {
+        tap_rows_tile::<S, TAP_TILE>(s, p, taps, acc, core::array::from_fn(|j| at(v + j)));
+        v += TAP_TILE;
+    }
+    while v < vectors {
+        tap_rows_tile::<S, 1>(s, p, taps, acc, [at(v)]);
+        v += 1;
+    }
+}
+
+/// `T` vectors of `acc` (each `(offset in p past the tap, offset in acc)`) through every tap.
+#[inline(always)]
+fn tap_rows_tile<S: Simd, const T: usize>(
+    s: S,
+    p: &[f32],
+    taps: &[(usize, f32)],
+    acc: &mut [f32],
+    at: [(usize, usize); T],
+) {
+    // SAFETY: every `at[j].1 + LANES <= acc.len()`, and every tap's `at + at[j].0 + LANES <=
+    // p.len()` (the reach [`tap_rows`] checks).
+    unsafe {
+        let mut a: [S::V; T] = core::array::from_fn(|j| s.load(acc.as_ptr().add(at[j].1)));
+        for &(t, wt) in taps {
+            let (wv, src) = (s.splat(wt), p.as_ptr().add(t));
+            for (v, &(from, _)) in a.iter_mut().zip(&at) {
+                *v = s.fma(s.load(src.add(from)), wv, *v);
+            }
+        }
+        for (v, &(_, to)) in a.iter().zip(&at) {
+            s.store(acc.as_mut_ptr().add(to), *v);
+        }
+    }
+}
+
+simd_fn!(
+    /// `acc[r n + i] += w_t * p[at_t + r stride + i]` over the taps, in order, for `n` a
+    /// multiple of the ISA's lanes: the rows of the small-channel stride-1 conv
+    /// (`Cpu::conv_small`) without their padding columns.
+    pub fn tap_row_sum(p: &[f32], taps: &[(usize, f32)], stride: usize, n: usize, acc: &mut [f32]) => tap_rows
+);
+
 /// Channel-block accumulate `acc[c0..c1] += wt * f[c0..c1]`.
 #[inline(always)]
 fn axpy<S: Simd>(s: S, wt: f32, f: &[f32], acc: &mut [f32], c0: usize, c1: usize) {
@@ -1380,6 +1447,49 @@ mod tests {
                             );
                         }
                     }
+                }
+            }
+        }
+    }
+
+    /// The row form of the small conv's tap sums equals the taps summed one element at a time
+    /// in order, bit for bit (FMA on the vector ISAs, two roundings on `Scalar`): rows of one
+    /// and several vectors, row counts that fill and leave part of a tile, strides past the
+    /// row (the padding columns it skips) and no taps.
+    #[test]
+    fn tap_rows_equal_taps_summed_in_order() {
+        let p: Vec<f32> = (0..4000)
+            .map(|i| ((i * 7919 % 997) as f32 - 498.0) / 97.0)
+            .collect();
+        for isa in Isa::available() {
+            let l = isa.lanes();
+            for (n, stride, rows, ntaps) in [
+                (l, l + 6, 64, 343),
+                (2 * l, 2 * l + 2, 7, 27),
+                (l, l, 9, 5),
+                (l, l + 1, 1, 0),
+            ] {
+                let taps: Vec<(usize, f32)> = (0..ntaps)
+                    .map(|t| ((t * 31) % 200, ((t * 13 % 17) as f32 - 8.0) / 7.0))
+                    .collect();
+                let init: Vec<f32> = (0..rows * n).map(|i| i as f32 * 0.25).collect();
+                let mut got = init.clone();
+                tap_row_sum(isa, &p, &taps, stride, n, &mut got);
+                for (e, (&g, &a0)) in got.iter().zip(&init).enumerate() {
+                    let (r, i) = (e / n, e % n);
+                    let want = taps.iter().fold(a0, |a, &(at, w)| {
+                        let x = p[at + r * stride + i];
+                        if isa == Isa::Scalar {
+                            x * w + a
+                        } else {
+                            x.mul_add(w, a)
+                        }
+                    });
+                    assert_eq!(
+                        g.to_bits(),
+                        want.to_bits(),
+                        "{isa:?} n {n} stride {stride} element {e}"
+                    );
                 }
             }
         }

@@ -42,9 +42,12 @@ fn par_rows(threads: usize, out: &mut [f32], row_len: usize, f: impl Fn(usize, &
 /// tap `(ci, dx, dy, dz)` the whole plane accumulates `acc[oy * SZ + oz] += w * plane_ci[ox + dx,
 /// oy + dy, oz + dz]`, one contiguous run of `(Y - 1) * SZ + Z` values over the padded Z length
 /// `SZ = Z + 2p` (the columns `oz >= Z` are computed and dropped), so the loop is long and
-/// vectorises (`kernels::tap_run_sum`, FMA where the CPU has it) even when `Z` is 2 to 8. The
-/// taps are summed in the row path's order. `taps` (reused storage) gets every `(co, ci)`'s
-/// tap list once, offsets relative to the task's x-plane.
+/// vectorises (`kernels::tap_run_sum`, FMA where the CPU has it) even when `Z` is 2 to 8.
+/// Where `Z` is a multiple of the vector width the plane goes row by row instead
+/// (`kernels::tap_row_sum`: `acc[oy * Z + oz]`, every output an FMA, no padding column
+/// computed; 8 of 14 columns at tiny's level 0). The taps are summed in the row path's order.
+/// `taps` (reused storage) gets every `(co, ci)`'s tap list once, offsets relative to the
+/// task's x-plane.
 #[allow(clippy::too_many_arguments)]
 fn conv_small_planes(
     pool: &rayon::ThreadPool,
@@ -78,21 +81,30 @@ fn conv_small_planes(
         }
     }
     let taps = &taps[..];
+    // rows of whole vectors skip the padding columns; otherwise one run over them
+    let by_rows = zo.is_multiple_of(isa.lanes());
+    let (len, acc_row) = if by_rows { (yo * zo, zo) } else { (run, sz) };
     pool.install(|| {
         out.par_chunks_mut(yo * zo * cout)
             .enumerate()
             .for_each(|(ox, o)| {
-                gemm::with_scratch(run, |acc| {
+                gemm::with_scratch(len, |acc| {
                     for co in 0..cout {
                         acc.fill(bias.map_or(0.0, |b| b[co]));
                         for ci in 0..cin {
                             let from = ci * plane + ox * sy * sz;
+                            let p = &planes[from..(ci + 1) * plane];
                             let list = &taps[(co * cin + ci) * per..][..per];
-                            kernels::tap_run_sum(isa, &planes[from..(ci + 1) * plane], list, acc);
+                            if by_rows {
+                                kernels::tap_row_sum(isa, p, list, sz, zo, acc);
+                            } else {
+                                kernels::tap_run_sum(isa, p, list, acc);
+                            }
                         }
                         for oy in 0..yo {
                             for oz in 0..zo {
-                                o[(oy * zo + oz) * cout + co] = kernels::act1(a, acc[oy * sz + oz]);
+                                let v = acc[oy * acc_row + oz];
+                                o[(oy * zo + oz) * cout + co] = kernels::act1(a, v);
                             }
                         }
                     }
