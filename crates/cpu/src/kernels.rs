@@ -875,11 +875,12 @@ fn taps_lanes<S: Simd>(
             wrap,
         );
     }
-    let (mut at, mut wt) = ([[0.0f32; 16]; 4], [[0.0f32; 16]; 4]);
+    // pixels `< h w < 2^24`: exact in `f32` and `i32`, converted in vectors
+    let (mut at, mut wt) = ([[0i32; 16]; 4], [[0.0f32; 16]; 4]);
     for (t, (a, b)) in out.into_iter().enumerate() {
         // SAFETY: each row holds 16 >= LANES values.
         unsafe {
-            s.store(at[t].as_mut_ptr(), a);
+            s.store_i32(at[t].as_mut_ptr(), a);
             s.store(wt[t].as_mut_ptr(), b);
         }
     }

@@ -123,6 +123,11 @@ pub unsafe trait Simd: Copy {
     fn reduce_max(self, a: Self::V) -> f32;
     /// Whether any lane has `a < b` (a compare and a mask test: cheap enough per vector).
     fn any_lt(self, a: Self::V, b: Self::V) -> bool;
+    /// Stores the lanes truncated to `i32` (lanes in `(-2^31, 2^31)`; others are unspecified).
+    ///
+    /// # Safety
+    /// `p` valid for `LANES` writes.
+    unsafe fn store_i32(self, p: *mut i32, v: Self::V);
 }
 
 /// One lane, plain Rust: the portable fallback and the channel tail.
@@ -200,6 +205,10 @@ unsafe impl Simd for Scalar {
     #[inline(always)]
     fn any_lt(self, a: f32, b: f32) -> bool {
         a < b
+    }
+    #[inline(always)]
+    unsafe fn store_i32(self, p: *mut i32, v: f32) {
+        unsafe { *p = v as i32 }
     }
 }
 
@@ -288,6 +297,10 @@ unsafe impl Simd for Avx2 {
     fn any_lt(self, a: __m256, b: __m256) -> bool {
         unsafe { _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(a, b)) != 0 }
     }
+    #[inline(always)]
+    unsafe fn store_i32(self, p: *mut i32, v: __m256) {
+        unsafe { _mm256_storeu_si256(p.cast(), _mm256_cvttps_epi32(v)) }
+    }
 }
 
 /// `fn op(self, a, b)` of [`Interleaved`] as `S::op` on each of its `U` vectors.
@@ -356,6 +369,13 @@ unsafe impl<S: Simd, const U: usize> Simd for Interleaved<S, U> {
     #[inline(always)]
     fn any_lt(self, a: Self::V, b: Self::V) -> bool {
         (0..U).any(|u| self.0.any_lt(a[u], b[u]))
+    }
+    #[inline(always)]
+    unsafe fn store_i32(self, p: *mut i32, v: Self::V) {
+        for (u, &vu) in v.iter().enumerate() {
+            // SAFETY: `p` is valid for `U * S::LANES` writes.
+            unsafe { self.0.store_i32(p.add(u * S::LANES), vu) }
+        }
     }
 }
 
@@ -438,6 +458,10 @@ unsafe impl Simd for Avx512 {
     #[inline(always)]
     fn any_lt(self, a: __m512, b: __m512) -> bool {
         unsafe { _mm512_cmp_ps_mask::<_CMP_LT_OQ>(a, b) != 0 }
+    }
+    #[inline(always)]
+    unsafe fn store_i32(self, p: *mut i32, v: __m512) {
+        unsafe { _mm512_storeu_si512(p.cast(), _mm512_cvttps_epi32(v)) }
     }
 }
 
