@@ -1,7 +1,7 @@
 //! GEMM through faer with a fused, cache-hot epilogue (bias + activation), and dense
 //! convolutions as blocked im2col + GEMM. Work is split over threads in row blocks; each block
-//! runs one sequential kernel ([`matmul_seq`]: faer's, or register tiles for narrow outputs)
-//! and its epilogue while the block is still in cache.
+//! runs one sequential kernel and its epilogue while the block is still in cache
+//! ([`gemm_seq`]: faer's kernel, or register tiles for narrow outputs).
 
 use core::cell::RefCell;
 
@@ -34,7 +34,7 @@ pub fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     })
 }
 
-/// Widest `w` that [`matmul_seq`] multiplies in [`kernels::gemm_tile`]. On 256-row blocks
+/// Widest `w` that [`gemm_seq`] multiplies in [`kernels::gemm_tile`]. On 256-row blocks
 /// (AVX2, one thread, best of 5) the tiles took 0.60-0.74 of faer's time at `m` = 16 to 32
 /// (any `k` up to 256), 0.93 at `m` = 64, `k` = 64, and 0.97-1.04 from `m` = 48 with long `k`
 /// and from `m` = 96 on: faer's packing costs only where the output is narrow.
@@ -43,15 +43,34 @@ const TILE_MAX_M: usize = 64;
 /// sums `k` in one run up to here (tested; 480 too, 672 is split).
 const TILE_MAX_K: usize = 256;
 
-/// `out[r, :] = x[r, :] w` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`), one thread:
-/// in register tiles without packing ([`kernels::gemm_tile`]) for a narrow `w` whose width is
-/// a multiple of the tile's, else faer's kernel; bit for bit the same either way.
-pub fn matmul_seq(isa: Isa, x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
+/// `out[r, :] = act(x[r, :] w + bias)` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`),
+/// one thread: in register tiles without packing, the bias added on the registers
+/// ([`kernels::gemm_tile`]), for a narrow `w` whose width is a multiple of the tile's, else
+/// faer's kernel; then the rest of the epilogue while the block is in cache. Bit for bit the
+/// same either way.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_seq(
+    isa: Isa,
+    x: &[f32],
+    k: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    a: Activation,
+    out: &mut [f32],
+) {
     let panel = kernels::TILE_VECTORS * isa.lanes();
-    if isa != Isa::Scalar && m.is_multiple_of(panel) && m <= TILE_MAX_M && k <= TILE_MAX_K {
-        return kernels::gemm_tile(isa, x, k, w, m, out);
+    let shift =
+        if isa != Isa::Scalar && m.is_multiple_of(panel) && m <= TILE_MAX_M && k <= TILE_MAX_K {
+            kernels::gemm_tile(isa, x, k, w, m, bias, out);
+            None
+        } else {
+            matmul_faer_seq(x, k, w, m, out);
+            bias
+        };
+    if shift.is_some() || a != Activation::Identity {
+        kernels::bias_act_in_place(isa, out, m, shift, a);
     }
-    matmul_faer_seq(x, k, w, m, out);
 }
 
 /// `out = x w` by faer's sequential kernel (the yardstick of [`kernels::gemm_tile`]).
@@ -90,8 +109,7 @@ pub fn gemm_bias_act(
         .for_each(|(b, o)| {
             let r0 = b * BLOCK_ROWS;
             let rows = o.len() / m;
-            matmul_seq(isa, &x[r0 * k..(r0 + rows) * k], k, w, m, o);
-            epilogue(isa, o, m, bias, a);
+            gemm_seq(isa, &x[r0 * k..(r0 + rows) * k], k, w, m, bias, a, o);
         });
 }
 
@@ -118,9 +136,8 @@ fn packed_gemm(
             let (p0, rows) = (b * block, o.len() / m);
             with_scratch(rows * k, |packed| {
                 pack(p0, packed);
-                matmul_seq(isa, packed, k, w, m, o);
+                gemm_seq(isa, packed, k, w, m, bias, a, o);
             });
-            epilogue(isa, o, m, bias, a);
             if let Some(r) = resid {
                 for (v, &rv) in o.iter_mut().zip(&r[p0 * m..(p0 + rows) * m]) {
                     *v += rv;
@@ -263,8 +280,7 @@ pub fn expand_depthwise(
                         .chunks_mut(BLOCK_ROWS * c)
                         .zip(src.chunks(BLOCK_ROWS * cin))
                     {
-                        matmul_seq(isa, xb, cin, w_e, c, eb);
-                        epilogue(isa, eb, c, Some(b_e), act_e);
+                        gemm_seq(isa, xb, cin, w_e, c, Some(b_e), act_e, eb);
                     }
                     // The window as a map of its own: its row 0 is input row `lo`.
                     let local = ConvGeom {
@@ -278,12 +294,6 @@ pub fn expand_depthwise(
                 }
             });
         });
-}
-
-fn epilogue(isa: Isa, o: &mut [f32], m: usize, bias: Option<&[f32]>, a: Activation) {
-    if bias.is_some() || a != Activation::Identity {
-        kernels::bias_act_in_place(isa, o, m, bias, a);
-    }
 }
 
 /// Fills `patch` (rows of `taps * c`) with the im2col rows of output positions
@@ -369,10 +379,10 @@ pub fn expert_mixture(
             with_scratch(rows * (h + c), |buf| {
                 let (hid, ex) = buf.split_at_mut(rows * h);
                 for j in 0..k {
-                    matmul_seq(isa, yb, c, &e.w1[j * c * h..(j + 1) * c * h], h, hid);
-                    epilogue(isa, hid, h, Some(&e.b1[j * h..(j + 1) * h]), a);
-                    matmul_seq(isa, hid, h, &e.w2[j * h * c..(j + 1) * h * c], c, ex);
-                    let b2 = &e.b2[j * c..(j + 1) * c];
+                    let (w1, b1) = (&e.w1[j * c * h..(j + 1) * c * h], &e.b1[j * h..(j + 1) * h]);
+                    gemm_seq(isa, yb, c, w1, h, Some(b1), a, hid);
+                    let (w2, b2) = (&e.w2[j * h * c..(j + 1) * h * c], &e.b2[j * c..(j + 1) * c]);
+                    gemm_seq(isa, hid, h, w2, c, Some(b2), Activation::Identity, ex);
                     for (r, (orow, erow)) in
                         o.chunks_exact_mut(c).zip(ex.chunks_exact(c)).enumerate()
                     {
@@ -380,8 +390,8 @@ pub fn expert_mixture(
                         if g == 0.0 {
                             continue;
                         }
-                        for ((ov, &ev), &bv) in orow.iter_mut().zip(erow).zip(b2) {
-                            *ov += g * (ev + bv);
+                        for (ov, &ev) in orow.iter_mut().zip(erow) {
+                            *ov += g * ev;
                         }
                     }
                 }

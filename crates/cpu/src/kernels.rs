@@ -1256,8 +1256,9 @@ pub const TILE_ROWS: usize = 6;
 /// the two weight vectors and the broadcast fit AVX2's 16 registers.
 pub const TILE_VECTORS: usize = 2;
 
-/// `out[r, c0 .. c0 + NR L] = x[r .. r + MR, :] w[:, c0 ..]` for one tile of `MR` rows by
-/// `NR` vectors of `L` columns, accumulated in registers over `k` in order from zero.
+/// `out[r, c0 .. c0 + NR L] = x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]` for one tile of `MR`
+/// rows by `NR` vectors of `L` columns, accumulated in registers over `k` in order from zero,
+/// the bias added on the registers.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
@@ -1266,6 +1267,7 @@ fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
     k: usize,
     w: &[f32],
     m: usize,
+    bias: Option<&[f32]>,
     out: &mut [f32],
     r: usize,
     c0: usize,
@@ -1285,6 +1287,16 @@ fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
             }
         }
     }
+    if let Some(b) = bias {
+        // SAFETY: `c0 + NR LANES <= m <= b.len()` (checked by the caller).
+        let bv: [S::V; NR] =
+            core::array::from_fn(|j| unsafe { s.load(b.as_ptr().add(c0 + j * S::LANES)) });
+        for acc_row in &mut acc {
+            for (v, &bj) in acc_row.iter_mut().zip(&bv) {
+                *v = s.add(*v, bj);
+            }
+        }
+    }
     for (i, acc_row) in acc.iter().enumerate() {
         for (j, &v) in acc_row.iter().enumerate() {
             // SAFETY: row `r + i < rows`, columns `c0 + j LANES .. + LANES <= m`.
@@ -1294,30 +1306,42 @@ fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
 }
 
 #[inline(always)]
-fn gemm_tile_rows<S: Simd>(s: S, x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
+#[allow(clippy::too_many_arguments)]
+fn gemm_tile_rows<S: Simd>(
+    s: S,
+    x: &[f32],
+    k: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+) {
     const MR: usize = TILE_ROWS;
     const NR: usize = TILE_VECTORS;
     let panel = NR * S::LANES;
     assert!(m.is_multiple_of(panel) && k * m <= w.len() && out.len() / m * k <= x.len());
+    assert!(bias.is_none_or(|b| b.len() >= m));
     let rows = out.len() / m;
     let full = rows - rows % MR;
     for c0 in (0..m).step_by(panel) {
         for r in (0..full).step_by(MR) {
-            gemm_tile_at::<S, NR, MR>(s, x, k, w, m, out, r, c0);
+            gemm_tile_at::<S, NR, MR>(s, x, k, w, m, bias, out, r, c0);
         }
         for r in full..rows {
-            gemm_tile_at::<S, NR, 1>(s, x, k, w, m, out, r, c0);
+            gemm_tile_at::<S, NR, 1>(s, x, k, w, m, bias, out, r, c0);
         }
     }
 }
 
 simd_fn!(
-    /// `out = x w` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]` with `m` a
+    /// `out = x w + bias` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]` with `m` a
     /// multiple of [`TILE_VECTORS`] vectors, in register tiles of [`TILE_ROWS`] rows by
-    /// [`TILE_VECTORS`] vectors of columns, the weights read from cache, nothing packed. Each
-    /// output is `fma(x[r, k-1], w[k-1, c], ... fma(x[r, 0], w[0, c], 0))`, the order of
-    /// faer's kernel while it does not split `k`; small `m` is where it beats faer's packing.
-    pub fn gemm_tile(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) => gemm_tile_rows
+    /// [`TILE_VECTORS`] vectors of columns, the weights read from cache, nothing packed, the
+    /// bias added before the tile is stored. Each product is `fma(x[r, k-1], w[k-1, c], ...
+    /// fma(x[r, 0], w[0, c], 0))`, the order of faer's kernel while it does not split `k`;
+    /// small `m` is where it beats faer's packing. (An activation applied on the registers as
+    /// well was 2-15% slower than a pass of its own over the stored tile: it spills.)
+    pub fn gemm_tile(x: &[f32], k: usize, w: &[f32], m: usize, bias: Option<&[f32]>, out: &mut [f32]) => gemm_tile_rows
 );
 
 #[cfg(test)]
@@ -1496,10 +1520,11 @@ mod tests {
         }
     }
 
-    /// The register tiles equal faer's sequential kernel bit for bit on every vector ISA (the
-    /// ones `gemm::matmul_seq` gives them; `Scalar`'s `fma` rounds twice): full and partial
-    /// row tiles, one to four column panels, `k` from 1 to 256, values of both signs and
-    /// magnitudes apart (so any change of summation order shows).
+    /// The register tiles with their epilogue (`gemm::gemm_seq`, which takes them for every
+    /// shape here) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on
+    /// every vector ISA (the ones `gemm_seq` gives them; `Scalar`'s `fma` rounds twice): full and partial row tiles, one to four column panels, `k` from 1 to 256, values
+    /// of both signs and magnitudes apart (so any change of summation order shows), every
+    /// activation with a bias and none without.
     #[test]
     fn register_tiles_equal_faer_bit_for_bit() {
         let mut state = 0x2545_f491_u32;
@@ -1517,17 +1542,24 @@ mod tests {
                     for m in [panel, 2 * panel, 4 * panel] {
                         let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
                         let w: Vec<f32> = (0..k * m).map(|_| next()).collect();
-                        let (mut got, mut want) = (vec![0.0; rows * m], vec![0.0; rows * m]);
-                        gemm_tile(isa, &x, k, &w, m, &mut got);
-                        crate::gemm::matmul_faer_seq(&x, k, &w, m, &mut want);
-                        let first = got
-                            .iter()
-                            .zip(&want)
-                            .position(|(a, b)| a.to_bits() != b.to_bits());
-                        assert!(
-                            first.is_none(),
-                            "{isa:?} rows {rows} k {k} m {m}: output {first:?} differs"
-                        );
+                        let bias: Vec<f32> = (0..m).map(|_| next().clamp(-3.0, 3.0)).collect();
+                        let mut product = vec![0.0; rows * m];
+                        crate::gemm::matmul_faer_seq(&x, k, &w, m, &mut product);
+                        let epilogues = crate::suite::ACTIVATIONS.map(|a| (Some(&bias[..]), a));
+                        for (b, a) in [(None, Activation::Identity)].into_iter().chain(epilogues) {
+                            let mut want = product.clone();
+                            bias_act_in_place(isa, &mut want, m, b, a);
+                            let mut got = vec![0.0; rows * m];
+                            crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, &mut got);
+                            let first = got
+                                .iter()
+                                .zip(&want)
+                                .position(|(p, q)| p.to_bits() != q.to_bits());
+                            assert!(
+                                first.is_none(),
+                                "{isa:?} rows {rows} k {k} m {m} {a:?}: output {first:?} differs"
+                            );
+                        }
                     }
                 }
             }
