@@ -35,10 +35,10 @@ pub fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
 }
 
 /// Widest `w` that [`gemm_seq`] multiplies in [`kernels::gemm_tile`]. On 256-row blocks
-/// (AVX2, one thread, best of 5) the tiles took 0.60-0.74 of faer's time at `m` = 16 to 32
-/// (any `k` up to 256), 0.93 at `m` = 64, `k` = 64, and 0.97-1.04 from `m` = 48 with long `k`
-/// and from `m` = 96 on: faer's packing costs only where the output is narrow.
-const TILE_MAX_M: usize = 64;
+/// (AVX2, one thread, best of 7) the tiles took 0.60-0.78 of faer's time at `m` = 16 and 32
+/// for every `k` from 16 to 256, but 1.02-1.16 at `m` = 48 and 0.95-1.03 at `m` = 64 (and no
+/// less from there on): faer's packing costs only where the output is narrow.
+const TILE_MAX_M: usize = 32;
 /// Longest `k` of [`kernels::gemm_tile`]: faer's kernel, whose bits the tiles reproduce,
 /// sums `k` in one run up to here (tested; 480 too, 672 is split).
 const TILE_MAX_K: usize = 256;

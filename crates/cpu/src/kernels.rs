@@ -1520,9 +1520,9 @@ mod tests {
         }
     }
 
-    /// The register tiles with their epilogue (`gemm::gemm_seq`, which takes them for every
-    /// shape here) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on
-    /// every vector ISA (the ones `gemm_seq` gives them; `Scalar`'s `fma` rounds twice): full and partial row tiles, one to four column panels, `k` from 1 to 256, values
+    /// The register tiles, then the activation pass, and `gemm::gemm_seq` (tiles or faer by
+    /// shape) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on every
+    /// vector ISA (the ones `gemm_seq` gives tiles; `Scalar`'s `fma` rounds twice): full and partial row tiles, one to four column panels, `k` from 1 to 256, values
     /// of both signs and magnitudes apart (so any change of summation order shows), every
     /// activation with a bias and none without.
     #[test]
@@ -1549,16 +1549,20 @@ mod tests {
                         for (b, a) in [(None, Activation::Identity)].into_iter().chain(epilogues) {
                             let mut want = product.clone();
                             bias_act_in_place(isa, &mut want, m, b, a);
-                            let mut got = vec![0.0; rows * m];
-                            crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, &mut got);
-                            let first = got
-                                .iter()
-                                .zip(&want)
-                                .position(|(p, q)| p.to_bits() != q.to_bits());
-                            assert!(
-                                first.is_none(),
-                                "{isa:?} rows {rows} k {k} m {m} {a:?}: output {first:?} differs"
-                            );
+                            let (mut tiles, mut seq) = (vec![0.0; rows * m], vec![0.0; rows * m]);
+                            gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
+                            bias_act_in_place(isa, &mut tiles, m, None, a);
+                            crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, &mut seq);
+                            for (got, path) in [(&tiles, "tiles"), (&seq, "gemm_seq")] {
+                                let first = got
+                                    .iter()
+                                    .zip(&want)
+                                    .position(|(p, q)| p.to_bits() != q.to_bits());
+                                assert!(
+                                    first.is_none(),
+                                    "{path} {isa:?} rows {rows} k {k} m {m} {a:?}: output {first:?} differs"
+                                );
+                            }
                         }
                     }
                 }
