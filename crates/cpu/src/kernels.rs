@@ -675,21 +675,6 @@ simd_fn!(
     pub fn tap_row_sum(p: &[f32], taps: &[(usize, f32)], stride: usize, n: usize, acc: &mut [f32]) => tap_rows
 );
 
-/// Channel-block accumulate `acc[c0..c1] += wt * f[c0..c1]`.
-#[inline(always)]
-fn axpy<S: Simd>(s: S, wt: f32, f: &[f32], acc: &mut [f32], c0: usize, c1: usize) {
-    let wv = s.splat(wt);
-    let mut ch = c0;
-    while ch < c1 {
-        // SAFETY: `ch + LANES <= c1 <= len` of both slices.
-        unsafe {
-            let v = s.fma(s.load(f.as_ptr().add(ch)), wv, s.load(acc.as_ptr().add(ch)));
-            s.store(acc.as_mut_ptr().add(ch), v);
-        }
-        ch += S::LANES;
-    }
-}
-
 /// The element offset of tap `(x, y)` (integral floats, exact) in an `h x w x c` map and its
 /// weight; `(0, 0)` outside the map (so every tap can be read without a branch). `x` is taken
 /// modulo `w` when wrapping (one add or subtract for the usual `-1` and `w`).
@@ -1006,13 +991,38 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
             .zip(o.chunks_exact_mut(c))
             .enumerate()
         {
-            ol.fill(0.0);
-            for si in 0..ns {
-                let f = &vl[si * c..(si + 1) * c];
-                axpy(s, alpha[si][l] / z[l], f, ol, 0, main);
-                axpy(Scalar, alpha[si][l] / z[l], f, ol, main, c);
-            }
+            let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
+                core::array::from_fn(|si| (si * c, alpha[si][l] / z[l]));
+            assert!(ns * c <= vl.len());
+            sum_taps(s, vl, &taps[..ns], ol, 0, main);
+            sum_taps(Scalar, vl, &taps[..ns], ol, main, c);
         }
+    }
+}
+
+/// `out[c0..c1] = sum_t wt_t * f[at_t + c0 .. at_t + c1]` over the taps in order, summed from
+/// zero in registers: the FMAs of zeroing `out` then adding `wt_t * f_t` tap by tap. Callers
+/// check `at_t + c1 <= f.len()` (each tap is a whole row of `f`).
+#[inline(always)]
+fn sum_taps<S: Simd>(
+    s: S,
+    f: &[f32],
+    taps: &[(usize, f32)],
+    out: &mut [f32],
+    c0: usize,
+    c1: usize,
+) {
+    assert!(c1 <= out.len());
+    let mut ch = c0;
+    while ch < c1 {
+        let mut v = s.splat(0.0);
+        for &(at, wt) in taps {
+            // SAFETY: `at + ch + LANES <= at + c1 <= f.len()` (the caller's check).
+            v = s.fma(unsafe { s.load(f.as_ptr().add(at + ch)) }, s.splat(wt), v);
+        }
+        // SAFETY: `ch + LANES <= c1 <= out.len()`.
+        unsafe { s.store(out.as_mut_ptr().add(ch), v) };
+        ch += S::LANES;
     }
 }
 
@@ -1162,21 +1172,21 @@ fn up_rows<S: Simd>(
         let (a, b) = (sx[row / sy.len()], sy[row % sy.len()]);
         for (k, o) in o_row.chunks_exact_mut(c).enumerate() {
             let z = sz[k];
-            o.fill(0.0);
+            let (mut taps, mut n) = ([(0, 0.0); 8], 0);
             for (i, wi) in [(a.i0, 1.0 - a.f), (a.i1, a.f)] {
                 for (j, wj) in [(b.i0, 1.0 - b.f), (b.i1, b.f)] {
                     for (l, wl) in [(z.i0, 1.0 - z.f), (z.i1, z.f)] {
                         let wt = wi * wj * wl;
-                        if wt == 0.0 {
-                            continue;
+                        if wt != 0.0 {
+                            taps[n] = (((i * ny + j) * nz + l) * c, wt);
+                            n += 1;
                         }
-                        let at = ((i * ny + j) * nz + l) * c;
-                        let f = &x[at..at + c];
-                        axpy(s, wt, f, o, 0, main);
-                        axpy(Scalar, wt, f, o, main, c);
                     }
                 }
             }
+            assert!(taps[..n].iter().all(|&(at, _)| at + c <= x.len()));
+            sum_taps(s, x, &taps[..n], o, 0, main);
+            sum_taps(Scalar, x, &taps[..n], o, main, c);
         }
     }
 }
@@ -1567,6 +1577,21 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Channel-block accumulate `acc[c0..c1] += wt * f[c0..c1]`.
+    #[inline(always)]
+    fn axpy<S: Simd>(s: S, wt: f32, f: &[f32], acc: &mut [f32], c0: usize, c1: usize) {
+        let wv = s.splat(wt);
+        let mut ch = c0;
+        while ch < c1 {
+            // SAFETY: `ch + LANES <= c1 <= len` of both slices.
+            unsafe {
+                let v = s.fma(s.load(f.as_ptr().add(ch)), wv, s.load(acc.as_ptr().add(ch)));
+                s.store(acc.as_mut_ptr().add(ch), v);
+            }
+            ch += S::LANES;
         }
     }
 
