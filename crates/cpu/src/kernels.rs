@@ -624,6 +624,9 @@ fn tap_rows<S: Simd>(
     let per_row = n / S::LANES;
     assert!(n.is_multiple_of(S::LANES) && n > 0 && acc.len().is_multiple_of(n));
     let rows = acc.len() / n;
+    if rows == 0 {
+        return;
+    }
     let vectors = rows * per_row;
     let reach = taps.iter().map(|&(at, _)| at).max().unwrap_or(0) + (rows - 1) * stride + n;
     assert!(
@@ -993,7 +996,6 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
         {
             let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
                 core::array::from_fn(|si| (si * c, alpha[si][l] / z[l]));
-            assert!(ns * c <= vl.len());
             sum_taps(s, vl, &taps[..ns], ol, 0, main);
             sum_taps(Scalar, vl, &taps[..ns], ol, main, c);
         }
@@ -1001,8 +1003,7 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
 }
 
 /// `out[c0..c1] = sum_t wt_t * f[at_t + c0 .. at_t + c1]` over the taps in order, summed from
-/// zero in registers: the FMAs of zeroing `out` then adding `wt_t * f_t` tap by tap. Callers
-/// check `at_t + c1 <= f.len()` (each tap is a whole row of `f`).
+/// zero in registers: the FMAs of zeroing `out` then adding `wt_t * f_t` tap by tap.
 #[inline(always)]
 fn sum_taps<S: Simd>(
     s: S,
@@ -1012,12 +1013,12 @@ fn sum_taps<S: Simd>(
     c0: usize,
     c1: usize,
 ) {
-    assert!(c1 <= out.len());
+    assert!(c1 <= out.len() && taps.iter().all(|&(at, _)| at + c1 <= f.len()));
     let mut ch = c0;
     while ch < c1 {
         let mut v = s.splat(0.0);
         for &(at, wt) in taps {
-            // SAFETY: `at + ch + LANES <= at + c1 <= f.len()` (the caller's check).
+            // SAFETY: `at + ch + LANES <= at + c1 <= f.len()` (asserted above).
             v = s.fma(unsafe { s.load(f.as_ptr().add(at + ch)) }, s.splat(wt), v);
         }
         // SAFETY: `ch + LANES <= c1 <= out.len()`.
@@ -1184,7 +1185,6 @@ fn up_rows<S: Simd>(
                     }
                 }
             }
-            assert!(taps[..n].iter().all(|&(at, _)| at + c <= x.len()));
             sum_taps(s, x, &taps[..n], o, 0, main);
             sum_taps(Scalar, x, &taps[..n], o, main, c);
         }
@@ -1532,9 +1532,10 @@ mod tests {
 
     /// The register tiles, then the activation pass, and `gemm::gemm_seq` (tiles or faer by
     /// shape) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on every
-    /// vector ISA (the ones `gemm_seq` gives tiles; `Scalar`'s `fma` rounds twice): full and partial row tiles, one to four column panels, `k` from 1 to 256, values
-    /// of both signs and magnitudes apart (so any change of summation order shows), every
-    /// activation with a bias and none without.
+    /// vector ISA (the ones `gemm_seq` gives tiles; `Scalar`'s `fma` rounds twice): full and
+    /// partial row tiles, one, two and four column panels, `k` from 1 to 256, values of both
+    /// signs and magnitudes apart (so any change of summation order shows), every activation
+    /// with a bias and none without.
     #[test]
     fn register_tiles_equal_faer_bit_for_bit() {
         let mut state = 0x2545_f491_u32;
