@@ -75,21 +75,22 @@ pub fn gemm_seq(
 
 /// `out = x w` by faer's sequential kernel (the yardstick of [`kernels::gemm_tile`]).
 pub fn matmul_faer_seq(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
-    let rows = out.len() / m;
-    let lhs = MatRef::from_row_major_slice(&x[..rows * k], rows, k);
-    let rhs = MatRef::from_row_major_slice(w, k, m);
-    let dst = MatMut::from_row_major_slice_mut(out, rows, m);
-    matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+    faer_product(x, k, w, m, out, Par::Seq);
 }
 
 /// faer's own multi-threaded GEMM `out = x w` on the current rayon pool (the benchmark's
 /// yardstick for this crate's blocked GEMM).
 pub fn matmul_faer_par(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32]) {
+    faer_product(x, k, w, m, out, Par::rayon(0));
+}
+
+/// `out = x w` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`) by faer, on `par`.
+fn faer_product(x: &[f32], k: usize, w: &[f32], m: usize, out: &mut [f32], par: Par) {
     let rows = out.len() / m;
-    let lhs = MatRef::from_row_major_slice(x, rows, k);
+    let lhs = MatRef::from_row_major_slice(&x[..rows * k], rows, k);
     let rhs = MatRef::from_row_major_slice(w, k, m);
     let dst = MatMut::from_row_major_slice_mut(out, rows, m);
-    matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::rayon(0));
+    matmul(dst, Accum::Replace, lhs, rhs, 1.0, par);
 }
 
 /// `out = act(x w + bias)` for row-major `x [rows, k]`, `w [k, m]`, in parallel row blocks.

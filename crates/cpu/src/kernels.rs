@@ -1266,6 +1266,16 @@ pub const TILE_ROWS: usize = 6;
 /// the two weight vectors and the broadcast fit AVX2's 16 registers.
 pub const TILE_VECTORS: usize = 2;
 
+/// `N` consecutive vectors from `p`.
+///
+/// # Safety
+/// `p` valid for `N * LANES` reads.
+#[inline(always)]
+unsafe fn load_vectors<S: Simd, const N: usize>(s: S, p: *const f32) -> [S::V; N] {
+    // SAFETY: `j * LANES + LANES <= N * LANES` elements from `p`.
+    core::array::from_fn(|j| unsafe { s.load(p.add(j * S::LANES)) })
+}
+
 /// `out[r, c0 .. c0 + NR L] = x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]` for one tile of `MR`
 /// rows by `NR` vectors of `L` columns, accumulated in registers over `k` in order from zero,
 /// the bias added on the registers.
@@ -1287,8 +1297,7 @@ fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
     let mut acc = [[s.splat(0.0); NR]; MR];
     for kk in 0..k {
         // SAFETY: `kk < k`, `c0 + NR LANES <= m`: inside `w [k, m]`.
-        let wv: [S::V; NR] =
-            core::array::from_fn(|j| unsafe { s.load(w.as_ptr().add(kk * m + c0 + j * S::LANES)) });
+        let wv: [S::V; NR] = unsafe { load_vectors(s, w.as_ptr().add(kk * m + c0)) };
         for (i, acc_row) in acc.iter_mut().enumerate() {
             // SAFETY: `r + i < r + MR`, `kk < k`: inside `x [rows, k]`.
             let a = s.splat(unsafe { *x.get_unchecked((r + i) * k + kk) });
@@ -1299,8 +1308,7 @@ fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
     }
     if let Some(b) = bias {
         // SAFETY: `c0 + NR LANES <= m <= b.len()` (checked by the caller).
-        let bv: [S::V; NR] =
-            core::array::from_fn(|j| unsafe { s.load(b.as_ptr().add(c0 + j * S::LANES)) });
+        let bv: [S::V; NR] = unsafe { load_vectors(s, b.as_ptr().add(c0)) };
         for acc_row in &mut acc {
             for (v, &bj) in acc_row.iter_mut().zip(&bv) {
                 *v = s.add(*v, bj);
