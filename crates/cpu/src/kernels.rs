@@ -2,6 +2,7 @@
 //! Each works on one slice of rows (the caller splits the work over threads); channels are
 //! the vector axis, the channel tail goes through the same code with [`Scalar`].
 
+use decoder::Routing;
 use decoder::flosp::reference::ScaleData;
 use nn2d::Activation;
 use tensor::Shape;
@@ -1077,6 +1078,87 @@ simd_fn!(
     pub fn flosp_softmax(scales: &[ScaleData<'_>], c: usize, mask: &[u32], bilinear: bool, wrap: bool, w: &[f32], b: &[f32], n0: usize, stacked: &mut [f32], out: &mut [f32]) => flosp_softmax_rows
 );
 
+/// The AMoE gate of one voxel from its logits `l`: `out[j] = exp(l[j] - m) / sum_i exp(l[i] -
+/// m)` over the chosen experts (every one under softmax routing, the `t` largest under top-`t`,
+/// ties to the lower index; `m` their largest logit), 0 for the others, the sum in expert
+/// order, `exp` as [`simd::exp`] computes it; `1 / K` each under uniform routing.
+pub fn gate_row(l: &[f32], routing: Routing, out: &mut [f32]) {
+    let k = l.len();
+    let top = match routing {
+        Routing::Uniform => return out.fill(1.0 / k as f32),
+        Routing::Softmax => k,
+        Routing::TopK(t) => t,
+    };
+    // 1 for the chosen experts: those fewer than `top` others beat
+    for (i, o) in out.iter_mut().enumerate() {
+        let beaten = if top >= k {
+            0
+        } else {
+            (0..k)
+                .filter(|&j| l[j] > l[i] || (l[j] == l[i] && j < i))
+                .count()
+        };
+        *o = if beaten < top { 1.0 } else { 0.0 };
+    }
+    let max = l
+        .iter()
+        .zip(out.iter())
+        .filter(|(_, k)| **k > 0.0)
+        .map(|(v, _)| *v)
+        .fold(f32::NEG_INFINITY, f32::max);
+    let mut z = 0.0;
+    for (o, &v) in out.iter_mut().zip(l) {
+        if *o > 0.0 {
+            *o = simd::exp(Scalar, v - max);
+            z += *o;
+        }
+    }
+    for o in out.iter_mut() {
+        *o /= z;
+    }
+}
+
+/// Voxels whose gate softmax runs side by side, one lane each (its chain of `exp` and a
+/// division is long, as in [`FUSION_CHAINS`]).
+const GATE_CHAINS: usize = 8;
+
+#[inline(always)]
+fn gate_softmax_rows<S: Simd>(_: S, logits: &[f32], k: usize, out: &mut [f32]) {
+    const G: usize = GATE_CHAINS;
+    // scalar lanes side by side: each voxel's gate is [`gate_row`]'s code, bit for bit
+    let wide = Interleaved::<Scalar, G>(Scalar);
+    for (l, o) in logits.chunks(G * k).zip(out.chunks_mut(G * k)) {
+        let n = o.len() / k;
+        let logit = |j: usize| -> [f32; G] {
+            core::array::from_fn(|r| if r < n { l[r * k + j] } else { 0.0 })
+        };
+        let mut max = [f32::NEG_INFINITY; G];
+        for j in 0..k {
+            let v = logit(j);
+            max = core::array::from_fn(|r| max[r].max(v[r]));
+        }
+        let mut z = [0.0; G];
+        for j in 0..k {
+            let e = simd::exp(wide, wide.sub(logit(j), max));
+            z = wide.add(z, e);
+            for (r, &er) in e.iter().enumerate().take(n) {
+                o[r * k + j] = er;
+            }
+        }
+        for (row, &zr) in o.chunks_exact_mut(k).zip(&z) {
+            for v in row {
+                *v /= zr;
+            }
+        }
+    }
+}
+
+simd_fn!(
+    /// [`gate_row`] under softmax routing for every row of `k` logits, [`GATE_CHAINS`] voxels
+    /// side by side (bit for bit `gate_row`'s, compiled for the CPU's instruction set).
+    pub fn gate_softmax(logits: &[f32], k: usize, out: &mut [f32]) => gate_softmax_rows
+);
+
 #[inline(always)]
 fn grad_rows<S: Simd>(s: S, x: &[f32], dims: [usize; 3], c: usize, row0: usize, out: &mut [f32]) {
     let [nx, ny, nz] = dims;
@@ -1583,6 +1665,31 @@ mod tests {
                                 );
                             }
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The side-by-side gate equals [`gate_row`] bit for bit, voxel by voxel, on each ISA:
+    /// one to six experts, row counts that fill and leave part of a group, logits far apart
+    /// (so a lost max subtraction overflows) and ties.
+    #[test]
+    fn gate_softmax_equals_gate_row() {
+        for isa in Isa::available() {
+            for k in 1..=6 {
+                for rows in [1, 7, 8, 9, 35] {
+                    let l: Vec<f32> = (0..rows * k)
+                        .map(|i| [((i * 7919 % 97) as f32 - 48.0) / 5.0, 90.0, -3.0][i % 5 % 3])
+                        .collect();
+                    let mut got = vec![f32::NAN; rows * k];
+                    gate_softmax(isa, &l, k, &mut got);
+                    for (r, (lr, gr)) in l.chunks(k).zip(got.chunks(k)).enumerate() {
+                        let mut want = vec![0.0; k];
+                        gate_row(lr, Routing::Softmax, &mut want);
+                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(gr), bits(&want), "{isa:?} k {k} row {r} of {rows}");
+                        assert!((gr.iter().sum::<f32>() - 1.0).abs() < 1e-5);
                     }
                 }
             }

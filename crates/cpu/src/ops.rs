@@ -886,14 +886,18 @@ impl Ops3d for Cpu {
         let want = out.shape();
         let ls = logits.f32(OP)?;
         let k = want.channels();
-        let t = self.threads();
+        let (isa, t) = (self.isa, self.threads());
         let o = out.f32_mut(OP)?;
         let routing = p.routing;
         self.pool.install(|| {
             par_rows(t, o, k, |r0, o| {
-                for (r, orow) in o.chunks_exact_mut(k).enumerate() {
-                    let l = &ls[(r0 + r) * k..(r0 + r + 1) * k];
-                    gate_row(l, routing, orow);
+                let l = &ls[r0 * k..r0 * k + o.len()];
+                if routing == Routing::Softmax {
+                    kernels::gate_softmax(isa, l, k, o);
+                } else {
+                    for (lr, orow) in l.chunks_exact(k).zip(o.chunks_exact_mut(k)) {
+                        kernels::gate_row(lr, routing, orow);
+                    }
                 }
             });
         });
@@ -952,39 +956,6 @@ impl Ops3d for Cpu {
             });
         });
         Ok(())
-    }
-}
-
-/// Gate weights of one voxel (see [`Routing`]); `f32`, softmax with the max subtracted.
-fn gate_row(l: &[f32], routing: Routing, out: &mut [f32]) {
-    let k = l.len();
-    match routing {
-        Routing::Uniform => out.fill(1.0 / k as f32),
-        Routing::Softmax | Routing::TopK(_) => {
-            let top = if let Routing::TopK(t) = routing { t } else { k };
-            for (i, o) in out.iter_mut().enumerate() {
-                let beaten = (0..k)
-                    .filter(|&j| l[j] > l[i] || (l[j] == l[i] && j < i))
-                    .count();
-                *o = if beaten < top { 1.0 } else { 0.0 };
-            }
-            let max = l
-                .iter()
-                .zip(out.iter())
-                .filter(|(_, k)| **k > 0.0)
-                .map(|(v, _)| *v)
-                .fold(f32::NEG_INFINITY, f32::max);
-            let mut z = 0.0;
-            for (o, &v) in out.iter_mut().zip(l) {
-                if *o > 0.0 {
-                    *o = (v - max).exp();
-                    z += *o;
-                }
-            }
-            for o in out.iter_mut() {
-                *o /= z;
-            }
-        }
     }
 }
 
