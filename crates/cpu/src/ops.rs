@@ -248,7 +248,7 @@ impl Cpu {
         out: &mut [f32],
     ) {
         let cin = g.c;
-        let [_, ny, nz] = g.input;
+        let [nx, ny, nz] = g.input;
         let [px, py, pz] = g.padding;
         let [sx, sy, sz] = g.padded();
         let [kx, ky, kz] = g.kernel;
@@ -262,16 +262,28 @@ impl Cpu {
             taps,
             ..
         } = self;
-        rep.clear();
+        // each padded x-slab `(ci, i)` of the planes in parallel, zeros and all
         rep.resize(cin * sx * sy * sz, 0.0);
-        for (n, v) in x.chunks_exact(cin).enumerate() {
-            let (i, j, k) = (n / (ny * nz), n / nz % ny, n % nz);
-            let at = ((i + px) * sy + j + py) * sz + k + pz;
-            for (ci, &e) in v.iter().enumerate() {
-                rep[ci * sx * sy * sz + at] = e;
-            }
-        }
-        let planes = &rep[..];
+        pool.install(|| {
+            rep[..cin * sx * sy * sz]
+                .par_chunks_mut(sy * sz)
+                .enumerate()
+                .for_each(|(n, slab)| {
+                    slab.fill(0.0);
+                    let (ci, i) = (n / sx, n % sx);
+                    if !(px..px + nx).contains(&i) {
+                        return;
+                    }
+                    let xi = &x[(i - px) * ny * nz * cin..][..ny * nz * cin];
+                    for (j, xj) in xi.chunks_exact(nz * cin).enumerate() {
+                        let line = &mut slab[(j + py) * sz + pz..][..nz];
+                        for (v, e) in line.iter_mut().zip(xj.chunks_exact(cin)) {
+                            *v = e[ci];
+                        }
+                    }
+                });
+        });
+        let planes = &rep[..cin * sx * sy * sz];
         let row_len = zo * cout;
         if g.is_same_stride1() {
             return conv_small_planes(pool, *isa, g, planes, w, cout, bias, a, taps, out);
