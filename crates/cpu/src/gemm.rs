@@ -298,27 +298,68 @@ pub fn expand_depthwise(
 }
 
 /// Fills `patch` (rows of `taps * c`) with the im2col rows of output positions
-/// `p0 .. p0 + patch.len() / (taps * c)` (zeros in the padding).
+/// `p0 .. p0 + patch.len() / (taps * c)` (zeros in the padding). The `kz` taps of one `(dx,
+/// dy)` read consecutive input positions along `z`, so the ones inside the map are one copy.
 fn im2col(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
     let c = g.c;
-    let [kx, ky, kz] = g.kernel;
+    let [_, ky, kz] = g.kernel;
+    let [nx, ny, nz] = g.input;
     let [_, oy, oz] = g.output;
     let row_len = g.taps() * c;
-    for (r, row) in patch.chunks_exact_mut(row_len).enumerate() {
-        let p = p0 + r;
-        let o = [p / (oy * oz), p / oz % oy, p % oz];
-        let mut t = 0;
-        for dx in 0..kx {
-            for dy in 0..ky {
-                for dz in 0..kz {
-                    let dst = &mut row[t * c..(t + 1) * c];
-                    match g.input_at(o, [dx, dy, dz]) {
-                        Some(at) => dst.copy_from_slice(&x[at * c..(at + 1) * c]),
-                        None => dst.fill(0.0),
-                    }
-                    t += 1;
+    // the input coordinate of tap 0 on axis `a` of output `o` (negative in the padding)
+    let first = |a: usize, o: usize| (o * g.stride[a]) as isize - g.padding[a] as isize;
+    let mut o = [p0 / (oy * oz), p0 / oz % oy, p0 % oz];
+    for row in patch.chunks_exact_mut(row_len) {
+        let [x0, y0, z0] = [0, 1, 2].map(|a| first(a, o[a]));
+        // the taps `dz` in `lo..hi` are inside the map along `z`
+        let lo = (-z0).clamp(0, kz as isize) as usize;
+        let hi = (nz as isize - z0).clamp(lo as isize, kz as isize) as usize;
+        for (dx, plane) in row.chunks_exact_mut(ky * kz * c).enumerate() {
+            for (dy, taps) in plane.chunks_exact_mut(kz * c).enumerate() {
+                let (ix, iy) = (x0 + dx as isize, y0 + dy as isize);
+                if !(0..nx as isize).contains(&ix) || !(0..ny as isize).contains(&iy) || lo == hi {
+                    taps.fill(0.0);
+                    continue;
                 }
+                let at = ((ix as usize * ny + iy as usize) * nz) as isize + z0 + lo as isize;
+                let src = &x[at as usize * c..][..(hi - lo) * c];
+                taps[..lo * c].fill(0.0);
+                copy_run(&mut taps[lo * c..hi * c], src);
+                taps[hi * c..].fill(0.0);
             }
+        }
+        o[2] += 1;
+        if o[2] == oz {
+            o[2] = 0;
+            o[1] += 1;
+            if o[1] == oy {
+                o[1] = 0;
+                o[0] += 1;
+            }
+        }
+    }
+}
+
+/// `dst.copy_from_slice(src)`, runs of up to 32 values in fixed-size blocks (8 values, the
+/// last block overlapping the one before it; 4 for shorter runs), which compile to vector
+/// moves where a `memcpy` call would cost more than the copy.
+#[inline(always)]
+fn copy_run(dst: &mut [f32], src: &[f32]) {
+    let n = dst.len();
+    assert_eq!(n, src.len());
+    if n > 32 {
+        dst.copy_from_slice(src);
+    } else if n >= 8 {
+        for i in (0..n - 7).step_by(8) {
+            dst[i..i + 8].copy_from_slice(&src[i..i + 8]);
+        }
+        dst[n - 8..].copy_from_slice(&src[n - 8..]);
+    } else if n >= 4 {
+        dst[..4].copy_from_slice(&src[..4]);
+        dst[n - 4..].copy_from_slice(&src[n - 4..]);
+    } else {
+        for (d, &v) in dst.iter_mut().zip(src) {
+            *d = v;
         }
     }
 }

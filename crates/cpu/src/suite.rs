@@ -276,12 +276,14 @@ pub fn cases() -> Vec<Case> {
 
 /// conv2d, depthwise conv2d, pointwise, linear.
 fn dense_2d_cases(b: &mut Builder) {
-    // conv2d: [h, w, cin] -> cout, (k, stride, pad); the last four reach the Vulkan kernel's
-    // direct (cout <= 8), narrow and wide GEMM-tile paths.
+    // conv2d: [h, w, cin] -> cout, (k, stride, pad); the stem's shape (3 channels in, so the
+    // im2col copies of 3 to 9 values); the last four reach the Vulkan kernel's direct
+    // (cout <= 8), narrow and wide GEMM-tile paths.
     for &(h, w, cin, cout, k, s, p, act) in &[
         (17, 13, 7, 11, 3, 1, 1, Activation::Relu),
         (17, 13, 7, 11, 3, 2, 1, Activation::Silu),
         (11, 9, 5, 3, 5, 2, 2, Activation::Identity),
+        (15, 19, 3, 16, 3, 2, 1, Activation::Relu),
         (13, 7, 19, 23, 1, 1, 0, Activation::Gelu),
         (13, 11, 7, 19, 3, 1, 1, Activation::Gelu),
         (13, 11, 7, 5, 3, 2, 1, Activation::Silu),
