@@ -425,17 +425,8 @@ pub fn expert_mixture(
                     gemm_seq(isa, yb, c, w1, h, Some(b1), a, hid);
                     let (w2, b2) = (&e.w2[j * h * c..(j + 1) * h * c], &e.b2[j * c..(j + 1) * c]);
                     gemm_seq(isa, hid, h, w2, c, Some(b2), Activation::Identity, ex);
-                    for (r, (orow, erow)) in
-                        o.chunks_exact_mut(c).zip(ex.chunks_exact(c)).enumerate()
-                    {
-                        let g = gates[(r0 + r) * k + j];
-                        if g == 0.0 {
-                            continue;
-                        }
-                        for (ov, &ev) in orow.iter_mut().zip(erow) {
-                            *ov += g * ev;
-                        }
-                    }
+                    let g = &gates[r0 * k..(r0 + rows) * k];
+                    kernels::add_gated(isa, ex, c, g, k, j, o);
                 }
             });
         });

@@ -181,6 +181,48 @@ simd_fn!(
 );
 
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn add_gated_rows<S: Simd>(
+    s: S,
+    e: &[f32],
+    c: usize,
+    gates: &[f32],
+    k: usize,
+    j: usize,
+    out: &mut [f32],
+) {
+    let main = split::<S>(c);
+    for (r, (o, er)) in out.chunks_exact_mut(c).zip(e.chunks_exact(c)).enumerate() {
+        let g = gates[r * k + j];
+        if g == 0.0 {
+            continue;
+        }
+        let gv = s.splat(g);
+        let mut ch = 0;
+        while ch < main {
+            // SAFETY: `ch + LANES <= c`, the length of both rows.
+            unsafe {
+                let v = s.add(
+                    s.load(o.as_ptr().add(ch)),
+                    s.mul(gv, s.load(er.as_ptr().add(ch))),
+                );
+                s.store(o.as_mut_ptr().add(ch), v);
+            }
+            ch += S::LANES;
+        }
+        for ch in main..c {
+            o[ch] += g * er[ch];
+        }
+    }
+}
+
+simd_fn!(
+    /// `out[r, :] += g[r, j] * e[r, :]` over rows of `c` (gates `g [rows, k]`), rows whose gate
+    /// is 0 left alone; a multiply, then an add (no FMA): an expert's share of the mixture.
+    pub fn add_gated(e: &[f32], c: usize, gates: &[f32], k: usize, j: usize, out: &mut [f32]) => add_gated_rows
+);
+
+#[inline(always)]
 fn stats_rows<S: Simd>(s: S, x: &[f32], c: usize, sum: &mut [f64], max: &mut [f32]) {
     // Blocks of 64 rows in f32 (error ~64 ulp at worst), then into f64.
     const BLOCK: usize = 64;
@@ -1690,6 +1732,51 @@ mod tests {
                         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                         assert_eq!(bits(gr), bits(&want), "{isa:?} k {k} row {r} of {rows}");
                         assert!((gr.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+                    }
+                }
+            }
+        }
+    }
+
+    /// An expert's gated share equals the one-value sum `o += g * e` (a multiply, then an add)
+    /// bit for bit on each ISA, rows with a zero gate untouched even where the expert's row is
+    /// not finite; channel counts with and without a tail.
+    #[test]
+    fn add_gated_equals_one_value_sums() {
+        let (k, rows) = (3, 11);
+        for isa in Isa::available() {
+            for c in [1, 8, 16, 37] {
+                let e: Vec<f32> = (0..rows * c)
+                    .map(|i| {
+                        if i % 29 == 5 {
+                            f32::INFINITY
+                        } else {
+                            (i % 17) as f32 / 3.0 - 2.0
+                        }
+                    })
+                    .collect();
+                let g: Vec<f32> = (0..rows * k)
+                    .map(|i| {
+                        if i % 29 == 5 / c.min(5) {
+                            0.0
+                        } else {
+                            0.1 + (i % 7) as f32 * 0.13
+                        }
+                    })
+                    .collect();
+                for j in 0..k {
+                    let init: Vec<f32> =
+                        (0..rows * c).map(|i| (i % 5) as f32 * 0.7 - 1.0).collect();
+                    let mut got = init.clone();
+                    add_gated(isa, &e, c, &g, k, j, &mut got);
+                    for (i, (&gv, &iv)) in got.iter().zip(&init).enumerate() {
+                        let gate = g[i / c * k + j];
+                        let want = if gate == 0.0 { iv } else { iv + gate * e[i] };
+                        assert_eq!(
+                            gv.to_bits(),
+                            want.to_bits(),
+                            "{isa:?} c {c} expert {j} value {i}"
+                        );
                     }
                 }
             }
