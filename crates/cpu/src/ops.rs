@@ -957,10 +957,11 @@ impl Ops3d for Cpu {
             o.par_chunks_mut(4096).enumerate().for_each(|(b, o)| {
                 for (r, ov) in o.iter_mut().enumerate() {
                     let v = &xs[(b * 4096 + r) * c..(b * 4096 + r + 1) * c];
-                    let mut best = 0;
-                    for (i, &a) in v.iter().enumerate() {
-                        if a > v[best] {
-                            best = i;
+                    // the first of the largest (the best value kept in a register)
+                    let (mut best, mut top) = (0, v[0]);
+                    for (i, &a) in v.iter().enumerate().skip(1) {
+                        if a > top {
+                            (best, top) = (i, a);
                         }
                     }
                     *ov = best as u8;
