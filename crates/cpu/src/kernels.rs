@@ -60,6 +60,31 @@ fn act_all<S: Simd, const N: usize>(s: S, a: Activation, v: &mut [S::V; N]) {
     }
 }
 
+/// Values whose one-value activation runs side by side ([`Interleaved`] scalar lanes).
+const ACT1_LANES: usize = 8;
+
+#[inline(always)]
+fn act1_rows<S: Simd>(_: S, a: Activation, buf: &mut [f32]) {
+    if a == Activation::Identity {
+        return;
+    }
+    let wide = Interleaved::<Scalar, ACT1_LANES>(Scalar);
+    let mut groups = buf.chunks_exact_mut(ACT1_LANES);
+    for g in &mut groups {
+        let v = core::array::from_fn(|l| g[l]);
+        g.copy_from_slice(&act(wide, a, v));
+    }
+    for v in groups.into_remainder() {
+        *v = act1(a, *v);
+    }
+}
+
+simd_fn!(
+    /// `buf[i] = act1(a, buf[i])`, bit for bit, [`ACT1_LANES`] values side by side (so the
+    /// compiler vectorises the one-value code for the CPU's instruction set).
+    pub fn act1_in_place(a: Activation, buf: &mut [f32]) => act1_rows
+);
+
 /// `out = act(x * scale[c] + shift[c])` over rows of `c` channels (`None`: 1 and 0).
 #[inline(always)]
 fn affine_rows<S: Simd>(
@@ -1778,6 +1803,28 @@ mod tests {
                             "{isa:?} c {c} expert {j} value {i}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    /// The side-by-side one-value activation equals [`act1`] value by value, bit for bit, for
+    /// every activation on each ISA: values deep in GELU's lower tail among central ones (its
+    /// group-wide branch), a length that leaves a remainder.
+    #[test]
+    fn act1_in_place_equals_act1() {
+        let x: Vec<f32> = (0..45)
+            .map(|i| ((i * 37 % 23) as f32 - 14.0) * 0.45)
+            .collect();
+        for isa in Isa::available() {
+            for a in crate::suite::ACTIVATIONS
+                .into_iter()
+                .chain([Activation::Identity])
+            {
+                let mut got = x.clone();
+                act1_in_place(isa, a, &mut got);
+                for (i, (&g, &v)) in got.iter().zip(&x).enumerate() {
+                    assert_eq!(g.to_bits(), act1(a, v).to_bits(), "{isa:?} {a:?} value {i}");
                 }
             }
         }

@@ -101,10 +101,10 @@ fn conv_small_planes(
                                 kernels::tap_run_sum(isa, p, list, acc);
                             }
                         }
+                        kernels::act1_in_place(isa, a, acc);
                         for oy in 0..yo {
                             for oz in 0..zo {
-                                let v = acc[oy * acc_row + oz];
-                                o[(oy * zo + oz) * cout + co] = kernels::act1(a, v);
+                                o[(oy * zo + oz) * cout + co] = acc[oy * acc_row + oz];
                             }
                         }
                     }
