@@ -9,7 +9,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use model::{ModelConfig, RawCamera, StageTimes, Tables, ViewName, Weights, Work, Workspace};
 
-use oneocc::infer::{AnyNet, BackendArg, median_times};
+use oneocc::infer::{AnyNet, BackendArg, input_of, median_times};
+
+use crate::io::read_rgb;
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
@@ -38,6 +40,16 @@ pub struct BenchArgs {
     /// Also write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Weights to time (safetensors for `--config`, as `oneocc predict --weights` takes them,
+    /// for example a shipped model's `weights.safetensors`); default: random weights (seed 7).
+    /// The peers run the same weights. Trained weights can take longer than random ones
+    /// where a kernel's cost depends on the values (GELU's lower tail).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// An ER panorama (PNG or JPEG) as the ER input, resized to the config's size as `oneocc
+    /// predict` resizes it; default: a deterministic synthetic input.
+    #[arg(long)]
+    er: Option<PathBuf>,
 }
 
 /// The raw camera of a benchmark: the synthetic PAL at the config's raw size.
@@ -83,13 +95,26 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         bail!("--runs must be at least 1");
     }
     let config = ModelConfig::from_arg(&args.config)?;
-    let weights = Weights::random(&config, 7);
+    let weights = match &args.weights {
+        Some(path) => Weights::load(path, &config)?,
+        None => Weights::random(&config, 7),
+    };
     let camera = bench_camera(&config)?;
     let tables = Tables::build(&config, camera.as_ref())?;
-    let er_in = config
-        .image_size(ViewName::Er)
-        .map(|[w, h]| test_input(w as usize * h as usize * 3, 1))
-        .unwrap_or_default();
+    let er_size = config.image_size(ViewName::Er);
+    let er_in = match (&args.er, er_size) {
+        (Some(path), Some(size)) => {
+            let img = crate::io::fit_image(read_rgb(path)?, size, path, &mut false);
+            input_of(&config, &img)
+        }
+        (Some(path), None) => bail!(
+            "--er {}: config `{}` has no ER view",
+            path.display(),
+            config.name
+        ),
+        (None, Some([w, h])) => test_input(w as usize * h as usize * 3, 1),
+        (None, None) => Vec::new(),
+    };
     let raw_in = config
         .image_size(ViewName::Raw)
         .map(|[w, h]| test_input(w as usize * h as usize * 3, 2));
@@ -135,6 +160,15 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     };
     let peers = run_peers(args, &config, &weights, &tables)?;
     println!("{}\n", model::ParamCounts::of(&config));
+    let shown = |p: &Option<PathBuf>, default: &str| {
+        p.as_ref()
+            .map_or_else(|| default.to_string(), |p| p.display().to_string())
+    };
+    println!(
+        "weights: {}; ER input: {}",
+        shown(&args.weights, "random (seed 7)"),
+        shown(&args.er, "synthetic")
+    );
     print_table(&config, &rows, peers.as_ref());
     if let Some(r) = &roofline {
         r.print();

@@ -291,6 +291,52 @@ fn h3o_frames(dir: &Path) -> PathBuf {
     dir.join("seq_0000/panorama_rgb")
 }
 
+/// `oneocc bench` on given weights (the shipped model's) and a real panorama: it says what it
+/// timed and times it; weights exported for another config are refused, naming the file.
+#[test]
+fn bench_times_given_weights_on_a_given_panorama() {
+    let dir = temp_dir("bench");
+    let frame = h3o_frames(&dir).join("000000.png");
+    let frame = frame.to_str().unwrap();
+    let shipped = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/tiny/weights.safetensors"
+    );
+    let base = [
+        "bench",
+        "--config",
+        "tiny",
+        "--runs",
+        "1",
+        "--python",
+        "none",
+        "--backend",
+        "cpu",
+    ];
+    let out = oneocc(
+        &[&base[..], &["--weights", shipped, "--er", frame]].concat(),
+        "",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains(&format!("weights: {shipped}; ER input: {frame}")),
+        "{text}"
+    );
+    assert!(text.contains("frames/s"), "{text}");
+    let other = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/tiny-quadocc/weights.safetensors"
+    );
+    let out = oneocc(&[&base[..], &["--weights", other]].concat(), "");
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains(other) && err.contains("differs from `tiny`"),
+        "{err}"
+    );
+}
+
 #[test]
 fn predict_writes_volumes_and_pictures_for_a_frame_and_a_folder() {
     let dir = temp_dir("predict");
