@@ -324,7 +324,7 @@ fn im2col(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
                 let at = ((ix as usize * ny + iy as usize) * nz) as isize + z0 + lo as isize;
                 let src = &x[at as usize * c..][..(hi - lo) * c];
                 taps[..lo * c].fill(0.0);
-                copy_run(&mut taps[lo * c..hi * c], src);
+                kernels::copy_run(&mut taps[lo * c..hi * c], src);
                 taps[hi * c..].fill(0.0);
             }
         }
@@ -336,30 +336,6 @@ fn im2col(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
                 o[1] = 0;
                 o[0] += 1;
             }
-        }
-    }
-}
-
-/// `dst.copy_from_slice(src)`, runs of up to 32 values in fixed-size blocks (8 values, the
-/// last block overlapping the one before it; 4 for shorter runs), which compile to vector
-/// moves where a `memcpy` call would cost more than the copy.
-#[inline(always)]
-fn copy_run(dst: &mut [f32], src: &[f32]) {
-    let n = dst.len();
-    assert_eq!(n, src.len());
-    if n > 32 {
-        dst.copy_from_slice(src);
-    } else if n >= 8 {
-        for i in (0..n - 7).step_by(8) {
-            dst[i..i + 8].copy_from_slice(&src[i..i + 8]);
-        }
-        dst[n - 8..].copy_from_slice(&src[n - 8..]);
-    } else if n >= 4 {
-        dst[..4].copy_from_slice(&src[..4]);
-        dst[n - 4..].copy_from_slice(&src[n - 4..]);
-    } else {
-        for (d, &v) in dst.iter_mut().zip(src) {
-            *d = v;
         }
     }
 }

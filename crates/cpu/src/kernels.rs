@@ -60,6 +60,30 @@ fn act_all<S: Simd, const N: usize>(s: S, a: Activation, v: &mut [S::V; N]) {
     }
 }
 
+/// `dst.copy_from_slice(src)`, runs of up to 32 values in fixed-size blocks (8 values, the
+/// last block overlapping the one before it; 4 for shorter runs), which compile to vector
+/// moves where a `memcpy` call would cost more than the copy.
+#[inline(always)]
+pub fn copy_run(dst: &mut [f32], src: &[f32]) {
+    let n = dst.len();
+    assert_eq!(n, src.len());
+    if n > 32 {
+        dst.copy_from_slice(src);
+    } else if n >= 8 {
+        for i in (0..n - 7).step_by(8) {
+            dst[i..i + 8].copy_from_slice(&src[i..i + 8]);
+        }
+        dst[n - 8..].copy_from_slice(&src[n - 8..]);
+    } else if n >= 4 {
+        dst[..4].copy_from_slice(&src[..4]);
+        dst[n - 4..].copy_from_slice(&src[n - 4..]);
+    } else {
+        for (d, &v) in dst.iter_mut().zip(src) {
+            *d = v;
+        }
+    }
+}
+
 /// Values whose one-value activation runs side by side ([`Interleaved`] scalar lanes).
 const ACT1_LANES: usize = 8;
 
@@ -1827,6 +1851,21 @@ mod tests {
                     assert_eq!(g.to_bits(), act1(a, v).to_bits(), "{isa:?} {a:?} value {i}");
                 }
             }
+        }
+    }
+
+    /// The block copy equals `copy_from_slice` for every length from 0 to 40 (each of its
+    /// paths: one value at a time, two overlapping 4-blocks, 8-blocks with an overlapping last
+    /// one, `memcpy`), and leaves the values around the run alone.
+    #[test]
+    fn copy_run_copies_every_length() {
+        let src: Vec<f32> = (0..40).map(|i| i as f32 + 0.5).collect();
+        for n in 0..=40 {
+            let mut dst = vec![-1.0f32; n + 2];
+            copy_run(&mut dst[1..n + 1], &src[..n]);
+            assert_eq!(dst[0], -1.0, "length {n}");
+            assert_eq!(dst[n + 1], -1.0, "length {n}");
+            assert_eq!(&dst[1..n + 1], &src[..n], "length {n}");
         }
     }
 

@@ -665,7 +665,7 @@ impl Ops2d for Cpu {
                     let mut at = 0;
                     for &(x, c) in parts {
                         let i = r0 + r;
-                        orow[at..at + c].copy_from_slice(&x[i * c..(i + 1) * c]);
+                        kernels::copy_run(&mut orow[at..at + c], &x[i * c..(i + 1) * c]);
                         at += c;
                     }
                 }
@@ -793,7 +793,7 @@ impl Ops3d for Cpu {
                 for (r, orow) in o.chunks_exact_mut(c).enumerate() {
                     let i = idx[r0 + r] as usize;
                     if i < n_src {
-                        orow.copy_from_slice(&xs[i * c..(i + 1) * c]);
+                        kernels::copy_run(orow, &xs[i * c..(i + 1) * c]);
                     } else {
                         orow.fill(0.0);
                     }
