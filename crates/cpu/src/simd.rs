@@ -552,9 +552,9 @@ pub fn erf<S: Simd>(s: S, x: S::V) -> S::V {
 }
 
 /// The standard normal CDF `Phi(x) = (1 + erf(x / sqrt 2)) / 2` through [`erf`] (absolute
-/// error below 2.5e-7 from `x = -2.5` up). Below `x = -2.5` the sum `1 + erf` cancels, so a vector with a lane
-/// there takes [`phi_lower_tail`] for those lanes, keeping `x Phi(x)` (GELU) within 4e-7 of
-/// its value in every range; such vectors are rare in activations.
+/// error below 2.5e-7 from `x = -2.5` up). Below `x = -2.5` the sum `1 + erf` cancels, so a
+/// vector with a lane there takes [`phi_lower_tail`] for those lanes, keeping `x Phi(x)`
+/// (GELU) within 4e-7 of its value in every range.
 #[inline(always)]
 pub fn phi<S: Simd>(s: S, x: S::V) -> S::V {
     let e = erf(s, s.mul(x, s.splat(core::f32::consts::FRAC_1_SQRT_2)));
@@ -566,30 +566,30 @@ pub fn phi<S: Simd>(s: S, x: S::V) -> S::V {
     }
 }
 
-/// `Phi(x)` for `x <= 0` as `erfc(-x / sqrt 2) / 2` with Numerical Recipes' `erfcc`
-/// (fractional error below 1.2e-7, so the tail keeps its relative accuracy).
+/// `Phi(x)` for `x` in `[-6, -2.5]` as a degree-11 polynomial in `t = (x + 4.25) / 1.75`
+/// (fitted to minimise `|x| |p - Phi|`, so that `x p(x)` stays within 2e-8 of GELU), and 0
+/// below `-6`, where `|x Phi(x)| < 6e-9`. Twelve FMAs: no `exp` and no division, as the
+/// tail of trained activations is common (a lane below -2.5 in most vectors).
 #[inline(always)]
 fn phi_lower_tail<S: Simd>(s: S, x: S::V) -> S::V {
-    let a = s.mul(
-        s.sub(s.splat(0.0), x),
-        s.splat(core::f32::consts::FRAC_1_SQRT_2),
-    );
-    let t = s.div(s.splat(1.0), s.fma(s.splat(0.5), a, s.splat(1.0)));
-    let mut p = s.splat(0.170_872_77);
+    let t = s.fma(x, s.splat(0.571_428_6), s.splat(2.428_571_5));
+    let mut p = s.splat(-4.074_333_6e-5);
     for c in [
-        -0.822_152_2,
-        1.488_515_9,
-        -1.135_204,
-        0.278_868_07,
-        -0.186_288_06,
-        0.096_784_18,
-        0.374_091_96,
-        1.000_023_7,
-        -1.265_512_2,
+        -9.656_203_5e-5,
+        2.566_213_7e-5,
+        3.962_752_5e-4,
+        8.725_055e-4,
+        1.288_055_3e-3,
+        1.435_858_4e-3,
+        1.195_994_8e-3,
+        7.280_755_7e-4,
+        3.103_832e-4,
+        8.347_546e-5,
+        1.069_037_2e-5,
     ] {
         p = s.fma(p, t, s.splat(c));
     }
-    s.mul(s.mul(t, exp(s, s.sub(p, s.mul(a, a)))), s.splat(0.5))
+    s.select_nonneg(s.add(x, s.splat(6.0)), p, s.splat(0.0))
 }
 
 /// `1 / (1 + exp(-x))`.
