@@ -43,11 +43,24 @@ const TILE_MAX_M: usize = 32;
 /// sums `k` in one run up to here (tested; 480 too, 672 is split).
 const TILE_MAX_K: usize = 256;
 
+/// The instruction set whose register tiles ([`kernels::gemm_tile`]) multiply a `w [k, m]`
+/// on a machine running `isa`, if any: a narrow `w` whose width is a multiple of the tile's,
+/// `isa`'s own tile first, then (on AVX-512) AVX2's 16-wide one, so that `m` = 16 skips faer's
+/// packing there too.
+fn tile_isa(isa: Isa, k: usize, m: usize) -> Option<Isa> {
+    if m > TILE_MAX_M || k > TILE_MAX_K {
+        return None;
+    }
+    [isa, Isa::Avx2]
+        .into_iter()
+        .filter(|&t| t != Isa::Scalar && (t == isa || isa == Isa::Avx512))
+        .find(|t| m.is_multiple_of(kernels::TILE_VECTORS * t.lanes()))
+}
+
 /// `out[r, :] = act(x[r, :] w + bias)` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`),
 /// one thread: in register tiles without packing, the bias added on the registers
-/// ([`kernels::gemm_tile`]), for a narrow `w` whose width is a multiple of the tile's, else
-/// faer's kernel; then the rest of the epilogue while the block is in cache. Bit for bit the
-/// same either way.
+/// ([`kernels::gemm_tile`], on [`tile_isa`]'s instruction set), else faer's kernel; then the
+/// rest of the epilogue while the block is in cache. Bit for bit the same either way.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_seq(
     isa: Isa,
@@ -59,15 +72,13 @@ pub fn gemm_seq(
     a: Activation,
     out: &mut [f32],
 ) {
-    let panel = kernels::TILE_VECTORS * isa.lanes();
-    let shift =
-        if isa != Isa::Scalar && m.is_multiple_of(panel) && m <= TILE_MAX_M && k <= TILE_MAX_K {
-            kernels::gemm_tile(isa, x, k, w, m, bias, out);
-            None
-        } else {
-            matmul_faer_seq(x, k, w, m, out);
-            bias
-        };
+    let shift = if let Some(t) = tile_isa(isa, k, m) {
+        kernels::gemm_tile(t, x, k, w, m, bias, out);
+        None
+    } else {
+        matmul_faer_seq(x, k, w, m, out);
+        bias
+    };
     if shift.is_some() || a != Activation::Identity {
         kernels::bias_act_in_place(isa, out, m, shift, a);
     }

@@ -187,6 +187,12 @@ fn affine_rows_in_place<S: Simd>(
             ch += S::LANES;
         }
     }
+    // Without a shift the activation is elementwise: the whole buffer is one row, so that
+    // rows narrower than ACT_CHAINS vectors still run side by side.
+    let c = if shift.is_none() { buf.len() } else { c };
+    if c == 0 {
+        return;
+    }
     let wide = Interleaved::<S, ACT_CHAINS>(s);
     let (main_wide, main) = (split_wide::<S>(c), split::<S>(c));
     for r in buf.chunks_exact_mut(c) {
@@ -1714,7 +1720,7 @@ mod tests {
     /// The register tiles, then the activation pass, and `gemm::gemm_seq` (tiles or faer by
     /// shape) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on every
     /// vector ISA (the ones `gemm_seq` gives tiles; `Scalar`'s `fma` rounds twice): full and
-    /// partial row tiles, one, two and four column panels, `k` from 1 to 256, values of both
+    /// partial row tiles, 16 columns and one, two and four column panels, `k` from 1 to 256, values of both
     /// signs and magnitudes apart (so any change of summation order shows), every activation
     /// with a bias and none without.
     #[test]
@@ -1731,7 +1737,8 @@ mod tests {
             let panel = TILE_VECTORS * isa.lanes();
             for rows in [1, 5, 6, 7, 13, 256] {
                 for k in [1, 2, 16, 31, 64, 256] {
-                    for m in [panel, 2 * panel, 4 * panel] {
+                    // 16 on AVX-512: `gemm_seq` takes AVX2's tiles there.
+                    for m in [16, panel, 2 * panel, 4 * panel] {
                         let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
                         let w: Vec<f32> = (0..k * m).map(|_| next()).collect();
                         let bias: Vec<f32> = (0..m).map(|_| next().clamp(-3.0, 3.0)).collect();
@@ -1741,11 +1748,16 @@ mod tests {
                         for (b, a) in [(None, Activation::Identity)].into_iter().chain(epilogues) {
                             let mut want = product.clone();
                             bias_act_in_place(isa, &mut want, m, b, a);
-                            let (mut tiles, mut seq) = (vec![0.0; rows * m], vec![0.0; rows * m]);
-                            gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
-                            bias_act_in_place(isa, &mut tiles, m, None, a);
+                            let mut seq = vec![0.0; rows * m];
                             crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, &mut seq);
-                            for (got, path) in [(&tiles, "tiles"), (&seq, "gemm_seq")] {
+                            let mut paths = vec![(seq, "gemm_seq")];
+                            if m.is_multiple_of(panel) {
+                                let mut tiles = vec![0.0; rows * m];
+                                gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
+                                bias_act_in_place(isa, &mut tiles, m, None, a);
+                                paths.push((tiles, "tiles"));
+                            }
+                            for (got, path) in &paths {
                                 let first = got
                                     .iter()
                                     .zip(&want)
