@@ -1,6 +1,7 @@
 //! SIMD kernels, generic over [`Simd`] and compiled per instruction set with [`simd_fn!`].
 //! Each works on one slice of rows (the caller splits the work over threads); channels are
-//! the vector axis, the channel tail goes through the same code with [`Scalar`].
+//! the vector axis, the channel tail goes through the same code with [`Simd::Half`] (AVX2's
+//! 8 lanes on AVX-512), then [`Scalar`].
 
 use decoder::Routing;
 use decoder::flosp::reference::ScaleData;
@@ -28,10 +29,17 @@ pub fn act1(a: Activation, x: f32) -> f32 {
     act(Scalar, a, x)
 }
 
-/// Channels `[0, main)` go in vectors of `S`, `[main, c)` in scalars.
+/// Channels `[0, main)` go in vectors of `S`, `[main, c)` in narrower ones and scalars.
 #[inline(always)]
 fn split<S: Simd>(c: usize) -> usize {
     c - c % S::LANES
+}
+
+/// Channels `[split, half_end)` go in vectors of [`Simd::Half`] (AVX2's 8 lanes on AVX-512,
+/// so a row of 24 or 40 channels runs no scalar code there), `[half_end, c)` in scalars.
+#[inline(always)]
+fn half_end<S: Simd>(c: usize) -> usize {
+    c - c % S::LANES % <S::Half as Simd>::LANES
 }
 
 /// Vectors whose activation is computed side by side ([`Interleaved`]): the activations are
@@ -153,7 +161,8 @@ fn affine_rows<S: Simd>(
     for (xr, or) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
         block(wide, xr, or, 0, main_wide, scale, shift, a);
         block(s, xr, or, main_wide, main, scale, shift, a);
-        block(Scalar, xr, or, main, c, scale, shift, a);
+        block(s.half(), xr, or, main, half_end::<S>(c), scale, shift, a);
+        block(Scalar, xr, or, half_end::<S>(c), c, scale, shift, a);
     }
 }
 
@@ -198,7 +207,8 @@ fn affine_rows_in_place<S: Simd>(
     for r in buf.chunks_exact_mut(c) {
         block(wide, r, 0, main_wide, shift, a);
         block(s, r, main_wide, main, shift, a);
-        block(Scalar, r, main, c, shift, a);
+        block(s.half(), r, main, half_end::<S>(c), shift, a);
+        block(Scalar, r, half_end::<S>(c), c, shift, a);
     }
 }
 
@@ -246,16 +256,12 @@ fn add_gated_rows<S: Simd>(
     j: usize,
     out: &mut [f32],
 ) {
-    let main = split::<S>(c);
-    for (r, (o, er)) in out.chunks_exact_mut(c).zip(e.chunks_exact(c)).enumerate() {
-        let g = gates[r * k + j];
-        if g == 0.0 {
-            continue;
-        }
+    #[inline(always)]
+    fn span<S: Simd>(s: S, g: f32, er: &[f32], o: &mut [f32], c0: usize, c1: usize) {
         let gv = s.splat(g);
-        let mut ch = 0;
-        while ch < main {
-            // SAFETY: `ch + LANES <= c`, the length of both rows.
+        let mut ch = c0;
+        while ch < c1 {
+            // SAFETY: `ch + LANES <= c1 <= c`, the length of both rows.
             unsafe {
                 let v = s.add(
                     s.load(o.as_ptr().add(ch)),
@@ -265,9 +271,16 @@ fn add_gated_rows<S: Simd>(
             }
             ch += S::LANES;
         }
-        for ch in main..c {
-            o[ch] += g * er[ch];
+    }
+    let (main, half) = (split::<S>(c), half_end::<S>(c));
+    for (r, (o, er)) in out.chunks_exact_mut(c).zip(e.chunks_exact(c)).enumerate() {
+        let g = gates[r * k + j];
+        if g == 0.0 {
+            continue;
         }
+        span(s, g, er, o, 0, main);
+        span(s.half(), g, er, o, main, half);
+        span(Scalar, g, er, o, half, c);
     }
 }
 
@@ -315,7 +328,8 @@ fn stats_rows<S: Simd>(s: S, x: &[f32], c: usize, sum: &mut [f64], max: &mut [f3
     let main = split::<S>(c);
     for rows in x.chunks(BLOCK * c) {
         block(s, rows, c, 0, main, sum, max);
-        block(Scalar, rows, c, main, c, sum, max);
+        block(s.half(), rows, c, main, half_end::<S>(c), sum, max);
+        block(Scalar, rows, c, half_end::<S>(c), c, sum, max);
     }
 }
 
@@ -577,7 +591,32 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
     }
     let main = split::<S>(g.c);
     blocks::<S, SZ, KZ>(s, g, x, w, bias, a, ox, oy, 0, main, out_row);
-    blocks::<Scalar, SZ, KZ>(Scalar, g, x, w, bias, a, ox, oy, main, g.c, out_row);
+    blocks::<S::Half, SZ, KZ>(
+        s.half(),
+        g,
+        x,
+        w,
+        bias,
+        a,
+        ox,
+        oy,
+        main,
+        half_end::<S>(g.c),
+        out_row,
+    );
+    blocks::<Scalar, SZ, KZ>(
+        Scalar,
+        g,
+        x,
+        w,
+        bias,
+        a,
+        ox,
+        oy,
+        half_end::<S>(g.c),
+        g.c,
+        out_row,
+    );
 }
 
 /// Any kernel and stride: one output at a time with bounds checks.
@@ -1018,11 +1057,13 @@ fn flosp_rows<S: Simd>(
                 let f = sc.features;
                 if bilinear {
                     blend(s, f, tl, add, acc, 0, main);
-                    blend(Scalar, f, tl, add, acc, main, c);
+                    blend(s.half(), f, tl, add, acc, main, half_end::<S>(c));
+                    blend(Scalar, f, tl, add, acc, half_end::<S>(c), c);
                 } else {
                     let t1 = [tl[0]];
                     blend(s, f, &t1, add, acc, 0, main);
-                    blend(Scalar, f, &t1, add, acc, main, c);
+                    blend(s.half(), f, &t1, add, acc, main, half_end::<S>(c));
+                    blend(Scalar, f, &t1, add, acc, half_end::<S>(c), c);
                 }
             }
         }
@@ -1095,7 +1136,8 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
             let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
                 core::array::from_fn(|si| (si * c, alpha[si][l] / z[l]));
             sum_taps(s, vl, &taps[..ns], ol, 0, main);
-            sum_taps(Scalar, vl, &taps[..ns], ol, main, c);
+            sum_taps(s.half(), vl, &taps[..ns], ol, main, half_end::<S>(c));
+            sum_taps(Scalar, vl, &taps[..ns], ol, half_end::<S>(c), c);
         }
     }
 }
@@ -1365,7 +1407,8 @@ fn up_rows<S: Simd>(
                 }
             }
             sum_taps(s, x, &taps[..n], o, 0, main);
-            sum_taps(Scalar, x, &taps[..n], o, main, c);
+            sum_taps(s.half(), x, &taps[..n], o, main, half_end::<S>(c));
+            sum_taps(Scalar, x, &taps[..n], o, half_end::<S>(c), c);
         }
     }
 }
@@ -1378,12 +1421,12 @@ simd_fn!(
 
 #[inline(always)]
 fn scale_rows_by<S: Simd>(s: S, x: &[f32], c: usize, per_row: &[f32], out: &mut [f32]) {
-    let main = split::<S>(c);
-    for ((xr, or), &m) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)).zip(per_row) {
+    #[inline(always)]
+    fn span<S: Simd>(s: S, xr: &[f32], m: f32, or: &mut [f32], c0: usize, c1: usize) {
         let mv = s.splat(m);
-        let mut ch = 0;
-        while ch < main {
-            // SAFETY: `ch + LANES <= c`.
+        let mut ch = c0;
+        while ch < c1 {
+            // SAFETY: `ch + LANES <= c1 <= c`, the length of both rows.
             unsafe {
                 s.store(
                     or.as_mut_ptr().add(ch),
@@ -1392,9 +1435,12 @@ fn scale_rows_by<S: Simd>(s: S, x: &[f32], c: usize, per_row: &[f32], out: &mut 
             };
             ch += S::LANES;
         }
-        for ch in main..c {
-            or[ch] = xr[ch] * m;
-        }
+    }
+    let (main, half) = (split::<S>(c), half_end::<S>(c));
+    for ((xr, or), &m) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)).zip(per_row) {
+        span(s, xr, m, or, 0, main);
+        span(s.half(), xr, m, or, main, half);
+        span(Scalar, xr, m, or, half, c);
     }
 }
 
@@ -1555,18 +1601,21 @@ mod tests {
         shift: &[f32],
         a: Activation,
     ) {
-        let main = split::<S>(c);
-        for r in buf.chunks_exact_mut(c) {
-            for ch in (0..main).step_by(S::LANES) {
-                // SAFETY: `ch + LANES <= c`; `shift` has `c`.
+        #[inline(always)]
+        fn span<S: Simd>(s: S, r: &mut [f32], shift: &[f32], a: Activation, c0: usize, c1: usize) {
+            for ch in (c0..c1).step_by(S::LANES) {
+                // SAFETY: `ch + LANES <= c1 <= c`; `shift` has `c`.
                 unsafe {
                     let v = s.add(s.load(r.as_ptr().add(ch)), s.load(shift.as_ptr().add(ch)));
                     s.store(r.as_mut_ptr().add(ch), act(s, a, v));
                 }
             }
-            for ch in main..c {
-                r[ch] = act1(a, r[ch] + shift[ch]);
-            }
+        }
+        let (main, half) = (split::<S>(c), half_end::<S>(c));
+        for r in buf.chunks_exact_mut(c) {
+            span(s, r, shift, a, 0, main);
+            span(s.half(), r, shift, a, main, half);
+            span(Scalar, r, shift, a, half, c);
         }
     }
 
@@ -1774,6 +1823,62 @@ mod tests {
         }
     }
 
+    /// On AVX-512 the channels past its last full vector run in AVX2's vectors, then scalars:
+    /// rows of 8, 24 and 40 channels (a tail of 8) give AVX2's bits exactly, and rows of 13 and
+    /// 29 (8 + 5) the scalar lanes' bits for the last 5, through the activation epilogue
+    /// (GELU, the longest chain), the depthwise conv, the gated sum and the row scaling.
+    #[test]
+    fn avx512_tails_run_avx2_then_scalar_lanes() {
+        if Isa::detect() != Isa::Avx512 {
+            return;
+        }
+        let value = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) / 97.0;
+        for c in [8, 13, 24, 29, 40] {
+            let rows = 37;
+            let x: Vec<f32> = (0..rows * c).map(value).collect();
+            let shift: Vec<f32> = (0..c).map(|i| value(i + 3) / 4.0).collect();
+            let per_row: Vec<f32> = (0..rows).map(|i| value(i + 5)).collect();
+            let g = ConvGeom {
+                input: [5, 1, rows / 5],
+                output: [5, 1, rows / 5],
+                kernel: [3, 1, 3],
+                stride: [1, 1, 1],
+                padding: [1, 0, 1],
+                c,
+            };
+            let w: Vec<f32> = (0..9 * c).map(|i| value(i + 11) / 8.0).collect();
+            let gates: Vec<f32> = (0..rows * 2).map(|i| value(i) / 10.0).collect();
+            let run = |isa: Isa| {
+                let mut act = x.clone();
+                bias_act_in_place(isa, &mut act, c, Some(&shift), Activation::Gelu);
+                let mut dw = vec![0.0; 5 * (rows / 5) * c];
+                depthwise(isa, &g, &x, &w, Some(&shift), Activation::Silu, 0, &mut dw);
+                let mut gated = x.clone();
+                add_gated(isa, &act, c, &gates, 2, 1, &mut gated);
+                let mut scaled = vec![0.0; rows * c];
+                scale_rows(isa, &x, c, &per_row, &mut scaled);
+                [act, dw, gated, scaled]
+            };
+            let [wide, narrow, scalar] = [Isa::Avx512, Isa::Avx2, Isa::Scalar].map(run);
+            let tail = c % 8;
+            for (k, name) in ["GELU epilogue", "depthwise", "gated sum", "row scaling"]
+                .into_iter()
+                .enumerate()
+            {
+                let n = wide[k].len() / c;
+                for e in 0..n * c {
+                    let want = if e % c >= c - tail { &scalar } else { &narrow };
+                    assert_eq!(
+                        wide[k][e].to_bits(),
+                        want[k][e].to_bits(),
+                        "{name}, {c} channels, channel {}",
+                        e % c
+                    );
+                }
+            }
+        }
+    }
+
     /// The side-by-side gate equals [`gate_row`] bit for bit, voxel by voxel, on each ISA:
     /// one to six experts, row counts that fill and leave part of a group, logits far apart
     /// (so a lost max subtraction overflows) and ties.
@@ -1924,7 +2029,8 @@ mod tests {
             for si in 0..ns {
                 let f = &v[si * c..(si + 1) * c];
                 axpy(s, alpha[si] / z, f, o, 0, main);
-                axpy(Scalar, alpha[si] / z, f, o, main, c);
+                axpy(s.half(), alpha[si] / z, f, o, main, half_end::<S>(c));
+                axpy(Scalar, alpha[si] / z, f, o, half_end::<S>(c), c);
             }
         }
     }

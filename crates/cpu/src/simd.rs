@@ -1,7 +1,8 @@
 //! A small SIMD abstraction: kernels are written once, generic over [`Simd`], and compiled
 //! three times by [`simd_fn!`]: AVX-512F, AVX2 + FMA, and a portable scalar fallback, picked at
 //! run time ([`Isa::detect`]). Lanes that do not fill a vector (channel counts that are not a
-//! multiple of the width) go through the same generic code with [`Scalar`].
+//! multiple of the width) go through the same generic code with [`Simd::Half`]'s narrower
+//! vectors (AVX2's on AVX-512), then with [`Scalar`].
 
 #[cfg(target_arch = "x86_64")]
 use core::arch::x86_64::*;
@@ -45,7 +46,7 @@ impl Isa {
     fn best() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            // AVX-512 kernels also run AVX2 code (the 16-wide GEMM tiles).
+            // AVX-512 kernels also run AVX2 code (the 16-wide GEMM tiles, half-width tails).
             let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
             if avx2 && is_x86_feature_detected!("avx512f") {
                 return Self::Avx512;
@@ -87,6 +88,11 @@ pub unsafe trait Simd: Copy {
     const LANES: usize;
     /// The vector type.
     type V: Copy;
+    /// The narrower vectors a row's remainder takes before [`Scalar`]: AVX2's 8 lanes on
+    /// AVX-512 (whose CPUs run AVX2 code), [`Scalar`] otherwise.
+    type Half: Simd;
+    /// This instruction set's [`Simd::Half`].
+    fn half(self) -> Self::Half;
     /// All lanes `x`.
     fn splat(self, x: f32) -> Self::V;
     /// Loads `LANES` elements.
@@ -140,6 +146,11 @@ pub struct Scalar;
 unsafe impl Simd for Scalar {
     const LANES: usize = 1;
     type V = f32;
+    type Half = Scalar;
+    #[inline(always)]
+    fn half(self) -> Scalar {
+        Scalar
+    }
     #[inline(always)]
     fn splat(self, x: f32) -> f32 {
         x
@@ -224,6 +235,11 @@ pub struct Avx2;
 unsafe impl Simd for Avx2 {
     const LANES: usize = 8;
     type V = __m256;
+    type Half = Scalar;
+    #[inline(always)]
+    fn half(self) -> Scalar {
+        Scalar
+    }
     #[inline(always)]
     fn splat(self, x: f32) -> __m256 {
         unsafe { _mm256_set1_ps(x) }
@@ -326,6 +342,11 @@ pub struct Interleaved<S, const U: usize>(pub S);
 unsafe impl<S: Simd, const U: usize> Simd for Interleaved<S, U> {
     const LANES: usize = S::LANES * U;
     type V = [S::V; U];
+    type Half = Scalar;
+    #[inline(always)]
+    fn half(self) -> Scalar {
+        Scalar
+    }
     #[inline(always)]
     fn splat(self, x: f32) -> Self::V {
         [self.0.splat(x); U]
@@ -391,6 +412,11 @@ pub struct Avx512;
 unsafe impl Simd for Avx512 {
     const LANES: usize = 16;
     type V = __m512;
+    type Half = Avx2;
+    #[inline(always)]
+    fn half(self) -> Avx2 {
+        Avx2
+    }
     #[inline(always)]
     fn splat(self, x: f32) -> __m512 {
         unsafe { _mm512_set1_ps(x) }
@@ -476,7 +502,7 @@ macro_rules! simd_fn {
         $vis fn $name(isa: $crate::simd::Isa, $($a: $t),*) {
             #[cfg(target_arch = "x86_64")]
             {
-                #[target_feature(enable = "avx512f")]
+                #[target_feature(enable = "avx512f,avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
                 fn v4($($a: $t),*) {
                     $generic($crate::simd::Avx512, $($a),*)
