@@ -42,8 +42,8 @@ pub struct BenchArgs {
     json: Option<PathBuf>,
     /// Weights to time (safetensors for `--config`, as `oneocc predict --weights` takes them,
     /// for example a shipped model's `weights.safetensors`); default: random weights (seed 7).
-    /// The peers run the same weights. Trained weights can take longer than random ones
-    /// where a kernel's cost depends on the values (GELU's lower tail).
+    /// The peers run the same weights. Trained weights can take a little longer than random
+    /// ones where a kernel's cost depends on the values (GELU's lower tail, below -2.5).
     #[arg(long)]
     weights: Option<PathBuf>,
     /// An ER panorama (PNG or JPEG) as the ER input, resized to the config's size as `oneocc
