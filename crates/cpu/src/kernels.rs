@@ -698,9 +698,17 @@ fn tap_runs<S: Simd>(s: S, p: &[f32], taps: &[(usize, f32)], acc: &mut [f32]) {
         tap_tile::<S, TAP_TILE>(s, p, taps, acc, i);
         i += TAP_TILE * S::LANES;
     }
-    while i < main {
+    // the last vectors in tiles of 4, 2, 1: one vector alone waits on its FMA's latency
+    if i + 4 * S::LANES <= main {
+        tap_tile::<S, 4>(s, p, taps, acc, i);
+        i += 4 * S::LANES;
+    }
+    if i + 2 * S::LANES <= main {
+        tap_tile::<S, 2>(s, p, taps, acc, i);
+        i += 2 * S::LANES;
+    }
+    if i < main {
         tap_tile::<S, 1>(s, p, taps, acc, i);
-        i += S::LANES;
     }
     for (k, a) in acc.iter_mut().enumerate().skip(main) {
         for &(at, wt) in taps {
@@ -1718,6 +1726,49 @@ mod tests {
                             );
                         }
                     }
+                }
+            }
+        }
+    }
+
+    /// The run form of the small conv's tap sums equals the taps summed one element at a time
+    /// in order, bit for bit (FMA in vectors, two roundings in the scalar tail), for runs that
+    /// end in every mix of 8-, 4-, 2- and 1-vector tiles and scalar lanes.
+    #[test]
+    fn tap_runs_equal_taps_summed_in_order() {
+        let p: Vec<f32> = (0..6000)
+            .map(|i| ((i * 7919 % 997) as f32 - 498.0) / 97.0)
+            .collect();
+        let taps: Vec<(usize, f32)> = (0..343)
+            .map(|t| ((t * 31) % 700, ((t * 13 % 17) as f32 - 8.0) / 7.0))
+            .collect();
+        for isa in Isa::available() {
+            let l = isa.lanes();
+            for n in [
+                1,
+                3,
+                l,
+                2 * l + 1,
+                3 * l,
+                7 * l + 5,
+                8 * l,
+                15 * l + 3,
+                23 * l,
+            ] {
+                let init: Vec<f32> = (0..n).map(|i| i as f32 * 0.25).collect();
+                let mut got = init.clone();
+                tap_run_sum(isa, &p, &taps, &mut got);
+                let main = n - n % l;
+                for (i, (&g, &a0)) in got.iter().zip(&init).enumerate() {
+                    let want = taps.iter().fold(a0, |a, &(at, w)| {
+                        let x = p[at + i];
+                        if isa == Isa::Scalar || i >= main {
+                            x * w + a
+                        } else {
+                            x.mul_add(w, a)
+                        }
+                    });
+                    assert_eq!(g.to_bits(), want.to_bits(), "{isa:?} n {n} element {i}");
                 }
             }
         }

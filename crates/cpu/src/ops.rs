@@ -38,10 +38,15 @@ fn par_rows(threads: usize, out: &mut [f32], row_len: usize, f: impl Fn(usize, &
         .for_each(|(i, o)| f(i * per, o));
 }
 
+/// Zeros after the small conv's padded planes: a run rounded up to whole vectors reads at
+/// most one vector's lanes past the last plane.
+const PLANES_TAIL: usize = 16;
+
 /// [`Cpu::conv_small`] for stride 1 and "same" padding, one output x-plane per task: for each
 /// tap `(ci, dx, dy, dz)` the whole plane accumulates `acc[oy * SZ + oz] += w * plane_ci[ox + dx,
-/// oy + dy, oz + dz]`, one contiguous run of `(Y - 1) * SZ + Z` values over the padded Z length
-/// `SZ = Z + 2p` (the columns `oz >= Z` are computed and dropped), so the loop is long and
+/// oy + dy, oz + dz]`, one contiguous run of `(Y - 1) * SZ + Z` values (rounded up to whole
+/// vectors) over the padded Z length `SZ = Z + 2p` (the columns `oz >= Z` and the values
+/// past the run are computed and dropped), so the loop is long, has no scalar tail and
 /// vectorises (`kernels::tap_run_sum`, FMA where the CPU has it) even when `Z` is 2 to 8.
 /// Where `Z` is a multiple of the vector width the plane goes row by row instead
 /// (`kernels::tap_row_sum`: `acc[oy * Z + oz]`, every output an FMA, no padding column
@@ -81,9 +86,14 @@ fn conv_small_planes(
         }
     }
     let taps = &taps[..];
-    // rows of whole vectors skip the padding columns; otherwise one run over them
+    // rows of whole vectors skip the padding columns; otherwise one run over them, rounded up
+    // to whole vectors (the planes end in `PLANES_TAIL` zeros for the last one's reach)
     let by_rows = zo.is_multiple_of(isa.lanes());
-    let (len, acc_row) = if by_rows { (yo * zo, zo) } else { (run, sz) };
+    let (len, acc_row) = if by_rows {
+        (yo * zo, zo)
+    } else {
+        (run.next_multiple_of(isa.lanes()), sz)
+    };
     pool.install(|| {
         out.par_chunks_mut(yo * zo * cout)
             .enumerate()
@@ -93,7 +103,7 @@ fn conv_small_planes(
                         acc.fill(bias.map_or(0.0, |b| b[co]));
                         for ci in 0..cin {
                             let from = ci * plane + ox * sy * sz;
-                            let p = &planes[from..(ci + 1) * plane];
+                            let p = &planes[from..];
                             let list = &taps[(co * cin + ci) * per..][..per];
                             if by_rows {
                                 kernels::tap_row_sum(isa, p, list, sz, zo, acc);
@@ -263,9 +273,11 @@ impl Cpu {
             ..
         } = self;
         // each padded x-slab `(ci, i)` of the planes in parallel, zeros and all
-        rep.resize(cin * sx * sy * sz, 0.0);
+        let plane = sx * sy * sz;
+        rep.resize(cin * plane + PLANES_TAIL, 0.0);
+        rep[cin * plane..].fill(0.0);
         pool.install(|| {
-            rep[..cin * sx * sy * sz]
+            rep[..cin * plane]
                 .par_chunks_mut(sy * sz)
                 .enumerate()
                 .for_each(|(n, slab)| {
@@ -283,7 +295,7 @@ impl Cpu {
                     }
                 });
         });
-        let planes = &rep[..cin * sx * sy * sz];
+        let planes = &rep[..cin * plane + PLANES_TAIL];
         let row_len = zo * cout;
         if g.is_same_stride1() {
             return conv_small_planes(pool, *isa, g, planes, w, cout, bias, a, taps, out);
