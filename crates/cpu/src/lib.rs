@@ -4,6 +4,10 @@
 //! 1x1 / 1x1x1 convs and dense convs (blocked im2col) as GEMM through faer (narrow outputs in
 //! register tiles of this crate's, equal to faer's bit for bit).
 //!
+//! Run whole frames inside the backend's pool ([`Cpu::thread_pool`]): each op's parallel
+//! loops then start on the pool's own threads instead of waking and putting to sleep the
+//! calling thread (tiny's 90 ops a frame: 10.3 -> 8.8 ms on 2 cores).
+//!
 //! # Example
 //!
 //! ```
@@ -44,6 +48,8 @@ pub mod peak;
 mod simd;
 pub mod suite;
 
+use std::sync::Arc;
+
 pub use gemm::matmul_faer_par;
 pub use simd::Isa;
 use tensor::{BackendError, HostBackend, Result};
@@ -51,7 +57,7 @@ use tensor::{BackendError, HostBackend, Result};
 /// The CPU backend.
 pub struct Cpu {
     isa: Isa,
-    pool: rayon::ThreadPool,
+    pool: Arc<rayon::ThreadPool>,
     /// Per-chunk channel sums of the reductions (`threads * C`), reused.
     sums: Vec<f64>,
     /// Per-chunk channel maxima, reused.
@@ -107,7 +113,7 @@ impl Cpu {
             .map_err(|e| BackendError::Unavailable(format!("cannot start threads: {e}")))?;
         Ok(Self {
             isa,
-            pool,
+            pool: Arc::new(pool),
             sums: Vec::new(),
             maxes: Vec::new(),
             vecs: Vec::new(),
@@ -132,6 +138,14 @@ impl Cpu {
     /// Runs `f` on this backend's thread pool (so faer and rayon use its threads).
     pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
         self.pool.install(f)
+    }
+
+    /// This backend's thread pool. Each op runs its loops in `pool.install`, which, called
+    /// from a thread outside the pool, hands the work over and puts the caller to sleep until
+    /// it is done: a caller that runs a whole frame inside `pool.install` (with the network
+    /// that owns this backend) saves every op that hand-over.
+    pub fn thread_pool(&self) -> Arc<rayon::ThreadPool> {
+        Arc::clone(&self.pool)
     }
 }
 

@@ -195,6 +195,20 @@ macro_rules! on_net {
     };
 }
 
+/// [`on_net!`] for running frames: a CPU network runs inside its backend's thread pool
+/// (`cpu::Cpu::thread_pool`), so its ops do not each wake the calling thread.
+macro_rules! on_net_in_pool {
+    ($net:expr, $n:ident => $body:expr) => {
+        match $net {
+            AnyNet::Cpu($n) => {
+                let pool = $n.backend().thread_pool();
+                pool.install(|| $body)
+            }
+            AnyNet::Vulkan($n) => $body,
+        }
+    };
+}
+
 fn build<B: Seam>(
     b: B,
     config: &ModelConfig,
@@ -354,7 +368,7 @@ impl AnyNet {
 
     /// Runs one frame: normalised `er` `[H, W, 3]` (and `raw`) -> labels `[X, Y, Z]`.
     pub fn run(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<Vec<u8>> {
-        Ok(on_net!(self, n => n.run(er, raw)?))
+        Ok(on_net_in_pool!(self, n => n.run(er, raw))?)
     }
 
     /// The logits of the last frame, `[X, Y, Z, n_classes]` channels last.
@@ -379,12 +393,12 @@ impl AnyNet {
         raw: Option<&[f32]>,
         frames: usize,
     ) -> Result<Vec<OpTime>> {
-        Ok(on_net!(self, n => n.op_profile(er, raw, frames)?))
+        Ok(on_net_in_pool!(self, n => n.op_profile(er, raw, frames))?)
     }
 
     /// [`AnyNet::run`] with the Table 10 stage breakdown.
     pub fn run_timed(&mut self, er: &[f32], raw: Option<&[f32]>) -> Result<(Vec<u8>, StageTimes)> {
-        Ok(on_net!(self, n => n.run_timed(er, raw)?))
+        Ok(on_net_in_pool!(self, n => n.run_timed(er, raw))?)
     }
 }
 
