@@ -6,7 +6,7 @@
 //!
 //! Run whole frames inside the backend's pool ([`Cpu::thread_pool`]): each op's parallel
 //! loops then start on the pool's own threads instead of waking and putting to sleep the
-//! calling thread (tiny's 90 ops a frame: 10.3 -> 8.8 ms on 2 cores).
+//! calling thread (the 89 steps of a `tiny` frame: 10.3 -> 8.8 ms on 2 cores).
 //!
 //! # Example
 //!
