@@ -43,23 +43,18 @@ const TILE_MAX_M: usize = 32;
 /// sums `k` in one run up to here (tested; 480 too, 672 is split).
 const TILE_MAX_K: usize = 256;
 
-/// The instruction set whose register tiles ([`kernels::gemm_tile`]) multiply a `w [k, m]`
-/// on a machine running `isa`, if any: a narrow `w` whose width is a multiple of the tile's,
-/// `isa`'s own tile first, then (on AVX-512) AVX2's 16-wide one, so that `m` = 16 skips faer's
-/// packing there too.
-fn tile_isa(isa: Isa, k: usize, m: usize) -> Option<Isa> {
-    if m > TILE_MAX_M || k > TILE_MAX_K {
-        return None;
-    }
-    [isa, Isa::Avx2]
-        .into_iter()
-        .filter(|&t| t != Isa::Scalar && (t == isa || isa == Isa::Avx512))
-        .find(|t| m.is_multiple_of(kernels::TILE_VECTORS * t.lanes()))
+/// Whether [`kernels::gemm_tile`] multiplies a `w [k, m]` on `isa`: a vector ISA, and a
+/// narrow `w` whose width is a multiple of the tiles'.
+fn tiles_fit(isa: Isa, k: usize, m: usize) -> bool {
+    isa != Isa::Scalar
+        && m.is_multiple_of(kernels::TILE_WIDTH)
+        && m <= TILE_MAX_M
+        && k <= TILE_MAX_K
 }
 
 /// `out[r, :] = act(x[r, :] w + bias)` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`),
 /// one thread: in register tiles without packing, the bias added on the registers
-/// ([`kernels::gemm_tile`], on [`tile_isa`]'s instruction set), else faer's kernel; then the
+/// ([`kernels::gemm_tile`], where [`tiles_fit`]), else faer's kernel; then the
 /// rest of the epilogue while the block is in cache. Bit for bit the same either way.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_seq(
@@ -72,8 +67,8 @@ pub fn gemm_seq(
     a: Activation,
     out: &mut [f32],
 ) {
-    let shift = if let Some(t) = tile_isa(isa, k, m) {
-        kernels::gemm_tile(t, x, k, w, m, bias, out);
+    let shift = if tiles_fit(isa, k, m) {
+        kernels::gemm_tile(isa, x, k, w, m, bias, out);
         None
     } else {
         matmul_faer_seq(x, k, w, m, out);

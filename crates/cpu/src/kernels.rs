@@ -1492,12 +1492,9 @@ simd_fn!(
     pub fn mean_max(x: &[f32], c: usize, out: &mut [f32]) => mean_max_rows
 );
 
-/// Rows of one register tile of [`gemm_tile`].
-pub const TILE_ROWS: usize = 6;
-
-/// Vectors of columns of one register tile of [`gemm_tile`]: its `TILE_ROWS x 2` accumulators,
-/// the two weight vectors and the broadcast fit AVX2's 16 registers.
-pub const TILE_VECTORS: usize = 2;
+/// The widths [`gemm_tile`] multiplies are multiples of this: two AVX2 vectors, one AVX-512
+/// vector.
+pub const TILE_WIDTH: usize = 16;
 
 /// `N` consecutive vectors from `p`.
 ///
@@ -1556,6 +1553,44 @@ fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
     }
 }
 
+/// Every tile of `NR` vectors of columns: `MR` rows at a time, the rows left in tiles of 6, 4,
+/// 2 and 1 (a lone row waits on its FMAs' latency).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gemm_tiles<S: Simd, const NR: usize, const MR: usize>(
+    s: S,
+    x: &[f32],
+    k: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+) {
+    let rows = out.len() / m;
+    for c0 in (0..m).step_by(NR * S::LANES) {
+        let mut r = 0;
+        while r + MR <= rows {
+            gemm_tile_at::<S, NR, MR>(s, x, k, w, m, bias, out, r, c0);
+            r += MR;
+        }
+        if MR > 6 && r + 6 <= rows {
+            gemm_tile_at::<S, NR, 6>(s, x, k, w, m, bias, out, r, c0);
+            r += 6;
+        }
+        if r + 4 <= rows {
+            gemm_tile_at::<S, NR, 4>(s, x, k, w, m, bias, out, r, c0);
+            r += 4;
+        }
+        if r + 2 <= rows {
+            gemm_tile_at::<S, NR, 2>(s, x, k, w, m, bias, out, r, c0);
+            r += 2;
+        }
+        if r < rows {
+            gemm_tile_at::<S, NR, 1>(s, x, k, w, m, bias, out, r, c0);
+        }
+    }
+}
+
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn gemm_tile_rows<S: Simd>(
@@ -1567,27 +1602,25 @@ fn gemm_tile_rows<S: Simd>(
     bias: Option<&[f32]>,
     out: &mut [f32],
 ) {
-    const MR: usize = TILE_ROWS;
-    const NR: usize = TILE_VECTORS;
-    let panel = NR * S::LANES;
-    assert!(m.is_multiple_of(panel) && k * m <= w.len() && out.len() / m * k <= x.len());
+    assert!(m.is_multiple_of(TILE_WIDTH) && k * m <= w.len() && out.len() / m * k <= x.len());
     assert!(bias.is_none_or(|b| b.len() >= m));
-    let rows = out.len() / m;
-    let full = rows - rows % MR;
-    for c0 in (0..m).step_by(panel) {
-        for r in (0..full).step_by(MR) {
-            gemm_tile_at::<S, NR, MR>(s, x, k, w, m, bias, out, r, c0);
+    if S::LANES >= 16 {
+        // AVX-512's 32 registers: 12 rows of one or two vectors, the weights and a broadcast
+        if m.is_multiple_of(2 * S::LANES) {
+            gemm_tiles::<S, 2, 12>(s, x, k, w, m, bias, out);
+        } else {
+            gemm_tiles::<S, 1, 12>(s, x, k, w, m, bias, out);
         }
-        for r in full..rows {
-            gemm_tile_at::<S, NR, 1>(s, x, k, w, m, bias, out, r, c0);
-        }
+    } else {
+        // AVX2's 16: 6 rows of two vectors, the two weight vectors and the broadcast
+        gemm_tiles::<S, 2, 6>(s, x, k, w, m, bias, out);
     }
 }
 
 simd_fn!(
     /// `out = x w + bias` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]` with `m` a
-    /// multiple of [`TILE_VECTORS`] vectors, in register tiles of [`TILE_ROWS`] rows by
-    /// [`TILE_VECTORS`] vectors of columns, the weights read from cache, nothing packed, the
+    /// multiple of [`TILE_WIDTH`], in register tiles (AVX2: 6 rows by 2 vectors; AVX-512: 12
+    /// rows by 2 vectors, or 1 where `m` is an odd number of vectors), the weights read from cache, nothing packed, the
     /// bias added before the tile is stored. Each product is `fma(x[r, k-1], w[k-1, c], ...
     /// fma(x[r, 0], w[0, c], 0))`, the order of faer's kernel while it does not split `k`;
     /// small `m` is where it beats faer's packing. (An activation applied on the registers as
@@ -1820,7 +1853,7 @@ mod tests {
     /// The register tiles, then the activation pass, and `gemm::gemm_seq` (tiles or faer by
     /// shape) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on every
     /// vector ISA (the ones `gemm_seq` gives tiles; `Scalar`'s `fma` rounds twice): full and
-    /// partial row tiles, 16 columns and one, two and four column panels, `k` from 1 to 256, values of both
+    /// partial row tiles of every size, widths of one to eight AVX-512 vectors, `k` from 1 to 256, values of both
     /// signs and magnitudes apart (so any change of summation order shows), every activation
     /// with a bias and none without.
     #[test]
@@ -1834,11 +1867,9 @@ mod tests {
             u * [1.0, 1e-3, 1e3][(state % 3) as usize]
         };
         for isa in Isa::available().into_iter().filter(|&i| i != Isa::Scalar) {
-            let panel = TILE_VECTORS * isa.lanes();
-            for rows in [1, 5, 6, 7, 13, 256] {
+            for rows in [1, 5, 6, 7, 12, 13, 25, 256] {
                 for k in [1, 2, 16, 31, 64, 256] {
-                    // 16 on AVX-512: `gemm_seq` takes AVX2's tiles there.
-                    for m in [16, panel, 2 * panel, 4 * panel] {
+                    for m in [16, 32, 48, 64, 128] {
                         let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
                         let w: Vec<f32> = (0..k * m).map(|_| next()).collect();
                         let bias: Vec<f32> = (0..m).map(|_| next().clamp(-3.0, 3.0)).collect();
@@ -1850,14 +1881,10 @@ mod tests {
                             bias_act_in_place(isa, &mut want, m, b, a);
                             let mut seq = vec![0.0; rows * m];
                             crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, &mut seq);
-                            let mut paths = vec![(seq, "gemm_seq")];
-                            if m.is_multiple_of(panel) {
-                                let mut tiles = vec![0.0; rows * m];
-                                gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
-                                bias_act_in_place(isa, &mut tiles, m, None, a);
-                                paths.push((tiles, "tiles"));
-                            }
-                            for (got, path) in &paths {
+                            let mut tiles = vec![0.0; rows * m];
+                            gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
+                            bias_act_in_place(isa, &mut tiles, m, None, a);
+                            for (got, path) in [(&tiles, "tiles"), (&seq, "gemm_seq")] {
                                 let first = got
                                     .iter()
                                     .zip(&want)

@@ -46,7 +46,7 @@ impl Isa {
     fn best() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            // AVX-512 kernels also run AVX2 code (the 16-wide GEMM tiles, half-width tails).
+            // AVX-512 kernels also run AVX2 code (half-width tails).
             let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
             if avx2 && is_x86_feature_detected!("avx512f") {
                 return Self::Avx512;
