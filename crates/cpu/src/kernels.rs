@@ -54,11 +54,12 @@ fn split_wide<S: Simd>(c: usize) -> usize {
     split::<Interleaved<S, ACT_CHAINS>>(c)
 }
 
-/// `act` on every vector of `v`, [`ACT_CHAINS`] at a time side by side.
+/// `act` on every vector of `v`, `U` at a time side by side ([`Interleaved`]), the last ones
+/// alone: the same arithmetic per lane either way.
 #[inline(always)]
-fn act_all<S: Simd, const N: usize>(s: S, a: Activation, v: &mut [S::V; N]) {
-    let wide = Interleaved::<S, ACT_CHAINS>(s);
-    let mut groups = v.chunks_exact_mut(ACT_CHAINS);
+fn act_side_by_side<S: Simd, const U: usize>(s: S, a: Activation, v: &mut [S::V]) {
+    let wide = Interleaved::<S, U>(s);
+    let mut groups = v.chunks_exact_mut(U);
     for g in &mut groups {
         let group = core::array::from_fn(|u| g[u]);
         g.copy_from_slice(&act(wide, a, group));
@@ -97,17 +98,8 @@ const ACT1_LANES: usize = 8;
 
 #[inline(always)]
 fn act1_rows<S: Simd>(_: S, a: Activation, buf: &mut [f32]) {
-    if a == Activation::Identity {
-        return;
-    }
-    let wide = Interleaved::<Scalar, ACT1_LANES>(Scalar);
-    let mut groups = buf.chunks_exact_mut(ACT1_LANES);
-    for g in &mut groups {
-        let v = core::array::from_fn(|l| g[l]);
-        g.copy_from_slice(&act(wide, a, v));
-    }
-    for v in groups.into_remainder() {
-        *v = act1(a, *v);
+    if a != Activation::Identity {
+        act_side_by_side::<Scalar, ACT1_LANES>(Scalar, a, buf);
     }
 }
 
@@ -157,12 +149,12 @@ fn affine_rows<S: Simd>(
         }
     }
     let wide = Interleaved::<S, ACT_CHAINS>(s);
-    let (main_wide, main) = (split_wide::<S>(c), split::<S>(c));
+    let (main_wide, main, half) = (split_wide::<S>(c), split::<S>(c), half_end::<S>(c));
     for (xr, or) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
         block(wide, xr, or, 0, main_wide, scale, shift, a);
         block(s, xr, or, main_wide, main, scale, shift, a);
-        block(s.half(), xr, or, main, half_end::<S>(c), scale, shift, a);
-        block(Scalar, xr, or, half_end::<S>(c), c, scale, shift, a);
+        block(s.half(), xr, or, main, half, scale, shift, a);
+        block(Scalar, xr, or, half, c, scale, shift, a);
     }
 }
 
@@ -203,12 +195,12 @@ fn affine_rows_in_place<S: Simd>(
         return;
     }
     let wide = Interleaved::<S, ACT_CHAINS>(s);
-    let (main_wide, main) = (split_wide::<S>(c), split::<S>(c));
+    let (main_wide, main, half) = (split_wide::<S>(c), split::<S>(c), half_end::<S>(c));
     for r in buf.chunks_exact_mut(c) {
         block(wide, r, 0, main_wide, shift, a);
         block(s, r, main_wide, main, shift, a);
-        block(s.half(), r, main, half_end::<S>(c), shift, a);
-        block(Scalar, r, half_end::<S>(c), c, shift, a);
+        block(s.half(), r, main, half, shift, a);
+        block(Scalar, r, half, c, shift, a);
     }
 }
 
@@ -325,11 +317,11 @@ fn stats_rows<S: Simd>(s: S, x: &[f32], c: usize, sum: &mut [f64], max: &mut [f3
             ch += S::LANES;
         }
     }
-    let main = split::<S>(c);
+    let (main, half) = (split::<S>(c), half_end::<S>(c));
     for rows in x.chunks(BLOCK * c) {
         block(s, rows, c, 0, main, sum, max);
-        block(s.half(), rows, c, main, half_end::<S>(c), sum, max);
-        block(Scalar, rows, c, half_end::<S>(c), c, sum, max);
+        block(s.half(), rows, c, main, half, sum, max);
+        block(Scalar, rows, c, half, c, sum, max);
     }
 }
 
@@ -528,7 +520,7 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
             }
         }
     }
-    act_all(s, a, &mut acc);
+    act_side_by_side::<S, ACT_CHAINS>(s, a, &mut acc);
     for (j, v) in acc.into_iter().enumerate() {
         // SAFETY: output `oz0 + j < Zo` of this row, channel block inside `c`.
         unsafe { s.store(out_row.as_mut_ptr().add((oz0 + j) * c + ch), v) };
@@ -589,34 +581,10 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
             oz += zb;
         }
     }
-    let main = split::<S>(g.c);
+    let (main, half) = (split::<S>(g.c), half_end::<S>(g.c));
     blocks::<S, SZ, KZ>(s, g, x, w, bias, a, ox, oy, 0, main, out_row);
-    blocks::<S::Half, SZ, KZ>(
-        s.half(),
-        g,
-        x,
-        w,
-        bias,
-        a,
-        ox,
-        oy,
-        main,
-        half_end::<S>(g.c),
-        out_row,
-    );
-    blocks::<Scalar, SZ, KZ>(
-        Scalar,
-        g,
-        x,
-        w,
-        bias,
-        a,
-        ox,
-        oy,
-        half_end::<S>(g.c),
-        g.c,
-        out_row,
-    );
+    blocks::<S::Half, SZ, KZ>(s.half(), g, x, w, bias, a, ox, oy, main, half, out_row);
+    blocks::<Scalar, SZ, KZ>(Scalar, g, x, w, bias, a, ox, oy, half, g.c, out_row);
 }
 
 /// Any kernel and stride: one output at a time with bounds checks.
@@ -1039,7 +1007,7 @@ fn flosp_rows<S: Simd>(
 ) {
     let oc = if stack { scales.len() * c } else { c };
     let rows = out.len() / oc;
-    let main = split::<S>(c);
+    let (main, half) = (split::<S>(c), half_end::<S>(c));
     let mut taps = [[(0, 0.0); 4]; 16];
     let mut v0 = 0;
     while v0 < rows {
@@ -1065,13 +1033,13 @@ fn flosp_rows<S: Simd>(
                 let f = sc.features;
                 if bilinear {
                     blend(s, f, tl, add, acc, 0, main);
-                    blend(s.half(), f, tl, add, acc, main, half_end::<S>(c));
-                    blend(Scalar, f, tl, add, acc, half_end::<S>(c), c);
+                    blend(s.half(), f, tl, add, acc, main, half);
+                    blend(Scalar, f, tl, add, acc, half, c);
                 } else {
                     let t1 = [tl[0]];
                     blend(s, f, &t1, add, acc, 0, main);
-                    blend(s.half(), f, &t1, add, acc, main, half_end::<S>(c));
-                    blend(Scalar, f, &t1, add, acc, half_end::<S>(c), c);
+                    blend(s.half(), f, &t1, add, acc, main, half);
+                    blend(Scalar, f, &t1, add, acc, half, c);
                 }
             }
         }
@@ -1116,7 +1084,7 @@ const FUSION_CHAINS: usize = 8;
 fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) {
     const G: usize = FUSION_CHAINS;
     let ns = b.len();
-    let main = split::<S>(c);
+    let (main, half) = (split::<S>(c), half_end::<S>(c));
     // scalar lanes side by side: each voxel's softmax is the one-value code, bit for bit
     let wide = Interleaved::<Scalar, G>(Scalar);
     for (v, o) in stacked.chunks(G * ns * c).zip(out.chunks_mut(G * c)) {
@@ -1144,8 +1112,8 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
             let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
                 core::array::from_fn(|si| (si * c, alpha[si][l] / z[l]));
             sum_taps(s, vl, &taps[..ns], ol, 0, main);
-            sum_taps(s.half(), vl, &taps[..ns], ol, main, half_end::<S>(c));
-            sum_taps(Scalar, vl, &taps[..ns], ol, half_end::<S>(c), c);
+            sum_taps(s.half(), vl, &taps[..ns], ol, main, half);
+            sum_taps(Scalar, vl, &taps[..ns], ol, half, c);
         }
     }
 }
@@ -1395,7 +1363,7 @@ fn up_rows<S: Simd>(
     out: &mut [f32],
 ) {
     let [_, ny, nz] = dims;
-    let main = split::<S>(c);
+    let (main, half) = (split::<S>(c), half_end::<S>(c));
     let oz = sz.len();
     for (r, o_row) in out.chunks_exact_mut(oz * c).enumerate() {
         let row = row0 + r;
@@ -1415,8 +1383,8 @@ fn up_rows<S: Simd>(
                 }
             }
             sum_taps(s, x, &taps[..n], o, 0, main);
-            sum_taps(s.half(), x, &taps[..n], o, main, half_end::<S>(c));
-            sum_taps(Scalar, x, &taps[..n], o, half_end::<S>(c), c);
+            sum_taps(s.half(), x, &taps[..n], o, main, half);
+            sum_taps(Scalar, x, &taps[..n], o, half, c);
         }
     }
 }
@@ -1620,8 +1588,8 @@ fn gemm_tile_rows<S: Simd>(
 simd_fn!(
     /// `out = x w + bias` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]` with `m` a
     /// multiple of [`TILE_WIDTH`], in register tiles (AVX2: 6 rows by 2 vectors; AVX-512: 12
-    /// rows by 2 vectors, or 1 where `m` is an odd number of vectors), the weights read from cache, nothing packed, the
-    /// bias added before the tile is stored. Each product is `fma(x[r, k-1], w[k-1, c], ...
+    /// rows by 2 vectors, or 1 where `m` is an odd number of vectors), the weights read from
+    /// cache, nothing packed, the bias added before the tile is stored. Each product is `fma(x[r, k-1], w[k-1, c], ...
     /// fma(x[r, 0], w[0, c], 0))`, the order of faer's kernel while it does not split `k`;
     /// small `m` is where it beats faer's packing. (An activation applied on the registers as
     /// well was 2-15% slower than a pass of its own over the stored tile: it spills.)
@@ -1853,9 +1821,9 @@ mod tests {
     /// The register tiles, then the activation pass, and `gemm::gemm_seq` (tiles or faer by
     /// shape) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on every
     /// vector ISA (the ones `gemm_seq` gives tiles; `Scalar`'s `fma` rounds twice): full and
-    /// partial row tiles of every size, widths of one to eight AVX-512 vectors, `k` from 1 to 256, values of both
-    /// signs and magnitudes apart (so any change of summation order shows), every activation
-    /// with a bias and none without.
+    /// partial row tiles of every size, widths of one to eight AVX-512 vectors, `k` from 1 to
+    /// 256, values of both signs and magnitudes apart (so any change of summation order
+    /// shows), every activation with a bias and none without.
     #[test]
     fn register_tiles_equal_faer_bit_for_bit() {
         let mut state = 0x2545_f491_u32;
@@ -2090,7 +2058,7 @@ mod tests {
         out: &mut [f32],
     ) {
         let ns = b.len();
-        let main = split::<S>(c);
+        let (main, half) = (split::<S>(c), half_end::<S>(c));
         let mut alpha = [0.0f32; decoder::flosp::MAX_SCALES];
         for (v, o) in stacked.chunks_exact(ns * c).zip(out.chunks_exact_mut(c)) {
             let mut max = f32::NEG_INFINITY;
@@ -2107,8 +2075,8 @@ mod tests {
             for si in 0..ns {
                 let f = &v[si * c..(si + 1) * c];
                 axpy(s, alpha[si] / z, f, o, 0, main);
-                axpy(s.half(), alpha[si] / z, f, o, main, half_end::<S>(c));
-                axpy(Scalar, alpha[si] / z, f, o, half_end::<S>(c), c);
+                axpy(s.half(), alpha[si] / z, f, o, main, half);
+                axpy(Scalar, alpha[si] / z, f, o, half, c);
             }
         }
     }
