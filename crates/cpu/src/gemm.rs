@@ -1,7 +1,7 @@
 //! GEMM through faer with a fused, cache-hot epilogue (bias + activation), and dense
 //! convolutions as blocked im2col + GEMM. Work is split over threads in row blocks; each block
 //! runs one sequential kernel and its epilogue while the block is still in cache
-//! ([`gemm_seq`]: faer's kernel, or register tiles for narrow outputs).
+//! ([`gemm_seq`]: faer's kernel, or register tiles where they beat its packing).
 
 use core::cell::RefCell;
 
@@ -34,22 +34,29 @@ pub fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     })
 }
 
-/// Widest `w` that [`gemm_seq`] multiplies in [`kernels::gemm_tile`]. On 256-row blocks
-/// (AVX2, one thread, best of 7) the tiles took 0.60-0.78 of faer's time at `m` = 16 and 32
+/// Widest `w` that [`gemm_seq`] multiplies in [`kernels::gemm_tile`] on AVX2. On 256-row
+/// blocks (one thread, best of 7) the tiles took 0.60-0.78 of faer's time at `m` = 16 and 32
 /// for every `k` from 16 to 256, but 1.02-1.16 at `m` = 48 and 0.95-1.03 at `m` = 64 (and no
-/// less from there on): faer's packing costs only where the output is narrow.
-const TILE_MAX_M: usize = 32;
+/// less from there on): faer's packing costs only where the output is narrow. AVX-512's
+/// tiles (up to 24 accumulators, the last 8 columns in an AVX2 vector) took 0.61-0.86 of
+/// faer's time at `m` = 24, 0.87-0.97 at 40 to 56 and 0.92-0.99 from 64 to 1056 (one thread
+/// of a Zen 5, best of 7, 2048 to 131072 rows): they take every width there.
+const TILE_MAX_M_AVX2: usize = 32;
 /// Longest `k` of [`kernels::gemm_tile`]: faer's kernel, whose bits the tiles reproduce,
 /// sums `k` in one run up to here (tested; 480 too, 672 is split).
 const TILE_MAX_K: usize = 256;
 
-/// Whether [`kernels::gemm_tile`] multiplies a `w [k, m]` on `isa`: a vector ISA, and a
-/// narrow `w` whose width is a multiple of the tiles'.
+/// Whether [`kernels::gemm_tile`] multiplies a `w [k, m]` on `isa`: a vector ISA, a `k` that
+/// faer sums in one run, and a `w` whose width is a multiple of the tiles' (on AVX2, a narrow
+/// one).
 fn tiles_fit(isa: Isa, k: usize, m: usize) -> bool {
-    isa != Isa::Scalar
-        && m.is_multiple_of(kernels::TILE_WIDTH)
-        && m <= TILE_MAX_M
-        && k <= TILE_MAX_K
+    k <= TILE_MAX_K
+        && m.is_multiple_of(kernels::tile_width(isa))
+        && match isa {
+            Isa::Avx512 => true,
+            Isa::Avx2 => m <= TILE_MAX_M_AVX2,
+            Isa::Scalar => false,
+        }
 }
 
 /// `out[r, :] = act(x[r, :] w + bias)` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`),

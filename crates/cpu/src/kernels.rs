@@ -8,7 +8,7 @@ use decoder::flosp::reference::ScaleData;
 use nn2d::Activation;
 use tensor::Shape;
 
-use crate::simd::{self, Interleaved, Scalar, Simd, simd_fn};
+use crate::simd::{self, Interleaved, Isa, Scalar, Simd, simd_fn};
 
 /// `act(x)` on a vector.
 #[inline(always)]
@@ -1460,9 +1460,11 @@ simd_fn!(
     pub fn mean_max(x: &[f32], c: usize, out: &mut [f32]) => mean_max_rows
 );
 
-/// The widths [`gemm_tile`] multiplies are multiples of this: two AVX2 vectors, one AVX-512
-/// vector.
-pub const TILE_WIDTH: usize = 16;
+/// The widths [`gemm_tile`] multiplies on `isa` are multiples of this: two AVX2 vectors, or
+/// half an AVX-512 vector (its last 8 columns run in an AVX2 vector).
+pub fn tile_width(isa: Isa) -> usize {
+    if isa == Isa::Avx512 { 8 } else { 16 }
+}
 
 /// `N` consecutive vectors from `p`.
 ///
@@ -1474,12 +1476,13 @@ unsafe fn load_vectors<S: Simd, const N: usize>(s: S, p: *const f32) -> [S::V; N
     core::array::from_fn(|j| unsafe { s.load(p.add(j * S::LANES)) })
 }
 
-/// `out[r, c0 .. c0 + NR L] = x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]` for one tile of `MR`
-/// rows by `NR` vectors of `L` columns, accumulated in registers over `k` in order from zero,
+/// `out[r, c0 .. c0 + NR L + NH L/2] = x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]` for one
+/// tile of `MR` rows by `NR` vectors of `L` columns and `NH` half-width vectors (AVX-512's
+/// last 8 columns in an AVX2 vector), accumulated in registers over `k` in order from zero,
 /// the bias added on the registers.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
+fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     s: S,
     x: &[f32],
     k: usize,
@@ -1490,42 +1493,66 @@ fn gemm_tile_at<S: Simd, const NR: usize, const MR: usize>(
     r: usize,
     c0: usize,
 ) {
+    let h = s.half();
+    let c_half = c0 + NR * S::LANES;
     debug_assert!((r + MR) * k <= x.len() && (r + MR) * m <= out.len());
-    debug_assert!(c0 + NR * S::LANES <= m && k * m <= w.len());
+    debug_assert!(c_half + NH * <S::Half as Simd>::LANES <= m && k * m <= w.len());
     let mut acc = [[s.splat(0.0); NR]; MR];
+    let mut acc_h = [[h.splat(0.0); NH]; MR];
     for kk in 0..k {
-        // SAFETY: `kk < k`, `c0 + NR LANES <= m`: inside `w [k, m]`.
+        // SAFETY: `kk < k`, `c0 + NR LANES = c_half <= c_half + NH LANES / 2 <= m`: both
+        // loads inside `w [k, m]`.
         let wv: [S::V; NR] = unsafe { load_vectors(s, w.as_ptr().add(kk * m + c0)) };
-        for (i, acc_row) in acc.iter_mut().enumerate() {
+        let wh: [<S::Half as Simd>::V; NH] =
+            unsafe { load_vectors(h, w.as_ptr().add(kk * m + c_half)) };
+        for i in 0..MR {
             // SAFETY: `r + i < r + MR`, `kk < k`: inside `x [rows, k]`.
-            let a = s.splat(unsafe { *x.get_unchecked((r + i) * k + kk) });
-            for (av, &wj) in acc_row.iter_mut().zip(&wv) {
+            let xv = unsafe { *x.get_unchecked((r + i) * k + kk) };
+            let a = s.splat(xv);
+            for (av, &wj) in acc[i].iter_mut().zip(&wv) {
                 *av = s.fma(a, wj, *av);
+            }
+            if NH > 0 {
+                let a = h.splat(xv);
+                for (av, &wj) in acc_h[i].iter_mut().zip(&wh) {
+                    *av = h.fma(a, wj, *av);
+                }
             }
         }
     }
     if let Some(b) = bias {
-        // SAFETY: `c0 + NR LANES <= m <= b.len()` (checked by the caller).
+        // SAFETY: `c_half + NH LANES / 2 <= m <= b.len()` (checked by the caller).
         let bv: [S::V; NR] = unsafe { load_vectors(s, b.as_ptr().add(c0)) };
-        for acc_row in &mut acc {
+        let bh: [<S::Half as Simd>::V; NH] = unsafe { load_vectors(h, b.as_ptr().add(c_half)) };
+        for (acc_row, acc_row_h) in acc.iter_mut().zip(&mut acc_h) {
             for (v, &bj) in acc_row.iter_mut().zip(&bv) {
                 *v = s.add(*v, bj);
             }
+            for (v, &bj) in acc_row_h.iter_mut().zip(&bh) {
+                *v = h.add(*v, bj);
+            }
         }
     }
-    for (i, acc_row) in acc.iter().enumerate() {
+    for (i, (acc_row, acc_row_h)) in acc.iter().zip(&acc_h).enumerate() {
+        // SAFETY: row `r + i < rows` starts inside `out [rows, m]`.
+        let o = unsafe { out.as_mut_ptr().add((r + i) * m) };
         for (j, &v) in acc_row.iter().enumerate() {
             // SAFETY: row `r + i < rows`, columns `c0 + j LANES .. + LANES <= m`.
-            unsafe { s.store(out.as_mut_ptr().add((r + i) * m + c0 + j * S::LANES), v) };
+            unsafe { s.store(o.add(c0 + j * S::LANES), v) };
+        }
+        for (j, &v) in acc_row_h.iter().enumerate() {
+            // SAFETY: row `r + i < rows`, columns up to `c_half + NH LANES / 2 <= m`.
+            unsafe { h.store(o.add(c_half + j * <S::Half as Simd>::LANES), v) };
         }
     }
 }
 
-/// Every tile of `NR` vectors of columns: `MR` rows at a time, the rows left in tiles of 6, 4,
-/// 2 and 1 (a lone row waits on its FMAs' latency).
+/// Every tile of `NR` vectors and `NH` half vectors of columns from each `c0` in `columns`:
+/// `MR` rows at a time, the rows left in tiles of 6, 4, 2 and 1 (a lone row waits on its
+/// FMAs' latency).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn gemm_tiles<S: Simd, const NR: usize, const MR: usize>(
+fn gemm_tiles<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     s: S,
     x: &[f32],
     k: usize,
@@ -1533,28 +1560,29 @@ fn gemm_tiles<S: Simd, const NR: usize, const MR: usize>(
     m: usize,
     bias: Option<&[f32]>,
     out: &mut [f32],
+    columns: impl Iterator<Item = usize>,
 ) {
     let rows = out.len() / m;
-    for c0 in (0..m).step_by(NR * S::LANES) {
+    for c0 in columns {
         let mut r = 0;
         while r + MR <= rows {
-            gemm_tile_at::<S, NR, MR>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, MR>(s, x, k, w, m, bias, out, r, c0);
             r += MR;
         }
         if MR > 6 && r + 6 <= rows {
-            gemm_tile_at::<S, NR, 6>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 6>(s, x, k, w, m, bias, out, r, c0);
             r += 6;
         }
-        if r + 4 <= rows {
-            gemm_tile_at::<S, NR, 4>(s, x, k, w, m, bias, out, r, c0);
+        if MR > 4 && r + 4 <= rows {
+            gemm_tile_at::<S, NR, NH, 4>(s, x, k, w, m, bias, out, r, c0);
             r += 4;
         }
         if r + 2 <= rows {
-            gemm_tile_at::<S, NR, 2>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 2>(s, x, k, w, m, bias, out, r, c0);
             r += 2;
         }
         if r < rows {
-            gemm_tile_at::<S, NR, 1>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 1>(s, x, k, w, m, bias, out, r, c0);
         }
     }
 }
@@ -1570,29 +1598,39 @@ fn gemm_tile_rows<S: Simd>(
     bias: Option<&[f32]>,
     out: &mut [f32],
 ) {
-    assert!(m.is_multiple_of(TILE_WIDTH) && k * m <= w.len() && out.len() / m * k <= x.len());
+    assert!(m.is_multiple_of(8) && k * m <= w.len() && out.len() / m * k <= x.len());
     assert!(bias.is_none_or(|b| b.len() >= m));
     if S::LANES >= 16 {
-        // AVX-512's 32 registers: 12 rows of one or two vectors, the weights and a broadcast
-        if m.is_multiple_of(2 * S::LANES) {
-            gemm_tiles::<S, 2, 12>(s, x, k, w, m, bias, out);
-        } else {
-            gemm_tiles::<S, 1, 12>(s, x, k, w, m, bias, out);
+        // AVX-512's 32 registers: tiles of up to 24 accumulators, the weights and the
+        // broadcasts; panels of 32 columns, the last (up to 56) in one tile wide
+        let last = if m <= 56 { 0 } else { m - 32 - m % 32 };
+        gemm_tiles::<S, 2, 0, 12>(s, x, k, w, m, bias, out, (0..last).step_by(32));
+        let one = core::iter::once(last);
+        match m - last {
+            8 => gemm_tiles::<S, 0, 1, 12>(s, x, k, w, m, bias, out, one),
+            16 => gemm_tiles::<S, 1, 0, 12>(s, x, k, w, m, bias, out, one),
+            24 => gemm_tiles::<S, 1, 1, 12>(s, x, k, w, m, bias, out, one),
+            32 => gemm_tiles::<S, 2, 0, 12>(s, x, k, w, m, bias, out, one),
+            40 => gemm_tiles::<S, 2, 1, 8>(s, x, k, w, m, bias, out, one),
+            48 => gemm_tiles::<S, 3, 0, 8>(s, x, k, w, m, bias, out, one),
+            _ => gemm_tiles::<S, 3, 1, 6>(s, x, k, w, m, bias, out, one),
         }
     } else {
         // AVX2's 16: 6 rows of two vectors, the two weight vectors and the broadcast
-        gemm_tiles::<S, 2, 6>(s, x, k, w, m, bias, out);
+        assert!(m.is_multiple_of(2 * S::LANES));
+        gemm_tiles::<S, 2, 0, 6>(s, x, k, w, m, bias, out, (0..m).step_by(2 * S::LANES));
     }
 }
 
 simd_fn!(
     /// `out = x w + bias` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]` with `m` a
-    /// multiple of [`TILE_WIDTH`], in register tiles (AVX2: 6 rows by 2 vectors; AVX-512: 12
-    /// rows by 2 vectors, or 1 where `m` is an odd number of vectors), the weights read from
-    /// cache, nothing packed, the bias added before the tile is stored. Each product is `fma(x[r, k-1], w[k-1, c], ...
-    /// fma(x[r, 0], w[0, c], 0))`, the order of faer's kernel while it does not split `k`;
-    /// small `m` is where it beats faer's packing. (An activation applied on the registers as
-    /// well was 2-15% slower than a pass of its own over the stored tile: it spills.)
+    /// multiple of [`tile_width`], in register tiles (AVX2: 6 rows by 2 vectors; AVX-512:
+    /// panels of 32 columns in 12 rows by 2 vectors, the last panel, up to 56 wide, in one
+    /// tile of up to 24 accumulators, its last 8 columns in an AVX2 vector), the weights read
+    /// from cache, nothing packed, the bias added before the tile is stored. Each product is
+    /// `fma(x[r, k-1], w[k-1, c], ... fma(x[r, 0], w[0, c], 0))`, the order of faer's kernel
+    /// while it does not split `k`. (An activation applied on the registers as well was 2-15%
+    /// slower than a pass of its own over the stored tile: it spills.)
     pub fn gemm_tile(x: &[f32], k: usize, w: &[f32], m: usize, bias: Option<&[f32]>, out: &mut [f32]) => gemm_tile_rows
 );
 
@@ -1837,7 +1875,7 @@ mod tests {
         for isa in Isa::available().into_iter().filter(|&i| i != Isa::Scalar) {
             for rows in [1, 5, 6, 7, 12, 13, 25, 256] {
                 for k in [1, 2, 16, 31, 64, 256] {
-                    for m in [16, 32, 48, 64, 128] {
+                    for m in [8, 16, 24, 32, 40, 48, 56, 64, 72, 88, 96, 120] {
                         let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
                         let w: Vec<f32> = (0..k * m).map(|_| next()).collect();
                         let bias: Vec<f32> = (0..m).map(|_| next().clamp(-3.0, 3.0)).collect();
@@ -1849,9 +1887,11 @@ mod tests {
                             bias_act_in_place(isa, &mut want, m, b, a);
                             let mut seq = vec![0.0; rows * m];
                             crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, &mut seq);
-                            let mut tiles = vec![0.0; rows * m];
-                            gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
-                            bias_act_in_place(isa, &mut tiles, m, None, a);
+                            let mut tiles = seq.clone();
+                            if m.is_multiple_of(tile_width(isa)) {
+                                gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
+                                bias_act_in_place(isa, &mut tiles, m, None, a);
+                            }
                             for (got, path) in [(&tiles, "tiles"), (&seq, "gemm_seq")] {
                                 let first = got
                                     .iter()
