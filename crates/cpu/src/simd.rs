@@ -121,8 +121,9 @@ pub unsafe trait Simd: Copy {
     fn min(self, a: Self::V, b: Self::V) -> Self::V;
     /// Round to nearest integer (ties to even).
     fn round(self, a: Self::V) -> Self::V;
-    /// `2^n` for integral `n` in `[-126, 127]`.
-    fn pow2i(self, n: Self::V) -> Self::V;
+    /// `a 2^n` for integral `n` in `[-126, 127]`: a product by a power of two, rounded only
+    /// where it falls below the normal range.
+    fn mul_pow2i(self, a: Self::V, n: Self::V) -> Self::V;
     /// `a` where `m >= 0`, `b` elsewhere.
     fn select_nonneg(self, m: Self::V, a: Self::V, b: Self::V) -> Self::V;
     /// Sum of the lanes.
@@ -200,8 +201,8 @@ unsafe impl Simd for Scalar {
         a.round_ties_even()
     }
     #[inline(always)]
-    fn pow2i(self, n: f32) -> f32 {
-        f32::from_bits(((n as i32 + 127) as u32) << 23)
+    fn mul_pow2i(self, a: f32, n: f32) -> f32 {
+        a * f32::from_bits(((n as i32 + 127) as u32) << 23)
     }
     #[inline(always)]
     fn select_nonneg(self, m: f32, a: f32, b: f32) -> f32 {
@@ -285,10 +286,10 @@ unsafe impl Simd for Avx2 {
         unsafe { _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(a) }
     }
     #[inline(always)]
-    fn pow2i(self, n: __m256) -> __m256 {
+    fn mul_pow2i(self, a: __m256, n: __m256) -> __m256 {
         unsafe {
             let i = _mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127));
-            _mm256_castsi256_ps(_mm256_slli_epi32::<23>(i))
+            _mm256_mul_ps(a, _mm256_castsi256_ps(_mm256_slli_epi32::<23>(i)))
         }
     }
     #[inline(always)]
@@ -373,8 +374,8 @@ unsafe impl<S: Simd, const U: usize> Simd for Interleaved<S, U> {
         core::array::from_fn(|u| self.0.round(a[u]))
     }
     #[inline(always)]
-    fn pow2i(self, n: Self::V) -> Self::V {
-        core::array::from_fn(|u| self.0.pow2i(n[u]))
+    fn mul_pow2i(self, a: Self::V, n: Self::V) -> Self::V {
+        core::array::from_fn(|u| self.0.mul_pow2i(a[u], n[u]))
     }
     #[inline(always)]
     fn select_nonneg(self, m: Self::V, a: Self::V, b: Self::V) -> Self::V {
@@ -462,11 +463,10 @@ unsafe impl Simd for Avx512 {
         unsafe { _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(a) }
     }
     #[inline(always)]
-    fn pow2i(self, n: __m512) -> __m512 {
-        unsafe {
-            let i = _mm512_add_epi32(_mm512_cvtps_epi32(n), _mm512_set1_epi32(127));
-            _mm512_castsi512_ps(_mm512_slli_epi32::<23>(i))
-        }
+    fn mul_pow2i(self, a: __m512, n: __m512) -> __m512 {
+        // one `vscalefps` (`a 2^floor(n)`, rounded as the product is): the bits of the product
+        // by `2^n` built in the exponent field
+        unsafe { _mm512_scalef_ps(a, n) }
     }
     #[inline(always)]
     fn select_nonneg(self, m: __m512, a: __m512, b: __m512) -> __m512 {
@@ -545,7 +545,7 @@ pub fn exp<S: Simd>(s: S, x: S::V) -> S::V {
         p = s.fma(p, r, s.splat(c));
     }
     let p = s.fma(s.mul(p, r), r, s.add(r, s.splat(1.0)));
-    s.mul(p, s.pow2i(n))
+    s.mul_pow2i(p, n)
 }
 
 /// `erf(x)` as the odd rational `x P(x^2) / Q(x^2)` of degrees 13 / 8 on `x` clamped to
