@@ -8,7 +8,7 @@ use decoder::flosp::reference::ScaleData;
 use nn2d::Activation;
 use tensor::Shape;
 
-use crate::simd::{self, Interleaved, Isa, Scalar, Simd, simd_fn};
+use crate::simd::{self, Interleaved, Isa, Scalar, Simd, Unfused, simd_fn};
 
 /// `act(x)` on a vector.
 #[inline(always)]
@@ -1075,34 +1075,37 @@ fn dot<S: Simd>(s: S, a: &[f32], b: &[f32]) -> f32 {
     r
 }
 
-/// Voxels whose scale softmax is computed side by side: its chain (dots, max, `exp`, sum,
-/// divide) is long, and eight voxels at once keep the FP units busy where one at a time
-/// waits on it.
-const FUSION_CHAINS: usize = 8;
-
 #[inline(always)]
 fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) {
-    const G: usize = FUSION_CHAINS;
     let ns = b.len();
     let (main, half) = (split::<S>(c), half_end::<S>(c));
-    // scalar lanes side by side: each voxel's softmax is the one-value code, bit for bit
-    let wide = Interleaved::<Scalar, G>(Scalar);
-    for (v, o) in stacked.chunks(G * ns * c).zip(out.chunks_mut(G * c)) {
-        let mut alpha = [[0.0f32; G]; decoder::flosp::MAX_SCALES];
+    // a vector of voxels side by side through the softmax in the scalar code's arithmetic,
+    // so each voxel's weights are the one-value code's, bit for bit
+    let wide = Unfused(s);
+    let g = S::LANES;
+    for (v, o) in stacked.chunks(g * ns * c).zip(out.chunks_mut(g * c)) {
+        let mut alpha = [[0.0f32; 16]; decoder::flosp::MAX_SCALES];
         for (l, vl) in v.chunks_exact(ns * c).enumerate() {
             for si in 0..ns {
                 let f = &vl[si * c..(si + 1) * c];
                 alpha[si][l] = b[si] + dot(s, f, &w[si * c..(si + 1) * c]);
             }
         }
-        let mut max = [f32::NEG_INFINITY; G];
-        for a in &alpha[..ns] {
-            max = core::array::from_fn(|l| max[l].max(a[l]));
-        }
-        let mut z = [0.0; G];
-        for a in &mut alpha[..ns] {
-            *a = simd::exp(wide, wide.sub(*a, max));
-            z = wide.add(z, *a);
+        // SAFETY: each row of `alpha` holds 16 >= LANES values.
+        unsafe {
+            let mut max = wide.splat(f32::NEG_INFINITY);
+            for a in &alpha[..ns] {
+                max = wide.max(max, wide.load(a.as_ptr()));
+            }
+            let mut e = [wide.splat(0.0); decoder::flosp::MAX_SCALES];
+            let mut z = wide.splat(0.0);
+            for (ei, a) in e.iter_mut().zip(&alpha[..ns]) {
+                *ei = simd::exp(wide, wide.sub(wide.load(a.as_ptr()), max));
+                z = wide.add(z, *ei);
+            }
+            for (a, &ei) in alpha.iter_mut().zip(&e[..ns]) {
+                wide.store(a.as_mut_ptr(), wide.div(ei, z));
+            }
         }
         for (l, (vl, ol)) in v
             .chunks_exact(ns * c)
@@ -1110,7 +1113,7 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
             .enumerate()
         {
             let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
-                core::array::from_fn(|si| (si * c, alpha[si][l] / z[l]));
+                core::array::from_fn(|si| (si * c, alpha[si][l]));
             sum_taps(s, vl, &taps[..ns], ol, 0, main);
             sum_taps(s.half(), vl, &taps[..ns], ol, main, half);
             sum_taps(Scalar, vl, &taps[..ns], ol, half, c);
@@ -1234,7 +1237,7 @@ pub fn gate_row(l: &[f32], routing: Routing, out: &mut [f32]) {
 }
 
 /// Voxels whose gate softmax runs side by side, one lane each (its chain of `exp` and a
-/// division is long, as in [`FUSION_CHAINS`]).
+/// division is long: eight voxels at once keep the FP units busy where one waits on it).
 const GATE_CHAINS: usize = 8;
 
 #[inline(always)]
@@ -1638,6 +1641,41 @@ simd_fn!(
 mod tests {
     use super::*;
     use crate::Isa;
+
+    #[inline(always)]
+    fn unfused_exp_rows<S: Simd>(s: S, x: &[f32], exp: &mut [f32], sigmoid: &mut [f32]) {
+        let u = Unfused(s);
+        for (i, xc) in x.chunks_exact(S::LANES).enumerate() {
+            // SAFETY: `x`, `exp` and `sigmoid` have the same length, a multiple of `LANES`.
+            unsafe {
+                let v = u.load(xc.as_ptr());
+                u.store(exp.as_mut_ptr().add(i * S::LANES), simd::exp(u, v));
+                u.store(sigmoid.as_mut_ptr().add(i * S::LANES), simd::sigmoid(u, v));
+            }
+        }
+    }
+
+    simd_fn!(fn unfused_exp(x: &[f32], exp: &mut [f32], sigmoid: &mut [f32]) => unfused_exp_rows);
+
+    /// [`Unfused`] vectors compute the one-value code's bits (the scale softmax relies on it):
+    /// `exp` and `sigmoid` over `[-100, 100]`, at its clamps (the smallest results, near -87.3)
+    /// and signed zeros.
+    #[test]
+    fn unfused_vectors_equal_the_scalar_code_bit_for_bit() {
+        let x: Vec<f32> = (0..16 * 4096)
+            .map(|i| (i as f32 / (16.0 * 4096.0) - 0.5) * 200.0 + (i % 7) as f32 * 1e-3)
+            .chain([-87.3, -87.29, -86.9, 88.3, 88.29, 0.0, -0.0, 1e-30, -1e-30].repeat(16))
+            .collect();
+        for isa in Isa::available() {
+            let (mut e, mut sg) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+            unfused_exp(isa, &x, &mut e, &mut sg);
+            for (i, &xi) in x.iter().enumerate() {
+                let (we, ws) = (simd::exp(Scalar, xi), simd::sigmoid(Scalar, xi));
+                assert_eq!(e[i].to_bits(), we.to_bits(), "{isa:?} exp({xi})");
+                assert_eq!(sg[i].to_bits(), ws.to_bits(), "{isa:?} sigmoid({xi})");
+            }
+        }
+    }
 
     /// `act(x + shift)` one vector at a time: what the kernels computed before [`Interleaved`].
     #[inline(always)]

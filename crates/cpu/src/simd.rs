@@ -403,6 +403,82 @@ unsafe impl<S: Simd, const U: usize> Simd for Interleaved<S, U> {
     }
 }
 
+/// `fn op(self, a, b)` of [`Unfused`] as `S::op`.
+macro_rules! delegate_binary {
+    ($($op:ident),*) => {$(
+        #[inline(always)]
+        fn $op(self, a: S::V, b: S::V) -> S::V {
+            self.0.$op(a, b)
+        }
+    )*};
+}
+
+/// `S`'s vectors with [`Scalar`]'s arithmetic: `fma` is a multiply, then an add (two
+/// roundings), and every other operation is IEEE-exact in both, so each lane computes
+/// exactly what the one-value code computes: scalar chains (a per-voxel softmax) run
+/// `S::LANES` at a time with the scalar code's bits.
+#[derive(Clone, Copy, Debug)]
+pub struct Unfused<S>(pub S);
+
+// SAFETY: every operation is `S`'s.
+unsafe impl<S: Simd> Simd for Unfused<S> {
+    const LANES: usize = S::LANES;
+    type V = S::V;
+    type Half = Scalar;
+    #[inline(always)]
+    fn half(self) -> Scalar {
+        Scalar
+    }
+    #[inline(always)]
+    fn splat(self, x: f32) -> S::V {
+        self.0.splat(x)
+    }
+    #[inline(always)]
+    unsafe fn load(self, p: *const f32) -> S::V {
+        // SAFETY: the caller's contract.
+        unsafe { self.0.load(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32, v: S::V) {
+        // SAFETY: the caller's contract.
+        unsafe { self.0.store(p, v) }
+    }
+    #[inline(always)]
+    fn fma(self, a: S::V, b: S::V, c: S::V) -> S::V {
+        self.0.add(self.0.mul(a, b), c)
+    }
+    delegate_binary!(add, sub, mul, div, max, min);
+    #[inline(always)]
+    fn round(self, a: S::V) -> S::V {
+        self.0.round(a)
+    }
+    #[inline(always)]
+    fn mul_pow2i(self, a: S::V, n: S::V) -> S::V {
+        self.0.mul_pow2i(a, n)
+    }
+    #[inline(always)]
+    fn select_nonneg(self, m: S::V, a: S::V, b: S::V) -> S::V {
+        self.0.select_nonneg(m, a, b)
+    }
+    #[inline(always)]
+    fn reduce_add(self, a: S::V) -> f32 {
+        self.0.reduce_add(a)
+    }
+    #[inline(always)]
+    fn reduce_max(self, a: S::V) -> f32 {
+        self.0.reduce_max(a)
+    }
+    #[inline(always)]
+    fn any_lt(self, a: S::V, b: S::V) -> bool {
+        self.0.any_lt(a, b)
+    }
+    #[inline(always)]
+    unsafe fn store_i32(self, p: *mut i32, v: S::V) {
+        // SAFETY: the caller's contract.
+        unsafe { self.0.store_i32(p, v) }
+    }
+}
+
 /// AVX-512F, 16 lanes.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy, Debug)]
