@@ -42,6 +42,56 @@ fn half_end<S: Simd>(c: usize) -> usize {
     c - c % S::LANES % <S::Half as Simd>::LANES
 }
 
+/// Where a row's channels go from `start` on: `[start, main)` in vectors of `S`, `[main,
+/// half)` in vectors of [`Simd::Half`], `[half, end)` in scalars. Computed once per call.
+#[derive(Clone, Copy)]
+struct Widths {
+    start: usize,
+    main: usize,
+    half: usize,
+    end: usize,
+}
+
+impl Widths {
+    /// The widths of a row of `c` channels on `S` ([`split`], [`half_end`]).
+    #[inline(always)]
+    fn of<S: Simd>(c: usize) -> Self {
+        let (main, half) = (split::<S>(c), half_end::<S>(c));
+        Self {
+            start: 0,
+            main,
+            half,
+            end: c,
+        }
+    }
+
+    /// The same widths from channel `start` (`<= main`) on.
+    #[inline(always)]
+    fn from(self, start: usize) -> Self {
+        Self { start, ..self }
+    }
+}
+
+/// `$body` once per part of a row ([`Widths`] `$w`), in order: `$t` is the instruction set
+/// of the part (`$s`, its [`Simd::Half`], then [`Scalar`]) and `$c0..$c1` its channels.
+macro_rules! each_width {
+    ($s:expr, $w:expr, |$t:ident, $c0:ident, $c1:ident| $body:expr) => {{
+        let (s, w): (_, Widths) = ($s, $w);
+        {
+            let ($t, $c0, $c1) = (s, w.start, w.main);
+            $body;
+        }
+        {
+            let ($t, $c0, $c1) = (s.half(), w.main, w.half);
+            $body;
+        }
+        {
+            let ($t, $c0, $c1) = (Scalar, w.half, w.end);
+            $body;
+        }
+    }};
+}
+
 /// Vectors whose activation is computed side by side ([`Interleaved`]): the activations are
 /// long dependent chains (a polynomial, a division), and four of them at once keep the FP
 /// units busy. GELU over rows of 32 channels on AVX2: 4.55 ms a million values on one
@@ -149,12 +199,13 @@ fn affine_rows<S: Simd>(
         }
     }
     let wide = Interleaved::<S, ACT_CHAINS>(s);
-    let (main_wide, main, half) = (split_wide::<S>(c), split::<S>(c), half_end::<S>(c));
+    let main_wide = split_wide::<S>(c);
+    let widths = Widths::of::<S>(c).from(main_wide);
     for (xr, or) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
         block(wide, xr, or, 0, main_wide, scale, shift, a);
-        block(s, xr, or, main_wide, main, scale, shift, a);
-        block(s.half(), xr, or, main, half, scale, shift, a);
-        block(Scalar, xr, or, half, c, scale, shift, a);
+        each_width!(s, widths, |t, c0, c1| block(
+            t, xr, or, c0, c1, scale, shift, a
+        ));
     }
 }
 
@@ -195,12 +246,11 @@ fn affine_rows_in_place<S: Simd>(
         return;
     }
     let wide = Interleaved::<S, ACT_CHAINS>(s);
-    let (main_wide, main, half) = (split_wide::<S>(c), split::<S>(c), half_end::<S>(c));
+    let main_wide = split_wide::<S>(c);
+    let widths = Widths::of::<S>(c).from(main_wide);
     for r in buf.chunks_exact_mut(c) {
         block(wide, r, 0, main_wide, shift, a);
-        block(s, r, main_wide, main, shift, a);
-        block(s.half(), r, main, half, shift, a);
-        block(Scalar, r, half, c, shift, a);
+        each_width!(s, widths, |t, c0, c1| block(t, r, c0, c1, shift, a));
     }
 }
 
@@ -264,15 +314,13 @@ fn add_gated_rows<S: Simd>(
             ch += S::LANES;
         }
     }
-    let (main, half) = (split::<S>(c), half_end::<S>(c));
+    let widths = Widths::of::<S>(c);
     for (r, (o, er)) in out.chunks_exact_mut(c).zip(e.chunks_exact(c)).enumerate() {
         let g = gates[r * k + j];
         if g == 0.0 {
             continue;
         }
-        span(s, g, er, o, 0, main);
-        span(s.half(), g, er, o, main, half);
-        span(Scalar, g, er, o, half, c);
+        each_width!(s, widths, |t, c0, c1| span(t, g, er, o, c0, c1));
     }
 }
 
@@ -317,11 +365,9 @@ fn stats_rows<S: Simd>(s: S, x: &[f32], c: usize, sum: &mut [f64], max: &mut [f3
             ch += S::LANES;
         }
     }
-    let (main, half) = (split::<S>(c), half_end::<S>(c));
+    let widths = Widths::of::<S>(c);
     for rows in x.chunks(BLOCK * c) {
-        block(s, rows, c, 0, main, sum, max);
-        block(s.half(), rows, c, main, half, sum, max);
-        block(Scalar, rows, c, half, c, sum, max);
+        each_width!(s, widths, |t, c0, c1| block(t, rows, c, c0, c1, sum, max));
     }
 }
 
@@ -581,10 +627,9 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
             oz += zb;
         }
     }
-    let (main, half) = (split::<S>(g.c), half_end::<S>(g.c));
-    blocks::<S, SZ, KZ>(s, g, x, w, bias, a, ox, oy, 0, main, out_row);
-    blocks::<S::Half, SZ, KZ>(s.half(), g, x, w, bias, a, ox, oy, main, half, out_row);
-    blocks::<Scalar, SZ, KZ>(Scalar, g, x, w, bias, a, ox, oy, half, g.c, out_row);
+    each_width!(s, Widths::of::<S>(g.c), |t, c0, c1| {
+        blocks::<_, SZ, KZ>(t, g, x, w, bias, a, ox, oy, c0, c1, out_row)
+    });
 }
 
 /// Any kernel and stride: one output at a time with bounds checks.
@@ -1007,7 +1052,7 @@ fn flosp_rows<S: Simd>(
 ) {
     let oc = if stack { scales.len() * c } else { c };
     let rows = out.len() / oc;
-    let (main, half) = (split::<S>(c), half_end::<S>(c));
+    let widths = Widths::of::<S>(c);
     let mut taps = [[(0, 0.0); 4]; 16];
     let mut v0 = 0;
     while v0 < rows {
@@ -1032,14 +1077,10 @@ fn flosp_rows<S: Simd>(
                 };
                 let f = sc.features;
                 if bilinear {
-                    blend(s, f, tl, add, acc, 0, main);
-                    blend(s.half(), f, tl, add, acc, main, half);
-                    blend(Scalar, f, tl, add, acc, half, c);
+                    each_width!(s, widths, |t, c0, c1| blend(t, f, tl, add, acc, c0, c1));
                 } else {
                     let t1 = [tl[0]];
-                    blend(s, f, &t1, add, acc, 0, main);
-                    blend(s.half(), f, &t1, add, acc, main, half);
-                    blend(Scalar, f, &t1, add, acc, half, c);
+                    each_width!(s, widths, |t, c0, c1| blend(t, f, &t1, add, acc, c0, c1));
                 }
             }
         }
@@ -1078,7 +1119,7 @@ fn dot<S: Simd>(s: S, a: &[f32], b: &[f32]) -> f32 {
 #[inline(always)]
 fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) {
     let ns = b.len();
-    let (main, half) = (split::<S>(c), half_end::<S>(c));
+    let widths = Widths::of::<S>(c);
     // a vector of voxels side by side through the softmax in the scalar code's arithmetic,
     // so each voxel's weights are the one-value code's, bit for bit
     let wide = Unfused(s);
@@ -1114,9 +1155,14 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
         {
             let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
                 core::array::from_fn(|si| (si * c, alpha[si][l]));
-            sum_taps(s, vl, &taps[..ns], ol, 0, main);
-            sum_taps(s.half(), vl, &taps[..ns], ol, main, half);
-            sum_taps(Scalar, vl, &taps[..ns], ol, half, c);
+            each_width!(s, widths, |t, c0, c1| sum_taps(
+                t,
+                vl,
+                &taps[..ns],
+                ol,
+                c0,
+                c1
+            ));
         }
     }
 }
@@ -1366,7 +1412,7 @@ fn up_rows<S: Simd>(
     out: &mut [f32],
 ) {
     let [_, ny, nz] = dims;
-    let (main, half) = (split::<S>(c), half_end::<S>(c));
+    let widths = Widths::of::<S>(c);
     let oz = sz.len();
     for (r, o_row) in out.chunks_exact_mut(oz * c).enumerate() {
         let row = row0 + r;
@@ -1385,9 +1431,7 @@ fn up_rows<S: Simd>(
                     }
                 }
             }
-            sum_taps(s, x, &taps[..n], o, 0, main);
-            sum_taps(s.half(), x, &taps[..n], o, main, half);
-            sum_taps(Scalar, x, &taps[..n], o, half, c);
+            each_width!(s, widths, |t, c0, c1| sum_taps(t, x, &taps[..n], o, c0, c1));
         }
     }
 }
@@ -1415,11 +1459,9 @@ fn scale_rows_by<S: Simd>(s: S, x: &[f32], c: usize, per_row: &[f32], out: &mut 
             ch += S::LANES;
         }
     }
-    let (main, half) = (split::<S>(c), half_end::<S>(c));
+    let widths = Widths::of::<S>(c);
     for ((xr, or), &m) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)).zip(per_row) {
-        span(s, xr, m, or, 0, main);
-        span(s.half(), xr, m, or, main, half);
-        span(Scalar, xr, m, or, half, c);
+        each_width!(s, widths, |t, c0, c1| span(t, xr, m, or, c0, c1));
     }
 }
 
@@ -1479,23 +1521,29 @@ unsafe fn load_vectors<S: Simd, const N: usize>(s: S, p: *const f32) -> [S::V; N
     core::array::from_fn(|j| unsafe { s.load(p.add(j * S::LANES)) })
 }
 
+/// The operands of one [`gemm_tile`] call: row-major `x [rows, k]`, `w [k, m]`, `bias [m]`.
+#[derive(Clone, Copy)]
+struct Product<'a> {
+    x: &'a [f32],
+    k: usize,
+    w: &'a [f32],
+    m: usize,
+    bias: Option<&'a [f32]>,
+}
+
 /// `out[r, c0 .. c0 + NR L + NH L/2] = x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]` for one
 /// tile of `MR` rows by `NR` vectors of `L` columns and `NH` half-width vectors (AVX-512's
 /// last 8 columns in an AVX2 vector), accumulated in registers over `k` in order from zero,
 /// the bias added on the registers.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     s: S,
-    x: &[f32],
-    k: usize,
-    w: &[f32],
-    m: usize,
-    bias: Option<&[f32]>,
+    p: Product<'_>,
     out: &mut [f32],
     r: usize,
     c0: usize,
 ) {
+    let Product { x, k, w, m, bias } = p;
     let h = s.half();
     let c_half = c0 + NR * S::LANES;
     debug_assert!((r + MR) * k <= x.len() && (r + MR) * m <= out.len());
@@ -1554,38 +1602,33 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
 /// `MR` rows at a time, the rows left in tiles of 6, 4, 2 and 1 (a lone row waits on its
 /// FMAs' latency).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn gemm_tiles<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     s: S,
-    x: &[f32],
-    k: usize,
-    w: &[f32],
-    m: usize,
-    bias: Option<&[f32]>,
+    p: Product<'_>,
     out: &mut [f32],
     columns: impl Iterator<Item = usize>,
 ) {
-    let rows = out.len() / m;
+    let rows = out.len() / p.m;
     for c0 in columns {
         let mut r = 0;
         while r + MR <= rows {
-            gemm_tile_at::<S, NR, NH, MR>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, MR>(s, p, out, r, c0);
             r += MR;
         }
         if MR > 6 && r + 6 <= rows {
-            gemm_tile_at::<S, NR, NH, 6>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 6>(s, p, out, r, c0);
             r += 6;
         }
         if MR > 4 && r + 4 <= rows {
-            gemm_tile_at::<S, NR, NH, 4>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 4>(s, p, out, r, c0);
             r += 4;
         }
         if r + 2 <= rows {
-            gemm_tile_at::<S, NR, NH, 2>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 2>(s, p, out, r, c0);
             r += 2;
         }
         if r < rows {
-            gemm_tile_at::<S, NR, NH, 1>(s, x, k, w, m, bias, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 1>(s, p, out, r, c0);
         }
     }
 }
@@ -1603,25 +1646,26 @@ fn gemm_tile_rows<S: Simd>(
 ) {
     assert!(m.is_multiple_of(8) && k * m <= w.len() && out.len() / m * k <= x.len());
     assert!(bias.is_none_or(|b| b.len() >= m));
+    let p = Product { x, k, w, m, bias };
     if S::LANES >= 16 {
         // AVX-512's 32 registers: tiles of up to 24 accumulators, the weights and the
         // broadcasts; panels of 32 columns, the last (up to 56) in one tile wide
         let last = if m <= 56 { 0 } else { m - 32 - m % 32 };
-        gemm_tiles::<S, 2, 0, 12>(s, x, k, w, m, bias, out, (0..last).step_by(32));
+        gemm_tiles::<S, 2, 0, 12>(s, p, out, (0..last).step_by(32));
         let one = core::iter::once(last);
         match m - last {
-            8 => gemm_tiles::<S, 0, 1, 12>(s, x, k, w, m, bias, out, one),
-            16 => gemm_tiles::<S, 1, 0, 12>(s, x, k, w, m, bias, out, one),
-            24 => gemm_tiles::<S, 1, 1, 12>(s, x, k, w, m, bias, out, one),
-            32 => gemm_tiles::<S, 2, 0, 12>(s, x, k, w, m, bias, out, one),
-            40 => gemm_tiles::<S, 2, 1, 8>(s, x, k, w, m, bias, out, one),
-            48 => gemm_tiles::<S, 3, 0, 8>(s, x, k, w, m, bias, out, one),
-            _ => gemm_tiles::<S, 3, 1, 6>(s, x, k, w, m, bias, out, one),
+            8 => gemm_tiles::<S, 0, 1, 12>(s, p, out, one),
+            16 => gemm_tiles::<S, 1, 0, 12>(s, p, out, one),
+            24 => gemm_tiles::<S, 1, 1, 12>(s, p, out, one),
+            32 => gemm_tiles::<S, 2, 0, 12>(s, p, out, one),
+            40 => gemm_tiles::<S, 2, 1, 8>(s, p, out, one),
+            48 => gemm_tiles::<S, 3, 0, 8>(s, p, out, one),
+            _ => gemm_tiles::<S, 3, 1, 6>(s, p, out, one),
         }
     } else {
         // AVX2's 16: 6 rows of two vectors, the two weight vectors and the broadcast
         assert!(m.is_multiple_of(2 * S::LANES));
-        gemm_tiles::<S, 2, 0, 6>(s, x, k, w, m, bias, out, (0..m).step_by(2 * S::LANES));
+        gemm_tiles::<S, 2, 0, 6>(s, p, out, (0..m).step_by(2 * S::LANES));
     }
 }
 
@@ -1696,11 +1740,9 @@ mod tests {
                 }
             }
         }
-        let (main, half) = (split::<S>(c), half_end::<S>(c));
+        let widths = Widths::of::<S>(c);
         for r in buf.chunks_exact_mut(c) {
-            span(s, r, shift, a, 0, main);
-            span(s.half(), r, shift, a, main, half);
-            span(Scalar, r, shift, a, half, c);
+            each_width!(s, widths, |t, c0, c1| span(t, r, shift, a, c0, c1));
         }
     }
 
@@ -1925,12 +1967,15 @@ mod tests {
                             bias_act_in_place(isa, &mut want, m, b, a);
                             let mut seq = vec![0.0; rows * m];
                             crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, &mut seq);
-                            let mut tiles = seq.clone();
+                            let mut paths = vec![(seq, "gemm_seq")];
+                            // the tiles themselves where their ISA takes this width
                             if m.is_multiple_of(tile_width(isa)) {
+                                let mut tiles = vec![0.0; rows * m];
                                 gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
                                 bias_act_in_place(isa, &mut tiles, m, None, a);
+                                paths.push((tiles, "tiles"));
                             }
-                            for (got, path) in [(&tiles, "tiles"), (&seq, "gemm_seq")] {
+                            for (got, path) in &paths {
                                 let first = got
                                     .iter()
                                     .zip(&want)
@@ -2136,7 +2181,7 @@ mod tests {
         out: &mut [f32],
     ) {
         let ns = b.len();
-        let (main, half) = (split::<S>(c), half_end::<S>(c));
+        let widths = Widths::of::<S>(c);
         let mut alpha = [0.0f32; decoder::flosp::MAX_SCALES];
         for (v, o) in stacked.chunks_exact(ns * c).zip(out.chunks_exact_mut(c)) {
             let mut max = f32::NEG_INFINITY;
@@ -2152,9 +2197,8 @@ mod tests {
             o.fill(0.0);
             for si in 0..ns {
                 let f = &v[si * c..(si + 1) * c];
-                axpy(s, alpha[si] / z, f, o, 0, main);
-                axpy(s.half(), alpha[si] / z, f, o, main, half);
-                axpy(Scalar, alpha[si] / z, f, o, half, c);
+                let wt = alpha[si] / z;
+                each_width!(s, widths, |t, c0, c1| axpy(t, wt, f, o, c0, c1));
             }
         }
     }
