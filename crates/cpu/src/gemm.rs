@@ -246,7 +246,8 @@ const WINDOW_BYTES: usize = 2 << 20;
 /// faer's GEMM and the epilogue in blocks of [`BLOCK_ROWS`] positions, then the step's output
 /// rows are convolved from the window. The expanded tensor never reaches memory, the threads
 /// meet once a call (only the `k - stride` input rows at a band's top are expanded twice), and
-/// the results equal [`gemm_bias_act`] then the depthwise conv, bit for bit.
+/// the results equal [`gemm_bias_act`] then the depthwise conv, bit for bit. With `runs`, the
+/// output's channel run sums too ([`depthwise_runs`]).
 #[allow(clippy::too_many_arguments)]
 pub fn expand_depthwise(
     isa: Isa,
@@ -260,6 +261,7 @@ pub fn expand_depthwise(
     b_d: &[f32],
     act_d: Activation,
     out: &mut [f32],
+    runs: Option<&mut [f32]>,
 ) {
     let c = g.c;
     let [_, h, w] = g.input;
@@ -273,41 +275,112 @@ pub fn expand_depthwise(
     // The most output rows a step whose `(step - 1) s + k` input rows fit the window, >= 1.
     let step = ((WINDOW_BYTES / (4 * row)).saturating_sub(k) / s + 1).clamp(1, band);
     let window = ((step - 1) * s + k).min(h) * row;
-    out.par_chunks_mut(band * out_row)
-        .enumerate()
-        .for_each(|(b, o)| {
-            with_scratch(window, |win| {
-                let (mut lo, mut hi) = (0, 0);
-                for (i, o_step) in o.chunks_mut(step * out_row).enumerate() {
-                    let (oy, n) = (b * band + i * step, o_step.len() / out_row);
-                    let (new_lo, new_hi) = (first(oy), end(oy, n));
-                    let kept = if (lo..hi).contains(&new_lo) {
-                        win.copy_within((new_lo - lo) * row..(hi - lo) * row, 0);
-                        hi
-                    } else {
-                        new_lo
-                    };
-                    (lo, hi) = (new_lo, new_hi);
-                    let made = &mut win[(kept - lo) * row..(hi - lo) * row];
-                    let src = &x[kept * w * cin..hi * w * cin];
-                    for (eb, xb) in made
-                        .chunks_mut(BLOCK_ROWS * c)
-                        .zip(src.chunks(BLOCK_ROWS * cin))
-                    {
-                        gemm_seq(isa, xb, cin, w_e, c, Some(b_e), act_e, eb);
-                    }
-                    // The window as a map of its own: its row 0 is input row `lo`.
-                    let local = ConvGeom {
-                        input: [1, hi - lo, w],
-                        output: [1, n, wo],
-                        padding: [0, pad + lo - oy * s, g.padding[2]],
-                        ..*g
-                    };
-                    let e = &win[..(hi - lo) * row];
-                    kernels::depthwise(isa, &local, e, w_d, Some(b_d), act_d, 0, o_step);
+    let run_row = kernels::runs_per_row(wo) * c;
+    let band_of = |b: usize, o: &mut [f32], mut r: Option<&mut [f32]>| {
+        with_scratch(window, |win| {
+            let (mut lo, mut hi) = (0, 0);
+            for (i, o_step) in o.chunks_mut(step * out_row).enumerate() {
+                let (oy, n) = (b * band + i * step, o_step.len() / out_row);
+                let (new_lo, new_hi) = (first(oy), end(oy, n));
+                let kept = if (lo..hi).contains(&new_lo) {
+                    win.copy_within((new_lo - lo) * row..(hi - lo) * row, 0);
+                    hi
+                } else {
+                    new_lo
+                };
+                (lo, hi) = (new_lo, new_hi);
+                let made = &mut win[(kept - lo) * row..(hi - lo) * row];
+                let src = &x[kept * w * cin..hi * w * cin];
+                for (eb, xb) in made
+                    .chunks_mut(BLOCK_ROWS * c)
+                    .zip(src.chunks(BLOCK_ROWS * cin))
+                {
+                    gemm_seq(isa, xb, cin, w_e, c, Some(b_e), act_e, eb);
                 }
-            });
+                // The window as a map of its own: its row 0 is input row `lo`.
+                let local = ConvGeom {
+                    input: [1, hi - lo, w],
+                    output: [1, n, wo],
+                    padding: [0, pad + lo - oy * s, g.padding[2]],
+                    ..*g
+                };
+                let e = &win[..(hi - lo) * row];
+                let r_step = r
+                    .as_deref_mut()
+                    .map(|r| &mut r[i * step * run_row..][..n * run_row]);
+                depthwise_runs(isa, &local, e, w_d, b_d, act_d, 0, o_step, r_step);
+            }
         });
+    };
+    match runs {
+        Some(r) => out
+            .par_chunks_mut(band * out_row)
+            .zip(r.par_chunks_mut(band * run_row))
+            .enumerate()
+            .for_each(|(b, (o, r))| band_of(b, o, Some(r))),
+        None => out
+            .par_chunks_mut(band * out_row)
+            .enumerate()
+            .for_each(|(b, o)| band_of(b, o, None)),
+    }
+}
+
+/// The depthwise conv `g` of a whole map into `out` and its channel run sums into `runs` (a
+/// map row's `kernels::runs_per_row` runs of `C` after another), in bands of rows over the
+/// threads ([`depthwise_runs`]).
+#[allow(clippy::too_many_arguments)]
+pub fn depthwise_with_runs(
+    isa: Isa,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    b: &[f32],
+    act: Activation,
+    out: &mut [f32],
+    runs: &mut [f32],
+) {
+    let (ho, wo, c) = (g.output[1], g.output[2], g.c);
+    let band = ho.div_ceil(4 * rayon::current_num_threads()).max(1);
+    let run_row = kernels::runs_per_row(wo) * c;
+    out.par_chunks_mut(band * wo * c)
+        .zip(runs.par_chunks_mut(band * run_row))
+        .enumerate()
+        .for_each(|(i, (o, r))| depthwise_runs(isa, g, x, w, b, act, i * band, o, Some(r)));
+}
+
+/// Output bytes of a depthwise conv [`depthwise_runs`] sums while they are in L2.
+const RUNS_BYTES: usize = 256 << 10;
+
+/// The depthwise conv `g` of output rows `row0 ..` into `out` (`kernels::depthwise`) and, with
+/// `runs`, their channel run sums (`kernels::channel_runs`, one map row of `g.output[2]`
+/// positions at a time), a few rows at a time so that the sums read them from L2.
+#[allow(clippy::too_many_arguments)]
+pub fn depthwise_runs(
+    isa: Isa,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    b: &[f32],
+    act: Activation,
+    row0: usize,
+    out: &mut [f32],
+    runs: Option<&mut [f32]>,
+) {
+    let Some(runs) = runs else {
+        kernels::depthwise(isa, g, x, w, Some(b), act, row0, out);
+        return;
+    };
+    let (wo, c) = (g.output[2], g.c);
+    let out_row = wo * c;
+    let sub = (RUNS_BYTES / (4 * out_row)).max(1);
+    let run_row = kernels::runs_per_row(wo) * c;
+    let steps = out
+        .chunks_mut(sub * out_row)
+        .zip(runs.chunks_mut(sub * run_row));
+    for (j, (o, r)) in steps.enumerate() {
+        kernels::depthwise(isa, g, x, w, Some(b), act, row0 + j * sub, o);
+        kernels::channel_runs(isa, o, c, wo, r, None);
+    }
 }
 
 /// Fills `patch` (rows of `taps * c`) with the im2col rows of output positions

@@ -330,51 +330,124 @@ simd_fn!(
     pub fn add_gated(e: &[f32], c: usize, gates: &[f32], k: usize, j: usize, out: &mut [f32]) => add_gated_rows
 );
 
+/// Positions of one row of a map that a channel sum adds in `f32` before its `f64` total
+/// takes them: a row's runs of this many (its last run shorter), error ~64 ulp at worst.
+pub const POOL_RUN: usize = 64;
+
 #[inline(always)]
-fn stats_rows<S: Simd>(s: S, x: &[f32], c: usize, sum: &mut [f64], max: &mut [f32]) {
-    // Blocks of 64 rows in f32 (error ~64 ulp at worst), then into f64.
-    const BLOCK: usize = 64;
+fn run_sums_rows<S: Simd>(
+    s: S,
+    x: &[f32],
+    c: usize,
+    row: usize,
+    sums: &mut [f32],
+    mut max: Option<&mut [f32]>,
+) {
+    /// Channels `ch .. ch + U LANES` of one run: `U` independent sums (and maxima) side by
+    /// side, so the adds do not wait on each other; each channel's sum in position order.
     #[inline(always)]
-    fn block<S: Simd>(
+    fn vectors<S: Simd, const U: usize>(
         s: S,
-        rows: &[f32],
+        run: &[f32],
+        c: usize,
+        ch: usize,
+        sum: &mut [f32],
+        max: Option<&mut [f32]>,
+    ) {
+        let l = S::LANES;
+        // SAFETY (loads and stores): `ch + U LANES <= c` within each position of `run`; `sum`
+        // and `max` hold `c`.
+        unsafe {
+            let mut acc = [s.splat(0.0); U];
+            for r in run.chunks_exact(c) {
+                for (u, a) in acc.iter_mut().enumerate() {
+                    *a = s.add(*a, s.load(r.as_ptr().add(ch + u * l)));
+                }
+            }
+            for (u, a) in acc.iter().enumerate() {
+                s.store(sum.as_mut_ptr().add(ch + u * l), *a);
+            }
+            if let Some(max) = max {
+                let mut mx: [S::V; U] =
+                    core::array::from_fn(|u| s.load(max.as_ptr().add(ch + u * l)));
+                for r in run.chunks_exact(c) {
+                    for (u, m) in mx.iter_mut().enumerate() {
+                        *m = s.max(*m, s.load(r.as_ptr().add(ch + u * l)));
+                    }
+                }
+                for (u, m) in mx.iter().enumerate() {
+                    s.store(max.as_mut_ptr().add(ch + u * l), *m);
+                }
+            }
+        }
+    }
+    #[inline(always)]
+    fn run<S: Simd>(
+        s: S,
+        run: &[f32],
         c: usize,
         c0: usize,
         c1: usize,
-        sum: &mut [f64],
-        max: &mut [f32],
+        sum: &mut [f32],
+        mut max: Option<&mut [f32]>,
     ) {
+        const U: usize = 4;
         let mut ch = c0;
+        while ch + U * S::LANES <= c1 {
+            vectors::<S, U>(s, run, c, ch, sum, max.as_deref_mut());
+            ch += U * S::LANES;
+        }
         while ch < c1 {
-            // SAFETY: `ch + LANES <= c1 <= c` within each row of `rows`; `sum`, `max` have `c`.
-            unsafe {
-                let mut acc = s.splat(0.0);
-                let mut mx = s.load(max.as_ptr().add(ch));
-                for r in rows.chunks_exact(c) {
-                    let v = s.load(r.as_ptr().add(ch));
-                    acc = s.add(acc, v);
-                    mx = s.max(mx, v);
-                }
-                s.store(max.as_mut_ptr().add(ch), mx);
-                let mut lanes = [0.0f32; 16];
-                s.store(lanes.as_mut_ptr(), acc);
-                for (l, v) in lanes[..S::LANES].iter().enumerate() {
-                    sum[ch + l] += f64::from(*v);
-                }
-            }
+            vectors::<S, 1>(s, run, c, ch, sum, max.as_deref_mut());
             ch += S::LANES;
         }
     }
     let widths = Widths::of::<S>(c);
-    for rows in x.chunks(BLOCK * c) {
-        each_width!(s, widths, |t, c0, c1| block(t, rows, c, c0, c1, sum, max));
+    let runs = x
+        .chunks(row * c)
+        .flat_map(|r| r.chunks(POOL_RUN * c))
+        .zip(sums.chunks_exact_mut(c));
+    for (positions, sum) in runs {
+        each_width!(s, widths, |t, c0, c1| run(
+            t,
+            positions,
+            c,
+            c0,
+            c1,
+            sum,
+            max.as_deref_mut()
+        ));
     }
 }
 
 simd_fn!(
-    /// Adds each channel's sum to `sum` and folds its maximum into `max` (rows of `c`).
-    pub fn channel_stats(x: &[f32], c: usize, sum: &mut [f64], max: &mut [f32]) => stats_rows
+    /// The channel sums of `x` (rows of `row` positions of `c`) over each row's runs of
+    /// [`POOL_RUN`] positions into `sums` (`c` per run, runs in order), added in `f32` from
+    /// zero in position order; folds each channel's maximum into `max` when given. The
+    /// reductions' one order: [`fold_runs`] adds the runs in `f64`.
+    pub fn channel_runs(x: &[f32], c: usize, row: usize, sums: &mut [f32], max: Option<&mut [f32]>) => run_sums_rows
 );
+
+/// The runs of rows of `row` positions (`row.div_ceil(POOL_RUN)` a row).
+pub fn runs_per_row(row: usize) -> usize {
+    row.div_ceil(POOL_RUN)
+}
+
+/// The runs of `n` positions in rows of `row` (the last row may be shorter).
+pub fn runs_of(n: usize, row: usize) -> usize {
+    n / row * runs_per_row(row) + runs_per_row(n % row)
+}
+
+/// `sums[ch] = sum_r runs[r, ch]` in `f64`, the runs in order: the channel totals of
+/// [`channel_runs`]' run sums.
+pub fn fold_runs(runs: &[f32], c: usize, sums: &mut [f64]) {
+    sums[..c].fill(0.0);
+    for r in runs.chunks_exact(c) {
+        for (t, &v) in sums.iter_mut().zip(r) {
+            *t += f64::from(v);
+        }
+    }
+}
 
 #[inline(always)]
 fn sq_dev_rows<S: Simd>(s: S, x: &[f32], c: usize, mean: &[f32], acc: &mut [f64]) {

@@ -58,8 +58,10 @@ use tensor::{BackendError, HostBackend, Result};
 pub struct Cpu {
     isa: Isa,
     pool: Arc<rayon::ThreadPool>,
-    /// Per-chunk channel sums of the reductions (`threads * C`), reused.
+    /// The reductions' channel totals (`C`), reused.
     sums: Vec<f64>,
+    /// The reductions' `f32` run sums (`kernels::channel_runs`), reused.
+    runs: Vec<f32>,
     /// Per-chunk channel maxima, reused.
     maxes: Vec<f32>,
     /// Small per-call vectors (per-channel scale and shift, pooled vectors), reused.
@@ -74,6 +76,8 @@ pub struct Cpu {
     rep: Vec<f32>,
     /// Small stride-1 convs: every `(co, ci)`'s `(offset, weight)` tap list, reused.
     taps: Vec<(usize, f32)>,
+    /// An MBConv block's depthwise output, between its pooling and its projection, reused.
+    block: Vec<f32>,
 }
 
 impl core::fmt::Debug for Cpu {
@@ -115,6 +119,7 @@ impl Cpu {
             isa,
             pool: Arc::new(pool),
             sums: Vec::new(),
+            runs: Vec::new(),
             maxes: Vec::new(),
             vecs: Vec::new(),
             host: Vec::new(),
@@ -122,6 +127,7 @@ impl Cpu {
             sources: Vec::new(),
             rep: Vec::new(),
             taps: Vec::new(),
+            block: Vec::new(),
         })
     }
 

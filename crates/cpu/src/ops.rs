@@ -11,7 +11,7 @@ use decoder::{
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
+    LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
     SqueezeExciteProjectParams, UpsampleParams,
 };
 use rayon::prelude::*;
@@ -36,6 +36,16 @@ fn par_rows(threads: usize, out: &mut [f32], row_len: usize, f: impl Fn(usize, &
     out.par_chunks_mut(per * row_len.max(1))
         .enumerate()
         .for_each(|(i, o)| f(i * per, o));
+}
+
+/// The positions of one pooling row of `shape` ([`Cpu::reduce_channels`]' order): a 2D map's
+/// row (`[H, W, C]`: `W`, so that an op that pools a map as it makes its rows adds in the same
+/// order); any other tensor's positions in rows of `kernels::POOL_RUN`.
+pub(crate) fn pool_row(shape: Shape) -> usize {
+    match shape.dims() {
+        [_, w, _] => *w,
+        _ => kernels::POOL_RUN,
+    }
 }
 
 /// Zeros after the small conv's padded planes: a run rounded up to whole vectors reads at
@@ -158,28 +168,41 @@ impl Cpu {
             }));
     }
 
-    /// Channel sums (`f64`) and maxima of `x [.., c]` in `self.sums[..c]`, `self.maxes[..c]`.
-    fn reduce_channels(&mut self, x: &[f32], c: usize) {
-        let n = x.len() / c;
-        let per = n.div_ceil(self.threads()).max(1);
-        let chunks = n.div_ceil(per).max(1);
+    /// Channel sums (`f64`) and maxima of `x` (of `shape`) in `self.sums[..C]`,
+    /// `self.maxes[..C]`. The sums in one order whatever the threads: per row of the map
+    /// ([`pool_row`] positions), runs of `kernels::POOL_RUN` positions added in `f32`, the runs
+    /// added in `f64` in order ([`kernels::channel_runs`], [`kernels::fold_runs`]).
+    fn reduce_channels(&mut self, x: &[f32], shape: Shape) {
+        let (c, row) = (shape.channels(), pool_row(shape));
+        let rows = (x.len() / c.max(1)).div_ceil(row.max(1));
+        let per = rows.div_ceil(self.threads()).max(1);
+        let chunks = rows.div_ceil(per).max(1);
+        let run_row = kernels::runs_per_row(row) * c;
         let isa = self.isa;
         let Self {
-            pool, sums, maxes, ..
+            pool,
+            sums,
+            runs,
+            maxes,
+            ..
         } = self;
-        sums.clear();
-        sums.resize(chunks * c, 0.0);
+        runs.resize(rows * run_row, 0.0);
         maxes.clear();
         maxes.resize(chunks * c, f32::NEG_INFINITY);
         pool.install(|| {
-            x.par_chunks(per * c)
-                .zip(sums.par_chunks_mut(c))
+            x.par_chunks((per * row * c).max(1))
+                .zip(runs.par_chunks_mut((per * run_row).max(1)))
                 .zip(maxes.par_chunks_mut(c))
-                .for_each(|((xc, s), m)| kernels::channel_stats(isa, xc, c, s, m));
+                .for_each(|((xc, r), m)| kernels::channel_runs(isa, xc, c, row, r, Some(m)));
         });
+        sums.resize(c, 0.0);
+        kernels::fold_runs(
+            &runs[..kernels::runs_of(x.len() / c.max(1), row) * c],
+            c,
+            sums,
+        );
         for i in 1..chunks {
             for ch in 0..c {
-                sums[ch] += sums[i * c + ch];
                 maxes[ch] = maxes[ch].max(maxes[i * c + ch]);
             }
         }
@@ -439,7 +462,7 @@ impl Ops2d for Cpu {
         let (wdw, bdw, o) = (w_d.f32(OP)?, b_d.f32(OP)?, out.f32_mut(OP)?);
         let (isa, ea) = (self.isa, p.expand.act);
         self.pool.install(|| {
-            gemm::expand_depthwise(isa, &g, xs, cin, we, be, ea, wdw, bdw, d.act, o);
+            gemm::expand_depthwise(isa, &g, xs, cin, we, be, ea, wdw, bdw, d.act, o, None);
         });
         Ok(())
     }
@@ -535,7 +558,7 @@ impl Ops2d for Cpu {
         let c = want.channels();
         let (groups, cg) = (p.groups, c / p.groups);
         let count = (xs.len() / c * cg) as f64;
-        self.reduce_channels(xs, c);
+        self.reduce_channels(xs, x.shape());
         // Group means (f64), broadcast per channel as f32 for the deviation pass.
         self.host.resize(self.host.len().max(groups), 0.0);
         for (g, mean) in self.host[..groups].iter_mut().enumerate() {
@@ -595,7 +618,7 @@ impl Ops2d for Cpu {
         let (xs, ms) = (x.f32(OP)?, m.slices(OP)?);
         let c = want.channels();
         let n = (xs.len() / c) as f64;
-        self.reduce_channels(xs, c);
+        self.reduce_channels(xs, x.shape());
         self.pooled_attention(c, n, false, &ms, p.act);
         self.affine_from_vecs(xs, c, false, Activation::Identity, out.f32_mut(OP)?);
         Ok(())
@@ -616,11 +639,77 @@ impl Ops2d for Cpu {
         let (ws, bs, rs) = (wp.f32(OP)?, bias.f32(OP)?, HostTensor::opt_f32(resid, OP)?);
         let (c, cout) = (x.shape().channels(), out.shape().channels());
         let n = (xs.len() / c) as f64;
-        self.reduce_channels(xs, c);
+        self.reduce_channels(xs, x.shape());
         self.pooled_attention(c, n, false, &ms, p.act);
         let (isa, scale, o) = (self.isa, &self.vecs[..c], out.f32_mut(OP)?);
         self.pool
             .install(|| gemm::gemm_scaled_rows(isa, xs, c, scale, ws, cout, bs, rs, o));
+        Ok(())
+    }
+
+    fn mbconv2d(
+        &mut self,
+        x: &HostTensor,
+        expand: Option<[&HostTensor; 2]>,
+        w_d: &HostTensor,
+        b_d: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        wp: &HostTensor,
+        bias: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<MbConv2dParams>,
+    ) -> Result<()> {
+        const OP: &str = "mbconv2d";
+        let (xs, ms, wdw, bdw) = (x.f32(OP)?, m.slices(OP)?, w_d.f32(OP)?, b_d.f32(OP)?);
+        let (ws, bs) = (wp.f32(OP)?, bias.f32(OP)?);
+        let (cin, c, cout) = (x.shape().channels(), bdw.len(), out.shape().channels());
+        let d_shape = out.shape().with_channels(c);
+        let (dw, isa) = (p.dw, self.isa);
+        let g = ConvGeom::planar(x.shape(), d_shape, dw.kernel, dw.stride, dw.padding, c);
+        // The depthwise output, pooled as it is made (in the order of `reduce_channels`), then
+        // scaled and projected: its one round trip through memory, as squeeze-excite must
+        // see every position before the projection starts.
+        let mut block = core::mem::take(&mut self.block);
+        if block.len() < d_shape.len() {
+            block.resize(d_shape.len(), 0.0);
+        }
+        let d = &mut block[..d_shape.len()];
+        let rows = d_shape.dims()[0];
+        self.runs
+            .resize(rows * kernels::runs_per_row(pool_row(d_shape)) * c, 0.0);
+        let runs = &mut self.runs;
+        let expand = match expand {
+            Some([w_e, b_e]) => Some((w_e.f32(OP)?, b_e.f32(OP)?)),
+            None => None,
+        };
+        self.pool.install(|| match (expand, p.expand) {
+            (Some((we, be)), Some(e)) => {
+                let ea = e.act;
+                gemm::expand_depthwise(
+                    isa,
+                    &g,
+                    xs,
+                    cin,
+                    we,
+                    be,
+                    ea,
+                    wdw,
+                    bdw,
+                    dw.act,
+                    d,
+                    Some(runs),
+                );
+            }
+            _ => gemm::depthwise_with_runs(isa, &g, xs, wdw, bdw, dw.act, d, runs),
+        });
+        self.sums.resize(c, 0.0);
+        kernels::fold_runs(&self.runs, c, &mut self.sums);
+        self.pooled_attention(c, d_shape.positions() as f64, false, &ms, p.se.act);
+        let (scale, o) = (&self.vecs[..c], out.f32_mut(OP)?);
+        let resid = p.residual.then_some(xs);
+        self.pool
+            .install(|| gemm::gemm_scaled_rows(isa, d, c, scale, ws, cout, bs, resid, o));
+        self.block = block;
         Ok(())
     }
 
@@ -635,7 +724,7 @@ impl Ops2d for Cpu {
         let xs = x.f32(OP)?;
         let c = want.channels();
         let n = (xs.len() / c) as f64;
-        self.reduce_channels(xs, c);
+        self.reduce_channels(xs, x.shape());
         let o = out.f32_mut(OP)?;
         for (ch, ov) in o.iter_mut().enumerate() {
             *ov = match p.kind {
@@ -827,7 +916,7 @@ impl Ops3d for Cpu {
         let (xs, ms) = (x.f32(OP)?, m.slices(OP)?);
         let c = want.channels();
         let n = (xs.len() / c) as f64;
-        self.reduce_channels(xs, c);
+        self.reduce_channels(xs, x.shape());
         self.pooled_attention(c, n, true, &ms, p.act);
         self.affine_from_vecs(xs, c, false, Activation::Identity, out.f32_mut(OP)?);
         Ok(())

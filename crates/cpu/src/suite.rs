@@ -12,8 +12,8 @@ use decoder::{
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams,
-    UpsampleParams,
+    LinearParams, MbConv2dParams, PointwiseParams, PoolKind, SqueezeExciteParams,
+    SqueezeExciteProjectParams, UpsampleParams,
 };
 use tensor::{DType, Result, Shape};
 
@@ -506,6 +506,61 @@ fn channel_cases(b: &mut Builder) {
                 },
                 residual,
             ),
+            F32_OP,
+        );
+    }
+    // The whole MBConv block: with and without the expand conv, strides 1 and 2, kernels 3
+    // and 5, rows of one and of two pooling runs (97, 70 and 65 positions), maps of one and
+    // of several window steps a band, with and without the residual.
+    for &(h, w, cin, c, k, s, cout, expand) in &[
+        (
+            19usize, 23usize, 7usize, 37usize, 3usize, 1usize, 7usize, true,
+        ),
+        (13, 11, 5, 21, 5, 2, 9, true),
+        (24, 97, 6, 540, 3, 1, 6, true),
+        (29, 70, 37, 37, 3, 1, 37, false),
+        (17, 130, 20, 20, 5, 2, 11, false),
+    ] {
+        let silu = Activation::Silu;
+        let residual = s == 1 && cout == cin;
+        let p = MbConv2dParams {
+            expand: expand.then_some(PointwiseParams { act: silu }),
+            dw: DepthwiseConv2dParams {
+                kernel: k,
+                stride: s,
+                padding: k / 2,
+                act: silu,
+            },
+            se: SqueezeExciteProjectParams { act: silu },
+            residual,
+        };
+        let hidden = (c / 4).max(1);
+        let mut inputs = vec![b.f(&[h, w, cin], 1.0)];
+        if expand {
+            inputs.extend([b.w(&[cin, c], cin), b.f(&[c], 0.5)]);
+        }
+        inputs.extend([
+            b.w(&[k, k, c], k * k),
+            b.f(&[c], 0.5),
+            b.w(&[c, hidden], c),
+            b.f(&[hidden], 0.5),
+            b.w(&[hidden, c], hidden),
+            b.f(&[c], 0.5),
+            b.w(&[c, cout], c),
+            b.f(&[cout], 0.5),
+        ]);
+        let head = if expand {
+            format!(" -> {c}")
+        } else {
+            String::new()
+        };
+        b.push(
+            format!(
+                "{}{head} k{k} s{s} -> {cout} residual {residual}",
+                dims_label(&[h, w, cin])
+            ),
+            inputs,
+            Op::MbConv2d(p),
             F32_OP,
         );
     }

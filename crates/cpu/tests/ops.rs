@@ -187,6 +187,41 @@ fn squeeze_excite_project_is_its_unfused_ops_bit_for_bit() {
     });
 }
 
+/// The whole MBConv block equals its head (expand_depthwise2d, or depthwise_conv2d without an
+/// expand conv), then squeeze_excite_project with the block input as the residual: its
+/// pooling while the depthwise output is made adds in the reductions' one order.
+#[test]
+fn mbconv2d_is_its_head_then_its_tail_bit_for_bit() {
+    use nn2d::ExpandDepthwise2dParams;
+    fused_is_unfused_bit_for_bit("mbconv2d", |cpu, c| {
+        let Op::MbConv2d(p) = c.op else {
+            unreachable!()
+        };
+        let e = if p.expand.is_some() { 2 } else { 0 };
+        let ce = c.inputs[e + 2].0.channels();
+        let shapes: Vec<_> = c
+            .inputs
+            .iter()
+            .map(|(s, _)| (*s, tensor::DType::F32))
+            .collect();
+        let (out, _) = c.op.output(&shapes).expect("the case fits");
+        let head = match p.expand {
+            Some(expand) => Op::ExpandDepthwise2d(ExpandDepthwise2dParams { expand, dw: p.dw }),
+            None => Op::DepthwiseConv2d(p.dw, true),
+        };
+        let d = input(
+            step(cpu, head, c.inputs[..e + 3].to_vec()),
+            out.with_channels(ce),
+        );
+        let mut tail = vec![d];
+        tail.extend(c.inputs[e + 3..].iter().cloned());
+        if p.residual {
+            tail.push(c.inputs[0].clone());
+        }
+        step(cpu, Op::SqueezeExciteProject(p.se, p.residual), tail)
+    });
+}
+
 /// The fused lifting equals FLoSP with stacked scales, then the softmax scale fusion.
 #[test]
 fn flosp_softmax_is_flosp_then_scale_fusion_bit_for_bit() {

@@ -9,8 +9,8 @@ use alloc::format;
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, Mlp, Ops2d, PointwiseParams, SqueezeExciteParams, SqueezeExciteProjectParams,
-    UpsampleParams, conv_spatial, mlp_hidden,
+    LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, SqueezeExciteParams,
+    SqueezeExciteProjectParams, UpsampleParams, conv_spatial, mlp_hidden,
 };
 use tensor::{Backend, BackendError, Checked, DType, Result, Shape, expect_shape};
 
@@ -507,6 +507,9 @@ pub enum Op {
     DepthwisePointwise3d(DepthwisePointwise3dParams, bool),
     /// `[x, w_e, b_e, w_d, b_d]`: the expand conv, then the depthwise conv2d on its output.
     ExpandDepthwise2d(ExpandDepthwise2dParams),
+    /// `[x, w_e, b_e, w_d, b_d, w1, b1, w2, b2, wp, bias]` (`w_e, b_e` only when the params
+    /// have an expand conv): an MBConv block after its input (residual `+ x` per the params).
+    MbConv2d(MbConv2dParams),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
@@ -520,7 +523,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 28] = [
+    pub const NAMES: [&'static str; 29] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -549,6 +552,7 @@ impl Op {
         "flosp_softmax",
         "depthwise_pointwise3d",
         "expand_depthwise2d",
+        "mbconv2d",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -582,6 +586,7 @@ impl Op {
             Self::FlospSoftmax(..) => 25,
             Self::DepthwisePointwise3d(..) => 26,
             Self::ExpandDepthwise2d(_) => 27,
+            Self::MbConv2d(_) => 28,
         }
     }
 
@@ -610,6 +615,7 @@ impl Op {
             | Self::ExpandDepthwise2d(_) => 5,
             Self::ExpertMixture(_) => 6,
             Self::SqueezeExciteProject(_, r) => 7 + with(r),
+            Self::MbConv2d(p) => 9 + 2 * with(p.expand.is_some()),
             Self::GlobalPool(_)
             | Self::UpsampleBilinear(_)
             | Self::UpsampleTrilinear(_)
@@ -716,6 +722,12 @@ impl Op {
             Self::SqueezeExciteProject(p, r) => {
                 p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5), s(6), opt(*r, 7))?
             }
+            Self::MbConv2d(p) => {
+                let e = 2 * usize::from(p.expand.is_some());
+                let mlp = [s(e + 3), s(e + 4), s(e + 5), s(e + 6)];
+                let expand = p.expand.map(|_| [s(1), s(2)]);
+                p.output_shape(s(0), expand, s(e + 1), s(e + 2), mlp, s(e + 7), s(e + 8))?
+            }
         };
         let dtype = match self {
             Self::Argmax(_) => DType::U8,
@@ -744,6 +756,15 @@ impl Op {
             | Self::CbamSpatial(_) => positions * len(1),
             Self::SqueezeExcite(_) => len(1) + len(3),
             Self::SqueezeExciteProject(..) => len(1) + len(3) + positions * len(5),
+            Self::MbConv2d(p) => {
+                let e = 2 * usize::from(p.expand.is_some());
+                let inputs = operands.first().map_or(0, |s| s.positions() as u64);
+                inputs * if e > 0 { len(1) } else { 0 }
+                    + positions * len(e + 1)
+                    + len(e + 3)
+                    + len(e + 5)
+                    + positions * len(e + 7)
+            }
             Self::DepthwisePointwise3d(..) => positions * (len(1) + len(3)),
             Self::ExpandDepthwise2d(_) => {
                 let inputs = operands.first().map_or(0, |s| s.positions() as u64);
@@ -754,6 +775,20 @@ impl Op {
             _ => 0,
         };
         2 * macs
+    }
+
+    /// The `f32` elements of the intermediate the op holds whole between two passes, beside its
+    /// operands and output: [`Op::MbConv2d`]'s depthwise output (`Ho Wo C`, as squeeze-excite
+    /// pools all of it before the projection reads it); 0 for the others, whose scratch is a
+    /// few cache-sized blocks. `operands` and `out` as [`Op::flops`] takes them.
+    pub fn scratch_elements(&self, operands: &[Shape], out: Shape) -> usize {
+        match self {
+            Self::MbConv2d(p) => {
+                let b_d = 2 * usize::from(p.expand.is_some()) + 2;
+                out.positions() * operands.get(b_d).map_or(0, |s| s.channels())
+            }
+            _ => 0,
+        }
     }
 
     /// The bytes the op must move at least: every operand read once and the output written
@@ -858,6 +893,12 @@ impl Op {
             Self::ScaleFusion(p) => b.scale_fusion(t[0], t[1], t[2], out, ok!(p)),
             Self::SqueezeExciteProject(p, r) => {
                 b.squeeze_excite_project(t[0], mlp(1), t[5], t[6], opt(r, 7), out, ok!(p))
+            }
+            Self::MbConv2d(p) => {
+                let e = 2 * usize::from(p.expand.is_some());
+                let expand = p.expand.map(|_| [t[1], t[2]]);
+                let (wd, bd, wp, bp) = (t[e + 1], t[e + 2], t[e + 7], t[e + 8]);
+                b.mbconv2d(t[0], expand, wd, bd, mlp(e + 3), wp, bp, out, ok!(p))
             }
         }
     }
@@ -1001,6 +1042,27 @@ mod tests {
         });
         let f = flops_of(ed, &[&[6, 4, 3], &[3, 8], &[8], &[3, 3, 8], &[8]]);
         assert_eq!(f, 2 * 24 * 3 * 8 + 2 * 6 * 8 * 9);
+        // The whole MBConv block: the same expand and depthwise, squeeze-excite 8 -> 2 -> 8
+        // once, the projection 8 -> 5 over the 3x2 outputs; without the expand conv, the
+        // depthwise 3x3 over 3 channels.
+        let se = SqueezeExciteProjectParams { act };
+        let mut mb = MbConv2dParams {
+            expand: Some(PointwiseParams { act }),
+            dw,
+            se,
+            residual: false,
+        };
+        let tail: [&[usize]; 6] = [&[8, 2], &[2], &[2, 8], &[8], &[8, 5], &[5]];
+        let mut with = alloc::vec![&[6usize, 4, 3][..], &[3, 8], &[8], &[3, 3, 8], &[8]];
+        with.extend(tail);
+        let f = flops_of(Op::MbConv2d(mb), &with);
+        assert_eq!(f, 2 * (24 * 3 * 8 + 6 * 8 * 9 + 8 * 2 + 2 * 8 + 6 * 8 * 5));
+        mb.expand = None;
+        let tail: [&[usize]; 6] = [&[3, 2], &[2], &[2, 3], &[3], &[3, 5], &[5]];
+        let mut without = alloc::vec![&[6usize, 4, 3][..], &[3, 3, 3], &[3]];
+        without.extend(tail);
+        let f = flops_of(Op::MbConv2d(mb), &without);
+        assert_eq!(f, 2 * (6 * 3 * 9 + 3 * 2 + 2 * 3 + 6 * 3 * 5));
         // Elementwise work counts zero.
         let add = Op::Add(AddParams { act });
         assert_eq!(flops_of(add, &[&[5, 3], &[5, 3]]), 0);

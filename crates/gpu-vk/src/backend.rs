@@ -16,7 +16,7 @@ use decoder::{
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
+    LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
     SqueezeExciteProjectParams, UpsampleParams,
 };
 use std::format;
@@ -495,6 +495,41 @@ impl Vulkan {
 
     /// The channel attention vector `s = sigmoid(sum_r MLP(v_r))` of the `rows` pooled
     /// vectors in `pooled [rows, C]`.
+    /// Squeeze-excite of `x` (the MLP's activation `act`), then the projection `wp` with its
+    /// bias and `+ resid`: the pooled vector, the attention vector, one GEMM whose epilogue
+    /// scales its `A` operand's columns.
+    #[allow(clippy::too_many_arguments)]
+    fn se_project(
+        &self,
+        x: &VkTensor,
+        mlp: Mlp<'_, VkTensor>,
+        wp: &VkTensor,
+        bias: &VkTensor,
+        resid: Option<&VkTensor>,
+        out: &VkTensor,
+        act: Activation,
+    ) -> Result<()> {
+        let c = x.shape.channels();
+        let pooled = self.tmp(c)?;
+        self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
+        let s = self.channel_attention(c, &pooled, 1, mlp, act)?;
+        let gemm = Gemm {
+            a: &x.buf,
+            b: &wp.buf,
+            b_off: 0,
+            bias: Some((&bias.buf, 0)),
+            mix: None,
+            scale: Some(&s),
+            resid: resid.map(|r| &r.buf),
+            m: u(x.shape.positions()),
+            n: u(wp.shape.channels()),
+            k: u(c),
+            act: Activation::Identity,
+            conv: None,
+        };
+        self.gemm(gemm, &out.buf)
+    }
+
     fn channel_attention(
         &self,
         c: usize,
@@ -906,25 +941,53 @@ impl Ops2d for Vulkan {
         out: &mut VkTensor,
         p: &Checked<SqueezeExciteProjectParams>,
     ) -> Result<()> {
-        let c = x.shape.channels();
-        let pooled = self.tmp(c)?;
-        self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
-        let s = self.channel_attention(c, &pooled, 1, mlp, p.act)?;
-        let gemm = Gemm {
-            a: &x.buf,
-            b: &wp.buf,
-            b_off: 0,
-            bias: Some((&bias.buf, 0)),
-            mix: None,
-            scale: Some(&s),
-            resid: resid.map(|r| &r.buf),
-            m: u(x.shape.positions()),
-            n: u(wp.shape.channels()),
-            k: u(c),
-            act: Activation::Identity,
-            conv: None,
+        self.se_project(x, mlp, wp, bias, resid, out, p.act)
+    }
+
+    fn mbconv2d(
+        &mut self,
+        x: &VkTensor,
+        expand: Option<[&VkTensor; 2]>,
+        w_d: &VkTensor,
+        b_d: &VkTensor,
+        mlp: Mlp<'_, VkTensor>,
+        wp: &VkTensor,
+        bias: &VkTensor,
+        out: &mut VkTensor,
+        p: &Checked<MbConv2dParams>,
+    ) -> Result<()> {
+        let c = b_d.shape.channels();
+        let d = VkTensor {
+            buf: self.tmp_activations(out.shape.positions() * c)?,
+            shape: out.shape.with_channels(c),
+            dtype: DType::F32,
         };
-        self.gemm(gemm, &out.buf)
+        let e = match (expand, p.expand) {
+            (Some([w_e, b_e]), Some(ep)) => {
+                let e = VkTensor {
+                    buf: self.tmp_activations(x.shape.positions() * c)?,
+                    shape: x.shape.with_channels(c),
+                    dtype: DType::F32,
+                };
+                self.matmul(x, w_e, Some(b_e), &e, ep.act)?;
+                Some(e)
+            }
+            _ => None,
+        };
+        let dw = p.dw;
+        let src = e.as_ref().unwrap_or(x);
+        self.depthwise(
+            src,
+            w_d,
+            Some(b_d),
+            &d,
+            dw.kernel,
+            dw.stride,
+            dw.padding,
+            dw.act,
+        )?;
+        let resid = p.residual.then_some(x);
+        self.se_project(&d, mlp, wp, bias, resid, out, p.se.act)
     }
 
     fn global_pool(

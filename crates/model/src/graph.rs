@@ -258,6 +258,17 @@ impl<B: Backend> Graph<B> {
         (constants, activations, phases)
     }
 
+    /// The bytes of the largest intermediate one step holds whole ([`Op::scratch_elements`]),
+    /// which the backend keeps beside the buffers.
+    pub fn scratch_bytes(&self) -> usize {
+        let shape = |id: Id| self.shapes[id].0;
+        let steps = self.nodes.iter().map(|n| {
+            let operands: Vec<Shape> = n.operands.iter().map(|&id| shape(id)).collect();
+            n.op.scratch_elements(&operands, shape(n.out)) * DType::F32.size()
+        });
+        steps.max().unwrap_or(0)
+    }
+
     /// The FLOPs ([`Op::flops`]) and the compulsory bytes ([`Op::traffic_bytes`]) of the
     /// steps of each phase, in [`Phase`] order.
     pub fn work(&self) -> [(u64, u64); 4] {

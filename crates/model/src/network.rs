@@ -12,9 +12,9 @@ use decoder::{
     Op, Routing, Seam,
 };
 use nn2d::{
-    Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams,
-    ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams, LinearParams, PointwiseParams,
-    PoolKind, SqueezeExciteProjectParams, UpsampleParams,
+    Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams,
+    GroupNormParams, LinearParams, MbConv2dParams, PointwiseParams, PoolKind,
+    SqueezeExciteProjectParams, UpsampleParams,
 };
 use tensor::layout::{
     conv_weight_from_torch, depthwise_weight_from_torch, linear_weight_from_torch,
@@ -113,6 +113,9 @@ pub struct Workspace {
     pub cart2polar: usize,
     /// Written by DWLite3D, AMoE-3D, the head and the argmax.
     pub decoder3d: usize,
+    /// The largest intermediate one op holds whole beside the buffers (an MBConv block's
+    /// depthwise output, between its pooling and its projection).
+    pub op_scratch: usize,
 }
 
 impl core::fmt::Display for Workspace {
@@ -126,15 +129,11 @@ impl core::fmt::Display for Workspace {
             ("  written by Lift2Cart", self.lift2cart),
             ("  written by Cart2Polar", self.cart2polar),
             ("  written by 3D decoder", self.decoder3d),
+            ("op scratch (largest)", self.op_scratch),
         ] {
             writeln!(f, "{name:<24} {:>9.2}", mib(v))?;
         }
-        write!(
-            f,
-            "{:<24} {:>9.2}",
-            "buffers total",
-            mib(self.constants + self.activations)
-        )
+        write!(f, "{:<24} {:>9.2}", "buffers total", mib(self.total()))
     }
 }
 
@@ -371,34 +370,26 @@ impl<B: Backend> Loader<'_, '_, B> {
                 padding: bl.kernel / 2,
                 act: silu(),
             };
-            // The expand conv and the depthwise conv in one op: the expanded tensor never
-            // reaches memory.
-            let y = match expand {
-                Some([we, be]) => {
-                    let p = ExpandDepthwise2dParams {
-                        expand: PointwiseParams { act: silu() },
-                        dw,
-                    };
-                    self.bld.op(Op::ExpandDepthwise2d(p), &[x, we, be, w, b])?
-                }
-                None => self.bld.op(Op::DepthwiseConv2d(dw, true), &[x, w, b])?,
-            };
             let [w1, b1] = self.pointwise(&format!("{p}.se.reduce"), bl.cs, bl.ce)?;
             let [w2, b2] = self.pointwise(&format!("{p}.se.expand"), bl.ce, bl.cs)?;
-            let [w, b] = self.pointwise_bn(
+            let [wp, bp] = self.pointwise_bn(
                 &format!("{p}.project.conv"),
                 &format!("{p}.project.bn"),
                 bl.cout,
                 bl.ce,
             )?;
-            // Squeeze-excite, the projection and the residual sum in one op: the scaled
-            // expanded tensor never reaches memory.
-            let tail =
-                Op::SqueezeExciteProject(SqueezeExciteProjectParams { act: silu() }, bl.residual);
-            let operands = [y, w1, b1, w2, b2, w, b, x];
-            x = self
-                .bld
-                .op(tail, &operands[..7 + usize::from(bl.residual)])?;
+            // The whole block in one op: the expanded tensor never reaches memory, the
+            // depthwise output is pooled as it is made and scaled in cache by the projection.
+            let mb = MbConv2dParams {
+                expand: expand.map(|_| PointwiseParams { act: silu() }),
+                dw,
+                se: SqueezeExciteProjectParams { act: silu() },
+                residual: bl.residual,
+            };
+            let mut operands = vec![x];
+            operands.extend(expand.into_iter().flatten());
+            operands.extend([w, b, w1, b1, w2, b2, wp, bp]);
+            x = self.bld.op(Op::MbConv2d(mb), &operands)?;
             for (t, &tb) in taps.blocks.iter().enumerate() {
                 if tb == i {
                     e_taps[t] = x;
@@ -1067,6 +1058,7 @@ fn workspace_of<B: Backend>(graph: &Graph<B>) -> Workspace {
         lift2cart,
         cart2polar,
         decoder3d,
+        op_scratch: graph.scratch_bytes(),
     }
 }
 
@@ -1080,9 +1072,9 @@ impl Workspace {
         ))
     }
 
-    /// Bytes of every buffer, constants and activations.
+    /// Bytes of every buffer, constants and activations, and the largest op scratch.
     pub fn total(&self) -> usize {
-        self.constants + self.activations
+        self.constants + self.activations + self.op_scratch
     }
 }
 

@@ -22,7 +22,8 @@
 //! - [`Ops2d`]: the op trait (extends [`tensor::Backend`]): conv2d (dense and depthwise),
 //!   pointwise 1x1 / 1x1x1 as GEMM, the expand conv fused with the depthwise conv after it,
 //!   linear, bias + activation, folded BatchNorm, GroupNorm,
-//!   squeeze-excite (alone, or fused with the projection and residual sum after it), global
+//!   squeeze-excite (alone, or fused with the projection and residual sum after it), a whole
+//!   MBConv block after its input (expand, depthwise, squeeze-excite, projection, residual), global
 //!   average / max pooling, bilinear upsampling, concat, add. A backend
 //!   implements it; callers run the ops through the seam's instruction set (`decoder::Op`,
 //!   which checks the operands once and hands the backend [`tensor::Checked`] params).
@@ -49,7 +50,7 @@ pub mod reference;
 pub use activation::Activation;
 pub use ops::{
     AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams,
-    ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams, LinearParams, Mlp, Ops2d,
-    PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
-    conv_spatial, fold_batch_norm, mlp_hidden,
+    ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams, LinearParams, MbConv2dParams, Mlp,
+    Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams,
+    UpsampleParams, conv_spatial, fold_batch_norm, mlp_hidden,
 };

@@ -376,6 +376,66 @@ impl SqueezeExciteProjectParams {
     }
 }
 
+/// An MBConv block after its input as one op: the expand conv (when the block has one), the
+/// depthwise conv, squeeze-excite, the projection and the residual sum. With `x [H, W, Cin]`:
+/// `e = act_e(x w_e + b_e)` (or `e = x` without an expand conv), `d = act_d(dw(e) + b_d)`
+/// ([`ExpandDepthwise2dParams`]), `s = sigmoid(W2 act(W1 mean(d) + b1) + b2)` over `d`'s
+/// positions, `out[n, o] = b_p[o] + sum_c d[n, c] s[c] w_p[c, o] (+ x[n, o])`. Equal to
+/// [`ExpandDepthwise2dParams`] (or [`DepthwiseConv2dParams`]) then
+/// [`SqueezeExciteProjectParams`] with `x` as the residual; `d` is stored as `f32`, as that
+/// pair stores it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MbConv2dParams {
+    /// The expand conv (its activation; weight and bias are operands), or `None`: the block
+    /// has no expand conv (expansion 1).
+    pub expand: Option<PointwiseParams>,
+    /// The depthwise conv.
+    pub dw: DepthwiseConv2dParams,
+    /// Squeeze-excite's activation.
+    pub se: SqueezeExciteProjectParams,
+    /// `+ x` (the output must have `x`'s shape: stride 1, `Cout = Cin`).
+    pub residual: bool,
+}
+
+impl MbConv2dParams {
+    /// Checks `x [H, W, Cin]`, `[w_e [Cin, C], b_e [C]]` (exactly when `expand` is set),
+    /// `w_d [K, K, C]`, `b_d [C]`, the MLP `C -> H -> C`, `wp [C, Cout]`, `bias [Cout]`; the
+    /// output `[Ho, Wo, Cout]` (`x`'s shape with the residual).
+    #[allow(clippy::too_many_arguments)]
+    pub fn output_shape(
+        &self,
+        x: Shape,
+        expand: Option<[Shape; 2]>,
+        w_d: Shape,
+        b_d: Shape,
+        mlp: [Shape; 4],
+        wp: Shape,
+        bias: Shape,
+    ) -> Result<Shape> {
+        const OP: &str = "mbconv2d";
+        rank(OP, "x", x, 3)?;
+        let d = match (self.expand, expand) {
+            (Some(e), Some([w_e, b_e])) => {
+                let p = ExpandDepthwise2dParams {
+                    expand: e,
+                    dw: self.dw,
+                };
+                p.output_shape(x, w_e, b_e, w_d, b_d)?
+            }
+            (None, None) => self.dw.output_shape(x, w_d, Some(b_d))?,
+            _ => {
+                return Err(BackendError::shape(
+                    OP,
+                    "the expand weights must be given exactly when the params have an expand conv",
+                ));
+            }
+        };
+        let [w1, b1, w2, b2] = mlp;
+        let resid = self.residual.then_some(x);
+        self.se.output_shape(d, w1, b1, w2, b2, wp, bias, resid)
+    }
+}
+
 /// Which global pooling.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PoolKind {
@@ -587,6 +647,22 @@ pub trait Ops2d: Backend {
         resid: Option<&Self::Tensor>,
         out: &mut Self::Tensor,
         p: &Checked<SqueezeExciteProjectParams>,
+    ) -> Result<()>;
+
+    /// An MBConv block after its input (see [`MbConv2dParams`]): `expand` is `[w_e, b_e]`
+    /// when the params have an expand conv, `mlp` is `C -> H -> C`.
+    #[allow(clippy::too_many_arguments)]
+    fn mbconv2d(
+        &mut self,
+        x: &Self::Tensor,
+        expand: Option<[&Self::Tensor; 2]>,
+        w_d: &Self::Tensor,
+        b_d: &Self::Tensor,
+        mlp: Mlp<'_, Self::Tensor>,
+        wp: &Self::Tensor,
+        bias: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &Checked<MbConv2dParams>,
     ) -> Result<()>;
 
     /// Global average or max pooling `[..., C] -> [C]`.

@@ -9,7 +9,7 @@ use tensor::{Checked, HostTensor, Reference, Result};
 use crate::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
     DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
+    LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
     SqueezeExciteProjectParams, UpsampleParams,
 };
 
@@ -289,6 +289,38 @@ pub fn squeeze_excite_project(
     }
 }
 
+/// The MBConv block of `x [h, w, cin]` ([`MbConv2dParams`]): the depthwise output `d [ho, wo,
+/// c]` by [`expand_depthwise2d`] (or [`depthwise_conv2d`]), rounded to `f32` as the backends
+/// store it, then [`squeeze_excite_project`] with `x` as the residual when the params add it.
+#[allow(clippy::too_many_arguments)]
+pub fn mbconv2d(
+    x: &[f32],
+    dims: [usize; 3],
+    expand: Option<[&[f32]; 2]>,
+    w_d: &[f32],
+    b_d: &[f32],
+    m: Mlp<'_, [f32]>,
+    wp: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+    p: &MbConv2dParams,
+) {
+    let (c, cout) = (b_d.len(), bias.len());
+    let mut d = vec![0.0f32; out.len() / cout * c];
+    match (p.expand, expand) {
+        (Some(e), Some([w_e, b_e])) => {
+            let ed = ExpandDepthwise2dParams {
+                expand: e,
+                dw: p.dw,
+            };
+            expand_depthwise2d(x, dims, w_e, b_e, w_d, b_d, &mut d, &ed);
+        }
+        _ => depthwise_conv2d(x, dims, w_d, Some(b_d), &mut d, &p.dw),
+    }
+    let resid = p.residual.then_some(x);
+    squeeze_excite_project(&d, c, m, wp, bias, resid, out, &p.se);
+}
+
 /// The two source indices and the weight of the upper one, for output index `o` of an
 /// `align_corners=False` linear upsampling by `factor` of an axis of length `n`.
 pub fn linear_source(o: usize, n: usize, factor: usize) -> (usize, usize, f64) {
@@ -552,6 +584,39 @@ impl Ops2d for Reference {
             wp.f32(OP)?,
             bias.f32(OP)?,
             HostTensor::opt_f32(resid, OP)?,
+            out.f32_mut(OP)?,
+            p,
+        );
+        Ok(())
+    }
+
+    fn mbconv2d(
+        &mut self,
+        x: &HostTensor,
+        expand: Option<[&HostTensor; 2]>,
+        w_d: &HostTensor,
+        b_d: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        wp: &HostTensor,
+        bias: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<MbConv2dParams>,
+    ) -> Result<()> {
+        const OP: &str = "mbconv2d";
+        let d = x.shape();
+        let expand = match expand {
+            Some([w_e, b_e]) => Some([w_e.f32(OP)?, b_e.f32(OP)?]),
+            None => None,
+        };
+        mbconv2d(
+            x.f32(OP)?,
+            [d.dims()[0], d.dims()[1], d.dims()[2]],
+            expand,
+            w_d.f32(OP)?,
+            b_d.f32(OP)?,
+            m.slices(OP)?,
+            wp.f32(OP)?,
+            bias.f32(OP)?,
             out.f32_mut(OP)?,
             p,
         );
