@@ -384,9 +384,11 @@ pub fn depthwise_runs(
 }
 
 /// Fills `patch` (rows of `taps * c`) with the im2col rows of output positions
-/// `p0 .. p0 + patch.len() / (taps * c)` (zeros in the padding). The `kz` taps of one `(dx,
-/// dy)` read consecutive input positions along `z`, so the ones inside the map are one copy.
-fn im2col(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
+/// `p0 .. p0 + patch.len() / (taps * c)` (zeros in the padding) of the input that is the
+/// channel concatenation of `sources` (each a tensor and its channels, summing to `c`). The
+/// `kz` taps of one `(dx, dy)` read consecutive input positions along `z`, so the ones inside
+/// the map are one copy from a single source.
+fn im2col(g: &ConvGeom, sources: &[(&[f32], usize)], p0: usize, patch: &mut [f32]) {
     let c = g.c;
     let [_, ky, kz] = g.kernel;
     let [nx, ny, nz] = g.input;
@@ -407,10 +409,20 @@ fn im2col(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
                     taps.fill(0.0);
                     continue;
                 }
-                let at = ((ix as usize * ny + iy as usize) * nz) as isize + z0 + lo as isize;
-                let src = &x[at as usize * c..][..(hi - lo) * c];
+                let at = (((ix as usize * ny + iy as usize) * nz) as isize + z0) as usize + lo;
                 taps[..lo * c].fill(0.0);
-                kernels::copy_run(&mut taps[lo * c..hi * c], src);
+                let inside = &mut taps[lo * c..hi * c];
+                if let [(x, _)] = sources {
+                    kernels::copy_run(inside, &x[at * c..][..(hi - lo) * c]);
+                } else {
+                    for (j, t) in inside.chunks_exact_mut(c).enumerate() {
+                        let mut off = 0;
+                        for &(x, cx) in sources {
+                            kernels::copy_run(&mut t[off..off + cx], &x[(at + j) * cx..][..cx]);
+                            off += cx;
+                        }
+                    }
+                }
                 taps[hi * c..].fill(0.0);
             }
         }
@@ -440,8 +452,38 @@ pub fn conv_dense(
 ) {
     let k = g.taps() * g.c;
     packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, a, None, out, |p0, patch| {
-        im2col(g, x, p0, patch)
+        im2col(g, &[(x, g.c)], p0, patch)
     });
+}
+
+/// [`conv_dense`] of the channel concatenation `[a, b]` (`a [.., ca]`, `b [.., cb]`, `g.c = ca +
+/// cb`), never stored: im2col reads each position's channels from the two: the results equal
+/// the concatenation, then [`conv_dense`] (for a 1x1 `g`: then [`gemm_bias_act`]), bit for bit.
+#[allow(clippy::too_many_arguments)]
+pub fn conv_dense_concat(
+    isa: Isa,
+    g: &ConvGeom,
+    (a, ca): (&[f32], usize),
+    (b, cb): (&[f32], usize),
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let k = g.taps() * g.c;
+    packed_gemm(
+        isa,
+        BLOCK_ROWS,
+        k,
+        w,
+        m,
+        bias,
+        act,
+        None,
+        out,
+        |p0, patch| im2col(g, &[(a, ca), (b, cb)], p0, patch),
+    );
 }
 
 /// The stacked expert weights of a mixture, as slices.

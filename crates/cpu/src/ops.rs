@@ -9,10 +9,10 @@ use decoder::{
     Op, Ops3d, Routing,
 };
 use nn2d::{
-    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
-    SqueezeExciteProjectParams, UpsampleParams,
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
+    ConcatParams, Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
+    GroupNormParams, LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind,
+    SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
 };
 use rayon::prelude::*;
 use tensor::{Checked, HostTensor, Result, Shape};
@@ -418,6 +418,48 @@ impl Ops2d for Cpu {
                 gemm::conv_dense(isa, &g, xs, ws, want.channels(), b, p.act, o);
             }
         });
+        Ok(())
+    }
+
+    fn concat_conv(
+        &mut self,
+        a: &HostTensor,
+        b: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Checked<ConcatConvParams>,
+    ) -> Result<()> {
+        const OP: &str = "concat_conv";
+        let want = out.shape();
+        let (ca, cb, m) = (a.shape().channels(), b.shape().channels(), want.channels());
+        let (sa, sb) = ((a.f32(OP)?, ca), (b.f32(OP)?, cb));
+        let (ws, bs, o) = (w.f32(OP)?, HostTensor::opt_f32(bias, OP)?, out.f32_mut(OP)?);
+        let isa = self.isa;
+        let (g, act) = match p.conv {
+            // a pointwise conv: a 1x1 conv along one axis of all positions
+            ConcatConv::Pointwise(pw) => {
+                let n = want.positions();
+                let g = ConvGeom {
+                    input: [1, 1, n],
+                    output: [1, 1, n],
+                    kernel: [1; 3],
+                    stride: [1; 3],
+                    padding: [0; 3],
+                    c: ca + cb,
+                };
+                (g, pw.act)
+            }
+            ConcatConv::Conv2d(cv) => {
+                let (k, st, pad) = (cv.kernel, cv.stride, cv.padding);
+                (
+                    ConvGeom::planar(a.shape(), want, k, st, pad, ca + cb),
+                    cv.act,
+                )
+            }
+        };
+        self.pool
+            .install(|| gemm::conv_dense_concat(isa, &g, sa, sb, ws, m, bs, act, o));
         Ok(())
     }
 

@@ -10,9 +10,9 @@ use decoder::{
     Routing,
 };
 use nn2d::{
-    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, MbConv2dParams, PointwiseParams, PoolKind, SqueezeExciteParams,
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
+    ConcatParams, Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
+    GroupNormParams, LinearParams, MbConv2dParams, PointwiseParams, PoolKind, SqueezeExciteParams,
     SqueezeExciteProjectParams, UpsampleParams,
 };
 use tensor::{DType, Result, Shape};
@@ -506,6 +506,61 @@ fn channel_cases(b: &mut Builder) {
                 },
                 residual,
             ),
+            F32_OP,
+        );
+    }
+    // A conv of a channel concatenation: pointwise over a volume (rows over several GEMM
+    // blocks, K off every tile width) and a 2D map, conv2d 3x3 stride 1 and 5x5 stride 2,
+    // with and without a bias.
+    for &(dims, ca, cb, m, kernel, stride, bias) in &[
+        (
+            &[23usize, 29, 3][..],
+            37usize,
+            20usize,
+            11usize,
+            0usize,
+            1usize,
+            true,
+        ),
+        (&[13, 17][..], 64, 64, 64, 0, 1, false),
+        (&[13, 17][..], 21, 6, 16, 3, 1, true),
+        (&[11, 14][..], 5, 9, 7, 5, 2, false),
+    ] {
+        let silu = Activation::Silu;
+        let conv = if kernel == 0 {
+            ConcatConv::Pointwise(PointwiseParams { act: silu })
+        } else {
+            ConcatConv::Conv2d(Conv2dParams {
+                kernel,
+                stride,
+                padding: kernel / 2,
+                act: silu,
+            })
+        };
+        let with = |c: usize| [dims, &[c]].concat();
+        let w_dims = if kernel == 0 {
+            vec![ca + cb, m]
+        } else {
+            vec![kernel, kernel, ca + cb, m]
+        };
+        let fan_in = (ca + cb) * kernel.max(1) * kernel.max(1);
+        let mut inputs = vec![
+            b.f(&with(ca), 1.0),
+            b.f(&with(cb), 1.0),
+            b.w(&w_dims, fan_in),
+        ];
+        if bias {
+            inputs.push(b.f(&[m], 0.5));
+        }
+        let what = if kernel == 0 {
+            "pointwise".to_string()
+        } else {
+            format!("conv2d k{kernel} s{stride}")
+        };
+        b.push(
+            format!("{} + {cb} {what} -> {m} bias {bias}", dims_label(&with(ca))),
+            inputs,
+            Op::ConcatConv(ConcatConvParams { conv }, bias),
             F32_OP,
         );
     }

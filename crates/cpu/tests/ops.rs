@@ -222,6 +222,27 @@ fn mbconv2d_is_its_head_then_its_tail_bit_for_bit() {
     });
 }
 
+/// The conv of a concatenation equals concat, then pointwise or conv2d.
+#[test]
+fn concat_conv_is_concat_then_the_conv_bit_for_bit() {
+    use nn2d::{ConcatConv, ConcatParams};
+    fused_is_unfused_bit_for_bit("concat_conv", |cpu, c| {
+        let Op::ConcatConv(p, bias) = c.op else {
+            unreachable!()
+        };
+        let (a, cb) = (c.inputs[0].0, c.inputs[1].0.channels());
+        let cat = step(cpu, Op::Concat(ConcatParams), c.inputs[..2].to_vec());
+        let cat = input(cat, a.with_channels(a.channels() + cb));
+        let conv = match p.conv {
+            ConcatConv::Pointwise(pw) => Op::Pointwise(pw, bias),
+            ConcatConv::Conv2d(cv) => Op::Conv2d(cv, bias),
+        };
+        let mut operands = vec![cat];
+        operands.extend(c.inputs[2..].iter().cloned());
+        step(cpu, conv, operands)
+    });
+}
+
 /// The fused lifting equals FLoSP with stacked scales, then the softmax scale fusion.
 #[test]
 fn flosp_softmax_is_flosp_then_scale_fusion_bit_for_bit() {

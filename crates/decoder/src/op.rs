@@ -7,10 +7,10 @@
 use alloc::format;
 
 use nn2d::{
-    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, SqueezeExciteParams,
-    SqueezeExciteProjectParams, UpsampleParams, conv_spatial, mlp_hidden,
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatConvParams, ConcatParams,
+    Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
+    GroupNormParams, LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams,
+    SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams, conv_spatial, mlp_hidden,
 };
 use tensor::{Backend, BackendError, Checked, DType, Result, Shape, expect_shape};
 
@@ -510,6 +510,9 @@ pub enum Op {
     /// `[x, w_e, b_e, w_d, b_d, w1, b1, w2, b2, wp, bias]` (`w_e, b_e` only when the params
     /// have an expand conv): an MBConv block after its input (residual `+ x` per the params).
     MbConv2d(MbConv2dParams),
+    /// `[a, b, w, bias?]`: the conv of the channel concatenation `[a, b]`; the flag: with a
+    /// bias.
+    ConcatConv(ConcatConvParams, bool),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
@@ -523,7 +526,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 29] = [
+    pub const NAMES: [&'static str; 30] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -553,6 +556,7 @@ impl Op {
         "depthwise_pointwise3d",
         "expand_depthwise2d",
         "mbconv2d",
+        "concat_conv",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -587,6 +591,7 @@ impl Op {
             Self::DepthwisePointwise3d(..) => 26,
             Self::ExpandDepthwise2d(_) => 27,
             Self::MbConv2d(_) => 28,
+            Self::ConcatConv(..) => 29,
         }
     }
 
@@ -607,6 +612,7 @@ impl Op {
             | Self::DepthwiseConv3d(_, b)
             | Self::Conv3d(_, b) => 2 + with(b),
             Self::BiasAct(_, b) => 1 + with(b),
+            Self::ConcatConv(_, b) => 3 + with(b),
             Self::BatchNorm(_) | Self::GroupNorm(_) | Self::CbamSpatial(_) => 3,
             Self::ScaleFusion(_) => 3,
             Self::SqueezeExcite(_)
@@ -680,6 +686,7 @@ impl Op {
             Self::Conv2d(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
             Self::DepthwiseConv2d(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
             Self::Pointwise(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
+            Self::ConcatConv(p, b) => p.output_shape(s(0), s(1), s(2), opt(*b, 3))?,
             Self::Linear(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
             Self::BiasAct(p, b) => p.output_shape(s(0), opt(*b, 1))?,
             Self::BatchNorm(p) => p.output_shape(s(0), s(1), s(2))?,
@@ -754,6 +761,7 @@ impl Op {
             | Self::DepthwiseConv3d(..)
             | Self::Conv3d(..)
             | Self::CbamSpatial(_) => positions * len(1),
+            Self::ConcatConv(..) => positions * len(2),
             Self::SqueezeExcite(_) => len(1) + len(3),
             Self::SqueezeExciteProject(..) => len(1) + len(3) + positions * len(5),
             Self::MbConv2d(p) => {
@@ -856,6 +864,7 @@ impl Op {
             Self::Conv2d(p, bi) => b.conv2d(t[0], t[1], opt(bi, 2), out, ok!(p)),
             Self::DepthwiseConv2d(p, bi) => b.depthwise_conv2d(t[0], t[1], opt(bi, 2), out, ok!(p)),
             Self::Pointwise(p, bi) => b.pointwise(t[0], t[1], opt(bi, 2), out, ok!(p)),
+            Self::ConcatConv(p, bi) => b.concat_conv(t[0], t[1], t[2], opt(bi, 3), out, ok!(p)),
             Self::Linear(p, bi) => b.linear(t[0], t[1], opt(bi, 2), out, ok!(p)),
             Self::BiasAct(p, bi) => b.bias_act(t[0], opt(bi, 1), out, ok!(p)),
             Self::BatchNorm(p) => b.batch_norm(t[0], t[1], t[2], out, ok!(p)),

@@ -14,10 +14,10 @@ use decoder::{
     Ops3d, Routing,
 };
 use nn2d::{
-    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
-    SqueezeExciteProjectParams, UpsampleParams,
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
+    ConcatParams, Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
+    GroupNormParams, LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind,
+    SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
 };
 use std::format;
 use std::string::ToString;
@@ -495,6 +495,25 @@ impl Vulkan {
 
     /// The channel attention vector `s = sigmoid(sum_r MLP(v_r))` of the `rows` pooled
     /// vectors in `pooled [rows, C]`.
+    /// The channel concatenation of `inputs` into `out`: one `concat` dispatch per input.
+    fn concat_into(&self, inputs: &[&VkTensor], out: &VkTensor) -> Result<()> {
+        let co = out.shape.channels();
+        let mut off = 0;
+        for t in inputs {
+            let (n, cx) = (t.shape.len(), t.shape.channels());
+            if n > 0 {
+                self.run(
+                    k::wgsl!("concat"),
+                    &[&t.buf, &out.buf],
+                    &[u(n), u(cx), u(co), u(off)],
+                    self.groups_1d(n),
+                )?;
+            }
+            off += cx;
+        }
+        Ok(())
+    }
+
     /// Squeeze-excite of `x` (the MLP's activation `act`), then the projection `wp` with its
     /// bias and `+ resid`: the pooled vector, the attention vector, one GEMM whose epilogue
     /// scales its `A` operand's columns.
@@ -1014,21 +1033,31 @@ impl Ops2d for Vulkan {
         out: &mut VkTensor,
         _p: &Checked<ConcatParams>,
     ) -> Result<()> {
-        let co = out.shape.channels();
-        let mut off = 0;
-        for t in inputs {
-            let (n, cx) = (t.shape.len(), t.shape.channels());
-            if n > 0 {
-                self.run(
-                    k::wgsl!("concat"),
-                    &[&t.buf, &out.buf],
-                    &[u(n), u(cx), u(co), u(off)],
-                    self.groups_1d(n),
-                )?;
+        self.concat_into(inputs, out)
+    }
+
+    fn concat_conv(
+        &mut self,
+        a: &VkTensor,
+        b: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &Checked<ConcatConvParams>,
+    ) -> Result<()> {
+        let (ca, cb) = (a.shape.channels(), b.shape.channels());
+        let cat = VkTensor {
+            buf: self.tmp_activations(a.shape.positions() * (ca + cb))?,
+            shape: a.shape.with_channels(ca + cb),
+            dtype: DType::F32,
+        };
+        self.concat_into(&[a, b], &cat)?;
+        match p.conv {
+            ConcatConv::Pointwise(pw) => self.matmul(&cat, w, bias, out, pw.act),
+            ConcatConv::Conv2d(c) => {
+                self.conv(&cat, w, bias, out, c.kernel, c.stride, c.padding, c.act)
             }
-            off += cx;
         }
-        Ok(())
     }
 
     fn add(

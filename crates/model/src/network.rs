@@ -12,8 +12,8 @@ use decoder::{
     Op, Routing, Seam,
 };
 use nn2d::{
-    Activation, AddParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams, GlobalPoolParams,
-    GroupNormParams, LinearParams, MbConv2dParams, PointwiseParams, PoolKind,
+    Activation, AddParams, ConcatConv, ConcatConvParams, Conv2dParams, DepthwiseConv2dParams,
+    GlobalPoolParams, GroupNormParams, LinearParams, MbConv2dParams, PointwiseParams, PoolKind,
     SqueezeExciteProjectParams, UpsampleParams,
 };
 use tensor::layout::{
@@ -319,6 +319,22 @@ impl<B: Backend> Loader<'_, '_, B> {
             .op(Op::Pointwise(PointwiseParams { act }, true), &[x, w, b])
     }
 
+    /// The pointwise conv `p` (with its bias) of the channel concatenation `[a, b]`, in one op
+    /// (the concatenation never stored); `cin` counts both inputs' channels.
+    fn concat_pointwise(
+        &mut self,
+        [a, b]: [Id; 2],
+        p: &str,
+        cout: usize,
+        cin: usize,
+    ) -> Result<Id> {
+        let [w, bias] = self.pointwise(p, cout, cin)?;
+        let cc = ConcatConvParams {
+            conv: ConcatConv::Pointwise(PointwiseParams::default()),
+        };
+        self.bld.op(Op::ConcatConv(cc, true), &[a, b, w, bias])
+    }
+
     /// The 2D encoder of view `v` on input `x`: `F_{v,s}` for every entry of `scales`.
     ///
     /// `stem = SiLU(BN(conv3x3/2(x)))`; MBConv `y = BN(W_p SE(SiLU(BN(dw(SiLU(BN(W_e x))))))) (+ x)`;
@@ -404,22 +420,26 @@ impl<B: Backend> Loader<'_, '_, B> {
         };
         let d = enc.decoder;
         let tc = taps.channels;
-        let dec = |ld: &mut Self, i: usize, x: Id, cout: usize, cin: usize| -> Result<Id> {
+        // ConvBnAct of `x`, or of the concatenation `[x, skip]` in one op (never stored).
+        let dec = |ld: &mut Self, i: usize, x: Id, skip: Option<Id>, cout: usize, cin: usize| {
             let p = format!("{e}.decoder.{i}");
             let [w, b] = ld.conv2d_bn(&format!("{p}.conv"), &format!("{p}.bn"), cout, cin, 3)?;
-            ld.bld.op(Op::Conv2d(cba, true), &[x, w, b])
+            match skip {
+                Some(s) => {
+                    let cc = ConcatConvParams {
+                        conv: ConcatConv::Conv2d(cba),
+                    };
+                    ld.bld.op(Op::ConcatConv(cc, true), &[x, s, w, b])
+                }
+                None => ld.bld.op(Op::Conv2d(cba, true), &[x, w, b]),
+            }
         };
-        let d16 = dec(self, 0, e_taps[2], d[0], tc[2])?;
-        let up = self
-            .bld
-            .op(Op::UpsampleBilinear(UpsampleParams { factor: 2 }), &[d16])?;
-        let cat = self.bld.op(Op::Concat(ConcatParams), &[up, e_taps[1]])?;
-        let d8 = dec(self, 1, cat, d[1], d[0] + tc[1])?;
-        let up = self
-            .bld
-            .op(Op::UpsampleBilinear(UpsampleParams { factor: 2 }), &[d8])?;
-        let cat = self.bld.op(Op::Concat(ConcatParams), &[up, e_taps[0]])?;
-        let d4 = dec(self, 2, cat, d[2], d[1] + tc[0])?;
+        let up2 = Op::UpsampleBilinear(UpsampleParams { factor: 2 });
+        let d16 = dec(self, 0, e_taps[2], None, d[0], tc[2])?;
+        let up = self.bld.op(up2, &[d16])?;
+        let d8 = dec(self, 1, up, Some(e_taps[1]), d[1], d[0] + tc[1])?;
+        let up = self.bld.op(up2, &[d8])?;
+        let d4 = dec(self, 2, up, Some(e_taps[0]), d[2], d[1] + tc[0])?;
         let mut feats = Vec::new();
         for (i, &s) in cfg.scales.iter().enumerate() {
             let ds = match s {
@@ -603,9 +623,8 @@ impl<B: Backend> Loader<'_, '_, B> {
             }
             per_level.push(match vols[..] {
                 [a, b] => {
-                    let cat = self.bld.op(Op::Concat(ConcatParams), &[a, b])?;
                     let name = format!("dual.{}.{l}", g.as_str());
-                    self.apply_pointwise(cat, &name, c, 2 * c, Activation::Identity)?
+                    self.concat_pointwise([a, b], &name, c, 2 * c)?
                 }
                 _ => vols[0],
             });
@@ -706,8 +725,8 @@ impl<B: Backend> Loader<'_, '_, B> {
                         self.apply_pointwise(gathered, &format!("p2c.{l}.align"), c, c, id)?;
                     match cart {
                         Some(cv) => {
-                            let cat = self.bld.op(Op::Concat(ConcatParams), &[cv[l], aligned])?;
-                            self.apply_pointwise(cat, &format!("p2c.{l}.reduce"), c, 2 * c, id)?
+                            let name = format!("p2c.{l}.reduce");
+                            self.concat_pointwise([cv[l], aligned], &name, c, 2 * c)?
                         }
                         None => aligned,
                     }

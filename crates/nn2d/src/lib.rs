@@ -24,7 +24,7 @@
 //!   linear, bias + activation, folded BatchNorm, GroupNorm,
 //!   squeeze-excite (alone, or fused with the projection and residual sum after it), a whole
 //!   MBConv block after its input (expand, depthwise, squeeze-excite, projection, residual), global
-//!   average / max pooling, bilinear upsampling, concat, add. A backend
+//!   average / max pooling, bilinear upsampling, concat, a conv of a concatenation, add. A backend
 //!   implements it; callers run the ops through the seam's instruction set (`decoder::Op`,
 //!   which checks the operands once and hands the backend [`tensor::Checked`] params).
 //! - One params struct per op; its `output_shape` is the op's shape rule (the formula and
@@ -49,8 +49,9 @@ pub mod reference;
 
 pub use activation::Activation;
 pub use ops::{
-    AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams, DepthwiseConv2dParams,
-    ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams, LinearParams, MbConv2dParams, Mlp,
-    Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams, SqueezeExciteProjectParams,
-    UpsampleParams, conv_spatial, fold_batch_norm, mlp_hidden,
+    AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams, ConcatParams,
+    Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
+    GroupNormParams, LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind,
+    SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams, conv_spatial, fold_batch_norm,
+    mlp_hidden,
 };

@@ -517,6 +517,37 @@ impl ConcatParams {
     }
 }
 
+/// The conv that [`ConcatConvParams`] applies to its concatenation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ConcatConv {
+    /// A pointwise conv ([`PointwiseParams`]) of any channels-last tensors.
+    Pointwise(PointwiseParams),
+    /// A dense conv2d ([`Conv2dParams`]) of `[H, W, C]` maps.
+    Conv2d(Conv2dParams),
+}
+
+/// A conv of the channel concatenation of two tensors, the concatenation never stored:
+/// `out = conv(concat[a, b])` with `concat[a, b][n, ..]` = `a[n, ..]` then `b[n, ..]`
+/// ([`ConcatParams`]) and the conv as [`PointwiseParams`] or [`Conv2dParams`] state it (its
+/// weight's input channels are `a`'s, then `b`'s).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ConcatConvParams {
+    /// The conv.
+    pub conv: ConcatConv,
+}
+
+impl ConcatConvParams {
+    /// Checks `a [..., Ca]` and `b [..., Cb]` (the same positions), `w` and `bias` as the
+    /// conv's rule takes them for `Ca + Cb` input channels; the conv's output.
+    pub fn output_shape(&self, a: Shape, b: Shape, w: Shape, bias: Option<Shape>) -> Result<Shape> {
+        let cat = ConcatParams.output_shape(&[a, b])?;
+        match self.conv {
+            ConcatConv::Pointwise(p) => p.output_shape(cat, w, bias),
+            ConcatConv::Conv2d(p) => p.output_shape(cat, w, bias),
+        }
+    }
+}
+
 /// Elementwise sum of two tensors of one shape, then an activation: `out = act(a + b)`.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct AddParams {
@@ -689,6 +720,17 @@ pub trait Ops2d: Backend {
         inputs: &[&Self::Tensor],
         out: &mut Self::Tensor,
         p: &Checked<ConcatParams>,
+    ) -> Result<()>;
+
+    /// The conv of the concatenation `[a, b]` (see [`ConcatConvParams`]).
+    fn concat_conv(
+        &mut self,
+        a: &Self::Tensor,
+        b: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &Checked<ConcatConvParams>,
     ) -> Result<()>;
 
     /// `out = act(a + b)`, elementwise. Shapes: [`AddParams::output_shape`].

@@ -7,10 +7,10 @@ use alloc::vec::Vec;
 use tensor::{Checked, HostTensor, Reference, Result};
 
 use crate::{
-    Activation, AddParams, BatchNormParams, BiasActParams, ConcatParams, Conv2dParams,
-    DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams, GroupNormParams,
-    LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind, SqueezeExciteParams,
-    SqueezeExciteProjectParams, UpsampleParams,
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
+    ConcatParams, Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
+    GroupNormParams, LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind,
+    SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams,
 };
 
 /// `[H, W, C]` of a rank-3 map (the op checked the rank).
@@ -374,6 +374,33 @@ pub fn concat(inputs: &[(&[f32], usize)], out: &mut [f32]) {
     }
 }
 
+/// The conv of `concat[a, b]` ([`ConcatConvParams`]): the concatenation, then
+/// [`matmul_bias_act`] or [`conv2d`] on it (`a_dims` are `a`'s `[h, w, ca]` for a conv2d).
+#[allow(clippy::too_many_arguments)]
+pub fn concat_conv(
+    (a, ca): (&[f32], usize),
+    (b, cb): (&[f32], usize),
+    a_dims: &[usize],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+    p: &ConcatConvParams,
+) {
+    let mut cat = vec![0.0f32; a.len() / ca.max(1) * (ca + cb)];
+    concat(&[(a, ca), (b, cb)], &mut cat);
+    match p.conv {
+        ConcatConv::Pointwise(pw) => {
+            let cout = w.len() / (ca + cb).max(1);
+            matmul_bias_act(&cat, ca + cb, w, cout, bias, pw.act, out);
+        }
+        ConcatConv::Conv2d(cv) => {
+            let cout = w.len() / (cv.kernel * cv.kernel * (ca + cb)).max(1);
+            let dims = [a_dims[0], a_dims[1], ca + cb];
+            conv2d(&cat, dims, w, cout, bias, out, &cv);
+        }
+    }
+}
+
 impl Ops2d for Reference {
     fn conv2d(
         &mut self,
@@ -584,6 +611,29 @@ impl Ops2d for Reference {
             wp.f32(OP)?,
             bias.f32(OP)?,
             HostTensor::opt_f32(resid, OP)?,
+            out.f32_mut(OP)?,
+            p,
+        );
+        Ok(())
+    }
+
+    fn concat_conv(
+        &mut self,
+        a: &HostTensor,
+        b: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Checked<ConcatConvParams>,
+    ) -> Result<()> {
+        const OP: &str = "concat_conv";
+        let (ca, cb) = (a.shape().channels(), b.shape().channels());
+        concat_conv(
+            (a.f32(OP)?, ca),
+            (b.f32(OP)?, cb),
+            a.shape().dims(),
+            w.f32(OP)?,
+            HostTensor::opt_f32(bias, OP)?,
             out.f32_mut(OP)?,
             p,
         );
