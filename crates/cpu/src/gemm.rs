@@ -456,13 +456,15 @@ pub fn conv_dense(
     });
 }
 
-/// [`conv_dense`] of the channel concatenation `[a, b]` (`a [.., ca]`, `b [.., cb]`, `g.c = ca +
-/// cb`), never stored: im2col reads each position's channels from the two: the results equal
-/// the concatenation, then [`conv_dense`] (for a 1x1 `g`: then [`gemm_bias_act`]), bit for bit.
+/// The conv of the channel concatenation `[a, b]` (`a [.., ca]`, `b [.., cb]`), never stored:
+/// with a geometry `g` (`g.c = ca + cb`), [`conv_dense`] whose im2col reads each position's
+/// channels from the two; without, the pointwise `act(concat[a, b] w + bias)`, each block of
+/// rows concatenated into the thread's scratch (a row's two copies, no per-tap work). The
+/// results equal the concatenation, then [`conv_dense`] or [`gemm_bias_act`], bit for bit.
 #[allow(clippy::too_many_arguments)]
-pub fn conv_dense_concat(
+pub fn gemm_concat(
     isa: Isa,
-    g: &ConvGeom,
+    g: Option<&ConvGeom>,
     (a, ca): (&[f32], usize),
     (b, cb): (&[f32], usize),
     w: &[f32],
@@ -471,19 +473,20 @@ pub fn conv_dense_concat(
     act: Activation,
     out: &mut [f32],
 ) {
+    let Some(g) = g else {
+        let k = ca + cb;
+        let rows = |r0: usize, rows: &mut [f32]| {
+            let (a, b) = (&a[r0 * ca..], &b[r0 * cb..]);
+            for (i, row) in rows.chunks_exact_mut(k).enumerate() {
+                kernels::copy_run(&mut row[..ca], &a[i * ca..(i + 1) * ca]);
+                kernels::copy_run(&mut row[ca..], &b[i * cb..(i + 1) * cb]);
+            }
+        };
+        return packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, act, None, out, rows);
+    };
+    let taps = |p0: usize, patch: &mut [f32]| im2col(g, &[(a, ca), (b, cb)], p0, patch);
     let k = g.taps() * g.c;
-    packed_gemm(
-        isa,
-        BLOCK_ROWS,
-        k,
-        w,
-        m,
-        bias,
-        act,
-        None,
-        out,
-        |p0, patch| im2col(g, &[(a, ca), (b, cb)], p0, patch),
-    );
+    packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, act, None, out, taps);
 }
 
 /// The stacked expert weights of a mixture, as slices.

@@ -437,29 +437,15 @@ impl Ops2d for Cpu {
         let (ws, bs, o) = (w.f32(OP)?, HostTensor::opt_f32(bias, OP)?, out.f32_mut(OP)?);
         let isa = self.isa;
         let (g, act) = match p.conv {
-            // a pointwise conv: a 1x1 conv along one axis of all positions
-            ConcatConv::Pointwise(pw) => {
-                let n = want.positions();
-                let g = ConvGeom {
-                    input: [1, 1, n],
-                    output: [1, 1, n],
-                    kernel: [1; 3],
-                    stride: [1; 3],
-                    padding: [0; 3],
-                    c: ca + cb,
-                };
-                (g, pw.act)
-            }
+            ConcatConv::Pointwise(pw) => (None, pw.act),
             ConcatConv::Conv2d(cv) => {
                 let (k, st, pad) = (cv.kernel, cv.stride, cv.padding);
-                (
-                    ConvGeom::planar(a.shape(), want, k, st, pad, ca + cb),
-                    cv.act,
-                )
+                let g = ConvGeom::planar(a.shape(), want, k, st, pad, ca + cb);
+                (Some(g), cv.act)
             }
         };
         self.pool
-            .install(|| gemm::conv_dense_concat(isa, &g, sa, sb, ws, m, bs, act, o));
+            .install(|| gemm::gemm_concat(isa, g.as_ref(), sa, sb, ws, m, bs, act, o));
         Ok(())
     }
 
