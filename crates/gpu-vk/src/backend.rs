@@ -493,8 +493,6 @@ impl Vulkan {
         )
     }
 
-    /// The channel attention vector `s = sigmoid(sum_r MLP(v_r))` of the `rows` pooled
-    /// vectors in `pooled [rows, C]`.
     /// The channel concatenation of `inputs` into `out`: one `concat` dispatch per input.
     fn concat_into(&self, inputs: &[&VkTensor], out: &VkTensor) -> Result<()> {
         let co = out.shape.channels();
@@ -549,6 +547,8 @@ impl Vulkan {
         self.gemm(gemm, &out.buf)
     }
 
+    /// The channel attention vector `s = sigmoid(sum_r MLP(v_r))` of the `rows` pooled
+    /// vectors in `pooled [rows, C]`.
     fn channel_attention(
         &self,
         c: usize,
