@@ -389,6 +389,14 @@ pub fn depthwise_runs(
 /// `kz` taps of one `(dx, dy)` read consecutive input positions along `z`, so the ones inside
 /// the map are one copy from a single source.
 fn im2col(g: &ConvGeom, sources: &[(&[f32], usize)], p0: usize, patch: &mut [f32]) {
+    match (sources, g.kernel, g.input[0]) {
+        ([(x, _)], [1, _, _], 1) => im2col_planar(g, x, p0, patch),
+        _ => im2col_any(g, sources, p0, patch),
+    }
+}
+
+/// [`im2col`] of any geometry and any sources, one tap line at a time.
+fn im2col_any(g: &ConvGeom, sources: &[(&[f32], usize)], p0: usize, patch: &mut [f32]) {
     let c = g.c;
     let [_, ky, kz] = g.kernel;
     let [nx, ny, nz] = g.input;
@@ -435,6 +443,54 @@ fn im2col(g: &ConvGeom, sources: &[(&[f32], usize)], p0: usize, patch: &mut [f32
                 o[0] += 1;
             }
         }
+    }
+}
+
+/// [`im2col`] of one source for a 2D conv (`[1, H, W]`, kernel `[1, ky, kx]`): the positions
+/// of one output row in the block go tap row by tap row, each a copy of `kx * c` consecutive
+/// inputs from one input row (the stem's nine floats), the bounds tested once per output row
+/// and tap row. The same patch as the general loop's.
+fn im2col_planar(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
+    let c = g.c;
+    let [_, ky, kx] = g.kernel;
+    let [_, h, w] = g.input;
+    let wo = g.output[2];
+    let (sy, sx) = (g.stride[1], g.stride[2]);
+    let (py, px) = (g.padding[1] as isize, g.padding[2] as isize);
+    let (tap_row, row_len) = (kx * c, ky * kx * c);
+    let n = patch.len() / row_len;
+    let mut p = 0;
+    while p < n {
+        let (oy, ox0) = ((p0 + p) / wo, (p0 + p) % wo);
+        let run = (wo - ox0).min(n - p);
+        let rows = &mut patch[p * row_len..(p + run) * row_len];
+        for dy in 0..ky {
+            let iy = (oy * sy + dy) as isize - py;
+            let taps = rows
+                .chunks_exact_mut(row_len)
+                .map(|r| &mut r[dy * tap_row..(dy + 1) * tap_row]);
+            if iy < 0 || iy >= h as isize {
+                taps.for_each(|t| t.fill(0.0));
+                continue;
+            }
+            let x_row = &x[iy as usize * w * c..(iy as usize + 1) * w * c];
+            for (j, t) in taps.enumerate() {
+                let x0 = ((ox0 + j) * sx) as isize - px;
+                if x0 >= 0 && x0 as usize + kx <= w {
+                    kernels::copy_run(t, &x_row[x0 as usize * c..][..tap_row]);
+                    continue;
+                }
+                let lo = (-x0).clamp(0, kx as isize) as usize;
+                let hi = (w as isize - x0).clamp(lo as isize, kx as isize) as usize;
+                t[..lo * c].fill(0.0);
+                if lo < hi {
+                    let at = (x0 + lo as isize) as usize * c;
+                    kernels::copy_run(&mut t[lo * c..hi * c], &x_row[at..at + (hi - lo) * c]);
+                }
+                t[hi * c..].fill(0.0);
+            }
+        }
+        p += run;
     }
 }
 
@@ -537,4 +593,50 @@ pub fn expert_mixture(
                 }
             });
         });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The 2D path fills the patch the general loop fills, bit for bit: kernels 1, 3 and 5,
+    /// strides 1 and 2, paddings 0 to 2, 1 to 7 channels, blocks that start inside an output
+    /// row and span several.
+    #[test]
+    fn planar_im2col_is_the_general_loop() {
+        for &(h, w, c, k, s, pad) in &[
+            (9usize, 13usize, 3usize, 3usize, 2usize, 1usize),
+            (7, 11, 1, 3, 1, 1),
+            (10, 6, 7, 5, 2, 2),
+            (5, 17, 2, 5, 1, 0),
+            (4, 4, 3, 1, 1, 0),
+        ] {
+            let x: Vec<f32> = (0..h * w * c).map(|i| i as f32 + 0.25).collect();
+            let (ho, wo) = ((h + 2 * pad - k) / s + 1, (w + 2 * pad - k) / s + 1);
+            let g = ConvGeom {
+                input: [1, h, w],
+                output: [1, ho, wo],
+                kernel: [1, k, k],
+                stride: [1, s, s],
+                padding: [0, pad, pad],
+                c,
+            };
+            let row = k * k * c;
+            let all = ho * wo;
+            for (p0, n) in [
+                (0, all),
+                (wo / 2 + 1, (2 * wo + 1).min(all - wo / 2 - 1)),
+                (all - 3, 3),
+            ] {
+                let (mut fast, mut slow) = (vec![f32::NAN; n * row], vec![f32::NAN; n * row]);
+                im2col_planar(&g, &x, p0, &mut fast);
+                im2col_any(&g, &[(&x, c)], p0, &mut slow);
+                let same = fast
+                    .iter()
+                    .zip(&slow)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "h {h} w {w} c {c} k {k} s {s} pad {pad} p0 {p0}");
+            }
+        }
+    }
 }
