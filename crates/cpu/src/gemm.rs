@@ -312,16 +312,25 @@ pub fn expand_depthwise(
             }
         });
     };
+    par_bands(out, out_row, runs, run_row, band, band_of);
+}
+
+/// `f(i, out_band, runs_band)` for each band `i` of `band` rows of `out` (rows of `out_row`)
+/// on the threads, with the same rows of `runs` (rows of `run_row`) when given.
+fn par_bands(
+    out: &mut [f32],
+    out_row: usize,
+    runs: Option<&mut [f32]>,
+    run_row: usize,
+    band: usize,
+    f: impl Fn(usize, &mut [f32], Option<&mut [f32]>) + Sync,
+) {
+    let bands = out.par_chunks_mut(band * out_row).enumerate();
     match runs {
-        Some(r) => out
-            .par_chunks_mut(band * out_row)
+        Some(r) => bands
             .zip(r.par_chunks_mut(band * run_row))
-            .enumerate()
-            .for_each(|(b, (o, r))| band_of(b, o, Some(r))),
-        None => out
-            .par_chunks_mut(band * out_row)
-            .enumerate()
-            .for_each(|(b, o)| band_of(b, o, None)),
+            .for_each(|((i, o), r)| f(i, o, Some(r))),
+        None => bands.for_each(|(i, o)| f(i, o, None)),
     }
 }
 
@@ -342,10 +351,9 @@ pub fn depthwise_with_runs(
     let (ho, wo, c) = (g.output[1], g.output[2], g.c);
     let band = ho.div_ceil(4 * rayon::current_num_threads()).max(1);
     let run_row = kernels::runs_per_row(wo) * c;
-    out.par_chunks_mut(band * wo * c)
-        .zip(runs.par_chunks_mut(band * run_row))
-        .enumerate()
-        .for_each(|(i, (o, r))| depthwise_runs(isa, g, x, w, b, act, i * band, o, Some(r)));
+    par_bands(out, wo * c, Some(runs), run_row, band, |i, o, r| {
+        depthwise_runs(isa, g, x, w, b, act, i * band, o, r)
+    });
 }
 
 /// Output bytes of a depthwise conv [`depthwise_runs`] sums while they are in L2.
@@ -531,14 +539,14 @@ pub fn gemm_concat(
 ) {
     let Some(g) = g else {
         let k = ca + cb;
-        let rows = |r0: usize, rows: &mut [f32]| {
+        let concat_rows = |r0: usize, block: &mut [f32]| {
             let (a, b) = (&a[r0 * ca..], &b[r0 * cb..]);
-            for (i, row) in rows.chunks_exact_mut(k).enumerate() {
+            for (i, row) in block.chunks_exact_mut(k).enumerate() {
                 kernels::copy_run(&mut row[..ca], &a[i * ca..(i + 1) * ca]);
                 kernels::copy_run(&mut row[ca..], &b[i * cb..(i + 1) * cb]);
             }
         };
-        return packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, act, None, out, rows);
+        return packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, act, None, out, concat_rows);
     };
     let taps = |p0: usize, patch: &mut [f32]| im2col(g, &[(a, ca), (b, cb)], p0, patch);
     let k = g.taps() * g.c;

@@ -41,11 +41,16 @@ fn par_rows(threads: usize, out: &mut [f32], row_len: usize, f: impl Fn(usize, &
 /// The positions of one pooling row of `shape` ([`Cpu::reduce_channels`]' order): a 2D map's
 /// row (`[H, W, C]`: `W`, so that an op that pools a map as it makes its rows adds in the same
 /// order); any other tensor's positions in rows of `kernels::POOL_RUN`.
-pub(crate) fn pool_row(shape: Shape) -> usize {
+fn pool_row(shape: Shape) -> usize {
     match shape.dims() {
         [_, w, _] => *w,
         _ => kernels::POOL_RUN,
     }
+}
+
+/// The run sums [`Cpu::reduce_channels`] takes of a tensor of `shape` (runs times channels).
+fn runs_len(shape: Shape) -> usize {
+    kernels::runs_of(shape.positions(), pool_row(shape)) * shape.channels()
 }
 
 /// Zeros after the small conv's padded planes: a run rounded up to whole vectors reads at
@@ -180,11 +185,7 @@ impl Cpu {
         let run_row = kernels::runs_per_row(row) * c;
         let isa = self.isa;
         let Self {
-            pool,
-            sums,
-            runs,
-            maxes,
-            ..
+            pool, runs, maxes, ..
         } = self;
         runs.resize(rows * run_row, 0.0);
         maxes.clear();
@@ -195,17 +196,19 @@ impl Cpu {
                 .zip(maxes.par_chunks_mut(c))
                 .for_each(|((xc, r), m)| kernels::channel_runs(isa, xc, c, row, r, Some(m)));
         });
-        sums.resize(c, 0.0);
-        kernels::fold_runs(
-            &runs[..kernels::runs_of(x.len() / c.max(1), row) * c],
-            c,
-            sums,
-        );
         for i in 1..chunks {
             for ch in 0..c {
                 maxes[ch] = maxes[ch].max(maxes[i * c + ch]);
             }
         }
+        self.channel_totals(c, runs_len(shape));
+    }
+
+    /// `self.sums[..c]`: the `f64` totals of the first `len` run sums in `self.runs`
+    /// ([`kernels::fold_runs`]).
+    fn channel_totals(&mut self, c: usize, len: usize) {
+        self.sums.resize(c, 0.0);
+        kernels::fold_runs(&self.runs[..len], c, &mut self.sums);
     }
 
     /// `out = act(x * scale + shift)` with `scale`, `shift` at `self.vecs[..c]`,
@@ -689,7 +692,7 @@ impl Ops2d for Cpu {
     ) -> Result<()> {
         const OP: &str = "mbconv2d";
         let (xs, ms, wdw, bdw) = (x.f32(OP)?, m.slices(OP)?, w_d.f32(OP)?, b_d.f32(OP)?);
-        let (ws, bs) = (wp.f32(OP)?, bias.f32(OP)?);
+        let (ws, bs, expand) = (wp.f32(OP)?, bias.f32(OP)?, nn2d::expand_slices(expand, OP)?);
         let (cin, c, cout) = (x.shape().channels(), bdw.len(), out.shape().channels());
         let d_shape = out.shape().with_channels(c);
         let (dw, isa) = (p.dw, self.isa);
@@ -702,36 +705,17 @@ impl Ops2d for Cpu {
             block.resize(d_shape.len(), 0.0);
         }
         let d = &mut block[..d_shape.len()];
-        let rows = d_shape.dims()[0];
-        self.runs
-            .resize(rows * kernels::runs_per_row(pool_row(d_shape)) * c, 0.0);
+        let n_runs = runs_len(d_shape);
+        self.runs.resize(n_runs, 0.0);
         let runs = &mut self.runs;
-        let expand = match expand {
-            Some([w_e, b_e]) => Some((w_e.f32(OP)?, b_e.f32(OP)?)),
-            None => None,
-        };
         self.pool.install(|| match (expand, p.expand) {
-            (Some((we, be)), Some(e)) => {
-                let ea = e.act;
-                gemm::expand_depthwise(
-                    isa,
-                    &g,
-                    xs,
-                    cin,
-                    we,
-                    be,
-                    ea,
-                    wdw,
-                    bdw,
-                    dw.act,
-                    d,
-                    Some(runs),
-                );
+            (Some([we, be]), Some(e)) => {
+                let (ea, da) = (e.act, dw.act);
+                gemm::expand_depthwise(isa, &g, xs, cin, we, be, ea, wdw, bdw, da, d, Some(runs));
             }
             _ => gemm::depthwise_with_runs(isa, &g, xs, wdw, bdw, dw.act, d, runs),
         });
-        self.sums.resize(c, 0.0);
-        kernels::fold_runs(&self.runs, c, &mut self.sums);
+        self.channel_totals(c, n_runs);
         self.pooled_attention(c, d_shape.positions() as f64, false, &ms, p.se.act);
         let (scale, o) = (&self.vecs[..c], out.f32_mut(OP)?);
         let resid = p.residual.then_some(xs);

@@ -142,6 +142,16 @@ fn input(out: suite::Output, shape: tensor::Shape) -> (tensor::Shape, suite::Dat
     }
 }
 
+/// The output shape of case `c` ([`Op::output`] of its inputs, all `f32`).
+fn output_shape(c: &Case) -> tensor::Shape {
+    let shapes: Vec<_> = c
+        .inputs
+        .iter()
+        .map(|(s, _)| (*s, tensor::DType::F32))
+        .collect();
+    c.op.output(&shapes).expect("the case fits").0
+}
+
 /// Every suite case of the fused op `name`, on every kernel path, gives the bits that
 /// `unfused` gives by running the ops it replaces one after the other.
 fn fused_is_unfused_bit_for_bit(name: &str, unfused: impl Fn(&mut Cpu, &Case) -> suite::Output) {
@@ -197,14 +207,9 @@ fn mbconv2d_is_its_head_then_its_tail_bit_for_bit() {
         let Op::MbConv2d(p) = c.op else {
             unreachable!()
         };
-        let e = if p.expand.is_some() { 2 } else { 0 };
+        let e = p.expand_operands();
         let ce = c.inputs[e + 2].0.channels();
-        let shapes: Vec<_> = c
-            .inputs
-            .iter()
-            .map(|(s, _)| (*s, tensor::DType::F32))
-            .collect();
-        let (out, _) = c.op.output(&shapes).expect("the case fits");
+        let out = output_shape(c);
         let head = match p.expand {
             Some(expand) => Op::ExpandDepthwise2d(ExpandDepthwise2dParams { expand, dw: p.dw }),
             None => Op::DepthwiseConv2d(p.dw, true),
@@ -278,12 +283,7 @@ fn depthwise_pointwise3d_is_its_unfused_ops_bit_for_bit() {
         let Op::DepthwisePointwise3d(p, residual) = c.op else {
             unreachable!()
         };
-        let shapes: Vec<_> = c
-            .inputs
-            .iter()
-            .map(|(s, _)| (*s, tensor::DType::F32))
-            .collect();
-        let (out, _) = c.op.output(&shapes).expect("the case fits");
+        let out = output_shape(c);
         let h = step(cpu, Op::DepthwiseConv3d(p.dw, true), c.inputs[..3].to_vec());
         let h = input(h, out.with_channels(c.inputs[0].0.channels()));
         let pw = Op::Pointwise(PointwiseParams::default(), true);

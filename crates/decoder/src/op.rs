@@ -621,7 +621,7 @@ impl Op {
             | Self::ExpandDepthwise2d(_) => 5,
             Self::ExpertMixture(_) => 6,
             Self::SqueezeExciteProject(_, r) => 7 + with(r),
-            Self::MbConv2d(p) => 9 + 2 * with(p.expand.is_some()),
+            Self::MbConv2d(p) => 9 + p.expand_operands(),
             Self::GlobalPool(_)
             | Self::UpsampleBilinear(_)
             | Self::UpsampleTrilinear(_)
@@ -730,7 +730,7 @@ impl Op {
                 p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5), s(6), opt(*r, 7))?
             }
             Self::MbConv2d(p) => {
-                let e = 2 * usize::from(p.expand.is_some());
+                let e = p.expand_operands();
                 let mlp = [s(e + 3), s(e + 4), s(e + 5), s(e + 6)];
                 let expand = p.expand.map(|_| [s(1), s(2)]);
                 p.output_shape(s(0), expand, s(e + 1), s(e + 2), mlp, s(e + 7), s(e + 8))?
@@ -753,6 +753,8 @@ impl Op {
     pub fn flops(&self, operands: &[Shape], out: Shape) -> u64 {
         let len = |i: usize| operands.get(i).map_or(0, |s| s.len() as u64);
         let positions = out.positions() as u64;
+        // an expand conv's positions: its input's
+        let inputs = operands.first().map_or(0, |s| s.positions() as u64);
         let macs = match self {
             Self::Conv2d(..)
             | Self::DepthwiseConv2d(..)
@@ -765,8 +767,7 @@ impl Op {
             Self::SqueezeExcite(_) => len(1) + len(3),
             Self::SqueezeExciteProject(..) => len(1) + len(3) + positions * len(5),
             Self::MbConv2d(p) => {
-                let e = 2 * usize::from(p.expand.is_some());
-                let inputs = operands.first().map_or(0, |s| s.positions() as u64);
+                let e = p.expand_operands();
                 inputs * if e > 0 { len(1) } else { 0 }
                     + positions * len(e + 1)
                     + len(e + 3)
@@ -774,10 +775,7 @@ impl Op {
                     + positions * len(e + 7)
             }
             Self::DepthwisePointwise3d(..) => positions * (len(1) + len(3)),
-            Self::ExpandDepthwise2d(_) => {
-                let inputs = operands.first().map_or(0, |s| s.positions() as u64);
-                inputs * len(1) + positions * len(3)
-            }
+            Self::ExpandDepthwise2d(_) => inputs * len(1) + positions * len(3),
             Self::CbamChannel(_) => 2 * (len(1) + len(3)),
             Self::ExpertMixture(_) => positions * (len(2) + len(4)),
             _ => 0,
@@ -792,7 +790,7 @@ impl Op {
     pub fn scratch_elements(&self, operands: &[Shape], out: Shape) -> usize {
         match self {
             Self::MbConv2d(p) => {
-                let b_d = 2 * usize::from(p.expand.is_some()) + 2;
+                let b_d = p.expand_operands() + 2;
                 out.positions() * operands.get(b_d).map_or(0, |s| s.channels())
             }
             _ => 0,
@@ -904,7 +902,7 @@ impl Op {
                 b.squeeze_excite_project(t[0], mlp(1), t[5], t[6], opt(r, 7), out, ok!(p))
             }
             Self::MbConv2d(p) => {
-                let e = 2 * usize::from(p.expand.is_some());
+                let e = p.expand_operands();
                 let expand = p.expand.map(|_| [t[1], t[2]]);
                 let (wd, bd, wp, bp) = (t[e + 1], t[e + 2], t[e + 7], t[e + 8]);
                 b.mbconv2d(t[0], expand, wd, bd, mlp(e + 3), wp, bp, out, ok!(p))

@@ -493,6 +493,38 @@ impl Vulkan {
         )
     }
 
+    /// An activation-sized `f32` temporary of `shape` ([`Vulkan::tmp_activations`]).
+    fn tmp_tensor(&self, shape: Shape) -> Result<VkTensor> {
+        Ok(VkTensor {
+            buf: self.tmp_activations(shape.len())?,
+            shape,
+            dtype: DType::F32,
+        })
+    }
+
+    /// The head of an MBConv block: the expand conv `act(x w_e + b_e)` into a temporary when
+    /// `expand` is given (else `x` itself), then the depthwise conv `dw` into `out`.
+    fn expand_then_depthwise(
+        &self,
+        x: &VkTensor,
+        expand: Option<([&VkTensor; 2], Activation)>,
+        [w_d, b_d]: [&VkTensor; 2],
+        dw: DepthwiseConv2dParams,
+        out: &VkTensor,
+    ) -> Result<()> {
+        let e = match expand {
+            Some(([w_e, b_e], act)) => {
+                let e = self.tmp_tensor(x.shape.with_channels(out.shape.channels()))?;
+                self.matmul(x, w_e, Some(b_e), &e, act)?;
+                Some(e)
+            }
+            None => None,
+        };
+        let src = e.as_ref().unwrap_or(x);
+        let (k, s, pad) = (dw.kernel, dw.stride, dw.padding);
+        self.depthwise(src, w_d, Some(b_d), out, k, s, pad, dw.act)
+    }
+
     /// The channel concatenation of `inputs` into `out`: one `concat` dispatch per input.
     fn concat_into(&self, inputs: &[&VkTensor], out: &VkTensor) -> Result<()> {
         let co = out.shape.channels();
@@ -848,23 +880,8 @@ impl Ops2d for Vulkan {
         out: &mut VkTensor,
         p: &Checked<ExpandDepthwise2dParams>,
     ) -> Result<()> {
-        let e = VkTensor {
-            buf: self.tmp_activations(x.shape.positions() * out.shape.channels())?,
-            shape: x.shape.with_channels(out.shape.channels()),
-            dtype: DType::F32,
-        };
-        self.matmul(x, w_e, Some(b_e), &e, p.expand.act)?;
-        let d = p.dw;
-        self.depthwise(
-            &e,
-            w_d,
-            Some(b_d),
-            out,
-            d.kernel,
-            d.stride,
-            d.padding,
-            d.act,
-        )
+        let expand = Some(([w_e, b_e], p.expand.act));
+        self.expand_then_depthwise(x, expand, [w_d, b_d], p.dw, out)
     }
 
     fn linear(
@@ -975,36 +992,9 @@ impl Ops2d for Vulkan {
         out: &mut VkTensor,
         p: &Checked<MbConv2dParams>,
     ) -> Result<()> {
-        let c = b_d.shape.channels();
-        let d = VkTensor {
-            buf: self.tmp_activations(out.shape.positions() * c)?,
-            shape: out.shape.with_channels(c),
-            dtype: DType::F32,
-        };
-        let e = match (expand, p.expand) {
-            (Some([w_e, b_e]), Some(ep)) => {
-                let e = VkTensor {
-                    buf: self.tmp_activations(x.shape.positions() * c)?,
-                    shape: x.shape.with_channels(c),
-                    dtype: DType::F32,
-                };
-                self.matmul(x, w_e, Some(b_e), &e, ep.act)?;
-                Some(e)
-            }
-            _ => None,
-        };
-        let dw = p.dw;
-        let src = e.as_ref().unwrap_or(x);
-        self.depthwise(
-            src,
-            w_d,
-            Some(b_d),
-            &d,
-            dw.kernel,
-            dw.stride,
-            dw.padding,
-            dw.act,
-        )?;
+        let d = self.tmp_tensor(out.shape.with_channels(b_d.shape.channels()))?;
+        let expand = expand.zip(p.expand).map(|(w, e)| (w, e.act));
+        self.expand_then_depthwise(x, expand, [w_d, b_d], p.dw, &d)?;
         let resid = p.residual.then_some(x);
         self.se_project(&d, mlp, wp, bias, resid, out, p.se.act)
     }
@@ -1046,11 +1036,7 @@ impl Ops2d for Vulkan {
         p: &Checked<ConcatConvParams>,
     ) -> Result<()> {
         let (ca, cb) = (a.shape.channels(), b.shape.channels());
-        let cat = VkTensor {
-            buf: self.tmp_activations(a.shape.positions() * (ca + cb))?,
-            shape: a.shape.with_channels(ca + cb),
-            dtype: DType::F32,
-        };
+        let cat = self.tmp_tensor(a.shape.with_channels(ca + cb))?;
         self.concat_into(&[a, b], &cat)?;
         match p.conv {
             ConcatConv::Pointwise(pw) => self.matmul(&cat, w, bias, out, pw.act),
@@ -1102,11 +1088,7 @@ impl Ops3d for Vulkan {
         p: &Checked<DepthwisePointwise3dParams>,
     ) -> Result<()> {
         let d = p.dw;
-        let h = VkTensor {
-            buf: self.tmp_activations(out.shape.positions() * x.shape.channels())?,
-            shape: out.shape.with_channels(x.shape.channels()),
-            dtype: DType::F32,
-        };
+        let h = self.tmp_tensor(out.shape.with_channels(x.shape.channels()))?;
         self.depthwise(
             x,
             w_dw,

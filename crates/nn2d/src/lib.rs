@@ -52,6 +52,6 @@ pub use ops::{
     AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams, ConcatParams,
     Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
     GroupNormParams, LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams, PoolKind,
-    SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams, conv_spatial, fold_batch_norm,
-    mlp_hidden,
+    SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams, conv_spatial, expand_slices,
+    fold_batch_norm, mlp_hidden,
 };

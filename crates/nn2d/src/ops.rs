@@ -397,7 +397,24 @@ pub struct MbConv2dParams {
     pub residual: bool,
 }
 
+/// The `f32` elements of an MBConv block's expand weights `[w_e, b_e]`, when it has them
+/// (`op` names the caller in the error): the host backends' form of `mbconv2d`'s operand.
+pub fn expand_slices<'a>(
+    expand: Option<[&'a tensor::HostTensor; 2]>,
+    op: &'static str,
+) -> Result<Option<[&'a [f32]; 2]>> {
+    expand
+        .map(|[w, b]| Ok([w.f32(op)?, b.f32(op)?]))
+        .transpose()
+}
+
 impl MbConv2dParams {
+    /// The operands of the expand conv (`w_e, b_e`: 2, or 0 without one): where the block's
+    /// other weights sit in an operand list `[x, w_e?, b_e?, w_d, b_d, ...]`.
+    pub fn expand_operands(&self) -> usize {
+        2 * usize::from(self.expand.is_some())
+    }
+
     /// Checks `x [H, W, Cin]`, `[w_e [Cin, C], b_e [C]]` (exactly when `expand` is set),
     /// `w_d [K, K, C]`, `b_d [C]`, the MLP `C -> H -> C`, `wp [C, Cout]`, `bias [Cout]`; the
     /// output `[Ho, Wo, Cout]` (`x`'s shape with the residual).

@@ -653,15 +653,10 @@ impl Ops2d for Reference {
         p: &Checked<MbConv2dParams>,
     ) -> Result<()> {
         const OP: &str = "mbconv2d";
-        let d = x.shape();
-        let expand = match expand {
-            Some([w_e, b_e]) => Some([w_e.f32(OP)?, b_e.f32(OP)?]),
-            None => None,
-        };
         mbconv2d(
             x.f32(OP)?,
-            [d.dims()[0], d.dims()[1], d.dims()[2]],
-            expand,
+            dims3(x.shape()),
+            crate::expand_slices(expand, OP)?,
             w_d.f32(OP)?,
             b_d.f32(OP)?,
             m.slices(OP)?,
