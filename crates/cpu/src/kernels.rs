@@ -1189,13 +1189,35 @@ fn dot<S: Simd>(s: S, a: &[f32], b: &[f32]) -> f32 {
     r
 }
 
+/// The softmax over scales of a vector of voxels' logits, `alpha[s][l] = exp(a_s - m) /
+/// sum_k exp(a_k - m)` (`m` the voxel's largest), in place: the voxels side by side in the
+/// scalar code's arithmetic ([`Unfused`]), so each voxel's weights are the one-value code's,
+/// bit for bit.
+#[inline(always)]
+fn softmax_lanes<S: Simd>(s: S, alpha: &mut [[f32; 16]]) {
+    let wide = Unfused(s);
+    // SAFETY: each row of `alpha` holds 16 >= LANES values.
+    unsafe {
+        let mut max = wide.splat(f32::NEG_INFINITY);
+        for a in alpha.iter() {
+            max = wide.max(max, wide.load(a.as_ptr()));
+        }
+        let mut e = [wide.splat(0.0); decoder::flosp::MAX_SCALES];
+        let mut z = wide.splat(0.0);
+        for (ei, a) in e.iter_mut().zip(alpha.iter()) {
+            *ei = simd::exp(wide, wide.sub(wide.load(a.as_ptr()), max));
+            z = wide.add(z, *ei);
+        }
+        for (a, &ei) in alpha.iter_mut().zip(&e) {
+            wide.store(a.as_mut_ptr(), wide.div(ei, z));
+        }
+    }
+}
+
 #[inline(always)]
 fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) {
     let ns = b.len();
     let widths = Widths::of::<S>(c);
-    // a vector of voxels side by side through the softmax in the scalar code's arithmetic,
-    // so each voxel's weights are the one-value code's, bit for bit
-    let wide = Unfused(s);
     let g = S::LANES;
     for (v, o) in stacked.chunks(g * ns * c).zip(out.chunks_mut(g * c)) {
         let mut alpha = [[0.0f32; 16]; decoder::flosp::MAX_SCALES];
@@ -1205,22 +1227,7 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
                 alpha[si][l] = b[si] + dot(s, f, &w[si * c..(si + 1) * c]);
             }
         }
-        // SAFETY: each row of `alpha` holds 16 >= LANES values.
-        unsafe {
-            let mut max = wide.splat(f32::NEG_INFINITY);
-            for a in &alpha[..ns] {
-                max = wide.max(max, wide.load(a.as_ptr()));
-            }
-            let mut e = [wide.splat(0.0); decoder::flosp::MAX_SCALES];
-            let mut z = wide.splat(0.0);
-            for (ei, a) in e.iter_mut().zip(&alpha[..ns]) {
-                *ei = simd::exp(wide, wide.sub(wide.load(a.as_ptr()), max));
-                z = wide.add(z, *ei);
-            }
-            for (a, &ei) in alpha.iter_mut().zip(&e[..ns]) {
-                wide.store(a.as_mut_ptr(), wide.div(ei, z));
-            }
-        }
+        softmax_lanes(s, &mut alpha[..ns]);
         for (l, (vl, ol)) in v
             .chunks_exact(ns * c)
             .zip(o.chunks_exact_mut(c))
@@ -1270,6 +1277,46 @@ simd_fn!(
     pub fn scale_fusion(stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) => fusion_rows
 );
 
+/// One scale of one voxel blended into `row` from zero as [`blend`] makes it, and its fusion
+/// logit `b + row . w` as [`dot`] sums it: each full vector's product added as the vector is
+/// made, the tail in scalars after.
+#[inline(always)]
+fn blend_logit<S: Simd, const T: usize>(
+    s: S,
+    f: &[f32],
+    taps: &[(usize, f32); T],
+    (w, b): (&[f32], f32),
+    widths: Widths,
+    row: &mut [f32],
+) -> f32 {
+    let end = widths.end;
+    assert!(row.len() >= end && w.len() >= end);
+    assert!(taps.iter().all(|&(at, _)| at + end <= f.len()));
+    let wv: [S::V; T] = core::array::from_fn(|t| s.splat(taps[t].1));
+    let mut acc = s.splat(0.0);
+    let mut ch = 0;
+    while ch < widths.main {
+        // SAFETY: `ch + LANES <= main <= end`, within `row`, `w` and each tap's pixel
+        // (asserted above).
+        unsafe {
+            let mut v = s.splat(0.0);
+            for t in 0..T {
+                v = s.fma(s.load(f.as_ptr().add(taps[t].0 + ch)), wv[t], v);
+            }
+            s.store(row.as_mut_ptr().add(ch), v);
+            acc = s.fma(v, s.load(w.as_ptr().add(ch)), acc);
+        }
+        ch += S::LANES;
+    }
+    blend(s.half(), f, taps, false, row, widths.main, widths.half);
+    blend(Scalar, f, taps, false, row, widths.half, end);
+    let mut r = s.reduce_add(acc);
+    for j in widths.main..end {
+        r += row[j] * w[j];
+    }
+    b + r
+}
+
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn flosp_softmax_rows<S: Simd>(
@@ -1285,27 +1332,64 @@ fn flosp_softmax_rows<S: Simd>(
     stacked: &mut [f32],
     out: &mut [f32],
 ) {
-    let row = scales.len() * c;
-    for (i, o) in out.chunks_mut(FUSE_VOXELS * c).enumerate() {
-        let st = &mut stacked[..o.len() / c * row];
-        flosp_rows(
-            s,
-            scales,
-            c,
-            mask,
-            bilinear,
-            wrap,
-            true,
-            n0 + i * FUSE_VOXELS,
-            st,
-        );
-        fusion_rows(s, st, w, b, c, o);
+    let ns = scales.len();
+    let (row, rows) = (ns * c, out.len() / c);
+    let widths = Widths::of::<S>(c);
+    let mut taps = [[[(0, 0.0); 4]; 16]; decoder::flosp::MAX_SCALES];
+    let mut v0 = 0;
+    while v0 < rows {
+        // a vector of voxels, the last ones one at a time
+        let lanes = if v0 + S::LANES <= rows { S::LANES } else { 1 };
+        for (sc, ts) in scales.iter().zip(&mut taps) {
+            if lanes == S::LANES {
+                taps_lanes(s, sc, c, bilinear, wrap, n0 + v0, ts);
+            } else {
+                taps_lanes(Scalar, sc, c, bilinear, wrap, n0 + v0, ts);
+            }
+        }
+        let mut alpha = [[0.0f32; 16]; decoder::flosp::MAX_SCALES];
+        for (l, st) in stacked.chunks_exact_mut(row).take(lanes).enumerate() {
+            let lifted = mask[n0 + v0 + l] != 0;
+            for (si, sc) in scales.iter().enumerate() {
+                let (ws, rs) = (&w[si * c..(si + 1) * c], &mut st[si * c..(si + 1) * c]);
+                let tl = &taps[si][l];
+                alpha[si][l] = match (lifted, bilinear) {
+                    (true, true) => blend_logit(s, sc.features, tl, (ws, b[si]), widths, rs),
+                    (true, false) => {
+                        blend_logit(s, sc.features, &[tl[0]], (ws, b[si]), widths, rs)
+                    }
+                    (false, _) => {
+                        rs.fill(0.0);
+                        b[si] + dot(s, rs, ws)
+                    }
+                };
+            }
+        }
+        softmax_lanes(s, &mut alpha[..ns]);
+        for (l, (st, ol)) in stacked
+            .chunks_exact(row)
+            .zip(out[v0 * c..].chunks_exact_mut(c))
+            .take(lanes)
+            .enumerate()
+        {
+            let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
+                core::array::from_fn(|si| (si * c, alpha[si][l]));
+            each_width!(s, widths, |t, c0, c1| sum_taps(
+                t,
+                st,
+                &taps[..ns],
+                ol,
+                c0,
+                c1
+            ));
+        }
+        v0 += lanes;
     }
 }
 
-/// Voxels lifted into the stacked scratch before they are fused (`FUSE_VOXELS * S * C`
-/// floats: 24 KiB for 3 scales of 64 channels, in L1 or L2).
-pub const FUSE_VOXELS: usize = 32;
+/// Voxels lifted into the stacked scratch before they are fused: one vector of them
+/// (`FUSE_VOXELS * S * C` floats, 12 KiB for 3 scales of 64 channels, in L1).
+pub const FUSE_VOXELS: usize = 16;
 
 simd_fn!(
     /// FLoSP lifting of voxels `n0..` with the scales stacked into `stacked` ([`FUSE_VOXELS`]
