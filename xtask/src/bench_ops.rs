@@ -13,7 +13,10 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use cpu::suite::{self, Case, Data, Op, Rng, Seam, Tolerance};
 use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
-use decoder::{CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams, GradEnergyParams};
+use decoder::{
+    CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams, DepthwisePointwise3dParams,
+    GradEnergyParams,
+};
 use nn2d::{
     Activation, AddParams, Conv2dParams, DepthwiseConv2dParams, GroupNormParams, PointwiseParams,
     UpsampleParams,
@@ -139,6 +142,7 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
         files.push(file.display().to_string());
         gathered += (n * 4 * c * 4) as f64;
     }
+    let mask_all = mask.clone();
     inputs.push((Shape::from([n]), Data::U32(mask)));
     let p = FlospParams {
         dims: [x, y, z],
@@ -155,6 +159,56 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
         ),
         work: Work::Bytes(gathered + (n * 3 * c * 4) as f64),
         peer: Some(json!({"kind": "gridsample", "c": c, "sizes": sizes, "positions": files})),
+    });
+
+    // A DWLite3D block of paper-h3o's level 0: depthwise 3x3x3 + GELU, pointwise, residual.
+    let dc = 64;
+    let dp = DepthwisePointwise3dParams {
+        dw: DepthwiseConv3dParams {
+            kernel: 3,
+            stride: 1,
+            padding: 1,
+            act: Activation::Gelu,
+        },
+    };
+    let inputs = vec![
+        input(r, &[x, y, z, dc], 1.0),
+        input(r, &[3, 3, 3, dc], 0.3),
+        input(r, &[dc], 0.5),
+        input(r, &[dc, dc], 0.2),
+        input(r, &[dc], 0.5),
+    ];
+    v.push(Bench {
+        id: "depthwise_pointwise3d",
+        case: case(
+            "64x64x8x64 3x3x3 GELU -> 64 +residual",
+            inputs,
+            Op::DepthwisePointwise3d(dp, true),
+        ),
+        work: Work::Flop(2.0 * (27 + dc) as f64 * (n * dc) as f64),
+        peer: None,
+    });
+
+    // The network's lifting (paper-h3o level 0): 64 channels, GDC offsets, softmax fusion.
+    let fc = 64;
+    let mut inputs = Vec::new();
+    for (p, &[h, w]) in pos.iter().zip(&sizes) {
+        inputs.push(input(r, &[h, w, fc], 1.0));
+        inputs.push((Shape::from([n, 2]), Data::F32(p.clone())));
+        inputs.push((Shape::from([2]), Data::F32(vec![0.25, -0.25])));
+    }
+    inputs.push((Shape::from([n]), Data::U32(mask_all)));
+    inputs.push(input(r, &[3, fc], 0.1));
+    inputs.push(input(r, &[3], 0.5));
+    v.push(Bench {
+        id: "flosp_softmax",
+        case: case(
+            "64x64x8 from 3 scales x64 +GDC (ER 1024x512)",
+            inputs,
+            Op::FlospSoftmax(p, 3, true),
+        ),
+        work: Work::Bytes(3.0 * (n * 4 * fc * 4) as f64 + (n * fc * 4) as f64),
+        peer: None,
     });
 
     let (cin, cout) = (32usize, 64usize);
