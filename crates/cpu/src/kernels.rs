@@ -1439,44 +1439,45 @@ pub fn gate_row(l: &[f32], routing: Routing, out: &mut [f32]) {
     }
 }
 
-/// Voxels whose gate softmax runs side by side, one lane each (its chain of `exp` and a
-/// division is long: eight voxels at once keep the FP units busy where one waits on it).
-const GATE_CHAINS: usize = 8;
-
 #[inline(always)]
-fn gate_softmax_rows<S: Simd>(_: S, logits: &[f32], k: usize, out: &mut [f32]) {
-    const G: usize = GATE_CHAINS;
-    // scalar lanes side by side: each voxel's gate is [`gate_row`]'s code, bit for bit
-    let wide = Interleaved::<Scalar, G>(Scalar);
-    for (l, o) in logits.chunks(G * k).zip(out.chunks_mut(G * k)) {
+fn gate_softmax_rows<S: Simd>(s: S, logits: &[f32], k: usize, out: &mut [f32]) {
+    // a vector of voxels side by side, one lane each, in the scalar code's arithmetic: each
+    // voxel's gate is [`gate_row`]'s, bit for bit
+    let (g, wide) = (S::LANES, Unfused(s));
+    for (l, o) in logits.chunks(g * k).zip(out.chunks_mut(g * k)) {
         let n = o.len() / k;
-        let logit = |j: usize| -> [f32; G] {
-            core::array::from_fn(|r| if r < n { l[r * k + j] } else { 0.0 })
+        let column = |v: &[f32], j: usize| -> [f32; 16] {
+            core::array::from_fn(|r| if r < n { v[r * k + j] } else { 0.0 })
         };
-        let mut max = [f32::NEG_INFINITY; G];
-        for j in 0..k {
-            let v = logit(j);
-            max = core::array::from_fn(|r| max[r].max(v[r]));
-        }
-        let mut z = [0.0; G];
-        for j in 0..k {
-            let e = simd::exp(wide, wide.sub(logit(j), max));
-            z = wide.add(z, e);
-            for (r, &er) in e.iter().enumerate().take(n) {
-                o[r * k + j] = er;
+        // SAFETY: every lane array holds 16 >= LANES values.
+        unsafe {
+            let mut max = wide.splat(f32::NEG_INFINITY);
+            for j in 0..k {
+                max = wide.max(max, wide.load(column(l, j).as_ptr()));
             }
-        }
-        for (row, &zr) in o.chunks_exact_mut(k).zip(&z) {
-            for v in row {
-                *v /= zr;
+            let mut z = wide.splat(0.0);
+            let mut e = [0.0f32; 16];
+            for j in 0..k {
+                let ej = simd::exp(wide, wide.sub(wide.load(column(l, j).as_ptr()), max));
+                z = wide.add(z, ej);
+                wide.store(e.as_mut_ptr(), ej);
+                for (r, &er) in e.iter().enumerate().take(n) {
+                    o[r * k + j] = er;
+                }
+            }
+            for j in 0..k {
+                wide.store(e.as_mut_ptr(), wide.div(wide.load(column(o, j).as_ptr()), z));
+                for (r, &er) in e.iter().enumerate().take(n) {
+                    o[r * k + j] = er;
+                }
             }
         }
     }
 }
 
 simd_fn!(
-    /// [`gate_row`] under softmax routing for every row of `k` logits, [`GATE_CHAINS`] voxels
-    /// side by side (bit for bit `gate_row`'s, compiled for the CPU's instruction set).
+    /// [`gate_row`] under softmax routing for every row of `k` logits, a vector of voxels side
+    /// by side (bit for bit `gate_row`'s, compiled for the CPU's instruction set).
     pub fn gate_softmax(logits: &[f32], k: usize, out: &mut [f32]) => gate_softmax_rows
 );
 
@@ -2212,7 +2213,7 @@ mod tests {
     fn gate_softmax_equals_gate_row() {
         for isa in Isa::available() {
             for k in 1..=6 {
-                for rows in [1, 7, 8, 9, 35] {
+                for rows in [1, 7, 8, 9, 16, 17, 35] {
                     let l: Vec<f32> = (0..rows * k)
                         .map(|i| [((i * 7919 % 97) as f32 - 48.0) / 5.0, 90.0, -3.0][i % 5 % 3])
                         .collect();
