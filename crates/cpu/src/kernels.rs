@@ -1355,9 +1355,7 @@ fn flosp_softmax_rows<S: Simd>(
                 let tl = &taps[si][l];
                 alpha[si][l] = match (lifted, bilinear) {
                     (true, true) => blend_logit(s, sc.features, tl, (ws, b[si]), widths, rs),
-                    (true, false) => {
-                        blend_logit(s, sc.features, &[tl[0]], (ws, b[si]), widths, rs)
-                    }
+                    (true, false) => blend_logit(s, sc.features, &[tl[0]], (ws, b[si]), widths, rs),
                     (false, _) => {
                         rs.fill(0.0);
                         b[si] + dot(s, rs, ws)
@@ -1466,7 +1464,10 @@ fn gate_softmax_rows<S: Simd>(s: S, logits: &[f32], k: usize, out: &mut [f32]) {
                 }
             }
             for j in 0..k {
-                wide.store(e.as_mut_ptr(), wide.div(wide.load(column(o, j).as_ptr()), z));
+                wide.store(
+                    e.as_mut_ptr(),
+                    wide.div(wide.load(column(o, j).as_ptr()), z),
+                );
                 for (r, &er) in e.iter().enumerate().take(n) {
                     o[r * k + j] = er;
                 }
@@ -1566,6 +1567,7 @@ fn up_rows<S: Simd>(
     sx: &[Source],
     sy: &[Source],
     sz: &[Source],
+    skip: Option<&[f32]>,
     row0: usize,
     out: &mut [f32],
 ) {
@@ -1574,6 +1576,7 @@ fn up_rows<S: Simd>(
     let oz = sz.len();
     for (r, o_row) in out.chunks_exact_mut(oz * c).enumerate() {
         let row = row0 + r;
+        let skip_row = skip.map(|sk| &sk[row * oz * c..(row + 1) * oz * c]);
         let (a, b) = (sx[row / sy.len()], sy[row % sy.len()]);
         for (k, o) in o_row.chunks_exact_mut(c).enumerate() {
             let z = sz[k];
@@ -1590,14 +1593,34 @@ fn up_rows<S: Simd>(
                 }
             }
             each_width!(s, widths, |t, c0, c1| sum_taps(t, x, &taps[..n], o, c0, c1));
+            if let Some(sk) = skip_row {
+                let sk = &sk[k * c..(k + 1) * c];
+                each_width!(s, widths, |t, c0, c1| add_span(t, sk, o, c0, c1));
+            }
         }
     }
 }
 
+/// `out[c0..c1] += y[c0..c1]` (`out + y`, as [`add`] sums it).
+#[inline(always)]
+fn add_span<S: Simd>(s: S, y: &[f32], out: &mut [f32], c0: usize, c1: usize) {
+    assert!(c1 <= out.len() && c1 <= y.len());
+    let mut ch = c0;
+    while ch < c1 {
+        // SAFETY: `ch + LANES <= c1`, within both rows (asserted above).
+        unsafe {
+            let v = s.add(s.load(out.as_ptr().add(ch)), s.load(y.as_ptr().add(ch)));
+            s.store(out.as_mut_ptr().add(ch), v);
+        }
+        ch += S::LANES;
+    }
+}
+
 simd_fn!(
-    /// Multilinear upsampling of output rows `row0..` (a row is one `(ox, oy)`); 2D maps are
-    /// `[1, H, W, C]` with a one-entry `sx`.
-    pub fn upsample(x: &[f32], dims: [usize; 3], c: usize, sx: &[Source], sy: &[Source], sz: &[Source], row0: usize, out: &mut [f32]) => up_rows
+    /// Multilinear upsampling of output rows `row0..` (a row is one `(ox, oy)`), plus `skip`
+    /// (the whole output's shape) where given, as [`add`] then sums it; 2D maps are `[1, H, W,
+    /// C]` with a one-entry `sx`.
+    pub fn upsample(x: &[f32], dims: [usize; 3], c: usize, sx: &[Source], sy: &[Source], sz: &[Source], skip: Option<&[f32]>, row0: usize, out: &mut [f32]) => up_rows
 );
 
 #[inline(always)]

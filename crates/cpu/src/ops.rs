@@ -366,7 +366,14 @@ impl Cpu {
         });
     }
 
-    fn upsample(&mut self, x: &HostTensor, out: &mut HostTensor, p: &UpsampleParams) -> Result<()> {
+    /// Multilinear upsampling of `x` into `out`, plus `skip` where given.
+    fn upsample(
+        &mut self,
+        x: &HostTensor,
+        skip: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &UpsampleParams,
+    ) -> Result<()> {
         let spatial = x.shape().rank() - 1;
         let c = out.shape().channels();
         let xshape = x.shape();
@@ -388,10 +395,11 @@ impl Cpu {
         let (sy, sz) = rest.split_at(dims[1] * f);
         let (isa, t) = (self.isa, self.threads());
         let xs = x.f32("upsample")?;
+        let skip = HostTensor::opt_f32(skip, "upsample")?;
         let o = out.f32_mut("upsample")?;
         self.pool.install(|| {
             par_rows(t, o, sz.len() * c, |r0, o| {
-                kernels::upsample(isa, xs, dims, c, sx, sy, sz, r0, o)
+                kernels::upsample(isa, xs, dims, c, sx, sy, sz, skip, r0, o)
             });
         });
         Ok(())
@@ -753,7 +761,7 @@ impl Ops2d for Cpu {
         out: &mut HostTensor,
         p: &Checked<UpsampleParams>,
     ) -> Result<()> {
-        self.upsample(x, out, p)
+        self.upsample(x, None, out, p)
     }
 
     fn concat(
@@ -884,7 +892,17 @@ impl Ops3d for Cpu {
         out: &mut HostTensor,
         p: &Checked<UpsampleParams>,
     ) -> Result<()> {
-        self.upsample(x, out, p)
+        self.upsample(x, None, out, p)
+    }
+
+    fn upsample_add(
+        &mut self,
+        x: &HostTensor,
+        skip: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<UpsampleParams>,
+    ) -> Result<()> {
+        self.upsample(x, Some(skip), out, p)
     }
 
     fn gather(

@@ -742,8 +742,16 @@ fn volume_cases(b: &mut Builder) {
         let inputs = vec![b.f(&d, 1.0)];
         b.push(
             format!("{} x2", dims_label(&d)),
-            inputs,
+            inputs.clone(),
             Op::UpsampleTrilinear(UpsampleParams { factor: 2 }),
+            F32_OP,
+        );
+        let up = [2 * d[0], 2 * d[1], 2 * d[2], d[3]];
+        let skip = b.f(&up, 1.0);
+        b.push(
+            format!("{} x2 + {}", dims_label(&d), dims_label(&up)),
+            vec![inputs[0].clone(), skip],
+            Op::UpsampleAdd(UpsampleParams { factor: 2 }),
             F32_OP,
         );
     }

@@ -314,3 +314,21 @@ fn expand_depthwise2d_is_its_unfused_ops_bit_for_bit() {
         step(cpu, dw, vec![e, c.inputs[3].clone(), c.inputs[4].clone()])
     });
 }
+
+/// The upsampling with the skip sum equals the trilinear upsampling, then the sum.
+#[test]
+fn upsample_add_is_upsample_then_add_bit_for_bit() {
+    use nn2d::AddParams;
+    fused_is_unfused_bit_for_bit("upsample_add", |cpu, c| {
+        let Op::UpsampleAdd(p) = c.op else {
+            unreachable!()
+        };
+        let up = step(cpu, Op::UpsampleTrilinear(p), c.inputs[..1].to_vec());
+        let add = Op::Add(AddParams::default());
+        step(
+            cpu,
+            add,
+            vec![input(up, output_shape(c)), c.inputs[1].clone()],
+        )
+    });
+}

@@ -374,6 +374,16 @@ pub trait Ops3d: Backend {
         p: &Checked<UpsampleParams>,
     ) -> Result<()>;
 
+    /// [`Ops3d::upsample_trilinear`] of `x`, plus `skip` (the upsampled shape): `out = up(x) +
+    /// skip`, the upsampled tensor never stored.
+    fn upsample_add(
+        &mut self,
+        x: &Self::Tensor,
+        skip: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &Checked<UpsampleParams>,
+    ) -> Result<()>;
+
     /// Gather by index (see [`GatherParams`]); `index` is `u32`.
     fn gather(
         &mut self,
@@ -513,6 +523,9 @@ pub enum Op {
     /// `[a, b, w, bias?]`: the conv of the channel concatenation `[a, b]`; the flag: with a
     /// bias.
     ConcatConv(ConcatConvParams, bool),
+    /// `[x, skip]`: trilinear upsampling of `x [X, Y, Z, C]`, plus `skip` of the upsampled
+    /// shape.
+    UpsampleAdd(UpsampleParams),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
@@ -526,7 +539,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 30] = [
+    pub const NAMES: [&'static str; 31] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -557,6 +570,7 @@ impl Op {
         "expand_depthwise2d",
         "mbconv2d",
         "concat_conv",
+        "upsample_add",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -592,6 +606,7 @@ impl Op {
             Self::ExpandDepthwise2d(_) => 27,
             Self::MbConv2d(_) => 28,
             Self::ConcatConv(..) => 29,
+            Self::UpsampleAdd(_) => 30,
         }
     }
 
@@ -628,7 +643,7 @@ impl Op {
             | Self::GradEnergy(_)
             | Self::Gate(_)
             | Self::Argmax(_) => 1,
-            Self::Add(_) | Self::Gather(_) => 2,
+            Self::Add(_) | Self::Gather(_) | Self::UpsampleAdd(_) => 2,
             Self::Concat(_) => return None,
             Self::Flosp(_, scales, offsets) => scales * (2 + with(offsets)) + 1,
             Self::FlospSoftmax(_, scales, offsets) => scales * (2 + with(offsets)) + 3,
@@ -705,6 +720,11 @@ impl Op {
             Self::DepthwiseConv3d(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
             Self::Conv3d(p, b) => p.output_shape(s(0), s(1), opt(*b, 2))?,
             Self::UpsampleTrilinear(p) => p.output_shape(s(0), 3)?,
+            Self::UpsampleAdd(p) => {
+                let up = p.output_shape(s(0), 3)?;
+                expect_shape(op, "skip", s(1), up)?;
+                up
+            }
             Self::Gather(p) => p.output_shape(s(0), s(1), operands[1].1)?,
             Self::CbamChannel(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4))?,
             Self::CbamSpatial(p) => p.output_shape(s(0), s(1), s(2))?,
@@ -875,6 +895,7 @@ impl Op {
             Self::DepthwiseConv3d(p, bi) => b.depthwise_conv3d(t[0], t[1], opt(bi, 2), out, ok!(p)),
             Self::Conv3d(p, bi) => b.conv3d(t[0], t[1], opt(bi, 2), out, ok!(p)),
             Self::UpsampleTrilinear(p) => b.upsample_trilinear(t[0], out, ok!(p)),
+            Self::UpsampleAdd(p) => b.upsample_add(t[0], t[1], out, ok!(p)),
             Self::Gather(p) => b.gather(t[0], t[1], out, ok!(p)),
             Self::CbamChannel(p) => b.cbam_channel(t[0], mlp(1), out, ok!(p)),
             Self::CbamSpatial(p) => b.cbam_spatial(t[0], t[1], t[2], out, ok!(p)),

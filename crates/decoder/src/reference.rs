@@ -4,7 +4,7 @@
 use alloc::vec;
 use alloc::vec::Vec;
 
-use nn2d::reference::{mlp, pool, sigmoid, upsample_linear};
+use nn2d::reference::{mlp, pool, sigmoid, upsample_linear, upsample_linear_add};
 use nn2d::{Activation, Mlp, UpsampleParams};
 use tensor::{Checked, HostTensor, Reference, Result};
 
@@ -429,6 +429,26 @@ impl Ops3d for Reference {
             x.shape().spatial(),
             want.channels(),
             p.factor,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn upsample_add(
+        &mut self,
+        x: &HostTensor,
+        skip: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<UpsampleParams>,
+    ) -> Result<()> {
+        const OP: &str = "upsample_add";
+        let want = out.shape();
+        upsample_linear_add(
+            x.f32(OP)?,
+            x.shape().spatial(),
+            want.channels(),
+            p.factor,
+            Some(skip.f32(OP)?),
             out.f32_mut(OP)?,
         );
         Ok(())

@@ -688,7 +688,14 @@ impl Vulkan {
         Ok(())
     }
 
-    fn upsample(&self, x: &VkTensor, out: &VkTensor, factor: usize) -> Result<()> {
+    /// Multilinear upsampling of `x` into `out`, plus `skip` where given.
+    fn upsample(
+        &self,
+        x: &VkTensor,
+        skip: Option<&VkTensor>,
+        out: &VkTensor,
+        factor: usize,
+    ) -> Result<()> {
         let [ix, iy, iz] = dims3(x.shape);
         let fz = if x.shape.rank() == 3 { 1 } else { u(factor) };
         let n = out.shape.len();
@@ -701,10 +708,12 @@ impl Vulkan {
             u(factor),
             u(factor),
             fz,
+            u32::from(skip.is_some()),
         ];
+        let skip = skip.map_or(&self.dummy_act, |t| &t.buf);
         self.run(
             k::wgsl!("upsample"),
-            &[&x.buf, &out.buf],
+            &[&x.buf, skip, &out.buf],
             &push,
             self.groups_1d(n),
         )
@@ -1014,7 +1023,7 @@ impl Ops2d for Vulkan {
         out: &mut VkTensor,
         p: &Checked<UpsampleParams>,
     ) -> Result<()> {
-        self.upsample(x, out, p.factor)
+        self.upsample(x, None, out, p.factor)
     }
 
     fn concat(
@@ -1133,7 +1142,17 @@ impl Ops3d for Vulkan {
         out: &mut VkTensor,
         p: &Checked<UpsampleParams>,
     ) -> Result<()> {
-        self.upsample(x, out, p.factor)
+        self.upsample(x, None, out, p.factor)
+    }
+
+    fn upsample_add(
+        &mut self,
+        x: &VkTensor,
+        skip: &VkTensor,
+        out: &mut VkTensor,
+        p: &Checked<UpsampleParams>,
+    ) -> Result<()> {
+        self.upsample(x, Some(skip), out, p.factor)
     }
 
     fn gather(

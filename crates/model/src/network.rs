@@ -749,7 +749,7 @@ impl<B: Backend> Loader<'_, '_, B> {
     fn decode(&mut self, config: &ModelConfig, levels: &[Id]) -> Result<Id> {
         let (wd, c, id) = (config.decoder3d, config.features, Activation::Identity);
         let add = Op::Add(AddParams::default());
-        let up = Op::UpsampleTrilinear(UpsampleParams { factor: 2 });
+        let up_add = Op::UpsampleAdd(UpsampleParams { factor: 2 });
         let x0 = self.apply_pointwise(levels[0], "decoder3d.in_proj.0", wd[0], c, id)?;
         let e0 = self.dw3d("decoder3d.enc.0", x0, wd[0], wd[0], 1)?;
         let d0 = self.dw3d("decoder3d.down.0", e0, wd[0], wd[1], 2)?;
@@ -762,13 +762,12 @@ impl<B: Backend> Loader<'_, '_, B> {
         let e2 = self.dw3d("decoder3d.enc.2", x2, wd[2], wd[2], 1)?;
         let y2 = self.amoe(config, 2, e2)?;
         let u = self.apply_pointwise(y2, "decoder3d.up.1", wd[1], wd[2], id)?;
-        let u = self.bld.op(up, &[u])?;
-        let s = self.bld.op(add, &[u, e1])?;
+        // the upsampling and the skip sum in one op: the upsampled volume is never stored
+        let s = self.bld.op(up_add, &[u, e1])?;
         let s = self.dw3d("decoder3d.dec.1", s, wd[1], wd[1], 1)?;
         let y1 = self.amoe(config, 1, s)?;
         let u = self.apply_pointwise(y1, "decoder3d.up.0", wd[0], wd[1], id)?;
-        let u = self.bld.op(up, &[u])?;
-        let s = self.bld.op(add, &[u, e0])?;
+        let s = self.bld.op(up_add, &[u, e0])?;
         let s = self.dw3d("decoder3d.dec.0", s, wd[0], wd[0], 1)?;
         let y0 = self.amoe(config, 0, s)?;
         for (l, y) in [y0, y1, y2].into_iter().enumerate() {

@@ -333,6 +333,19 @@ pub fn linear_source(o: usize, n: usize, factor: usize) -> (usize, usize, f64) {
 /// Multilinear `align_corners=False` upsampling by `factor` of `x [spatial..., c]` (bilinear
 /// for 2 spatial axes, trilinear for 3) into `out`.
 pub fn upsample_linear(x: &[f32], spatial: &[usize], c: usize, factor: usize, out: &mut [f32]) {
+    upsample_linear_add(x, spatial, c, factor, None, out);
+}
+
+/// [`upsample_linear`], plus `skip` (of `out`'s shape) where given: `out = up(x) + skip`,
+/// summed in `f64` and rounded once.
+pub fn upsample_linear_add(
+    x: &[f32],
+    spatial: &[usize],
+    c: usize,
+    factor: usize,
+    skip: Option<&[f32]>,
+    out: &mut [f32],
+) {
     let d = spatial.len();
     let out_dims: Vec<usize> = spatial.iter().map(|&n| n * factor).collect();
     let npos: usize = out_dims.iter().product();
@@ -356,6 +369,9 @@ pub fn upsample_linear(x: &[f32], spatial: &[usize], c: usize, factor: usize, ou
                     lin = lin * spatial[a] + if upper { i1 } else { i0 };
                 }
                 acc += wt * f64::from(x[lin * c + ch]);
+            }
+            if let Some(skip) = skip {
+                acc += f64::from(skip[pos * c + ch]);
             }
             out[pos * c + ch] = acc as f32;
         }

@@ -1,8 +1,8 @@
 // Trilinear (bilinear: Z = 1, fz = 1) upsampling by integer factors, align_corners=False:
 // output index o reads input coordinate max((o + 0.5) / f - 0.5, 0), the upper neighbour
-// clamped to the last.
-struct P { n: u32, c: u32, ix: u32, iy: u32, iz: u32, fx: u32, fy: u32, fz: u32 }
-// @bindings x -> out
+// clamped to the last; plus skip[i] (the output's shape) when p.skip is 1.
+struct P { n: u32, c: u32, ix: u32, iy: u32, iz: u32, fx: u32, fy: u32, fz: u32, skip: u32 }
+// @bindings x skip -> out
 
 struct Axis { i0: u32, i1: u32, t: f32 }
 
@@ -34,6 +34,9 @@ fn each(i: u32) {
                 acc = fma(wx * wy * wz, f32(x[((xi * p.iy + yi) * p.iz + zi) * p.c + c]), acc);
             }
         }
+    }
+    if p.skip != 0u {
+        acc = acc + f32(skip[i]);
     }
     out[i] = out_t(acc);
 }
