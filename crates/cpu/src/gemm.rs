@@ -160,6 +160,35 @@ fn packed_gemm(
         });
 }
 
+/// `out = act(G w + bias)` for the rows `G[n] = src[index[n]]` of `src [.., k]` (the zero row
+/// where `index[n]` is out of range): each block of [`BLOCK_ROWS`] rows is gathered into the
+/// thread's scratch and multiplied while in cache, so the gathered tensor never reaches
+/// memory; the results equal the gather, then [`gemm_bias_act`], bit for bit.
+#[allow(clippy::too_many_arguments)]
+pub fn gather_gemm(
+    isa: Isa,
+    src: &[f32],
+    index: &[u32],
+    k: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    a: Activation,
+    out: &mut [f32],
+) {
+    let n_src = src.len() / k;
+    packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, a, None, out, |p0, rows| {
+        for (row, &i) in rows.chunks_exact_mut(k).zip(&index[p0..]) {
+            let i = i as usize;
+            if i < n_src {
+                kernels::copy_run(row, &src[i * k..(i + 1) * k]);
+            } else {
+                row.fill(0.0);
+            }
+        }
+    });
+}
+
 /// `out = (x diag(scale)) w + bias (+ resid)` for row-major `x [rows, k]`, `scale [k]`,
 /// `w [k, m]`, `resid [rows, m]`: squeeze-excite's scaling and the projection after it. Each
 /// row block of `x` is scaled into the thread's scratch and multiplied while in cache, so the

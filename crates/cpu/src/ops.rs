@@ -5,8 +5,8 @@ use decoder::flosp::reference::ScaleData;
 use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
-    Op, Ops3d, Routing,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
+    GatherPointwiseParams, GradEnergyParams, Op, Ops3d, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -931,6 +931,26 @@ impl Ops3d for Cpu {
                 }
             });
         });
+        Ok(())
+    }
+
+    fn gather_pointwise(
+        &mut self,
+        src: &HostTensor,
+        index: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Checked<GatherPointwiseParams>,
+    ) -> Result<()> {
+        const OP: &str = "gather_pointwise";
+        let (xs, idx, ws) = (src.f32(OP)?, index.u32(OP)?, w.f32(OP)?);
+        let b = HostTensor::opt_f32(bias, OP)?;
+        let (isa, k, m) = (self.isa, src.shape().channels(), out.shape().channels());
+        let act = p.pointwise.act;
+        let o = out.f32_mut(OP)?;
+        self.pool
+            .install(|| gemm::gather_gemm(isa, xs, idx, k, ws, m, b, act, o));
         Ok(())
     }
 

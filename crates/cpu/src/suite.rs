@@ -6,8 +6,8 @@
 use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
-    Routing,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
+    GatherPointwiseParams, GradEnergyParams, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -768,10 +768,32 @@ fn volume_cases(b: &mut Builder) {
         let inputs = vec![b.f(&[5, 13, 3, c], 1.0), (Shape::from([n]), Data::U32(idx))];
         b.push(
             "5x13x3x37 -> 7x11x3".into(),
-            inputs,
+            inputs.clone(),
             Op::Gather(GatherParams { dims }),
             Tolerance::Exact,
         );
+        // the gather with the pointwise conv after it: with a bias, and without one but with
+        // an activation and an output width no register tile divides
+        for (cout, bias, act) in [
+            (24, true, Activation::Identity),
+            (13, false, Activation::Gelu),
+        ] {
+            let mut with_w = inputs.clone();
+            with_w.push(b.w(&[c, cout], c));
+            if bias {
+                with_w.push(b.f(&[cout], 0.5));
+            }
+            let p = GatherPointwiseParams {
+                gather: GatherParams { dims },
+                pointwise: PointwiseParams { act },
+            };
+            b.push(
+                format!("5x13x3x37 -> 7x11x3 -> {cout} bias={bias} {act:?}"),
+                with_w,
+                Op::GatherPointwise(p, bias),
+                F32_OP,
+            );
+        }
     }
     {
         let (c, h) = (37, 5);

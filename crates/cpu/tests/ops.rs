@@ -332,3 +332,19 @@ fn upsample_add_is_upsample_then_add_bit_for_bit() {
         )
     });
 }
+
+/// The gather with its pointwise conv equals the gather, then the pointwise conv.
+#[test]
+fn gather_pointwise_is_gather_then_pointwise_bit_for_bit() {
+    fused_is_unfused_bit_for_bit("gather_pointwise", |cpu, c| {
+        let Op::GatherPointwise(p, bias) = c.op else {
+            unreachable!()
+        };
+        let rows = step(cpu, Op::Gather(p.gather), c.inputs[..2].to_vec());
+        let [x, y, z] = p.gather.dims;
+        let gathered = tensor::Shape::xyzc(x, y, z, c.inputs[0].0.channels());
+        let mut operands = vec![input(rows, gathered)];
+        operands.extend(c.inputs[2..].iter().cloned());
+        step(cpu, Op::Pointwise(p.pointwise, bias), operands)
+    });
+}

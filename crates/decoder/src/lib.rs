@@ -57,6 +57,6 @@ pub mod reference;
 
 pub use op::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
-    MAX_OPERANDS, Op, Ops3d, Routing, Seam,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
+    GatherPointwiseParams, GradEnergyParams, MAX_OPERANDS, Op, Ops3d, Routing, Seam,
 };

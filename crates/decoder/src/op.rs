@@ -162,6 +162,33 @@ impl GatherParams {
     }
 }
 
+/// [`GatherParams`]'s gather, then the pointwise conv of the gathered rows: `out[n] =
+/// act(src[index[n]] w + bias)` (the zero row where `index[n]` is out of range), the
+/// gathered tensor never stored.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GatherPointwiseParams {
+    /// The gather.
+    pub gather: GatherParams,
+    /// The pointwise conv after it.
+    pub pointwise: PointwiseParams,
+}
+
+impl GatherPointwiseParams {
+    /// Checks `src [..., C]`, `index [X * Y * Z]` of `u32` ([`GatherParams::output_shape`]),
+    /// `w [C, Cout]`, `bias [Cout]`; the output `[X, Y, Z, Cout]`.
+    pub fn output_shape(
+        &self,
+        src: Shape,
+        index: Shape,
+        index_dtype: DType,
+        w: Shape,
+        bias: Option<Shape>,
+    ) -> Result<Shape> {
+        let gathered = self.gather.output_shape(src, index, index_dtype)?;
+        self.pointwise.output_shape(gathered, w, bias)
+    }
+}
+
 /// CBAM channel attention: `a = sigmoid(MLP(GAP(x)) + MLP(GMP(x)))` with the MLP
 /// `W2 act(W1 v + b1) + b2` applied to each pooled vector (so `b2` counts twice, as in
 /// CBAM), `out = x * a[c]`.
@@ -393,6 +420,18 @@ pub trait Ops3d: Backend {
         p: &Checked<GatherParams>,
     ) -> Result<()>;
 
+    /// The gather, then the pointwise conv of its rows (see [`GatherPointwiseParams`]);
+    /// `index` is `u32`.
+    fn gather_pointwise(
+        &mut self,
+        src: &Self::Tensor,
+        index: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &Checked<GatherPointwiseParams>,
+    ) -> Result<()>;
+
     /// CBAM channel attention (see [`CbamChannelParams`]).
     fn cbam_channel(
         &mut self,
@@ -526,6 +565,9 @@ pub enum Op {
     /// `[x, skip]`: trilinear upsampling of `x [X, Y, Z, C]`, plus `skip` of the upsampled
     /// shape.
     UpsampleAdd(UpsampleParams),
+    /// `[src, index, w, bias?]`, `index` of `u32`: the gather, then the pointwise conv; the
+    /// flag: with a bias.
+    GatherPointwise(GatherPointwiseParams, bool),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
@@ -539,7 +581,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 31] = [
+    pub const NAMES: [&'static str; 32] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -571,6 +613,7 @@ impl Op {
         "mbconv2d",
         "concat_conv",
         "upsample_add",
+        "gather_pointwise",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -607,6 +650,7 @@ impl Op {
             Self::MbConv2d(_) => 28,
             Self::ConcatConv(..) => 29,
             Self::UpsampleAdd(_) => 30,
+            Self::GatherPointwise(..) => 31,
         }
     }
 
@@ -627,7 +671,7 @@ impl Op {
             | Self::DepthwiseConv3d(_, b)
             | Self::Conv3d(_, b) => 2 + with(b),
             Self::BiasAct(_, b) => 1 + with(b),
-            Self::ConcatConv(_, b) => 3 + with(b),
+            Self::ConcatConv(_, b) | Self::GatherPointwise(_, b) => 3 + with(b),
             Self::BatchNorm(_) | Self::GroupNorm(_) | Self::CbamSpatial(_) => 3,
             Self::ScaleFusion(_) => 3,
             Self::SqueezeExcite(_)
@@ -654,7 +698,7 @@ impl Op {
     /// mask, `f32` otherwise.
     fn operand_dtype(&self, i: usize, count: usize) -> DType {
         match self {
-            Self::Gather(_) if i == 1 => DType::U32,
+            Self::Gather(_) | Self::GatherPointwise(..) if i == 1 => DType::U32,
             Self::Flosp(..) if i + 1 == count => DType::U32,
             Self::FlospSoftmax(..) if i + 3 == count => DType::U32,
             _ => DType::F32,
@@ -726,6 +770,9 @@ impl Op {
                 up
             }
             Self::Gather(p) => p.output_shape(s(0), s(1), operands[1].1)?,
+            Self::GatherPointwise(p, b) => {
+                p.output_shape(s(0), s(1), operands[1].1, s(2), opt(*b, 3))?
+            }
             Self::CbamChannel(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4))?,
             Self::CbamSpatial(p) => p.output_shape(s(0), s(1), s(2))?,
             Self::GradEnergy(p) => p.output_shape(s(0))?,
@@ -783,7 +830,7 @@ impl Op {
             | Self::DepthwiseConv3d(..)
             | Self::Conv3d(..)
             | Self::CbamSpatial(_) => positions * len(1),
-            Self::ConcatConv(..) => positions * len(2),
+            Self::ConcatConv(..) | Self::GatherPointwise(..) => positions * len(2),
             Self::SqueezeExcite(_) => len(1) + len(3),
             Self::SqueezeExciteProject(..) => len(1) + len(3) + positions * len(5),
             Self::MbConv2d(p) => {
@@ -897,6 +944,9 @@ impl Op {
             Self::UpsampleTrilinear(p) => b.upsample_trilinear(t[0], out, ok!(p)),
             Self::UpsampleAdd(p) => b.upsample_add(t[0], t[1], out, ok!(p)),
             Self::Gather(p) => b.gather(t[0], t[1], out, ok!(p)),
+            Self::GatherPointwise(p, bi) => {
+                b.gather_pointwise(t[0], t[1], t[2], opt(bi, 3), out, ok!(p))
+            }
             Self::CbamChannel(p) => b.cbam_channel(t[0], mlp(1), out, ok!(p)),
             Self::CbamSpatial(p) => b.cbam_spatial(t[0], t[1], t[2], out, ok!(p)),
             Self::GradEnergy(p) => b.grad_energy(t[0], out, ok!(p)),

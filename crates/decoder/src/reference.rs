@@ -4,14 +4,14 @@
 use alloc::vec;
 use alloc::vec::Vec;
 
-use nn2d::reference::{mlp, pool, sigmoid, upsample_linear, upsample_linear_add};
+use nn2d::reference::{matmul_bias_act, mlp, pool, sigmoid, upsample_linear, upsample_linear_add};
 use nn2d::{Activation, Mlp, UpsampleParams};
 use tensor::{Checked, HostTensor, Reference, Result};
 
 use crate::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
-    Ops3d, Routing,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
+    GatherPointwiseParams, GradEnergyParams, Ops3d, Routing,
 };
 
 /// Geometry of a cubic convolution over `[X, Y, Z, .]`.
@@ -467,6 +467,34 @@ impl Ops3d for Reference {
             src.f32(OP)?,
             want.channels(),
             index.u32(OP)?,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn gather_pointwise(
+        &mut self,
+        src: &HostTensor,
+        index: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Checked<GatherPointwiseParams>,
+    ) -> Result<()> {
+        const OP: &str = "gather_pointwise";
+        let (c, idx) = (src.shape().channels(), index.u32(OP)?);
+        // the gather copies: the rows the pointwise conv reads are exact
+        let mut rows = vec![0.0f32; idx.len() * c];
+        gather(src.f32(OP)?, c, idx, &mut rows);
+        let cout = out.shape().channels();
+        let b = HostTensor::opt_f32(bias, OP)?;
+        matmul_bias_act(
+            &rows,
+            c,
+            w.f32(OP)?,
+            cout,
+            b,
+            p.pointwise.act,
             out.f32_mut(OP)?,
         );
         Ok(())

@@ -10,8 +10,8 @@ use crate::kernels as k;
 use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
-    Ops3d, Routing,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
+    GatherPointwiseParams, GradEnergyParams, Ops3d, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -494,6 +494,18 @@ impl Vulkan {
     }
 
     /// An activation-sized `f32` temporary of `shape` ([`Vulkan::tmp_activations`]).
+    /// `out[n] = src[index[n]]` (zeros out of range): the `gather` kernel.
+    fn gather_into(&self, src: &VkTensor, index: &VkTensor, out: &VkTensor) -> Result<()> {
+        let n = out.shape.len();
+        let push = [u(n), u(src.shape.channels()), u(src.shape.positions())];
+        self.run(
+            k::wgsl!("gather"),
+            &[&src.buf, &index.buf, &out.buf],
+            &push,
+            self.groups_1d(n),
+        )
+    }
+
     fn tmp_tensor(&self, shape: Shape) -> Result<VkTensor> {
         Ok(VkTensor {
             buf: self.tmp_activations(shape.len())?,
@@ -1162,14 +1174,21 @@ impl Ops3d for Vulkan {
         out: &mut VkTensor,
         _p: &Checked<GatherParams>,
     ) -> Result<()> {
-        let n = out.shape.len();
-        let push = [u(n), u(src.shape.channels()), u(src.shape.positions())];
-        self.run(
-            k::wgsl!("gather"),
-            &[&src.buf, &index.buf, &out.buf],
-            &push,
-            self.groups_1d(n),
-        )
+        self.gather_into(src, index, out)
+    }
+
+    fn gather_pointwise(
+        &mut self,
+        src: &VkTensor,
+        index: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &Checked<GatherPointwiseParams>,
+    ) -> Result<()> {
+        let rows = self.tmp_tensor(out.shape.with_channels(src.shape.channels()))?;
+        self.gather_into(src, index, &rows)?;
+        self.matmul(&rows, w, bias, out, p.pointwise.act)
     }
 
     fn cbam_channel(

@@ -8,8 +8,8 @@ use std::time::Instant;
 use decoder::flosp::{FlospParams, Sampling, ScaleReduce, mask_words};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams, GradEnergyParams,
-    Op, Routing, Seam,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
+    GatherPointwiseParams, GradEnergyParams, Op, Routing, Seam,
 };
 use nn2d::{
     Activation, AddParams, ConcatConv, ConcatConvParams, Conv2dParams, DepthwiseConv2dParams,
@@ -719,10 +719,15 @@ impl<B: Backend> Loader<'_, '_, B> {
                     let gather = GatherParams {
                         dims: cross.cart_dims(),
                     };
-                    let gathered = self.bld.op(Op::Gather(gather), &[pv[l], j])?;
-                    let id = Activation::Identity;
-                    let aligned =
-                        self.apply_pointwise(gathered, &format!("p2c.{l}.align"), c, c, id)?;
+                    // the gather and the align conv in one op: the gathered rows stay in cache
+                    let [w, b] = self.pointwise(&format!("p2c.{l}.align"), c, c)?;
+                    let gp = GatherPointwiseParams {
+                        gather,
+                        pointwise: PointwiseParams::default(),
+                    };
+                    let aligned = self
+                        .bld
+                        .op(Op::GatherPointwise(gp, true), &[pv[l], j, w, b])?;
                     match cart {
                         Some(cv) => {
                             let name = format!("p2c.{l}.reduce");
