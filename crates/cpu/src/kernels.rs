@@ -1571,48 +1571,125 @@ fn up_rows<S: Simd>(
     row0: usize,
     out: &mut [f32],
 ) {
-    let [_, ny, nz] = dims;
+    let [nx, ny, nz] = dims;
+    // every tap below reads a whole row of `x`: sources inside the axes, `x` of the dims
+    assert!(x.len() >= nx * ny * nz * c);
+    for (axis, n) in [(sx, nx), (sy, ny), (sz, nz)] {
+        assert!(
+            axis.iter().all(|a| a.i0 < n && a.i1 < n),
+            "a source past its axis"
+        );
+    }
     let widths = Widths::of::<S>(c);
     let oz = sz.len();
     for (r, o_row) in out.chunks_exact_mut(oz * c).enumerate() {
         let row = row0 + r;
         let skip_row = skip.map(|sk| &sk[row * oz * c..(row + 1) * oz * c]);
         let (a, b) = (sx[row / sy.len()], sy[row % sy.len()]);
+        // the row's four `(x, y)` sources: their column and `wi * wj`, once for its voxels
+        let mut columns = [(0, 0.0f32); 4];
+        for (n, (i, wi)) in [(a.i0, 1.0 - a.f), (a.i1, a.f)].into_iter().enumerate() {
+            for (m, (j, wj)) in [(b.i0, 1.0 - b.f), (b.i1, b.f)].into_iter().enumerate() {
+                columns[2 * n + m] = ((i * ny + j) * nz, wi * wj);
+            }
+        }
         for (k, o) in o_row.chunks_exact_mut(c).enumerate() {
             let z = sz[k];
             let (mut taps, mut n) = ([(0, 0.0); 8], 0);
-            for (i, wi) in [(a.i0, 1.0 - a.f), (a.i1, a.f)] {
-                for (j, wj) in [(b.i0, 1.0 - b.f), (b.i1, b.f)] {
-                    for (l, wl) in [(z.i0, 1.0 - z.f), (z.i1, z.f)] {
-                        let wt = wi * wj * wl;
-                        if wt != 0.0 {
-                            taps[n] = (((i * ny + j) * nz + l) * c, wt);
-                            n += 1;
-                        }
+            for &(col, wij) in &columns {
+                for (l, wl) in [(z.i0, 1.0 - z.f), (z.i1, z.f)] {
+                    // `wi * wj * wl`, as the weight's product is written
+                    let wt = wij * wl;
+                    if wt != 0.0 {
+                        taps[n] = ((col + l) * c, wt);
+                        n += 1;
                     }
                 }
             }
-            each_width!(s, widths, |t, c0, c1| sum_taps(t, x, &taps[..n], o, c0, c1));
-            if let Some(sk) = skip_row {
-                let sk = &sk[k * c..(k + 1) * c];
-                each_width!(s, widths, |t, c0, c1| add_span(t, sk, o, c0, c1));
+            let sk = skip_row.map(|sk| &sk[k * c..(k + 1) * c]);
+            // SAFETY: each tap is the row of an input voxel inside the axes (asserted above).
+            unsafe {
+                // inside a volume (eight taps) or a map (four): a count known to the loop
+                if n == 8 {
+                    each_width!(s, widths, |t, c0, c1| sum_taps_plus::<_, 8>(
+                        t, x, &taps, sk, o, c0, c1
+                    ));
+                } else if n == 4 {
+                    each_width!(s, widths, |t, c0, c1| sum_taps_plus::<_, 4>(
+                        t, x, &taps, sk, o, c0, c1
+                    ));
+                } else {
+                    let taps = &taps[..n];
+                    each_width!(s, widths, |t, c0, c1| sum_taps_plus::<_, 0>(
+                        t, x, taps, sk, o, c0, c1
+                    ));
+                }
             }
         }
     }
 }
 
-/// `out[c0..c1] += y[c0..c1]` (`out + y`, as [`add`] sums it).
+/// [`sum_taps`], plus `y[c0..c1]` before the store where given (`sum + y`, as [`add`] sums
+/// them); `N > 0`: the first `N` taps, a count the loop knows.
+///
+/// # Safety
+/// Every tap's `at + c1 <= f.len()` (the caller's proof, once for all its taps: a test here
+/// reloads the taps just written, a stall per voxel).
 #[inline(always)]
-fn add_span<S: Simd>(s: S, y: &[f32], out: &mut [f32], c0: usize, c1: usize) {
-    assert!(c1 <= out.len() && c1 <= y.len());
-    let mut ch = c0;
-    while ch < c1 {
-        // SAFETY: `ch + LANES <= c1`, within both rows (asserted above).
+unsafe fn sum_taps_plus<S: Simd, const N: usize>(
+    s: S,
+    f: &[f32],
+    taps: &[(usize, f32)],
+    y: Option<&[f32]>,
+    out: &mut [f32],
+    c0: usize,
+    c1: usize,
+) {
+    let taps = if N > 0 { &taps[..N] } else { taps };
+    assert!(c1 <= out.len() && y.is_none_or(|y| c1 <= y.len()));
+    /// `T` vectors from channel `ch` side by side: each its own chain of the taps in order.
+    #[inline(always)]
+    unsafe fn tile<S: Simd, const T: usize>(
+        s: S,
+        f: &[f32],
+        taps: &[(usize, f32)],
+        y: Option<&[f32]>,
+        out: &mut [f32],
+        ch: usize,
+    ) {
+        let mut v = [s.splat(0.0); T];
+        // SAFETY: `ch + T LANES <= c1`, within `out` and `y` (asserted by the caller) and
+        // every tap's row (its contract).
         unsafe {
-            let v = s.add(s.load(out.as_ptr().add(ch)), s.load(y.as_ptr().add(ch)));
-            s.store(out.as_mut_ptr().add(ch), v);
+            for &(at, wt) in taps {
+                let (src, wv) = (f.as_ptr().add(at + ch), s.splat(wt));
+                for (j, vj) in v.iter_mut().enumerate() {
+                    *vj = s.fma(s.load(src.add(j * S::LANES)), wv, *vj);
+                }
+            }
+            for (j, vj) in v.iter_mut().enumerate() {
+                if let Some(y) = y {
+                    *vj = s.add(*vj, s.load(y.as_ptr().add(ch + j * S::LANES)));
+                }
+                s.store(out.as_mut_ptr().add(ch + j * S::LANES), *vj);
+            }
         }
-        ch += S::LANES;
+    }
+    let mut ch = c0;
+    // SAFETY (each tile): inside `c1` by the loop bounds; the taps by the contract.
+    unsafe {
+        while ch + 4 * S::LANES <= c1 {
+            tile::<S, 4>(s, f, taps, y, out, ch);
+            ch += 4 * S::LANES;
+        }
+        if ch + 2 * S::LANES <= c1 {
+            tile::<S, 2>(s, f, taps, y, out, ch);
+            ch += 2 * S::LANES;
+        }
+        while ch < c1 {
+            tile::<S, 1>(s, f, taps, y, out, ch);
+            ch += S::LANES;
+        }
     }
 }
 
