@@ -77,12 +77,67 @@ pub fn gemm_seq(
     let shift = if tiles_fit(isa, k, m) {
         kernels::gemm_tile(isa, x, k, w, m, bias, out);
         None
+    } else if a == Activation::Identity
+        && (2..NARROW_M).contains(&m)
+        && tiles_fit(isa, k, m.next_multiple_of(kernels::tile_width(isa)))
+    {
+        gemm_tile_padded(isa, x, k, w, m, bias, out);
+        None
     } else {
         matmul_faer_seq(x, k, w, m, out);
         bias
     };
     if shift.is_some() || a != Activation::Identity {
         kernels::bias_act_in_place(isa, out, m, shift, a);
+    }
+}
+
+/// Outputs narrower than this that no tile width divides (a head's classes) go through
+/// [`gemm_tile_padded`] when no activation follows: faer packs for them and ran the
+/// paper-size head (64 -> 11) at a quarter of the GEMM peak. (One column stays with faer, whose
+/// product there is a GEMV that sums in another order; an activation after the tiles would run
+/// over the block as one row, its lanes grouped unlike the bias pass's narrow rows.)
+const NARROW_M: usize = 16;
+
+/// Rows of the output [`gemm_tile_padded`] makes at a time on the stack.
+const PADDED_ROWS: usize = 48;
+
+/// [`kernels::gemm_tile`] for `m < NARROW_M` outputs no tile width divides: `w` and the bias
+/// padded with zero columns to the next tile width on the stack, [`PADDED_ROWS`] rows at a
+/// time into a stack block, whose first `m` columns are copied out. Each output is the one a
+/// tile of the unpadded width would make (a column's sum does not depend on the others).
+#[allow(clippy::too_many_arguments)]
+fn gemm_tile_padded(
+    isa: Isa,
+    x: &[f32],
+    k: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+) {
+    let mp = m.next_multiple_of(kernels::tile_width(isa));
+    assert!(mp <= NARROW_M && k <= TILE_MAX_K);
+    let mut wp = [0.0f32; TILE_MAX_K * NARROW_M];
+    for (row, wr) in wp.chunks_exact_mut(mp).zip(w.chunks_exact(m)) {
+        row[..m].copy_from_slice(wr);
+    }
+    let mut bp = [0.0f32; NARROW_M];
+    if let Some(b) = bias {
+        bp[..m].copy_from_slice(&b[..m]);
+    }
+    let mut block = [0.0f32; PADDED_ROWS * NARROW_M];
+    for (xs, os) in x
+        .chunks(PADDED_ROWS * k)
+        .zip(out.chunks_mut(PADDED_ROWS * m))
+    {
+        let rows = os.len() / m;
+        let bo = &mut block[..rows * mp];
+        let b = bias.map(|_| &bp[..mp]);
+        kernels::gemm_tile(isa, &xs[..rows * k], k, &wp[..k * mp], mp, b, bo);
+        for (o, r) in os.chunks_exact_mut(m).zip(bo.chunks_exact(mp)) {
+            o.copy_from_slice(&r[..m]);
+        }
     }
 }
 

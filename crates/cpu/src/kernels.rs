@@ -2197,9 +2197,10 @@ mod tests {
     /// The register tiles, then the activation pass, and `gemm::gemm_seq` (tiles or faer by
     /// shape) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on every
     /// vector ISA (the ones `gemm_seq` gives tiles; `Scalar`'s `fma` rounds twice): full and
-    /// partial row tiles of every size, widths of one to eight AVX-512 vectors, `k` from 1 to
-    /// 256, values of both signs and magnitudes apart (so any change of summation order
-    /// shows), every activation with a bias and none without.
+    /// partial row tiles of every size, widths of one to eight AVX-512 vectors and narrow ones
+    /// no tile width divides (`gemm_seq` pads them), `k` from 1 to 256, values of both signs
+    /// and magnitudes apart (so any change of summation order shows), every activation with a
+    /// bias and none without.
     #[test]
     fn register_tiles_equal_faer_bit_for_bit() {
         let mut state = 0x2545_f491_u32;
@@ -2211,9 +2212,11 @@ mod tests {
             u * [1.0, 1e-3, 1e3][(state % 3) as usize]
         };
         for isa in Isa::available().into_iter().filter(|&i| i != Isa::Scalar) {
-            for rows in [1, 5, 6, 7, 12, 13, 25, 256] {
+            for rows in [1, 5, 6, 7, 12, 13, 25, 49, 256] {
                 for k in [1, 2, 16, 31, 64, 256] {
-                    for m in [8, 16, 24, 32, 40, 48, 56, 64, 72, 88, 96, 120] {
+                    for m in [
+                        1, 2, 3, 7, 8, 11, 13, 16, 24, 32, 40, 48, 56, 64, 72, 88, 96, 120,
+                    ] {
                         let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
                         let w: Vec<f32> = (0..k * m).map(|_| next()).collect();
                         let bias: Vec<f32> = (0..m).map(|_| next().clamp(-3.0, 3.0)).collect();
