@@ -493,7 +493,6 @@ impl Vulkan {
         )
     }
 
-    /// An activation-sized `f32` temporary of `shape` ([`Vulkan::tmp_activations`]).
     /// `out[n] = src[index[n]]` (zeros out of range): the `gather` kernel.
     fn gather_into(&self, src: &VkTensor, index: &VkTensor, out: &VkTensor) -> Result<()> {
         let n = out.shape.len();
@@ -506,6 +505,7 @@ impl Vulkan {
         )
     }
 
+    /// An activation-sized `f32` temporary of `shape` ([`Vulkan::tmp_activations`]).
     fn tmp_tensor(&self, shape: Shape) -> Result<VkTensor> {
         Ok(VkTensor {
             buf: self.tmp_activations(shape.len())?,
