@@ -231,16 +231,8 @@ pub fn gather_gemm(
     a: Activation,
     out: &mut [f32],
 ) {
-    let n_src = src.len() / k;
     packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, a, None, out, |p0, rows| {
-        for (row, &i) in rows.chunks_exact_mut(k).zip(&index[p0..]) {
-            let i = i as usize;
-            if i < n_src {
-                kernels::copy_run(row, &src[i * k..(i + 1) * k]);
-            } else {
-                row.fill(0.0);
-            }
-        }
+        kernels::gather_rows(src, k, &index[p0..], rows)
     });
 }
 

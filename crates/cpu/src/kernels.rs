@@ -143,6 +143,21 @@ pub fn copy_run(dst: &mut [f32], src: &[f32]) {
     }
 }
 
+/// `out[r] = src[index[r]]` for the rows `r` of `out` (rows of `c`), the zero row where the
+/// index is past `src`'s rows (`u32::MAX` marks none): the gather op's rows, and the blocks
+/// the gathered GEMM packs.
+pub fn gather_rows(src: &[f32], c: usize, index: &[u32], out: &mut [f32]) {
+    let n_src = src.len() / c;
+    for (row, &i) in out.chunks_exact_mut(c).zip(index) {
+        let i = i as usize;
+        if i < n_src {
+            copy_run(row, &src[i * c..(i + 1) * c]);
+        } else {
+            row.fill(0.0);
+        }
+    }
+}
+
 /// Values whose one-value activation runs side by side ([`Interleaved`] scalar lanes).
 const ACT1_LANES: usize = 8;
 
@@ -1291,13 +1306,13 @@ fn blend_logit<S: Simd, const T: usize>(
 ) -> f32 {
     let end = widths.end;
     assert!(row.len() >= end && w.len() >= end);
-    assert!(taps.iter().all(|&(at, _)| at + end <= f.len()));
     let wv: [S::V; T] = core::array::from_fn(|t| s.splat(taps[t].1));
     let mut acc = s.splat(0.0);
     let mut ch = 0;
     while ch < widths.main {
-        // SAFETY: `ch + LANES <= main <= end`, within `row`, `w` and each tap's pixel
-        // (asserted above).
+        // SAFETY: `ch + LANES <= main <= end`, within `row` and `w` (asserted above); every
+        // offset is a pixel of `f` (`off + c <= f.len()`), as for `blend`: `tap` and
+        // `tap_lanes` give 0 for any point off the map.
         unsafe {
             let mut v = s.splat(0.0);
             for t in 0..T {

@@ -916,20 +916,10 @@ impl Ops3d for Cpu {
         let want = out.shape();
         let (xs, idx) = (src.f32(OP)?, index.u32(OP)?);
         let c = want.channels();
-        let n_src = xs.len() / c;
         let t = self.threads();
         let o = out.f32_mut(OP)?;
         self.pool.install(|| {
-            par_rows(t, o, c, |r0, o| {
-                for (r, orow) in o.chunks_exact_mut(c).enumerate() {
-                    let i = idx[r0 + r] as usize;
-                    if i < n_src {
-                        kernels::copy_run(orow, &xs[i * c..(i + 1) * c]);
-                    } else {
-                        orow.fill(0.0);
-                    }
-                }
-            });
+            par_rows(t, o, c, |r0, o| kernels::gather_rows(xs, c, &idx[r0..], o));
         });
         Ok(())
     }
