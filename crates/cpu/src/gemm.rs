@@ -59,10 +59,11 @@ fn tiles_fit(isa: Isa, k: usize, m: usize) -> bool {
         }
 }
 
-/// `out[r, :] = act(x[r, :] w + bias)` (row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`),
-/// one thread: in register tiles without packing, the bias added on the registers
-/// ([`kernels::gemm_tile`], where [`tiles_fit`]), else faer's kernel; then the
-/// rest of the epilogue while the block is in cache. Bit for bit the same either way.
+/// `out[r, :] = act(x[r, :] w + bias) + resid[r, :]` (row-major `x [rows, k]`, `w [k, m]`,
+/// `out` and `resid [rows, m]`), one thread: in register tiles without packing, the bias (and,
+/// with no activation, the residual) added on the registers ([`kernels::gemm_tile`], where
+/// [`tiles_fit`]), else faer's kernel; then the rest of the epilogue while the block is in
+/// cache. Bit for bit the same either way.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_seq(
     isa: Isa,
@@ -72,23 +73,35 @@ pub fn gemm_seq(
     m: usize,
     bias: Option<&[f32]>,
     a: Activation,
+    resid: Option<&[f32]>,
     out: &mut [f32],
 ) {
-    let shift = if tiles_fit(isa, k, m) {
-        kernels::gemm_tile(isa, x, k, w, m, bias, out);
-        None
-    } else if a == Activation::Identity
+    let identity = a == Activation::Identity;
+    let (shift, resid) = if tiles_fit(isa, k, m) {
+        let (now, after) = if identity {
+            (resid, None)
+        } else {
+            (None, resid)
+        };
+        kernels::gemm_tile(isa, x, k, w, m, bias, now, out);
+        (None, after)
+    } else if identity
         && (2..NARROW_M).contains(&m)
         && tiles_fit(isa, k, m.next_multiple_of(kernels::tile_width(isa)))
     {
         gemm_tile_padded(isa, x, k, w, m, bias, out);
-        None
+        (None, resid)
     } else {
         matmul_faer_seq(x, k, w, m, out);
-        bias
+        (bias, resid)
     };
-    if shift.is_some() || a != Activation::Identity {
+    if shift.is_some() || !identity {
         kernels::bias_act_in_place(isa, out, m, shift, a);
+    }
+    if let Some(r) = resid {
+        for (v, &rv) in out.iter_mut().zip(r) {
+            *v += rv;
+        }
     }
 }
 
@@ -134,7 +147,7 @@ fn gemm_tile_padded(
         let rows = os.len() / m;
         let bo = &mut block[..rows * mp];
         let b = bias.map(|_| &bp[..mp]);
-        kernels::gemm_tile(isa, &xs[..rows * k], k, &wp[..k * mp], mp, b, bo);
+        kernels::gemm_tile(isa, &xs[..rows * k], k, &wp[..k * mp], mp, b, None, bo);
         for (o, r) in os.chunks_exact_mut(m).zip(bo.chunks_exact(mp)) {
             o.copy_from_slice(&r[..m]);
         }
@@ -178,14 +191,14 @@ pub fn gemm_bias_act(
         .for_each(|(b, o)| {
             let r0 = b * BLOCK_ROWS;
             let rows = o.len() / m;
-            gemm_seq(isa, &x[r0 * k..(r0 + rows) * k], k, w, m, bias, a, o);
+            gemm_seq(isa, &x[r0 * k..(r0 + rows) * k], k, w, m, bias, a, None, o);
         });
 }
 
 /// `out = act(A w + bias) (+ resid)` for an `A [positions, k]` that is never stored: each
 /// block of `block` output positions (the last one shorter) has its rows of `A` made by
 /// `pack(p0, a)` (first position `p0`) into the thread's scratch and multiplied while in
-/// cache, then the epilogue and the residual run on the block's output.
+/// cache, the epilogue and the residual added by [`gemm_seq`] (on the registers where it can).
 #[allow(clippy::too_many_arguments)]
 fn packed_gemm(
     isa: Isa,
@@ -203,15 +216,11 @@ fn packed_gemm(
         .enumerate()
         .for_each(|(b, o)| {
             let (p0, rows) = (b * block, o.len() / m);
+            let r = resid.map(|r| &r[p0 * m..(p0 + rows) * m]);
             with_scratch(rows * k, |packed| {
                 pack(p0, packed);
-                gemm_seq(isa, packed, k, w, m, bias, a, o);
+                gemm_seq(isa, packed, k, w, m, bias, a, r, o);
             });
-            if let Some(r) = resid {
-                for (v, &rv) in o.iter_mut().zip(&r[p0 * m..(p0 + rows) * m]) {
-                    *v += rv;
-                }
-            }
         });
 }
 
@@ -371,7 +380,7 @@ pub fn expand_depthwise(
                     .chunks_mut(BLOCK_ROWS * c)
                     .zip(src.chunks(BLOCK_ROWS * cin))
                 {
-                    gemm_seq(isa, xb, cin, w_e, c, Some(b_e), act_e, eb);
+                    gemm_seq(isa, xb, cin, w_e, c, Some(b_e), act_e, None, eb);
                 }
                 // The window as a map of its own: its row 0 is input row `lo`.
                 let local = ConvGeom {
@@ -669,9 +678,9 @@ pub fn expert_mixture(
                 let (hid, ex) = buf.split_at_mut(rows * h);
                 for j in 0..k {
                     let (w1, b1) = (&e.w1[j * c * h..(j + 1) * c * h], &e.b1[j * h..(j + 1) * h]);
-                    gemm_seq(isa, yb, c, w1, h, Some(b1), a, hid);
+                    gemm_seq(isa, yb, c, w1, h, Some(b1), a, None, hid);
                     let (w2, b2) = (&e.w2[j * h * c..(j + 1) * h * c], &e.b2[j * c..(j + 1) * c]);
-                    gemm_seq(isa, hid, h, w2, c, Some(b2), Activation::Identity, ex);
+                    gemm_seq(isa, hid, h, w2, c, Some(b2), Activation::Identity, None, ex);
                     let g = &gates[r0 * k..(r0 + rows) * k];
                     kernels::add_gated(isa, ex, c, g, k, j, o);
                 }

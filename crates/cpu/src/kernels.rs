@@ -1794,7 +1794,8 @@ unsafe fn load_vectors<S: Simd, const N: usize>(s: S, p: *const f32) -> [S::V; N
     core::array::from_fn(|j| unsafe { s.load(p.add(j * S::LANES)) })
 }
 
-/// The operands of one [`gemm_tile`] call: row-major `x [rows, k]`, `w [k, m]`, `bias [m]`.
+/// The operands of one [`gemm_tile`] call: row-major `x [rows, k]`, `w [k, m]`, `bias [m]`,
+/// `resid [rows, m]`.
 #[derive(Clone, Copy)]
 struct Product<'a> {
     x: &'a [f32],
@@ -1802,12 +1803,13 @@ struct Product<'a> {
     w: &'a [f32],
     m: usize,
     bias: Option<&'a [f32]>,
+    resid: Option<&'a [f32]>,
 }
 
-/// `out[r, c0 .. c0 + NR L + NH L/2] = x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]` for one
-/// tile of `MR` rows by `NR` vectors of `L` columns and `NH` half-width vectors (AVX-512's
-/// last 8 columns in an AVX2 vector), accumulated in registers over `k` in order from zero,
-/// the bias added on the registers.
+/// `out[r, c0 .. c0 + NR L + NH L/2] = (x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]) +
+/// resid[r .., c0 ..]` for one tile of `MR` rows by `NR` vectors of `L` columns and `NH`
+/// half-width vectors (AVX-512's last 8 columns in an AVX2 vector), accumulated in registers
+/// over `k` in order from zero, the bias and then the residual added on the registers.
 #[inline(always)]
 fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     s: S,
@@ -1816,7 +1818,14 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     r: usize,
     c0: usize,
 ) {
-    let Product { x, k, w, m, bias } = p;
+    let Product {
+        x,
+        k,
+        w,
+        m,
+        bias,
+        resid,
+    } = p;
     let h = s.half();
     let c_half = c0 + NR * S::LANES;
     debug_assert!((r + MR) * k <= x.len() && (r + MR) * m <= out.len());
@@ -1854,6 +1863,21 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
             }
             for (v, &bj) in acc_row_h.iter_mut().zip(&bh) {
                 *v = h.add(*v, bj);
+            }
+        }
+    }
+    if let Some(res) = resid {
+        for (i, (acc_row, acc_row_h)) in acc.iter_mut().zip(&mut acc_h).enumerate() {
+            // SAFETY: row `r + i < rows`, columns `c0 .. c_half + NH LANES / 2 <= m`, inside
+            // `resid [rows, m]` (checked by the caller).
+            let rv: [S::V; NR] = unsafe { load_vectors(s, res.as_ptr().add((r + i) * m + c0)) };
+            let rh: [<S::Half as Simd>::V; NH] =
+                unsafe { load_vectors(h, res.as_ptr().add((r + i) * m + c_half)) };
+            for (v, &rj) in acc_row.iter_mut().zip(&rv) {
+                *v = s.add(*v, rj);
+            }
+            for (v, &rj) in acc_row_h.iter_mut().zip(&rh) {
+                *v = h.add(*v, rj);
             }
         }
     }
@@ -1915,11 +1939,20 @@ fn gemm_tile_rows<S: Simd>(
     w: &[f32],
     m: usize,
     bias: Option<&[f32]>,
+    resid: Option<&[f32]>,
     out: &mut [f32],
 ) {
     assert!(m.is_multiple_of(8) && k * m <= w.len() && out.len() / m * k <= x.len());
     assert!(bias.is_none_or(|b| b.len() >= m));
-    let p = Product { x, k, w, m, bias };
+    assert!(resid.is_none_or(|r| r.len() >= out.len()));
+    let p = Product {
+        x,
+        k,
+        w,
+        m,
+        bias,
+        resid,
+    };
     if S::LANES >= 16 {
         // AVX-512's 32 registers: tiles of up to 24 accumulators, the weights and the
         // broadcasts; panels of 32 columns, the last (up to 56) in one tile wide
@@ -1943,15 +1976,16 @@ fn gemm_tile_rows<S: Simd>(
 }
 
 simd_fn!(
-    /// `out = x w + bias` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]` with `m` a
-    /// multiple of [`tile_width`], in register tiles (AVX2: 6 rows by 2 vectors; AVX-512:
-    /// panels of 32 columns in 12 rows by 2 vectors, the last panel, up to 56 wide, in one
-    /// tile of up to 24 accumulators, its last 8 columns in an AVX2 vector), the weights read
-    /// from cache, nothing packed, the bias added before the tile is stored. Each product is
+    /// `out = (x w + bias) + resid` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`
+    /// (and `resid` its shape) with `m` a multiple of [`tile_width`], in register tiles (AVX2:
+    /// 6 rows by 2 vectors; AVX-512: panels of 32 columns in 12 rows by 2 vectors, the last
+    /// panel, up to 56 wide, in one tile of up to 24 accumulators, its last 8 columns in an
+    /// AVX2 vector), the weights read from cache, nothing packed, the bias and the residual
+    /// added before the tile is stored. Each product is
     /// `fma(x[r, k-1], w[k-1, c], ... fma(x[r, 0], w[0, c], 0))`, the order of faer's kernel
     /// while it does not split `k`. (An activation applied on the registers as well was 2-15%
     /// slower than a pass of its own over the stored tile: it spills.)
-    pub fn gemm_tile(x: &[f32], k: usize, w: &[f32], m: usize, bias: Option<&[f32]>, out: &mut [f32]) => gemm_tile_rows
+    pub fn gemm_tile(x: &[f32], k: usize, w: &[f32], m: usize, bias: Option<&[f32]>, resid: Option<&[f32]>, out: &mut [f32]) => gemm_tile_rows
 );
 
 #[cfg(test)]
@@ -2215,7 +2249,7 @@ mod tests {
     /// partial row tiles of every size, widths of one to eight AVX-512 vectors and narrow ones
     /// no tile width divides (`gemm_seq` pads them), `k` from 1 to 256, values of both signs
     /// and magnitudes apart (so any change of summation order shows), every activation with a
-    /// bias and none without.
+    /// bias and none without, each with and without a residual added after it.
     #[test]
     fn register_tiles_equal_faer_bit_for_bit() {
         let mut state = 0x2545_f491_u32;
@@ -2235,19 +2269,29 @@ mod tests {
                         let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
                         let w: Vec<f32> = (0..k * m).map(|_| next()).collect();
                         let bias: Vec<f32> = (0..m).map(|_| next().clamp(-3.0, 3.0)).collect();
+                        let resid: Vec<f32> = (0..rows * m).map(|_| next()).collect();
                         let mut product = vec![0.0; rows * m];
                         crate::gemm::matmul_faer_seq(&x, k, &w, m, &mut product);
                         let epilogues = crate::suite::ACTIVATIONS.map(|a| (Some(&bias[..]), a));
-                        for (b, a) in [(None, Activation::Identity)].into_iter().chain(epilogues) {
+                        let epilogues = [(None, Activation::Identity)].into_iter().chain(epilogues);
+                        for ((b, a), r) in
+                            epilogues.flat_map(|e| [(e, None), (e, Some(&resid[..]))])
+                        {
                             let mut want = product.clone();
                             bias_act_in_place(isa, &mut want, m, b, a);
+                            for (v, &rv) in want.iter_mut().zip(r.unwrap_or_default()) {
+                                *v += rv;
+                            }
                             let mut seq = vec![0.0; rows * m];
-                            crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, &mut seq);
+                            crate::gemm::gemm_seq(isa, &x, k, &w, m, b, a, r, &mut seq);
                             let mut paths = vec![(seq, "gemm_seq")];
-                            // the tiles themselves where their ISA takes this width
-                            if m.is_multiple_of(tile_width(isa)) {
+                            // the tiles themselves where their ISA takes this width (the
+                            // residual on their registers with no activation after them)
+                            if m.is_multiple_of(tile_width(isa))
+                                && (r.is_none() || a == Activation::Identity)
+                            {
                                 let mut tiles = vec![0.0; rows * m];
-                                gemm_tile(isa, &x, k, &w, m, b, &mut tiles);
+                                gemm_tile(isa, &x, k, &w, m, b, r, &mut tiles);
                                 bias_act_in_place(isa, &mut tiles, m, None, a);
                                 paths.push((tiles, "tiles"));
                             }
@@ -2258,7 +2302,8 @@ mod tests {
                                     .position(|(p, q)| p.to_bits() != q.to_bits());
                                 assert!(
                                     first.is_none(),
-                                    "{path} {isa:?} rows {rows} k {k} m {m} {a:?}: output {first:?} differs"
+                                    "{path} {isa:?} rows {rows} k {k} m {m} {a:?} resid {}: output {first:?} differs",
+                                    r.is_some()
                                 );
                             }
                         }
