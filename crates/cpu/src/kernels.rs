@@ -1716,42 +1716,75 @@ simd_fn!(
 );
 
 #[inline(always)]
-fn scale_rows_by<S: Simd>(s: S, x: &[f32], c: usize, per_row: &[f32], out: &mut [f32]) {
+fn scale_rows_by<S: Simd>(
+    s: S,
+    x: &[f32],
+    c: usize,
+    per_channel: Option<&[f32]>,
+    per_row: &[f32],
+    out: &mut [f32],
+) {
     #[inline(always)]
-    fn span<S: Simd>(s: S, xr: &[f32], m: f32, or: &mut [f32], c0: usize, c1: usize) {
+    fn span<S: Simd>(
+        s: S,
+        xr: &[f32],
+        pc: Option<&[f32]>,
+        m: f32,
+        or: &mut [f32],
+        c0: usize,
+        c1: usize,
+    ) {
         let mv = s.splat(m);
         let mut ch = c0;
         while ch < c1 {
-            // SAFETY: `ch + LANES <= c1 <= c`, the length of both rows.
+            // SAFETY: `ch + LANES <= c1 <= c`, the length of both rows and of `pc`.
             unsafe {
-                s.store(
-                    or.as_mut_ptr().add(ch),
-                    s.mul(s.load(xr.as_ptr().add(ch)), mv),
-                )
+                let mut v = s.load(xr.as_ptr().add(ch));
+                if let Some(pc) = pc {
+                    v = s.mul(v, s.load(pc.as_ptr().add(ch)));
+                }
+                s.store(or.as_mut_ptr().add(ch), s.mul(v, mv));
             };
             ch += S::LANES;
         }
     }
+    assert!(per_channel.is_none_or(|pc| pc.len() >= c));
     let widths = Widths::of::<S>(c);
     for ((xr, or), &m) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)).zip(per_row) {
-        each_width!(s, widths, |t, c0, c1| span(t, xr, m, or, c0, c1));
+        each_width!(s, widths, |t, c0, c1| span(
+            t,
+            xr,
+            per_channel,
+            m,
+            or,
+            c0,
+            c1
+        ));
     }
 }
 
 simd_fn!(
-    /// `out[n, c] = x[n, c] * per_row[n]`.
-    pub fn scale_rows(x: &[f32], c: usize, per_row: &[f32], out: &mut [f32]) => scale_rows_by
+    /// `out[n, c] = (x[n, c] * per_channel[c]) * per_row[n]` (without `per_channel`: `x[n, c]
+    /// * per_row[n]`), each product rounded as the two scalings done one pass after the other.
+    pub fn scale_rows(x: &[f32], c: usize, per_channel: Option<&[f32]>, per_row: &[f32], out: &mut [f32]) => scale_rows_by
 );
 
 #[inline(always)]
-fn mean_max_rows<S: Simd>(s: S, x: &[f32], c: usize, out: &mut [f32]) {
+fn mean_max_rows<S: Simd>(s: S, x: &[f32], c: usize, per_channel: Option<&[f32]>, out: &mut [f32]) {
     let main = split::<S>(c);
+    assert!(per_channel.is_none_or(|pc| pc.len() >= c));
     for (xr, o) in x.chunks_exact(c).zip(out.chunks_exact_mut(2)) {
         let (mut sum, mut mx) = (s.splat(0.0), s.splat(f32::NEG_INFINITY));
         let mut ch = 0;
         while ch < main {
-            // SAFETY: `ch + LANES <= c`.
-            let v = unsafe { s.load(xr.as_ptr().add(ch)) };
+            // SAFETY: `ch + LANES <= c`, the length of `xr` and of `pc`.
+            let v = unsafe {
+                let v = s.load(xr.as_ptr().add(ch));
+                match per_channel {
+                    Some(pc) => s.mul(v, s.load(pc.as_ptr().add(ch))),
+                    None => v,
+                }
+            };
             sum = s.add(sum, v);
             mx = s.max(mx, v);
             ch += S::LANES;
@@ -1764,7 +1797,8 @@ fn mean_max_rows<S: Simd>(s: S, x: &[f32], c: usize, out: &mut [f32]) {
                 f32::NEG_INFINITY
             },
         );
-        for &v in &xr[main..] {
+        for (j, &v) in xr.iter().enumerate().skip(main) {
+            let v = per_channel.map_or(v, |pc| v * pc[j]);
             total += v;
             m = m.max(v);
         }
@@ -1774,8 +1808,10 @@ fn mean_max_rows<S: Simd>(s: S, x: &[f32], c: usize, out: &mut [f32]) {
 }
 
 simd_fn!(
-    /// `out[n] = [mean_c x[n, c], max_c x[n, c]]` (CBAM's pooled map).
-    pub fn mean_max(x: &[f32], c: usize, out: &mut [f32]) => mean_max_rows
+    /// `out[n] = [mean_c y[n, c], max_c y[n, c]]` for `y[n, c] = x[n, c] * per_channel[c]`
+    /// (`x` without `per_channel`), each `y` rounded as a scaling pass stores it: CBAM's
+    /// pooled map.
+    pub fn mean_max(x: &[f32], c: usize, per_channel: Option<&[f32]>, out: &mut [f32]) => mean_max_rows
 );
 
 /// The widths [`gemm_tile`] multiplies on `isa` are multiples of this: two AVX2 vectors, or
@@ -2346,7 +2382,7 @@ mod tests {
                 let mut gated = x.clone();
                 add_gated(isa, &act, c, &gates, 2, 1, &mut gated);
                 let mut scaled = vec![0.0; rows * c];
-                scale_rows(isa, &x, c, &per_row, &mut scaled);
+                scale_rows(isa, &x, c, None, &per_row, &mut scaled);
                 [act, dw, gated, scaled]
             };
             let [wide, narrow, scalar] = [Isa::Avx512, Isa::Avx2, Isa::Scalar].map(run);

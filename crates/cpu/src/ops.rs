@@ -4,9 +4,9 @@
 use decoder::flosp::reference::ScaleData;
 use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
-    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
-    GatherPointwiseParams, GradEnergyParams, Op, Ops3d, Routing,
+    ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
+    DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
+    GatherParams, GatherPointwiseParams, GradEnergyParams, Op, Ops3d, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -229,6 +229,53 @@ impl Cpu {
                 kernels::affine(isa, &x[r0 * c..r0 * c + o.len()], c, scale, shift, a, o);
             });
         });
+    }
+
+    /// CBAM's spatial attention of `y = x * channel[c]` (`x` without `channel`) of `shape`:
+    /// `out = y * sigmoid(conv(mean_max(y), w) + b)` with the `kernel^3` conv, each `y`
+    /// computed where it is read, so the results equal the scaling pass then the attention.
+    #[allow(clippy::too_many_arguments)]
+    fn spatial_attention(
+        &mut self,
+        xs: &[f32],
+        channel: Option<&[f32]>,
+        ws: &[f32],
+        bs: &[f32],
+        shape: Shape,
+        kernel: usize,
+        out: &mut [f32],
+    ) {
+        let (c, dims, n) = (shape.channels(), dims3(shape), shape.positions());
+        let (isa, t) = (self.isa, self.threads());
+        // the pooled map `[n, 2]`, then the attention `[n]`
+        let mut maps = core::mem::take(&mut self.att);
+        maps.clear();
+        maps.resize(3 * n, 0.0);
+        let (pooled, att) = maps.split_at_mut(2 * n);
+        let g = ConvGeom {
+            input: dims,
+            output: dims,
+            kernel: [kernel; 3],
+            stride: [1; 3],
+            padding: [kernel / 2; 3],
+            c: 2,
+        };
+        self.pool.install(|| {
+            par_rows(t, pooled, 2, |r0, pm| {
+                let rows = &xs[r0 * c..(r0 + pm.len() / 2) * c];
+                kernels::mean_max(isa, rows, c, channel, pm)
+            });
+        });
+        self.conv_small(&g, pooled, ws, 1, Some(bs), Activation::Sigmoid, att);
+        let att = &*att;
+        self.pool.install(|| {
+            par_rows(t, out, c, |r0, o| {
+                let rows = o.len() / c;
+                let x = &xs[r0 * c..(r0 + rows) * c];
+                kernels::scale_rows(isa, x, c, channel, &att[r0..r0 + rows], o);
+            });
+        });
+        self.att = maps;
     }
 
     fn affine_direct(
@@ -971,40 +1018,33 @@ impl Ops3d for Cpu {
         p: &Checked<CbamSpatialParams>,
     ) -> Result<()> {
         const OP: &str = "cbam_spatial";
-        let want = out.shape();
         let (xs, ws, bs) = (x.f32(OP)?, w.f32(OP)?, b.f32(OP)?);
+        let want = out.shape();
+        self.spatial_attention(xs, None, ws, bs, want, p.kernel, out.f32_mut(OP)?);
+        Ok(())
+    }
+
+    fn cbam(
+        &mut self,
+        x: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        w: &HostTensor,
+        b: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<CbamParams>,
+    ) -> Result<()> {
+        const OP: &str = "cbam";
+        let want = out.shape();
+        let (xs, ms, ws, bs) = (x.f32(OP)?, m.slices(OP)?, w.f32(OP)?, b.f32(OP)?);
         let c = want.channels();
-        let dims = dims3(want);
-        let n = want.positions();
-        let (isa, t) = (self.isa, self.threads());
-        let mut pooled = core::mem::take(&mut self.vecs);
-        let mut att = core::mem::take(&mut self.att);
-        pooled.clear();
-        pooled.resize(2 * n, 0.0);
-        att.clear();
-        att.resize(n, 0.0);
-        let g = ConvGeom {
-            input: dims,
-            output: dims,
-            kernel: [p.kernel; 3],
-            stride: [1; 3],
-            padding: [p.kernel / 2; 3],
-            c: 2,
-        };
-        self.pool.install(|| {
-            par_rows(t, &mut pooled, 2, |r0, pm| {
-                kernels::mean_max(isa, &xs[r0 * c..(r0 + pm.len() / 2) * c], c, pm)
-            });
-        });
-        self.conv_small(&g, &pooled, ws, 1, Some(bs), Activation::Sigmoid, &mut att);
+        let n = (xs.len() / c) as f64;
+        self.reduce_channels(xs, x.shape());
+        self.pooled_attention(c, n, true, &ms, p.channel.act);
+        // the channel attention scales each value as the spatial attention reads it
+        let channel = core::mem::take(&mut self.vecs);
         let o = out.f32_mut(OP)?;
-        self.pool.install(|| {
-            par_rows(t, o, c, |r0, o| {
-                let rows = o.len() / c;
-                kernels::scale_rows(isa, &xs[r0 * c..(r0 + rows) * c], c, &att[r0..r0 + rows], o);
-            });
-        });
-        (self.vecs, self.att) = (pooled, att);
+        self.spatial_attention(xs, Some(&channel[..c]), ws, bs, want, p.spatial.kernel, o);
+        self.vecs = channel;
         Ok(())
     }
 

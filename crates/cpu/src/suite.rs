@@ -5,9 +5,9 @@
 
 use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
-    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
-    GatherPointwiseParams, GradEnergyParams, Routing,
+    ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
+    DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
+    GatherParams, GatherPointwiseParams, GradEnergyParams, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -806,12 +806,30 @@ fn volume_cases(b: &mut Builder) {
         ];
         b.push(
             "7x9x5x37 hidden 5".into(),
-            inputs,
+            inputs.clone(),
             Op::CbamChannel(CbamChannelParams {
                 act: Activation::Relu,
             }),
             F32_OP,
         );
+        // the whole block: the channel attention, then the spatial attention of its output
+        for k in [7, 3] {
+            let mut with_spatial = inputs.clone();
+            with_spatial.push(b.w(&[k, k, k, 2, 1], k * k * k * 2));
+            with_spatial.push(b.f(&[1], 0.5));
+            let p = CbamParams {
+                channel: CbamChannelParams {
+                    act: Activation::Relu,
+                },
+                spatial: CbamSpatialParams { kernel: k },
+            };
+            b.push(
+                format!("7x9x5x37 hidden 5 k{k}"),
+                with_spatial,
+                Op::Cbam(p),
+                F32_OP,
+            );
+        }
     }
     for &(ref d, k) in &[(vec![9usize, 7, 5, 37], 7), (vec![5, 5, 3, 19], 3)] {
         let inputs = vec![

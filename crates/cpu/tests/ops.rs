@@ -348,3 +348,15 @@ fn gather_pointwise_is_gather_then_pointwise_bit_for_bit() {
         step(cpu, Op::Pointwise(p.pointwise, bias), operands)
     });
 }
+
+/// The CBAM block equals the channel attention, then the spatial attention of its output.
+#[test]
+fn cbam_is_channel_then_spatial_attention_bit_for_bit() {
+    fused_is_unfused_bit_for_bit("cbam", |cpu, c| {
+        let Op::Cbam(p) = c.op else { unreachable!() };
+        let attended = step(cpu, Op::CbamChannel(p.channel), c.inputs[..5].to_vec());
+        let mut operands = vec![input(attended, c.inputs[0].0)];
+        operands.extend(c.inputs[5..].iter().cloned());
+        step(cpu, Op::CbamSpatial(p.spatial), operands)
+    });
+}

@@ -247,6 +247,36 @@ impl CbamSpatialParams {
     }
 }
 
+/// A whole CBAM block: [`CbamChannelParams`]'s channel attention, then
+/// [`CbamSpatialParams`]'s spatial attention of its output, `out = (x * a_c[c]) * a_s`, the
+/// channel-attended volume never stored.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CbamParams {
+    /// The channel attention.
+    pub channel: CbamChannelParams,
+    /// The spatial attention after it.
+    pub spatial: CbamSpatialParams,
+}
+
+impl CbamParams {
+    /// Checks `x [X, Y, Z, C]`, the channel MLP `C -> H -> C` and the spatial conv `w [K, K, K,
+    /// 2, 1]`, `b [1]`; the output has the shape of `x`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn output_shape(
+        &self,
+        x: Shape,
+        w1: Shape,
+        b1: Shape,
+        w2: Shape,
+        b2: Shape,
+        w: Shape,
+        b: Shape,
+    ) -> Result<Shape> {
+        let attended = self.channel.output_shape(x, w1, b1, w2, b2)?;
+        self.spatial.output_shape(attended, w, b)
+    }
+}
+
 /// GradEnergy3D: `out[v] = (1 / C) sum_c sum_{axis} ((x[v + e] - x[v - e]) / 2)^2` over the
 /// three axes, with replicate border (indices clamped into the volume).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -451,6 +481,17 @@ pub trait Ops3d: Backend {
         p: &Checked<CbamSpatialParams>,
     ) -> Result<()>;
 
+    /// CBAM's channel attention, then its spatial attention (see [`CbamParams`]).
+    fn cbam(
+        &mut self,
+        x: &Self::Tensor,
+        mlp: Mlp<'_, Self::Tensor>,
+        w: &Self::Tensor,
+        b: &Self::Tensor,
+        out: &mut Self::Tensor,
+        p: &Checked<CbamParams>,
+    ) -> Result<()>;
+
     /// GradEnergy3D (see [`GradEnergyParams`]).
     fn grad_energy(
         &mut self,
@@ -568,6 +609,9 @@ pub enum Op {
     /// `[src, index, w, bias?]`, `index` of `u32`: the gather, then the pointwise conv; the
     /// flag: with a bias.
     GatherPointwise(GatherPointwiseParams, bool),
+    /// `[x, w1, b1, w2, b2, w, b]`: CBAM's channel attention (the MLP `w1 .. b2`), then its
+    /// spatial attention (the conv `w`, `b`).
+    Cbam(CbamParams),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
@@ -581,7 +625,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 32] = [
+    pub const NAMES: [&'static str; 33] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -614,6 +658,7 @@ impl Op {
         "concat_conv",
         "upsample_add",
         "gather_pointwise",
+        "cbam",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -651,6 +696,7 @@ impl Op {
             Self::ConcatConv(..) => 29,
             Self::UpsampleAdd(_) => 30,
             Self::GatherPointwise(..) => 31,
+            Self::Cbam(_) => 32,
         }
     }
 
@@ -679,6 +725,7 @@ impl Op {
             | Self::DepthwisePointwise3d(..)
             | Self::ExpandDepthwise2d(_) => 5,
             Self::ExpertMixture(_) => 6,
+            Self::Cbam(_) => 7,
             Self::SqueezeExciteProject(_, r) => 7 + with(r),
             Self::MbConv2d(p) => 9 + p.expand_operands(),
             Self::GlobalPool(_)
@@ -775,6 +822,7 @@ impl Op {
             }
             Self::CbamChannel(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4))?,
             Self::CbamSpatial(p) => p.output_shape(s(0), s(1), s(2))?,
+            Self::Cbam(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5), s(6))?,
             Self::GradEnergy(p) => p.output_shape(s(0))?,
             Self::Gate(p) => p.output_shape(s(0))?,
             Self::ExpertMixture(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5))?,
@@ -844,6 +892,7 @@ impl Op {
             Self::DepthwisePointwise3d(..) => positions * (len(1) + len(3)),
             Self::ExpandDepthwise2d(_) => inputs * len(1) + positions * len(3),
             Self::CbamChannel(_) => 2 * (len(1) + len(3)),
+            Self::Cbam(_) => 2 * (len(1) + len(3)) + positions * len(5),
             Self::ExpertMixture(_) => positions * (len(2) + len(4)),
             _ => 0,
         };
@@ -949,6 +998,7 @@ impl Op {
             }
             Self::CbamChannel(p) => b.cbam_channel(t[0], mlp(1), out, ok!(p)),
             Self::CbamSpatial(p) => b.cbam_spatial(t[0], t[1], t[2], out, ok!(p)),
+            Self::Cbam(p) => b.cbam(t[0], mlp(1), t[5], t[6], out, ok!(p)),
             Self::GradEnergy(p) => b.grad_energy(t[0], out, ok!(p)),
             Self::Gate(p) => b.gate(t[0], out, ok!(p)),
             Self::ExpertMixture(p) => b.expert_mixture(t[0], t[1], mlp(2), out, ok!(p)),

@@ -9,9 +9,9 @@ use nn2d::{Activation, Mlp, UpsampleParams};
 use tensor::{Checked, HostTensor, Reference, Result};
 
 use crate::{
-    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
-    GatherPointwiseParams, GradEnergyParams, Ops3d, Routing,
+    ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
+    DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
+    GatherParams, GatherPointwiseParams, GradEnergyParams, Ops3d, Routing,
 };
 
 /// Geometry of a cubic convolution over `[X, Y, Z, .]`.
@@ -538,6 +538,26 @@ impl Ops3d for Reference {
             p.kernel,
             out.f32_mut(OP)?,
         );
+        Ok(())
+    }
+
+    fn cbam(
+        &mut self,
+        x: &HostTensor,
+        m: Mlp<'_, HostTensor>,
+        w: &HostTensor,
+        b: &HostTensor,
+        out: &mut HostTensor,
+        p: &Checked<CbamParams>,
+    ) -> Result<()> {
+        const OP: &str = "cbam";
+        let want = out.shape();
+        let (xs, c) = (x.f32(OP)?, want.channels());
+        // the channel-attended volume rounded to f32, as the two ops store it
+        let mut attended = vec![0.0f32; xs.len()];
+        cbam_channel(xs, c, m.slices(OP)?, p.channel.act, &mut attended);
+        let (k, o) = (p.spatial.kernel, out.f32_mut(OP)?);
+        cbam_spatial(&attended, dims3(want), c, w.f32(OP)?, b.f32(OP)?[0], k, o);
         Ok(())
     }
 

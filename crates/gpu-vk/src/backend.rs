@@ -9,9 +9,9 @@ use crate::gpu::{Buffer, Gpu, Kernel};
 use crate::kernels as k;
 use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
-    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
-    GatherPointwiseParams, GradEnergyParams, Ops3d, Routing,
+    ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
+    DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
+    GatherParams, GatherPointwiseParams, GradEnergyParams, Ops3d, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -1228,6 +1228,23 @@ impl Ops3d for Vulkan {
             &[u(pos), u(c), dx, dy, dz, u(p.kernel)],
             self.groups_1d(pos),
         )
+    }
+
+    fn cbam(
+        &mut self,
+        x: &VkTensor,
+        mlp: Mlp<'_, VkTensor>,
+        w: &VkTensor,
+        b: &VkTensor,
+        out: &mut VkTensor,
+        p: &Checked<CbamParams>,
+    ) -> Result<()> {
+        let mut attended = self.tmp_tensor(x.shape)?;
+        // SAFETY: `Op::Cbam` checked the operands against both attentions' shape rules.
+        let (channel, spatial) =
+            unsafe { (Checked::assume(p.channel), Checked::assume(p.spatial)) };
+        self.cbam_channel(x, mlp, &mut attended, &channel)?;
+        self.cbam_spatial(&attended, w, b, out, &spatial)
     }
 
     fn grad_energy(

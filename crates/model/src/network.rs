@@ -7,9 +7,9 @@ use std::time::Instant;
 
 use decoder::flosp::{FlospParams, Sampling, ScaleReduce, mask_words};
 use decoder::{
-    ArgmaxParams, CbamChannelParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, ExpertMixtureParams, GateParams, GatherParams,
-    GatherPointwiseParams, GradEnergyParams, Op, Routing, Seam,
+    ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
+    DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
+    GatherParams, GatherPointwiseParams, GradEnergyParams, Op, Routing, Seam,
 };
 use nn2d::{
     Activation, AddParams, ConcatConv, ConcatConvParams, Conv2dParams, DepthwiseConv2dParams,
@@ -497,18 +497,16 @@ impl<B: Backend> Loader<'_, '_, B> {
         let h = cfg.cbam_hidden(l);
         let [w1, b1] = self.pointwise(&format!("{p}.ca.fc1"), h, c)?;
         let [w2, b2] = self.pointwise(&format!("{p}.ca.fc2"), c, h)?;
-        let x1 = self.bld.op(
-            Op::CbamChannel(CbamChannelParams {
-                act: Activation::Relu,
-            }),
-            &[x, w1, b1, w2, b2],
-        )?;
         let k = a.spatial_kernel;
         let [sw, sb] = self.conv3d(&format!("{p}.sa.conv"), 1, 2, k)?;
-        let y = self.bld.op(
-            Op::CbamSpatial(CbamSpatialParams { kernel: k }),
-            &[x1, sw, sb],
-        )?;
+        // both attentions in one op: `X1` is scaled where the spatial attention reads it
+        let cbam = CbamParams {
+            channel: CbamChannelParams {
+                act: Activation::Relu,
+            },
+            spatial: CbamSpatialParams { kernel: k },
+        };
+        let y = self.bld.op(Op::Cbam(cbam), &[x, w1, b1, w2, b2, sw, sb])?;
         let n = a.experts;
         let gates = match a.gate {
             GateKind::Uniform => {
