@@ -14,8 +14,8 @@ use anyhow::{Context, Result, bail};
 use cpu::suite::{self, Case, Data, Op, Rng, Seam, Tolerance};
 use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
-    CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams, DepthwisePointwise3dParams,
-    GradEnergyParams,
+    CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
+    DepthwisePointwise3dParams, GradEnergyParams,
 };
 use nn2d::{
     Activation, AddParams, Conv2dParams, DepthwiseConv2dParams, GroupNormParams, PointwiseParams,
@@ -324,6 +324,29 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
             Op::CbamSpatial(CbamSpatialParams { kernel: 7 }),
         ),
         work: Work::Flop(2.0 * (n * 343 * 2) as f64),
+        peer: None,
+    });
+    // the whole CBAM block at paper-h3o level 0's width
+    let (cc, ch) = (64usize, 16usize);
+    let inputs = vec![
+        input(r, &[x, y, z, cc], 1.0),
+        input(r, &[cc, ch], 0.2),
+        input(r, &[ch], 0.5),
+        input(r, &[ch, cc], 0.2),
+        input(r, &[cc], 0.5),
+        input(r, &[7, 7, 7, 2, 1], 0.05),
+        input(r, &[1], 0.5),
+    ];
+    let cbam = CbamParams {
+        channel: CbamChannelParams {
+            act: Activation::Relu,
+        },
+        spatial: CbamSpatialParams { kernel: 7 },
+    };
+    v.push(Bench {
+        id: "cbam",
+        case: case("64x64x8x64 hidden 16 7x7x7", inputs, Op::Cbam(cbam)),
+        work: Work::Flop(2.0 * (2 * 2 * cc * ch + n * 343 * 2) as f64),
         peer: None,
     });
     let inputs = vec![input(r, &[x, y, z, c], 1.0), input(r, &[x, y, z, c], 1.0)];
