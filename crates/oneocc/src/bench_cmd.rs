@@ -135,6 +135,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             continue;
         }
         let name = net.describe();
+        // the roofline's first measurement, the second comes after the frames
+        let peaks_before = (which == BackendArg::Cpu)
+            .then(Peaks::measure)
+            .transpose()?;
         eprintln!("bench: {name}: 3 warm-up + {} timed frames", args.runs);
         for _ in 0..3 {
             net.run(&er_in, raw_in.as_deref())?;
@@ -149,13 +153,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 &net.op_profile(&er_in, raw_in.as_deref(), args.runs)?,
             );
         }
-        if which == BackendArg::Cpu {
-            cpu_work = Some((name.clone(), median_times(&times), net.work()));
+        if let Some(before) = peaks_before {
+            cpu_work = Some((name.clone(), median_times(&times), net.work(), before));
         }
         rows.push((name, median_times(&times), net.workspace()));
     }
     let roofline = match cpu_work {
-        Some((name, times, work)) => Some(Roofline::measure(name, times, work)?),
+        Some((name, times, work, before)) => {
+            let peaks = before.best(Peaks::measure()?);
+            Some(Roofline::new(name, times, work, peaks))
+        }
         None => None,
     };
     let peers = run_peers(args, &config, &weights, &tables)?;
@@ -345,8 +352,36 @@ fn print_table(
     }
 }
 
-/// The CPU backend's stages against this machine's roofline, measured in the same run: the
-/// f32 GEMM peak and the copy bandwidth on the backend's threads ([`cpu::peak`]).
+/// This machine's f32 GEMM peak (GFLOP/s) and copy bandwidth (GB/s) on the CPU backend's
+/// threads ([`cpu::peak`]).
+#[derive(Clone, Copy)]
+struct Peaks {
+    gemm_gflops: f64,
+    copy_gbs: f64,
+}
+
+impl Peaks {
+    fn measure() -> Result<Self> {
+        let cpu = cpu::Cpu::new().context("CPU backend for the roofline")?;
+        Ok(Self {
+            gemm_gflops: cpu::peak::gemm_gflops(&cpu),
+            copy_gbs: cpu::peak::copy_gbs(&cpu),
+        })
+    }
+
+    /// The higher of two measurements of each bound. Measured before and after the frames, so
+    /// that a slow spell of a shared machine during one measurement does not lower the bound
+    /// the frames are held to (a stage's fraction of it stays a lower estimate).
+    fn best(self, other: Self) -> Self {
+        Self {
+            gemm_gflops: self.gemm_gflops.max(other.gemm_gflops),
+            copy_gbs: self.copy_gbs.max(other.copy_gbs),
+        }
+    }
+}
+
+/// The CPU backend's stages against this machine's roofline, measured in the same run
+/// ([`Peaks`], the best of a measurement before the timed frames and one after).
 struct Roofline {
     backend: String,
     times: StageTimes,
@@ -359,15 +394,14 @@ struct Roofline {
 type RooflineRow = (&'static str, u64, u64, f64);
 
 impl Roofline {
-    fn measure(backend: String, times: StageTimes, work: Work) -> Result<Self> {
-        let cpu = cpu::Cpu::new().context("CPU backend for the roofline")?;
-        Ok(Self {
+    fn new(backend: String, times: StageTimes, work: Work, peaks: Peaks) -> Self {
+        Self {
             backend,
             times,
             work,
-            gemm_gflops: cpu::peak::gemm_gflops(&cpu),
-            copy_gbs: cpu::peak::copy_gbs(&cpu),
-        })
+            gemm_gflops: peaks.gemm_gflops,
+            copy_gbs: peaks.copy_gbs,
+        }
     }
 
     /// The four stages, then lifting + 3D decoder and the whole frame.
@@ -391,7 +425,7 @@ impl Roofline {
 
     fn print(&self) {
         println!(
-            "\n{}: roofline (this machine, measured now: f32 GEMM peak {:.1} GFLOP/s, copy bandwidth {:.1} GB/s)",
+            "\n{}: roofline (this machine, best of a measurement before and after the frames: f32 GEMM peak {:.1} GFLOP/s, copy bandwidth {:.1} GB/s)",
             self.backend, self.gemm_gflops, self.copy_gbs
         );
         println!(
