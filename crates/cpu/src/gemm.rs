@@ -78,13 +78,9 @@ pub fn gemm_seq(
 ) {
     let identity = a == Activation::Identity;
     let (shift, resid) = if tiles_fit(isa, k, m) {
-        let (now, after) = if identity {
-            (resid, None)
-        } else {
-            (None, resid)
-        };
-        kernels::gemm_tile(isa, x, k, w, m, bias, now, out);
-        (None, after)
+        // the residual on the tiles' registers where no activation comes between
+        kernels::gemm_tile(isa, x, k, w, m, bias, resid.filter(|_| identity), out);
+        (None, resid.filter(|_| !identity))
     } else if identity
         && (2..NARROW_M).contains(&m)
         && tiles_fit(isa, k, m.next_multiple_of(kernels::tile_width(isa)))

@@ -231,6 +231,14 @@ impl Cpu {
         });
     }
 
+    /// CBAM's channel attention of `x` (of `shape`), `sigmoid(MLP(GAP(x)) + MLP(GMP(x)))`, in
+    /// `self.vecs[..C]`.
+    fn channel_attention(&mut self, xs: &[f32], shape: Shape, m: &Mlp<'_, [f32]>, a: Activation) {
+        let c = shape.channels();
+        self.reduce_channels(xs, shape);
+        self.pooled_attention(c, (xs.len() / c) as f64, true, m, a);
+    }
+
     /// CBAM's spatial attention of `y = x * channel[c]` (`x` without `channel`) of `shape`:
     /// `out = y * sigmoid(conv(mean_max(y), w) + b)` with the `kernel^3` conv, each `y`
     /// computed where it is read, so the results equal the scaling pass then the attention.
@@ -999,12 +1007,9 @@ impl Ops3d for Cpu {
         p: &Checked<CbamChannelParams>,
     ) -> Result<()> {
         const OP: &str = "cbam_channel";
-        let want = out.shape();
         let (xs, ms) = (x.f32(OP)?, m.slices(OP)?);
-        let c = want.channels();
-        let n = (xs.len() / c) as f64;
-        self.reduce_channels(xs, x.shape());
-        self.pooled_attention(c, n, true, &ms, p.act);
+        self.channel_attention(xs, x.shape(), &ms, p.act);
+        let c = x.shape().channels();
         self.affine_from_vecs(xs, c, false, Activation::Identity, out.f32_mut(OP)?);
         Ok(())
     }
@@ -1037,9 +1042,7 @@ impl Ops3d for Cpu {
         let want = out.shape();
         let (xs, ms, ws, bs) = (x.f32(OP)?, m.slices(OP)?, w.f32(OP)?, b.f32(OP)?);
         let c = want.channels();
-        let n = (xs.len() / c) as f64;
-        self.reduce_channels(xs, x.shape());
-        self.pooled_attention(c, n, true, &ms, p.channel.act);
+        self.channel_attention(xs, x.shape(), &ms, p.channel.act);
         // the channel attention scales each value as the spatial attention reads it
         let channel = core::mem::take(&mut self.vecs);
         let o = out.f32_mut(OP)?;

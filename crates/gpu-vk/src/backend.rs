@@ -620,6 +620,48 @@ impl Vulkan {
         Ok(s)
     }
 
+    /// CBAM's channel attention: `x`'s average and max pools, then [`Self::channel_mlp_apply`].
+    fn cbam_channel_into(
+        &self,
+        x: &VkTensor,
+        mlp: Mlp<'_, VkTensor>,
+        act: Activation,
+        out: &VkTensor,
+    ) -> Result<()> {
+        let c = x.shape.channels();
+        let pooled = self.tmp(2 * c)?;
+        self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
+        self.pool_into(x, PoolKind::Max, &pooled, c)?;
+        self.channel_mlp_apply(x, &pooled, 2, mlp, act, out)
+    }
+
+    /// CBAM's spatial attention of `x [X, Y, Z, C]` with the `kernel^3` conv `w`, `b`:
+    /// `channel_stats` (mean, max over channels), then `cbam_spatial` (conv, sigmoid, scale).
+    fn cbam_spatial_into(
+        &self,
+        x: &VkTensor,
+        w: &VkTensor,
+        b: &VkTensor,
+        kernel: usize,
+        out: &VkTensor,
+    ) -> Result<()> {
+        let (pos, c) = (x.shape.positions(), x.shape.channels());
+        let [dx, dy, dz] = dims3(x.shape);
+        let m = self.tmp(2 * pos)?;
+        self.run(
+            k::wgsl!("channel_stats"),
+            &[&x.buf, &m],
+            &[u(pos), u(c)],
+            self.groups_1d(pos),
+        )?;
+        self.run(
+            k::wgsl!("cbam_spatial"),
+            &[&x.buf, &m, &w.buf, &b.buf, &out.buf],
+            &[u(pos), u(c), dx, dy, dz, u(kernel)],
+            self.groups_1d(pos),
+        )
+    }
+
     /// [`Self::channel_attention`], then `out = x * s[c]`.
     fn channel_mlp_apply(
         &self,
@@ -1198,11 +1240,7 @@ impl Ops3d for Vulkan {
         out: &mut VkTensor,
         p: &Checked<CbamChannelParams>,
     ) -> Result<()> {
-        let c = x.shape.channels();
-        let pooled = self.tmp(2 * c)?;
-        self.pool_into(x, PoolKind::Avg, &pooled, 0)?;
-        self.pool_into(x, PoolKind::Max, &pooled, c)?;
-        self.channel_mlp_apply(x, &pooled, 2, mlp, p.act, out)
+        self.cbam_channel_into(x, mlp, p.act, out)
     }
 
     fn cbam_spatial(
@@ -1213,21 +1251,7 @@ impl Ops3d for Vulkan {
         out: &mut VkTensor,
         p: &Checked<CbamSpatialParams>,
     ) -> Result<()> {
-        let (pos, c) = (x.shape.positions(), x.shape.channels());
-        let [dx, dy, dz] = dims3(x.shape);
-        let m = self.tmp(2 * pos)?;
-        self.run(
-            k::wgsl!("channel_stats"),
-            &[&x.buf, &m],
-            &[u(pos), u(c)],
-            self.groups_1d(pos),
-        )?;
-        self.run(
-            k::wgsl!("cbam_spatial"),
-            &[&x.buf, &m, &w.buf, &b.buf, &out.buf],
-            &[u(pos), u(c), dx, dy, dz, u(p.kernel)],
-            self.groups_1d(pos),
-        )
+        self.cbam_spatial_into(x, w, b, p.kernel, out)
     }
 
     fn cbam(
@@ -1239,12 +1263,9 @@ impl Ops3d for Vulkan {
         out: &mut VkTensor,
         p: &Checked<CbamParams>,
     ) -> Result<()> {
-        let mut attended = self.tmp_tensor(x.shape)?;
-        // SAFETY: `Op::Cbam` checked the operands against both attentions' shape rules.
-        let (channel, spatial) =
-            unsafe { (Checked::assume(p.channel), Checked::assume(p.spatial)) };
-        self.cbam_channel(x, mlp, &mut attended, &channel)?;
-        self.cbam_spatial(&attended, w, b, out, &spatial)
+        let attended = self.tmp_tensor(x.shape)?;
+        self.cbam_channel_into(x, mlp, p.channel.act, &attended)?;
+        self.cbam_spatial_into(&attended, w, b, p.spatial.kernel, out)
     }
 
     fn grad_energy(
