@@ -634,6 +634,40 @@ pub fn gemm_concat(
     packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, act, None, out, taps);
 }
 
+/// `out = act([a, G] w + bias)` for `a [rows, ca]` and the rows `G[n] = src[index[n]]` of
+/// `src [.., cs]` (the zero row where `index[n]` is out of range): each block of
+/// [`BLOCK_ROWS`] rows is concatenated and gathered into the thread's scratch and multiplied
+/// while in cache, so neither the gathered tensor nor the concatenation reaches memory; the
+/// results equal the gather, then [`gemm_concat`], bit for bit.
+#[allow(clippy::too_many_arguments)]
+pub fn gather_concat_gemm(
+    isa: Isa,
+    (a, ca): (&[f32], usize),
+    (src, cs): (&[f32], usize),
+    index: &[u32],
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let (k, n_src) = (ca + cs, src.len() / cs);
+    let concat_rows = |r0: usize, block: &mut [f32]| {
+        let (a, index) = (&a[r0 * ca..], &index[r0..]);
+        for ((row, ar), &i) in block.chunks_exact_mut(k).zip(a.chunks_exact(ca)).zip(index) {
+            let (ra, rs) = row.split_at_mut(ca);
+            kernels::copy_run(ra, ar);
+            let i = i as usize;
+            if i < n_src {
+                kernels::copy_run(rs, &src[i * cs..(i + 1) * cs]);
+            } else {
+                rs.fill(0.0);
+            }
+        }
+    };
+    packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, act, None, out, concat_rows);
+}
+
 /// The stacked expert weights of a mixture, as slices.
 #[derive(Clone, Copy, Debug)]
 pub struct Experts<'a> {

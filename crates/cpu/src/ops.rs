@@ -6,7 +6,8 @@ use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionPara
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
     DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
-    GatherParams, GatherPointwiseParams, GradEnergyParams, Op, Ops3d, Routing,
+    GatherConcatPointwiseParams, GatherParams, GatherPointwiseParams, GradEnergyParams, Op, Ops3d,
+    Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -996,6 +997,27 @@ impl Ops3d for Cpu {
         let o = out.f32_mut(OP)?;
         self.pool
             .install(|| gemm::gather_gemm(isa, xs, idx, k, ws, m, b, act, o));
+        Ok(())
+    }
+
+    fn gather_concat_pointwise(
+        &mut self,
+        a: &HostTensor,
+        src: &HostTensor,
+        index: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Checked<GatherConcatPointwiseParams>,
+    ) -> Result<()> {
+        const OP: &str = "gather_concat_pointwise";
+        let (ca, cs) = (a.shape().channels(), src.shape().channels());
+        let (sa, ss, idx) = ((a.f32(OP)?, ca), (src.f32(OP)?, cs), index.u32(OP)?);
+        let (ws, b) = (w.f32(OP)?, HostTensor::opt_f32(bias, OP)?);
+        let (isa, m, act) = (self.isa, out.shape().channels(), p.pointwise.act);
+        let o = out.f32_mut(OP)?;
+        self.pool
+            .install(|| gemm::gather_concat_gemm(isa, sa, ss, idx, ws, m, b, act, o));
         Ok(())
     }
 

@@ -7,7 +7,7 @@ use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
     DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
-    GatherParams, GatherPointwiseParams, GradEnergyParams, Routing,
+    GatherConcatPointwiseParams, GatherParams, GatherPointwiseParams, GradEnergyParams, Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -791,6 +791,29 @@ fn volume_cases(b: &mut Builder) {
                 format!("5x13x3x37 -> 7x11x3 -> {cout} bias={bias} {act:?}"),
                 with_w,
                 Op::GatherPointwise(p, bias),
+                F32_OP,
+            );
+        }
+        // the conv of a volume concatenated with the gathered rows: with a bias, and without
+        // one but with an activation and widths no vector divides
+        for (ca, cout, bias, act) in [
+            (16, 24, true, Activation::Identity),
+            (5, 13, false, Activation::Gelu),
+        ] {
+            let mut with_a = vec![b.f(&[dims[0], dims[1], dims[2], ca], 1.0)];
+            with_a.extend(inputs.iter().cloned());
+            with_a.push(b.w(&[ca + c, cout], ca + c));
+            if bias {
+                with_a.push(b.f(&[cout], 0.5));
+            }
+            let p = GatherConcatPointwiseParams {
+                gather: GatherParams { dims },
+                pointwise: PointwiseParams { act },
+            };
+            b.push(
+                format!("7x11x3x{ca} ++ 5x13x3x37 -> 7x11x3 -> {cout} bias={bias} {act:?}"),
+                with_a,
+                Op::GatherConcatPointwise(p, bias),
                 F32_OP,
             );
         }

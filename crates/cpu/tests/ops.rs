@@ -349,6 +349,26 @@ fn gather_pointwise_is_gather_then_pointwise_bit_for_bit() {
     });
 }
 
+/// The conv of a volume and gathered rows equals the gather, then the conv of the
+/// concatenation.
+#[test]
+fn gather_concat_pointwise_is_gather_then_concat_conv_bit_for_bit() {
+    use nn2d::{ConcatConv, ConcatConvParams};
+    fused_is_unfused_bit_for_bit("gather_concat_pointwise", |cpu, c| {
+        let Op::GatherConcatPointwise(p, bias) = c.op else {
+            unreachable!()
+        };
+        let rows = step(cpu, Op::Gather(p.gather), c.inputs[1..3].to_vec());
+        let gathered = c.inputs[0].0.with_channels(c.inputs[1].0.channels());
+        let mut operands = vec![c.inputs[0].clone(), input(rows, gathered)];
+        operands.extend(c.inputs[3..].iter().cloned());
+        let cc = ConcatConvParams {
+            conv: ConcatConv::Pointwise(p.pointwise),
+        };
+        step(cpu, Op::ConcatConv(cc, bias), operands)
+    });
+}
+
 /// The CBAM block equals the channel attention, then the spatial attention of its output.
 #[test]
 fn cbam_is_channel_then_spatial_attention_bit_for_bit() {

@@ -58,5 +58,6 @@ pub mod reference;
 pub use op::{
     ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
     DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
-    GatherParams, GatherPointwiseParams, GradEnergyParams, MAX_OPERANDS, Op, Ops3d, Routing, Seam,
+    GatherConcatPointwiseParams, GatherParams, GatherPointwiseParams, GradEnergyParams,
+    MAX_OPERANDS, Op, Ops3d, Routing, Seam,
 };

@@ -7,8 +7,8 @@
 use alloc::format;
 
 use nn2d::{
-    Activation, AddParams, BatchNormParams, BiasActParams, ConcatConvParams, ConcatParams,
-    Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
+    Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
+    ConcatParams, Conv2dParams, DepthwiseConv2dParams, ExpandDepthwise2dParams, GlobalPoolParams,
     GroupNormParams, LinearParams, MbConv2dParams, Mlp, Ops2d, PointwiseParams,
     SqueezeExciteParams, SqueezeExciteProjectParams, UpsampleParams, conv_spatial, mlp_hidden,
 };
@@ -186,6 +186,38 @@ impl GatherPointwiseParams {
     ) -> Result<Shape> {
         let gathered = self.gather.output_shape(src, index, index_dtype)?;
         self.pointwise.output_shape(gathered, w, bias)
+    }
+}
+
+/// The pointwise conv of the channel concatenation of `a` and [`GatherParams`]'s gather of
+/// `src`: `out[n] = act([a[n], src[index[n]]] w + bias)` (`src`'s part the zero row where
+/// `index[n]` is out of range), neither the gathered tensor nor the concatenation stored.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GatherConcatPointwiseParams {
+    /// The gather of the second input.
+    pub gather: GatherParams,
+    /// The pointwise conv of the concatenation (its weight's input channels `a`'s, then
+    /// `src`'s).
+    pub pointwise: PointwiseParams,
+}
+
+impl GatherConcatPointwiseParams {
+    /// Checks `a [X, Y, Z, Ca]` (the gather's dims), `src [..., Cs]`, `index [X * Y * Z]` of
+    /// `u32` ([`GatherParams::output_shape`]), `w [Ca + Cs, Cout]`, `bias [Cout]`; the output
+    /// `[X, Y, Z, Cout]`.
+    pub fn output_shape(
+        &self,
+        a: Shape,
+        src: Shape,
+        (index, index_dtype): (Shape, DType),
+        w: Shape,
+        bias: Option<Shape>,
+    ) -> Result<Shape> {
+        let gathered = self.gather.output_shape(src, index, index_dtype)?;
+        let cc = ConcatConvParams {
+            conv: ConcatConv::Pointwise(self.pointwise),
+        };
+        cc.output_shape(a, gathered, w, bias)
     }
 }
 
@@ -462,6 +494,20 @@ pub trait Ops3d: Backend {
         p: &Checked<GatherPointwiseParams>,
     ) -> Result<()>;
 
+    /// The pointwise conv of `[a, gather(src)]` (see [`GatherConcatPointwiseParams`]);
+    /// `index` is `u32`.
+    #[allow(clippy::too_many_arguments)]
+    fn gather_concat_pointwise(
+        &mut self,
+        a: &Self::Tensor,
+        src: &Self::Tensor,
+        index: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        out: &mut Self::Tensor,
+        p: &Checked<GatherConcatPointwiseParams>,
+    ) -> Result<()>;
+
     /// CBAM channel attention (see [`CbamChannelParams`]).
     fn cbam_channel(
         &mut self,
@@ -612,6 +658,9 @@ pub enum Op {
     /// `[x, w1, b1, w2, b2, w, b]`: CBAM's channel attention (the MLP `w1 .. b2`), then its
     /// spatial attention (the conv `w`, `b`).
     Cbam(CbamParams),
+    /// `[a, src, index, w, bias?]`, `index` of `u32`: the pointwise conv of `a` concatenated
+    /// with the gather of `src`; the flag: with a bias.
+    GatherConcatPointwise(GatherConcatPointwiseParams, bool),
 }
 
 /// Most operands of one op ([`Op::MAX_SCALES`] FLoSP scales with offsets, the mask and the
@@ -625,7 +674,7 @@ impl Op {
     pub const MAX_SCALES: usize = crate::flosp::MAX_SCALES;
 
     /// Every op's name (the op-trait method it dispatches to), in the enum's order.
-    pub const NAMES: [&'static str; 33] = [
+    pub const NAMES: [&'static str; 34] = [
         "conv2d",
         "depthwise_conv2d",
         "pointwise",
@@ -659,6 +708,7 @@ impl Op {
         "upsample_add",
         "gather_pointwise",
         "cbam",
+        "gather_concat_pointwise",
     ];
 
     /// The op's position in [`Op::NAMES`].
@@ -697,6 +747,7 @@ impl Op {
             Self::UpsampleAdd(_) => 30,
             Self::GatherPointwise(..) => 31,
             Self::Cbam(_) => 32,
+            Self::GatherConcatPointwise(..) => 33,
         }
     }
 
@@ -726,6 +777,7 @@ impl Op {
             | Self::ExpandDepthwise2d(_) => 5,
             Self::ExpertMixture(_) => 6,
             Self::Cbam(_) => 7,
+            Self::GatherConcatPointwise(_, b) => 4 + with(b),
             Self::SqueezeExciteProject(_, r) => 7 + with(r),
             Self::MbConv2d(p) => 9 + p.expand_operands(),
             Self::GlobalPool(_)
@@ -746,6 +798,7 @@ impl Op {
     fn operand_dtype(&self, i: usize, count: usize) -> DType {
         match self {
             Self::Gather(_) | Self::GatherPointwise(..) if i == 1 => DType::U32,
+            Self::GatherConcatPointwise(..) if i == 2 => DType::U32,
             Self::Flosp(..) if i + 1 == count => DType::U32,
             Self::FlospSoftmax(..) if i + 3 == count => DType::U32,
             _ => DType::F32,
@@ -823,6 +876,9 @@ impl Op {
             Self::CbamChannel(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4))?,
             Self::CbamSpatial(p) => p.output_shape(s(0), s(1), s(2))?,
             Self::Cbam(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5), s(6))?,
+            Self::GatherConcatPointwise(p, b) => {
+                p.output_shape(s(0), s(1), operands[2], s(3), opt(*b, 4))?
+            }
             Self::GradEnergy(p) => p.output_shape(s(0))?,
             Self::Gate(p) => p.output_shape(s(0))?,
             Self::ExpertMixture(p) => p.output_shape(s(0), s(1), s(2), s(3), s(4), s(5))?,
@@ -893,6 +949,7 @@ impl Op {
             Self::ExpandDepthwise2d(_) => inputs * len(1) + positions * len(3),
             Self::CbamChannel(_) => 2 * (len(1) + len(3)),
             Self::Cbam(_) => 2 * (len(1) + len(3)) + positions * len(5),
+            Self::GatherConcatPointwise(..) => positions * len(3),
             Self::ExpertMixture(_) => positions * (len(2) + len(4)),
             _ => 0,
         };
@@ -999,6 +1056,9 @@ impl Op {
             Self::CbamChannel(p) => b.cbam_channel(t[0], mlp(1), out, ok!(p)),
             Self::CbamSpatial(p) => b.cbam_spatial(t[0], t[1], t[2], out, ok!(p)),
             Self::Cbam(p) => b.cbam(t[0], mlp(1), t[5], t[6], out, ok!(p)),
+            Self::GatherConcatPointwise(p, bi) => {
+                b.gather_concat_pointwise(t[0], t[1], t[2], t[3], opt(bi, 4), out, ok!(p))
+            }
             Self::GradEnergy(p) => b.grad_energy(t[0], out, ok!(p)),
             Self::Gate(p) => b.gate(t[0], out, ok!(p)),
             Self::ExpertMixture(p) => b.expert_mixture(t[0], t[1], mlp(2), out, ok!(p)),

@@ -11,7 +11,8 @@ use tensor::{Checked, HostTensor, Reference, Result};
 use crate::{
     ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
     DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
-    GatherParams, GatherPointwiseParams, GradEnergyParams, Ops3d, Routing,
+    GatherConcatPointwiseParams, GatherParams, GatherPointwiseParams, GradEnergyParams, Ops3d,
+    Routing,
 };
 
 /// Geometry of a cubic convolution over `[X, Y, Z, .]`.
@@ -491,6 +492,45 @@ impl Ops3d for Reference {
         matmul_bias_act(
             &rows,
             c,
+            w.f32(OP)?,
+            cout,
+            b,
+            p.pointwise.act,
+            out.f32_mut(OP)?,
+        );
+        Ok(())
+    }
+
+    fn gather_concat_pointwise(
+        &mut self,
+        a: &HostTensor,
+        src: &HostTensor,
+        index: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        out: &mut HostTensor,
+        p: &Checked<GatherConcatPointwiseParams>,
+    ) -> Result<()> {
+        const OP: &str = "gather_concat_pointwise";
+        let (ca, cs, idx) = (a.shape().channels(), src.shape().channels(), index.u32(OP)?);
+        // the gather and the concatenation copy: the rows the pointwise conv reads are exact
+        let mut gathered = vec![0.0f32; idx.len() * cs];
+        gather(src.f32(OP)?, cs, idx, &mut gathered);
+        let k = ca + cs;
+        let mut rows = vec![0.0f32; idx.len() * k];
+        for ((row, ar), gr) in rows
+            .chunks_exact_mut(k)
+            .zip(a.f32(OP)?.chunks_exact(ca))
+            .zip(gathered.chunks_exact(cs))
+        {
+            row[..ca].copy_from_slice(ar);
+            row[ca..].copy_from_slice(gr);
+        }
+        let cout = out.shape().channels();
+        let b = HostTensor::opt_f32(bias, OP)?;
+        matmul_bias_act(
+            &rows,
+            k,
             w.f32(OP)?,
             cout,
             b,

@@ -11,7 +11,8 @@ use decoder::flosp::{FlospParams, FlospScale, LiftOps, Sampling, ScaleFusionPara
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
     DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
-    GatherParams, GatherPointwiseParams, GradEnergyParams, Ops3d, Routing,
+    GatherConcatPointwiseParams, GatherParams, GatherPointwiseParams, GradEnergyParams, Ops3d,
+    Routing,
 };
 use nn2d::{
     Activation, AddParams, BatchNormParams, BiasActParams, ConcatConv, ConcatConvParams,
@@ -1231,6 +1232,24 @@ impl Ops3d for Vulkan {
         let rows = self.tmp_tensor(out.shape.with_channels(src.shape.channels()))?;
         self.gather_into(src, index, &rows)?;
         self.matmul(&rows, w, bias, out, p.pointwise.act)
+    }
+
+    fn gather_concat_pointwise(
+        &mut self,
+        a: &VkTensor,
+        src: &VkTensor,
+        index: &VkTensor,
+        w: &VkTensor,
+        bias: Option<&VkTensor>,
+        out: &mut VkTensor,
+        p: &Checked<GatherConcatPointwiseParams>,
+    ) -> Result<()> {
+        let (ca, cs) = (a.shape.channels(), src.shape.channels());
+        let rows = self.tmp_tensor(a.shape.with_channels(cs))?;
+        self.gather_into(src, index, &rows)?;
+        let cat = self.tmp_tensor(a.shape.with_channels(ca + cs))?;
+        self.concat_into(&[a, &rows], &cat)?;
+        self.matmul(&cat, w, bias, out, p.pointwise.act)
     }
 
     fn cbam_channel(
