@@ -47,6 +47,9 @@ pub(crate) struct Node {
     pub operands: Vec<Id>,
     pub out: Id,
     pub phase: Phase,
+    /// FLOPs of the reference's products that the loader folded into this step's weights
+    /// (counted with the step's own, so a frame's FLOPs stay the reference's).
+    pub folded_flops: u64,
 }
 
 /// Assembles the graph: uploads constants, records steps with checked output shapes.
@@ -123,6 +126,12 @@ impl<'b, B: Backend> Builder<'b, B> {
     /// Records `op` on `operands` (logical ids in the op's operand layout): the output's shape
     /// and type come from [`Op::output`], so a graph that builds runs.
     pub fn op(&mut self, op: Op, operands: &[Id]) -> Result<Id> {
+        self.op_folding(op, operands, 0)
+    }
+
+    /// [`Builder::op`] for a step whose weights hold `folded_flops` FLOPs of the reference's
+    /// products, folded into them at load (a linear layer multiplied into the next).
+    pub fn op_folding(&mut self, op: Op, operands: &[Id], folded_flops: u64) -> Result<Id> {
         if operands.len() > MAX_OPERANDS {
             return Err(
                 BackendError::shape(op.name(), format!("{} operands", operands.len())).into(),
@@ -139,6 +148,7 @@ impl<'b, B: Backend> Builder<'b, B> {
             operands: operands.to_vec(),
             out,
             phase: self.phase,
+            folded_flops,
         });
         Ok(out)
     }
@@ -269,8 +279,9 @@ impl<B: Backend> Graph<B> {
         steps.max().unwrap_or(0)
     }
 
-    /// The FLOPs ([`Op::flops`]) and the compulsory bytes ([`Op::traffic_bytes`]) of the
-    /// steps of each phase, in [`Phase`] order.
+    /// The FLOPs ([`Op::flops`], with those folded into the step's weights) and the
+    /// compulsory bytes ([`Op::traffic_bytes`]) of the steps of each phase, in [`Phase`]
+    /// order.
     pub fn work(&self) -> [(u64, u64); 4] {
         let mut work = [(0, 0); 4];
         for node in &self.nodes {
@@ -293,7 +304,7 @@ impl<B: Backend> Graph<B> {
         let n = node.operands.len();
         let out = self.shapes[node.out];
         (
-            node.op.flops(&shapes[..n], out.0),
+            node.op.flops(&shapes[..n], out.0) + node.folded_flops,
             Op::traffic_bytes(&operands[..n], out),
         )
     }

@@ -9,7 +9,8 @@ use decoder::flosp::{FlospParams, Sampling, ScaleReduce, mask_words};
 use decoder::{
     ArgmaxParams, CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams,
     DepthwiseConv3dParams, DepthwisePointwise3dParams, ExpertMixtureParams, GateParams,
-    GatherParams, GatherPointwiseParams, GradEnergyParams, Op, Routing, Seam,
+    GatherConcatPointwiseParams, GatherParams, GatherPointwiseParams, GradEnergyParams, Op,
+    Routing, Seam,
 };
 use nn2d::{
     Activation, AddParams, ConcatConv, ConcatConvParams, Conv2dParams, DepthwiseConv2dParams,
@@ -717,21 +718,20 @@ impl<B: Backend> Loader<'_, '_, B> {
                     let gather = GatherParams {
                         dims: cross.cart_dims(),
                     };
-                    // the gather and the align conv in one op: the gathered rows stay in cache
-                    let [w, b] = self.pointwise(&format!("p2c.{l}.align"), c, c)?;
-                    let gp = GatherPointwiseParams {
-                        gather,
-                        pointwise: PointwiseParams::default(),
-                    };
-                    let aligned = self
-                        .bld
-                        .op(Op::GatherPointwise(gp, true), &[pv[l], j, w, b])?;
+                    let align = format!("p2c.{l}.align");
                     match cart {
-                        Some(cv) => {
-                            let name = format!("p2c.{l}.reduce");
-                            self.concat_pointwise([cv[l], aligned], &name, c, 2 * c)?
+                        Some(cv) => self.reduce_gathered(cv[l], pv[l], j, gather, l, c)?,
+                        None => {
+                            // the gather and the align conv in one op: the gathered rows stay
+                            // in cache
+                            let [w, b] = self.pointwise(&align, c, c)?;
+                            let gp = GatherPointwiseParams {
+                                gather,
+                                pointwise: PointwiseParams::default(),
+                            };
+                            self.bld
+                                .op(Op::GatherPointwise(gp, true), &[pv[l], j, w, b])?
                         }
-                        None => aligned,
                     }
                 }
                 _ => {
@@ -745,6 +745,58 @@ impl<B: Backend> Loader<'_, '_, B> {
             levels.push(lv);
         }
         Ok(levels)
+    }
+
+    /// Level `l` of the bi-grid, `W_r [C; W_a P[J] + b_a] + b_r` (the align conv `p2c.{l}.align`
+    /// of the gathered polar rows, reduced with the Cartesian volume by `p2c.{l}.reduce`), as
+    /// one op `[C, P[J]] [W_r1; W_a W_r2] + (b_a W_r2 + b_r)`: the align conv is folded into
+    /// the reduce's weights at load (`W_r = [W_r1; W_r2]`, rows per input channel; the products
+    /// in `f64`, rounded once), and the gathered rows are never stored. A Cartesian voxel
+    /// outside the polar grid (a zero row) gets `b_a W_r2 + b_r`, as the reference's gather,
+    /// then align conv, gives it.
+    fn reduce_gathered(
+        &mut self,
+        cart: Id,
+        polar: Id,
+        j: Id,
+        gather: GatherParams,
+        l: usize,
+        c: usize,
+    ) -> Result<Id> {
+        let (align, reduce) = (format!("p2c.{l}.align"), format!("p2c.{l}.reduce"));
+        let wa = linear_weight_from_torch(self.w.get(&format!("{align}.weight"))?, c, c)?;
+        let ba = self.w.get(&format!("{align}.bias"))?;
+        let mut wr = linear_weight_from_torch(self.w.get(&format!("{reduce}.weight"))?, c, 2 * c)?;
+        let mut br = self.w.get(&format!("{reduce}.bias"))?.to_vec();
+        // rows of W_r2 (the aligned input channels) become those of W_a W_r2
+        let wr2: Vec<f64> = wr[c * c..].iter().map(|&v| f64::from(v)).collect();
+        let times_wr2 = |row: &[f32]| -> Vec<f64> {
+            let mut acc = vec![0.0f64; c];
+            for (&x, w2) in row.iter().zip(wr2.chunks_exact(c)) {
+                for (a, &w) in acc.iter_mut().zip(w2) {
+                    *a += f64::from(x) * w;
+                }
+            }
+            acc
+        };
+        for (o, row) in wr[c * c..].chunks_exact_mut(c).zip(wa.chunks_exact(c)) {
+            for (d, v) in o.iter_mut().zip(times_wr2(row)) {
+                *d = v as f32;
+            }
+        }
+        for (d, v) in br.iter_mut().zip(times_wr2(ba)) {
+            *d = (f64::from(*d) + v) as f32;
+        }
+        let w = self.bld.konst(&[2 * c, c], &wr)?;
+        let b = self.bld.konst(&[c], &br)?;
+        let p = GatherConcatPointwiseParams {
+            gather,
+            pointwise: PointwiseParams::default(),
+        };
+        // the align conv's products, which the reference runs and the fold removes
+        let folded = 2 * (gather.dims.iter().product::<usize>() * c * c) as u64;
+        let op = Op::GatherConcatPointwise(p, true);
+        self.bld.op_folding(op, &[cart, polar, j, w, b], folded)
     }
 
     /// Phase 4 (`Decoder3d`): DWLite3D over the three levels with AMoE-3D at each, and the
