@@ -983,6 +983,32 @@ fn blend<S: Simd, const T: usize>(
 /// first (the others stay `(0, 0.0)`).
 type Taps = [(usize, f32); 4];
 
+/// The [`Taps`] of up to 16 voxels' sample points, tap by tap across the voxels: offsets and
+/// weights as the vector code stores them, read where they are used.
+struct TapLanes {
+    at: [[usize; 16]; 4],
+    wt: [[f32; 16]; 4],
+}
+
+impl TapLanes {
+    const NONE: Self = Self {
+        at: [[0; 16]; 4],
+        wt: [[0.0; 16]; 4],
+    };
+
+    /// The taps of voxel `l`.
+    #[inline(always)]
+    fn lane(&self, l: usize) -> Taps {
+        core::array::from_fn(|t| (self.at[t][l], self.wt[t][l]))
+    }
+
+    /// The first tap of voxel `l` (nearest sampling's only one).
+    #[inline(always)]
+    fn first(&self, l: usize) -> [(usize, f32); 1] {
+        [(self.at[0][l], self.wt[0][l])]
+    }
+}
+
 /// The taps of sample point `(px, py)` one at a time through [`tap`]: the path for points
 /// [`taps_lanes`] does not take.
 #[inline(always)]
@@ -1056,13 +1082,14 @@ fn taps_lanes<S: Simd>(
     bilinear: bool,
     wrap: bool,
     n: usize,
-    taps: &mut [Taps],
+    taps: &mut TapLanes,
 ) {
     let lanes = S::LANES;
     let [h, w] = sc.size;
     let (hf, wf) = (h as f32, w as f32);
     let (mut xs, mut ys) = ([0.0f32; 16], [0.0f32; 16]);
-    let mut near = h * w < 1 << 24;
+    // offsets `< h w c < 2^24`: exact in `f32` and `i32`
+    let mut near = h * w * c < 1 << 24;
     for l in 0..lanes {
         let (px, py) = (
             sc.positions[2 * (n + l)] + sc.offset[0],
@@ -1078,7 +1105,10 @@ fn taps_lanes<S: Simd>(
     }
     if !near {
         for l in 0..lanes {
-            taps[l] = taps_one(xs[l], ys[l], sc.size, c, bilinear, wrap);
+            let one = taps_one(xs[l], ys[l], sc.size, c, bilinear, wrap);
+            for (t, (at, wt)) in one.into_iter().enumerate() {
+                (taps.at[t][l], taps.wt[t][l]) = (at, wt);
+            }
         }
         return;
     }
@@ -1109,18 +1139,19 @@ fn taps_lanes<S: Simd>(
             wrap,
         );
     }
-    // pixels `< h w < 2^24`: exact in `f32` and `i32`, converted in vectors
-    let (mut at, mut wt) = ([[0i32; 16]; 4], [[0.0f32; 16]; 4]);
+    // offsets `pixel c < h w c < 2^24`: exact in `f32` and `i32`, converted in vectors
+    let cf = s.splat(c as f32);
+    let mut at = [[0i32; 16]; 4];
     for (t, (a, b)) in out.into_iter().enumerate() {
         // SAFETY: each row holds 16 >= LANES values.
         unsafe {
-            s.store_i32(at[t].as_mut_ptr(), a);
-            s.store(wt[t].as_mut_ptr(), b);
+            s.store_i32(at[t].as_mut_ptr(), s.mul(a, cf));
+            s.store(taps.wt[t].as_mut_ptr(), b);
         }
     }
-    for (l, tl) in taps.iter_mut().enumerate().take(lanes) {
-        for t in 0..4 {
-            tl[t] = (at[t][l] as usize * c, wt[t][l]);
+    for (dst, src) in taps.at.iter_mut().zip(&at) {
+        for (d, &v) in dst.iter_mut().zip(src).take(lanes) {
+            *d = v as usize;
         }
     }
 }
@@ -1141,7 +1172,7 @@ fn flosp_rows<S: Simd>(
     let oc = if stack { scales.len() * c } else { c };
     let rows = out.len() / oc;
     let widths = Widths::of::<S>(c);
-    let mut taps = [[(0, 0.0); 4]; 16];
+    let mut taps = TapLanes::NONE;
     let mut v0 = 0;
     while v0 < rows {
         // a vector of voxels, the last ones one at a time
@@ -1152,7 +1183,7 @@ fn flosp_rows<S: Simd>(
             } else {
                 taps_lanes(Scalar, sc, c, bilinear, wrap, n0 + v0, &mut taps);
             }
-            for (l, tl) in taps.iter().enumerate().take(lanes) {
+            for l in 0..lanes {
                 let (i, n) = (v0 + l, n0 + v0 + l);
                 if mask[n] == 0 {
                     continue;
@@ -1165,9 +1196,10 @@ fn flosp_rows<S: Simd>(
                 };
                 let f = sc.features;
                 if bilinear {
-                    each_width!(s, widths, |t, c0, c1| blend(t, f, tl, add, acc, c0, c1));
+                    let tl = taps.lane(l);
+                    each_width!(s, widths, |t, c0, c1| blend(t, f, &tl, add, acc, c0, c1));
                 } else {
-                    let t1 = [tl[0]];
+                    let t1 = taps.first(l);
                     each_width!(s, widths, |t, c0, c1| blend(t, f, &t1, add, acc, c0, c1));
                 }
             }
@@ -1350,7 +1382,7 @@ fn flosp_softmax_rows<S: Simd>(
     let ns = scales.len();
     let (row, rows) = (ns * c, out.len() / c);
     let widths = Widths::of::<S>(c);
-    let mut taps = [[[(0, 0.0); 4]; 16]; decoder::flosp::MAX_SCALES];
+    let mut taps = [const { TapLanes::NONE }; decoder::flosp::MAX_SCALES];
     let mut v0 = 0;
     while v0 < rows {
         // a vector of voxels, the last ones one at a time
@@ -1367,10 +1399,14 @@ fn flosp_softmax_rows<S: Simd>(
             let lifted = mask[n0 + v0 + l] != 0;
             for (si, sc) in scales.iter().enumerate() {
                 let (ws, rs) = (&w[si * c..(si + 1) * c], &mut st[si * c..(si + 1) * c]);
-                let tl = &taps[si][l];
+                let tl = &taps[si];
                 alpha[si][l] = match (lifted, bilinear) {
-                    (true, true) => blend_logit(s, sc.features, tl, (ws, b[si]), widths, rs),
-                    (true, false) => blend_logit(s, sc.features, &[tl[0]], (ws, b[si]), widths, rs),
+                    (true, true) => {
+                        blend_logit(s, sc.features, &tl.lane(l), (ws, b[si]), widths, rs)
+                    }
+                    (true, false) => {
+                        blend_logit(s, sc.features, &tl.first(l), (ws, b[si]), widths, rs)
+                    }
                     (false, _) => {
                         rs.fill(0.0);
                         b[si] + dot(s, rs, ws)
@@ -2136,7 +2172,11 @@ mod tests {
         out: &mut [Taps],
     ) {
         for n in (0..out.len()).step_by(S::LANES) {
-            taps_lanes(s, sc, c, bilinear, wrap, n, &mut out[n..]);
+            let mut taps = TapLanes::NONE;
+            taps_lanes(s, sc, c, bilinear, wrap, n, &mut taps);
+            for (l, o) in out[n..].iter_mut().take(S::LANES).enumerate() {
+                *o = taps.lane(l);
+            }
         }
     }
 
