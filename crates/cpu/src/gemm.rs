@@ -9,6 +9,7 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use nn2d::Activation;
 use rayon::prelude::*;
+use tensor::AlignedF32;
 
 use crate::kernels::{self, ConvGeom};
 use crate::simd::Isa;
@@ -20,7 +21,7 @@ const BLOCK_ROWS: usize = 256;
 thread_local! {
     /// Per-thread scratch (im2col patches, expert hidden layers): grows to the largest need,
     /// then is reused, so steady-state calls do not allocate.
-    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static SCRATCH: RefCell<AlignedF32> = const { RefCell::new(AlignedF32::new()) };
 }
 
 /// Runs `f` with this thread's scratch of at least `len` elements (contents unspecified).

@@ -52,7 +52,7 @@ use std::sync::Arc;
 
 pub use gemm::matmul_faer_par;
 pub use simd::Isa;
-use tensor::{BackendError, HostBackend, Result};
+use tensor::{AlignedF32, BackendError, HostBackend, Result};
 
 /// The CPU backend.
 pub struct Cpu {
@@ -69,15 +69,15 @@ pub struct Cpu {
     /// Small per-call host values in `f64` (group means, the channel-attention MLP), reused.
     host: Vec<f64>,
     /// A per-position map (CBAM's attention), reused.
-    att: Vec<f32>,
+    att: AlignedF32,
     /// Upsampling source tables, reused.
     sources: Vec<kernels::Source>,
     /// Small dense convs: the zero-padded input planes `[cin, X + 2p, Y + 2p, Z + 2p]`, reused.
-    rep: Vec<f32>,
+    rep: AlignedF32,
     /// Small stride-1 convs: every `(co, ci)`'s `(offset, weight)` tap list, reused.
     taps: Vec<(usize, f32)>,
     /// An MBConv block's depthwise output, between its pooling and its projection, reused.
-    block: Vec<f32>,
+    block: AlignedF32,
 }
 
 impl core::fmt::Debug for Cpu {
@@ -123,11 +123,11 @@ impl Cpu {
             maxes: Vec::new(),
             vecs: Vec::new(),
             host: Vec::new(),
-            att: Vec::new(),
+            att: AlignedF32::new(),
             sources: Vec::new(),
-            rep: Vec::new(),
+            rep: AlignedF32::new(),
             taps: Vec::new(),
-            block: Vec::new(),
+            block: AlignedF32::new(),
         })
     }
 

@@ -3,6 +3,7 @@
 use alloc::vec;
 use alloc::vec::Vec;
 
+use crate::aligned::AlignedF32;
 use crate::backend::Backend;
 use crate::error::{BackendError, Result};
 use crate::shape::{DType, Shape};
@@ -10,8 +11,9 @@ use crate::shape::{DType, Shape};
 /// The elements of a [`HostTensor`].
 #[derive(Clone, Debug, PartialEq)]
 pub enum HostData {
-    /// `f32` elements.
-    F32(Vec<f32>),
+    /// `f32` elements, starting a cache line (so the CPU kernels' vector loads of rows of 16
+    /// floats and more do not straddle lines).
+    F32(AlignedF32),
     /// `u32` elements.
     U32(Vec<u32>),
     /// `u8` elements.
@@ -38,7 +40,7 @@ impl HostTensor {
     pub fn zeros(dtype: DType, shape: Shape) -> Self {
         let n = shape.len();
         let data = match dtype {
-            DType::F32 => HostData::F32(vec![0.0; n]),
+            DType::F32 => HostData::F32(AlignedF32::zeros(n)),
             DType::U32 => HostData::U32(vec![0; n]),
             DType::U8 => HostData::U8(vec![0; n]),
         };
@@ -50,7 +52,7 @@ impl HostTensor {
         check_len(shape, data.len())?;
         Ok(Self {
             shape,
-            data: HostData::F32(data.to_vec()),
+            data: HostData::F32(AlignedF32::from_slice(data)),
         })
     }
 

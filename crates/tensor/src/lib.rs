@@ -46,6 +46,7 @@ extern crate alloc;
 #[cfg(feature = "std")]
 extern crate std;
 
+mod aligned;
 mod backend;
 mod checked;
 mod error;
@@ -53,6 +54,7 @@ mod host;
 pub mod layout;
 mod shape;
 
+pub use aligned::AlignedF32;
 pub use backend::Backend;
 pub use checked::Checked;
 pub use error::{BackendError, Result};
