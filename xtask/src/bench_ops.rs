@@ -15,7 +15,7 @@ use cpu::suite::{self, Case, Data, Op, Rng, Seam, Tolerance};
 use decoder::flosp::{FlospParams, Sampling, ScaleFusionParams, ScaleReduce};
 use decoder::{
     CbamChannelParams, CbamParams, CbamSpatialParams, Conv3dParams, DepthwiseConv3dParams,
-    DepthwisePointwise3dParams, GradEnergyParams,
+    DepthwisePointwise3dParams, ExpertMixtureParams, GradEnergyParams,
 };
 use nn2d::{
     Activation, AddParams, Conv2dParams, DepthwiseConv2dParams, GroupNormParams, PointwiseParams,
@@ -59,15 +59,14 @@ fn case(label: &str, inputs: Vec<(Shape, Data)>, op: Op) -> Case {
     }
 }
 
-/// The FLoSP tables of the 64x64x8 grid in a 1024x512 full-sphere ER view, at scales 4, 8, 16:
+/// The FLoSP tables of level 0 of `grid` in a 1024x512 full-sphere ER view, at scales 4, 8, 16:
 /// (positions per scale, feature size per scale, mask).
 type Tables = (Vec<Vec<f32>>, Vec<[usize; 2]>, Vec<u32>, bool);
 
-fn flosp_tables() -> Result<Tables> {
-    let grid = voxel::CartesianGrid::paper(0.4)?;
+fn flosp_tables(grid: &impl lift::VoxelGrid) -> Result<Tables> {
     let er = ocam::Equirect::full_sphere(1024, 512)?;
     let view = lift::View::Er(lift::ErView::new(er));
-    let table = lift::ProjectionTable::for_grid(&grid, 0, &view)?;
+    let table = lift::ProjectionTable::for_grid(grid, 0, &view)?;
     let lt = lift::LevelTables::from_table(0, table, &lift::FEATURE_SCALES)?;
     let pos = lt
         .samples
@@ -125,7 +124,7 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
         });
     }
 
-    let (pos, sizes, mask, wrap) = flosp_tables()?;
+    let (pos, sizes, mask, wrap) = flosp_tables(&voxel::CartesianGrid::paper(0.4)?)?;
     let mut inputs = Vec::new();
     let mut files = Vec::new();
     let mut gathered = 0.0;
@@ -189,27 +188,45 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
         peer: None,
     });
 
-    // The network's lifting (paper-h3o level 0): 64 channels, GDC offsets, softmax fusion.
+    // The network's liftings (paper-h3o level 0): 64 channels, GDC offsets, softmax fusion,
+    // into the Cartesian grid and into paper-h3o's polar one (32 x 128 x 8).
     let fc = 64;
-    let mut inputs = Vec::new();
-    for (p, &[h, w]) in pos.iter().zip(&sizes) {
-        inputs.push(input(r, &[h, w, fc], 1.0));
-        inputs.push((Shape::from([n, 2]), Data::F32(p.clone())));
-        inputs.push((Shape::from([2]), Data::F32(vec![0.25, -0.25])));
-    }
-    inputs.push((Shape::from([n]), Data::U32(mask_all)));
-    inputs.push(input(r, &[3, fc], 0.1));
-    inputs.push(input(r, &[3], 0.5));
-    v.push(Bench {
-        id: "flosp_softmax",
-        case: case(
-            "64x64x8 from 3 scales x64 +GDC (ER 1024x512)",
-            inputs,
-            Op::FlospSoftmax(p, 3, true),
+    let polar = model::ModelConfig::preset("paper-h3o")?.polar_grid()?;
+    let grids = [
+        (
+            "flosp_softmax",
+            "64x64x8",
+            [x, y, z],
+            (pos.clone(), mask_all),
         ),
-        work: Work::Bytes(3.0 * (n * 4 * fc * 4) as f64 + (n * fc * 4) as f64),
-        peer: None,
-    });
+        ("flosp_softmax_polar", "polar 32x128x8", polar.dims(), {
+            let (pp, _, pm, _) = flosp_tables(&polar)?;
+            (pp, pm)
+        }),
+    ];
+    for (id, grid, dims, (gpos, gmask)) in grids {
+        let gn = dims.iter().product::<usize>();
+        let mut inputs = Vec::new();
+        for (p, &[h, w]) in gpos.iter().zip(&sizes) {
+            inputs.push(input(r, &[h, w, fc], 1.0));
+            inputs.push((Shape::from([gn, 2]), Data::F32(p.clone())));
+            inputs.push((Shape::from([2]), Data::F32(vec![0.25, -0.25])));
+        }
+        inputs.push((Shape::from([gn]), Data::U32(gmask)));
+        inputs.push(input(r, &[3, fc], 0.1));
+        inputs.push(input(r, &[3], 0.5));
+        let p = FlospParams { dims, ..p };
+        v.push(Bench {
+            id,
+            case: case(
+                &format!("{grid} from 3 scales x64 +GDC (ER 1024x512)"),
+                inputs,
+                Op::FlospSoftmax(p, 3, true),
+            ),
+            work: Work::Bytes(3.0 * (gn * 4 * fc * 4) as f64 + (gn * fc * 4) as f64),
+            peer: None,
+        });
+    }
 
     let (cin, cout) = (32usize, 64usize);
     let inputs = vec![
@@ -347,6 +364,32 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
         id: "cbam",
         case: case("64x64x8x64 hidden 16 7x7x7", inputs, Op::Cbam(cbam)),
         work: Work::Flop(2.0 * (2 * 2 * cc * ch + n * 343 * 2) as f64),
+        peer: None,
+    });
+    // AMoE's four dense experts at paper-h3o level 0 (64 -> 128 -> 64, GELU), softmax gates.
+    let (ec, eh, ek) = (64usize, 128usize, 4usize);
+    let gates: Vec<f32> = (0..n)
+        .flat_map(|_| {
+            let g: Vec<f32> = (0..ek).map(|_| r.range(0.05, 1.0)).collect();
+            let sum: f32 = g.iter().sum();
+            g.into_iter().map(move |v| v / sum)
+        })
+        .collect();
+    let inputs = vec![
+        input(r, &[x, y, z, ec], 1.0),
+        (Shape::xyzc(x, y, z, ek), Data::F32(gates)),
+        input(r, &[ek, ec, eh], 0.125),
+        input(r, &[ek, eh], 0.5),
+        input(r, &[ek, eh, ec], 0.09),
+        input(r, &[ek, ec], 0.5),
+    ];
+    let em = ExpertMixtureParams {
+        act: Activation::Gelu,
+    };
+    v.push(Bench {
+        id: "expert_mixture",
+        case: case("64x64x8x64 K4 H128 GELU", inputs, Op::ExpertMixture(em)),
+        work: Work::Flop(2.0 * (n * ek * 2 * ec * eh) as f64),
         peer: None,
     });
     let inputs = vec![input(r, &[x, y, z, c], 1.0), input(r, &[x, y, z, c], 1.0)];
