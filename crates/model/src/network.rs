@@ -718,13 +718,12 @@ impl<B: Backend> Loader<'_, '_, B> {
                     let gather = GatherParams {
                         dims: cross.cart_dims(),
                     };
-                    let align = format!("p2c.{l}.align");
                     match cart {
                         Some(cv) => self.reduce_gathered(cv[l], pv[l], j, gather, l, c)?,
                         None => {
                             // the gather and the align conv in one op: the gathered rows stay
                             // in cache
-                            let [w, b] = self.pointwise(&align, c, c)?;
+                            let [w, b] = self.pointwise(&format!("p2c.{l}.align"), c, c)?;
                             let gp = GatherPointwiseParams {
                                 gather,
                                 pointwise: PointwiseParams::default(),
