@@ -193,12 +193,7 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
     let fc = 64;
     let polar = model::ModelConfig::preset("paper-h3o")?.polar_grid()?;
     let grids = [
-        (
-            "flosp_softmax",
-            "64x64x8",
-            [x, y, z],
-            (pos.clone(), mask_all),
-        ),
+        ("flosp_softmax", "64x64x8", [x, y, z], (pos, mask_all)),
         ("flosp_softmax_polar", "polar 32x128x8", polar.dims(), {
             let (pp, _, pm, _) = flosp_tables(&polar)?;
             (pp, pm)

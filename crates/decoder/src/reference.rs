@@ -513,18 +513,13 @@ impl Ops3d for Reference {
     ) -> Result<()> {
         const OP: &str = "gather_concat_pointwise";
         let (ca, cs, idx) = (a.shape().channels(), src.shape().channels(), index.u32(OP)?);
-        // the gather and the concatenation copy: the rows the pointwise conv reads are exact
-        let mut gathered = vec![0.0f32; idx.len() * cs];
-        gather(src.f32(OP)?, cs, idx, &mut gathered);
-        let k = ca + cs;
+        // the concatenation and the gather copy: the rows the pointwise conv reads are exact
+        let (k, xs) = (ca + cs, src.f32(OP)?);
         let mut rows = vec![0.0f32; idx.len() * k];
-        for ((row, ar), gr) in rows
-            .chunks_exact_mut(k)
-            .zip(a.f32(OP)?.chunks_exact(ca))
-            .zip(gathered.chunks_exact(cs))
-        {
+        let rows_of_a = a.f32(OP)?.chunks_exact(ca);
+        for ((row, ar), i) in rows.chunks_exact_mut(k).zip(rows_of_a).zip(idx.chunks(1)) {
             row[..ca].copy_from_slice(ar);
-            row[ca..].copy_from_slice(gr);
+            gather(xs, cs, i, &mut row[ca..]);
         }
         let cout = out.shape().channels();
         let b = HostTensor::opt_f32(bias, OP)?;

@@ -57,11 +57,17 @@ impl AlignedF32 {
         Self { buf, start, len }
     }
 
-    /// A copy of `data`.
+    /// A copy of `data` (each element written once: no zeroing first).
     pub fn from_slice(data: &[f32]) -> Self {
-        let mut v = Self::zeros(data.len());
-        v.copy_from_slice(data);
-        v
+        let mut buf = Vec::with_capacity(data.len() + SLACK);
+        let start = line_start(&buf);
+        buf.resize(start, 0.0);
+        buf.extend_from_slice(data);
+        Self {
+            buf,
+            start,
+            len: data.len(),
+        }
     }
 
     /// Sets the length to `len`; elements past the old length are `value`.
