@@ -51,8 +51,13 @@ const TILE_MAX_K: usize = 256;
 /// faer sums in one run, and a `w` whose width is a multiple of the tiles' (on AVX2, a narrow
 /// one).
 fn tiles_fit(isa: Isa, k: usize, m: usize) -> bool {
-    k <= TILE_MAX_K
-        && m.is_multiple_of(kernels::tile_width(isa))
+    k <= TILE_MAX_K && width_fits(isa, m)
+}
+
+/// Whether the register tiles of `isa` beat faer at an output width `m` (a multiple of
+/// theirs; on AVX2, a narrow one).
+fn width_fits(isa: Isa, m: usize) -> bool {
+    m.is_multiple_of(kernels::tile_width(isa))
         && match isa {
             Isa::Avx512 => true,
             Isa::Avx2 => m <= TILE_MAX_M_AVX2,
@@ -584,6 +589,99 @@ fn im2col_planar(g: &ConvGeom, x: &[f32], p0: usize, patch: &mut [f32]) {
     }
 }
 
+/// The longest kernel side [`conv_rows`] takes (the ring's slots are counted on the stack).
+const RING_ROWS: usize = 32;
+
+/// Shortest run of taps (`kx * c` values) [`conv_rows`] takes: the stem's runs of nine (a 3 x 3
+/// kernel on RGB) were 10% faster through im2col.
+const MIN_RUN: usize = 32;
+
+/// Whether [`conv_rows`] runs the conv `g` into `m` outputs on `isa`: a 2D geometry
+/// (`[1, H, W]`) with outputs, a kernel of at most [`RING_ROWS`] rows, runs of [`MIN_RUN`] or
+/// more, and a width the register tiles take. (With faer's kernel at AVX2's wide outputs, im2col stays:
+/// AVX2's tiles took 1.6-1.9 times as long on paper-h3o's decoder convs.)
+fn rows_fit(isa: Isa, g: &ConvGeom, m: usize) -> bool {
+    g.input[0] == 1
+        && g.kernel[0] == 1
+        && g.output[1] * g.output[2] > 0
+        && g.kernel[1] <= RING_ROWS
+        && g.kernel[2] * g.c >= MIN_RUN
+        && width_fits(isa, m)
+}
+
+/// `out [positions, m] = act(im2col(x) w + bias)` of a 2D conv (`[1, H, W]`) without im2col:
+/// each thread takes a band of output rows and keeps a ring of the `ky` zero-padded input
+/// rows the current output row reads (the channels of `sources` side by side, each input row
+/// copied once a band); the register tiles read every output position's `ky` runs of `kx * c`
+/// taps from the ring ([`kernels::gemm_runs`]). The padding is stored zeros, so the FMAs and
+/// their order are those of the tiles on the im2col rows, bit for bit.
+#[allow(clippy::too_many_arguments)]
+fn conv_rows(
+    isa: Isa,
+    g: &ConvGeom,
+    sources: &[(&[f32], usize)],
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let c = g.c;
+    let [_, h, wd] = g.input;
+    let [_, ho, wo] = g.output;
+    let [_, ky, kx] = g.kernel;
+    let [_, sy, sx] = g.stride;
+    let [_, py, px] = g.padding;
+    // padded columns `0 .. pw` hold inputs `-px .. pw - px`
+    let pw = (wo - 1) * sx + kx;
+    let line = pw * c;
+    let fill = |dst: &mut [f32], iy: Option<usize>| {
+        let Some(iy) = iy else {
+            dst.fill(0.0);
+            return;
+        };
+        for (q, d) in dst.chunks_exact_mut(c).enumerate() {
+            let Some(ix) = q.checked_sub(px).filter(|&ix| ix < wd) else {
+                d.fill(0.0);
+                continue;
+            };
+            let mut off = 0;
+            for &(x, cx) in sources {
+                let at = (iy * wd + ix) * cx;
+                kernels::copy_run(&mut d[off..off + cx], &x[at..at + cx]);
+                off += cx;
+            }
+        }
+    };
+    let band = ho.div_ceil(rayon::current_num_threads());
+    out.par_chunks_mut(band * wo * m)
+        .enumerate()
+        .for_each(|(b, o)| {
+            with_scratch(ky * line, |ring| {
+                // the padded input row (`iy + py`) each slot holds
+                let mut held = [usize::MAX; RING_ROWS];
+                let mut runs = [0usize; RING_ROWS];
+                for (j, row) in o.chunks_exact_mut(wo * m).enumerate() {
+                    let oy = b * band + j;
+                    for (dy, run) in runs.iter_mut().enumerate().take(ky) {
+                        let padded = oy * sy + dy;
+                        let slot = padded % ky;
+                        if held[slot] != padded {
+                            let iy = padded.checked_sub(py).filter(|&iy| iy < h);
+                            fill(&mut ring[slot * line..(slot + 1) * line], iy);
+                            held[slot] = padded;
+                        }
+                        *run = slot * line;
+                    }
+                    kernels::gemm_runs(isa, ring, sx * c, &runs[..ky], kx * c, w, m, bias, row);
+                    if act != Activation::Identity {
+                        kernels::bias_act_in_place(isa, row, m, None, act);
+                    }
+                }
+            });
+        });
+}
+
 /// Dense convolution `out [positions, m] = act(im2col(x) w + bias)`, `w [taps * c, m]`.
 #[allow(clippy::too_many_arguments)]
 pub fn conv_dense(
@@ -596,6 +694,9 @@ pub fn conv_dense(
     a: Activation,
     out: &mut [f32],
 ) {
+    if rows_fit(isa, g, m) {
+        return conv_rows(isa, g, &[(x, g.c)], w, m, bias, a, out);
+    }
     let k = g.taps() * g.c;
     packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, a, None, out, |p0, patch| {
         im2col(g, &[(x, g.c)], p0, patch)
@@ -630,6 +731,9 @@ pub fn gemm_concat(
         };
         return packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, act, None, out, concat_rows);
     };
+    if rows_fit(isa, g, m) {
+        return conv_rows(isa, g, &[(a, ca), (b, cb)], w, m, bias, act, out);
+    }
     let taps = |p0: usize, patch: &mut [f32]| im2col(g, &[(a, ca), (b, cb)], p0, patch);
     let k = g.taps() * g.c;
     packed_gemm(isa, BLOCK_ROWS, k, w, m, bias, act, None, out, taps);
@@ -722,6 +826,75 @@ pub fn expert_mixture(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 2D conv through the ring of padded rows gives the bits of the register tiles on the
+    /// im2col rows (and of the activation pass after them), on every ISA whose tiles take the
+    /// width: kernels 1 to 5, strides 1 and 2, paddings 0 to 2, one and two sources, `k` up to
+    /// 1000 (past faer's one run), maps of one row and of bands of several.
+    #[test]
+    fn conv_rows_are_the_tiles_on_im2col_rows_bit_for_bit() {
+        let cases: [(usize, usize, usize, usize, usize, usize, usize, usize); 7] = [
+            // (h, w, ca, cb, k, stride, pad, m)
+            (9, 13, 16, 0, 3, 1, 1, 16),
+            (7, 11, 24, 16, 3, 1, 1, 32),
+            (10, 6, 12, 8, 5, 2, 2, 48),
+            (5, 17, 40, 0, 3, 2, 1, 64),
+            (1, 9, 32, 0, 1, 1, 0, 16),
+            (6, 8, 72, 40, 3, 1, 0, 24),
+            (4, 4, 8, 8, 5, 1, 2, 32),
+        ];
+        let mut tested = 0;
+        for isa in Isa::available() {
+            for &(h, w, ca, cb, k, st, pad, m) in &cases {
+                let c = ca + cb;
+                let (ho, wo) = ((h + 2 * pad - k) / st + 1, (w + 2 * pad - k) / st + 1);
+                let g = ConvGeom {
+                    input: [1, h, w],
+                    output: [1, ho, wo],
+                    kernel: [1, k, k],
+                    stride: [1, st, st],
+                    padding: [0, pad, pad],
+                    c,
+                };
+                if !rows_fit(isa, &g, m) {
+                    continue;
+                }
+                let val = |i: usize, f: f32| ((i * 7919 % 263) as f32 - 131.0) * f;
+                let a: Vec<f32> = (0..h * w * ca).map(|i| val(i, 0.01)).collect();
+                let b: Vec<f32> = (0..h * w * cb).map(|i| val(i + 5, 0.02)).collect();
+                let kk = g.taps() * c;
+                let wt: Vec<f32> = (0..kk * m).map(|i| val(i + 11, 1e-3)).collect();
+                let bias: Vec<f32> = (0..m).map(|i| val(i, 0.1)).collect();
+                let sources: Vec<(&[f32], usize)> = if cb == 0 {
+                    vec![(&a, ca)]
+                } else {
+                    vec![(&a, ca), (&b, cb)]
+                };
+                for act in [Activation::Identity, Activation::Silu] {
+                    let n = ho * wo;
+                    let mut rows = vec![f32::NAN; n * m];
+                    conv_rows(isa, &g, &sources, &wt, m, Some(&bias), act, &mut rows);
+                    let mut patch = vec![f32::NAN; n * kk];
+                    im2col_any(&g, &sources, 0, &mut patch);
+                    let mut tiles = vec![f32::NAN; n * m];
+                    kernels::gemm_tile(isa, &patch, kk, &wt, m, Some(&bias), None, &mut tiles);
+                    if act != Activation::Identity {
+                        kernels::bias_act_in_place(isa, &mut tiles, m, None, act);
+                    }
+                    let same = rows
+                        .iter()
+                        .zip(&tiles)
+                        .all(|(x, y)| x.to_bits() == y.to_bits());
+                    assert!(
+                        same,
+                        "{isa:?} h {h} w {w} c {ca}+{cb} k {k} s {st} pad {pad} m {m}"
+                    );
+                    tested += 1;
+                }
+            }
+        }
+        assert!(tested >= 8, "the rows path ran {tested} cases");
+    }
 
     /// The 2D path fills the patch the general loop fills, bit for bit: kernels 1, 3 and 5,
     /// strides 1 and 2, paddings 0 to 2, 1 to 7 channels, blocks that start inside an output

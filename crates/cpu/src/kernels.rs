@@ -1866,16 +1866,32 @@ unsafe fn load_vectors<S: Simd, const N: usize>(s: S, p: *const f32) -> [S::V; N
     core::array::from_fn(|j| unsafe { s.load(p.add(j * S::LANES)) })
 }
 
-/// The operands of one [`gemm_tile`] call: row-major `x [rows, k]`, `w [k, m]`, `bias [m]`,
-/// `resid [rows, m]`.
+/// The operands of one tile call: the rows of `x`, `w [k, m]`, `bias [m]`, `resid [rows, m]`.
+/// Row `r` of the left matrix is the concatenation of the runs `x[r * stride + run ..][..run_len]`
+/// for each `run` in `runs`, in order, `k = runs.len() * run_len` values (a row-major
+/// `x [rows, k]` is one run of `k` at stride `k`; a conv's row is its taps' input lines).
 #[derive(Clone, Copy)]
 struct Product<'a> {
     x: &'a [f32],
-    k: usize,
+    stride: usize,
+    runs: &'a [usize],
+    run_len: usize,
     w: &'a [f32],
     m: usize,
     bias: Option<&'a [f32]>,
     resid: Option<&'a [f32]>,
+}
+
+impl Product<'_> {
+    /// Checks that every row of an `out [rows, m]` reads inside `x`, `w`, `bias` and `resid`.
+    fn check(&self, rows: usize) {
+        let k = self.runs.len() * self.run_len;
+        let last = self.runs.iter().max().map_or(0, |&r| r + self.run_len);
+        assert!(rows == 0 || (rows - 1) * self.stride + last <= self.x.len());
+        assert!(self.m.is_multiple_of(8) && k * self.m <= self.w.len());
+        assert!(self.bias.is_none_or(|b| b.len() >= self.m));
+        assert!(self.resid.is_none_or(|r| r.len() >= rows * self.m));
+    }
 }
 
 /// `out[r, c0 .. c0 + NR L + NH L/2] = (x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]) +
@@ -1892,7 +1908,9 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
 ) {
     let Product {
         x,
-        k,
+        stride,
+        runs,
+        run_len,
         w,
         m,
         bias,
@@ -1900,27 +1918,31 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     } = p;
     let h = s.half();
     let c_half = c0 + NR * S::LANES;
-    debug_assert!((r + MR) * k <= x.len() && (r + MR) * m <= out.len());
-    debug_assert!(c_half + NH * <S::Half as Simd>::LANES <= m && k * m <= w.len());
+    debug_assert!((r + MR) * m <= out.len());
+    debug_assert!(c_half + NH * <S::Half as Simd>::LANES <= m);
     let mut acc = [[s.splat(0.0); NR]; MR];
     let mut acc_h = [[h.splat(0.0); NH]; MR];
-    for kk in 0..k {
-        // SAFETY: `kk < k`, `c0 + NR LANES = c_half <= c_half + NH LANES / 2 <= m`: both
-        // loads inside `w [k, m]`.
-        let wv: [S::V; NR] = unsafe { load_vectors(s, w.as_ptr().add(kk * m + c0)) };
-        let wh: [<S::Half as Simd>::V; NH] =
-            unsafe { load_vectors(h, w.as_ptr().add(kk * m + c_half)) };
-        for i in 0..MR {
-            // SAFETY: `r + i < r + MR`, `kk < k`: inside `x [rows, k]`.
-            let xv = unsafe { *x.get_unchecked((r + i) * k + kk) };
-            let a = s.splat(xv);
-            for (av, &wj) in acc[i].iter_mut().zip(&wv) {
-                *av = s.fma(a, wj, *av);
-            }
-            if NH > 0 {
-                let a = h.splat(xv);
-                for (av, &wj) in acc_h[i].iter_mut().zip(&wh) {
-                    *av = h.fma(a, wj, *av);
+    let mut w_row = w.as_ptr();
+    for &run in runs {
+        let first = r * stride + run;
+        for t in 0..run_len {
+            // SAFETY: `w_row` is row `kk < k` of `w [k, m]` (`Product::check`),
+            // `c0 + NR LANES = c_half <= c_half + NH LANES / 2 <= m`: both loads inside it.
+            let wv: [S::V; NR] = unsafe { load_vectors(s, w_row.add(c0)) };
+            let wh: [<S::Half as Simd>::V; NH] = unsafe { load_vectors(h, w_row.add(c_half)) };
+            w_row = w_row.wrapping_add(m);
+            for i in 0..MR {
+                // SAFETY: row `r + i < rows`, `t < run_len`: inside `x` (`Product::check`).
+                let xv = unsafe { *x.get_unchecked(first + i * stride + t) };
+                let a = s.splat(xv);
+                for (av, &wj) in acc[i].iter_mut().zip(&wv) {
+                    *av = s.fma(a, wj, *av);
+                }
+                if NH > 0 {
+                    let a = h.splat(xv);
+                    for (av, &wj) in acc_h[i].iter_mut().zip(&wh) {
+                        *av = h.fma(a, wj, *av);
+                    }
                 }
             }
         }
@@ -2002,29 +2024,11 @@ fn gemm_tiles<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     }
 }
 
+/// Every tile of `out [rows, p.m]`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn gemm_tile_rows<S: Simd>(
-    s: S,
-    x: &[f32],
-    k: usize,
-    w: &[f32],
-    m: usize,
-    bias: Option<&[f32]>,
-    resid: Option<&[f32]>,
-    out: &mut [f32],
-) {
-    assert!(m.is_multiple_of(8) && k * m <= w.len() && out.len() / m * k <= x.len());
-    assert!(bias.is_none_or(|b| b.len() >= m));
-    assert!(resid.is_none_or(|r| r.len() >= out.len()));
-    let p = Product {
-        x,
-        k,
-        w,
-        m,
-        bias,
-        resid,
-    };
+fn product_tiles<S: Simd>(s: S, p: Product<'_>, out: &mut [f32]) {
+    let m = p.m;
+    p.check(out.len() / m);
     if S::LANES >= 16 {
         // AVX-512's 32 registers: tiles of up to 24 accumulators, the weights and the
         // broadcasts; panels of 32 columns, the last (up to 56) in one tile wide
@@ -2046,6 +2050,67 @@ fn gemm_tile_rows<S: Simd>(
         gemm_tiles::<S, 2, 0, 6>(s, p, out, (0..m).step_by(2 * S::LANES));
     }
 }
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gemm_tile_rows<S: Simd>(
+    s: S,
+    x: &[f32],
+    k: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    resid: Option<&[f32]>,
+    out: &mut [f32],
+) {
+    let (stride, runs, run_len) = (k, &[0][..], k);
+    let p = Product {
+        x,
+        stride,
+        runs,
+        run_len,
+        w,
+        m,
+        bias,
+        resid,
+    };
+    product_tiles(s, p, out);
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gemm_runs_rows<S: Simd>(
+    s: S,
+    x: &[f32],
+    stride: usize,
+    runs: &[usize],
+    run_len: usize,
+    w: &[f32],
+    m: usize,
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+) {
+    let p = Product {
+        x,
+        stride,
+        runs,
+        run_len,
+        w,
+        m,
+        bias,
+        resid: None,
+    };
+    product_tiles(s, p, out);
+}
+
+simd_fn!(
+    /// [`gemm_tile`] of a left matrix that is never stored: row `r` of `x` is the runs
+    /// `x[r * stride + run ..][..run_len]`, `run` in `runs` in order, `k = runs.len() *
+    /// run_len` values (a 2D conv's rows: one run per kernel row, the `kx * c` taps of a
+    /// zero-padded input row, the next output position `stride_x * c` further on). The same
+    /// FMAs in the same order as [`gemm_tile`] of those rows stored.
+    pub fn gemm_runs(x: &[f32], stride: usize, runs: &[usize], run_len: usize, w: &[f32], m: usize, bias: Option<&[f32]>, out: &mut [f32]) => gemm_runs_rows
+);
 
 simd_fn!(
     /// `out = (x w + bias) + resid` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`
