@@ -616,6 +616,8 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
     let mut acc = [b; ZB];
     let span = (ZB - 1) * SZ + KZ;
     let z_start = (oz0 * SZ) as isize - g.padding[2] as isize;
+    // the strip's span lies inside the column: no test per load
+    let inside = z_start >= 0 && z_start as usize + span <= nz;
     for dx in 0..kx {
         let ix = (ox * g.stride[0] + dx) as isize - g.padding[0] as isize;
         if ix < 0 || ix >= g.input[0] as isize {
@@ -628,21 +630,18 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
             }
             let col = (ix as usize * ny + iy as usize) * nz;
             let mut inp = [s.splat(0.0); SPAN];
-            if z_start >= 0 && z_start as usize + span <= nz {
-                // the strip's span lies inside the column: no test per load
-                let first = (col + z_start as usize) * c + ch;
-                for (t, v) in inp.iter_mut().enumerate().take(span) {
-                    // SAFETY: voxels `(ix, iy, z_start + t)`, `t < span`, are inside `x`.
-                    *v = unsafe { s.load(x.as_ptr().add(first + t * c)) };
+            // input `z_start + t` at `at + t c`, one pointer stepped by `c` (an offset per
+            // `t` from one base spilled the offsets: a reload before every load)
+            let mut at = x
+                .as_ptr()
+                .wrapping_offset((col as isize + z_start) * c as isize + ch as isize);
+            for (t, v) in inp.iter_mut().enumerate().take(span) {
+                let iz = z_start + t as isize;
+                if inside || (0..nz as isize).contains(&iz) {
+                    // SAFETY: the voxel `(ix, iy, iz)` is inside `x`, `ch + LANES <= c`.
+                    *v = unsafe { s.load(at) };
                 }
-            } else {
-                for (t, v) in inp.iter_mut().enumerate().take(span) {
-                    let iz = z_start + t as isize;
-                    if iz >= 0 && iz < nz as isize {
-                        // SAFETY: the voxel `(ix, iy, iz)` is inside `x`, `ch + LANES <= c`.
-                        *v = unsafe { s.load(x.as_ptr().add((col + iz as usize) * c + ch)) };
-                    }
-                }
+                at = at.wrapping_add(c);
             }
             let wbase = (dx * ky + dy) * KZ;
             for dz in 0..KZ {
