@@ -640,11 +640,17 @@ fn conv_rows(
             dst.fill(0.0);
             return;
         };
-        for (q, d) in dst.chunks_exact_mut(c).enumerate() {
-            let Some(ix) = q.checked_sub(px).filter(|&ix| ix < wd) else {
-                d.fill(0.0);
-                continue;
-            };
+        // padded columns `px .. px + n` hold the inputs `0 .. n`, the rest zeros
+        let n = wd.min(pw.saturating_sub(px));
+        let (left, rest) = dst.split_at_mut(px.min(pw) * c);
+        let (inside, right) = rest.split_at_mut(n * c);
+        left.fill(0.0);
+        right.fill(0.0);
+        if let [(x, _)] = sources {
+            kernels::copy_run(inside, &x[iy * wd * c..][..n * c]);
+            return;
+        }
+        for (ix, d) in inside.chunks_exact_mut(c).enumerate() {
             let mut off = 0;
             for &(x, cx) in sources {
                 let at = (iy * wd + ix) * cx;
@@ -830,18 +836,23 @@ mod tests {
     /// A 2D conv through the ring of padded rows gives the bits of the register tiles on the
     /// im2col rows (and of the activation pass after them), on every ISA whose tiles take the
     /// width: kernels 1 to 5, strides 1 and 2, paddings 0 to 2, one and two sources, `k` up to
-    /// 1000 (past faer's one run), maps of one row and of bands of several.
+    /// 1000 (past faer's one run), maps of one row and of bands of several, input columns no
+    /// tap reads.
     #[test]
     fn conv_rows_are_the_tiles_on_im2col_rows_bit_for_bit() {
-        let cases: [(usize, usize, usize, usize, usize, usize, usize, usize); 7] = [
-            // (h, w, ca, cb, k, stride, pad, m)
-            (9, 13, 16, 0, 3, 1, 1, 16),
+        // (h, w, ca, cb, k, stride, pad, m)
+        let cases = [
+            (
+                9usize, 13usize, 16usize, 0usize, 3usize, 1usize, 1usize, 16usize,
+            ),
             (7, 11, 24, 16, 3, 1, 1, 32),
             (10, 6, 12, 8, 5, 2, 2, 48),
             (5, 17, 40, 0, 3, 2, 1, 64),
             (1, 9, 32, 0, 1, 1, 0, 16),
             (6, 8, 72, 40, 3, 1, 0, 24),
             (4, 4, 8, 8, 5, 1, 2, 32),
+            // the last input column read by no tap
+            (5, 8, 32, 0, 3, 2, 0, 16),
         ];
         let mut tested = 0;
         for isa in Isa::available() {
