@@ -18,8 +18,8 @@ use decoder::{
     DepthwisePointwise3dParams, ExpertMixtureParams, GradEnergyParams,
 };
 use nn2d::{
-    Activation, AddParams, Conv2dParams, DepthwiseConv2dParams, GroupNormParams, PointwiseParams,
-    UpsampleParams,
+    Activation, AddParams, ConcatConv, ConcatConvParams, Conv2dParams, DepthwiseConv2dParams,
+    GroupNormParams, PointwiseParams, UpsampleParams,
 };
 use serde_json::json;
 use tensor::Shape;
@@ -276,6 +276,30 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
         case: case("128x256x64 3x3", inputs, Op::DepthwiseConv2d(p, true)),
         work: Work::Flop(2.0 * (h * w * 9 * 64) as f64),
         peer: Some(json!({"kind": "dwconv2d", "hw": [h, w], "c": 64, "k": 3, "stride": 1})),
+    });
+    // The paper-h3o 2D decoder's last 3x3 conv: `[up2(d8), e4]` (128 + 40 channels) -> 64.
+    let (ca, cb, m) = (128usize, 40usize, 64usize);
+    let conv = ConcatConv::Conv2d(Conv2dParams {
+        kernel: 3,
+        stride: 1,
+        padding: 1,
+        act: Activation::Silu,
+    });
+    let inputs = vec![
+        input(r, &[h, w, ca], 1.0),
+        input(r, &[h, w, cb], 1.0),
+        input(r, &[3, 3, ca + cb, m], 0.05),
+        input(r, &[m], 0.5),
+    ];
+    v.push(Bench {
+        id: "concat_conv",
+        case: case(
+            "128x256 128+40 3x3 SiLU -> 64",
+            inputs,
+            Op::ConcatConv(ConcatConvParams { conv }, true),
+        ),
+        work: Work::Flop(2.0 * (h * w * 9 * (ca + cb) * m) as f64),
+        peer: None,
     });
     let p = GroupNormParams {
         groups: 8,
