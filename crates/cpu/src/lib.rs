@@ -1,8 +1,9 @@
 //! The pure-CPU backend: every op of the seam (`nn2d::Ops2d`, `decoder::Ops3d`,
 //! `decoder::flosp::LiftOps`) with SIMD kernels (AVX-512F, AVX2 + FMA, or portable scalar, chosen
 //! at run time: [`Isa`]), multi-threaded over a rayon pool of the machine's cores, pointwise
-//! 1x1 / 1x1x1 convs and dense convs (blocked im2col) as GEMM through faer (narrow outputs in
-//! register tiles of this crate's, equal to faer's bit for bit).
+//! 1x1 / 1x1x1 convs and dense convs as GEMM through faer (narrow outputs in register tiles of
+//! this crate's, equal to faer's bit for bit; dense 2D convs read their taps from a ring of
+//! zero-padded input rows into those tiles, dense 3D convs go through blocked im2col).
 //!
 //! Run whole frames inside the backend's pool ([`Cpu::thread_pool`]): each op's parallel
 //! loops then start on the pool's own threads instead of waking and putting to sleep the
