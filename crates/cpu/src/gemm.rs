@@ -858,15 +858,8 @@ mod tests {
         for isa in Isa::available() {
             for &(h, w, ca, cb, k, st, pad, m) in &cases {
                 let c = ca + cb;
-                let (ho, wo) = ((h + 2 * pad - k) / st + 1, (w + 2 * pad - k) / st + 1);
-                let g = ConvGeom {
-                    input: [1, h, w],
-                    output: [1, ho, wo],
-                    kernel: [1, k, k],
-                    stride: [1, st, st],
-                    padding: [0, pad, pad],
-                    c,
-                };
+                let g = planar_geom(h, w, c, k, st, pad);
+                let [_, ho, wo] = g.output;
                 if !rows_fit(isa, &g, m) {
                     continue;
                 }
@@ -904,7 +897,24 @@ mod tests {
                 }
             }
         }
-        assert!(tested >= 8, "the rows path ran {tested} cases");
+        // a CPU without AVX2 runs no case: its convs all take im2col
+        if Isa::detect() != Isa::Scalar {
+            assert!(tested >= 8, "the rows path ran {tested} cases");
+        }
+    }
+
+    /// The geometry of a 2D conv (`[1, h, w]`, `c` channels) with a square kernel `k`, stride
+    /// `s` and padding `pad` on both axes.
+    fn planar_geom(h: usize, w: usize, c: usize, k: usize, s: usize, pad: usize) -> ConvGeom {
+        let (ho, wo) = ((h + 2 * pad - k) / s + 1, (w + 2 * pad - k) / s + 1);
+        ConvGeom {
+            input: [1, h, w],
+            output: [1, ho, wo],
+            kernel: [1, k, k],
+            stride: [1, s, s],
+            padding: [0, pad, pad],
+            c,
+        }
     }
 
     /// The 2D path fills the patch the general loop fills, bit for bit: kernels 1, 3 and 5,
@@ -920,15 +930,8 @@ mod tests {
             (4, 4, 3, 1, 1, 0),
         ] {
             let x: Vec<f32> = (0..h * w * c).map(|i| i as f32 + 0.25).collect();
-            let (ho, wo) = ((h + 2 * pad - k) / s + 1, (w + 2 * pad - k) / s + 1);
-            let g = ConvGeom {
-                input: [1, h, w],
-                output: [1, ho, wo],
-                kernel: [1, k, k],
-                stride: [1, s, s],
-                padding: [0, pad, pad],
-                c,
-            };
+            let g = planar_geom(h, w, c, k, s, pad);
+            let [_, ho, wo] = g.output;
             let row = k * k * c;
             let all = ho * wo;
             for (p0, n) in [
