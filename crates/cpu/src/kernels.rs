@@ -17,7 +17,7 @@ pub fn act<S: Simd>(s: S, a: Activation, x: S::V) -> S::V {
         Activation::Identity => x,
         Activation::Relu => s.max(x, s.splat(0.0)),
         Activation::LeakyRelu(slope) => s.select_nonneg(x, x, s.mul(x, s.splat(slope))),
-        Activation::Silu => s.mul(x, simd::sigmoid(s, x)),
+        Activation::Silu => simd::silu(s, x),
         Activation::Gelu => s.mul(x, simd::phi(s, x)),
         Activation::Sigmoid => simd::sigmoid(s, x),
     }
@@ -2144,6 +2144,44 @@ mod tests {
 
     simd_fn!(fn unfused_exp(x: &[f32], exp: &mut [f32], sigmoid: &mut [f32]) => unfused_exp_rows);
 
+    /// `exp(x)` and `exp_signed::<true>(x)` on `S`'s own vectors.
+    #[inline(always)]
+    fn fused_exp_rows<S: Simd>(s: S, x: &[f32], exp: &mut [f32], exp_neg: &mut [f32]) {
+        let rows = exp
+            .chunks_exact_mut(S::LANES)
+            .zip(exp_neg.chunks_exact_mut(S::LANES));
+        for (xc, (ec, nc)) in x.chunks_exact(S::LANES).zip(rows) {
+            // SAFETY: `xc`, `ec` and `nc` hold `LANES` values each.
+            unsafe {
+                let v = s.load(xc.as_ptr());
+                s.store(ec.as_mut_ptr(), simd::exp(s, v));
+                s.store(nc.as_mut_ptr(), simd::exp_signed::<S, true>(s, v));
+            }
+        }
+    }
+
+    simd_fn!(fn fused_exp(x: &[f32], exp: &mut [f32], exp_neg: &mut [f32]) => fused_exp_rows);
+
+    /// The sigmoid's `exp(-x)` with the sign folded into the constants has the bits of `exp`
+    /// of the negated input, on every path, over `[-100, 100]` and at the clamps.
+    #[test]
+    fn exp_of_the_negation_folded_equals_exp_of_minus_x_bit_for_bit() {
+        let x: Vec<f32> = (0..16 * 8192)
+            .map(|i| (i as f32 / (16.0 * 8192.0) - 0.5) * 200.0 + (i % 5) as f32 * 1e-3)
+            .chain([-88.3, 88.3, -87.3, 87.3, 0.0, -0.0].repeat(16))
+            .collect();
+        let minus: Vec<f32> = x.iter().map(|v| -v).collect();
+        for isa in Isa::available() {
+            let (mut folded, mut want, mut unused) =
+                (vec![0.0; x.len()], vec![0.0; x.len()], vec![0.0; x.len()]);
+            fused_exp(isa, &x, &mut unused, &mut folded);
+            fused_exp(isa, &minus, &mut want, &mut unused);
+            for (i, (f, w)) in folded.iter().zip(&want).enumerate() {
+                assert_eq!(f.to_bits(), w.to_bits(), "{isa:?} exp(-{})", x[i]);
+            }
+        }
+    }
+
     /// [`Unfused`] vectors compute the one-value code's bits (the scale softmax relies on it):
     /// `exp` and `sigmoid` over `[-100, 100]`, at its clamps (the smallest results, near -87.3)
     /// and signed zeros.
@@ -2160,6 +2198,39 @@ mod tests {
                 let (we, ws) = (simd::exp(Scalar, xi), simd::sigmoid(Scalar, xi));
                 assert_eq!(e[i].to_bits(), we.to_bits(), "{isa:?} exp({xi})");
                 assert_eq!(sg[i].to_bits(), ws.to_bits(), "{isa:?} sigmoid({xi})");
+            }
+        }
+    }
+
+    /// `exp` within the error its doc states (2.3e-7 relative) of `f64`'s over its unclamped
+    /// range `[-87.3, 88.3]`, on a dense sweep and at both ends: with fused multiply-adds
+    /// (the kernels' vectors) and without (the scalar code and [`Unfused`] vectors).
+    #[test]
+    fn exp_is_within_its_stated_error_of_f64() {
+        let n = 16 * 65536;
+        let x: Vec<f32> = (0..n)
+            .map(|i| -87.3 + 175.6 * i as f32 / (n - 1) as f32)
+            .chain([-87.3, 88.3, 0.0, -0.0, 0.5, -0.5, 0.346_573_6].repeat(16))
+            .map(|v: f32| v.clamp(-87.3, 88.3))
+            .collect();
+        for isa in Isa::available() {
+            let (mut e, mut sg) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+            let mut fused = vec![0.0; x.len()];
+            unfused_exp(isa, &x, &mut e, &mut sg);
+            fused_exp(isa, &x, &mut fused, &mut sg);
+            for (path, e) in [("unfused", &e), ("fused", &fused)] {
+                let (mut worst, mut at) = (0.0f64, 0.0f32);
+                for (&xi, &ei) in x.iter().zip(e) {
+                    let want = f64::from(xi).exp();
+                    let err = (f64::from(ei) - want).abs() / want;
+                    if err > worst {
+                        (worst, at) = (err, xi);
+                    }
+                }
+                assert!(
+                    worst <= 2.3e-7,
+                    "{isa:?} {path}: exp error {worst:e} at x = {at}"
+                );
             }
         }
     }

@@ -602,25 +602,46 @@ macro_rules! simd_fn {
 }
 pub(crate) use simd_fn;
 
-/// `exp(x)` (Cephes `expf`: range reduction by `ln 2`, degree-6 polynomial; relative error
-/// about 2e-7; inputs clamped to `[-87.3, 88.3]`).
+/// `exp(x) = 2^n p(r)`: `n = round(x log2 e)`, `r = x - n ln 2` in about `[-ln 2 / 2, ln 2 / 2]`
+/// (Cody and Waite's reduction, `ln 2` in two parts whose first has few bits, so `n ln2_hi` is
+/// exact even where `fma` is a product, then a sum), `p` the degree-5 minimax polynomial of
+/// `e^r` (relative error 7.6e-8 before rounding); inputs clamped to `[-87.3, 88.3]`. Relative
+/// error below 2.3e-7 over that range, with or without fused multiply-adds (an `f32` emulation
+/// against `math.exp`): seven FMAs, one product and the scaling by `2^n`.
 #[inline(always)]
 pub fn exp<S: Simd>(s: S, x: S::V) -> S::V {
-    let x = s.min(s.max(x, s.splat(-87.3)), s.splat(88.3));
-    let n = s.round(s.mul(x, s.splat(core::f32::consts::LOG2_E)));
-    let r = s.fma(n, s.splat(-0.693_359_4), x);
-    let r = s.fma(n, s.splat(2.121_944_4e-4), r);
-    let mut p = s.splat(1.987_569_1e-4);
-    for c in [
-        1.398_199_9e-3,
-        8.333_452e-3,
-        4.166_579_6e-2,
-        1.666_666_5e-1,
-        5e-1,
-    ] {
-        p = s.fma(p, r, s.splat(c));
+    exp_signed::<S, false>(s, x)
+}
+
+/// [`exp`] of `-x` (`NEG`) or of `x`, the sign folded into the constants: the same `n`, `r`
+/// negated and the polynomial's odd coefficients with it, every rounding mirrored, so
+/// `exp_signed::<true>(x)` has the bits of `exp(-x)` without the negation.
+#[inline(always)]
+pub(crate) fn exp_signed<S: Simd, const NEG: bool>(s: S, x: S::V) -> S::V {
+    let (sign, lo, hi) = if NEG {
+        (-1.0, -88.3, 87.3)
+    } else {
+        (1.0, -87.3, 88.3)
+    };
+    let x = s.min(s.max(x, s.splat(lo)), s.splat(hi));
+    let n = s.round(s.mul(x, s.splat(sign * core::f32::consts::LOG2_E)));
+    let r = s.fma(n, s.splat(sign * -0.693_359_4), x);
+    let r = s.fma(n, s.splat(sign * 2.121_944_4e-4), r);
+    let mut p = s.splat(sign * 8.297_449e-3);
+    for (k, c) in [
+        4.191_681e-2,
+        1.666_758_5e-1,
+        4.999_888_2e-1,
+        9.999_997e-1,
+        1.000_000_1,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        // the coefficient of `r^(4 - k)`
+        let odd = k % 2 == 1;
+        p = s.fma(p, r, s.splat(if NEG && odd { -c } else { c }));
     }
-    let p = s.fma(s.mul(p, r), r, s.add(r, s.splat(1.0)));
     s.mul_pow2i(p, n)
 }
 
@@ -696,11 +717,20 @@ fn phi_lower_tail<S: Simd>(s: S, x: S::V) -> S::V {
     s.select_nonneg(s.add(x, s.splat(6.0)), p, s.splat(0.0))
 }
 
+/// `1 + exp(-x)`: the denominator of the sigmoid.
+#[inline(always)]
+fn one_plus_exp_neg<S: Simd>(s: S, x: S::V) -> S::V {
+    s.add(s.splat(1.0), exp_signed::<S, true>(s, x))
+}
+
 /// `1 / (1 + exp(-x))`.
 #[inline(always)]
 pub fn sigmoid<S: Simd>(s: S, x: S::V) -> S::V {
-    s.div(
-        s.splat(1.0),
-        s.add(s.splat(1.0), exp(s, s.sub(s.splat(0.0), x))),
-    )
+    s.div(s.splat(1.0), one_plus_exp_neg(s, x))
+}
+
+/// SiLU `x sigmoid(x)` as `x / (1 + exp(-x))`: the quotient rounded once, no product after it.
+#[inline(always)]
+pub fn silu<S: Simd>(s: S, x: S::V) -> S::V {
+    s.div(x, one_plus_exp_neg(s, x))
 }
