@@ -39,7 +39,7 @@ pub fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
 /// blocks (one thread, best of 7) the tiles took 0.60-0.78 of faer's time at `m` = 16 and 32
 /// for every `k` from 16 to 256, but 1.02-1.16 at `m` = 48 and 0.95-1.03 at `m` = 64 (and no
 /// less from there on): faer's packing costs only where the output is narrow. AVX-512's
-/// tiles (up to 24 accumulators, the last 8 columns in an AVX2 vector) took 0.61-0.86 of
+/// tiles (up to 24 accumulators, the last 8 columns then in an AVX2 vector) took 0.61-0.86 of
 /// faer's time at `m` = 24, 0.87-0.97 at 40 to 56 and 0.92-0.99 from 64 to 1056 (one thread
 /// of a Zen 5, best of 7, 2048 to 131072 rows): they take every width there.
 const TILE_MAX_M_AVX2: usize = 32;

@@ -1850,7 +1850,7 @@ simd_fn!(
 );
 
 /// The widths [`gemm_tile`] multiplies on `isa` are multiples of this: two AVX2 vectors, or
-/// half an AVX-512 vector (its last 8 columns run in an AVX2 vector).
+/// half an AVX-512 vector (its last 8 columns of two rows share one vector).
 pub fn tile_width(isa: Isa) -> usize {
     if isa == Isa::Avx512 { 8 } else { 16 }
 }
@@ -1895,8 +1895,9 @@ impl Product<'_> {
 
 /// `out[r, c0 .. c0 + NR L + NH L/2] = (x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]) +
 /// resid[r .., c0 ..]` for one tile of `MR` rows by `NR` vectors of `L` columns and `NH`
-/// half-width vectors (AVX-512's last 8 columns in an AVX2 vector), accumulated in registers
-/// over `k` in order from zero, the bias and then the residual added on the registers.
+/// half-width vectors (AVX-512's last 8 columns: of two rows in one vector in a tile of even
+/// `MR`, else in an AVX2 vector), accumulated in registers over `k` in order from zero, the
+/// bias and then the residual added on the registers.
 #[inline(always)]
 fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     s: S,
@@ -1919,17 +1920,30 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     let c_half = c0 + NR * S::LANES;
     debug_assert!((r + MR) * m <= out.len());
     debug_assert!(c_half + NH * <S::Half as Simd>::LANES <= m);
+    // On AVX-512 the half-width columns of rows `2j` and `2j + 1` share one vector (low and
+    // high lanes): one FMA of a blend of the two rows' broadcasts by the weights loaded into
+    // both halves, where two AVX2 FMAs took two slots. Each lane's FMAs are the same.
+    let paired = NH == 1 && S::LANES >= 16 && MR.is_multiple_of(2);
     let mut acc = [[s.splat(0.0); NR]; MR];
     let mut acc_h = [[h.splat(0.0); NH]; MR];
+    // rows `2j, 2j + 1` in `acc_p[j]` (the first `MR / 2`) when `paired`
+    let mut acc_p = [s.splat(0.0); MR];
     let mut w_row = w.as_ptr();
     for &run in runs {
         let first = r * stride + run;
         for t in 0..run_len {
             // SAFETY: `w_row` is row `kk < k` of `w [k, m]` (`Product::check`),
-            // `c0 + NR LANES = c_half <= c_half + NH LANES / 2 <= m`: both loads inside it.
+            // `c0 + NR LANES = c_half <= c_half + NH LANES / 2 <= m`: the loads inside it.
             let wv: [S::V; NR] = unsafe { load_vectors(s, w_row.add(c0)) };
-            let wh: [<S::Half as Simd>::V; NH] = unsafe { load_vectors(h, w_row.add(c_half)) };
+            let (wh, wp): ([<S::Half as Simd>::V; NH], S::V) = if paired {
+                ([h.splat(0.0); NH], unsafe {
+                    s.load_half_twice(w_row.add(c_half))
+                })
+            } else {
+                (unsafe { load_vectors(h, w_row.add(c_half)) }, s.splat(0.0))
+            };
             w_row = w_row.wrapping_add(m);
+            let mut above = s.splat(0.0);
             for i in 0..MR {
                 // SAFETY: row `r + i < rows`, `t < run_len`: inside `x` (`Product::check`).
                 let xv = unsafe { *x.get_unchecked(first + i * stride + t) };
@@ -1937,7 +1951,12 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
                 for (av, &wj) in acc[i].iter_mut().zip(&wv) {
                     *av = s.fma(a, wj, *av);
                 }
-                if NH > 0 {
+                if paired {
+                    if i % 2 == 1 {
+                        acc_p[i / 2] = s.fma(s.blend_halves(above, a), wp, acc_p[i / 2]);
+                    }
+                    above = a;
+                } else if NH > 0 {
                     let a = h.splat(xv);
                     for (av, &wj) in acc_h[i].iter_mut().zip(&wh) {
                         *av = h.fma(a, wj, *av);
@@ -1946,6 +1965,7 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
             }
         }
     }
+    let pairs = if paired { MR / 2 } else { 0 };
     if let Some(b) = bias {
         // SAFETY: `c_half + NH LANES / 2 <= m <= b.len()` (checked by the caller).
         let bv: [S::V; NR] = unsafe { load_vectors(s, b.as_ptr().add(c0)) };
@@ -1956,6 +1976,13 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
             }
             for (v, &bj) in acc_row_h.iter_mut().zip(&bh) {
                 *v = h.add(*v, bj);
+            }
+        }
+        if paired {
+            // SAFETY: as for `bh`.
+            let bp = unsafe { s.load_half_twice(b.as_ptr().add(c_half)) };
+            for v in &mut acc_p[..pairs] {
+                *v = s.add(*v, bp);
             }
         }
     }
@@ -1973,6 +2000,14 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
                 *v = h.add(*v, rj);
             }
         }
+        for (j, v) in acc_p[..pairs].iter_mut().enumerate() {
+            // SAFETY: rows `r + 2j, r + 2j + 1 < rows`, columns as above.
+            let rp = unsafe {
+                let at = res.as_ptr().add((r + 2 * j) * m + c_half);
+                s.load_halves(at, at.add(m))
+            };
+            *v = s.add(*v, rp);
+        }
     }
     for (i, (acc_row, acc_row_h)) in acc.iter().zip(&acc_h).enumerate() {
         // SAFETY: row `r + i < rows` starts inside `out [rows, m]`.
@@ -1981,9 +2016,18 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
             // SAFETY: row `r + i < rows`, columns `c0 + j LANES .. + LANES <= m`.
             unsafe { s.store(o.add(c0 + j * S::LANES), v) };
         }
-        for (j, &v) in acc_row_h.iter().enumerate() {
-            // SAFETY: row `r + i < rows`, columns up to `c_half + NH LANES / 2 <= m`.
-            unsafe { h.store(o.add(c_half + j * <S::Half as Simd>::LANES), v) };
+        if !paired {
+            for (j, &v) in acc_row_h.iter().enumerate() {
+                // SAFETY: row `r + i < rows`, columns up to `c_half + NH LANES / 2 <= m`.
+                unsafe { h.store(o.add(c_half + j * <S::Half as Simd>::LANES), v) };
+            }
+        }
+    }
+    for (j, &v) in acc_p[..pairs].iter().enumerate() {
+        // SAFETY: rows `r + 2j, r + 2j + 1 < rows`, columns `c_half .. + LANES / 2 <= m`.
+        unsafe {
+            let at = out.as_mut_ptr().add((r + 2 * j) * m + c_half);
+            s.store_halves(at, at.add(m), v);
         }
     }
 }
@@ -2115,8 +2159,8 @@ simd_fn!(
     /// `out = (x w + bias) + resid` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`
     /// (and `resid` its shape) with `m` a multiple of [`tile_width`], in register tiles (AVX2:
     /// 6 rows by 2 vectors; AVX-512: panels of 32 columns in 12 rows by 2 vectors, the last
-    /// panel, up to 56 wide, in one tile of up to 24 accumulators, its last 8 columns in an
-    /// AVX2 vector), the weights read from cache, nothing packed, the bias and the residual
+    /// panel, up to 56 wide, in one tile of up to 24 accumulators, its last 8 columns of two
+    /// rows in one vector), the weights read from cache, nothing packed, the bias and the residual
     /// added before the tile is stored. Each product is
     /// `fma(x[r, k-1], w[k-1, c], ... fma(x[r, 0], w[0, c], 0))`, the order of faer's kernel
     /// while it does not split `k`. (An activation applied on the registers as well was 2-15%

@@ -137,7 +137,57 @@ pub unsafe trait Simd: Copy {
     /// # Safety
     /// `p` valid for `LANES` writes.
     unsafe fn store_i32(self, p: *mut i32, v: Self::V);
+    /// Lanes `[0, LANES / 2)` of `lo` and `[LANES / 2, LANES)` of `hi` (through memory here;
+    /// one blend on AVX-512).
+    fn blend_halves(self, lo: Self::V, hi: Self::V) -> Self::V {
+        let (mut a, mut b) = ([0.0f32; MAX_LANES], [0.0f32; MAX_LANES]);
+        // SAFETY: `LANES <= MAX_LANES` values each.
+        unsafe {
+            self.store(a.as_mut_ptr(), lo);
+            self.store(b.as_mut_ptr(), hi);
+            self.load_halves(a.as_ptr(), b.as_ptr().add(Self::LANES / 2))
+        }
+    }
+    /// The `LANES / 2` values at `p` in both halves of a vector.
+    ///
+    /// # Safety
+    /// `p` valid for `LANES / 2` reads.
+    unsafe fn load_half_twice(self, p: *const f32) -> Self::V {
+        // SAFETY: the caller's contract.
+        unsafe { self.load_halves(p, p) }
+    }
+    /// The `LANES / 2` values at `lo`, then `LANES - LANES / 2` at `hi`.
+    ///
+    /// # Safety
+    /// `lo` and `hi` valid for that many reads.
+    unsafe fn load_halves(self, lo: *const f32, hi: *const f32) -> Self::V {
+        let half = Self::LANES / 2;
+        let mut t = [0.0f32; MAX_LANES];
+        // SAFETY: the caller's contract; `LANES <= MAX_LANES`.
+        unsafe {
+            core::ptr::copy_nonoverlapping(lo, t.as_mut_ptr(), half);
+            core::ptr::copy_nonoverlapping(hi, t.as_mut_ptr().add(half), Self::LANES - half);
+            self.load(t.as_ptr())
+        }
+    }
+    /// Lanes `[0, LANES / 2)` to `lo`, the others to `hi`.
+    ///
+    /// # Safety
+    /// `lo` and `hi` valid for that many writes.
+    unsafe fn store_halves(self, lo: *mut f32, hi: *mut f32, v: Self::V) {
+        let half = Self::LANES / 2;
+        let mut t = [0.0f32; MAX_LANES];
+        // SAFETY: the caller's contract; `LANES <= MAX_LANES`.
+        unsafe {
+            self.store(t.as_mut_ptr(), v);
+            core::ptr::copy_nonoverlapping(t.as_ptr(), lo, half);
+            core::ptr::copy_nonoverlapping(t.as_ptr().add(half), hi, Self::LANES - half);
+        }
+    }
 }
+
+/// The most lanes of any [`Simd`] (four AVX-512 vectors side by side, [`Interleaved`]).
+const MAX_LANES: usize = 64;
 
 /// One lane, plain Rust: the portable fallback and the channel tail.
 #[derive(Clone, Copy, Debug)]
@@ -566,6 +616,30 @@ unsafe impl Simd for Avx512 {
     #[inline(always)]
     unsafe fn store_i32(self, p: *mut i32, v: __m512) {
         unsafe { _mm512_storeu_si512(p.cast(), _mm512_cvttps_epi32(v)) }
+    }
+    #[inline(always)]
+    fn blend_halves(self, lo: __m512, hi: __m512) -> __m512 {
+        unsafe { _mm512_mask_blend_ps(0xff00, lo, hi) }
+    }
+    #[inline(always)]
+    unsafe fn load_half_twice(self, p: *const f32) -> __m512 {
+        // one load broadcast to both 256-bit halves (`vbroadcastf64x4`, AVX-512F)
+        unsafe { _mm512_castpd_ps(_mm512_broadcast_f64x4(_mm256_loadu_pd(p.cast()))) }
+    }
+    #[inline(always)]
+    unsafe fn load_halves(self, lo: *const f32, hi: *const f32) -> __m512 {
+        unsafe {
+            let low = _mm512_castpd256_pd512(_mm256_loadu_pd(lo.cast()));
+            _mm512_castpd_ps(_mm512_insertf64x4::<1>(low, _mm256_loadu_pd(hi.cast())))
+        }
+    }
+    #[inline(always)]
+    unsafe fn store_halves(self, lo: *mut f32, hi: *mut f32, v: __m512) {
+        unsafe {
+            let v = _mm512_castps_pd(v);
+            _mm256_storeu_pd(lo.cast(), _mm512_castpd512_pd256(v));
+            _mm256_storeu_pd(hi.cast(), _mm512_extractf64x4_pd::<1>(v));
+        }
     }
 }
 
