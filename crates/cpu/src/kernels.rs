@@ -2106,12 +2106,12 @@ fn gemm_tile_rows<S: Simd>(
     resid: Option<&[f32]>,
     out: &mut [f32],
 ) {
-    let (stride, runs, run_len) = (k, &[0][..], k);
+    // a stored `x [rows, k]`: one run of `k` values at stride `k`
     let p = Product {
         x,
-        stride,
-        runs,
-        run_len,
+        stride: k,
+        runs: &[0],
+        run_len: k,
         w,
         m,
         bias,
