@@ -2,6 +2,7 @@
 
     python -m oneocc_ref.golden --out tests/data/net [--oneocc target/release/oneocc]
         [--calib calib_results.txt] [--seed 20251] [--only tiny|q0|dual]
+    python -m oneocc_ref.golden --extend [--out tests/data/net] [--only ...]
 
 Builds three small models with fixed seeds, random parameters (BN statistics and affine, GDC,
 fusion, everything), eval mode, one fixed random RGB8 input, and writes per model folder
@@ -267,6 +268,9 @@ Made by the PyTorch reference (`python/oneocc_ref`), do not edit by hand:
 
     {command}
 
+A stage added to the list later is added to these files by `python -m oneocc_ref.golden
+--extend` (from their own weights and input; the committed stages must come out within 1e-5).
+
 torch {torch}, numpy {numpy}, safetensors {safetensors}; CPU, float32. Base seed {seed}
 (each model's seed is in its `golden.safetensors` metadata `seed` and below).
 
@@ -280,8 +284,8 @@ Per model folder:
   metadata `config`);
 - `golden.safetensors`: every stage of section 5, batch element 0, channels last, f32
   (`input.{{v}}` the normalised input of a uniform random RGB8 image, `enc.{{v}}.{{i}}`,
-  `gdc.{{v}}.{{i}}`, `lift.{{v}}.{{g}}.{{l}}`, `level.{{l}}`, `dec.{{l}}`, `logits`) and `labels` (u8, the
-  argmax of the logits).
+  `gdc.{{v}}.{{i}}`, `lift.{{v}}.{{g}}.{{l}}`, `level.{{l}}`, `in_proj.{{l}}` (bigrid and polar grids),
+  `dec.{{l}}`, `logits`) and `labels` (u8, the argmax of the logits).
 
 Parameters are random (conv/linear weights N(0, 1/fan_in), biases N(0, 0.1), BN/GN affine,
 fusion weights, GDC linears set for offsets of 0.5-3 feature pixels), BN running statistics
@@ -300,6 +304,53 @@ only); their weights are in `weights.safetensors` where `aux_heads` is on. Regen
 `oneocc` binary (its `tables` and `sim` commands); the result is deterministic for a given torch.
 """
 
+def stage_error(got: torch.Tensor, want: torch.Tensor) -> float:
+    """Max over the elements of `|got - want| / max(|want|, rms(want))`."""
+    return float(((got - want).abs() / torch.maximum(want.abs(), want.pow(2).mean().sqrt())).max())
+
+
+def retrace(d: Path) -> tuple[dict[str, torch.Tensor], dict[str, str], dict[str, torch.Tensor]]:
+    """A committed golden folder `d` run again: its stages, their metadata, and the stages
+    the reference traces from the folder's config, tables, weights and input."""
+    from safetensors import safe_open
+
+    cfg = Config.from_json((d / "config.json").read_text())
+    net = OneOcc(cfg, Tables.load(d / "tables.safetensors"))
+    load_checkpoint(net, d / "weights.safetensors")
+    net.eval()
+    with safe_open(str(d / "golden.safetensors"), "pt") as f:
+        gold = {k: f.get_tensor(k) for k in f.keys()}
+        meta = f.metadata()
+    imgs = {v: gold[f"input.{v}"].permute(2, 0, 1).unsqueeze(0).contiguous() for v in cfg.views}
+    with torch.no_grad():
+        traced = net(**imgs, trace=True)["stages"]
+    return gold, meta, traced
+
+
+def extend(d: Path, tol: float = 1e-5) -> list[str]:
+    """Adds to `d/golden.safetensors` the stages the reference traces and the file lacks (a
+    stage name new to section 5), from the folder's own weights and input ([`retrace`]).
+    Every committed stage must come out again within `tol` ([`stage_error`]) and the labels
+    equal, else nothing is written: the new stages then belong with the committed ones.
+    Returns the names added."""
+    from safetensors.torch import save_file
+
+    gold, meta, traced = retrace(d)
+    for k, want in gold.items():
+        got = traced.get(k)
+        if got is None or got.shape != want.shape:
+            raise RuntimeError(f"{d}: stage {k} is not one the reference traces")
+        if k == "labels" and not torch.equal(got, want):
+            raise RuntimeError(f"{d}: the labels moved")
+        if k != "labels" and (err := stage_error(got, want)) > tol:
+            raise RuntimeError(f"{d}: stage {k} came out {err:.2e} from the committed one")
+    added = sorted(set(traced) - set(gold))
+    if added:
+        new = {k: traced[k].contiguous() for k in added}
+        save_file({**gold, **new}, str(d / "golden.safetensors"), metadata=meta)
+    return added
+
+
 WHAT = {
     "tiny": "ER 128x64 full sphere, bigrid 32x32x4 / polar 16x64x4, bilinear, softmax fusion, GDC, AMoE gradenergy K=4, aux heads",
     "q0": "Q0 MonoScene-like: cartesian, nearest, sum fusion, no GDC, no AMoE, no aux heads",
@@ -314,8 +365,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calib", type=Path, help="calib_results.txt for dual (default: made with oneocc sim)")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--only", action="append", choices=["tiny", "q0", "dual"])
+    ap.add_argument("--extend", action="store_true",
+                    help="add the stages the committed goldens lack, from their own weights and input")
     args = ap.parse_args(argv)
     torch.set_num_threads(min(2, torch.get_num_threads()))
+    if args.extend:
+        for name in golden_configs():
+            if not args.only or name in args.only:
+                print(f"{name}: added {extend(args.out / name)}", flush=True)
+        return 0
     cfgs = golden_configs()
     infos = {}
     for k, (name, c) in enumerate(cfgs.items()):

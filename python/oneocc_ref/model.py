@@ -758,6 +758,10 @@ class OneOcc(nn.Module):
                 L = self.polar_to_cart(l, per_grid.get("cart"), per_grid["polar"])
             if stages is not None:
                 stages[f"level.{l}"] = _cl(L)
+                if cfg.grid_type != "cartesian":
+                    # X_l, the decoder's first conv of L_l: the Rust graph composes it with the
+                    # polar-to-Cartesian convs (all affine) and never makes L_l
+                    stages[f"in_proj.{l}"] = _cl(self.decoder3d.in_proj[l](L))
             levels.append(L)
         logits, aux, ys = self.decoder3d(levels)
         if stages is not None:

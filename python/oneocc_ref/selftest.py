@@ -505,27 +505,57 @@ def test_golden_reproduces():
     if not GOLDEN.exists():
         print("  (no golden tensors yet)")
         return
-    from safetensors import safe_open
-
-    from .model import normalise  # noqa: F401
+    from .golden import retrace, stage_error
 
     for d in sorted(p for p in GOLDEN.iterdir() if (p / "golden.safetensors").exists()):
-        cfg = Config.from_json((d / "config.json").read_text())
-        net = OneOcc(cfg, Tables.load(d / "tables.safetensors"))
-        load_checkpoint(net, d / "weights.safetensors")
-        net.eval()
-        with safe_open(str(d / "golden.safetensors"), "pt") as f:
-            gold = {k: f.get_tensor(k) for k in f.keys()}
-        imgs = {v: gold[f"input.{v}"].permute(2, 0, 1).unsqueeze(0).contiguous() for v in cfg.views}
-        with torch.no_grad():
-            st = net(**imgs, trace=True)["stages"]
+        gold, _, st = retrace(d)
         assert set(st) == set(gold), (d.name, set(st) ^ set(gold))
         for k, v in gold.items():
             if k == "labels":
                 assert (st[k] == v).float().mean() == 1.0, (d.name, k)
                 continue
-            rel = float(((st[k] - v).abs() / torch.maximum(v.abs(), v.pow(2).mean().sqrt())).max())
+            rel = stage_error(st[k], v)
             assert rel <= 1e-5, (d.name, k, rel)
+
+
+def test_golden_extend_adds_only_the_new_stages():
+    """`golden --extend` on a copy of a golden without its `in_proj` stages writes them back
+    as the committed ones (bit for bit on one machine, within 1e-6 across), leaves the others,
+    and refuses a golden whose committed stage no longer comes out."""
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    from .golden import extend
+
+    src = GOLDEN / "tiny"
+    if not (src / "golden.safetensors").exists():
+        print("  (no golden tensors yet)")
+        return
+    committed = load_file(str(src / "golden.safetensors"))
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp) / "tiny"
+        shutil.copytree(src, d)
+        less = {k: v for k, v in committed.items() if not k.startswith("in_proj.")}
+        assert len(less) == len(committed) - 3
+        save_file(less, str(d / "golden.safetensors"), metadata={"model": "tiny"})
+        assert extend(d) == ["in_proj.0", "in_proj.1", "in_proj.2"]
+        back = load_file(str(d / "golden.safetensors"))
+        assert set(back) == set(committed)
+        for k, v in less.items():
+            assert torch.equal(back[k], v), k
+        for k in ("in_proj.0", "in_proj.1", "in_proj.2"):
+            rel = float((back[k] - committed[k]).abs().max() / committed[k].abs().max())
+            assert rel <= 1e-6, (k, rel)
+        assert extend(d) == []
+        less["dec.0"] = less["dec.0"] * 1.001
+        save_file(less, str(d / "golden.safetensors"))
+        try:
+            extend(d)
+        except RuntimeError as e:
+            assert "dec.0" in str(e), e
+        else:
+            raise AssertionError("extend took a golden whose dec.0 the reference no longer makes")
 
 
 TESTS = [v for k, v in sorted(globals().items()) if k.startswith("test_") and callable(v)]

@@ -1,7 +1,9 @@
 //! Parity with the PyTorch reference: a golden model folder (`tests/data/net/{model}/`,
 //! `docs/network.md` section 5: `config.json`, `weights.safetensors`, `golden.safetensors`,
 //! `calib_results.txt` for raw views) and its check on any backend. The end-to-end tolerance:
-//! max relative error `|a - b| / max(|b|, rms(b))` <= 1e-4 on every stage,
+//! max relative error `|a - b| / max(|b|, rms(b))` <= 1e-4 on every stage the graph makes
+//! (`level.{l}` through the polar grid is composed into the step after it, whose stage
+//! `in_proj.{l}` is compared in its place),
 //! argmax agreement >= 99.99% of the voxels; on a backend that stores activations as IEEE
 //! half, [`F16_STAGE_TOLERANCE`] and [`F16_MIN_AGREEMENT`].
 
@@ -226,7 +228,7 @@ impl Golden {
         let mut mismatched: Vec<String> = self
             .stages
             .keys()
-            .filter(|k| trace.stage(k).is_none())
+            .filter(|k| trace.stage(k).is_none() && !trace.folded.contains(k))
             .cloned()
             .collect();
         let mut stages = Vec::new();

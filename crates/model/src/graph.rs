@@ -47,9 +47,10 @@ pub(crate) struct Node {
     pub operands: Vec<Id>,
     pub out: Id,
     pub phase: Phase,
-    /// FLOPs of the reference's products that the loader folded into this step's weights
-    /// (counted with the step's own, so a frame's FLOPs stay the reference's).
-    pub folded_flops: u64,
+    /// The FLOPs of the reference's layers that this step runs composed into one (its weights
+    /// their product, taken at load), counted instead of the step's own so that a frame's
+    /// FLOPs stay the reference's; `None` for a step that is one layer of the reference.
+    pub reference_flops: Option<u64>,
 }
 
 /// Assembles the graph: uploads constants, records steps with checked output shapes.
@@ -126,12 +127,17 @@ impl<'b, B: Backend> Builder<'b, B> {
     /// Records `op` on `operands` (logical ids in the op's operand layout): the output's shape
     /// and type come from [`Op::output`], so a graph that builds runs.
     pub fn op(&mut self, op: Op, operands: &[Id]) -> Result<Id> {
-        self.op_folding(op, operands, 0)
+        self.record(op, operands, None)
     }
 
-    /// [`Builder::op`] for a step whose weights hold `folded_flops` FLOPs of the reference's
-    /// products, folded into them at load (a linear layer multiplied into the next).
-    pub fn op_folding(&mut self, op: Op, operands: &[Id], folded_flops: u64) -> Result<Id> {
+    /// [`Builder::op`] for a step that runs several affine layers of the reference composed
+    /// into one at load (their weights multiplied), whose FLOPs the reference counts as
+    /// `reference_flops`.
+    pub fn op_composed(&mut self, op: Op, operands: &[Id], reference_flops: u64) -> Result<Id> {
+        self.record(op, operands, Some(reference_flops))
+    }
+
+    fn record(&mut self, op: Op, operands: &[Id], reference_flops: Option<u64>) -> Result<Id> {
         if operands.len() > MAX_OPERANDS {
             return Err(
                 BackendError::shape(op.name(), format!("{} operands", operands.len())).into(),
@@ -148,7 +154,7 @@ impl<'b, B: Backend> Builder<'b, B> {
             operands: operands.to_vec(),
             out,
             phase: self.phase,
-            folded_flops,
+            reference_flops,
         });
         Ok(out)
     }
@@ -304,7 +310,8 @@ impl<B: Backend> Graph<B> {
         let n = node.operands.len();
         let out = self.shapes[node.out];
         (
-            node.op.flops(&shapes[..n], out.0) + node.folded_flops,
+            node.reference_flops
+                .unwrap_or_else(|| node.op.flops(&shapes[..n], out.0)),
             Op::traffic_bytes(&operands[..n], out),
         )
     }

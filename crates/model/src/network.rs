@@ -178,8 +178,12 @@ pub struct OpTime {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Trace {
     /// `(name, shape, values)` of every `f32` stage, in graph order: `input.{v}`,
-    /// `enc.{v}.{i}`, `gdc.{v}.{i}`, `lift.{v}.{g}.{l}`, `level.{l}`, `dec.{l}`, `logits`.
+    /// `enc.{v}.{i}`, `gdc.{v}.{i}`, `lift.{v}.{g}.{l}`, `level.{l}` (Cartesian grid) or
+    /// `in_proj.{l}` (through the polar grid), `dec.{l}`, `logits`.
     pub stages: Vec<(String, Shape, Vec<f32>)>,
+    /// The golden stages this network does not make: composed with the step after them
+    /// (`level.{l}` through the polar grid, whose value only `in_proj.{l}` shows).
+    pub folded: Vec<String>,
     /// `labels` `[X, Y, Z]`.
     pub labels: Vec<u8>,
 }
@@ -202,6 +206,7 @@ pub struct Network<B: Seam> {
     graph: Graph<B>,
     inputs: Vec<(ViewName, Id)>,
     stages: Vec<(String, Id)>,
+    folded: Vec<String>,
     logits: Id,
     labels: Id,
 }
@@ -212,6 +217,30 @@ struct Loader<'a, 'b, B: Backend> {
     w: &'a Weights,
     /// The golden stages recorded so far (name, value), pinned at the end.
     stages: Vec<(String, Id)>,
+    /// The golden stages the graph does not make: composed into the step after them.
+    folded: Vec<String>,
+}
+
+/// The decoder's input of one level.
+#[derive(Clone, Copy, Debug)]
+enum LevelInput {
+    /// `L_l`, before the decoder's first conv `in_proj.{l}`.
+    Level(Id),
+    /// `X_l = W_in L_l + b_in`, with `in_proj.{l}` composed into the step that made it.
+    Projected(Id),
+}
+
+/// `a b` for row-major `a [rows, k]` and `b [k, m]` (`rows = a.len() / k`), in `f64`.
+fn matmul_f64(a: &[f64], k: usize, b: &[f64], m: usize) -> Vec<f64> {
+    let mut out = vec![0.0; a.len() / k * m];
+    for (o, row) in out.chunks_exact_mut(m).zip(a.chunks_exact(k)) {
+        for (&x, br) in row.iter().zip(b.chunks_exact(m)) {
+            for (d, &w) in o.iter_mut().zip(br) {
+                *d += x * w;
+            }
+        }
+    }
+    out
 }
 
 /// One view's input and 2D features: the input image, `F_{v,s}` per scale and its GDC offset.
@@ -692,22 +721,28 @@ impl<B: Backend> Loader<'_, '_, B> {
         Ok(vol)
     }
 
-    /// The decoder's input per level: the Cartesian volume, or the polar one gathered onto
-    /// the Cartesian grid by `J` and aligned (`W_a P + b_a`), reduced with the Cartesian one
-    /// on the bi-grid (`W_r [C; P'] + b_r`).
+    /// The decoder's input per level. On the Cartesian grid, the Cartesian volume `L_l` (the
+    /// decoder's first conv `in_proj.{l}` still to come). Through the polar grid, `X_l =
+    /// W_in L_l + b_in` straight away: `L_l` is the polar volume gathered onto the Cartesian
+    /// grid by `J` and aligned (`W_a P + b_a`), on the bi-grid then reduced with the
+    /// Cartesian one (`W_r [C; P'] + b_r`), and every one of those maps is affine, so they are
+    /// composed at load into the one conv of a single op ([`Loader::fold_into_gather`]); `L_l`
+    /// itself is never made, and its golden stage gives way to `in_proj.{l}`.
     fn cross_grid(
         &mut self,
         config: &ModelConfig,
         tables: &Tables,
         volumes: &[(GridName, Vec<Id>)],
-    ) -> Result<Vec<Id>> {
+    ) -> Result<Vec<LevelInput>> {
         let of = |grid: GridName| volumes.iter().find(|(g, _)| *g == grid).map(|(_, v)| v);
         let (cart, polar) = (of(GridName::Cart), of(GridName::Polar));
-        let c = config.features;
         let mut levels = Vec::new();
         for l in 0..config.grid.levels as usize {
             let lv = match (config.grid_type, cart, polar) {
-                (GridType::Cartesian, Some(cv), _) => cv[l],
+                (GridType::Cartesian, Some(cv), _) => {
+                    self.stages.push((format!("level.{l}"), cv[l]));
+                    LevelInput::Level(cv[l])
+                }
                 (_, _, Some(pv)) => {
                     let cross = tables.cross.get(l).ok_or_else(|| Error::TablesLack {
                         what: format!("J of level {l}"),
@@ -718,20 +753,11 @@ impl<B: Backend> Loader<'_, '_, B> {
                     let gather = GatherParams {
                         dims: cross.cart_dims(),
                     };
-                    match cart {
-                        Some(cv) => self.reduce_gathered(cv[l], pv[l], j, gather, l, c)?,
-                        None => {
-                            // the gather and the align conv in one op: the gathered rows stay
-                            // in cache
-                            let [w, b] = self.pointwise(&format!("p2c.{l}.align"), c, c)?;
-                            let gp = GatherPointwiseParams {
-                                gather,
-                                pointwise: PointwiseParams::default(),
-                            };
-                            self.bld
-                                .op(Op::GatherPointwise(gp, true), &[pv[l], j, w, b])?
-                        }
-                    }
+                    let x =
+                        self.fold_into_gather(config, cart.map(|cv| cv[l]), pv[l], j, gather, l)?;
+                    self.stages.push((format!("in_proj.{l}"), x));
+                    self.folded.push(format!("level.{l}"));
+                    LevelInput::Projected(x)
                 }
                 _ => {
                     return Err(Error::config(
@@ -740,78 +766,117 @@ impl<B: Backend> Loader<'_, '_, B> {
                     ));
                 }
             };
-            self.stages.push((format!("level.{l}"), lv));
             levels.push(lv);
         }
         Ok(levels)
     }
 
-    /// Level `l` of the bi-grid, `W_r [C; W_a P[J] + b_a] + b_r` (the align conv `p2c.{l}.align`
-    /// of the gathered polar rows, reduced with the Cartesian volume by `p2c.{l}.reduce`), as
-    /// one op `[C, P[J]] [W_r1; W_a W_r2] + (b_a W_r2 + b_r)`: the align conv is folded into
-    /// the reduce's weights at load (`W_r = [W_r1; W_r2]`, rows per input channel; the products
-    /// in `f64`, rounded once), and the gathered rows are never stored. A Cartesian voxel
-    /// outside the polar grid (a zero row) gets `b_a W_r2 + b_r`, as the reference's gather,
-    /// then align conv, gives it.
-    fn reduce_gathered(
+    /// `X_l = W_in L_l + b_in` of level `l` (`in_proj.{l}`, `C -> D` channels) with `L_l`
+    /// the polar volume `P` gathered by `J` and aligned (`p2c.{l}.align`, `P' = W_a P[J] +
+    /// b_a`), on the bi-grid reduced with the Cartesian volume `V` (`p2c.{l}.reduce`, `L_l =
+    /// W_r [V; P'] + b_r`, `W_r = [W_r1; W_r2]` rows per input channel), as one op: on the
+    /// bi-grid `gather_concat_pointwise` of `[V, P[J]]` by `[W_r1 W_in; W_a W_r2 W_in]` and
+    /// `(b_a W_r2 + b_r) W_in + b_in`, on the polar grid `gather_pointwise` of `P[J]` by `W_a
+    /// W_in` and `b_a W_in + b_in`. The products are taken in `f64` and rounded once. A
+    /// Cartesian voxel outside the polar grid (a zero gathered row) gets the composed bias,
+    /// as the reference's zero row through the three convs gives it. Neither the aligned
+    /// volume nor `L_l` is stored; the op does `2C D` products a voxel where the three convs
+    /// do `3C^2 + C D` (fewer for `D < 3C`: paper-h3o's 64, 96 and 128 of 64), and its work
+    /// counts theirs.
+    fn fold_into_gather(
         &mut self,
-        cart: Id,
+        config: &ModelConfig,
+        cart: Option<Id>,
         polar: Id,
         j: Id,
         gather: GatherParams,
         l: usize,
-        c: usize,
     ) -> Result<Id> {
-        let (align, reduce) = (format!("p2c.{l}.align"), format!("p2c.{l}.reduce"));
-        let wa = linear_weight_from_torch(self.w.get(&format!("{align}.weight"))?, c, c)?;
-        let ba = self.w.get(&format!("{align}.bias"))?;
-        let mut wr = linear_weight_from_torch(self.w.get(&format!("{reduce}.weight"))?, c, 2 * c)?;
-        let mut br = self.w.get(&format!("{reduce}.bias"))?.to_vec();
-        // rows of W_r2 (the aligned input channels) become those of W_a W_r2
-        let wr2: Vec<f64> = wr[c * c..].iter().map(|&v| f64::from(v)).collect();
-        let times_wr2 = |row: &[f32]| -> Vec<f64> {
-            let mut acc = vec![0.0f64; c];
-            for (&x, w2) in row.iter().zip(wr2.chunks_exact(c)) {
-                for (a, &w) in acc.iter_mut().zip(w2) {
-                    *a += f64::from(x) * w;
-                }
+        let (c, d) = (config.features, config.decoder3d[l]);
+        let (align, proj) = (format!("p2c.{l}.align"), format!("decoder3d.in_proj.{l}"));
+        let wide = |v: Vec<f32>| -> Vec<f64> { v.into_iter().map(f64::from).collect() };
+        let wa = wide(linear_weight_from_torch(
+            self.w.get(&format!("{align}.weight"))?,
+            c,
+            c,
+        )?);
+        let ba = wide(self.w.get(&format!("{align}.bias"))?.to_vec());
+        let w_in = wide(linear_weight_from_torch(
+            self.w.get(&format!("{proj}.weight"))?,
+            d,
+            c,
+        )?);
+        let b_in = wide(self.w.get(&format!("{proj}.bias"))?.to_vec());
+        let voxels = gather.dims.iter().product::<usize>();
+        // the op, its volume operands, its conv (W's rows, W, b), the reference's products a
+        // voxel
+        let (op, mut operands, rows, w, mut b, reference) = match cart {
+            Some(cart) => {
+                let reduce = format!("p2c.{l}.reduce");
+                let wr =
+                    linear_weight_from_torch(self.w.get(&format!("{reduce}.weight"))?, c, 2 * c)?;
+                let wr = wide(wr);
+                let (wr1, wr2) = wr.split_at(c * c);
+                let wr2_in = matmul_f64(wr2, c, &w_in, d);
+                let mut w = matmul_f64(wr1, c, &w_in, d);
+                w.extend(matmul_f64(&wa, c, &wr2_in, d));
+                let br = wide(self.w.get(&format!("{reduce}.bias"))?.to_vec());
+                let b = matmul_f64(&ba, c, &wr2_in, d);
+                let b_r = matmul_f64(&br, c, &w_in, d);
+                let b: Vec<f64> = b.iter().zip(&b_r).map(|(x, y)| x + y).collect();
+                let p = GatherConcatPointwiseParams {
+                    gather,
+                    pointwise: PointwiseParams::default(),
+                };
+                let op = Op::GatherConcatPointwise(p, true);
+                (op, vec![cart, polar, j], 2 * c, w, b, 3 * c * c + c * d)
             }
-            acc
-        };
-        for (o, row) in wr[c * c..].chunks_exact_mut(c).zip(wa.chunks_exact(c)) {
-            for (d, v) in o.iter_mut().zip(times_wr2(row)) {
-                *d = v as f32;
+            None => {
+                let p = GatherPointwiseParams {
+                    gather,
+                    pointwise: PointwiseParams::default(),
+                };
+                let (w, b) = (matmul_f64(&wa, c, &w_in, d), matmul_f64(&ba, c, &w_in, d));
+                (
+                    Op::GatherPointwise(p, true),
+                    vec![polar, j],
+                    c,
+                    w,
+                    b,
+                    c * c + c * d,
+                )
             }
-        }
-        for (d, v) in br.iter_mut().zip(times_wr2(ba)) {
-            *d = (f64::from(*d) + v) as f32;
-        }
-        let w = self.bld.konst(&[2 * c, c], &wr)?;
-        let b = self.bld.konst(&[c], &br)?;
-        let p = GatherConcatPointwiseParams {
-            gather,
-            pointwise: PointwiseParams::default(),
         };
-        // the align conv's products, which the reference runs and the fold removes
-        let folded = 2 * (gather.dims.iter().product::<usize>() * c * c) as u64;
-        let op = Op::GatherConcatPointwise(p, true);
-        self.bld.op_folding(op, &[cart, polar, j, w, b], folded)
+        for (o, y) in b.iter_mut().zip(&b_in) {
+            *o += y;
+        }
+        let narrow = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x as f32).collect() };
+        operands.push(self.bld.konst(&[rows, d], &narrow(&w))?);
+        operands.push(self.bld.konst(&[d], &narrow(&b))?);
+        self.bld
+            .op_composed(op, &operands, 2 * (voxels * reference) as u64)
     }
 
     /// Phase 4 (`Decoder3d`): DWLite3D over the three levels with AMoE-3D at each, and the
     /// head; returns the logits of level 0.
-    fn decode(&mut self, config: &ModelConfig, levels: &[Id]) -> Result<Id> {
+    fn decode(&mut self, config: &ModelConfig, levels: &[LevelInput]) -> Result<Id> {
         let (wd, c, id) = (config.decoder3d, config.features, Activation::Identity);
         let add = Op::Add(AddParams::default());
         let up_add = Op::UpsampleAdd(UpsampleParams { factor: 2 });
-        let x0 = self.apply_pointwise(levels[0], "decoder3d.in_proj.0", wd[0], c, id)?;
+        let in_proj = |ld: &mut Self, l: usize| match levels[l] {
+            LevelInput::Level(x) => {
+                ld.apply_pointwise(x, &format!("decoder3d.in_proj.{l}"), wd[l], c, id)
+            }
+            LevelInput::Projected(x) => Ok(x),
+        };
+        let x0 = in_proj(self, 0)?;
         let e0 = self.dw3d("decoder3d.enc.0", x0, wd[0], wd[0], 1)?;
         let d0 = self.dw3d("decoder3d.down.0", e0, wd[0], wd[1], 2)?;
-        let p1 = self.apply_pointwise(levels[1], "decoder3d.in_proj.1", wd[1], c, id)?;
+        let p1 = in_proj(self, 1)?;
         let x1 = self.bld.op(add, &[d0, p1])?;
         let e1 = self.dw3d("decoder3d.enc.1", x1, wd[1], wd[1], 1)?;
         let d1 = self.dw3d("decoder3d.down.1", e1, wd[1], wd[2], 2)?;
-        let p2 = self.apply_pointwise(levels[2], "decoder3d.in_proj.2", wd[2], c, id)?;
+        let p2 = in_proj(self, 2)?;
         let x2 = self.bld.op(add, &[d1, p2])?;
         let e2 = self.dw3d("decoder3d.enc.2", x2, wd[2], wd[2], 1)?;
         let y2 = self.amoe(config, 2, e2)?;
@@ -851,6 +916,7 @@ impl<B: Seam> Network<B> {
             graph: a.graph,
             inputs: a.inputs,
             stages: a.stages,
+            folded: a.folded,
             logits: a.logits,
             labels: a.labels,
         })
@@ -983,6 +1049,7 @@ impl<B: Seam> Network<B> {
         }
         Ok(Trace {
             stages,
+            folded: self.folded.clone(),
             labels: self.labels()?,
         })
     }
@@ -1065,6 +1132,7 @@ struct Assembly<B: Backend> {
     graph: Graph<B>,
     inputs: Vec<(ViewName, Id)>,
     stages: Vec<(String, Id)>,
+    folded: Vec<String>,
     logits: Id,
     labels: Id,
 }
@@ -1092,6 +1160,7 @@ fn assemble<B: Backend>(
         bld: Builder::new(backend),
         w: weights,
         stages: Vec::new(),
+        folded: Vec::new(),
     };
     let views = ld.encode_views(config)?;
     let mut volumes = Vec::new();
@@ -1115,6 +1184,7 @@ fn assemble<B: Backend>(
         graph: ld.bld.finish()?,
         inputs: views.iter().map(|v| (v.view, v.input)).collect(),
         stages,
+        folded: ld.folded,
         logits,
         labels,
     })

@@ -101,6 +101,83 @@ fn polar_only_with_uniform_and_topk_gates_matches_the_reference() {
     }
 }
 
+/// Through the polar grid the graph composes the align conv, the reduce conv (bi-grid) and the
+/// decoder's `in_proj` into one step: its `in_proj.{l}` stage is the three convs taken one
+/// after the other in `f64` on the graph's own lifted volumes, and `level.{l}` is reported
+/// as folded; on the Cartesian grid `level.{l}` stays a stage.
+#[test]
+fn the_composed_polar_to_cartesian_step_is_its_three_convs() {
+    for grid in ["bigrid", "polar", "cartesian"] {
+        let cfg = small_config(|v| v["grid_type"] = grid.into());
+        let tables = Tables::build(&cfg, None).unwrap();
+        let w = Weights::random(&cfg, 11);
+        let er = random_input((cfg.er.width * cfg.er.height * 3) as usize, 4);
+        let t = trace(cpu::Cpu::new().unwrap(), &cfg, &w, &tables, &er, None);
+        if grid == "cartesian" {
+            assert!(t.folded.is_empty() && t.stage("level.0").is_some());
+            assert!(t.stage("in_proj.0").is_none());
+            continue;
+        }
+        let c = cfg.features;
+        // `x W^T + b` of a torch 1x1 conv `p` (`[cout, cin, 1, 1, 1]`) on one voxel
+        let conv = |p: &str, x: &[f64]| -> Vec<f64> {
+            let (wt, b) = (
+                w.get(&format!("{p}.weight")).unwrap(),
+                w.get(&format!("{p}.bias")).unwrap(),
+            );
+            let cin = x.len();
+            (0..b.len())
+                .map(|o| {
+                    f64::from(b[o])
+                        + (0..cin)
+                            .map(|i| f64::from(wt[o * cin + i]) * x[i])
+                            .sum::<f64>()
+                })
+                .collect()
+        };
+        for l in 0..3 {
+            assert!(
+                t.folded.contains(&format!("level.{l}"))
+                    && t.stage(&format!("level.{l}")).is_none()
+            );
+            let polar = t.stage(&format!("lift.er.polar.{l}")).unwrap();
+            let cart = t.stage(&format!("lift.er.cart.{l}"));
+            let cross = &tables.cross[l];
+            let n = cross.cart_dims().iter().product::<usize>();
+            let mut want = Vec::new();
+            for v in 0..n {
+                let gathered: Vec<f64> = match cross.get(v) {
+                    Some(pv) => polar[pv * c..(pv + 1) * c]
+                        .iter()
+                        .map(|&x| f64::from(x))
+                        .collect(),
+                    None => vec![0.0; c],
+                };
+                let aligned = conv(&format!("p2c.{l}.align"), &gathered);
+                let level = match cart {
+                    Some(cv) => {
+                        let mut both: Vec<f64> = cv[v * c..(v + 1) * c]
+                            .iter()
+                            .map(|&x| f64::from(x))
+                            .collect();
+                        both.extend(aligned);
+                        conv(&format!("p2c.{l}.reduce"), &both)
+                    }
+                    None => aligned,
+                };
+                want.extend(
+                    conv(&format!("decoder3d.in_proj.{l}"), &level)
+                        .into_iter()
+                        .map(|x| x as f32),
+                );
+            }
+            let got = t.stage(&format!("in_proj.{l}")).unwrap();
+            let e = max_rel(got, &want);
+            assert!(e <= 1e-5, "{grid} level {l}: max rel err {e:.3e}");
+        }
+    }
+}
+
 /// The PAL projections: dual (a 60-degree ER strip and the raw annulus, QuadOcc classes) and
 /// raw only.
 #[test]
