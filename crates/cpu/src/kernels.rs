@@ -1028,10 +1028,16 @@ fn taps_one(px: f32, py: f32, size: [usize; 2], c: usize, bilinear: bool, wrap: 
     }
 }
 
-/// Sample points of one vector of voxels, more than this far out of the map (or not
-/// finite), go through [`taps_one`]: within it every coordinate is an exact integer in `f32`
-/// and one add or subtract of `w` wraps `x`.
+/// Sample points of one vector of voxels this far or farther out of the map (or not finite)
+/// go through [`taps_one`]: inside `[-TAP_REACH, TAP_REACH)` every coordinate is an exact
+/// integer in `f32` and one add or subtract of `w` wraps `x`.
 const TAP_REACH: f32 = 1_048_576.0;
+
+/// Floats of sample positions [`taps_lanes`] asks the cache for ahead of their use (2 KiB,
+/// 16 vectors of 16 voxels): the stream of positions, read between the gathers, missed the
+/// caches (`bench ops flosp_softmax` 2-11% faster with the prefetch, alternating in one
+/// process).
+const POSITIONS_AHEAD: usize = 512;
 
 /// `floor(x)` for `|x| < 2^23`: the nearest integer, less one where it rounds up.
 #[inline(always)]
@@ -1072,7 +1078,8 @@ fn tap_lanes<S: Simd>(
 /// The taps of the sample points of voxels `n .. n + LANES` of one scale, computed across the
 /// voxels in vectors: equal to [`taps_one`] on each (the same `f32` operations on the same
 /// values; integer tests done as exact `f32` comparisons), which takes any vector with a
-/// point beyond [`TAP_REACH`] (or, when wrapping, more than one map width out).
+/// point at or beyond [`TAP_REACH`] (or, when wrapping, more than one map width out). The
+/// points' `[x, y]` pairs are loaded and split in vectors ([`Simd::load_pairs`]).
 #[inline(always)]
 fn taps_lanes<S: Simd>(
     s: S,
@@ -1086,23 +1093,32 @@ fn taps_lanes<S: Simd>(
     let lanes = S::LANES;
     let [h, w] = sc.size;
     let (hf, wf) = (h as f32, w as f32);
-    let (mut xs, mut ys) = ([0.0f32; 16], [0.0f32; 16]);
+    assert!(2 * (n + lanes) <= sc.positions.len());
+    // the two lines of positions `POSITIONS_AHEAD` floats on (past the end: a hint only)
+    let ahead = sc.positions.as_ptr().wrapping_add(2 * n + POSITIONS_AHEAD);
+    simd::prefetch(ahead);
+    simd::prefetch(ahead.wrapping_add(16));
+    // SAFETY: `2 (n + LANES)` positions (asserted above).
+    let (x, y) = unsafe { s.load_pairs(sc.positions.as_ptr().add(2 * n)) };
+    let (x, y) = (
+        s.add(x, s.splat(sc.offset[0])),
+        s.add(y, s.splat(sc.offset[1])),
+    );
+    let reach = [s.splat(-TAP_REACH), s.splat(TAP_REACH)];
+    let [x_lo, x_hi] = if wrap {
+        [s.splat(-wf), s.splat(2.0 * wf - 2.0)]
+    } else {
+        reach
+    };
     // offsets `< h w c < 2^24`: exact in `f32` and `i32`
-    let mut near = h * w * c < 1 << 24;
-    for l in 0..lanes {
-        let (px, py) = (
-            sc.positions[2 * (n + l)] + sc.offset[0],
-            sc.positions[2 * (n + l) + 1] + sc.offset[1],
-        );
-        near &= py.abs() < TAP_REACH
-            && if wrap {
-                px >= -wf && px < 2.0 * wf - 2.0
-            } else {
-                px.abs() < TAP_REACH
-            };
-        (xs[l], ys[l]) = (px, py);
-    }
+    let near = h * w * c < 1 << 24 && s.all_in(y, reach[0], reach[1]) && s.all_in(x, x_lo, x_hi);
     if !near {
+        let (mut xs, mut ys) = ([0.0f32; 16], [0.0f32; 16]);
+        // SAFETY: `xs` and `ys` hold 16 >= LANES values.
+        unsafe {
+            s.store(xs.as_mut_ptr(), x);
+            s.store(ys.as_mut_ptr(), y);
+        }
         for l in 0..lanes {
             let one = taps_one(xs[l], ys[l], sc.size, c, bilinear, wrap);
             for (t, (at, wt)) in one.into_iter().enumerate() {
@@ -1111,8 +1127,6 @@ fn taps_lanes<S: Simd>(
         }
         return;
     }
-    // SAFETY: `xs` and `ys` hold 16 >= LANES values.
-    let (x, y) = unsafe { (s.load(xs.as_ptr()), s.load(ys.as_ptr())) };
     let (zero, one) = (s.splat(0.0), s.splat(1.0));
     let map = [s.splat(hf), s.splat(wf)];
     let mut out = [(zero, zero); 4];
@@ -2363,12 +2377,16 @@ mod tests {
 
     /// The vector taps are [`taps_one`]'s, bit for bit, on the points that test each branch:
     /// both map edges and one width beyond (the wrap limits), integers and halves (floor and
-    /// nearest rounding), signed zeros, points past [`TAP_REACH`], infinities and NaN.
+    /// nearest rounding), signed zeros, points at, inside and past [`TAP_REACH`], infinities
+    /// and NaN.
     #[test]
     fn taps_across_voxels_equal_taps_one_at_a_time() {
         for size in [[1, 1], [3, 5], [6, 7]] {
             let [h, w] = size.map(|v| v as f32);
             let mut special = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 1e7, -1e7, 2.5e6];
+            for r in [TAP_REACH, -TAP_REACH] {
+                special.extend([r, r.next_down(), r.next_up()]);
+            }
             special.extend([f32::INFINITY, f32::NEG_INFINITY, f32::NAN]);
             for edge in [w, h] {
                 for k in -9..=9 {

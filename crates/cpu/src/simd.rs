@@ -184,6 +184,49 @@ pub unsafe trait Simd: Copy {
             core::ptr::copy_nonoverlapping(t.as_ptr().add(half), hi, Self::LANES - half);
         }
     }
+    /// The `LANES` pairs at `p` (`[x0, y0, x1, y1, ...]`) as the vectors of their first and
+    /// of their second values (`[x0, x1, ...]`, `[y0, y1, ...]`; through memory here, two
+    /// loads and two permutes on AVX2 and AVX-512).
+    ///
+    /// # Safety
+    /// `p` valid for `2 LANES` reads.
+    unsafe fn load_pairs(self, p: *const f32) -> (Self::V, Self::V) {
+        let (mut x, mut y) = ([0.0f32; MAX_LANES], [0.0f32; MAX_LANES]);
+        for l in 0..Self::LANES {
+            // SAFETY: the caller's contract.
+            unsafe { (x[l], y[l]) = (*p.add(2 * l), *p.add(2 * l + 1)) };
+        }
+        // SAFETY: `LANES <= MAX_LANES` values each.
+        unsafe { (self.load(x.as_ptr()), self.load(y.as_ptr())) }
+    }
+    /// Whether every lane has `lo <= a < hi` (a NaN lane has not).
+    fn all_in(self, a: Self::V, lo: Self::V, hi: Self::V) -> bool {
+        let (mut v, mut l, mut h) = (
+            [0.0f32; MAX_LANES],
+            [0.0f32; MAX_LANES],
+            [0.0f32; MAX_LANES],
+        );
+        // SAFETY: `LANES <= MAX_LANES` values each.
+        unsafe {
+            self.store(v.as_mut_ptr(), a);
+            self.store(l.as_mut_ptr(), lo);
+            self.store(h.as_mut_ptr(), hi);
+        }
+        (0..Self::LANES).all(|i| l[i] <= v[i] && v[i] < h[i])
+    }
+}
+
+/// Asks for the cache line holding `p` (into L1) ahead of its use: a hint, which never
+/// faults, so `p` may be any address (a no-op off x86-64).
+#[inline(always)]
+pub fn prefetch(p: *const f32) {
+    // SAFETY: a prefetch reads nothing architecturally and does not fault.
+    #[cfg(target_arch = "x86_64")]
+    unsafe {
+        _mm_prefetch::<_MM_HINT_T0>(p.cast())
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 /// The most lanes of any [`Simd`] (four AVX-512 vectors side by side, [`Interleaved`]).
@@ -369,6 +412,29 @@ unsafe impl Simd for Avx2 {
     #[inline(always)]
     unsafe fn store_i32(self, p: *mut i32, v: __m256) {
         unsafe { _mm256_storeu_si256(p.cast(), _mm256_cvttps_epi32(v)) }
+    }
+    #[inline(always)]
+    unsafe fn load_pairs(self, p: *const f32) -> (__m256, __m256) {
+        unsafe {
+            let (a, b) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
+            // per 128-bit lane [a0 a2 b0 b2 | a4 a6 b4 b6], then its 64-bit pairs 0, 2, 1, 3
+            let even = _mm256_castps_pd(_mm256_shuffle_ps::<0b10_00_10_00>(a, b));
+            let odd = _mm256_castps_pd(_mm256_shuffle_ps::<0b11_01_11_01>(a, b));
+            (
+                _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(even)),
+                _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(odd)),
+            )
+        }
+    }
+    #[inline(always)]
+    fn all_in(self, a: __m256, lo: __m256, hi: __m256) -> bool {
+        unsafe {
+            let inside = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_LE_OQ>(lo, a),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(a, hi),
+            );
+            _mm256_movemask_ps(inside) == 0xff
+        }
     }
 }
 
@@ -639,6 +705,26 @@ unsafe impl Simd for Avx512 {
             let v = _mm512_castps_pd(v);
             _mm256_storeu_pd(lo.cast(), _mm512_castpd512_pd256(v));
             _mm256_storeu_pd(hi.cast(), _mm512_extractf64x4_pd::<1>(v));
+        }
+    }
+    #[inline(always)]
+    unsafe fn load_pairs(self, p: *const f32) -> (__m512, __m512) {
+        unsafe {
+            let (a, b) = (_mm512_loadu_ps(p), _mm512_loadu_ps(p.add(16)));
+            // indices 0..16 pick from `a`, 16..32 from `b`
+            let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+            let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+            (
+                _mm512_permutex2var_ps(a, even, b),
+                _mm512_permutex2var_ps(a, odd, b),
+            )
+        }
+    }
+    #[inline(always)]
+    fn all_in(self, a: __m512, lo: __m512, hi: __m512) -> bool {
+        unsafe {
+            let above = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(lo, a);
+            _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(above, a, hi) == 0xffff
         }
     }
 }
