@@ -137,6 +137,7 @@ impl<'b, B: Backend> Builder<'b, B> {
         self.record(op, operands, Some(reference_flops))
     }
 
+    /// Appends the step `op` on `operands` with its output's shape, in the current phase.
     fn record(&mut self, op: Op, operands: &[Id], reference_flops: Option<u64>) -> Result<Id> {
         if operands.len() > MAX_OPERANDS {
             return Err(

@@ -726,8 +726,9 @@ impl<B: Backend> Loader<'_, '_, B> {
     /// W_in L_l + b_in` straight away: `L_l` is the polar volume gathered onto the Cartesian
     /// grid by `J` and aligned (`W_a P + b_a`), on the bi-grid then reduced with the
     /// Cartesian one (`W_r [C; P'] + b_r`), and every one of those maps is affine, so they are
-    /// composed at load into the one conv of a single op ([`Loader::fold_into_gather`]); `L_l`
-    /// itself is never made, and its golden stage gives way to `in_proj.{l}`.
+    /// composed at load into the one conv of a single op
+    /// ([`Loader::compose_into_gather`]); `L_l` itself is never made, and its golden stage
+    /// gives way to `in_proj.{l}`.
     fn cross_grid(
         &mut self,
         config: &ModelConfig,
@@ -753,8 +754,14 @@ impl<B: Backend> Loader<'_, '_, B> {
                     let gather = GatherParams {
                         dims: cross.cart_dims(),
                     };
-                    let x =
-                        self.fold_into_gather(config, cart.map(|cv| cv[l]), pv[l], j, gather, l)?;
+                    let x = self.compose_into_gather(
+                        config,
+                        cart.map(|cv| cv[l]),
+                        pv[l],
+                        j,
+                        gather,
+                        l,
+                    )?;
                     self.stages.push((format!("in_proj.{l}"), x));
                     self.folded.push(format!("level.{l}"));
                     LevelInput::Projected(x)
@@ -783,7 +790,7 @@ impl<B: Backend> Loader<'_, '_, B> {
     /// volume nor `L_l` is stored; the op does `2C D` products a voxel where the three convs
     /// do `3C^2 + C D` (fewer for `D < 3C`: paper-h3o's 64, 96 and 128 of 64), and its work
     /// counts theirs.
-    fn fold_into_gather(
+    fn compose_into_gather(
         &mut self,
         config: &ModelConfig,
         cart: Option<Id>,
