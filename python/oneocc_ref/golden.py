@@ -304,6 +304,7 @@ only); their weights are in `weights.safetensors` where `aux_heads` is on. Regen
 `oneocc` binary (its `tables` and `sim` commands); the result is deterministic for a given torch.
 """
 
+
 def stage_error(got: torch.Tensor, want: torch.Tensor) -> float:
     """Max over the elements of `|got - want| / max(|want|, rms(want))`."""
     return float(((got - want).abs() / torch.maximum(want.abs(), want.pow(2).mean().sqrt())).max())
