@@ -1983,20 +1983,24 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     if let Some(b) = bias {
         // SAFETY: `c_half + NH LANES / 2 <= m <= b.len()` (checked by the caller).
         let bv: [S::V; NR] = unsafe { load_vectors(s, b.as_ptr().add(c0)) };
-        let bh: [<S::Half as Simd>::V; NH] = unsafe { load_vectors(h, b.as_ptr().add(c_half)) };
-        for (acc_row, acc_row_h) in acc.iter_mut().zip(&mut acc_h) {
+        for acc_row in &mut acc {
             for (v, &bj) in acc_row.iter_mut().zip(&bv) {
                 *v = s.add(*v, bj);
             }
-            for (v, &bj) in acc_row_h.iter_mut().zip(&bh) {
-                *v = h.add(*v, bj);
-            }
         }
         if paired {
-            // SAFETY: as for `bh`.
+            // SAFETY: as for `bv`, columns `c_half .. + LANES / 2 <= m`.
             let bp = unsafe { s.load_half_twice(b.as_ptr().add(c_half)) };
             for v in &mut acc_p[..pairs] {
                 *v = s.add(*v, bp);
+            }
+        } else {
+            // SAFETY: as for `bv`.
+            let bh: [<S::Half as Simd>::V; NH] = unsafe { load_vectors(h, b.as_ptr().add(c_half)) };
+            for acc_row_h in &mut acc_h {
+                for (v, &bj) in acc_row_h.iter_mut().zip(&bh) {
+                    *v = h.add(*v, bj);
+                }
             }
         }
     }
@@ -2005,13 +2009,16 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
             // SAFETY: row `r + i < rows`, columns `c0 .. c_half + NH LANES / 2 <= m`, inside
             // `resid [rows, m]` (checked by the caller).
             let rv: [S::V; NR] = unsafe { load_vectors(s, res.as_ptr().add((r + i) * m + c0)) };
-            let rh: [<S::Half as Simd>::V; NH] =
-                unsafe { load_vectors(h, res.as_ptr().add((r + i) * m + c_half)) };
             for (v, &rj) in acc_row.iter_mut().zip(&rv) {
                 *v = s.add(*v, rj);
             }
-            for (v, &rj) in acc_row_h.iter_mut().zip(&rh) {
-                *v = h.add(*v, rj);
+            if !paired {
+                // SAFETY: as for `rv`.
+                let rh: [<S::Half as Simd>::V; NH] =
+                    unsafe { load_vectors(h, res.as_ptr().add((r + i) * m + c_half)) };
+                for (v, &rj) in acc_row_h.iter_mut().zip(&rh) {
+                    *v = h.add(*v, rj);
+                }
             }
         }
         for (j, v) in acc_p[..pairs].iter_mut().enumerate() {
