@@ -958,7 +958,10 @@ fn blend<S: Simd, const T: usize>(
     c0: usize,
     c1: usize,
 ) {
-    let wv: [S::V; T] = core::array::from_fn(|t| s.splat(taps[t].1));
+    let mut wv = [s.splat(0.0); T];
+    for (v, &(_, wt)) in wv.iter_mut().zip(taps) {
+        *v = s.splat(wt);
+    }
     let mut ch = c0;
     while ch < c1 {
         // SAFETY: every offset is a pixel of `f` (`off + c <= f.len()`), `ch + LANES <= c1`,
@@ -1293,38 +1296,60 @@ fn fusion_rows<S: Simd>(s: S, stacked: &[f32], w: &[f32], b: &[f32], c: usize, o
             .zip(o.chunks_exact_mut(c))
             .enumerate()
         {
-            let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
-                core::array::from_fn(|si| (si * c, alpha[si][l]));
-            each_width!(s, widths, |t, c0, c1| sum_taps(
-                t,
-                vl,
-                &taps[..ns],
-                ol,
-                c0,
-                c1
-            ));
+            let a: [f32; decoder::flosp::MAX_SCALES] = core::array::from_fn(|si| alpha[si][l]);
+            fuse_scales(s, vl, &a, ns, c, widths, ol);
         }
     }
+}
+
+/// `out = sum_s alpha[s] row[s C .. (s + 1) C]` over the `ns <= MAX_SCALES` scales in order,
+/// through [`sum_taps`] with the scales' count as a constant (its loop unrolled).
+#[inline(always)]
+fn fuse_scales<S: Simd>(
+    s: S,
+    row: &[f32],
+    alpha: &[f32; decoder::flosp::MAX_SCALES],
+    ns: usize,
+    c: usize,
+    widths: Widths,
+    out: &mut [f32],
+) {
+    macro_rules! fuse {
+        ($($n:literal)*) => {
+            match ns {
+                $($n => {
+                    let taps: [(usize, f32); $n] = core::array::from_fn(|si| (si * c, alpha[si]));
+                    each_width!(s, widths, |t, c0, c1| sum_taps(t, row, &taps, out, c0, c1));
+                })*
+                _ => unreachable!("{ns} scales: at most flosp::MAX_SCALES"),
+            }
+        };
+    }
+    fuse!(1 2 3 4 5 6 7 8);
 }
 
 /// `out[c0..c1] = sum_t wt_t * f[at_t + c0 .. at_t + c1]` over the taps in order, summed from
 /// zero in registers: the FMAs of zeroing `out` then adding `wt_t * f_t` tap by tap.
 #[inline(always)]
-fn sum_taps<S: Simd>(
+fn sum_taps<S: Simd, const N: usize>(
     s: S,
     f: &[f32],
-    taps: &[(usize, f32)],
+    taps: &[(usize, f32); N],
     out: &mut [f32],
     c0: usize,
     c1: usize,
 ) {
     assert!(c1 <= out.len() && taps.iter().all(|&(at, _)| at + c1 <= f.len()));
+    let mut wv = [s.splat(0.0); N];
+    for (v, &(_, wt)) in wv.iter_mut().zip(taps) {
+        *v = s.splat(wt);
+    }
     let mut ch = c0;
     while ch < c1 {
         let mut v = s.splat(0.0);
-        for &(at, wt) in taps {
+        for t in 0..N {
             // SAFETY: `at + ch + LANES <= at + c1 <= f.len()` (asserted above).
-            v = s.fma(unsafe { s.load(f.as_ptr().add(at + ch)) }, s.splat(wt), v);
+            v = s.fma(unsafe { s.load(f.as_ptr().add(taps[t].0 + ch)) }, wv[t], v);
         }
         // SAFETY: `ch + LANES <= c1 <= out.len()`.
         unsafe { s.store(out.as_mut_ptr().add(ch), v) };
@@ -1337,21 +1362,24 @@ simd_fn!(
     pub fn scale_fusion(stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) => fusion_rows
 );
 
-/// One scale of one voxel blended into `row` from zero as [`blend`] makes it, and its fusion
-/// logit `b + row . w` as [`dot`] sums it: each full vector's product added as the vector is
-/// made, the tail in scalars after.
+/// One scale of one voxel blended into `row` from zero as [`blend`] makes it, and the
+/// products of its full vectors with `w` summed lane-wise as [`dot`] sums them (its
+/// `reduce_add` and its tail left to [`logit_of`]).
 #[inline(always)]
-fn blend_logit<S: Simd, const T: usize>(
+fn blend_products<S: Simd, const T: usize>(
     s: S,
     f: &[f32],
     taps: &[(usize, f32); T],
-    (w, b): (&[f32], f32),
+    w: &[f32],
     widths: Widths,
     row: &mut [f32],
-) -> f32 {
+) -> S::V {
     let end = widths.end;
     assert!(row.len() >= end && w.len() >= end);
-    let wv: [S::V; T] = core::array::from_fn(|t| s.splat(taps[t].1));
+    let mut wv = [s.splat(0.0); T];
+    for (v, &(_, wt)) in wv.iter_mut().zip(taps) {
+        *v = s.splat(wt);
+    }
     let mut acc = s.splat(0.0);
     let mut ch = 0;
     while ch < widths.main {
@@ -1370,8 +1398,15 @@ fn blend_logit<S: Simd, const T: usize>(
     }
     blend(s.half(), f, taps, false, row, widths.main, widths.half);
     blend(Scalar, f, taps, false, row, widths.half, end);
-    let mut r = s.reduce_add(acc);
-    for j in widths.main..end {
+    acc
+}
+
+/// The fusion logit `b + row . w` from the lane sum of [`blend_products`]' vector: the
+/// tail's products added in order, as [`dot`] adds them.
+#[inline(always)]
+fn logit_of(sum: f32, row: &[f32], w: &[f32], widths: Widths, b: f32) -> f32 {
+    let mut r = sum;
+    for j in widths.main..widths.end {
         r += row[j] * w[j];
     }
     b + r
@@ -1396,6 +1431,8 @@ fn flosp_softmax_rows<S: Simd>(
     let (row, rows) = (ns * c, out.len() / c);
     let widths = Widths::of::<S>(c);
     let mut taps = [const { TapLanes::NONE }; decoder::flosp::MAX_SCALES];
+    // each voxel's logit products per scale, summed for the vector of voxels side by side
+    let mut products = [[s.splat(0.0); 16]; decoder::flosp::MAX_SCALES];
     let mut v0 = 0;
     while v0 < rows {
         // a vector of voxels, the last ones one at a time
@@ -1413,18 +1450,22 @@ fn flosp_softmax_rows<S: Simd>(
             for (si, sc) in scales.iter().enumerate() {
                 let (ws, rs) = (&w[si * c..(si + 1) * c], &mut st[si * c..(si + 1) * c]);
                 let tl = &taps[si];
-                alpha[si][l] = match (lifted, bilinear) {
-                    (true, true) => {
-                        blend_logit(s, sc.features, &tl.lane(l), (ws, b[si]), widths, rs)
-                    }
-                    (true, false) => {
-                        blend_logit(s, sc.features, &tl.first(l), (ws, b[si]), widths, rs)
-                    }
+                products[si][l] = match (lifted, bilinear) {
+                    (true, true) => blend_products(s, sc.features, &tl.lane(l), ws, widths, rs),
+                    (true, false) => blend_products(s, sc.features, &tl.first(l), ws, widths, rs),
                     (false, _) => {
                         rs.fill(0.0);
-                        b[si] + dot(s, rs, ws)
+                        s.splat(0.0)
                     }
                 };
+            }
+        }
+        for (si, (a, p)) in alpha.iter_mut().zip(&products).take(ns).enumerate() {
+            let mut sums = [0.0f32; 16];
+            s.reduce_add_each(&p[..S::LANES], &mut sums);
+            let ws = &w[si * c..(si + 1) * c];
+            for (l, st) in stacked.chunks_exact(row).take(lanes).enumerate() {
+                a[l] = logit_of(sums[l], &st[si * c..(si + 1) * c], ws, widths, b[si]);
             }
         }
         softmax_lanes(s, &mut alpha[..ns]);
@@ -1434,16 +1475,8 @@ fn flosp_softmax_rows<S: Simd>(
             .take(lanes)
             .enumerate()
         {
-            let taps: [(usize, f32); decoder::flosp::MAX_SCALES] =
-                core::array::from_fn(|si| (si * c, alpha[si][l]));
-            each_width!(s, widths, |t, c0, c1| sum_taps(
-                t,
-                st,
-                &taps[..ns],
-                ol,
-                c0,
-                c1
-            ));
+            let a: [f32; decoder::flosp::MAX_SCALES] = core::array::from_fn(|si| alpha[si][l]);
+            fuse_scales(s, st, &a, ns, c, widths, ol);
         }
         v0 += lanes;
     }
@@ -2244,6 +2277,60 @@ mod tests {
             for (i, (f, w)) in folded.iter().zip(&want).enumerate() {
                 assert_eq!(f.to_bits(), w.to_bits(), "{isa:?} exp(-{})", x[i]);
             }
+        }
+    }
+
+    /// `each`: [`Simd::reduce_add_each`] of every `LANES` vectors of `x`; `alone`: their
+    /// `reduce_add` one by one.
+    #[inline(always)]
+    fn sums_each_and_one_by_one<S: Simd>(s: S, x: &[f32], each: &mut [f32], alone: &mut [f32]) {
+        let n = S::LANES * S::LANES;
+        for ((x, e), a) in x
+            .chunks_exact(n)
+            .zip(each.chunks_exact_mut(S::LANES))
+            .zip(alone.chunks_exact_mut(S::LANES))
+        {
+            // SAFETY: `LANES` vectors of `LANES` values in `x`.
+            let v: Vec<S::V> = (0..S::LANES)
+                .map(|l| unsafe { s.load(x.as_ptr().add(l * S::LANES)) })
+                .collect();
+            s.reduce_add_each(&v, e);
+            for (ai, &vi) in a.iter_mut().zip(&v) {
+                *ai = s.reduce_add(vi);
+            }
+        }
+    }
+
+    simd_fn!(fn sums_each(x: &[f32], each: &mut [f32], alone: &mut [f32]) => sums_each_and_one_by_one);
+
+    /// The vectors' sums side by side are `reduce_add`'s, bit for bit, on every path, on
+    /// values of mixed signs and magnitudes that make the order of the adds matter (a lane
+    /// sum taken left to right differs from `reduce_add`'s in at least one vector in eight).
+    #[test]
+    fn sums_side_by_side_equal_reduce_add_bit_for_bit() {
+        let n = 16 * 16 * 64;
+        let x: Vec<f32> = (0..n)
+            .map(|i| ((i * 7919 % 1013) as f32 - 506.0) * 10f32.powi((i % 9) as i32 - 4))
+            .collect();
+        for isa in Isa::available() {
+            let (mut each, mut alone) = (vec![f32::NAN; n], vec![f32::NAN; n]);
+            sums_each(isa, &x, &mut each, &mut alone);
+            let lanes = match isa {
+                Isa::Avx512 => 16,
+                Isa::Avx2 => 8,
+                Isa::Scalar => 1,
+            };
+            let mut order_matters = 0;
+            for (i, v) in x.chunks_exact(lanes).enumerate() {
+                assert_eq!(each[i].to_bits(), alone[i].to_bits(), "{isa:?} vector {i}");
+                let serial = v.iter().fold(0.0f32, |a, &b| a + b);
+                order_matters += usize::from(serial.to_bits() != alone[i].to_bits());
+            }
+            let vectors = n / lanes;
+            assert!(
+                lanes == 1 || order_matters * 8 > vectors,
+                "{isa:?}: the order matters in {order_matters} of {vectors} vectors only"
+            );
         }
     }
 

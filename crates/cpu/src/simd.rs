@@ -128,6 +128,16 @@ pub unsafe trait Simd: Copy {
     fn select_nonneg(self, m: Self::V, a: Self::V, b: Self::V) -> Self::V;
     /// Sum of the lanes.
     fn reduce_add(self, a: Self::V) -> f32;
+    /// `out[l] = reduce_add(v[l])` for the first `LANES` vectors of `v`, bit for bit: the same
+    /// lanes added pairwise in the same order, the vectors side by side (a transpose of
+    /// shuffles and adds on AVX2 and AVX-512 instead of one dependent chain per vector).
+    /// Panics unless `v` and `out` hold `LANES` each.
+    fn reduce_add_each(self, v: &[Self::V], out: &mut [f32]) {
+        assert!(v.len() >= Self::LANES && out.len() >= Self::LANES);
+        for (o, &x) in out.iter_mut().zip(v).take(Self::LANES) {
+            *o = self.reduce_add(x);
+        }
+    }
     /// Maximum of the lanes.
     fn reduce_max(self, a: Self::V) -> f32;
     /// Whether any lane has `a < b` (a compare and a mask test: cheap enough per vector).
@@ -395,6 +405,37 @@ unsafe impl Simd for Avx2 {
             let s = _mm_add_ps(_mm256_castps256_ps128(a), _mm256_extractf128_ps::<1>(a));
             let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
             _mm_cvtss_f32(_mm_add_ss(s, _mm_movehdup_ps(s)))
+        }
+    }
+    #[inline(always)]
+    fn reduce_add_each(self, v: &[__m256], out: &mut [f32]) {
+        assert!(v.len() >= 8 && out.len() >= 8);
+        // SAFETY: AVX2 (the dispatcher's guarantee); `out` holds 8 values (asserted).
+        unsafe {
+            // `reduce_add`'s pairs: lane `i` with `i + 4`, then `i + 2`, then `i + 1`
+            // (no closures: they would not inherit the target features)
+            let mut s = [_mm256_setzero_ps(); 4];
+            for (j, sj) in s.iter_mut().enumerate() {
+                let (a, b) = (v[2 * j], v[2 * j + 1]);
+                let lo = _mm256_permute2f128_ps::<0x20>(a, b);
+                *sj = _mm256_add_ps(lo, _mm256_permute2f128_ps::<0x31>(a, b));
+            }
+            let mut u = [_mm256_setzero_ps(); 2];
+            for (j, uj) in u.iter_mut().enumerate() {
+                let (a, b) = (s[2 * j], s[2 * j + 1]);
+                *uj = _mm256_add_ps(
+                    _mm256_shuffle_ps::<0x44>(a, b),
+                    _mm256_shuffle_ps::<0xEE>(a, b),
+                );
+            }
+            let (a, b) = (u[0], u[1]);
+            let r = _mm256_add_ps(
+                _mm256_shuffle_ps::<0x88>(a, b),
+                _mm256_shuffle_ps::<0xDD>(a, b),
+            );
+            // lane `4 k + m` holds vector `k + 2 m`
+            let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+            _mm256_storeu_ps(out.as_mut_ptr(), _mm256_permutevar8x32_ps(r, order));
         }
     }
     #[inline(always)]
@@ -670,6 +711,43 @@ unsafe impl Simd for Avx512 {
     #[inline(always)]
     fn reduce_add(self, a: __m512) -> f32 {
         unsafe { _mm512_reduce_add_ps(a) }
+    }
+    #[inline(always)]
+    fn reduce_add_each(self, v: &[__m512], out: &mut [f32]) {
+        assert!(v.len() >= 16 && out.len() >= 16);
+        // SAFETY: AVX-512F (the dispatcher's guarantee); `out` holds 16 values (asserted).
+        unsafe {
+            // `reduce_add`'s pairs: lane `i` with `i + 8`, then `i + 4`, `i + 2`, `i + 1`
+            // (no closures: they would not inherit the target features)
+            let mut s = [_mm512_setzero_ps(); 8];
+            for (j, sj) in s.iter_mut().enumerate() {
+                let (a, b) = (v[2 * j], v[2 * j + 1]);
+                let lo = _mm512_shuffle_f32x4::<0b01_00_01_00>(a, b);
+                *sj = _mm512_add_ps(lo, _mm512_shuffle_f32x4::<0b11_10_11_10>(a, b));
+            }
+            let mut t = [_mm512_setzero_ps(); 4];
+            for (j, tj) in t.iter_mut().enumerate() {
+                let (a, b) = (s[2 * j], s[2 * j + 1]);
+                let lo = _mm512_shuffle_f32x4::<0b10_00_10_00>(a, b);
+                *tj = _mm512_add_ps(lo, _mm512_shuffle_f32x4::<0b11_01_11_01>(a, b));
+            }
+            let mut u = [_mm512_setzero_ps(); 2];
+            for (j, uj) in u.iter_mut().enumerate() {
+                let (a, b) = (t[2 * j], t[2 * j + 1]);
+                *uj = _mm512_add_ps(
+                    _mm512_shuffle_ps::<0x44>(a, b),
+                    _mm512_shuffle_ps::<0xEE>(a, b),
+                );
+            }
+            let (a, b) = (u[0], u[1]);
+            let r = _mm512_add_ps(
+                _mm512_shuffle_ps::<0x88>(a, b),
+                _mm512_shuffle_ps::<0xDD>(a, b),
+            );
+            // lane `4 k + m` holds vector `k + 4 m`
+            let order = _mm512_setr_epi32(0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15);
+            _mm512_storeu_ps(out.as_mut_ptr(), _mm512_permutexvar_ps(order, r));
+        }
     }
     #[inline(always)]
     fn reduce_max(self, a: __m512) -> f32 {
