@@ -947,6 +947,17 @@ fn tap(x: f32, y: f32, wt: f32, [h, w]: [usize; 2], c: usize, wrap: bool) -> (us
     ((y as usize * w + xi as usize) * c, wt)
 }
 
+/// Each tap's weight in all lanes (in a loop: a closure would not inherit the target
+/// features, and its splats would be calls).
+#[inline(always)]
+fn splat_weights<S: Simd, const T: usize>(s: S, taps: &[(usize, f32); T]) -> [S::V; T] {
+    let mut wv = [s.splat(0.0); T];
+    for (v, &(_, wt)) in wv.iter_mut().zip(taps) {
+        *v = s.splat(wt);
+    }
+    wv
+}
+
 /// `out[c0..c1] (+)= sum_t wt_t * f[off_t + c]` over the `T` taps, accumulated in registers.
 #[inline(always)]
 fn blend<S: Simd, const T: usize>(
@@ -958,10 +969,7 @@ fn blend<S: Simd, const T: usize>(
     c0: usize,
     c1: usize,
 ) {
-    let mut wv = [s.splat(0.0); T];
-    for (v, &(_, wt)) in wv.iter_mut().zip(taps) {
-        *v = s.splat(wt);
-    }
+    let wv = splat_weights(s, taps);
     let mut ch = c0;
     while ch < c1 {
         // SAFETY: every offset is a pixel of `f` (`off + c <= f.len()`), `ch + LANES <= c1`,
@@ -1340,10 +1348,7 @@ fn sum_taps<S: Simd, const N: usize>(
     c1: usize,
 ) {
     assert!(c1 <= out.len() && taps.iter().all(|&(at, _)| at + c1 <= f.len()));
-    let mut wv = [s.splat(0.0); N];
-    for (v, &(_, wt)) in wv.iter_mut().zip(taps) {
-        *v = s.splat(wt);
-    }
+    let wv = splat_weights(s, taps);
     let mut ch = c0;
     while ch < c1 {
         let mut v = s.splat(0.0);
@@ -1376,10 +1381,7 @@ fn blend_products<S: Simd, const T: usize>(
 ) -> S::V {
     let end = widths.end;
     assert!(row.len() >= end && w.len() >= end);
-    let mut wv = [s.splat(0.0); T];
-    for (v, &(_, wt)) in wv.iter_mut().zip(taps) {
-        *v = s.splat(wt);
-    }
+    let wv = splat_weights(s, taps);
     let mut acc = s.splat(0.0);
     let mut ch = 0;
     while ch < widths.main {
