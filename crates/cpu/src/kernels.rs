@@ -616,8 +616,10 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
     let mut acc = [b; ZB];
     let span = (ZB - 1) * SZ + KZ;
     let z_start = (oz0 * SZ) as isize - g.padding[2] as isize;
-    // the strip's span lies inside the column: no test per load
-    let inside = z_start >= 0 && z_start as usize + span <= nz;
+    // at most the strip's first and last taps outside the column (a padding of 1, or none):
+    // the taps between them are read without a test
+    let end = z_start + span as isize;
+    let inner = z_start >= -1 && end <= nz as isize + 1;
     for dx in 0..kx {
         let ix = (ox * g.stride[0] + dx) as isize - g.padding[0] as isize;
         if ix < 0 || ix >= g.input[0] as isize {
@@ -635,13 +637,25 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
             let mut at = x
                 .as_ptr()
                 .wrapping_offset((col as isize + z_start) * c as isize + ch as isize);
-            for (t, v) in inp.iter_mut().enumerate().take(span) {
-                let iz = z_start + t as isize;
-                if inside || (0..nz as isize).contains(&iz) {
-                    // SAFETY: the voxel `(ix, iy, iz)` is inside `x`, `ch + LANES <= c`.
-                    *v = unsafe { s.load(at) };
+            // two loops, so that `tested` is a constant in the unrolled first (one loop
+            // kept a flag per tap on the stack, and a test and a branch before each load)
+            if inner {
+                for (t, v) in inp.iter_mut().enumerate().take(span) {
+                    let tested = t == 0 || t == span - 1;
+                    if !tested || (0..nz as isize).contains(&(z_start + t as isize)) {
+                        // SAFETY: the voxel `(ix, iy, iz)` is inside `x`, `ch + LANES <= c`.
+                        *v = unsafe { s.load(at) };
+                    }
+                    at = at.wrapping_add(c);
                 }
-                at = at.wrapping_add(c);
+            } else {
+                for (t, v) in inp.iter_mut().enumerate().take(span) {
+                    if (0..nz as isize).contains(&(z_start + t as isize)) {
+                        // SAFETY: as above.
+                        *v = unsafe { s.load(at) };
+                    }
+                    at = at.wrapping_add(c);
+                }
             }
             let wbase = (dx * ky + dy) * KZ;
             for dz in 0..KZ {
@@ -2680,6 +2694,83 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The depthwise strips read each tap as a loop over the kernel does, tap by tap in
+    /// `(dx, dy, dz)` order with the zero padding multiplied in: bit for bit on every ISA, for
+    /// columns of 1 to 17 voxels (strips of 8, 4 and 1 whose first, last, both or no taps
+    /// fall outside), kernels 3 and 5, paddings 0 to 2, strides 1 and 2.
+    #[test]
+    fn depthwise_strips_equal_the_tap_loop() {
+        let value = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) / 97.0;
+        let c = 32;
+        let mut tested = 0;
+        for isa in Isa::available() {
+            let fma = |a: f32, b: f32, acc: f32| {
+                if isa == Isa::Scalar {
+                    a * b + acc
+                } else {
+                    a.mul_add(b, acc)
+                }
+            };
+            let (nx, ny) = (3usize, 4usize);
+            for nz in [1usize, 2, 3, 4, 5, 8, 9, 12, 17] {
+                for (k, pad) in [(3usize, 1usize), (3, 0), (5, 2), (5, 1)] {
+                    for st in [1usize, 2] {
+                        if nz + 2 * pad < k {
+                            continue;
+                        }
+                        let out = |n: usize| (n + 2 * pad - k) / st + 1;
+                        let g = ConvGeom {
+                            input: [nx, ny, nz],
+                            output: [out(nx), out(ny), out(nz)],
+                            kernel: [k; 3],
+                            stride: [st; 3],
+                            padding: [pad; 3],
+                            c,
+                        };
+                        let [ox_n, oy_n, oz_n] = g.output;
+                        let x: Vec<f32> = (0..nx * ny * nz * c).map(value).collect();
+                        let w: Vec<f32> = (0..k * k * k * c).map(|i| value(i + 7) / 8.0).collect();
+                        let b: Vec<f32> = (0..c).map(|i| value(i + 3)).collect();
+                        let mut got = vec![f32::NAN; ox_n * oy_n * oz_n * c];
+                        depthwise(isa, &g, &x, &w, Some(&b), Activation::Identity, 0, &mut got);
+                        let inside = |i: isize, n: usize| (0..n as isize).contains(&i);
+                        for (o, &gv) in got.iter().enumerate() {
+                            let (ch, v) = (o % c, o / c);
+                            let (oz, oy, ox) = (v % oz_n, v / oz_n % oy_n, v / oz_n / oy_n);
+                            let at = |o: usize, d: usize| (o * st + d) as isize - pad as isize;
+                            let mut acc = b[ch];
+                            for dx in 0..k {
+                                for dy in 0..k {
+                                    let (ix, iy) = (at(ox, dx), at(oy, dy));
+                                    if !inside(ix, nx) || !inside(iy, ny) {
+                                        continue;
+                                    }
+                                    for dz in 0..k {
+                                        let iz = at(oz, dz);
+                                        let xv = if inside(iz, nz) {
+                                            let vox = (ix as usize * ny + iy as usize) * nz;
+                                            x[(vox + iz as usize) * c + ch]
+                                        } else {
+                                            0.0
+                                        };
+                                        acc = fma(xv, w[((dx * k + dy) * k + dz) * c + ch], acc);
+                                    }
+                                }
+                            }
+                            assert_eq!(
+                                gv.to_bits(),
+                                acc.to_bits(),
+                                "{isa:?} z {nz} k {k} pad {pad} s {st} at ({ox}, {oy}, {oz}) ch {ch}"
+                            );
+                        }
+                        tested += 1;
+                    }
+                }
+            }
+        }
+        assert!(tested >= 40, "{tested} geometries");
     }
 
     /// On AVX-512 the channels past its last full vector run in AVX2's vectors, then scalars:
