@@ -1381,39 +1381,48 @@ simd_fn!(
     pub fn scale_fusion(stacked: &[f32], w: &[f32], b: &[f32], c: usize, out: &mut [f32]) => fusion_rows
 );
 
-/// One scale of one voxel blended into `row` from zero as [`blend`] makes it, and the
-/// products of its full vectors with `w` summed lane-wise as [`dot`] sums them (its
-/// `reduce_add` and its tail left to [`logit_of`]).
+/// One scale of `N` voxels, each blended into its row from zero as [`blend`] makes it, and
+/// the products of its full vectors with `w` summed lane-wise as [`dot`] sums them (their
+/// `reduce_add` and tails left to [`logit_of`]). The voxels' chains go side by side, so that
+/// one voxel's tap loads and FMAs wait while the other's run.
 #[inline(always)]
-fn blend_products<S: Simd, const T: usize>(
+fn blend_products<S: Simd, const T: usize, const N: usize>(
     s: S,
     f: &[f32],
-    taps: &[(usize, f32); T],
+    taps: [&[(usize, f32); T]; N],
     w: &[f32],
     widths: Widths,
-    row: &mut [f32],
-) -> S::V {
+    mut rows: [&mut [f32]; N],
+) -> [S::V; N] {
     let end = widths.end;
-    assert!(row.len() >= end && w.len() >= end);
-    let wv = splat_weights(s, taps);
-    let mut acc = s.splat(0.0);
+    assert!(rows.iter().all(|r| r.len() >= end) && w.len() >= end);
+    let mut wv = [[s.splat(0.0); T]; N];
+    for (v, t) in wv.iter_mut().zip(taps) {
+        *v = splat_weights(s, t);
+    }
+    let mut acc = [s.splat(0.0); N];
     let mut ch = 0;
     while ch < widths.main {
-        // SAFETY: `ch + LANES <= main <= end`, within `row` and `w` (asserted above); every
-        // offset is a pixel of `f` (`off + c <= f.len()`), as for `blend`: `tap` and
+        // SAFETY: `ch + LANES <= main <= end`, within every row and `w` (asserted above);
+        // every offset is a pixel of `f` (`off + c <= f.len()`), as for `blend`: `tap` and
         // `tap_lanes` give 0 for any point off the map.
         unsafe {
-            let mut v = s.splat(0.0);
-            for t in 0..T {
-                v = s.fma(s.load(f.as_ptr().add(taps[t].0 + ch)), wv[t], v);
+            let wc = s.load(w.as_ptr().add(ch));
+            for p in 0..N {
+                let mut v = s.splat(0.0);
+                for t in 0..T {
+                    v = s.fma(s.load(f.as_ptr().add(taps[p][t].0 + ch)), wv[p][t], v);
+                }
+                s.store(rows[p].as_mut_ptr().add(ch), v);
+                acc[p] = s.fma(v, wc, acc[p]);
             }
-            s.store(row.as_mut_ptr().add(ch), v);
-            acc = s.fma(v, s.load(w.as_ptr().add(ch)), acc);
         }
         ch += S::LANES;
     }
-    blend(s.half(), f, taps, false, row, widths.main, widths.half);
-    blend(Scalar, f, taps, false, row, widths.half, end);
+    for (t, row) in taps.into_iter().zip(&mut rows) {
+        blend(s.half(), f, t, false, row, widths.main, widths.half);
+        blend(Scalar, f, t, false, row, widths.half, end);
+    }
     acc
 }
 
@@ -1426,6 +1435,37 @@ fn logit_of(sum: f32, row: &[f32], w: &[f32], widths: Widths, b: f32) -> f32 {
         r += row[j] * w[j];
     }
     b + r
+}
+
+/// `N` lifted voxels from `l` blended side by side, every scale.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn blend_group<S: Simd, const N: usize>(
+    s: S,
+    scales: &[ScaleData<'_>],
+    taps: &[TapLanes; decoder::flosp::MAX_SCALES],
+    w: &[f32],
+    c: usize,
+    widths: Widths,
+    l: usize,
+    row: usize,
+    stacked: &mut [f32],
+    products: &mut [[S::V; 16]; decoder::flosp::MAX_SCALES],
+) {
+    let group = &mut stacked[l * row..(l + N) * row];
+    for (si, sc) in scales.iter().enumerate() {
+        let ws = &w[si * c..(si + 1) * c];
+        let mut it = group.chunks_exact_mut(row);
+        let rows: [&mut [f32]; N] = core::array::from_fn(|_| {
+            let r = it.next().unwrap();
+            &mut r[si * c..(si + 1) * c]
+        });
+        let tl = &taps[si];
+        let lanes: [Taps; N] = core::array::from_fn(|p| tl.lane(l + p));
+        let refs: [&Taps; N] = core::array::from_fn(|p| &lanes[p]);
+        let got = blend_products(s, sc.features, refs, ws, widths, rows);
+        products[si][l..l + N].copy_from_slice(&got);
+    }
 }
 
 #[inline(always)]
@@ -1461,20 +1501,43 @@ fn flosp_softmax_rows<S: Simd>(
             }
         }
         let mut alpha = [[0.0f32; 16]; decoder::flosp::MAX_SCALES];
-        for (l, st) in stacked.chunks_exact_mut(row).take(lanes).enumerate() {
-            let lifted = mask[n0 + v0 + l] != 0;
+        let lifted = |l: usize| mask[n0 + v0 + l] != 0;
+        let mut l = 0;
+        while l < lanes {
+            if bilinear && l + 2 <= lanes && lifted(l) && lifted(l + 1) {
+                blend_group::<S, 2>(
+                    s,
+                    scales,
+                    &taps,
+                    w,
+                    c,
+                    widths,
+                    l,
+                    row,
+                    stacked,
+                    &mut products,
+                );
+                l += 2;
+                continue;
+            }
+            let st = &mut stacked[l * row..(l + 1) * row];
             for (si, sc) in scales.iter().enumerate() {
                 let (ws, rs) = (&w[si * c..(si + 1) * c], &mut st[si * c..(si + 1) * c]);
                 let tl = &taps[si];
-                products[si][l] = match (lifted, bilinear) {
-                    (true, true) => blend_products(s, sc.features, &tl.lane(l), ws, widths, rs),
-                    (true, false) => blend_products(s, sc.features, &tl.first(l), ws, widths, rs),
+                products[si][l] = match (lifted(l), bilinear) {
+                    (true, true) => {
+                        blend_products(s, sc.features, [&tl.lane(l)], ws, widths, [rs])[0]
+                    }
+                    (true, false) => {
+                        blend_products(s, sc.features, [&tl.first(l)], ws, widths, [rs])[0]
+                    }
                     (false, _) => {
                         rs.fill(0.0);
                         s.splat(0.0)
                     }
                 };
             }
+            l += 1;
         }
         for (si, (a, p)) in alpha.iter_mut().zip(&products).take(ns).enumerate() {
             let mut sums = [0.0f32; 16];
