@@ -590,6 +590,34 @@ impl ConvGeom {
 /// The largest input span of one strip: `(ZB - 1) * SZ + KZ` for ZB <= 8, SZ <= 2, KZ <= 7.
 const SPAN: usize = 24;
 
+/// `inp[t] = x[z_start + t]` for the taps inside the column of `nz` voxels (`at` points at
+/// tap 0, taps `c` apart), 0 for the others. With `EDGES` only the first and last taps are
+/// tested (a strip at most one tap past either end), a constant once unrolled: a single
+/// loop for both kinds of strip kept a flag per tap on the stack, and a test and a branch
+/// before each load.
+///
+/// # Safety
+/// Every tap inside the column is a valid load of `LANES` values.
+#[inline(always)]
+unsafe fn load_column<S: Simd, const EDGES: bool>(
+    s: S,
+    mut at: *const f32,
+    c: usize,
+    z_start: isize,
+    nz: usize,
+    inp: &mut [S::V],
+) {
+    let last = inp.len() - 1;
+    for (t, v) in inp.iter_mut().enumerate() {
+        let tested = !EDGES || t == 0 || t == last;
+        if !tested || (0..nz as isize).contains(&(z_start + t as isize)) {
+            // SAFETY: tap `t` is inside the column (the caller's guarantee).
+            *v = unsafe { s.load(at) };
+        }
+        at = at.wrapping_add(c);
+    }
+}
+
 /// One strip of `ZB` outputs along z, channels `[c0, c0 + LANES)`, kernel `KZ` and stride
 /// `SZ` along z: the input column is loaded once per `(dx, dy)` (zeros in the padding) and
 /// reused by every output and tap.
@@ -634,27 +662,15 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
             let mut inp = [s.splat(0.0); SPAN];
             // input `z_start + t` at `at + t c`, one pointer stepped by `c` (an offset per
             // `t` from one base spilled the offsets: a reload before every load)
-            let mut at = x
+            let at = x
                 .as_ptr()
                 .wrapping_offset((col as isize + z_start) * c as isize + ch as isize);
-            // two loops, so that `tested` is a constant in the unrolled first (one loop
-            // kept a flag per tap on the stack, and a test and a branch before each load)
-            if inner {
-                for (t, v) in inp.iter_mut().enumerate().take(span) {
-                    let tested = t == 0 || t == span - 1;
-                    if !tested || (0..nz as isize).contains(&(z_start + t as isize)) {
-                        // SAFETY: the voxel `(ix, iy, iz)` is inside `x`, `ch + LANES <= c`.
-                        *v = unsafe { s.load(at) };
-                    }
-                    at = at.wrapping_add(c);
-                }
-            } else {
-                for (t, v) in inp.iter_mut().enumerate().take(span) {
-                    if (0..nz as isize).contains(&(z_start + t as isize)) {
-                        // SAFETY: as above.
-                        *v = unsafe { s.load(at) };
-                    }
-                    at = at.wrapping_add(c);
+            // SAFETY: the column's voxels `(ix, iy, 0..nz)` are inside `x`, `ch + LANES <= c`.
+            unsafe {
+                if inner {
+                    load_column::<S, true>(s, at, c, z_start, nz, &mut inp[..span]);
+                } else {
+                    load_column::<S, false>(s, at, c, z_start, nz, &mut inp[..span]);
                 }
             }
             let wbase = (dx * ky + dy) * KZ;
@@ -1389,7 +1405,7 @@ simd_fn!(
 fn blend_products<S: Simd, const T: usize, const N: usize>(
     s: S,
     f: &[f32],
-    taps: [&[(usize, f32); T]; N],
+    taps: [[(usize, f32); T]; N],
     w: &[f32],
     widths: Widths,
     mut rows: [&mut [f32]; N],
@@ -1397,7 +1413,7 @@ fn blend_products<S: Simd, const T: usize, const N: usize>(
     let end = widths.end;
     assert!(rows.iter().all(|r| r.len() >= end) && w.len() >= end);
     let mut wv = [[s.splat(0.0); T]; N];
-    for (v, t) in wv.iter_mut().zip(taps) {
+    for (v, t) in wv.iter_mut().zip(&taps) {
         *v = splat_weights(s, t);
     }
     let mut acc = [s.splat(0.0); N];
@@ -1419,7 +1435,7 @@ fn blend_products<S: Simd, const T: usize, const N: usize>(
         }
         ch += S::LANES;
     }
-    for (t, row) in taps.into_iter().zip(&mut rows) {
+    for (t, row) in taps.iter().zip(&mut rows) {
         blend(s.half(), f, t, false, row, widths.main, widths.half);
         blend(Scalar, f, t, false, row, widths.half, end);
     }
@@ -1437,7 +1453,7 @@ fn logit_of(sum: f32, row: &[f32], w: &[f32], widths: Widths, b: f32) -> f32 {
     b + r
 }
 
-/// `N` lifted voxels from `l` blended side by side, every scale.
+/// `N` lifted voxels from `l` blended bilinearly side by side, every scale.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn blend_group<S: Simd, const N: usize>(
@@ -1460,10 +1476,8 @@ fn blend_group<S: Simd, const N: usize>(
             let r = it.next().unwrap();
             &mut r[si * c..(si + 1) * c]
         });
-        let tl = &taps[si];
-        let lanes: [Taps; N] = core::array::from_fn(|p| tl.lane(l + p));
-        let refs: [&Taps; N] = core::array::from_fn(|p| &lanes[p]);
-        let got = blend_products(s, sc.features, refs, ws, widths, rows);
+        let lanes: [Taps; N] = core::array::from_fn(|p| taps[si].lane(l + p));
+        let got = blend_products(s, sc.features, lanes, ws, widths, rows);
         products[si][l..l + N].copy_from_slice(&got);
     }
 }
@@ -1504,37 +1518,28 @@ fn flosp_softmax_rows<S: Simd>(
         let lifted = |l: usize| mask[n0 + v0 + l] != 0;
         let mut l = 0;
         while l < lanes {
-            if bilinear && l + 2 <= lanes && lifted(l) && lifted(l + 1) {
-                blend_group::<S, 2>(
-                    s,
-                    scales,
-                    &taps,
-                    w,
-                    c,
-                    widths,
-                    l,
-                    row,
-                    stacked,
-                    &mut products,
-                );
-                l += 2;
+            if bilinear && lifted(l) {
+                // two voxels side by side where the next one is lifted too
+                let pair = l + 1 < lanes && lifted(l + 1);
+                let (t, p) = (&taps, &mut products);
+                if pair {
+                    blend_group::<S, 2>(s, scales, t, w, c, widths, l, row, stacked, p);
+                } else {
+                    blend_group::<S, 1>(s, scales, t, w, c, widths, l, row, stacked, p);
+                }
+                l += 1 + usize::from(pair);
                 continue;
             }
             let st = &mut stacked[l * row..(l + 1) * row];
             for (si, sc) in scales.iter().enumerate() {
                 let (ws, rs) = (&w[si * c..(si + 1) * c], &mut st[si * c..(si + 1) * c]);
-                let tl = &taps[si];
-                products[si][l] = match (lifted(l), bilinear) {
-                    (true, true) => {
-                        blend_products(s, sc.features, [&tl.lane(l)], ws, widths, [rs])[0]
-                    }
-                    (true, false) => {
-                        blend_products(s, sc.features, [&tl.first(l)], ws, widths, [rs])[0]
-                    }
-                    (false, _) => {
-                        rs.fill(0.0);
-                        s.splat(0.0)
-                    }
+                products[si][l] = if lifted(l) {
+                    // nearest sampling's one tap
+                    let first = [taps[si].first(l)];
+                    blend_products(s, sc.features, first, ws, widths, [rs])[0]
+                } else {
+                    rs.fill(0.0);
+                    s.splat(0.0)
                 };
             }
             l += 1;
