@@ -301,44 +301,51 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
         work: Work::Flop(2.0 * (h * w * 9 * (ca + cb) * m) as f64),
         peer: None,
     });
-    // paper-h3o's stage-1 MBConv block (five of them, the 2D encoder's largest share):
-    // 40 -> 240 SiLU, depthwise 3x3 SiLU, squeeze-excite (hidden 10), -> 40, + x.
-    let (cin, ce, hid) = (40usize, 240usize, 10usize);
-    let silu = Activation::Silu;
-    let p = MbConv2dParams {
-        expand: Some(PointwiseParams { act: silu }),
-        dw: DepthwiseConv2dParams {
-            kernel: 3,
-            stride: 1,
-            padding: 1,
-            act: silu,
-        },
-        se: SqueezeExciteProjectParams { act: silu },
-        residual: true,
-    };
-    let inputs = vec![
-        input(r, &[h, w, cin], 1.0),
-        input(r, &[cin, ce], 0.15),
-        input(r, &[ce], 0.5),
-        input(r, &[3, 3, ce], 0.3),
-        input(r, &[ce], 0.5),
-        input(r, &[ce, hid], 0.06),
-        input(r, &[hid], 0.5),
-        input(r, &[hid, ce], 0.3),
-        input(r, &[ce], 0.5),
-        input(r, &[ce, cin], 0.06),
-        input(r, &[cin], 0.5),
-    ];
-    v.push(Bench {
-        id: "mbconv2d",
-        case: case(
-            "128x256x40 -> 240 3x3 SE -> 40 + x",
-            inputs,
-            Op::MbConv2d(p),
-        ),
-        work: Work::Flop(2.0 * (h * w * ce * (2 * cin + 9) + 2 * ce * hid) as f64),
-        peer: None,
-    });
+    // paper-h3o's stage-1 MBConv block (five of them, the 2D encoder's largest share) and
+    // a stage-4 one (seven, the most FLOPs): expand SiLU, depthwise SiLU, squeeze-excite
+    // (hidden `cin / 4`), projection, `+ x`.
+    for (h, w, cin, ce, k) in [(h, w, 40usize, 240usize, 3usize), (32, 64, 176, 1056, 5)] {
+        let hid = cin / 4;
+        let silu = Activation::Silu;
+        let p = MbConv2dParams {
+            expand: Some(PointwiseParams { act: silu }),
+            dw: DepthwiseConv2dParams {
+                kernel: k,
+                stride: 1,
+                padding: k / 2,
+                act: silu,
+            },
+            se: SqueezeExciteProjectParams { act: silu },
+            residual: true,
+        };
+        let inputs = vec![
+            input(r, &[h, w, cin], 1.0),
+            input(r, &[cin, ce], 0.15),
+            input(r, &[ce], 0.5),
+            input(r, &[k, k, ce], 0.3),
+            input(r, &[ce], 0.5),
+            input(r, &[ce, hid], 0.06),
+            input(r, &[hid], 0.5),
+            input(r, &[hid, ce], 0.3),
+            input(r, &[ce], 0.5),
+            input(r, &[ce, cin], 0.06),
+            input(r, &[cin], 0.5),
+        ];
+        v.push(Bench {
+            id: if cin == 40 {
+                "mbconv2d"
+            } else {
+                "mbconv2d_stage4"
+            },
+            case: case(
+                &format!("{h}x{w}x{cin} -> {ce} {k}x{k} SE -> {cin} + x"),
+                inputs,
+                Op::MbConv2d(p),
+            ),
+            work: Work::Flop(2.0 * (h * w * ce * (2 * cin + k * k) + 2 * ce * hid) as f64),
+            peer: None,
+        });
+    }
     let p = GroupNormParams {
         groups: 8,
         eps: 1e-5,
