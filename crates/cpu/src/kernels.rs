@@ -2212,11 +2212,23 @@ fn product_tiles<S: Simd>(s: S, p: Product<'_>, out: &mut [f32]) {
     p.check(out.len() / m);
     if S::LANES >= 16 {
         // AVX-512's 32 registers: tiles of up to 24 accumulators, the weights and the
-        // broadcasts; panels of 32 columns, the last (up to 56) in one tile wide
-        let last = if m <= 56 { 0 } else { m - 32 - m % 32 };
-        gemm_tiles::<S, 2, 0, 12>(s, p, out, (0..last).step_by(32));
+        // broadcasts. Panels of 64 columns in 6 rows (10 loads a `k` for 24 FMAs, against 14
+        // in 12 rows of 32) and at most one of 32, the last (up to 56) in one tile wide.
+        let last = if m.is_multiple_of(64) {
+            m
+        } else if m <= 56 {
+            0
+        } else {
+            m - 32 - m % 32
+        };
+        let wide = last - last % 64;
+        gemm_tiles::<S, 4, 0, 6>(s, p, out, (0..wide).step_by(64));
+        if wide < last {
+            gemm_tiles::<S, 2, 0, 12>(s, p, out, core::iter::once(wide));
+        }
         let one = core::iter::once(last);
         match m - last {
+            0 => {}
             8 => gemm_tiles::<S, 0, 1, 12>(s, p, out, one),
             16 => gemm_tiles::<S, 1, 0, 12>(s, p, out, one),
             24 => gemm_tiles::<S, 1, 1, 12>(s, p, out, one),
@@ -2296,9 +2308,10 @@ simd_fn!(
 simd_fn!(
     /// `out = (x w + bias) + resid` for row-major `x [rows, k]`, `w [k, m]`, `out [rows, m]`
     /// (and `resid` its shape) with `m` a multiple of [`tile_width`], in register tiles (AVX2:
-    /// 6 rows by 2 vectors; AVX-512: panels of 32 columns in 12 rows by 2 vectors, the last
-    /// panel, up to 56 wide, in one tile of up to 24 accumulators, its last 8 columns of two
-    /// rows in one vector), the weights read from cache, nothing packed, the bias and the residual
+    /// 6 rows by 2 vectors; AVX-512: panels of 64 columns in 6 rows by 4 vectors and at most
+    /// one of 32 in 12 rows by 2, the last panel, up to 56 wide, in one tile of up to 24
+    /// accumulators, its last 8 columns of two rows in one vector), the weights read from
+    /// cache, nothing packed, the bias and the residual
     /// added before the tile is stored. Each product is
     /// `fma(x[r, k-1], w[k-1, c], ... fma(x[r, 0], w[0, c], 0))`, the order of faer's kernel
     /// while it does not split `k`. (An activation applied on the registers as well was 2-15%
@@ -2697,7 +2710,8 @@ mod tests {
     /// The register tiles, then the activation pass, and `gemm::gemm_seq` (tiles or faer by
     /// shape) equal faer's sequential kernel then [`bias_act_in_place`] bit for bit on every
     /// vector ISA (the ones `gemm_seq` gives tiles; `Scalar`'s `fma` rounds twice): full and
-    /// partial row tiles of every size, widths of one to eight AVX-512 vectors and narrow ones
+    /// partial row tiles of every size, widths of one to fourteen AVX-512 vectors (panels of
+    /// 64 and of 32 columns before the last tile, alone or together) and narrow ones
     /// no tile width divides (`gemm_seq` pads them), `k` from 1 to 256, values of both signs
     /// and magnitudes apart (so any change of summation order shows), every activation with a
     /// bias and none without, each with and without a residual added after it.
@@ -2715,7 +2729,8 @@ mod tests {
             for rows in [1, 5, 6, 7, 12, 13, 25, 49, 256] {
                 for k in [1, 2, 16, 31, 64, 256] {
                     for m in [
-                        1, 2, 3, 7, 8, 11, 13, 16, 24, 32, 40, 48, 56, 64, 72, 88, 96, 120,
+                        1, 2, 3, 7, 8, 11, 13, 16, 24, 32, 40, 48, 56, 64, 72, 88, 96, 120, 128,
+                        136, 176, 224,
                     ] {
                         let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
                         let w: Vec<f32> = (0..k * m).map(|_| next()).collect();
