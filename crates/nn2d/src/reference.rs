@@ -219,6 +219,7 @@ pub fn mlp(v: &[f64], m: Mlp<'_, [f32]>, act: Activation) -> Vec<f64> {
 }
 
 /// [`mlp`] into caller storage, allocating nothing: `hidden` holds `h` values, `out` `c`.
+/// Each layer's sums go through the weights row by row, every output summed in input order.
 pub fn mlp_into(
     v: &[f64],
     m: Mlp<'_, [f32]>,
@@ -228,15 +229,30 @@ pub fn mlp_into(
 ) {
     let Mlp { w1, b1, w2, b2 } = m;
     let (c, h) = (v.len(), b1.len());
-    for (j, hj) in hidden[..h].iter_mut().enumerate() {
-        *hj = act
-            .apply(f64::from(b1[j]) + (0..c).map(|i| v[i] * f64::from(w1[i * h + j])).sum::<f64>());
+    let hidden = &mut hidden[..h];
+    dot_rows(v, w1, hidden);
+    for (hj, &b) in hidden.iter_mut().zip(b1) {
+        *hj = act.apply(f64::from(b) + *hj);
     }
-    for (o, oo) in out[..c].iter_mut().enumerate() {
-        *oo = f64::from(b2[o])
-            + (0..h)
-                .map(|j| hidden[j] * f64::from(w2[j * c + o]))
-                .sum::<f64>();
+    let out = &mut out[..c];
+    dot_rows(hidden, w2, out);
+    for (o, &b) in out.iter_mut().zip(b2) {
+        *o += f64::from(b);
+    }
+}
+
+/// `acc[j] = sum_i x[i] w[i n + j]` (`n = acc.len()`) in `f64`, each sum from `-0.0` (the
+/// neutral of `Iterator::sum`) in the order of `i`: the row `i` of `w` is added to every
+/// sum before the next, so the loop over `j` runs in vectors.
+fn dot_rows(x: &[f64], w: &[f32], acc: &mut [f64]) {
+    acc.fill(-0.0);
+    if acc.is_empty() {
+        return;
+    }
+    for (&xi, row) in x.iter().zip(w.chunks_exact(acc.len())) {
+        for (a, &wv) in acc.iter_mut().zip(row) {
+            *a += xi * f64::from(wv);
+        }
     }
 }
 
@@ -748,5 +764,73 @@ impl Ops2d for Reference {
             *o = p.act.apply(f64::from(x) + f64::from(y)) as f32;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`mlp_into`]'s sums, row by row, have the bits of each output's dot product summed by
+    /// `Iterator::sum` in input order (`b + sum`), for inputs of both signs and magnitudes
+    /// apart, exact zeros and negative zeros included, and with no hidden units or channels.
+    #[test]
+    fn mlp_rows_sum_like_the_dot_products() {
+        let mut state = 0x9e37_79b9_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            let u = (state >> 8) as f32 / (1 << 24) as f32 - 0.5;
+            match state % 5 {
+                0 => 0.0,
+                1 => -0.0,
+                k => u * [1.0, 1e-4, 1e4][k as usize - 2],
+            }
+        };
+        for (c, h) in [
+            (1, 1),
+            (3, 1),
+            (24, 6),
+            (40, 10),
+            (176, 44),
+            (64, 16),
+            (5, 0),
+            (0, 3),
+        ] {
+            for act in [Activation::Silu, Activation::Relu, Activation::Identity] {
+                let w1: Vec<f32> = (0..c * h).map(|_| next()).collect();
+                let b1: Vec<f32> = (0..h).map(|_| next()).collect();
+                let w2: Vec<f32> = (0..h * c).map(|_| next()).collect();
+                let b2: Vec<f32> = (0..c).map(|_| next()).collect();
+                let m = Mlp::<'_, [f32]> {
+                    w1: &w1,
+                    b1: &b1,
+                    w2: &w2,
+                    b2: &b2,
+                };
+                for v in [
+                    (0..c).map(|_| f64::from(next())).collect::<Vec<_>>(),
+                    vec![-0.0; c],
+                ] {
+                    let hidden: Vec<f64> = (0..h)
+                        .map(|j| {
+                            let dot = (0..c).map(|i| v[i] * f64::from(w1[i * h + j])).sum::<f64>();
+                            act.apply(f64::from(b1[j]) + dot)
+                        })
+                        .collect();
+                    let want: Vec<u64> = (0..c)
+                        .map(|o| {
+                            let dot = (0..h)
+                                .map(|j| hidden[j] * f64::from(w2[j * c + o]))
+                                .sum::<f64>();
+                            (f64::from(b2[o]) + dot).to_bits()
+                        })
+                        .collect();
+                    let got: Vec<u64> = mlp(&v, m, act).iter().map(|x| x.to_bits()).collect();
+                    assert_eq!(got, want, "c {c} h {h} {act:?}");
+                }
+            }
+        }
     }
 }
