@@ -301,14 +301,20 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
         work: Work::Flop(2.0 * (h * w * 9 * (ca + cb) * m) as f64),
         peer: None,
     });
-    // paper-h3o's stage-1 MBConv block (five of them, the 2D encoder's largest share) and
-    // a stage-4 one (seven, the most FLOPs): expand SiLU, depthwise SiLU, squeeze-excite
-    // (hidden `cin / 4`), projection, `+ x`.
-    for (h, w, cin, ce, k) in [(h, w, 40usize, 240usize, 3usize), (32, 64, 176, 1056, 5)] {
-        let hid = cin / 4;
+    // paper-h3o's MBConv blocks of stage 0 (three, no expand conv, bound by memory), stage 1
+    // (five, the 2D encoder's largest share) and stage 4 (seven, the most FLOPs): expand
+    // SiLU (where `ce != cin`), depthwise SiLU, squeeze-excite (hidden `cin / 4`),
+    // projection, `+ x`.
+    let blocks = [
+        ("mbconv2d_stage0", 256, 512, 24usize, 24usize, 3usize),
+        ("mbconv2d", h, w, 40, 240, 3),
+        ("mbconv2d_stage4", 32, 64, 176, 1056, 5),
+    ];
+    for (id, h, w, cin, ce, k) in blocks {
+        let (hid, expand) = (cin / 4, ce != cin);
         let silu = Activation::Silu;
         let p = MbConv2dParams {
-            expand: Some(PointwiseParams { act: silu }),
+            expand: expand.then_some(PointwiseParams { act: silu }),
             dw: DepthwiseConv2dParams {
                 kernel: k,
                 stride: 1,
@@ -318,10 +324,11 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
             se: SqueezeExciteProjectParams { act: silu },
             residual: true,
         };
-        let inputs = vec![
-            input(r, &[h, w, cin], 1.0),
-            input(r, &[cin, ce], 0.15),
-            input(r, &[ce], 0.5),
+        let mut inputs = vec![input(r, &[h, w, cin], 1.0)];
+        if expand {
+            inputs.extend([input(r, &[cin, ce], 0.15), input(r, &[ce], 0.5)]);
+        }
+        inputs.extend([
             input(r, &[k, k, ce], 0.3),
             input(r, &[ce], 0.5),
             input(r, &[ce, hid], 0.06),
@@ -330,19 +337,21 @@ fn benches(dir: &Path) -> Result<Vec<Bench>> {
             input(r, &[ce], 0.5),
             input(r, &[ce, cin], 0.06),
             input(r, &[cin], 0.5),
-        ];
+        ]);
+        let head = if expand {
+            format!(" -> {ce}")
+        } else {
+            String::new()
+        };
+        let expand_k = if expand { cin } else { 0 };
         v.push(Bench {
-            id: if cin == 40 {
-                "mbconv2d"
-            } else {
-                "mbconv2d_stage4"
-            },
+            id,
             case: case(
-                &format!("{h}x{w}x{cin} -> {ce} {k}x{k} SE -> {cin} + x"),
+                &format!("{h}x{w}x{cin}{head} {k}x{k} SE -> {cin} + x"),
                 inputs,
                 Op::MbConv2d(p),
             ),
-            work: Work::Flop(2.0 * (h * w * ce * (2 * cin + k * k) + 2 * ce * hid) as f64),
+            work: Work::Flop(2.0 * (h * w * ce * (expand_k + cin + k * k) + 2 * ce * hid) as f64),
             peer: None,
         });
     }
