@@ -251,7 +251,10 @@ pub fn gather_gemm(
 /// `w [k, m]`, `resid [rows, m]`: squeeze-excite's scaling and the projection after it. Each
 /// row block of `x` is scaled into the thread's scratch and multiplied while in cache, so the
 /// scaled tensor never reaches memory; the results equal the scaling pass, then
-/// [`gemm_bias_act`], then the residual sum, bit for bit.
+/// [`gemm_bias_act`], then the residual sum, bit for bit. Where the register tiles take the
+/// product (`k` up to [`TILE_MAX_K`], a block of at most 256 KiB), the next block's rows of
+/// `x` and `resid` are asked into L2 before this block's product, so that their reads from
+/// memory overlap its FMAs (faer's longer `k` would lose its packed weights to them).
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_scaled_rows(
     isa: Isa,
@@ -278,8 +281,20 @@ pub fn gemm_scaled_rows(
         |r0, scaled| {
             let xb = &x[r0 * k..r0 * k + scaled.len()];
             kernels::affine(isa, xb, k, Some(scale), None, id, scaled);
+            if tiles_fit(isa, k, m) {
+                let (next, rows) = (r0 + scaled.len() / k, scaled.len() / k);
+                kernels::prefetch_l2(rows_of(x, k, next, rows));
+                if let Some(r) = resid {
+                    kernels::prefetch_l2(rows_of(r, m, next, rows));
+                }
+            }
         },
     );
+}
+
+/// Rows `r0 .. r0 + n` of a row-major `x [.., k]`, those of them inside it.
+fn rows_of(x: &[f32], k: usize, r0: usize, n: usize) -> &[f32] {
+    &x[(r0 * k).min(x.len())..((r0 + n) * k).min(x.len())]
 }
 
 /// `out = act(dw(x) + b_dw) w_pw + b_pw (+ resid)`: a depthwise conv (`g`, weights `w_dw`)
