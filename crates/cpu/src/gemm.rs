@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use tensor::AlignedF32;
 
 use crate::kernels::{self, ConvGeom};
-use crate::simd::Isa;
+use crate::simd::{self, Isa};
 
 /// Rows per GEMM block: small enough for the block's output to stay in L2, large enough for
 /// faer's kernel.
@@ -268,6 +268,7 @@ pub fn gemm_scaled_rows(
     out: &mut [f32],
 ) {
     let id = Activation::Identity;
+    let ahead = tiles_fit(isa, k, m);
     packed_gemm(
         isa,
         BLOCK_ROWS,
@@ -281,20 +282,23 @@ pub fn gemm_scaled_rows(
         |r0, scaled| {
             let xb = &x[r0 * k..r0 * k + scaled.len()];
             kernels::affine(isa, xb, k, Some(scale), None, id, scaled);
-            if tiles_fit(isa, k, m) {
-                let (next, rows) = (r0 + scaled.len() / k, scaled.len() / k);
-                kernels::prefetch_l2(rows_of(x, k, next, rows));
+            if ahead {
+                let rows = scaled.len() / k;
+                prefetch_rows_l2(x, k, r0 + rows, rows);
                 if let Some(r) = resid {
-                    kernels::prefetch_l2(rows_of(r, m, next, rows));
+                    prefetch_rows_l2(r, m, r0 + rows, rows);
                 }
             }
         },
     );
 }
 
-/// Rows `r0 .. r0 + n` of a row-major `x [.., k]`, those of them inside it.
-fn rows_of(x: &[f32], k: usize, r0: usize, n: usize) -> &[f32] {
-    &x[(r0 * k).min(x.len())..((r0 + n) * k).min(x.len())]
+/// Asks L2 for the lines of rows `r0 .. r0 + n` of a row-major `x [.., k]` (those inside it).
+fn prefetch_rows_l2(x: &[f32], k: usize, r0: usize, n: usize) {
+    let rows = &x[(r0 * k).min(x.len())..((r0 + n) * k).min(x.len())];
+    for line in rows.chunks(16) {
+        simd::prefetch_l2(line.as_ptr());
+    }
 }
 
 /// `out = act(dw(x) + b_dw) w_pw + b_pw (+ resid)`: a depthwise conv (`g`, weights `w_dw`)

@@ -1980,21 +1980,6 @@ simd_fn!(
     pub fn mean_max(x: &[f32], c: usize, per_channel: Option<&[f32]>, out: &mut [f32]) => mean_max_rows
 );
 
-/// Asks for the cache lines of `x` to be brought into L2 ahead of their use: a hint, with no
-/// effect on any result (none off x86-64).
-#[inline]
-pub fn prefetch_l2(x: &[f32]) {
-    #[cfg(target_arch = "x86_64")]
-    for line in x.chunks(16) {
-        // SAFETY: a prefetch reads nothing and cannot fault; `line` is inside `x` anyway.
-        unsafe {
-            core::arch::x86_64::_mm_prefetch(line.as_ptr().cast(), core::arch::x86_64::_MM_HINT_T1)
-        };
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = x;
-}
-
 /// The widths [`gemm_tile`] multiplies on `isa` are multiples of this: two AVX2 vectors, or
 /// half an AVX-512 vector (its last 8 columns of two rows share one vector).
 pub fn tile_width(isa: Isa) -> usize {

@@ -230,10 +230,26 @@ pub unsafe trait Simd: Copy {
 /// faults, so `p` may be any address (a no-op off x86-64).
 #[inline(always)]
 pub fn prefetch(p: *const f32) {
+    prefetch_into::<false>(p);
+}
+
+/// [`prefetch`] into L2 only: for lines wanted after the work in hand, which they should not
+/// push out of L1.
+#[inline(always)]
+pub fn prefetch_l2(p: *const f32) {
+    prefetch_into::<true>(p);
+}
+
+#[inline(always)]
+fn prefetch_into<const L2: bool>(p: *const f32) {
     // SAFETY: a prefetch reads nothing architecturally and does not fault.
     #[cfg(target_arch = "x86_64")]
     unsafe {
-        _mm_prefetch::<_MM_HINT_T0>(p.cast())
+        if L2 {
+            _mm_prefetch::<_MM_HINT_T1>(p.cast())
+        } else {
+            _mm_prefetch::<_MM_HINT_T0>(p.cast())
+        }
     };
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
