@@ -340,6 +340,12 @@ pub fn depthwise_gemm(
     );
 }
 
+/// Pooled depthwise outputs of at least this many bytes are streamed to memory
+/// ([`kernels::depthwise_pooled`]); smaller ones stay in the caches for the projection. On a
+/// Zen 5 with 32 MiB of L3, alternating in one process, an MBConv block with a 1.8 MB output
+/// took 20% longer streamed, one with 6.3 MB 1.5% less, one with 31.5 MB 2-4% less.
+const STREAM_BYTES: usize = 4 << 20;
+
 /// Bytes of expanded rows one thread of [`expand_depthwise`] keeps at once: a quarter of a
 /// small L3.
 const WINDOW_BYTES: usize = 2 << 20;
@@ -353,7 +359,8 @@ const WINDOW_BYTES: usize = 2 << 20;
 /// rows are convolved from the window. The expanded tensor never reaches memory, the threads
 /// meet once a call (only the `k - stride` input rows at a band's top are expanded twice), and
 /// the results equal [`gemm_bias_act`] then the depthwise conv, bit for bit. With `runs`, the
-/// output's channel run sums too ([`depthwise_runs`]).
+/// output's channel run sums too ([`kernels::depthwise_pooled`], a large output streamed to
+/// memory).
 #[allow(clippy::too_many_arguments)]
 pub fn expand_depthwise(
     isa: Isa,
@@ -382,6 +389,7 @@ pub fn expand_depthwise(
     let step = ((WINDOW_BYTES / (4 * row)).saturating_sub(k) / s + 1).clamp(1, band);
     let window = ((step - 1) * s + k).min(h) * row;
     let run_row = kernels::runs_per_row(wo) * c;
+    let stream = 4 * out.len() >= STREAM_BYTES;
     let band_of = |b: usize, o: &mut [f32], mut r: Option<&mut [f32]>| {
         with_scratch(window, |win| {
             let (mut lo, mut hi) = (0, 0);
@@ -414,7 +422,13 @@ pub fn expand_depthwise(
                 let r_step = r
                     .as_deref_mut()
                     .map(|r| &mut r[i * step * run_row..][..n * run_row]);
-                depthwise_runs(isa, &local, e, w_d, b_d, act_d, 0, o_step, r_step);
+                let (bd, ad) = (Some(b_d), act_d);
+                match r_step {
+                    Some(r) => {
+                        kernels::depthwise_pooled(isa, &local, e, w_d, bd, ad, 0, o_step, r, stream)
+                    }
+                    None => kernels::depthwise(isa, &local, e, w_d, bd, ad, 0, o_step),
+                }
             }
         });
     };
@@ -442,7 +456,7 @@ fn par_bands(
 
 /// The depthwise conv `g` of a whole map into `out` and its channel run sums into `runs` (a
 /// map row's `kernels::runs_per_row` runs of `C` after another), in bands of rows over the
-/// threads ([`depthwise_runs`]).
+/// threads ([`kernels::depthwise_pooled`]).
 #[allow(clippy::too_many_arguments)]
 pub fn depthwise_with_runs(
     isa: Isa,
@@ -457,44 +471,11 @@ pub fn depthwise_with_runs(
     let (ho, wo, c) = (g.output[1], g.output[2], g.c);
     let band = ho.div_ceil(4 * rayon::current_num_threads()).max(1);
     let run_row = kernels::runs_per_row(wo) * c;
+    let stream = 4 * out.len() >= STREAM_BYTES;
     par_bands(out, wo * c, Some(runs), run_row, band, |i, o, r| {
-        depthwise_runs(isa, g, x, w, b, act, i * band, o, r)
+        let r = r.expect("runs");
+        kernels::depthwise_pooled(isa, g, x, w, Some(b), act, i * band, o, r, stream)
     });
-}
-
-/// Output bytes of a depthwise conv [`depthwise_runs`] sums while they are in L2.
-const RUNS_BYTES: usize = 256 << 10;
-
-/// The depthwise conv `g` of output rows `row0 ..` into `out` (`kernels::depthwise`) and, with
-/// `runs`, their channel run sums (`kernels::channel_runs`, one map row of `g.output[2]`
-/// positions at a time), a few rows at a time so that the sums read them from L2.
-#[allow(clippy::too_many_arguments)]
-pub fn depthwise_runs(
-    isa: Isa,
-    g: &ConvGeom,
-    x: &[f32],
-    w: &[f32],
-    b: &[f32],
-    act: Activation,
-    row0: usize,
-    out: &mut [f32],
-    runs: Option<&mut [f32]>,
-) {
-    let Some(runs) = runs else {
-        kernels::depthwise(isa, g, x, w, Some(b), act, row0, out);
-        return;
-    };
-    let (wo, c) = (g.output[2], g.c);
-    let out_row = wo * c;
-    let sub = (RUNS_BYTES / (4 * out_row)).max(1);
-    let run_row = kernels::runs_per_row(wo) * c;
-    let steps = out
-        .chunks_mut(sub * out_row)
-        .zip(runs.chunks_mut(sub * run_row));
-    for (j, (o, r)) in steps.enumerate() {
-        kernels::depthwise(isa, g, x, w, Some(b), act, row0 + j * sub, o);
-        kernels::channel_runs(isa, o, c, wo, r, None);
-    }
 }
 
 /// Fills `patch` (rows of `taps * c`) with the im2col rows of output positions

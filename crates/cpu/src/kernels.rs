@@ -635,6 +635,7 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
     oz0: usize,
     ch: usize,
     out_row: &mut [f32],
+    sink: Option<&mut RowSink<'_>>,
 ) {
     let c = g.c;
     let [_, ny, nz] = g.input;
@@ -684,9 +685,35 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
         }
     }
     act_side_by_side::<S, ACT_CHAINS>(s, a, &mut acc);
+    let stream = sink.as_ref().is_some_and(|k| k.stream);
+    if let Some(RowSink { runs, .. }) = sink {
+        // The strip's outputs added to their run's sum in position order, as
+        // `channel_runs` adds them: a strip starts a run or continues it (runs of
+        // `POOL_RUN`, a multiple of `ZB`, from the row's first position).
+        // SAFETY: run `oz0 / POOL_RUN` of this row has `c` sums, `ch + LANES <= c`.
+        unsafe {
+            let at = runs.as_mut_ptr().add(oz0 / POOL_RUN * c + ch);
+            let mut sum = if oz0 % POOL_RUN == 0 {
+                s.splat(0.0)
+            } else {
+                s.load(at)
+            };
+            for v in &acc {
+                sum = s.add(sum, *v);
+            }
+            s.store(at, sum);
+        }
+    }
     for (j, v) in acc.into_iter().enumerate() {
         // SAFETY: output `oz0 + j < Zo` of this row, channel block inside `c`.
-        unsafe { s.store(out_row.as_mut_ptr().add((oz0 + j) * c + ch), v) };
+        unsafe {
+            let at = out_row.as_mut_ptr().add((oz0 + j) * c + ch);
+            if stream {
+                s.stream(at, v)
+            } else {
+                s.store(at, v)
+            }
+        };
     }
 }
 
@@ -704,6 +731,7 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
     ox: usize,
     oy: usize,
     out_row: &mut [f32],
+    mut sink: Option<&mut RowSink<'_>>,
 ) {
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
@@ -719,6 +747,7 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
         c0: usize,
         c1: usize,
         out_row: &mut [f32],
+        mut sink: Option<&mut RowSink<'_>>,
     ) {
         let zo = g.output[2];
         let wide = S::LANES >= 16;
@@ -734,10 +763,11 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
             };
             let mut ch = c0;
             while ch < c1 {
+                let (o, r) = (&mut *out_row, sink.as_deref_mut());
                 match zb {
-                    8 => dw_strip::<S, 8, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row),
-                    4 => dw_strip::<S, 4, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row),
-                    _ => dw_strip::<S, 1, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, out_row),
+                    8 => dw_strip::<S, 8, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r),
+                    4 => dw_strip::<S, 4, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r),
+                    _ => dw_strip::<S, 1, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r),
                 }
                 ch += S::LANES;
             }
@@ -745,7 +775,8 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
         }
     }
     each_width!(s, Widths::of::<S>(g.c), |t, c0, c1| {
-        blocks::<_, SZ, KZ>(t, g, x, w, bias, a, ox, oy, c0, c1, out_row)
+        let r = sink.as_deref_mut();
+        blocks::<_, SZ, KZ>(t, g, x, w, bias, a, ox, oy, c0, c1, out_row, r)
     });
 }
 
@@ -791,26 +822,95 @@ fn dw_rows<S: Simd>(
     a: Activation,
     row0: usize,
     out: &mut [f32],
+    mut runs: Option<&mut [f32]>,
+    stream: bool,
 ) {
-    let row_len = g.output[2] * g.c;
-    for (r, out_row) in out.chunks_exact_mut(row_len).enumerate() {
+    let (zo, c) = (g.output[2], g.c);
+    let run_row = runs_per_row(zo) * c;
+    // streamed only where every store is a whole aligned vector
+    let stream = stream
+        && runs.is_some()
+        && c.is_multiple_of(S::LANES)
+        && (out.as_ptr() as usize).is_multiple_of(4 * S::LANES);
+    for (r, out_row) in out.chunks_exact_mut(zo * c).enumerate() {
         let row = row0 + r;
         let (ox, oy) = (row / g.output[1], row % g.output[1]);
+        let mut sink = runs.as_deref_mut().map(|runs| RowSink {
+            runs: &mut runs[r * run_row..][..run_row],
+            stream,
+        });
+        let rr = sink.as_mut();
         match (g.stride[2], g.kernel[2]) {
-            (1, 3) => dw_row_fixed::<S, 1, 3>(s, g, x, w, bias, a, ox, oy, out_row),
-            (2, 3) => dw_row_fixed::<S, 2, 3>(s, g, x, w, bias, a, ox, oy, out_row),
-            (1, 5) => dw_row_fixed::<S, 1, 5>(s, g, x, w, bias, a, ox, oy, out_row),
-            (2, 5) => dw_row_fixed::<S, 2, 5>(s, g, x, w, bias, a, ox, oy, out_row),
-            (1, 7) => dw_row_fixed::<S, 1, 7>(s, g, x, w, bias, a, ox, oy, out_row),
-            (1, 1) => dw_row_fixed::<S, 1, 1>(s, g, x, w, bias, a, ox, oy, out_row),
-            _ => dw_row_any(g, x, w, bias, a, ox, oy, out_row),
+            (1, 3) => dw_row_fixed::<S, 1, 3>(s, g, x, w, bias, a, ox, oy, out_row, rr),
+            (2, 3) => dw_row_fixed::<S, 2, 3>(s, g, x, w, bias, a, ox, oy, out_row, rr),
+            (1, 5) => dw_row_fixed::<S, 1, 5>(s, g, x, w, bias, a, ox, oy, out_row, rr),
+            (2, 5) => dw_row_fixed::<S, 2, 5>(s, g, x, w, bias, a, ox, oy, out_row, rr),
+            (1, 7) => dw_row_fixed::<S, 1, 7>(s, g, x, w, bias, a, ox, oy, out_row, rr),
+            (1, 1) => dw_row_fixed::<S, 1, 1>(s, g, x, w, bias, a, ox, oy, out_row, rr),
+            _ => {
+                dw_row_any(g, x, w, bias, a, ox, oy, out_row);
+                if let Some(rr) = rr {
+                    run_sums_rows(s, out_row, c, zo, rr.runs, None);
+                }
+            }
         }
     }
+    if stream {
+        simd::stream_fence();
+    }
+}
+
+/// What a pooled depthwise row ([`depthwise_pooled`]) does besides storing its outputs: its
+/// channel run sums, and whether its outputs are streamed past the caches ([`Simd::stream`]).
+struct RowSink<'a> {
+    runs: &'a mut [f32],
+    stream: bool,
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn dw_rows_plain<S: Simd>(
+    s: S,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    a: Activation,
+    row0: usize,
+    out: &mut [f32],
+) {
+    dw_rows(s, g, x, w, bias, a, row0, out, None, false);
 }
 
 simd_fn!(
     /// Depthwise conv of output rows `row0..` (a row is one `(ox, oy)`, `Zo * C` values).
-    pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32]) => dw_rows
+    pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32]) => dw_rows_plain
+);
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn dw_rows_pooled<S: Simd>(
+    s: S,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    a: Activation,
+    row0: usize,
+    out: &mut [f32],
+    runs: &mut [f32],
+    stream: bool,
+) {
+    dw_rows(s, g, x, w, bias, a, row0, out, Some(runs), stream);
+}
+
+simd_fn!(
+    /// [`depthwise`], and each output row's channel run sums into `runs`
+    /// ([`runs_per_row`]`(Zo) * C` a row), bit for bit those of [`channel_runs`] on its
+    /// output, added from the registers before the outputs are stored. With `stream`, for a
+    /// reader after the whole map, the outputs are streamed past the caches
+    /// ([`Simd::stream`]) where their vectors are whole and aligned.
+    pub fn depthwise_pooled(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32], runs: &mut [f32], stream: bool) => dw_rows_pooled
 );
 
 /// `acc[i] += w_t * p[at_t + i]` for every tap `(at_t, w_t)` in order, `i < acc.len()`.
@@ -2854,6 +2954,71 @@ mod tests {
             }
         }
         assert!(tested >= 40, "{tested} geometries");
+    }
+
+    /// The pooled depthwise conv stores the plain conv's outputs and sums them as
+    /// `channel_runs` does, bit for bit on every ISA: maps whose rows end inside a run, on a
+    /// run's end, or past several (strips of 8, 4 and 1 in one run), channel counts that
+    /// leave AVX-512 a tail of AVX2 vectors or scalars, strides 1 and 2, kernels 3 and 5, and
+    /// outputs aligned and streamed (where every vector is whole) or one value off and stored.
+    #[test]
+    fn pooled_depthwise_equals_depthwise_then_channel_runs() {
+        let value = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) / 97.0;
+        let mut streamed = 0;
+        for isa in Isa::available() {
+            for c in [8usize, 13, 24, 32, 48] {
+                for (h, w) in [(3usize, 5usize), (4, 64), (3, 70), (2, 133)] {
+                    for (k, pad, st) in [(3usize, 1usize, 1usize), (3, 1, 2), (5, 2, 1)] {
+                        let out_n = |n: usize| (n + 2 * pad - k) / st + 1;
+                        let (ho, wo) = (out_n(h), out_n(w));
+                        let g = ConvGeom {
+                            input: [1, h, w],
+                            output: [1, ho, wo],
+                            kernel: [1, k, k],
+                            stride: [1, st, st],
+                            padding: [0, pad, pad],
+                            c,
+                        };
+                        let x: Vec<f32> = (0..h * w * c).map(value).collect();
+                        let wt: Vec<f32> = (0..k * k * c).map(|i| value(i + 7) / 8.0).collect();
+                        let b: Vec<f32> = (0..c).map(|i| value(i + 3)).collect();
+                        let (n, n_runs) = (ho * wo * c, ho * runs_per_row(wo) * c);
+                        let a = Activation::Silu;
+                        let mut want = vec![f32::NAN; n];
+                        let mut want_runs = vec![f32::NAN; n_runs];
+                        depthwise(isa, &g, &x, &wt, Some(&b), a, 0, &mut want);
+                        channel_runs(isa, &want, c, wo, &mut want_runs, None);
+                        for offset in [0usize, 1] {
+                            let mut buf = tensor::AlignedF32::new();
+                            buf.resize(n + offset, f32::NAN);
+                            let got = &mut buf[offset..];
+                            let mut runs = vec![f32::NAN; n_runs];
+                            let stream = offset == 0;
+                            depthwise_pooled(
+                                isa,
+                                &g,
+                                &x,
+                                &wt,
+                                Some(&b),
+                                a,
+                                0,
+                                got,
+                                &mut runs,
+                                stream,
+                            );
+                            let case = format!("{isa:?} c {c} {h}x{w} k {k} s {st} +{offset}");
+                            let bits =
+                                |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                            assert_eq!(bits(got), bits(&want), "outputs, {case}");
+                            assert_eq!(bits(&runs), bits(&want_runs), "runs, {case}");
+                            let aligned = (got.as_ptr() as usize).is_multiple_of(64);
+                            streamed += usize::from(isa != Isa::Scalar && aligned && c % 16 == 0);
+                        }
+                    }
+                }
+            }
+        }
+        assert!(streamed >= 12, "{streamed} streamed cases");
     }
 
     /// On AVX-512 the channels past its last full vector run in AVX2's vectors, then scalars:

@@ -105,6 +105,18 @@ pub unsafe trait Simd: Copy {
     /// # Safety
     /// `p` valid for `LANES` writes.
     unsafe fn store(self, p: *mut f32, v: Self::V);
+    /// Stores `LANES` elements past the caches (a non-temporal store, where the instruction
+    /// set has one): for outputs read again only after they would have left the caches,
+    /// whose lines then need not be read first. A thread ends its streamed stores with
+    /// [`stream_fence`] before others read them.
+    ///
+    /// # Safety
+    /// `p` valid for `LANES` writes and aligned to `4 LANES` bytes.
+    #[inline(always)]
+    unsafe fn stream(self, p: *mut f32, v: Self::V) {
+        // SAFETY: the caller's contract.
+        unsafe { self.store(p, v) }
+    }
     /// `a * b + c`.
     fn fma(self, a: Self::V, b: Self::V, c: Self::V) -> Self::V;
     /// `a + b`.
@@ -224,6 +236,17 @@ pub unsafe trait Simd: Copy {
         }
         (0..Self::LANES).all(|i| l[i] <= v[i] && v[i] < h[i])
     }
+}
+
+/// Orders this thread's [`Simd::stream`] stores before its later stores (`sfence`; a no-op
+/// off x86-64), so that a thread that sees the later stores sees the streamed values too.
+#[inline(always)]
+pub fn stream_fence() {
+    // SAFETY: a fence has no operands.
+    #[cfg(target_arch = "x86_64")]
+    unsafe {
+        _mm_sfence()
+    };
 }
 
 /// Asks for the cache line holding `p` (into L1) ahead of its use: a hint, which never
@@ -371,6 +394,10 @@ unsafe impl Simd for Avx2 {
     #[inline(always)]
     unsafe fn store(self, p: *mut f32, v: __m256) {
         unsafe { _mm256_storeu_ps(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn stream(self, p: *mut f32, v: __m256) {
+        unsafe { _mm256_stream_ps(p, v) }
     }
     #[inline(always)]
     fn fma(self, a: __m256, b: __m256, c: __m256) -> __m256 {
@@ -678,6 +705,10 @@ unsafe impl Simd for Avx512 {
     #[inline(always)]
     unsafe fn store(self, p: *mut f32, v: __m512) {
         unsafe { _mm512_storeu_ps(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn stream(self, p: *mut f32, v: __m512) {
+        unsafe { _mm512_stream_ps(p, v) }
     }
     #[inline(always)]
     fn fma(self, a: __m512, b: __m512, c: __m512) -> __m512 {
