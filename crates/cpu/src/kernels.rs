@@ -737,6 +737,7 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
     #[allow(clippy::too_many_arguments)]
     fn blocks<S: Simd, const SZ: usize, const KZ: usize>(
         s: S,
+        wide: bool,
         g: &ConvGeom,
         x: &[f32],
         w: &[f32],
@@ -750,7 +751,6 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
         mut sink: Option<&mut RowSink<'_>>,
     ) {
         let zo = g.output[2];
-        let wide = S::LANES >= 16;
         let mut oz = 0;
         while oz < zo {
             let rem = zo - oz;
@@ -774,9 +774,11 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
             oz += zb;
         }
     }
+    // Strips of 8 where there are AVX-512's 32 registers: in its AVX2 tail too.
+    let wide = S::LANES >= 16;
     each_width!(s, Widths::of::<S>(g.c), |t, c0, c1| {
         let r = sink.as_deref_mut();
-        blocks::<_, SZ, KZ>(t, g, x, w, bias, a, ox, oy, c0, c1, out_row, r)
+        blocks::<_, SZ, KZ>(t, wide, g, x, w, bias, a, ox, oy, c0, c1, out_row, r)
     });
 }
 
