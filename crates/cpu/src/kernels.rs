@@ -693,7 +693,7 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
         // SAFETY: run `oz0 / POOL_RUN` of this row has `c` sums, `ch + LANES <= c`.
         unsafe {
             let at = runs.as_mut_ptr().add(oz0 / POOL_RUN * c + ch);
-            let mut sum = if oz0 % POOL_RUN == 0 {
+            let mut sum = if oz0.is_multiple_of(POOL_RUN) {
                 s.splat(0.0)
             } else {
                 s.load(at)
@@ -777,6 +777,8 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
     // Strips of 8 where there are AVX-512's 32 registers: in its AVX2 tail too.
     let wide = S::LANES >= 16;
     each_width!(s, Widths::of::<S>(g.c), |t, c0, c1| {
+        // reborrowed for each part of the row (the last one too, as the macro writes it)
+        #[allow(clippy::needless_option_as_deref)]
         let r = sink.as_deref_mut();
         blocks::<_, SZ, KZ>(t, wide, g, x, w, bias, a, ox, oy, c0, c1, out_row, r)
     });
