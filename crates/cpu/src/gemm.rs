@@ -335,13 +335,13 @@ pub fn depthwise_gemm(
         resid,
         out,
         |p0, h| {
-            kernels::depthwise(isa, g, x, w_dw, Some(b_dw), act, p0 / oz, h);
+            kernels::depthwise(isa, g, x, w_dw, Some(b_dw), act, p0 / oz, h, None, false);
         },
     );
 }
 
 /// Pooled depthwise outputs of at least this many bytes are streamed to memory
-/// ([`kernels::depthwise_pooled`]); smaller ones stay in the caches for the projection. On a
+/// ([`kernels::depthwise`]); smaller ones stay in the caches for the projection. On a
 /// Zen 5 with 32 MiB of L3, alternating in one process, an MBConv block with a 1.8 MB output
 /// took 20% longer streamed, one with 6.3 MB 1.5% less, one with 31.5 MB 2-4% less.
 const STREAM_BYTES: usize = 4 << 20;
@@ -359,7 +359,7 @@ const WINDOW_BYTES: usize = 2 << 20;
 /// rows are convolved from the window. The expanded tensor never reaches memory, the threads
 /// meet once a call (only the `k - stride` input rows at a band's top are expanded twice), and
 /// the results equal [`gemm_bias_act`] then the depthwise conv, bit for bit. With `runs`, the
-/// output's channel run sums too ([`kernels::depthwise_pooled`], a large output streamed to
+/// output's channel run sums too ([`kernels::depthwise`], a large output streamed to
 /// memory).
 #[allow(clippy::too_many_arguments)]
 pub fn expand_depthwise(
@@ -423,12 +423,7 @@ pub fn expand_depthwise(
                     .as_deref_mut()
                     .map(|r| &mut r[i * step * run_row..][..n * run_row]);
                 let (bd, ad) = (Some(b_d), act_d);
-                match r_step {
-                    Some(r) => {
-                        kernels::depthwise_pooled(isa, &local, e, w_d, bd, ad, 0, o_step, r, stream)
-                    }
-                    None => kernels::depthwise(isa, &local, e, w_d, bd, ad, 0, o_step),
-                }
+                kernels::depthwise(isa, &local, e, w_d, bd, ad, 0, o_step, r_step, stream);
             }
         });
     };
@@ -456,7 +451,7 @@ fn par_bands(
 
 /// The depthwise conv `g` of a whole map into `out` and its channel run sums into `runs` (a
 /// map row's `kernels::runs_per_row` runs of `C` after another), in bands of rows over the
-/// threads ([`kernels::depthwise_pooled`]).
+/// threads ([`kernels::depthwise`]).
 #[allow(clippy::too_many_arguments)]
 pub fn depthwise_with_runs(
     isa: Isa,
@@ -473,8 +468,7 @@ pub fn depthwise_with_runs(
     let run_row = kernels::runs_per_row(wo) * c;
     let stream = 4 * out.len() >= STREAM_BYTES;
     par_bands(out, wo * c, Some(runs), run_row, band, |i, o, r| {
-        let r = r.expect("runs");
-        kernels::depthwise_pooled(isa, g, x, w, Some(b), act, i * band, o, r, stream)
+        kernels::depthwise(isa, g, x, w, Some(b), act, i * band, o, r, stream)
     });
 }
 

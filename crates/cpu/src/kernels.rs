@@ -864,57 +864,21 @@ fn dw_rows<S: Simd>(
     }
 }
 
-/// What a pooled depthwise row ([`depthwise_pooled`]) does besides storing its outputs: its
+/// What a depthwise row with run sums ([`depthwise`]) does besides storing its outputs: its
 /// channel run sums, and whether its outputs are streamed past the caches ([`Simd::stream`]).
 struct RowSink<'a> {
     runs: &'a mut [f32],
     stream: bool,
 }
 
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn dw_rows_plain<S: Simd>(
-    s: S,
-    g: &ConvGeom,
-    x: &[f32],
-    w: &[f32],
-    bias: Option<&[f32]>,
-    a: Activation,
-    row0: usize,
-    out: &mut [f32],
-) {
-    dw_rows(s, g, x, w, bias, a, row0, out, None, false);
-}
-
 simd_fn!(
     /// Depthwise conv of output rows `row0..` (a row is one `(ox, oy)`, `Zo * C` values).
-    pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32]) => dw_rows_plain
-);
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn dw_rows_pooled<S: Simd>(
-    s: S,
-    g: &ConvGeom,
-    x: &[f32],
-    w: &[f32],
-    bias: Option<&[f32]>,
-    a: Activation,
-    row0: usize,
-    out: &mut [f32],
-    runs: &mut [f32],
-    stream: bool,
-) {
-    dw_rows(s, g, x, w, bias, a, row0, out, Some(runs), stream);
-}
-
-simd_fn!(
-    /// [`depthwise`], and each output row's channel run sums into `runs`
-    /// ([`runs_per_row`]`(Zo) * C` a row), bit for bit those of [`channel_runs`] on its
-    /// output, added from the registers before the outputs are stored. With `stream`, for a
-    /// reader after the whole map, the outputs are streamed past the caches
-    /// ([`Simd::stream`]) where their vectors are whole and aligned.
-    pub fn depthwise_pooled(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32], runs: &mut [f32], stream: bool) => dw_rows_pooled
+    /// With `runs`, each output row's channel run sums too ([`runs_per_row`]`(Zo) * C` a
+    /// row), bit for bit those of [`channel_runs`] on its output, added from the registers
+    /// before the outputs are stored; and with `stream` as well, for a reader after the whole
+    /// map, the outputs are streamed past the caches ([`Simd::stream`]) where their vectors
+    /// are whole and aligned.
+    pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32], runs: Option<&mut [f32]>, stream: bool) => dw_rows
 );
 
 /// `acc[i] += w_t * p[at_t + i]` for every tap `(at_t, w_t)` in order, `i < acc.len()`.
@@ -2921,7 +2885,8 @@ mod tests {
                         let w: Vec<f32> = (0..k * k * k * c).map(|i| value(i + 7) / 8.0).collect();
                         let b: Vec<f32> = (0..c).map(|i| value(i + 3)).collect();
                         let mut got = vec![f32::NAN; ox_n * oy_n * oz_n * c];
-                        depthwise(isa, &g, &x, &w, Some(&b), Activation::Identity, 0, &mut got);
+                        let id = Activation::Identity;
+                        depthwise(isa, &g, &x, &w, Some(&b), id, 0, &mut got, None, false);
                         let inside = |i: isize, n: usize| (0..n as isize).contains(&i);
                         for (o, &gv) in got.iter().enumerate() {
                             let (ch, v) = (o % c, o / c);
@@ -2960,13 +2925,13 @@ mod tests {
         assert!(tested >= 40, "{tested} geometries");
     }
 
-    /// The pooled depthwise conv stores the plain conv's outputs and sums them as
+    /// The depthwise conv with run sums stores the plain conv's outputs and sums them as
     /// `channel_runs` does, bit for bit on every ISA: maps whose rows end inside a run, on a
     /// run's end, or past several (strips of 8, 4 and 1 in one run), channel counts that
     /// leave AVX-512 a tail of AVX2 vectors or scalars, strides 1 and 2, kernels 3 and 5, and
     /// outputs aligned and streamed (where every vector is whole) or one value off and stored.
     #[test]
-    fn pooled_depthwise_equals_depthwise_then_channel_runs() {
+    fn depthwise_run_sums_equal_channel_runs() {
         let value = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) / 97.0;
         let mut streamed = 0;
         for isa in Isa::available() {
@@ -2990,7 +2955,7 @@ mod tests {
                         let a = Activation::Silu;
                         let mut want = vec![f32::NAN; n];
                         let mut want_runs = vec![f32::NAN; n_runs];
-                        depthwise(isa, &g, &x, &wt, Some(&b), a, 0, &mut want);
+                        depthwise(isa, &g, &x, &wt, Some(&b), a, 0, &mut want, None, false);
                         channel_runs(isa, &want, c, wo, &mut want_runs, None);
                         for offset in [0usize, 1] {
                             let mut buf = tensor::AlignedF32::new();
@@ -2998,18 +2963,8 @@ mod tests {
                             let got = &mut buf[offset..];
                             let mut runs = vec![f32::NAN; n_runs];
                             let stream = offset == 0;
-                            depthwise_pooled(
-                                isa,
-                                &g,
-                                &x,
-                                &wt,
-                                Some(&b),
-                                a,
-                                0,
-                                got,
-                                &mut runs,
-                                stream,
-                            );
+                            let r = Some(&mut runs[..]);
+                            depthwise(isa, &g, &x, &wt, Some(&b), a, 0, got, r, stream);
                             let case = format!("{isa:?} c {c} {h}x{w} k {k} s {st} +{offset}");
                             let bits =
                                 |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -3054,7 +3009,8 @@ mod tests {
                 let mut act = x.clone();
                 bias_act_in_place(isa, &mut act, c, Some(&shift), Activation::Gelu);
                 let mut dw = vec![0.0; 5 * (rows / 5) * c];
-                depthwise(isa, &g, &x, &w, Some(&shift), Activation::Silu, 0, &mut dw);
+                let silu = Activation::Silu;
+                depthwise(isa, &g, &x, &w, Some(&shift), silu, 0, &mut dw, None, false);
                 let mut gated = x.clone();
                 add_gated(isa, &act, c, &gates, 2, 1, &mut gated);
                 let mut scaled = vec![0.0; rows * c];
