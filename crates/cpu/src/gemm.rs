@@ -346,6 +346,11 @@ pub fn depthwise_gemm(
 /// took 20% longer streamed, one with 6.3 MB 1.5% less, one with 31.5 MB 2-4% less.
 const STREAM_BYTES: usize = 4 << 20;
 
+/// Whether a pooled depthwise output `out` is streamed to memory ([`STREAM_BYTES`]).
+fn streamed(out: &[f32]) -> bool {
+    4 * out.len() >= STREAM_BYTES
+}
+
 /// Bytes of expanded rows one thread of [`expand_depthwise`] keeps at once: a quarter of a
 /// small L3.
 const WINDOW_BYTES: usize = 2 << 20;
@@ -389,7 +394,7 @@ pub fn expand_depthwise(
     let step = ((WINDOW_BYTES / (4 * row)).saturating_sub(k) / s + 1).clamp(1, band);
     let window = ((step - 1) * s + k).min(h) * row;
     let run_row = kernels::runs_per_row(wo) * c;
-    let stream = 4 * out.len() >= STREAM_BYTES;
+    let stream = streamed(out);
     let band_of = |b: usize, o: &mut [f32], mut r: Option<&mut [f32]>| {
         with_scratch(window, |win| {
             let (mut lo, mut hi) = (0, 0);
@@ -466,7 +471,7 @@ pub fn depthwise_with_runs(
     let (ho, wo, c) = (g.output[1], g.output[2], g.c);
     let band = ho.div_ceil(4 * rayon::current_num_threads()).max(1);
     let run_row = kernels::runs_per_row(wo) * c;
-    let stream = 4 * out.len() >= STREAM_BYTES;
+    let stream = streamed(out);
     par_bands(out, wo * c, Some(runs), run_row, band, |i, o, r| {
         kernels::depthwise(isa, g, x, w, Some(b), act, i * band, o, r, stream)
     });

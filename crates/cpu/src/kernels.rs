@@ -635,7 +635,8 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
     oz0: usize,
     ch: usize,
     out_row: &mut [f32],
-    sink: Option<&mut RowSink<'_>>,
+    runs: Option<&mut [f32]>,
+    stream: bool,
 ) {
     let c = g.c;
     let [_, ny, nz] = g.input;
@@ -685,8 +686,7 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
         }
     }
     act_side_by_side::<S, ACT_CHAINS>(s, a, &mut acc);
-    let stream = sink.as_ref().is_some_and(|k| k.stream);
-    if let Some(RowSink { runs, .. }) = sink {
+    if let Some(runs) = runs {
         // The strip's outputs added to their run's sum in position order, as
         // `channel_runs` adds them: a strip starts a run or continues it (runs of
         // `POOL_RUN`, a multiple of `ZB`, from the row's first position).
@@ -731,7 +731,8 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
     ox: usize,
     oy: usize,
     out_row: &mut [f32],
-    mut sink: Option<&mut RowSink<'_>>,
+    mut runs: Option<&mut [f32]>,
+    stream: bool,
 ) {
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
@@ -748,7 +749,8 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
         c0: usize,
         c1: usize,
         out_row: &mut [f32],
-        mut sink: Option<&mut RowSink<'_>>,
+        mut runs: Option<&mut [f32]>,
+        stream: bool,
     ) {
         let zo = g.output[2];
         let mut oz = 0;
@@ -763,11 +765,11 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
             };
             let mut ch = c0;
             while ch < c1 {
-                let (o, r) = (&mut *out_row, sink.as_deref_mut());
+                let (o, r, st) = (&mut *out_row, runs.as_deref_mut(), stream);
                 match zb {
-                    8 => dw_strip::<S, 8, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r),
-                    4 => dw_strip::<S, 4, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r),
-                    _ => dw_strip::<S, 1, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r),
+                    8 => dw_strip::<S, 8, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r, st),
+                    4 => dw_strip::<S, 4, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r, st),
+                    _ => dw_strip::<S, 1, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r, st),
                 }
                 ch += S::LANES;
             }
@@ -779,8 +781,10 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
     each_width!(s, Widths::of::<S>(g.c), |t, c0, c1| {
         // reborrowed for each part of the row (the last one too, as the macro writes it)
         #[allow(clippy::needless_option_as_deref)]
-        let r = sink.as_deref_mut();
-        blocks::<_, SZ, KZ>(t, wide, g, x, w, bias, a, ox, oy, c0, c1, out_row, r)
+        let r = runs.as_deref_mut();
+        blocks::<_, SZ, KZ>(
+            t, wide, g, x, w, bias, a, ox, oy, c0, c1, out_row, r, stream,
+        )
     });
 }
 
@@ -833,28 +837,25 @@ fn dw_rows<S: Simd>(
     let run_row = runs_per_row(zo) * c;
     // streamed only where every store is a whole aligned vector
     let stream = stream
-        && runs.is_some()
         && c.is_multiple_of(S::LANES)
         && (out.as_ptr() as usize).is_multiple_of(4 * S::LANES);
     for (r, out_row) in out.chunks_exact_mut(zo * c).enumerate() {
         let row = row0 + r;
         let (ox, oy) = (row / g.output[1], row % g.output[1]);
-        let mut sink = runs.as_deref_mut().map(|runs| RowSink {
-            runs: &mut runs[r * run_row..][..run_row],
-            stream,
-        });
-        let rr = sink.as_mut();
+        let rr = runs
+            .as_deref_mut()
+            .map(|runs| &mut runs[r * run_row..][..run_row]);
         match (g.stride[2], g.kernel[2]) {
-            (1, 3) => dw_row_fixed::<S, 1, 3>(s, g, x, w, bias, a, ox, oy, out_row, rr),
-            (2, 3) => dw_row_fixed::<S, 2, 3>(s, g, x, w, bias, a, ox, oy, out_row, rr),
-            (1, 5) => dw_row_fixed::<S, 1, 5>(s, g, x, w, bias, a, ox, oy, out_row, rr),
-            (2, 5) => dw_row_fixed::<S, 2, 5>(s, g, x, w, bias, a, ox, oy, out_row, rr),
-            (1, 7) => dw_row_fixed::<S, 1, 7>(s, g, x, w, bias, a, ox, oy, out_row, rr),
-            (1, 1) => dw_row_fixed::<S, 1, 1>(s, g, x, w, bias, a, ox, oy, out_row, rr),
+            (1, 3) => dw_row_fixed::<S, 1, 3>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
+            (2, 3) => dw_row_fixed::<S, 2, 3>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
+            (1, 5) => dw_row_fixed::<S, 1, 5>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
+            (2, 5) => dw_row_fixed::<S, 2, 5>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
+            (1, 7) => dw_row_fixed::<S, 1, 7>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
+            (1, 1) => dw_row_fixed::<S, 1, 1>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
             _ => {
                 dw_row_any(g, x, w, bias, a, ox, oy, out_row);
                 if let Some(rr) = rr {
-                    run_sums_rows(s, out_row, c, zo, rr.runs, None);
+                    run_sums_rows(s, out_row, c, zo, rr, None);
                 }
             }
         }
@@ -864,20 +865,13 @@ fn dw_rows<S: Simd>(
     }
 }
 
-/// What a depthwise row with run sums ([`depthwise`]) does besides storing its outputs: its
-/// channel run sums, and whether its outputs are streamed past the caches ([`Simd::stream`]).
-struct RowSink<'a> {
-    runs: &'a mut [f32],
-    stream: bool,
-}
-
 simd_fn!(
     /// Depthwise conv of output rows `row0..` (a row is one `(ox, oy)`, `Zo * C` values).
     /// With `runs`, each output row's channel run sums too ([`runs_per_row`]`(Zo) * C` a
     /// row), bit for bit those of [`channel_runs`] on its output, added from the registers
-    /// before the outputs are stored; and with `stream` as well, for a reader after the whole
-    /// map, the outputs are streamed past the caches ([`Simd::stream`]) where their vectors
-    /// are whole and aligned.
+    /// before the outputs are stored. With `stream`, for a reader after the whole map, the
+    /// outputs are streamed past the caches ([`Simd::stream`]) where their vectors are whole
+    /// and aligned.
     pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32], runs: Option<&mut [f32]>, stream: bool) => dw_rows
 );
 
