@@ -2089,8 +2089,10 @@ impl Product<'_> {
 /// `out[r, c0 .. c0 + NR L + NH L/2] = (x[r .. r + MR, :] w[:, c0 ..] + bias[c0 ..]) +
 /// resid[r .., c0 ..]` for one tile of `MR` rows by `NR` vectors of `L` columns and `NH`
 /// half-width vectors (AVX-512's last 8 columns: of two rows in one vector in a tile of even
-/// `MR`, else in an AVX2 vector), accumulated in registers over `k` in order from zero, the
-/// bias and then the residual added on the registers.
+/// `MR`, else in an AVX2 vector), accumulated in registers over the part `k0 .. k1` of `k` in
+/// order: from zero for the first part, else from the partial sums a call before stored in
+/// `out`; after the last part (`k1 = k`) the bias and then the residual added on the
+/// registers.
 #[inline(always)]
 fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     s: S,
@@ -2098,6 +2100,7 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     out: &mut [f32],
     r: usize,
     c0: usize,
+    [k0, k1]: [usize; 2],
 ) {
     let Product {
         x,
@@ -2121,10 +2124,37 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     let mut acc_h = [[h.splat(0.0); NH]; MR];
     // rows `2j, 2j + 1` in `acc_p[j]` (the first `MR / 2`) when `paired`
     let mut acc_p = [s.splat(0.0); MR];
-    let mut w_row = w.as_ptr();
-    for &run in runs {
+    let pairs = if paired { MR / 2 } else { 0 };
+    if k0 > 0 {
+        // the partial sums of `k < k0`, stored by the call before
+        for (i, (acc_row, acc_row_h)) in acc.iter_mut().zip(&mut acc_h).enumerate() {
+            // SAFETY: row `r + i < rows` of `out [rows, m]`, the columns the stores below
+            // write: `c0 .. c_half + NH LANES / 2 <= m`.
+            unsafe {
+                let o = out.as_ptr().add((r + i) * m);
+                *acc_row = load_vectors(s, o.add(c0));
+                if !paired {
+                    *acc_row_h = load_vectors(h, o.add(c_half));
+                }
+            }
+        }
+        for (j, v) in acc_p[..pairs].iter_mut().enumerate() {
+            // SAFETY: rows `r + 2j, r + 2j + 1 < rows`, columns `c_half .. + LANES / 2 <= m`.
+            *v = unsafe {
+                let at = out.as_ptr().add((r + 2 * j) * m + c_half);
+                s.load_halves(at, at.add(m))
+            };
+        }
+    }
+    let last = k1 == runs.len() * run_len;
+    let mut w_row = w.as_ptr().wrapping_add(k0 * m);
+    for (ri, &run) in runs.iter().enumerate() {
         let first = r * stride + run;
-        for t in 0..run_len {
+        let (t0, t1) = (
+            k0.saturating_sub(ri * run_len).min(run_len),
+            k1.saturating_sub(ri * run_len).min(run_len),
+        );
+        for t in t0..t1 {
             // SAFETY: `w_row` is row `kk < k` of `w [k, m]` (`Product::check`),
             // `c0 + NR LANES = c_half <= c_half + NH LANES / 2 <= m`: the loads inside it.
             let wv: [S::V; NR] = unsafe { load_vectors(s, w_row.add(c0)) };
@@ -2158,8 +2188,7 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
             }
         }
     }
-    let pairs = if paired { MR / 2 } else { 0 };
-    if let Some(b) = bias {
+    if let (true, Some(b)) = (last, bias) {
         // SAFETY: `c_half + NH LANES / 2 <= m <= b.len()` (checked by the caller).
         let bv: [S::V; NR] = unsafe { load_vectors(s, b.as_ptr().add(c0)) };
         for acc_row in &mut acc {
@@ -2183,7 +2212,7 @@ fn gemm_tile_at<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
             }
         }
     }
-    if let Some(res) = resid {
+    if let (true, Some(res)) = (last, resid) {
         for (i, (acc_row, acc_row_h)) in acc.iter_mut().zip(&mut acc_h).enumerate() {
             // SAFETY: row `r + i < rows`, columns `c0 .. c_half + NH LANES / 2 <= m`, inside
             // `resid [rows, m]` (checked by the caller).
@@ -2241,37 +2270,66 @@ fn gemm_tiles<S: Simd, const NR: usize, const NH: usize, const MR: usize>(
     p: Product<'_>,
     out: &mut [f32],
     columns: impl Iterator<Item = usize>,
+    ks: [usize; 2],
 ) {
     let rows = out.len() / p.m;
     for c0 in columns {
         let mut r = 0;
         while r + MR <= rows {
-            gemm_tile_at::<S, NR, NH, MR>(s, p, out, r, c0);
+            gemm_tile_at::<S, NR, NH, MR>(s, p, out, r, c0, ks);
             r += MR;
         }
         if MR > 6 && r + 6 <= rows {
-            gemm_tile_at::<S, NR, NH, 6>(s, p, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 6>(s, p, out, r, c0, ks);
             r += 6;
         }
         if MR > 4 && r + 4 <= rows {
-            gemm_tile_at::<S, NR, NH, 4>(s, p, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 4>(s, p, out, r, c0, ks);
             r += 4;
         }
         if r + 2 <= rows {
-            gemm_tile_at::<S, NR, NH, 2>(s, p, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 2>(s, p, out, r, c0, ks);
             r += 2;
         }
         if r < rows {
-            gemm_tile_at::<S, NR, NH, 1>(s, p, out, r, c0);
+            gemm_tile_at::<S, NR, NH, 1>(s, p, out, r, c0, ks);
         }
     }
 }
 
-/// Every tile of `out [rows, p.m]`.
+/// Longest part of `k` a pass of [`product_tiles`] takes over every tile before the next:
+/// a dense conv's `k = ky kx C` (1512 to 2880 in paper-h3o's 2D decoder) goes in even parts
+/// of at most this, so that a part's weights (128 KiB a panel of 64 columns) and input runs
+/// stay in L2 while every tile of rows reads them; in one pass they came from L3 for each
+/// tile. On 2 cores of a Zen 5 (alternating in one process, 25th percentiles): a 3x3 conv of
+/// 256 + 64 -> 128 channels at 64x128 16.19 -> 14.17 ms and 16.01 -> 13.95 (two rounds), one
+/// of 176 -> 256 at 32x64 4.08 -> 3.96, one of 128 + 40 -> 64 at 128x256 (its weights in L2
+/// already) 14.72 -> 14.84. Fixed parts of 1024 did as well as 512, of 256 and 128 worse.
+const K_PART: usize = 512;
+
+/// Every tile of `out [rows, p.m]`, in passes over even parts of `k` of at most [`K_PART`]:
+/// each tile's partial sums stored after a part and loaded before the next, so every
+/// product has the FMAs of one pass in the same order, bit for bit.
 #[inline(always)]
 fn product_tiles<S: Simd>(s: S, p: Product<'_>, out: &mut [f32]) {
+    p.check(out.len() / p.m);
+    let k = p.runs.len() * p.run_len;
+    let part = k.div_ceil(k.div_ceil(K_PART).max(1)).max(1);
+    let mut k0 = 0;
+    loop {
+        let k1 = (k0 + part).min(k);
+        product_tiles_k(s, p, out, [k0, k1]);
+        if k1 == k {
+            break;
+        }
+        k0 = k1;
+    }
+}
+
+/// The tiles of `out [rows, p.m]` over `k` in `[k0, k1)` ([`gemm_tile_at`]).
+#[inline(always)]
+fn product_tiles_k<S: Simd>(s: S, p: Product<'_>, out: &mut [f32], ks: [usize; 2]) {
     let m = p.m;
-    p.check(out.len() / m);
     if S::LANES >= 16 {
         // AVX-512's 32 registers: tiles of up to 24 accumulators, the weights and the
         // broadcasts. Panels of 64 columns in 6 rows (10 loads a `k` for 24 FMAs, against 14
@@ -2284,25 +2342,25 @@ fn product_tiles<S: Simd>(s: S, p: Product<'_>, out: &mut [f32]) {
             m - 32 - m % 32
         };
         let wide = last - last % 64;
-        gemm_tiles::<S, 4, 0, 6>(s, p, out, (0..wide).step_by(64));
+        gemm_tiles::<S, 4, 0, 6>(s, p, out, (0..wide).step_by(64), ks);
         if wide < last {
-            gemm_tiles::<S, 2, 0, 12>(s, p, out, core::iter::once(wide));
+            gemm_tiles::<S, 2, 0, 12>(s, p, out, core::iter::once(wide), ks);
         }
         let one = core::iter::once(last);
         match m - last {
             0 => {}
-            8 => gemm_tiles::<S, 0, 1, 12>(s, p, out, one),
-            16 => gemm_tiles::<S, 1, 0, 12>(s, p, out, one),
-            24 => gemm_tiles::<S, 1, 1, 12>(s, p, out, one),
-            32 => gemm_tiles::<S, 2, 0, 12>(s, p, out, one),
-            40 => gemm_tiles::<S, 2, 1, 8>(s, p, out, one),
-            48 => gemm_tiles::<S, 3, 0, 8>(s, p, out, one),
-            _ => gemm_tiles::<S, 3, 1, 6>(s, p, out, one),
+            8 => gemm_tiles::<S, 0, 1, 12>(s, p, out, one, ks),
+            16 => gemm_tiles::<S, 1, 0, 12>(s, p, out, one, ks),
+            24 => gemm_tiles::<S, 1, 1, 12>(s, p, out, one, ks),
+            32 => gemm_tiles::<S, 2, 0, 12>(s, p, out, one, ks),
+            40 => gemm_tiles::<S, 2, 1, 8>(s, p, out, one, ks),
+            48 => gemm_tiles::<S, 3, 0, 8>(s, p, out, one, ks),
+            _ => gemm_tiles::<S, 3, 1, 6>(s, p, out, one, ks),
         }
     } else {
         // AVX2's 16: 6 rows of two vectors, the two weight vectors and the broadcast
         assert!(m.is_multiple_of(2 * S::LANES));
-        gemm_tiles::<S, 2, 0, 6>(s, p, out, (0..m).step_by(2 * S::LANES));
+        gemm_tiles::<S, 2, 0, 6>(s, p, out, (0..m).step_by(2 * S::LANES), ks);
     }
 }
 
@@ -2839,6 +2897,72 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Past [`K_PART`] the tiles take `k` in parts, each tile's partial sums stored and loaded
+    /// between them: every output is still one FMA chain over `k` in order from zero, then
+    /// the bias, then the residual, bit for bit on every vector ISA. Stored rows and rows of
+    /// runs (a conv's taps, runs overlapping from row to row), parts that end inside a run
+    /// and on a run's end, `k` of one part, two and four, every tile shape of AVX-512's
+    /// panels and AVX2's.
+    #[test]
+    fn tiles_over_parts_of_k_equal_one_fma_chain() {
+        let value = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) / 97.0 * [1.0, 1e-3, 1e2][i % 3];
+        let mut tested = 0;
+        for isa in Isa::available().into_iter().filter(|&i| i != Isa::Scalar) {
+            // (runs, run_len, stride): k = runs.len() run_len
+            let shapes: [(&[usize], usize, usize); 5] = [
+                (&[0], 512, 512),
+                (&[0], 1000, 1000),
+                (&[0, 300, 600], 300, 32),
+                (&[0, 512, 1024], 512, 48),
+                (&[0, 700, 1400, 2100], 397, 64),
+            ];
+            for &(runs, run_len, stride) in &shapes {
+                let k = runs.len() * run_len;
+                for rows in [1usize, 7, 13, 30] {
+                    for m in [16usize, 32, 48, 64, 96, 120, 128, 200] {
+                        if !m.is_multiple_of(tile_width(isa)) || (isa == Isa::Avx2 && m > 32) {
+                            continue;
+                        }
+                        let last = runs.iter().max().unwrap() + run_len;
+                        let x: Vec<f32> = (0..(rows - 1) * stride + last).map(value).collect();
+                        let w: Vec<f32> = (0..k * m).map(|i| value(i + 5) / 64.0).collect();
+                        let bias: Vec<f32> = (0..m).map(|i| value(i + 9)).collect();
+                        let resid: Vec<f32> = (0..rows * m).map(|i| value(i + 13)).collect();
+                        let mut got = vec![f32::NAN; rows * m];
+                        if runs.len() == 1 {
+                            let (b, r) = (Some(&bias[..]), Some(&resid[..]));
+                            gemm_tile(isa, &x[..rows * k], k, &w, m, b, r, &mut got);
+                        } else {
+                            let b = Some(&bias[..]);
+                            gemm_runs(isa, &x, stride, runs, run_len, &w, m, b, &mut got);
+                        }
+                        for (o, &gv) in got.iter().enumerate() {
+                            let (r, col) = (o / m, o % m);
+                            let mut acc = 0.0f32;
+                            for (ri, &run) in runs.iter().enumerate() {
+                                for t in 0..run_len {
+                                    let wv = w[(ri * run_len + t) * m + col];
+                                    acc = x[r * stride + run + t].mul_add(wv, acc);
+                                }
+                            }
+                            acc += bias[col];
+                            if runs.len() == 1 {
+                                acc += resid[o];
+                            }
+                            assert_eq!(
+                                gv.to_bits(),
+                                acc.to_bits(),
+                                "{isa:?} k {k} in runs of {run_len}, rows {rows}, m {m}: ({r}, {col})"
+                            );
+                        }
+                        tested += 1;
+                    }
+                }
+            }
+        }
+        assert!(tested >= 40, "{tested} products");
     }
 
     /// The depthwise strips read each tap as a loop over the kernel does, tap by tap in
