@@ -335,7 +335,9 @@ pub fn depthwise_gemm(
         resid,
         out,
         |p0, h| {
-            kernels::depthwise(isa, g, x, w_dw, Some(b_dw), act, p0 / oz, h, None, false);
+            // rows paired: their strips read the input columns once for both
+            let (b, row0) = (Some(b_dw), p0 / oz);
+            kernels::depthwise(isa, g, x, w_dw, b, act, row0, h, None, false, true);
         },
     );
 }
@@ -428,7 +430,8 @@ pub fn expand_depthwise(
                     .as_deref_mut()
                     .map(|r| &mut r[i * step * run_row..][..n * run_row]);
                 let (bd, ad) = (Some(b_d), act_d);
-                kernels::depthwise(isa, &local, e, w_d, bd, ad, 0, o_step, r_step, stream);
+                // rows paired: the window's rows come from L2 or L3 twice, not three times
+                kernels::depthwise(isa, &local, e, w_d, bd, ad, 0, o_step, r_step, stream, true);
             }
         });
     };
@@ -473,7 +476,8 @@ pub fn depthwise_with_runs(
     let run_row = kernels::runs_per_row(wo) * c;
     let stream = streamed(out);
     par_bands(out, wo * c, Some(runs), run_row, band, |i, o, r| {
-        kernels::depthwise(isa, g, x, w, Some(b), act, i * band, o, r, stream)
+        // row by row: paired rows read a map in memory slower (`kernels::depthwise`)
+        kernels::depthwise(isa, g, x, w, Some(b), act, i * band, o, r, stream, false)
     });
 }
 

@@ -618,32 +618,36 @@ unsafe fn load_column<S: Simd, const EDGES: bool>(
     }
 }
 
-/// One strip of `ZB` outputs along z, channels `[c0, c0 + LANES)`, kernel `KZ` and stride
-/// `SZ` along z: the input column is loaded once per `(dx, dy)` (zeros in the padding) and
-/// reused by every output and tap.
+/// One strip of `ZB` outputs along z in each of the `NY` output rows `(ox, oy + o)` (`NY` > 1
+/// only at stride 1 along y), channels `[c0, c0 + LANES)`, kernel `KZ` and stride `SZ` along
+/// z: each input column is loaded once per strip (zeros in the padding) and reused by every
+/// output row, output and tap that reads it. Each output's FMAs are those of a strip of its
+/// row alone, in `(dx, dy, dz)` order.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
+fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize, const NY: usize>(
     s: S,
     g: &ConvGeom,
     x: &[f32],
     w: &[f32],
     bias: Option<&[f32]>,
     a: Activation,
-    ox: usize,
-    oy: usize,
+    [ox, oy]: [usize; 2],
     oz0: usize,
     ch: usize,
-    out_row: &mut [f32],
-    runs: Option<&mut [f32]>,
+    out_rows: [&mut [f32]; NY],
+    runs: [Option<&mut [f32]>; NY],
     stream: bool,
 ) {
     let c = g.c;
     let [_, ny, nz] = g.input;
-    let [kx, ky, _] = g.kernel;
+    // paired rows only under a kernel of 3 along y as well ([`pairs_rows`]): their loop over
+    // input rows of known length, unrolled
+    let [kx, ky] = [g.kernel[0], if NY > 1 { 3 } else { g.kernel[1] }];
+    debug_assert!(NY == 1 || (g.stride[1] == 1 && g.kernel[1] == 3));
     // SAFETY: the bias has `c` entries, `ch + LANES <= c`.
     let b = bias.map_or(s.splat(0.0), |b| unsafe { s.load(b.as_ptr().add(ch)) });
-    let mut acc = [b; ZB];
+    let mut acc = [[b; ZB]; NY];
     let span = (ZB - 1) * SZ + KZ;
     let z_start = (oz0 * SZ) as isize - g.padding[2] as isize;
     // at most the strip's first and last taps outside the column (a padding of 1, or none):
@@ -655,8 +659,9 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
         if ix < 0 || ix >= g.input[0] as isize {
             continue;
         }
-        for dy in 0..ky {
-            let iy = (oy * g.stride[1] + dy) as isize - g.padding[1] as isize;
+        // input row `oy sy + jy - py`: tap `dy = jy - o` of output row `o`
+        for jy in 0..ky + NY - 1 {
+            let iy = (oy * g.stride[1] + jy) as isize - g.padding[1] as isize;
             if iy < 0 || iy >= ny as isize {
                 continue;
             }
@@ -675,68 +680,92 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize>(
                     load_column::<S, false>(s, at, c, z_start, nz, &mut inp[..span]);
                 }
             }
-            let wbase = (dx * ky + dy) * KZ;
-            for dz in 0..KZ {
-                // SAFETY: tap `(dx, dy, dz)` of `w [kx, ky, KZ, c]`.
-                let wv = unsafe { s.load(w.as_ptr().add((wbase + dz) * c + ch)) };
-                for (j, acc) in acc.iter_mut().enumerate() {
-                    *acc = s.fma(inp[j * SZ + dz], wv, *acc);
+            for (o, acc) in acc.iter_mut().enumerate() {
+                let Some(dy) = jy.checked_sub(o).filter(|&dy| dy < ky) else {
+                    continue;
+                };
+                let wbase = (dx * ky + dy) * KZ;
+                for dz in 0..KZ {
+                    // SAFETY: tap `(dx, dy, dz)` of `w [kx, ky, KZ, c]`.
+                    let wv = unsafe { s.load(w.as_ptr().add((wbase + dz) * c + ch)) };
+                    for (j, acc) in acc.iter_mut().enumerate() {
+                        *acc = s.fma(inp[j * SZ + dz], wv, *acc);
+                    }
                 }
             }
         }
     }
-    act_side_by_side::<S, ACT_CHAINS>(s, a, &mut acc);
-    if let Some(runs) = runs {
-        // The strip's outputs added to their run's sum in position order, as
-        // `channel_runs` adds them: a strip starts a run or continues it (runs of
-        // `POOL_RUN`, a multiple of `ZB`, from the row's first position).
-        // SAFETY: run `oz0 / POOL_RUN` of this row has `c` sums, `ch + LANES <= c`.
-        unsafe {
-            let at = runs.as_mut_ptr().add(oz0 / POOL_RUN * c + ch);
-            let mut sum = if oz0.is_multiple_of(POOL_RUN) {
-                s.splat(0.0)
-            } else {
-                s.load(at)
-            };
-            for v in &acc {
-                sum = s.add(sum, *v);
+    for ((mut acc, out_row), runs) in acc.into_iter().zip(out_rows).zip(runs) {
+        act_side_by_side::<S, ACT_CHAINS>(s, a, &mut acc);
+        if let Some(runs) = runs {
+            // The strip's outputs added to their run's sum in position order, as
+            // `channel_runs` adds them: a strip starts a run or continues it (runs of
+            // `POOL_RUN`, a multiple of `ZB`, from the row's first position).
+            // SAFETY: run `oz0 / POOL_RUN` of this row has `c` sums, `ch + LANES <= c`.
+            unsafe {
+                let at = runs.as_mut_ptr().add(oz0 / POOL_RUN * c + ch);
+                let mut sum = if oz0.is_multiple_of(POOL_RUN) {
+                    s.splat(0.0)
+                } else {
+                    s.load(at)
+                };
+                for v in &acc {
+                    sum = s.add(sum, *v);
+                }
+                s.store(at, sum);
             }
-            s.store(at, sum);
         }
-    }
-    for (j, v) in acc.into_iter().enumerate() {
-        // SAFETY: output `oz0 + j < Zo` of this row, channel block inside `c`.
-        unsafe {
-            let at = out_row.as_mut_ptr().add((oz0 + j) * c + ch);
-            if stream {
-                s.stream(at, v)
-            } else {
-                s.store(at, v)
-            }
-        };
+        for (j, v) in acc.into_iter().enumerate() {
+            // SAFETY: output `oz0 + j < Zo` of this row, channel block inside `c`.
+            unsafe {
+                let at = out_row.as_mut_ptr().add((oz0 + j) * c + ch);
+                if stream {
+                    s.stream(at, v)
+                } else {
+                    s.store(at, v)
+                }
+            };
+        }
     }
 }
 
-/// A whole output row `(ox, oy)`: strips of 8 / 4 / 1 along z, every channel block of a strip
-/// before the next strip (the strip's input columns are contiguous over the channels).
+/// Whether [`dw_rows`] convolves output rows `(ox, oy)` and `(ox, oy + 1)` in shared strips
+/// ([`dw_strip`] with `NY = 2`) for a caller that asks for it: AVX-512's 32 registers (the
+/// strip's 16 accumulators, its input column and weights), whole vectors of channels, stride
+/// 1 along y and z and a 3x3 kernel on those axes. Each input row then comes from L2 or L3
+/// twice, not three times. On 2 cores of a Zen 5 (alternating in one process, 25th
+/// percentiles): an MBConv block of 240 channels at 128x256 (the depthwise conv on the
+/// expand window) 7.82 -> 7.37 ms (8.12 -> 6.98 in an earlier round), the 3D decoder's
+/// `depthwise_pointwise3d` (64 channels, 64x64x8) 1.73 -> 1.61 ms; but a depthwise conv2d
+/// reading a 64-channel map from memory 0.40 -> 0.53 ms and a 24-channel block with its
+/// AVX2 tail paired 2.93 -> 3.13 ms, so those go row by row.
+fn pairs_rows<S: Simd>(g: &ConvGeom) -> bool {
+    S::LANES >= 16
+        && g.c.is_multiple_of(S::LANES)
+        && g.stride[1..] == [1, 1]
+        && g.kernel[1..] == [3, 3]
+}
+
+/// `NY` whole output rows `(ox, oy + o)`: strips of 8 / 4 / 1 along z, every channel block of
+/// a strip before the next strip (the strip's input columns are contiguous over the
+/// channels).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
+fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize, const NY: usize>(
     s: S,
     g: &ConvGeom,
     x: &[f32],
     w: &[f32],
     bias: Option<&[f32]>,
     a: Activation,
-    ox: usize,
-    oy: usize,
-    out_row: &mut [f32],
-    mut runs: Option<&mut [f32]>,
+    at: [usize; 2],
+    mut out_rows: [&mut [f32]; NY],
+    mut runs: [Option<&mut [f32]>; NY],
     stream: bool,
 ) {
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn blocks<S: Simd, const SZ: usize, const KZ: usize>(
+    fn blocks<S: Simd, const SZ: usize, const KZ: usize, const NY: usize>(
         s: S,
         wide: bool,
         g: &ConvGeom,
@@ -744,12 +773,11 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
         w: &[f32],
         bias: Option<&[f32]>,
         a: Activation,
-        ox: usize,
-        oy: usize,
+        at: [usize; 2],
         c0: usize,
         c1: usize,
-        out_row: &mut [f32],
-        mut runs: Option<&mut [f32]>,
+        out_rows: &mut [&mut [f32]; NY],
+        runs: &mut [Option<&mut [f32]>; NY],
         stream: bool,
     ) {
         let zo = g.output[2];
@@ -765,11 +793,16 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
             };
             let mut ch = c0;
             while ch < c1 {
-                let (o, r, st) = (&mut *out_row, runs.as_deref_mut(), stream);
+                // the rows and their run sums reborrowed for this strip
+                let (mut rows, mut sums) = (out_rows.iter_mut(), runs.iter_mut());
+                let o: [&mut [f32]; NY] = core::array::from_fn(|_| &mut **rows.next().unwrap());
+                let r: [Option<&mut [f32]>; NY] =
+                    core::array::from_fn(|_| sums.next().unwrap().as_deref_mut());
+                let st = stream;
                 match zb {
-                    8 => dw_strip::<S, 8, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r, st),
-                    4 => dw_strip::<S, 4, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r, st),
-                    _ => dw_strip::<S, 1, SZ, KZ>(s, g, x, w, bias, a, ox, oy, oz, ch, o, r, st),
+                    8 => dw_strip::<S, 8, SZ, KZ, NY>(s, g, x, w, bias, a, at, oz, ch, o, r, st),
+                    4 => dw_strip::<S, 4, SZ, KZ, NY>(s, g, x, w, bias, a, at, oz, ch, o, r, st),
+                    _ => dw_strip::<S, 1, SZ, KZ, NY>(s, g, x, w, bias, a, at, oz, ch, o, r, st),
                 }
                 ch += S::LANES;
             }
@@ -779,12 +812,8 @@ fn dw_row_fixed<S: Simd, const SZ: usize, const KZ: usize>(
     // Strips of 8 where there are AVX-512's 32 registers: in its AVX2 tail too.
     let wide = S::LANES >= 16;
     each_width!(s, Widths::of::<S>(g.c), |t, c0, c1| {
-        // reborrowed for each part of the row (the last one too, as the macro writes it)
-        #[allow(clippy::needless_option_as_deref)]
-        let r = runs.as_deref_mut();
-        blocks::<_, SZ, KZ>(
-            t, wide, g, x, w, bias, a, ox, oy, c0, c1, out_row, r, stream,
-        )
+        let (o, r) = (&mut out_rows, &mut runs);
+        blocks::<_, SZ, KZ, NY>(t, wide, g, x, w, bias, a, at, c0, c1, o, r, stream)
     });
 }
 
@@ -830,8 +859,9 @@ fn dw_rows<S: Simd>(
     a: Activation,
     row0: usize,
     out: &mut [f32],
-    mut runs: Option<&mut [f32]>,
+    runs: Option<&mut [f32]>,
     stream: bool,
+    pair_rows: bool,
 ) {
     let (zo, c) = (g.output[2], g.c);
     let run_row = runs_per_row(zo) * c;
@@ -839,26 +869,56 @@ fn dw_rows<S: Simd>(
     let stream = stream
         && c.is_multiple_of(S::LANES)
         && (out.as_ptr() as usize).is_multiple_of(4 * S::LANES);
-    for (r, out_row) in out.chunks_exact_mut(zo * c).enumerate() {
+    let (line, rows) = (zo * c, out.len() / (zo * c).max(1));
+    let pairs = pair_rows && pairs_rows::<S>(g);
+    let (mut rest, mut runs_rest) = (out, runs);
+    let mut r = 0;
+    while r < rows {
         let row = row0 + r;
-        let (ox, oy) = (row / g.output[1], row % g.output[1]);
-        let rr = runs
-            .as_deref_mut()
-            .map(|runs| &mut runs[r * run_row..][..run_row]);
-        match (g.stride[2], g.kernel[2]) {
-            (1, 3) => dw_row_fixed::<S, 1, 3>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
-            (2, 3) => dw_row_fixed::<S, 2, 3>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
-            (1, 5) => dw_row_fixed::<S, 1, 5>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
-            (2, 5) => dw_row_fixed::<S, 2, 5>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
-            (1, 7) => dw_row_fixed::<S, 1, 7>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
-            (1, 1) => dw_row_fixed::<S, 1, 1>(s, g, x, w, bias, a, ox, oy, out_row, rr, stream),
-            _ => {
-                dw_row_any(g, x, w, bias, a, ox, oy, out_row);
-                if let Some(rr) = rr {
-                    run_sums_rows(s, out_row, c, zo, rr, None);
+        let at @ [ox, oy] = [row / g.output[1], row % g.output[1]];
+        // this row and the next of the same `ox` in shared strips where they take them
+        let n = if pairs && r + 1 < rows && oy + 1 < g.output[1] {
+            2
+        } else {
+            1
+        };
+        let (these, tail) = core::mem::take(&mut rest).split_at_mut(n * line);
+        rest = tail;
+        let these_runs = runs_rest.take().map(|rr| {
+            let (these, tail) = rr.split_at_mut(n * run_row);
+            runs_rest = Some(tail);
+            these
+        });
+        if n == 2 {
+            let (first, second) = these.split_at_mut(line);
+            let (ra, rb) = match these_runs {
+                Some(rr) => {
+                    let (ra, rb) = rr.split_at_mut(run_row);
+                    (Some(ra), Some(rb))
+                }
+                None => (None, None),
+            };
+            let (o, rr) = ([first, second], [ra, rb]);
+            dw_row_fixed::<S, 1, 3, 2>(s, g, x, w, bias, a, at, o, rr, stream);
+        } else {
+            let (o, rr) = ([&mut these[..]], [these_runs]);
+            match (g.stride[2], g.kernel[2]) {
+                (1, 3) => dw_row_fixed::<S, 1, 3, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+                (2, 3) => dw_row_fixed::<S, 2, 3, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+                (1, 5) => dw_row_fixed::<S, 1, 5, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+                (2, 5) => dw_row_fixed::<S, 2, 5, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+                (1, 7) => dw_row_fixed::<S, 1, 7, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+                (1, 1) => dw_row_fixed::<S, 1, 1, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+                _ => {
+                    let [out_row] = o;
+                    dw_row_any(g, x, w, bias, a, ox, oy, out_row);
+                    if let [Some(rr)] = rr {
+                        run_sums_rows(s, out_row, c, zo, rr, None);
+                    }
                 }
             }
         }
+        r += n;
     }
     if stream {
         simd::stream_fence();
@@ -871,8 +931,9 @@ simd_fn!(
     /// row), bit for bit those of [`channel_runs`] on its output, added from the registers
     /// before the outputs are stored. With `stream`, for a reader after the whole map, the
     /// outputs are streamed past the caches ([`Simd::stream`]) where their vectors are whole
-    /// and aligned.
-    pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32], runs: Option<&mut [f32]>, stream: bool) => dw_rows
+    /// and aligned. With `pair_rows`, for an input in cache, two rows of one `ox` go in shared
+    /// strips where the geometry and the ISA take them ([`pairs_rows`]); the bits are the same.
+    pub fn depthwise(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>, a: Activation, row0: usize, out: &mut [f32], runs: Option<&mut [f32]>, stream: bool, pair_rows: bool) => dw_rows
 );
 
 /// `acc[i] += w_t * p[at_t + i]` for every tap `(at_t, w_t)` in order, `i < acc.len()`.
@@ -2968,7 +3029,9 @@ mod tests {
     /// The depthwise strips read each tap as a loop over the kernel does, tap by tap in
     /// `(dx, dy, dz)` order with the zero padding multiplied in: bit for bit on every ISA, for
     /// columns of 1 to 17 voxels (strips of 8, 4 and 1 whose first, last, both or no taps
-    /// fall outside), kernels 3 and 5, paddings 0 to 2, strides 1 and 2.
+    /// fall outside), kernels 3 and 5, paddings 0 to 2, strides 1 and 2, volumes and planar
+    /// maps (2D convs) whose rows go in pairs of shared strips and, at an odd height or the
+    /// end of an `ox`, alone.
     #[test]
     fn depthwise_strips_equal_the_tap_loop() {
         let value = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) / 97.0;
@@ -2982,65 +3045,76 @@ mod tests {
                     a.mul_add(b, acc)
                 }
             };
-            let (nx, ny) = (3usize, 4usize);
-            for nz in [1usize, 2, 3, 4, 5, 8, 9, 12, 17] {
-                for (k, pad) in [(3usize, 1usize), (3, 0), (5, 2), (5, 1)] {
-                    for st in [1usize, 2] {
-                        if nz + 2 * pad < k {
-                            continue;
-                        }
-                        let out = |n: usize| (n + 2 * pad - k) / st + 1;
-                        let g = ConvGeom {
-                            input: [nx, ny, nz],
-                            output: [out(nx), out(ny), out(nz)],
-                            kernel: [k; 3],
-                            stride: [st; 3],
-                            padding: [pad; 3],
-                            c,
-                        };
-                        let [ox_n, oy_n, oz_n] = g.output;
-                        let x: Vec<f32> = (0..nx * ny * nz * c).map(value).collect();
-                        let w: Vec<f32> = (0..k * k * k * c).map(|i| value(i + 7) / 8.0).collect();
-                        let b: Vec<f32> = (0..c).map(|i| value(i + 3)).collect();
-                        let mut got = vec![f32::NAN; ox_n * oy_n * oz_n * c];
-                        let id = Activation::Identity;
-                        depthwise(isa, &g, &x, &w, Some(&b), id, 0, &mut got, None, false);
-                        let inside = |i: isize, n: usize| (0..n as isize).contains(&i);
-                        for (o, &gv) in got.iter().enumerate() {
-                            let (ch, v) = (o % c, o / c);
-                            let (oz, oy, ox) = (v % oz_n, v / oz_n % oy_n, v / oz_n / oy_n);
-                            let at = |o: usize, d: usize| (o * st + d) as isize - pad as isize;
-                            let mut acc = b[ch];
-                            for dx in 0..k {
-                                for dy in 0..k {
-                                    let (ix, iy) = (at(ox, dx), at(oy, dy));
-                                    if !inside(ix, nx) || !inside(iy, ny) {
-                                        continue;
-                                    }
-                                    for dz in 0..k {
-                                        let iz = at(oz, dz);
-                                        let xv = if inside(iz, nz) {
-                                            let vox = (ix as usize * ny + iy as usize) * nz;
-                                            x[(vox + iz as usize) * c + ch]
-                                        } else {
-                                            0.0
-                                        };
-                                        acc = fma(xv, w[((dx * k + dy) * k + dz) * c + ch], acc);
+            // volumes, and planar maps (`[1, H, W]`, a 2D conv) of odd and even heights
+            for (nx, ny, planar) in [(3usize, 4usize, false), (1, 5, true), (1, 6, true)] {
+                for nz in [1usize, 2, 3, 4, 5, 8, 9, 12, 17] {
+                    for (k, pad) in [(3usize, 1usize), (3, 0), (5, 2), (5, 1)] {
+                        for st in [1usize, 2] {
+                            if nz + 2 * pad < k || ny + 2 * pad < k {
+                                continue;
+                            }
+                            let (kx, sx, px) = if planar { (1, 1, 0) } else { (k, st, pad) };
+                            let out = |n: usize| (n + 2 * pad - k) / st + 1;
+                            let g = ConvGeom {
+                                input: [nx, ny, nz],
+                                output: [(nx + 2 * px - kx) / sx + 1, out(ny), out(nz)],
+                                kernel: [kx, k, k],
+                                stride: [sx, st, st],
+                                padding: [px, pad, pad],
+                                c,
+                            };
+                            let [ox_n, oy_n, oz_n] = g.output;
+                            let x: Vec<f32> = (0..nx * ny * nz * c).map(value).collect();
+                            let w: Vec<f32> =
+                                (0..kx * k * k * c).map(|i| value(i + 7) / 8.0).collect();
+                            let b: Vec<f32> = (0..c).map(|i| value(i + 3)).collect();
+                            // row by row, and rows paired where the geometry takes it
+                            let mut got = vec![f32::NAN; 2 * ox_n * oy_n * oz_n * c];
+                            let id = Activation::Identity;
+                            let (alone, paired) = got.split_at_mut(ox_n * oy_n * oz_n * c);
+                            depthwise(isa, &g, &x, &w, Some(&b), id, 0, alone, None, false, false);
+                            depthwise(isa, &g, &x, &w, Some(&b), id, 0, paired, None, false, true);
+                            let inside = |i: isize, n: usize| (0..n as isize).contains(&i);
+                            for (o, &gv) in got.iter().enumerate() {
+                                let (pair, o) =
+                                    (o >= ox_n * oy_n * oz_n * c, o % (ox_n * oy_n * oz_n * c));
+                                let (ch, v) = (o % c, o / c);
+                                let (oz, oy, ox) = (v % oz_n, v / oz_n % oy_n, v / oz_n / oy_n);
+                                let at = |o: usize, d: usize| (o * st + d) as isize - pad as isize;
+                                let mut acc = b[ch];
+                                for dx in 0..kx {
+                                    for dy in 0..k {
+                                        let ix = (ox * sx + dx) as isize - px as isize;
+                                        let iy = at(oy, dy);
+                                        if !inside(ix, nx) || !inside(iy, ny) {
+                                            continue;
+                                        }
+                                        for dz in 0..k {
+                                            let iz = at(oz, dz);
+                                            let xv = if inside(iz, nz) {
+                                                let vox = (ix as usize * ny + iy as usize) * nz;
+                                                x[(vox + iz as usize) * c + ch]
+                                            } else {
+                                                0.0
+                                            };
+                                            let wv = w[((dx * k + dy) * k + dz) * c + ch];
+                                            acc = fma(xv, wv, acc);
+                                        }
                                     }
                                 }
+                                assert_eq!(
+                                    gv.to_bits(),
+                                    acc.to_bits(),
+                                    "{isa:?} {nx}x{ny}x{nz} k {kx}x{k}x{k} pad {pad} s {st} paired {pair} at ({ox}, {oy}, {oz}) ch {ch}"
+                                );
                             }
-                            assert_eq!(
-                                gv.to_bits(),
-                                acc.to_bits(),
-                                "{isa:?} z {nz} k {k} pad {pad} s {st} at ({ox}, {oy}, {oz}) ch {ch}"
-                            );
+                            tested += 1;
                         }
-                        tested += 1;
                     }
                 }
             }
         }
-        assert!(tested >= 40, "{tested} geometries");
+        assert!(tested >= 120, "{tested} geometries");
     }
 
     /// The depthwise conv with run sums stores the plain conv's outputs and sums them as
@@ -3073,7 +3147,19 @@ mod tests {
                         let a = Activation::Silu;
                         let mut want = vec![f32::NAN; n];
                         let mut want_runs = vec![f32::NAN; n_runs];
-                        depthwise(isa, &g, &x, &wt, Some(&b), a, 0, &mut want, None, false);
+                        depthwise(
+                            isa,
+                            &g,
+                            &x,
+                            &wt,
+                            Some(&b),
+                            a,
+                            0,
+                            &mut want,
+                            None,
+                            false,
+                            false,
+                        );
                         channel_runs(isa, &want, c, wo, &mut want_runs, None);
                         for offset in [0usize, 1] {
                             let mut buf = tensor::AlignedF32::new();
@@ -3082,7 +3168,9 @@ mod tests {
                             let mut runs = vec![f32::NAN; n_runs];
                             let stream = offset == 0;
                             let r = Some(&mut runs[..]);
-                            depthwise(isa, &g, &x, &wt, Some(&b), a, 0, got, r, stream);
+                            // rows paired where they can be (3x3 at stride 1), as the
+                            // expand window asks
+                            depthwise(isa, &g, &x, &wt, Some(&b), a, 0, got, r, stream, true);
                             let case = format!("{isa:?} c {c} {h}x{w} k {k} s {st} +{offset}");
                             let bits =
                                 |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -3128,7 +3216,19 @@ mod tests {
                 bias_act_in_place(isa, &mut act, c, Some(&shift), Activation::Gelu);
                 let mut dw = vec![0.0; 5 * (rows / 5) * c];
                 let silu = Activation::Silu;
-                depthwise(isa, &g, &x, &w, Some(&shift), silu, 0, &mut dw, None, false);
+                depthwise(
+                    isa,
+                    &g,
+                    &x,
+                    &w,
+                    Some(&shift),
+                    silu,
+                    0,
+                    &mut dw,
+                    None,
+                    false,
+                    false,
+                );
                 let mut gated = x.clone();
                 add_gated(isa, &act, c, &gates, 2, 1, &mut gated);
                 let mut scaled = vec![0.0; rows * c];

@@ -317,7 +317,7 @@ impl Cpu {
         let row_len = g.output[2] * g.c;
         self.pool.install(|| {
             par_rows(t, out, row_len, |r0, o| {
-                kernels::depthwise(isa, g, x, w, bias, a, r0, o, None, false)
+                kernels::depthwise(isa, g, x, w, bias, a, r0, o, None, false, false)
             });
         });
     }
