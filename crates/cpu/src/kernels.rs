@@ -737,8 +737,8 @@ fn dw_strip<S: Simd, const ZB: usize, const SZ: usize, const KZ: usize, const NY
 /// percentiles): an MBConv block of 240 channels at 128x256 (the depthwise conv on the
 /// expand window) 7.82 -> 7.37 ms (8.12 -> 6.98 in an earlier round), the 3D decoder's
 /// `depthwise_pointwise3d` (64 channels, 64x64x8) 1.73 -> 1.61 ms; but a depthwise conv2d
-/// reading a 64-channel map from memory 0.40 -> 0.53 ms and a 24-channel block with its
-/// AVX2 tail paired 2.93 -> 3.13 ms, so those go row by row.
+/// reading a 64-channel map from memory 0.39-0.41 -> 0.50-0.56 ms (two rounds) and a
+/// 24-channel block with its AVX2 tail paired 2.93 -> 3.13 ms, so those go row by row.
 fn pairs_rows<S: Simd>(g: &ConvGeom) -> bool {
     S::LANES >= 16
         && g.c.is_multiple_of(S::LANES)
@@ -869,56 +869,38 @@ fn dw_rows<S: Simd>(
     let stream = stream
         && c.is_multiple_of(S::LANES)
         && (out.as_ptr() as usize).is_multiple_of(4 * S::LANES);
-    let (line, rows) = (zo * c, out.len() / (zo * c).max(1));
     let pairs = pair_rows && pairs_rows::<S>(g);
-    let (mut rest, mut runs_rest) = (out, runs);
-    let mut r = 0;
-    while r < rows {
-        let row = row0 + r;
+    let mut outs = out.chunks_exact_mut(zo * c);
+    let mut sums = runs.map(|r| r.chunks_exact_mut(run_row));
+    let mut next_sums = || sums.as_mut().and_then(Iterator::next);
+    let mut row = row0;
+    while let Some(first) = outs.next() {
         let at @ [ox, oy] = [row / g.output[1], row % g.output[1]];
         // this row and the next of the same `ox` in shared strips where they take them
-        let n = if pairs && r + 1 < rows && oy + 1 < g.output[1] {
-            2
-        } else {
-            1
-        };
-        let (these, tail) = core::mem::take(&mut rest).split_at_mut(n * line);
-        rest = tail;
-        let these_runs = runs_rest.take().map(|rr| {
-            let (these, tail) = rr.split_at_mut(n * run_row);
-            runs_rest = Some(tail);
-            these
-        });
-        if n == 2 {
-            let (first, second) = these.split_at_mut(line);
-            let (ra, rb) = match these_runs {
-                Some(rr) => {
-                    let (ra, rb) = rr.split_at_mut(run_row);
-                    (Some(ra), Some(rb))
-                }
-                None => (None, None),
-            };
-            let (o, rr) = ([first, second], [ra, rb]);
+        if pairs && outs.len() > 0 && oy + 1 < g.output[1] {
+            let o = [first, outs.next().unwrap()];
+            let rr = [next_sums(), next_sums()];
             dw_row_fixed::<S, 1, 3, 2>(s, g, x, w, bias, a, at, o, rr, stream);
-        } else {
-            let (o, rr) = ([&mut these[..]], [these_runs]);
-            match (g.stride[2], g.kernel[2]) {
-                (1, 3) => dw_row_fixed::<S, 1, 3, 1>(s, g, x, w, bias, a, at, o, rr, stream),
-                (2, 3) => dw_row_fixed::<S, 2, 3, 1>(s, g, x, w, bias, a, at, o, rr, stream),
-                (1, 5) => dw_row_fixed::<S, 1, 5, 1>(s, g, x, w, bias, a, at, o, rr, stream),
-                (2, 5) => dw_row_fixed::<S, 2, 5, 1>(s, g, x, w, bias, a, at, o, rr, stream),
-                (1, 7) => dw_row_fixed::<S, 1, 7, 1>(s, g, x, w, bias, a, at, o, rr, stream),
-                (1, 1) => dw_row_fixed::<S, 1, 1, 1>(s, g, x, w, bias, a, at, o, rr, stream),
-                _ => {
-                    let [out_row] = o;
-                    dw_row_any(g, x, w, bias, a, ox, oy, out_row);
-                    if let [Some(rr)] = rr {
-                        run_sums_rows(s, out_row, c, zo, rr, None);
-                    }
+            row += 2;
+            continue;
+        }
+        let (o, rr) = ([first], [next_sums()]);
+        match (g.stride[2], g.kernel[2]) {
+            (1, 3) => dw_row_fixed::<S, 1, 3, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+            (2, 3) => dw_row_fixed::<S, 2, 3, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+            (1, 5) => dw_row_fixed::<S, 1, 5, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+            (2, 5) => dw_row_fixed::<S, 2, 5, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+            (1, 7) => dw_row_fixed::<S, 1, 7, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+            (1, 1) => dw_row_fixed::<S, 1, 1, 1>(s, g, x, w, bias, a, at, o, rr, stream),
+            _ => {
+                let ([out_row], [rr]) = (o, rr);
+                dw_row_any(g, x, w, bias, a, ox, oy, out_row);
+                if let Some(rr) = rr {
+                    run_sums_rows(s, out_row, c, zo, rr, None);
                 }
             }
         }
-        r += n;
+        row += 1;
     }
     if stream {
         simd::stream_fence();
